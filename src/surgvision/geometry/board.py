@@ -1,0 +1,154 @@
+"""Calibration boards (chessboard and ChArUco): description, detection and per-image PnP."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from surgvision.errors import InputError
+
+CHARUCO_DICTIONARIES = ("DICT_4X4_50", "DICT_4X4_100", "DICT_5X5_100", "DICT_5X5_250", "DICT_6X6_250")
+
+
+@dataclass(frozen=True)
+class Board:
+    """A planar calibration target.
+
+    Attributes
+    ----------
+    kind : {"chessboard", "charuco"}
+    cols, rows : int
+        Chessboard: inner corners per row and column. ChArUco: squares in x and y.
+    square_mm : float
+        Side of one square.
+    marker_mm : float
+        ChArUco marker side (ignored for a chessboard).
+    dictionary : str
+        ChArUco dictionary name (OpenCV ``cv2.aruco.DICT_*``).
+    """
+
+    kind: str
+    cols: int
+    rows: int
+    square_mm: float
+    marker_mm: float = 0.0
+    dictionary: str = "DICT_5X5_100"
+
+    @classmethod
+    def from_dict(cls, d, source=None, field="board") -> "Board":
+        if not isinstance(d, dict):
+            raise InputError("expected a board object", source, field)
+        kind = d.get("type", d.get("kind"))
+        if kind not in ("chessboard", "charuco"):
+            raise InputError(f"type must be 'chessboard' or 'charuco', got {kind!r}", source, f"{field}.type")
+        try:
+            cols, rows = int(d["cols"]), int(d["rows"])
+            sq = float(d["square_mm"])
+            marker = float(d.get("marker_mm", 0.0))
+        except KeyError as e:
+            raise InputError("missing", source, f"{field}.{e.args[0]}") from None
+        except (TypeError, ValueError):
+            raise InputError("cols, rows must be integers and square_mm a number", source, field) from None
+        if cols < 2 or rows < 2 or not sq > 0:
+            raise InputError("need cols, rows >= 2 and square_mm > 0", source, field)
+        dictionary = str(d.get("dictionary", "DICT_5X5_100"))
+        if kind == "charuco":
+            if not 0 < marker < sq:
+                raise InputError("marker_mm must be in (0, square_mm)", source, f"{field}.marker_mm")
+            if dictionary not in CHARUCO_DICTIONARIES:
+                raise InputError(f"unknown dictionary {dictionary!r}; one of {CHARUCO_DICTIONARIES}",
+                                 source, f"{field}.dictionary")
+        return cls(kind, cols, rows, sq, marker, dictionary)
+
+    def to_dict(self) -> dict:
+        d = {"type": self.kind, "cols": self.cols, "rows": self.rows, "square_mm": self.square_mm}
+        if self.kind == "charuco":
+            d.update(marker_mm=self.marker_mm, dictionary=self.dictionary)
+        return d
+
+    def object_points(self) -> np.ndarray:
+        """``(N, 3)`` corner positions in the board frame (mm, z = 0), in detection order."""
+        if self.kind == "chessboard":
+            gx, gy = np.meshgrid(np.arange(self.cols), np.arange(self.rows))
+            return np.stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)], axis=1) * [self.square_mm, self.square_mm, 1]
+        return np.asarray(self.cv_charuco().getChessboardCorners(), dtype=float).reshape(-1, 3)
+
+    def size_mm(self) -> tuple[float, float]:
+        """Printed extent (width, height) of the whole board in mm."""
+        if self.kind == "chessboard":
+            return (self.cols + 1) * self.square_mm, (self.rows + 1) * self.square_mm
+        return self.cols * self.square_mm, self.rows * self.square_mm
+
+    def origin_offset_mm(self) -> np.ndarray:
+        """Position of the board frame's origin (first corner) from the board image's top-left."""
+        if self.kind == "chessboard":
+            return np.array([self.square_mm, self.square_mm])
+        return np.zeros(2)
+
+    def cv_charuco(self):
+        import cv2
+
+        dic = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
+        return cv2.aruco.CharucoBoard((self.cols, self.rows), self.square_mm, self.marker_mm, dic)
+
+    def render(self, px_per_mm: float) -> np.ndarray:
+        """A grey image of the printed board, ``px_per_mm`` pixels per mm (white margin excluded)."""
+        import cv2
+
+        w_mm, h_mm = self.size_mm()
+        W, H = int(round(w_mm * px_per_mm)), int(round(h_mm * px_per_mm))
+        if self.kind == "charuco":
+            return self.cv_charuco().generateImage((W, H), marginSize=0, borderBits=1)
+        img = np.full((H, W), 255, np.uint8)
+        s = self.square_mm * px_per_mm
+        for j in range(self.rows + 1):
+            for i in range(self.cols + 1):
+                if (i + j) % 2 == 0:
+                    cv2.rectangle(img, (int(round(i * s)), int(round(j * s))),
+                                  (int(round((i + 1) * s)) - 1, int(round((j + 1) * s)) - 1), 0, -1)
+        return img
+
+
+def detect_board(image, board: Board, source=None):
+    """Detect board corners in one image.
+
+    Returns
+    -------
+    image_points : (N, 2) ndarray or None
+        Sub-pixel corners, None when the board is not found.
+    object_points : (N, 3) ndarray or None
+        The matching board-frame points.
+    """
+    import cv2
+
+    img = np.asarray(image)
+    gray = img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+    if board.kind == "chessboard":
+        found, corners = cv2.findChessboardCorners(gray, (board.cols, board.rows),
+                                                   flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
+        if not found:
+            return None, None
+        corners = cv2.cornerSubPix(gray, corners, (5, 5), (-1, -1),
+                                   (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-3))
+        return corners.reshape(-1, 2).astype(float), board.object_points()
+    detector = cv2.aruco.CharucoDetector(board.cv_charuco())
+    ch_corners, ch_ids, _, _ = detector.detectBoard(gray)
+    if ch_ids is None or len(ch_ids) < 6:
+        return None, None
+    obj = board.object_points()[ch_ids.ravel()]
+    return ch_corners.reshape(-1, 2).astype(float), obj
+
+
+def board_pose(image_points, object_points, K) -> np.ndarray:
+    """``board2cam`` (4x4) from corner correspondences by ``cv2.solvePnP`` (iterative, no distortion)."""
+    import cv2
+
+    ok, rvec, tvec = cv2.solvePnP(np.asarray(object_points, np.float64), np.asarray(image_points, np.float64),
+                                  np.asarray(K, np.float64), None, flags=cv2.SOLVEPNP_ITERATIVE)
+    if not ok:
+        return None
+    T = np.eye(4)
+    T[:3, :3] = cv2.Rodrigues(rvec)[0]
+    T[:3, 3] = tvec.ravel()
+    return T

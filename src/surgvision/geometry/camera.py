@@ -1,0 +1,162 @@
+"""Pinhole camera and organized point clouds.
+
+Pixel coordinates are ``(x, y)`` = (column, row), origin at the centre of the top-left pixel.
+Camera frame: x right, y down, z forward along the optical axis (OpenCV), millimetres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from surgvision.errors import InputError
+
+
+@dataclass(frozen=True)
+class PinholeCamera:
+    """Pinhole intrinsics without distortion (the D435 colour stream is rectified).
+
+    Attributes
+    ----------
+    fx, fy, cx, cy : float
+        Focal lengths and principal point in pixels.
+    width, height : int
+        Image size in pixels.
+    """
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+
+    def __post_init__(self):
+        vals = [self.fx, self.fy, self.cx, self.cy]
+        if not all(np.isfinite(v) for v in vals) or self.fx <= 0 or self.fy <= 0:
+            raise InputError(f"invalid intrinsics fx={self.fx} fy={self.fy} cx={self.cx} cy={self.cy}",
+                             field="intrinsics")
+        if int(self.width) <= 0 or int(self.height) <= 0:
+            raise InputError(f"invalid image size {self.width}x{self.height}", field="intrinsics")
+
+    @property
+    def K(self) -> np.ndarray:
+        """The 3x3 intrinsic matrix."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @classmethod
+    def from_dict(cls, d: dict, source=None, field: str = "intrinsics") -> "PinholeCamera":
+        """Build from ``{"fx", "fy", "cx", "cy", "width", "height"}``, validating each field."""
+        if not isinstance(d, dict):
+            raise InputError("expected an object with fx, fy, cx, cy, width, height", source, field)
+        vals = {}
+        for key in ("fx", "fy", "cx", "cy", "width", "height"):
+            if key not in d:
+                raise InputError("missing", source, f"{field}.{key}")
+            v = d[key]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+                raise InputError(f"expected a finite number, got {v!r}", source, f"{field}.{key}")
+            vals[key] = v
+        for key in ("width", "height"):
+            if vals[key] != int(vals[key]) or vals[key] <= 0:
+                raise InputError(f"expected a positive integer, got {vals[key]!r}", source, f"{field}.{key}")
+            vals[key] = int(vals[key])
+        for key in ("fx", "fy"):
+            if vals[key] <= 0:
+                raise InputError(f"must be positive, got {vals[key]!r}", source, f"{field}.{key}")
+        return cls(**vals)
+
+    def to_dict(self) -> dict:
+        return {"fx": self.fx, "fy": self.fy, "cx": self.cx, "cy": self.cy,
+                "width": self.width, "height": self.height}
+
+    def project(self, points_cam) -> np.ndarray:
+        """Project ``(..., 3)`` camera-frame points to ``(..., 2)`` pixels (z must be > 0)."""
+        p = np.asarray(points_cam, dtype=float)
+        z = p[..., 2]
+        return np.stack([self.fx * p[..., 0] / z + self.cx, self.fy * p[..., 1] / z + self.cy], axis=-1)
+
+    def rays(self, pixels) -> np.ndarray:
+        """Unit-depth rays ``(x', y', 1)`` through ``(..., 2)`` pixels, camera frame."""
+        px = np.asarray(pixels, dtype=float)
+        return np.stack([(px[..., 0] - self.cx) / self.fx, (px[..., 1] - self.cy) / self.fy,
+                         np.ones(px.shape[:-1])], axis=-1)
+
+    def cloud_from_depth(self, depth_mm) -> np.ndarray:
+        """Organized ``H x W x 3`` cloud (camera frame, mm) from a depth image; 0 stays invalid (NaN)."""
+        d = np.asarray(depth_mm, dtype=np.float32)
+        if d.shape != (self.height, self.width):
+            raise InputError(f"depth shape {d.shape} differs from the image {self.height}x{self.width}",
+                             field="depth")
+        u, v = np.meshgrid(np.arange(self.width, dtype=np.float32), np.arange(self.height, dtype=np.float32))
+        z = np.where(d > 0, d, np.nan).astype(np.float32)
+        return np.stack([(u - self.cx) / self.fx * z, (v - self.cy) / self.fy * z, z], axis=-1)
+
+
+def check_cloud(cloud, camera: PinholeCamera, source=None, field: str = "xyz") -> np.ndarray:
+    """Validate an organized point cloud ``H x W x 3`` of the camera's image size.
+
+    NaN, inf and points at z <= 0 are allowed (they are invalid depth and are looked around, see
+    :func:`lookup_point`); a shape that differs from the image is an error.
+    """
+    c = np.asarray(cloud)
+    if c.ndim != 3 or c.shape[2] != 3:
+        raise InputError(f"expected an organized H x W x 3 point cloud, got shape {c.shape}", source, field)
+    if c.shape[:2] != (camera.height, camera.width):
+        raise InputError(f"point cloud is {c.shape[1]}x{c.shape[0]} but the image is "
+                         f"{camera.width}x{camera.height}", source, field)
+    if not np.issubdtype(c.dtype, np.floating):
+        c = c.astype(np.float32)
+    return c
+
+
+def valid_depth(cloud) -> np.ndarray:
+    """Boolean ``H x W`` mask of usable points: all finite and z > 0."""
+    c = np.asarray(cloud)
+    return np.all(np.isfinite(c), axis=2) & (c[..., 2] > 0)
+
+
+def lookup_points(cloud, valid, pixels, radius: int = 4):
+    """Look up camera-frame points at pixels of an organized cloud.
+
+    Where the depth at the (rounded) pixel is invalid, the nearest valid point within ``radius``
+    pixels (Chebyshev window, Euclidean nearest) is taken instead; outside the image or without a
+    valid neighbour the point is NaN and the caller falls back (e.g. to the table plane).
+
+    Parameters
+    ----------
+    cloud : (H, W, 3) ndarray
+    valid : (H, W) bool ndarray
+        From :func:`valid_depth`.
+    pixels : (N, 2) array_like
+        ``(x, y)`` pixel coordinates.
+    radius : int
+
+    Returns
+    -------
+    points : (N, 3) ndarray
+        NaN rows where no valid point was found.
+    how : (N,) ndarray of str
+        ``"cloud"``, ``"neighbour"`` or ``"none"``.
+    """
+    H, W = valid.shape
+    px = np.rint(np.asarray(pixels, dtype=float)).astype(int)
+    out = np.full((len(px), 3), np.nan)
+    how = np.full(len(px), "none", dtype=object)
+    offs = [(dx, dy) for dy in range(-radius, radius + 1) for dx in range(-radius, radius + 1)]
+    offs.sort(key=lambda o: o[0] ** 2 + o[1] ** 2)
+    for i, (x, y) in enumerate(px):
+        if not (0 <= x < W and 0 <= y < H):
+            continue
+        if valid[y, x]:
+            out[i] = cloud[y, x]
+            how[i] = "cloud"
+            continue
+        for dx, dy in offs[1:]:
+            xx, yy = x + dx, y + dy
+            if 0 <= xx < W and 0 <= yy < H and valid[yy, xx]:
+                out[i] = cloud[yy, xx]
+                how[i] = "neighbour"
+                break
+    return out, how

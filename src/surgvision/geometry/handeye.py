@@ -1,0 +1,107 @@
+"""Eye-in-hand calibration: the paper's X (``ee2cam``) and its inverse ``cam2ee``.
+
+The MVVS paper lifts camera points with ``p_base = ee2base @ X^-1 @ p_cam`` (Eq. 1) where X maps
+end-effector to camera coordinates; it calibrates X with Park & Martin's method [1]_. OpenCV's
+``cv2.calibrateHandEye`` returns the rotation and translation of the **camera in the gripper
+frame**, i.e. ``cam2ee = X^-1`` directly; this module keeps that name.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from surgvision.errors import CalibrationError, InputError
+from surgvision.geometry.poses import check_transform, invert, rotation_angle
+
+METHODS = ("PARK", "TSAI", "HORAUD", "ANDREFF", "DANIILIDIS")
+
+
+@dataclass
+class HandEyeResult:
+    """Result of :func:`calibrate_hand_eye`.
+
+    Attributes
+    ----------
+    cam2ee : (4, 4) ndarray
+        Camera to end-effector (OpenCV's output; the paper's X^-1).
+    method : str
+    n_views : int
+    residual_mm : float
+        RMS distance of the per-view board positions in the base frame from their mean
+        (``ee2base_i @ cam2ee @ board2cam_i`` should be one constant transform).
+    residual_deg : float
+        RMS angle of the per-view board orientations from their mean.
+    """
+
+    cam2ee: np.ndarray
+    method: str
+    n_views: int
+    residual_mm: float
+    residual_deg: float
+
+    @property
+    def ee2cam(self) -> np.ndarray:
+        """The paper's X."""
+        return invert(self.cam2ee)
+
+    def to_dict(self) -> dict:
+        return {"format": "surgvision.handeye", "version": 1, "cam2ee": self.cam2ee.tolist(),
+                "ee2cam": self.ee2cam.tolist(), "method": self.method, "n_views": self.n_views,
+                "residual_mm": self.residual_mm, "residual_deg": self.residual_deg}
+
+
+def calibrate_hand_eye(ee2base, board2cam, method: str = "PARK") -> HandEyeResult:
+    """Solve AX = XB for an eye-in-hand camera.
+
+    Parameters
+    ----------
+    ee2base : sequence of (4, 4) array_like
+        Robot poses (end effector in base).
+    board2cam : sequence of (4, 4) array_like
+        Board poses in the camera, e.g. from :func:`surgvision.geometry.board.board_pose`.
+    method : str
+        One of ``PARK`` (default, as the paper), ``TSAI``, ``HORAUD``, ``ANDREFF``, ``DANIILIDIS``.
+
+    Returns
+    -------
+    HandEyeResult
+
+    References
+    ----------
+    .. [1] F. C. Park and B. J. Martin, "Robot sensor calibration: solving AX = XB on the Euclidean
+           group", IEEE Trans. Robot. Autom. 10(5), 1994. https://doi.org/10.1109/70.326576
+    """
+    import cv2
+
+    method = method.upper()
+    if method not in METHODS:
+        raise InputError(f"unknown hand-eye method {method!r}; one of {', '.join(METHODS)}", field="method")
+    if len(ee2base) != len(board2cam):
+        raise InputError(f"{len(ee2base)} robot poses but {len(board2cam)} board poses", field="poses")
+    if len(ee2base) < 3:
+        raise CalibrationError(f"hand-eye calibration needs at least 3 views, got {len(ee2base)}")
+    A = [check_transform(T, field=f"ee2base[{i}]") for i, T in enumerate(ee2base)]
+    B = [check_transform(T, field=f"board2cam[{i}]") for i, T in enumerate(board2cam)]
+    flag = getattr(cv2, f"CALIB_HAND_EYE_{method}")
+    R, t = cv2.calibrateHandEye([a[:3, :3] for a in A], [a[:3, 3] for a in A],
+                                [b[:3, :3] for b in B], [b[:3, 3] for b in B], method=flag)
+    X_inv = np.eye(4)
+    X_inv[:3, :3] = R
+    X_inv[:3, 3] = np.asarray(t).ravel()
+    if not np.all(np.isfinite(X_inv)):
+        raise CalibrationError("hand-eye solver returned non-finite values (degenerate motions?)")
+    rms_mm, rms_deg = hand_eye_residual(A, B, X_inv)
+    return HandEyeResult(X_inv, method, len(A), rms_mm, rms_deg)
+
+
+def hand_eye_residual(ee2base, board2cam, cam2ee) -> tuple[float, float]:
+    """RMS spread (mm, deg) of ``board2base_i = ee2base_i @ cam2ee @ board2cam_i`` over the views."""
+    W = [np.asarray(a) @ cam2ee @ np.asarray(b) for a, b in zip(ee2base, board2cam)]
+    t = np.array([w[:3, 3] for w in W])
+    rms_mm = float(np.sqrt(np.mean(np.sum((t - t.mean(axis=0)) ** 2, axis=1))))
+    U, _, Vt = np.linalg.svd(sum(w[:3, :3] for w in W))
+    Rm = U @ np.diag([1, 1, np.linalg.det(U @ Vt)]) @ Vt
+    ang = np.array([rotation_angle(Rm.T @ w[:3, :3]) for w in W])
+    return rms_mm, float(np.degrees(np.sqrt(np.mean(ang ** 2))))

@@ -1,0 +1,163 @@
+"""The table plane: fitting (RANSAC), ray intersection and the plane's 2D frame.
+
+Location maps live in the plane's 2D frame: its origin is the base origin projected onto the
+plane and its axes are the base x and y axes projected onto the plane (orthonormalised). For the
+usual horizontal table this is simply the base frame's (x, y) in mm.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from surgvision.errors import InputError
+
+
+@dataclass(frozen=True)
+class Plane:
+    """A plane ``n . p = d`` in the robot base frame (mm), with a unit normal pointing up (+z)."""
+
+    normal: tuple[float, float, float]
+    offset: float
+
+    def __post_init__(self):
+        n = np.asarray(self.normal, dtype=float)
+        if n.shape != (3,) or not np.all(np.isfinite(n)) or not np.isfinite(self.offset):
+            raise InputError(f"invalid plane normal={self.normal} offset={self.offset}", field="table_plane")
+        norm = np.linalg.norm(n)
+        if norm < 1e-9:
+            raise InputError("plane normal has zero length", field="table_plane.normal")
+        if abs(n[2]) / norm < 1e-3:
+            raise InputError("plane is vertical in the base frame; a table must not be", field="table_plane.normal")
+        sign = 1.0 if n[2] > 0 else -1.0
+        object.__setattr__(self, "normal", tuple(float(v) for v in sign * n / norm))
+        object.__setattr__(self, "offset", float(sign * self.offset / norm))
+
+    @classmethod
+    def horizontal(cls, z: float) -> "Plane":
+        """The plane ``z = const`` of the base frame."""
+        return cls((0.0, 0.0, 1.0), float(z))
+
+    @classmethod
+    def from_dict(cls, d, source=None, field="table_plane") -> "Plane":
+        if not isinstance(d, dict) or "normal" not in d or "offset" not in d:
+            raise InputError("expected {\"normal\": [nx, ny, nz], \"offset\": d} (n . p = d, mm)", source, field)
+        try:
+            n = [float(v) for v in d["normal"]]
+            off = float(d["offset"])
+        except (TypeError, ValueError):
+            raise InputError("normal must be 3 numbers and offset a number", source, field) from None
+        if len(n) != 3:
+            raise InputError("normal must have 3 values", source, f"{field}.normal")
+        try:
+            return cls(tuple(n), off)
+        except InputError as e:
+            raise InputError(e.reason, source, field) from None
+
+    def to_dict(self) -> dict:
+        return {"normal": list(self.normal), "offset": self.offset}
+
+    @property
+    def basis(self) -> np.ndarray:
+        """``(3, 3)`` rows: in-plane axes e1, e2 and the normal."""
+        n = np.asarray(self.normal)
+        e1 = np.array([1.0, 0.0, 0.0]) - n[0] * n
+        if np.linalg.norm(e1) < 1e-6:
+            e1 = np.array([0.0, 1.0, 0.0]) - n[1] * n
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(n, e1)
+        return np.stack([e1, e2, n])
+
+    @property
+    def origin(self) -> np.ndarray:
+        """The base origin projected onto the plane."""
+        return np.asarray(self.normal) * self.offset
+
+    def to_2d(self, points) -> np.ndarray:
+        """Orthogonal projection of ``(..., 3)`` base-frame points into plane coordinates ``(..., 2)``."""
+        b = self.basis
+        return (np.asarray(points, dtype=float) - self.origin) @ b[:2].T
+
+    def to_3d(self, uv) -> np.ndarray:
+        """Plane coordinates ``(..., 2)`` back to base-frame points on the plane."""
+        b = self.basis
+        return self.origin + np.asarray(uv, dtype=float) @ b[:2]
+
+    def distance(self, points) -> np.ndarray:
+        """Signed distance of base-frame points from the plane (positive above)."""
+        return np.asarray(points, dtype=float) @ np.asarray(self.normal) - self.offset
+
+    def intersect_rays(self, origin, directions) -> np.ndarray:
+        """Intersect rays ``origin + t d`` (base frame) with the plane; NaN where t <= 0 or parallel."""
+        n = np.asarray(self.normal)
+        d = np.asarray(directions, dtype=float)
+        o = np.asarray(origin, dtype=float)
+        denom = d @ n
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (self.offset - o @ n) / denom
+        ok = np.isfinite(t) & (t > 0) & (np.abs(denom) > 1e-12)
+        out = o + t[..., None] * d
+        out[~ok] = np.nan
+        return out
+
+
+def fit_plane_ransac(points, threshold: float = 3.0, iterations: int = 200, seed: int = 0,
+                     min_inliers: int = 100) -> tuple[Plane, np.ndarray]:
+    """Fit a plane to base-frame points by RANSAC and a least-squares refit on the inliers.
+
+    Parameters
+    ----------
+    points : (N, 3) array_like
+        Base-frame points in mm; non-finite rows are ignored.
+    threshold : float
+        Inlier distance in mm.
+    iterations : int
+        Number of random 3-point hypotheses.
+    seed : int
+        Seed of the hypothesis sampler.
+    min_inliers : int
+        Fewer inliers than this is an error.
+
+    Returns
+    -------
+    plane : Plane
+    inliers : (N,) bool ndarray
+
+    References
+    ----------
+    .. [1] M. A. Fischler and R. C. Bolles, "Random sample consensus", Commun. ACM 24(6), 1981.
+           https://doi.org/10.1145/358669.358692
+    """
+    pts = np.asarray(points, dtype=float).reshape(-1, 3)
+    ok = np.all(np.isfinite(pts), axis=1)
+    P = pts[ok]
+    if len(P) < max(3, min_inliers):
+        raise InputError(f"only {len(P)} valid points to fit the table plane (need {min_inliers})",
+                         field="table_plane")
+    rng = np.random.default_rng(seed)
+    best, best_count = None, -1
+    for _ in range(iterations):
+        a, b, c = P[rng.choice(len(P), 3, replace=False)]
+        n = np.cross(b - a, c - a)
+        norm = np.linalg.norm(n)
+        if norm < 1e-9:
+            continue
+        n /= norm
+        count = int(np.count_nonzero(np.abs(P @ n - n @ a) < threshold))
+        if count > best_count:
+            best, best_count = (n, n @ a), count
+    if best is None:
+        raise InputError("degenerate point set: no plane hypothesis", field="table_plane")
+    n, d = best
+    inl = np.abs(P @ n - d) < threshold
+    if inl.sum() < min_inliers:
+        raise InputError(f"table plane has only {int(inl.sum())} inliers", field="table_plane")
+    Q = P[inl]
+    centroid = Q.mean(axis=0)
+    _, _, vt = np.linalg.svd(Q - centroid, full_matrices=False)
+    n = vt[2]
+    plane = Plane(tuple(n), float(n @ centroid))
+    mask = np.zeros(len(pts), dtype=bool)
+    mask[np.flatnonzero(ok)] = np.abs(plane.distance(P)) < threshold
+    return plane, mask

@@ -1,0 +1,1 @@
+"""Input and output at the edges: atomic writes, COCO, GeoJSON, JSON validation."""

@@ -1,0 +1,154 @@
+"""COCO instance predictions and annotations, masks as compressed RLE (pycocotools).
+
+Predictions follow the COCO results format: a list of
+``{"image_id", "category_id", "segmentation": {"size": [H, W], "counts": str}, "score"}``.
+Annotations follow the COCO instances format (``images``, ``annotations``, ``categories``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from surgvision.errors import InputError
+from surgvision.io.jsonfile import read_json
+
+
+def encode_mask(mask) -> dict:
+    """Compressed RLE of a binary ``(H, W)`` mask, ``counts`` as str (JSON-ready)."""
+    from pycocotools import mask as mask_utils
+
+    rle = mask_utils.encode(np.asfortranarray(np.asarray(mask, dtype=np.uint8)))
+    return {"size": [int(rle["size"][0]), int(rle["size"][1])], "counts": rle["counts"].decode("ascii")}
+
+
+def decode_mask(rle: dict, source=None, field="segmentation") -> np.ndarray:
+    """Decode a COCO RLE (compressed or uncompressed) into a ``(H, W)`` uint8 mask."""
+    from pycocotools import mask as mask_utils
+
+    if not isinstance(rle, dict) or "size" not in rle or "counts" not in rle:
+        raise InputError("expected an RLE object with size and counts (polygons are not accepted "
+                         "for predictions)", source, field)
+    size = rle["size"]
+    if (not isinstance(size, list) or len(size) != 2
+            or not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in size)):
+        raise InputError(f"size must be [height, width] positive integers, got {size!r}", source, f"{field}.size")
+    counts = rle["counts"]
+    try:
+        if isinstance(counts, list):
+            if not all(isinstance(v, int) and v >= 0 for v in counts) or sum(counts) != size[0] * size[1]:
+                raise ValueError("uncompressed counts do not add up to height*width")
+            obj = mask_utils.frPyObjects({"size": size, "counts": counts}, size[0], size[1])
+        elif isinstance(counts, str):
+            obj = {"size": size, "counts": counts.encode("ascii")}
+        else:
+            raise ValueError(f"counts must be a string or a list, got {type(counts).__name__}")
+        m = mask_utils.decode(obj)
+    except (ValueError, UnicodeEncodeError, TypeError) as e:
+        raise InputError(f"corrupt RLE: {e}", source, f"{field}.counts") from None
+    if m.shape != (size[0], size[1]):
+        raise InputError(f"corrupt RLE: decoded to {m.shape}, expected {tuple(size)}", source, f"{field}.counts")
+    return m
+
+
+def _num(x):
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(x)
+
+
+def read_results(path: str | Path, category_ids, image_ids=None) -> list[dict]:
+    """Read and validate a COCO results file of instance predictions.
+
+    Parameters
+    ----------
+    path : str or Path
+    category_ids : collection of int
+        Accepted category ids.
+    image_ids : collection of int, optional
+        Accepted image ids (the capture's view ids).
+
+    Returns
+    -------
+    list of dict
+        The records as read, each with an added ``"_index"`` (position in the file).
+    """
+    data = read_json(path, "predictions")
+    if not isinstance(data, list):
+        raise InputError("expected a COCO results list of predictions", source=path)
+    cats = set(int(c) for c in category_ids)
+    imgs = None if image_ids is None else set(int(i) for i in image_ids)
+    out = []
+    for i, rec in enumerate(data):
+        f = f"[{i}]"
+        if not isinstance(rec, dict):
+            raise InputError("expected an object", path, f)
+        for key in ("image_id", "category_id", "segmentation", "score"):
+            if key not in rec:
+                raise InputError("missing", path, f"{f}.{key}")
+        iid, cid, sc = rec["image_id"], rec["category_id"], rec["score"]
+        if not isinstance(iid, int) or isinstance(iid, bool):
+            raise InputError(f"expected an integer view id, got {iid!r}", path, f"{f}.image_id")
+        if imgs is not None and iid not in imgs:
+            raise InputError(f"view id {iid} is not in the capture (views: {sorted(imgs)})", path, f"{f}.image_id")
+        if not isinstance(cid, int) or isinstance(cid, bool) or cid not in cats:
+            raise InputError(f"unknown category id {cid!r} (known: {min(cats)}..{max(cats)})", path, f"{f}.category_id")
+        if not _num(sc):
+            raise InputError(f"score must be a finite number, got {sc!r}", path, f"{f}.score")
+        seg = rec["segmentation"]
+        if not isinstance(seg, dict) or "size" not in seg or "counts" not in seg:
+            raise InputError("expected an RLE object with size and counts", path, f"{f}.segmentation")
+        r = dict(rec)
+        r["_index"] = i
+        out.append(r)
+    return out
+
+
+def read_instances(path: str | Path) -> dict:
+    """Read and validate a COCO instances annotation file (images, annotations, categories)."""
+    data = read_json(path, "COCO annotations")
+    if not isinstance(data, dict):
+        raise InputError("expected a COCO object with images, annotations, categories", source=path)
+    for key in ("images", "annotations", "categories"):
+        if not isinstance(data.get(key), list):
+            raise InputError("missing or not a list", path, key)
+    cat_ids = set()
+    for i, c in enumerate(data["categories"]):
+        if not isinstance(c, dict) or not isinstance(c.get("id"), int) or not isinstance(c.get("name"), str):
+            raise InputError("each category needs an integer id and a name", path, f"categories[{i}]")
+        cat_ids.add(c["id"])
+    img_ids = set()
+    for i, im in enumerate(data["images"]):
+        if not isinstance(im, dict) or not isinstance(im.get("id"), int):
+            raise InputError("each image needs an integer id", path, f"images[{i}]")
+        for k in ("width", "height"):
+            if not isinstance(im.get(k), int) or im[k] <= 0:
+                raise InputError("must be a positive integer", path, f"images[{i}].{k}")
+        img_ids.add(im["id"])
+    for i, a in enumerate(data["annotations"]):
+        f = f"annotations[{i}]"
+        if not isinstance(a, dict):
+            raise InputError("expected an object", path, f)
+        if a.get("image_id") not in img_ids:
+            raise InputError(f"image_id {a.get('image_id')!r} is not in images", path, f"{f}.image_id")
+        if a.get("category_id") not in cat_ids:
+            raise InputError(f"unknown category id {a.get('category_id')!r}", path, f"{f}.category_id")
+        if "segmentation" not in a:
+            raise InputError("missing", path, f"{f}.segmentation")
+    return data
+
+
+def annotation_mask(ann: dict, height: int, width: int, source=None, field="segmentation") -> np.ndarray:
+    """Decode an annotation's segmentation (polygons or RLE) to a ``(H, W)`` mask."""
+    from pycocotools import mask as mask_utils
+
+    seg = ann["segmentation"]
+    if isinstance(seg, list):
+        try:
+            rles = mask_utils.frPyObjects(seg, height, width)
+            return mask_utils.decode(mask_utils.merge(rles))
+        except (TypeError, ValueError, IndexError) as e:
+            raise InputError(f"bad polygon segmentation: {e}", source, field) from None
+    m = decode_mask(seg, source, field)
+    if m.shape != (height, width):
+        raise InputError(f"mask is {m.shape[1]}x{m.shape[0]}, image is {width}x{height}", source, field)
+    return m

@@ -1,0 +1,163 @@
+"""Simulated per-view instance detectors: the error profiles M1, M2, M3.
+
+The paper's Mask R-CNN models (Fig. 2c, Table 1) make 4.9, 6.7 and 6.4 errors per arrangement in the
+home view; M2 and M3 each have two weak "outlier" classes (below 50 box AP). The voting can only be
+tested against errors that can defeat it, so the errors here are **not** independent per view.
+
+The model, per instrument i and view v:
+
+* **Visibility.** f = visible fraction of the footprint (table-plane area inside the view). Below
+  ``min_visible`` the instrument is not predicted (out of view, not a detector error); otherwise its
+  mask is the visible part, so partly visible instruments give truncated polygons.
+* **Viewpoint-coherent latent fields.** For each instrument and each error kind (miss, confusion,
+  redundancy) a smooth random function g(d) of the viewing direction d (unit vector from the
+  instrument to the camera, in the instrument's own frame) is drawn as random Fourier features
+  (an approximate Gaussian process with an RBF kernel of length ``1/coherence``); u = Phi(g) is
+  uniform over views. The error happens when u < p, so similar viewpoints make the same error and a
+  hard instrument stays hard.
+* **Rates.** p = base rate of the class x (1 + ``oblique_gain`` x tilt / 22.5 deg) x
+  (1 + ``partial_gain`` x (1 - f)) x view quality (lognormal per view, lighting/blur), capped at 0.95.
+  The home view looks straight down at fully visible instruments, so it sees the base rates.
+* **Confusion.** A confused instrument takes its look-alike's class
+  (:data:`surgvision.sim.scene.LOOKALIKE`) or, with probability 0.2, a random class; which one is
+  drawn once per instrument, so the confusion is consistent.
+* **Redundancy.** A second prediction covering 50-75 % of the instrument from its handle end, of the
+  same class or (30 %) the look-alike's.
+* **False detections.** Poisson(``false_rate``) instrument-sized rectangles per view anywhere in the
+  view, of a random class; plus ``persistent_sites`` fixed places per arrangement (cloth folds, the
+  table edge) detected from a viewpoint-coherent subset of views with a fixed class.
+* **Mask noise.** Vertex jitter (``mask_jitter_px``) and a random 1-pixel dilation or erosion.
+
+Base rates per profile were calibrated (``surgvision table simulate`` + ``table evaluate`` over 20
+arrangements) so that the mean single-view error count is close to the paper's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from scipy.special import ndtr
+
+from surgvision.sim.scene import LOOKALIKE
+
+N_CLASSES = 18
+
+
+@dataclass(frozen=True)
+class DetectorProfile:
+    """Error rates of a simulated detector (see the module docstring)."""
+
+    name: str
+    miss: float
+    confusion: float
+    redundant: float
+    false_rate: float
+    weak_classes: tuple = ()
+    weak_miss: float = 0.0
+    weak_confusion: float = 0.0
+    persistent_sites: int = 1
+    persistent_rate: float = 0.3
+    oblique_gain: float = 0.6
+    partial_gain: float = 1.0
+    view_quality_sigma: float = 0.3
+    coherence: float = 3.0
+    min_visible: float = 0.3
+    mask_jitter_px: float = 1.0
+
+    def class_rates(self) -> tuple[np.ndarray, np.ndarray]:
+        miss = np.full(N_CLASSES, self.miss)
+        conf = np.full(N_CLASSES, self.confusion)
+        for k in self.weak_classes:
+            miss[k], conf[k] = self.weak_miss, self.weak_confusion
+        return miss, conf
+
+    def to_dict(self) -> dict:
+        d = {k: getattr(self, k) for k in self.__dataclass_fields__}
+        d["weak_classes"] = list(self.weak_classes)
+        return d
+
+
+PROFILES = {
+    "M1": DetectorProfile("M1", miss=0.07, confusion=0.09, redundant=0.05, false_rate=0.9),
+    "M2": DetectorProfile("M2", miss=0.07, confusion=0.10, redundant=0.06, false_rate=1.2,
+                          weak_classes=(6, 11), weak_miss=0.25, weak_confusion=0.45),
+    "M3": DetectorProfile("M3", miss=0.06, confusion=0.10, redundant=0.06, false_rate=1.1,
+                          weak_classes=(4, 16), weak_miss=0.25, weak_confusion=0.55,
+                          persistent_sites=2, persistent_rate=0.4),
+}
+
+
+def get_profile(name: str, **overrides) -> DetectorProfile:
+    from surgvision.errors import InputError
+
+    if name not in PROFILES:
+        raise InputError(f"unknown detector profile {name!r}; one of {', '.join(PROFILES)}", field="--profile")
+    return replace(PROFILES[name], **overrides) if overrides else PROFILES[name]
+
+
+@dataclass
+class LatentField:
+    """Random Fourier features of a unit direction: an approximate GP with an RBF kernel."""
+
+    omega: np.ndarray
+    phase: np.ndarray
+
+    @classmethod
+    def draw(cls, rng: np.random.Generator, coherence: float, m: int = 48) -> "LatentField":
+        return cls(rng.normal(0.0, coherence, size=(m, 3)), rng.uniform(0, 2 * np.pi, size=m))
+
+    def uniform(self, d) -> np.ndarray:
+        """u = Phi(g(d)) in (0, 1), uniform over random fields at any fixed d."""
+        g = np.sqrt(2.0 / len(self.phase)) * np.cos(np.asarray(d) @ self.omega.T + self.phase).sum(axis=-1)
+        return ndtr(g)
+
+
+@dataclass
+class InstrumentErrors:
+    """The per-instrument randomness drawn once per arrangement."""
+
+    miss: LatentField
+    confusion: LatentField
+    redundant: LatentField
+    confused_as: int
+    redundant_class_swap: bool
+    redundant_frac: float
+
+
+@dataclass
+class ArrangementErrors:
+    """Everything random about the detector for one arrangement, drawn once."""
+
+    instruments: list
+    sites: list = field(default_factory=list)  # (centre uv, angle, length, width, class, LatentField)
+
+
+def draw_arrangement_errors(profile: DetectorProfile, classes, site_region, rng) -> ArrangementErrors:
+    """Draw the latent fields, confusion targets and persistent false sites of one arrangement.
+
+    ``site_region`` is ``(xmin, ymin, xmax, ymax)`` of the table area where persistent false
+    detections may sit.
+    """
+    inst = []
+    for k in classes:
+        k = int(k)
+        if rng.uniform() < 0.8:
+            target = LOOKALIKE[k]
+        else:
+            target = int(rng.choice([c for c in range(N_CLASSES) if c != k]))
+        inst.append(InstrumentErrors(LatentField.draw(rng, profile.coherence), LatentField.draw(rng, profile.coherence),
+                                     LatentField.draw(rng, profile.coherence), target,
+                                     bool(rng.uniform() < 0.3), float(rng.uniform(0.5, 0.75))))
+    sites = []
+    x0, y0, x1, y1 = site_region
+    for _ in range(profile.persistent_sites):
+        sites.append((rng.uniform([x0, y0], [x1, y1]), rng.uniform(-np.pi, np.pi), rng.uniform(50, 120),
+                      rng.uniform(8, 25), int(rng.integers(N_CLASSES)), LatentField.draw(rng, profile.coherence)))
+    return ArrangementErrors(inst, sites)
+
+
+def rate(base, tilt_rad, visible, quality, profile: DetectorProfile):
+    """Effective error probability (module docstring)."""
+    p = base * (1 + profile.oblique_gain * tilt_rad / (np.pi / 8)) * (1 + profile.partial_gain * (1 - visible)) * quality
+    return np.minimum(p, 0.95)

@@ -1,0 +1,214 @@
+"""Write simulated scrub-nurse captures in the capture format (predictions only, no pixels).
+
+Each arrangement is a folder ``arr_NN/`` with ``capture.json``, ``depth/view_K.png`` (16-bit, 0.1 mm
+units, 0 = invalid depth), ``predictions.json`` (COCO results, RLE masks), ``ground_truth.geojson``
+(the true minimal-area rectangles of the footprints), ``gt_home_coco.json`` (COCO annotations of the
+home view, as the paper annotates) and ``sim.json`` (the injected errors, for diagnosis).
+``capture.json`` is written last, so a folder without it is unfinished and is redone on resume.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from surgvision.geometry.poses import matrix_from_xyzabc, transform_points
+from surgvision.io.atomic import atomic_path, write_json
+from surgvision.io.coco import encode_mask
+from surgvision.io.geojson import ground_truth_geojson, write_geojson
+from surgvision.log import progress
+from surgvision.sim.detector import (DetectorProfile, draw_arrangement_errors, rate)
+from surgvision.sim.scene import CLASSES, Rig, random_arrangement
+from surgvision.table.capture import FORMAT, POSE_CONVENTION, VERSION
+from surgvision.table.planning import PoseSampler
+
+DEPTH_SCALE_MM = 0.1
+THICKNESS_MM = 3.0
+
+
+def _rasterize(px, shape, rng=None, jitter=0.0, morph=0):
+    import cv2
+
+    H, W = shape
+    p = np.asarray(px, float)
+    if jitter and rng is not None:
+        p = p + rng.normal(0.0, jitter, size=p.shape)
+    m = np.zeros((H, W), np.uint8)
+    cv2.fillPoly(m, [np.rint(p * 4).astype(np.int32)], 1, lineType=cv2.LINE_8, shift=2)
+    if morph:
+        k = np.ones((3, 3), np.uint8)
+        m = cv2.dilate(m, k) if morph > 0 else cv2.erode(m, k)
+    return m
+
+
+def _holes(shape, frac, rng, scale=6.0):
+    """A boolean map of blob-shaped holes covering about ``frac`` of the pixels."""
+    import cv2
+
+    if frac <= 0:
+        return np.zeros(shape, bool)
+    noise = rng.normal(size=shape).astype(np.float32)
+    noise = cv2.GaussianBlur(noise, (0, 0), scale)
+    thr = np.quantile(noise, 1.0 - frac)
+    return noise > thr
+
+
+def _tilt(rig: Rig, ee2base) -> float:
+    axis = rig.cam2base(ee2base)[:3, 2]
+    return float(np.arccos(np.clip(-axis @ np.asarray(rig.plane.normal), -1, 1)))
+
+
+def _visible_fraction(poly_uv, view_uv):
+    import shapely
+
+    p = shapely.Polygon(poly_uv)
+    if not np.all(np.isfinite(view_uv)):
+        return 0.0, None
+    inter = p.intersection(shapely.Polygon(view_uv))
+    return float(inter.area / p.area), inter
+
+
+def simulate_capture(out: Path, profile: DetectorProfile, n_views: int, rng: np.random.Generator,
+                     rig: Rig | None = None, sampler: PoseSampler | None = None, name: str = "") -> Path:
+    """Simulate and write one arrangement's capture into ``out``; returns the capture folder."""
+    import cv2
+
+    rig = rig or Rig.default()
+    sampler = sampler or PoseSampler()
+    out = Path(out)
+    (out / "depth").mkdir(parents=True, exist_ok=True)
+    poses = sampler.plan(n_views, int(rng.integers(2**31)))
+    T = [matrix_from_xyzabc(p) for p in poses]
+    arr = random_arrangement(rig, T[0], rng)
+    polys = [arr.polygon(i) for i in range(len(arr))]
+    home_view = rig.view_footprint(T[0])
+    errs = draw_arrangement_errors(profile, arr.classes, (*home_view.min(axis=0) - 40, *home_view.max(axis=0) + 40), rng)
+    miss_rate, conf_rate = profile.class_rates()
+    cam = rig.camera
+    H, W = cam.height, cam.width
+    preds, gt_anns, views, injected = [], [], [], []
+    u_grid, v_grid = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float))
+    pix = np.stack([u_grid, v_grid], axis=-1).reshape(-1, 2)
+    for vi, (pose, ee2base) in enumerate(zip(poses, T)):
+        vid = vi + 1
+        cam2base = rig.cam2base(ee2base)
+        view_uv = rig.view_footprint(ee2base)
+        tilt = _tilt(rig, ee2base)
+        quality = 1.0 if vi == 0 else float(np.exp(rng.normal(0.0, profile.view_quality_sigma)))
+        cam_pos = cam2base[:3, 3]
+        inst_union = np.zeros((H, W), bool)
+        records = []
+        for i, poly in enumerate(polys):
+            px, front = rig.project_table(ee2base, poly)
+            if not front.all():
+                continue
+            true_mask = _rasterize(px, (H, W))
+            inst_union |= true_mask.astype(bool)
+            if vi == 0:
+                gt_anns.append({"id": len(gt_anns) + 1, "image_id": vid, "category_id": int(arr.classes[i]) + 1,
+                                "segmentation": encode_mask(true_mask), "area": int(true_mask.sum()),
+                                "bbox": [float(v) for v in cv2.boundingRect(true_mask)], "iscrowd": 0})
+            f, _ = _visible_fraction(poly, view_uv)
+            if f < profile.min_visible:
+                continue
+            centre3 = rig.plane.to_3d(arr.centres[i])
+            d = cam_pos - centre3
+            d /= np.linalg.norm(d)
+            ca, sa = np.cos(-arr.angles[i]), np.sin(-arr.angles[i])
+            d_local = np.array([ca * d[0] - sa * d[1], sa * d[0] + ca * d[1], d[2]])
+            e = errs.instruments[i]
+            k = int(arr.classes[i])
+            p_miss = rate(miss_rate[k], tilt, f, quality, profile)
+            p_conf = rate(conf_rate[k], tilt, f, quality, profile)
+            p_red = rate(profile.redundant, tilt, f, quality, profile)
+            if e.miss.uniform(d_local) < p_miss:
+                injected.append({"view": vid, "instrument": i, "error": "miss"})
+                continue
+            cls = k
+            if e.confusion.uniform(d_local) < p_conf:
+                cls = e.confused_as
+                injected.append({"view": vid, "instrument": i, "error": "confusion", "as": cls})
+            mask = _rasterize(px, (H, W), rng, profile.mask_jitter_px, int(rng.integers(-1, 2)))
+            if mask.any():
+                records.append((mask, cls, float(rng.uniform(0.7, 1.0) if cls == k else rng.uniform(0.5, 0.9))))
+            if e.redundant.uniform(d_local) < p_red:
+                part = arr.partial_polygon(i, e.redundant_frac)
+                ppx, pfront = rig.project_table(ee2base, part)
+                if pfront.all():
+                    rm = _rasterize(ppx, (H, W), rng, profile.mask_jitter_px)
+                    if rm.any():
+                        rcls = e.confused_as if e.redundant_class_swap else cls
+                        records.append((rm, rcls, float(rng.uniform(0.4, 0.8))))
+                        injected.append({"view": vid, "instrument": i, "error": "redundant", "as": rcls})
+        # false detections anywhere in the view, and persistent sites
+        fds = []
+        n_false = rng.poisson(quality * profile.false_rate * (1 + profile.oblique_gain * tilt / (np.pi / 8)))
+        for _ in range(int(n_false)):
+            c = view_uv.mean(axis=0) + rng.uniform(-0.45, 0.45, 2) * (view_uv.max(axis=0) - view_uv.min(axis=0))
+            fds.append((c, rng.uniform(-np.pi, np.pi), rng.uniform(40, 120), rng.uniform(8, 30), int(rng.integers(18)), "random"))
+        for (c, a, L, Wd, sc, fld) in errs.sites:
+            d = cam_pos - rig.plane.to_3d(c)
+            d /= np.linalg.norm(d)
+            if fld.uniform(d) < profile.persistent_rate:
+                fds.append((c, a, L, Wd, sc, "persistent"))
+        for (c, a, L, Wd, sc, kind) in fds:
+            R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+            rect = np.array([[-L / 2, -Wd / 2], [L / 2, -Wd / 2], [L / 2, Wd / 2], [-L / 2, Wd / 2]]) @ R.T + c
+            px, front = rig.project_table(ee2base, rect)
+            if not front.all():
+                continue
+            m = _rasterize(px, (H, W), rng, profile.mask_jitter_px)
+            if m.sum() < 30:
+                continue
+            records.append((m, sc, float(rng.uniform(0.5, 0.85))))
+            injected.append({"view": vid, "error": f"false_{kind}", "as": sc})
+        order = rng.permutation(len(records))
+        for j in order:
+            m, cls, score = records[j]
+            preds.append({"image_id": vid, "category_id": int(cls) + 1, "segmentation": encode_mask(m),
+                          "score": round(score, 4)})
+        # depth: ray-plane intersection, instruments THICKNESS_MM above the cloth, invalid-depth holes
+        rays = cam.rays(pix)
+        n_cam = cam2base[:3, :3].T @ np.asarray(rig.plane.normal)
+        o_cam = cam2base[:3, :3].T @ (rig.plane.origin - cam_pos)
+        t = (o_cam @ n_cam) / (rays @ n_cam)
+        # instruments are a raised plane THICKNESS_MM above the cloth
+        t_top = (o_cam @ n_cam + THICKNESS_MM) / (rays @ n_cam)
+        z = np.where(inst_union, t_top.reshape(H, W), t.reshape(H, W))
+        holes = _holes((H, W), float(rng.uniform(0.01, 0.04)), rng) | (inst_union & _holes((H, W), 0.15, rng, 2.0))
+        depth = np.where(holes | ~(z > 0), 0, np.rint(z / DEPTH_SCALE_MM)).astype(np.uint16)
+        with atomic_path(out / "depth" / f"view_{vid}.png") as tmp:
+            cv2.imwrite(str(tmp), depth)
+        views.append({"id": vid, "pose": [round(float(x), 9) for x in pose], "depth": f"depth/view_{vid}.png"})
+    write_json(out / "predictions.json", preds, indent=None)
+    gt_classes = [int(k) for k in arr.classes]
+    write_geojson(out / "ground_truth.geojson",
+                  ground_truth_geojson(gt_classes, [arr.rectangle(i) for i in range(len(arr))], CLASSES, rig.plane))
+    write_json(out / "gt_home_coco.json", {
+        "images": [{"id": 1, "width": W, "height": H, "file_name": "rgb/view_1.png"}],
+        "annotations": gt_anns, "categories": [{"id": i + 1, "name": c} for i, c in enumerate(CLASSES)]}, indent=None)
+    write_json(out / "sim.json", {"profile": profile.to_dict(), "injected": injected,
+                                  "instruments": [{"class": CLASSES[int(k)], "centre": arr.centres[i].round(3).tolist(),
+                                                   "angle": round(float(arr.angles[i]), 6)}
+                                                  for i, k in enumerate(arr.classes)]})
+    write_json(out / "capture.json", {
+        "format": FORMAT, "version": VERSION, "name": name or out.name, "pose_convention": POSE_CONVENTION,
+        "intrinsics": cam.to_dict(), "cam2ee": np.round(rig.cam2ee, 12).tolist(), "classes": CLASSES,
+        "depth_scale_mm": DEPTH_SCALE_MM, "views": views, "predictions": "predictions.json",
+        "ground_truth": {"location_map": "ground_truth.geojson"}})
+    return out
+
+
+def simulate_dataset(out, n_arrangements: int, n_views: int, profile: DetectorProfile, seed: int,
+                     show_progress: bool | None = None) -> list[Path]:
+    """Simulate ``n_arrangements`` captures into ``out/arr_NN``; finished ones are kept (resume)."""
+    out = Path(out)
+    children = np.random.SeedSequence(seed).spawn(n_arrangements)
+    paths = []
+    for a in progress(range(n_arrangements), "simulate", enabled=show_progress):
+        folder = out / f"arr_{a:02d}"
+        if not (folder / "capture.json").is_file():
+            simulate_capture(folder, profile, n_views, np.random.default_rng(children[a]), name=f"arr_{a:02d}")
+        paths.append(folder)
+    return paths

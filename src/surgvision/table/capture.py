@@ -1,0 +1,310 @@
+"""Captures: a folder of views with robot poses, point clouds and per-view predictions.
+
+Format (``capture.json`` beside ``rgb/``, ``xyz/`` or ``depth/``)::
+
+    {"format": "surgvision.capture", "version": 1,
+     "pose_convention": "xyzabc_zyx_mm_rad",          # R = Rz(A) Ry(B) Rx(C)
+     "intrinsics": {"fx", "fy", "cx", "cy", "width", "height"},
+     "cam2ee": [[4x4]]            # or "ee2cam" (the paper's X)
+     "classes": ["C00", ...],     # category id c is classes[c - 1]
+     "table_plane": {"normal": [..], "offset": d},    # optional; else RANSAC on the clouds
+     "depth_scale_mm": 1.0,       # for depth PNGs
+     "views": [{"id": 1, "pose": [X, Y, Z, A, B, C], "image": "rgb/view_1.png",
+                "xyz": "xyz/view_1.npy" | "depth": "depth/view_1.png"}, ...],   # home view first
+     "predictions": "predictions.json",               # COCO results, image_id = view id
+     "ground_truth": {"location_map": "gt.geojson"} | {"coco": "gt_home.json"}}
+
+The authors' A0 layout (``rgb/view_K.png``, ``pose/pose.npy``) is read as is by :func:`read_a0`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from surgvision.errors import InputError
+from surgvision.geometry.camera import PinholeCamera, check_cloud
+from surgvision.geometry.plane import Plane, fit_plane_ransac
+from surgvision.geometry.poses import check_transform, invert, matrix_from_xyzabc, transform_points
+from surgvision.io.jsonfile import read_json
+
+FORMAT = "surgvision.capture"
+VERSION = 1
+POSE_CONVENTION = "xyzabc_zyx_mm_rad"
+
+
+@dataclass
+class View:
+    """One viewpoint: robot pose and where its files are."""
+
+    id: int
+    pose: np.ndarray
+    ee2base: np.ndarray
+    image: Path | None = None
+    xyz: Path | None = None
+    depth: Path | None = None
+
+
+@dataclass
+class Capture:
+    """A multi-view capture of one instrument arrangement."""
+
+    root: Path
+    camera: PinholeCamera
+    cam2ee: np.ndarray
+    classes: list
+    views: list
+    table_plane: Plane | None = None
+    predictions: Path | None = None
+    ground_truth: dict = field(default_factory=dict)
+    depth_scale_mm: float = 1.0
+    source: Path | None = None
+    name: str = ""
+
+    @property
+    def view_ids(self) -> list:
+        return [v.id for v in self.views]
+
+    @property
+    def home(self) -> View:
+        return self.views[0]
+
+    def category_ids(self) -> list:
+        return list(range(1, len(self.classes) + 1))
+
+    def load_cloud(self, view: View) -> np.ndarray | None:
+        """The view's organized cloud (camera frame, mm), or None when the capture has none."""
+        if view.xyz is not None:
+            try:
+                arr = np.load(view.xyz, allow_pickle=False)
+            except FileNotFoundError:
+                raise InputError("point cloud file not found", source=view.xyz) from None
+            except (ValueError, OSError, EOFError) as e:
+                raise InputError(f"corrupt point cloud: {e}", source=view.xyz) from None
+            return check_cloud(arr, self.camera, source=view.xyz, field="xyz")
+        if view.depth is not None:
+            import cv2
+
+            d = cv2.imread(str(view.depth), cv2.IMREAD_UNCHANGED)
+            if d is None:
+                raise InputError("unreadable or corrupt depth image", source=view.depth)
+            if d.ndim != 2:
+                raise InputError(f"depth image must have one channel, got shape {d.shape}", source=view.depth)
+            if d.shape != (self.camera.height, self.camera.width):
+                raise InputError(f"depth image is {d.shape[1]}x{d.shape[0]} but the image is "
+                                 f"{self.camera.width}x{self.camera.height}", source=view.depth, field="depth")
+            return self.camera.cloud_from_depth(d.astype(np.float32) * self.depth_scale_mm)
+        return None
+
+    def plane(self, max_points_per_view: int = 4000, seed: int = 0) -> Plane:
+        """The table plane: given in the capture, else fitted by RANSAC on all views' clouds."""
+        if self.table_plane is not None:
+            return self.table_plane
+        rng = np.random.default_rng(seed)
+        pts = []
+        for v in self.views:
+            cloud = self.load_cloud(v)
+            if cloud is None:
+                continue
+            P = cloud.reshape(-1, 3)
+            P = P[np.all(np.isfinite(P), axis=1) & (P[:, 2] > 0)]
+            if len(P) > max_points_per_view:
+                P = P[rng.choice(len(P), max_points_per_view, replace=False)]
+            pts.append(transform_points(v.ee2base @ self.cam2ee, P))
+        if not pts:
+            raise InputError("no point clouds and no table_plane: give the plane (--plane or "
+                             "capture.json table_plane) so corners can be lifted", source=self.source,
+                             field="table_plane")
+        plane, _ = fit_plane_ransac(np.concatenate(pts), seed=seed)
+        self.table_plane = plane
+        return plane
+
+
+def _rel(root: Path, value, source, fld) -> Path | None:
+    if value is None:
+        return None
+    if not isinstance(value, str) or not value:
+        raise InputError(f"expected a relative path, got {value!r}", source, fld)
+    return (root / value)
+
+
+def hand_eye_from_dict(d: dict, source, prefix: str = "") -> np.ndarray:
+    """``cam2ee`` from ``{"cam2ee": 4x4}`` or ``{"ee2cam": 4x4}`` (the paper's X), validated."""
+    if "cam2ee" in d:
+        return check_transform(d["cam2ee"], source, f"{prefix}cam2ee")
+    if "ee2cam" in d:
+        return invert(check_transform(d["ee2cam"], source, f"{prefix}ee2cam"))
+    raise InputError("missing hand-eye: give cam2ee (camera to end effector, OpenCV's "
+                     "calibrateHandEye output) or ee2cam (the paper's X)", source, f"{prefix}cam2ee")
+
+
+def _check_pose(p, source, fld) -> np.ndarray:
+    if not isinstance(p, list) or len(p) != 6:
+        raise InputError("expected 6 numbers X, Y, Z (mm), A, B, C (rad)", source, fld)
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in p):
+        raise InputError("expected 6 numbers X, Y, Z (mm), A, B, C (rad)", source, fld)
+    arr = np.asarray(p, dtype=float)
+    if not np.all(np.isfinite(arr)):
+        raise InputError("pose has NaN or inf", source, fld)
+    return arr
+
+
+def read_capture(path: str | Path) -> Capture:
+    """Read and validate a capture folder (or its ``capture.json``)."""
+    path = Path(path)
+    src = path / "capture.json" if path.is_dir() else path
+    root = src.parent
+    d = read_json(src, "capture")
+    if not isinstance(d, dict):
+        raise InputError("expected a capture object", source=src)
+    if d.get("format") != FORMAT:
+        raise InputError(f"format must be {FORMAT!r}, got {d.get('format')!r}", src, "format")
+    if d.get("version") != VERSION:
+        raise InputError(f"unsupported version {d.get('version')!r} (this surgvision reads {VERSION})", src, "version")
+    conv = d.get("pose_convention", POSE_CONVENTION)
+    if conv != POSE_CONVENTION:
+        raise InputError(f"unsupported pose convention {conv!r}; expected {POSE_CONVENTION!r}", src, "pose_convention")
+    if "intrinsics" not in d:
+        raise InputError("missing camera intrinsics", src, "intrinsics")
+    camera = PinholeCamera.from_dict(d["intrinsics"], src)
+    cam2ee = hand_eye_from_dict(d, src)
+    classes = d.get("classes")
+    if not isinstance(classes, list) or not classes or not all(isinstance(c, str) for c in classes):
+        raise InputError("expected a non-empty list of class names", src, "classes")
+    if len(set(classes)) != len(classes):
+        raise InputError("class names must be unique", src, "classes")
+    plane = Plane.from_dict(d["table_plane"], src) if d.get("table_plane") is not None else None
+    scale = d.get("depth_scale_mm", 1.0)
+    if not isinstance(scale, (int, float)) or not scale > 0:
+        raise InputError(f"must be a positive number, got {scale!r}", src, "depth_scale_mm")
+    vs = d.get("views")
+    if not isinstance(vs, list) or not vs:
+        raise InputError("expected a non-empty list of views", src, "views")
+    views, seen = [], set()
+    for i, v in enumerate(vs):
+        f = f"views[{i}]"
+        if not isinstance(v, dict):
+            raise InputError("expected an object", src, f)
+        vid = v.get("id")
+        if not isinstance(vid, int) or isinstance(vid, bool):
+            raise InputError(f"expected an integer view id, got {vid!r}", src, f"{f}.id")
+        if vid in seen:
+            raise InputError(f"duplicate view id {vid}", src, f"{f}.id")
+        seen.add(vid)
+        pose = _check_pose(v.get("pose"), src, f"{f}.pose")
+        if "ee2base" in v:
+            T = check_transform(v["ee2base"], src, f"{f}.ee2base")
+        else:
+            T = matrix_from_xyzabc(pose, src, f"{f}.pose")
+        if v.get("xyz") is not None and v.get("depth") is not None:
+            raise InputError("give xyz or depth, not both", src, f)
+        views.append(View(vid, pose, T, _rel(root, v.get("image"), src, f"{f}.image"),
+                          _rel(root, v.get("xyz"), src, f"{f}.xyz"), _rel(root, v.get("depth"), src, f"{f}.depth")))
+    preds = _rel(root, d.get("predictions"), src, "predictions")
+    gt = d.get("ground_truth") or {}
+    if not isinstance(gt, dict) or not set(gt) <= {"location_map", "coco"}:
+        raise InputError("expected {\"location_map\": path} or {\"coco\": path}", src, "ground_truth")
+    gt = {k: _rel(root, p, src, f"ground_truth.{k}") for k, p in gt.items()}
+    return Capture(root, camera, cam2ee, classes, views, plane, preds, gt, float(scale), src,
+                   d.get("name", root.name))
+
+
+def capture_to_dict(cap: Capture) -> dict:
+    """The JSON object of :func:`read_capture` (paths relative to the capture folder)."""
+    def rel(p):
+        return None if p is None else Path(p).relative_to(cap.root).as_posix()
+
+    views = []
+    for v in cap.views:
+        e = {"id": v.id, "pose": [float(x) for x in v.pose]}
+        for k in ("image", "xyz", "depth"):
+            if getattr(v, k) is not None:
+                e[k] = rel(getattr(v, k))
+        views.append(e)
+    d = {"format": FORMAT, "version": VERSION, "name": cap.name, "pose_convention": POSE_CONVENTION,
+         "intrinsics": cap.camera.to_dict(), "cam2ee": cap.cam2ee.tolist(), "classes": list(cap.classes)}
+    if cap.table_plane is not None:
+        d["table_plane"] = cap.table_plane.to_dict()
+    d["depth_scale_mm"] = cap.depth_scale_mm
+    d["views"] = views
+    if cap.predictions is not None:
+        d["predictions"] = rel(cap.predictions)
+    if cap.ground_truth:
+        d["ground_truth"] = {k: rel(p) for k, p in cap.ground_truth.items()}
+    return d
+
+
+def is_a0_layout(path: Path) -> bool:
+    return (path / "pose" / "pose.npy").is_file() and (path / "rgb").is_dir()
+
+
+def read_a0(path: str | Path, config: dict | None = None, config_source=None) -> Capture:
+    """Read the MVVS authors' A0 layout (``rgb/view_K.png``, ``pose/pose.npy``) as a capture.
+
+    The published data has no point clouds, intrinsics or hand-eye: ``config`` must give
+    ``intrinsics`` and ``cam2ee``/``ee2cam``, and a ``table_plane`` (corners are lifted by the plane
+    fallback); ``predictions`` and ``classes`` are optional. Views are ordered by K; the first is
+    taken as the home view.
+    """
+    path = Path(path)
+    config = config or {}
+    pose_file = path / "pose" / "pose.npy"
+    try:
+        poses = np.load(pose_file, allow_pickle=False)
+    except (ValueError, OSError, EOFError) as e:
+        raise InputError(f"cannot read poses: {e}", source=pose_file) from None
+    if poses.ndim != 2 or poses.shape[1] != 6:
+        raise InputError(f"expected N x 6 poses, got shape {poses.shape}", source=pose_file)
+    ks = sorted(int(p.stem.split("_")[1]) for p in (path / "rgb").glob("view_*.png")
+                if p.stem.split("_")[1].isdigit())
+    if not ks:
+        raise InputError("no rgb/view_K.png images", source=path)
+    missing = [what for what, key in (("camera intrinsics (--intrinsics)", "intrinsics"),) if key not in config]
+    if "cam2ee" not in config and "ee2cam" not in config:
+        missing.append("hand-eye matrix (--hand-eye)")
+    if "table_plane" not in config:
+        missing.append("table plane (--plane; A0 has no point clouds)")
+    if missing:
+        raise InputError("A0 layout lacks " + ", ".join(missing), source=path)
+    camera = PinholeCamera.from_dict(config["intrinsics"], config_source)
+    cam2ee = hand_eye_from_dict(config, config_source)
+    plane = Plane.from_dict(config["table_plane"], config_source)
+    views = []
+    for k in ks:
+        if k >= len(poses):
+            raise InputError(f"view {k} has no pose row (pose.npy has {len(poses)} rows)", source=pose_file)
+        T = matrix_from_xyzabc(poses[k], pose_file, f"row {k}")
+        views.append(View(k, poses[k].copy(), T, path / "rgb" / f"view_{k}.png"))
+    classes = config.get("classes") or [f"C{i:02d}" for i in range(18)]
+    preds = config.get("predictions")
+    return Capture(path, camera, cam2ee, list(classes), views, plane,
+                   Path(preds) if preds else None, {}, 1.0, path, path.name)
+
+
+def predictions_by_view(cap: Capture) -> dict:
+    """Read the capture's predictions (COCO results) grouped by view id, validated."""
+    from surgvision.io.coco import read_results
+
+    if cap.predictions is None:
+        raise InputError("capture has no predictions: run a detector or give --predictions",
+                         source=cap.source, field="predictions")
+    recs = read_results(cap.predictions, cap.category_ids(), cap.view_ids)
+    out = {vid: [] for vid in cap.view_ids}
+    for r in recs:
+        out[r["image_id"]].append(r)
+    return out
+
+
+def find_captures(path: str | Path) -> list[Path]:
+    """A capture folder itself, or every sub-folder holding a ``capture.json`` (sorted by name)."""
+    path = Path(path)
+    if (path / "capture.json").is_file() or path.suffix == ".json":
+        return [path]
+    if not path.is_dir():
+        raise InputError("no such dataset folder", source=path)
+    caps = sorted(p.parent for p in path.glob("*/capture.json"))
+    if not caps:
+        raise InputError("no capture.json here or in its sub-folders", source=path)
+    return caps

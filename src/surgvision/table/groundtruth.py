@@ -1,0 +1,61 @@
+"""Ground truth of a capture: a location map, or COCO annotations of the home view lifted the same
+way as the predictions (the paper annotates the home-view images)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from surgvision.errors import InputError
+from surgvision.io.coco import annotation_mask, read_instances
+from surgvision.io.geojson import read_instruments
+from surgvision.table.capture import Capture
+from surgvision.table.locmap import view_map
+
+
+def ground_truth(cap: Capture, path=None, kind: str | None = None):
+    """``(class_ids, polygons)`` of the capture's ground truth.
+
+    ``path`` overrides the capture's ``ground_truth`` entry; ``kind`` is ``"location_map"`` or
+    ``"coco"`` (guessed from the file's ``.geojson`` suffix otherwise).
+    """
+    if path is None:
+        if not cap.ground_truth:
+            raise InputError("capture has no ground truth; give --gt", source=cap.source, field="ground_truth")
+        kind = "location_map" if "location_map" in cap.ground_truth else "coco"
+        path = cap.ground_truth[kind]
+    elif kind is None:
+        kind = "location_map" if str(path).endswith((".geojson", ".geo.json")) else "coco"
+    if kind == "location_map":
+        return read_instruments(path, cap.classes)
+    return _lift_coco(cap, path)
+
+
+def _lift_coco(cap: Capture, path):
+    data = read_instances(path)
+    cats = {c["id"]: c["name"] for c in data["categories"]}
+    index = {c: i for i, c in enumerate(cap.classes)}
+    for cid, name in cats.items():
+        if name not in index:
+            raise InputError(f"category {name!r} is not a class of the capture", path, f"categories (id {cid})")
+    home = cap.home
+    images = [im for im in data["images"] if im["id"] == home.id]
+    if not images:
+        raise InputError(f"no image with id {home.id} (the home view)", path, "images")
+    im = images[0]
+    if (im["width"], im["height"]) != (cap.camera.width, cap.camera.height):
+        raise InputError(f"image is {im['width']}x{im['height']}, camera is {cap.camera.width}x{cap.camera.height}",
+                         path, "images")
+    masks, cls = [], []
+    for i, a in enumerate(data["annotations"]):
+        if a["image_id"] != home.id:
+            continue
+        m = annotation_mask(a, im["height"], im["width"], path, f"annotations[{i}].segmentation")
+        if not m.any():
+            raise InputError("annotation mask has zero area", path, f"annotations[{i}].segmentation")
+        masks.append(m)
+        cls.append(index[cats[a["category_id"]]])
+    vm = view_map(home.id, masks, cls, np.ones(len(cls)), cap.camera, home.ee2base, cap.cam2ee, cap.plane(),
+                  cap.load_cloud(home))
+    if vm.rejected:
+        raise InputError(f"{len(vm.rejected)} ground-truth instances could not be lifted", path, "annotations")
+    return list(vm.class_ids), list(vm.corners)

@@ -1,0 +1,181 @@
+"""Per-view location maps (MVVS paper, sections "Localization" and "Projection onto a common plane").
+
+Each predicted mask → its minimal-area rectangle (``cv2.minAreaRect``, ``cv2.boxPoints``) → the
+four corners lifted to the robot base frame with Eq. 1, ``p_base = ee2base @ X^-1 @ p_cam``
+(``X^-1 = cam2ee``) → projected orthogonally onto the table plane → a polygon with class and score.
+
+Lifting a corner: the organized point cloud at the corner pixel; where its depth is invalid (0, NaN,
+inf) the nearest valid point within ``radius`` pixels; otherwise the pixel ray intersected with the
+table plane; where neither works the instance is rejected with a reason (never dropped silently).
+Corners of a rotated rectangle may fall outside the image; they take the plane fallback.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from surgvision.geometry.camera import PinholeCamera, lookup_points, valid_depth
+from surgvision.geometry.plane import Plane
+from surgvision.geometry.poses import transform_points
+from surgvision.table.polyiou import orient_ccw
+
+
+@dataclass
+class ViewMap:
+    """The location map of one view: convex polygons on the table plane (plane 2D frame, mm).
+
+    Attributes
+    ----------
+    view_id : int
+    corners : (N, 4, 2) ndarray
+        Counter-clockwise polygons.
+    class_ids : (N,) int ndarray
+        0-based class index.
+    scores : (N,) ndarray
+    det_index : (N,) int ndarray
+        Index of the prediction in the view's prediction list (for traceability).
+    rejected : list of dict
+        Instances that could not be mapped, with ``det_index``, ``class_id`` and ``reason``.
+    lifted_by : list of list of str
+        Per polygon, how each corner was lifted (``cloud``, ``neighbour``, ``plane``).
+    """
+
+    view_id: int
+    corners: np.ndarray
+    class_ids: np.ndarray
+    scores: np.ndarray
+    det_index: np.ndarray = None
+    rejected: list = field(default_factory=list)
+    lifted_by: list = field(default_factory=list)
+
+    def __post_init__(self):
+        self.corners = orient_ccw(np.asarray(self.corners, dtype=float).reshape(-1, 4, 2))
+        self.class_ids = np.asarray(self.class_ids, dtype=np.int64).reshape(-1)
+        self.scores = np.asarray(self.scores, dtype=float).reshape(-1)
+        if self.det_index is None:
+            self.det_index = np.arange(len(self.corners))
+        self.det_index = np.asarray(self.det_index, dtype=np.int64).reshape(-1)
+        n = len(self.corners)
+        if not (len(self.class_ids) == len(self.scores) == len(self.det_index) == n):
+            raise ValueError("corners, class_ids, scores and det_index must have the same length")
+
+
+def mask_rectangle(mask) -> np.ndarray:
+    """Corners ``(4, 2)`` (x, y pixels) of the minimal-area rectangle enclosing a binary mask.
+
+    Pixel centres of the mask are enclosed, widened by half a pixel on each side so that a one-pixel
+    wide mask still has an area.
+    """
+    import cv2
+
+    pts = cv2.findNonZero(np.ascontiguousarray(mask, dtype=np.uint8))
+    if pts is None:
+        raise ValueError("empty mask")
+    (cx, cy), (w, h), ang = cv2.minAreaRect(pts)
+    return cv2.boxPoints(((cx, cy), (w + 1.0, h + 1.0), ang)).astype(float)
+
+
+def lift_pixels(pixels, camera: PinholeCamera, ee2base, cam2ee, plane: Plane,
+                cloud=None, valid=None, radius: int = 4):
+    """Lift pixels to base-frame points (Eq. 1), with the fallbacks of the module docstring.
+
+    Returns
+    -------
+    points : (N, 3) ndarray
+        NaN rows where no lift was possible.
+    how : (N,) ndarray of str
+        ``cloud``, ``neighbour``, ``plane`` or ``none``.
+    """
+    px = np.asarray(pixels, dtype=float).reshape(-1, 2)
+    cam2base = np.asarray(ee2base) @ np.asarray(cam2ee)
+    if cloud is not None:
+        if valid is None:
+            valid = valid_depth(cloud)
+        p_cam, how = lookup_points(cloud, valid, px, radius)
+    else:
+        p_cam = np.full((len(px), 3), np.nan)
+        how = np.full(len(px), "none", dtype=object)
+    p_base = transform_points(cam2base, p_cam)
+    miss = how == "none"
+    if miss.any():
+        rays = camera.rays(px[miss]) @ cam2base[:3, :3].T
+        hit = plane.intersect_rays(cam2base[:3, 3], rays)
+        p_base[miss] = hit
+        how[miss] = np.where(np.all(np.isfinite(hit), axis=1), "plane", "none")
+    return p_base, how
+
+
+def view_map(view_id: int, masks, class_ids, scores, camera: PinholeCamera, ee2base, cam2ee,
+             plane: Plane, cloud=None, radius: int = 4, min_area_mm2: float = 1.0) -> ViewMap:
+    """Build the location map of one view from its predicted masks.
+
+    Parameters
+    ----------
+    view_id : int
+    masks : sequence of (H, W) ndarray
+        Binary instance masks.
+    class_ids, scores : sequence
+        Per mask, 0-based class index and detection score.
+    camera : PinholeCamera
+    ee2base, cam2ee : (4, 4) ndarray
+        Robot pose of the view and hand-eye (``X^-1``).
+    plane : Plane
+        The table plane (base frame).
+    cloud : (H, W, 3) ndarray, optional
+        Organized point cloud in the camera frame (mm); without one every corner is lifted by the
+        plane fallback.
+    radius : int
+        Neighbourhood searched for a valid point where the depth is invalid.
+    min_area_mm2 : float
+        Polygons smaller than this on the table are rejected as degenerate.
+    """
+    valid = valid_depth(cloud) if cloud is not None else None
+    corners, keep_cls, keep_sc, keep_idx, rejected, lifted = [], [], [], [], [], []
+    for idx, (mask, k, s) in enumerate(zip(masks, class_ids, scores)):
+        rect = mask_rectangle(mask)
+        p_base, how = lift_pixels(rect, camera, ee2base, cam2ee, plane, cloud, valid, radius)
+        if np.any(how == "none"):
+            rejected.append({"det_index": idx, "class_id": int(k), "score": float(s),
+                             "reason": "corner not liftable: no valid depth nearby and its ray misses the table plane"})
+            continue
+        uv = plane.to_2d(p_base)
+        poly = _convex_quad(uv)
+        if poly is None or _area(poly) < min_area_mm2:
+            rejected.append({"det_index": idx, "class_id": int(k), "score": float(s),
+                             "reason": "degenerate polygon on the table plane"})
+            continue
+        corners.append(poly)
+        keep_cls.append(int(k))
+        keep_sc.append(float(s))
+        keep_idx.append(idx)
+        lifted.append([str(h) for h in how])
+    return ViewMap(view_id, np.array(corners).reshape(-1, 4, 2), np.array(keep_cls, np.int64),
+                   np.array(keep_sc), np.array(keep_idx, np.int64), rejected, lifted)
+
+
+def _area(poly) -> float:
+    x, y = poly[:, 0], poly[:, 1]
+    return float(abs(0.5 * np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y)))
+
+
+def _convex_quad(uv) -> np.ndarray | None:
+    """The four lifted corners as a convex CCW quadrilateral.
+
+    Depth noise can make the lifted quadrilateral non-convex or self-intersecting; then its convex
+    hull is used (a triangle repeats a vertex), which keeps matching exact for convex polygons.
+    """
+    import cv2
+
+    hull = cv2.convexHull(np.asarray(uv, np.float32)).reshape(-1, 2).astype(float)
+    if len(hull) < 3:
+        return None
+    if len(hull) == 4 and _area(hull) > 0:
+        # keep the original (more precise float64) vertices in hull order
+        order = [int(np.argmin(np.sum((uv - h) ** 2, axis=1))) for h in hull]
+        if len(set(order)) == 4:
+            hull = np.asarray(uv, float)[order]
+    if len(hull) == 3:
+        hull = np.vstack([hull, hull[-1:]])
+    return orient_ccw(hull[None])[0]

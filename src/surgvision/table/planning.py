@@ -1,0 +1,63 @@
+"""Viewpoint planning: the home pose and the random poses of the MVVS paper's Eq. 3.
+
+``X = X0 + Ta u, Y = Y0 + 3 Ta u, Z = Z0 + 2 Ta u, A = A0 + 2 Oa u, B = B0 + Oa u, C = C0 + Oa u``
+with ``u ~ U(-1, 1)``. The paper writes one symbol u; the authors' A0 poses show independent draws
+per coordinate (view 2: u_X = 0.50, u_Y = 0.25, u_Z = 0.31), which we follow. Constants: X0 = 500 mm,
+Y0 = 0, Z0 = 650 mm, Ta = 100 mm, A0 = -pi, B0 = 0, C0 = pi, Oa = pi/8.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from surgvision.geometry.poses import matrix_from_xyzabc, wrap_angle
+
+
+@dataclass(frozen=True)
+class PoseSampler:
+    """Eq. 3 of the paper, with its constants as defaults (mm, rad)."""
+
+    x0: float = 500.0
+    y0: float = 0.0
+    z0: float = 650.0
+    a0: float = -np.pi
+    b0: float = 0.0
+    c0: float = np.pi
+    ta: float = 100.0
+    oa: float = np.pi / 8
+
+    @property
+    def home(self) -> np.ndarray:
+        """The home pose ``(X0, Y0, Z0, A0, B0, C0)``."""
+        return np.array([self.x0, self.y0, self.z0, self.a0, self.b0, self.c0])
+
+    def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """``(n, 6)`` random poses by Eq. 3, angles wrapped into (-pi, pi]."""
+        u = rng.uniform(-1.0, 1.0, size=(n, 6))
+        scale = np.array([self.ta, 3 * self.ta, 2 * self.ta, 2 * self.oa, self.oa, self.oa])
+        p = self.home + u * scale
+        p[:, 3:] = wrap_angle(p[:, 3:])
+        return p
+
+    def plan(self, n_views: int, seed: int) -> np.ndarray:
+        """Home pose followed by ``n_views - 1`` Eq. 3 poses."""
+        rng = np.random.default_rng(seed)
+        home = self.home.copy()
+        home[3:] = wrap_angle(home[3:])
+        return np.vstack([home[None], self.sample(n_views - 1, rng)])
+
+
+def plan_to_dict(poses: np.ndarray, sampler: PoseSampler, seed: int) -> dict:
+    """JSON for a robot controller: each pose in mm/rad, in degrees, and as a 4x4 ``ee2base``."""
+    views = []
+    for i, p in enumerate(poses):
+        views.append({"index": i, "home": i == 0, "xyz_mm": [round(float(v), 6) for v in p[:3]],
+                      "abc_rad": [round(float(v), 9) for v in p[3:]],
+                      "abc_deg": [round(float(np.degrees(v)), 6) for v in p[3:]],
+                      "ee2base": np.round(matrix_from_xyzabc(p), 9).tolist()})
+    return {"format": "surgvision.view_plan", "version": 1, "pose_convention": "xyzabc_zyx_mm_rad",
+            "seed": seed, "sampler": {k: float(getattr(sampler, k)) for k in
+                                      ("x0", "y0", "z0", "a0", "b0", "c0", "ta", "oa")},
+            "views": views}

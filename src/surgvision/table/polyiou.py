@@ -1,0 +1,151 @@
+"""IoU of convex polygons, compiled with numba: the hot loop of polygon matching.
+
+Every polygon of a location map is the projection of a minimal-area rectangle onto the table plane,
+so it is a convex quadrilateral; the intersection of two convex polygons is found by
+Sutherland-Hodgman clipping. :func:`pairwise_iou` prefilters pairs by bounding box.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+MAXV = 16
+
+
+@njit(cache=True, fastmath=False)
+def _area(px, py, n):
+    s = 0.0
+    for k in range(n):
+        k2 = (k + 1) % n
+        s += px[k] * py[k2] - px[k2] * py[k]
+    return 0.5 * s
+
+
+@njit(cache=True)
+def _clip_area(P, Q):
+    # P, Q: (4, 2) convex, counter-clockwise. Returns area(P ∩ Q).
+    ax = np.empty(MAXV)
+    ay = np.empty(MAXV)
+    bx = np.empty(MAXV)
+    by = np.empty(MAXV)
+    n = P.shape[0]
+    for k in range(n):
+        ax[k] = P[k, 0]
+        ay[k] = P[k, 1]
+    m = Q.shape[0]
+    for e in range(m):
+        if n == 0:
+            return 0.0
+        x1 = Q[e, 0]
+        y1 = Q[e, 1]
+        x2 = Q[(e + 1) % m, 0]
+        y2 = Q[(e + 1) % m, 1]
+        ex = x2 - x1
+        ey = y2 - y1
+        if ex == 0.0 and ey == 0.0:
+            continue
+        cnt = 0
+        for k in range(n):
+            cx = ax[k]
+            cy = ay[k]
+            k2 = (k + 1) % n
+            dx = ax[k2]
+            dy = ay[k2]
+            sc = ex * (cy - y1) - ey * (cx - x1)
+            sd = ex * (dy - y1) - ey * (dx - x1)
+            if sc >= 0.0:
+                bx[cnt] = cx
+                by[cnt] = cy
+                cnt += 1
+            if (sc >= 0.0) != (sd >= 0.0):
+                t = sc / (sc - sd)
+                bx[cnt] = cx + t * (dx - cx)
+                by[cnt] = cy + t * (dy - cy)
+                cnt += 1
+        n = cnt
+        for k in range(n):
+            ax[k] = bx[k]
+            ay[k] = by[k]
+    if n < 3:
+        return 0.0
+    return abs(_area(ax, ay, n))
+
+
+@njit(cache=True)
+def _pairs(A, Abox, Aarea, B, Bbox, Barea, same, out_i, out_j, out_iou):
+    cnt = 0
+    for i in range(A.shape[0]):
+        j0 = i + 1 if same else 0
+        for j in range(j0, B.shape[0]):
+            if (Abox[i, 0] >= Bbox[j, 2] or Bbox[j, 0] >= Abox[i, 2]
+                    or Abox[i, 1] >= Bbox[j, 3] or Bbox[j, 1] >= Abox[i, 3]):
+                continue
+            inter = _clip_area(A[i], B[j])
+            if inter <= 0.0:
+                continue
+            union = Aarea[i] + Barea[j] - inter
+            if cnt == out_i.shape[0]:
+                return -1
+            out_i[cnt] = i
+            out_j[cnt] = j
+            out_iou[cnt] = inter / union if union > 0 else 0.0
+            cnt += 1
+    return cnt
+
+
+def orient_ccw(corners) -> np.ndarray:
+    """Return ``(N, K, 2)`` polygons with counter-clockwise vertex order."""
+    c = np.ascontiguousarray(corners, dtype=np.float64)
+    x, y = c[..., 0], c[..., 1]
+    signed = 0.5 * np.sum(x * np.roll(y, -1, axis=-1) - np.roll(x, -1, axis=-1) * y, axis=-1)
+    flip = signed < 0
+    c[flip] = c[flip, ::-1]
+    return c
+
+
+def areas(corners) -> np.ndarray:
+    """Shoelace areas of ``(N, K, 2)`` polygons (absolute)."""
+    x, y = corners[..., 0], corners[..., 1]
+    return np.abs(0.5 * np.sum(x * np.roll(y, -1, axis=-1) - np.roll(x, -1, axis=-1) * y, axis=-1))
+
+
+def bboxes(corners) -> np.ndarray:
+    """``(N, 4)`` boxes ``xmin, ymin, xmax, ymax``."""
+    return np.concatenate([corners.min(axis=1), corners.max(axis=1)], axis=1)
+
+
+def pairwise_iou(A, B=None, A_area=None, B_area=None, A_box=None, B_box=None):
+    """Sparse IoU of convex CCW polygons.
+
+    Parameters
+    ----------
+    A : (N, K, 2) ndarray
+        Convex polygons, counter-clockwise (:func:`orient_ccw`).
+    B : (M, K, 2) ndarray, optional
+        Second set; when omitted, pairs ``i < j`` within ``A`` are returned.
+    A_area, B_area, A_box, B_box : ndarray, optional
+        Precomputed areas and boxes.
+
+    Returns
+    -------
+    i, j : (P,) int ndarray
+        Indices into A and B of the pairs with positive intersection.
+    iou : (P,) float ndarray
+    """
+    same = B is None
+    A = np.ascontiguousarray(A, dtype=np.float64)
+    B = A if same else np.ascontiguousarray(B, dtype=np.float64)
+    Aa = areas(A) if A_area is None else A_area
+    Ab = bboxes(A) if A_box is None else A_box
+    Ba = Aa if same else (areas(B) if B_area is None else B_area)
+    Bb = Ab if same else (bboxes(B) if B_box is None else B_box)
+    cap = max(64, 8 * (len(A) + len(B)))
+    while True:
+        oi = np.empty(cap, np.int64)
+        oj = np.empty(cap, np.int64)
+        ov = np.empty(cap, np.float64)
+        n = _pairs(A, Ab, Aa, B, Bb, Ba, same, oi, oj, ov)
+        if n >= 0:
+            return oi[:n], oj[:n], ov[:n]
+        cap *= 4

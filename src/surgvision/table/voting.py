@@ -1,0 +1,308 @@
+"""Multi-view voting (MVVS paper, section "Multi-view voting scheme").
+
+Three steps over the polygons of all views:
+
+1. **Matching.** Every pair of polygons whose IoU exceeds the matching threshold (default 0.3) is
+   joined. The paper says "match together all polygons with IoU greater than this value"; we read
+   that as the connected components of the IoU graph, so matching is transitive: A~B and B~C put A,
+   B and C in one candidate even if IoU(A, C) is small. Two polygons of *one* view are treated like
+   any other pair: a redundant double detection of one instrument therefore lands in the same
+   candidate, and each polygon casts its own vote (the paper counts "the instrument classes of the
+   overlapping polygons", not views).
+2. **Final polygon** (Eq. 2): the member maximising the sum of its IoU with all other members of
+   the candidate (all members, not only those above the threshold). Ties go to the higher detection
+   score, then to the earlier polygon.
+3. **Classes** (steps 1-4 of the paper): repeatedly take the (candidate, class) pair with the most
+   votes among eligible candidates and unmatched classes, assign it, drop the candidate and all votes
+   for that class. *Conflict*: when the current maximum is reached by two or more candidates for the
+   same class, that class is not matched at all and its votes are dropped (conflicts are resolved
+   before any assignment at the same vote count). A candidate whose top count ties between two
+   classes takes the class with the higher summed score of its votes, then the lower class id. The
+   loop ends when all classes are matched, no eligible candidate is left, or no votes for unmatched
+   classes remain. Candidates that get no class stay in the output as unassigned, with their votes.
+
+:class:`MultiViewMap` adds views one at a time (home view first) and gives the final location map
+after each view; union-find makes matching incremental because candidates only ever merge.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from surgvision.table.locmap import ViewMap
+from surgvision.table.polyiou import areas, bboxes, pairwise_iou
+
+
+@dataclass
+class Candidate:
+    """One candidate of the final location map.
+
+    Attributes
+    ----------
+    members : (M,) int ndarray
+        Indices of its polygons in the map (``MultiViewMap.polygons``).
+    final : int
+        Index of the final polygon (Eq. 2).
+    votes : dict[int, int]
+        Class id -> number of member polygons of that class.
+    class_id : int or None
+        The assigned class, None when unassigned.
+    status : str
+        ``"assigned"``, ``"unassigned"`` (lost every class), or ``"conflict"`` (its best class
+        was withheld by the conflict rule and it got no other).
+    """
+
+    members: np.ndarray
+    final: int
+    votes: dict
+    class_id: int | None = None
+    status: str = "unassigned"
+
+
+@dataclass
+class FinalMap:
+    """The final location map after some number of views."""
+
+    n_views: int
+    candidates: list
+    corners: np.ndarray
+    view_ids: np.ndarray
+    class_ids: np.ndarray
+    scores: np.ndarray
+    conflicts: list = field(default_factory=list)
+
+    @property
+    def assigned(self) -> list:
+        return [c for c in self.candidates if c.class_id is not None]
+
+    def class_layout(self) -> dict:
+        """Class id -> frozenset of member polygon indices of the candidate holding it."""
+        return {c.class_id: frozenset(c.members.tolist()) for c in self.assigned}
+
+    def instruments(self):
+        """``(class_ids, polygons)`` of the assigned candidates: what the robot acts on."""
+        a = self.assigned
+        return [c.class_id for c in a], [self.corners[c.final] for c in a]
+
+
+def assign_classes(votes: np.ndarray, score_sums: np.ndarray | None = None):
+    """The paper's class-assignment steps 1-4 with its conflict rule.
+
+    Parameters
+    ----------
+    votes : (C, K) int ndarray
+        Votes of each candidate for each class.
+    score_sums : (C, K) float ndarray, optional
+        Summed detection scores of those votes, used only to break a tie between two classes of
+        one candidate.
+
+    Returns
+    -------
+    assignment : (C,) int ndarray
+        Class id per candidate, -1 where none.
+    conflicts : list of int
+        Classes withheld by the conflict rule.
+
+    Examples
+    --------
+    Candidates 0 and 1 both have 3 votes for class 1: conflict, class 1 is not matched. Class 0
+    then goes to candidate 2, its strongest supporter.
+
+    >>> import numpy as np
+    >>> a, conf = assign_classes(np.array([[0, 3], [1, 3], [2, 0]]))
+    >>> a.tolist(), conf
+    ([-1, -1, 0], [1])
+    """
+    V = np.array(votes, dtype=float, copy=True)
+    C, K = V.shape
+    S = np.zeros_like(V) if score_sums is None else np.asarray(score_sums, dtype=float)
+    assignment = np.full(C, -1, dtype=np.int64)
+    conflicts: list[int] = []
+    eligible = np.ones(C, dtype=bool)
+    open_cls = np.ones(K, dtype=bool)
+    while eligible.any() and open_cls.any():
+        W = np.where(eligible[:, None] & open_cls[None, :], V, 0.0)
+        m = W.max()
+        if m <= 0:
+            break
+        at_max = W == m
+        per_class = at_max.sum(axis=0)
+        clash = np.flatnonzero(per_class >= 2)
+        if clash.size:
+            for k in clash:
+                conflicts.append(int(k))
+                open_cls[k] = False
+            continue
+        rows, cols = np.nonzero(at_max)
+        # candidate order: lowest candidate index first; within a candidate, higher score sum, lower class
+        c = rows.min()
+        ks = cols[rows == c]
+        k = ks[np.lexsort((ks, -S[c, ks]))][0]
+        assignment[c] = k
+        eligible[c] = False
+        open_cls[k] = False
+    return assignment, conflicts
+
+
+class _UnionFind:
+    def __init__(self):
+        self.parent: list[int] = []
+
+    def add(self, n: int):
+        start = len(self.parent)
+        self.parent.extend(range(start, start + n))
+
+    def find(self, a: int) -> int:
+        p = self.parent
+        root = a
+        while p[root] != root:
+            root = p[root]
+        while p[a] != root:
+            p[a], a = root, p[a]
+        return root
+
+    def union(self, a: int, b: int):
+        ra, rb = self.find(a), self.find(b)
+        if ra != rb:
+            if ra < rb:
+                self.parent[rb] = ra
+            else:
+                self.parent[ra] = rb
+
+    def roots(self) -> np.ndarray:
+        return np.array([self.find(i) for i in range(len(self.parent))], dtype=np.int64)
+
+
+class MultiViewMap:
+    """Incremental multi-view voting over per-view location maps.
+
+    Parameters
+    ----------
+    n_classes : int
+        Number of instrument classes (class ids ``0 .. n_classes-1``).
+    match_iou : float
+        Matching threshold; polygons with IoU strictly greater are joined (paper: 0.3).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from surgvision.table.locmap import ViewMap
+    >>> sq = np.array([[[0, 0], [10, 0], [10, 10], [0, 10]]], float)
+    >>> m = MultiViewMap(n_classes=2)
+    >>> m.add_view(ViewMap(1, sq, np.array([1]), np.array([0.9])))
+    >>> m.add_view(ViewMap(2, sq + 1, np.array([1]), np.array([0.8])))
+    >>> [c.class_id for c in m.result().candidates]
+    [1]
+    """
+
+    def __init__(self, n_classes: int, match_iou: float = 0.3):
+        if not 0.0 <= match_iou < 1.0:
+            raise ValueError(f"match_iou must be in [0, 1), got {match_iou}")
+        self.n_classes = int(n_classes)
+        self.match_iou = float(match_iou)
+        self.corners = np.zeros((0, 4, 2))
+        self._area = np.zeros(0)
+        self._box = np.zeros((0, 4))
+        self.view_ids = np.zeros(0, np.int64)
+        self.class_ids = np.zeros(0, np.int64)
+        self.scores = np.zeros(0)
+        self.det_index = np.zeros(0, np.int64)
+        self._ei: list[np.ndarray] = []
+        self._ej: list[np.ndarray] = []
+        self._ev: list[np.ndarray] = []
+        self._uf = _UnionFind()
+        self.n_views = 0
+
+    def add_view(self, view: ViewMap) -> None:
+        """Add the polygons of one view: IoU against every polygon so far, then merge candidates."""
+        P = view.corners
+        n0 = len(self.corners)
+        n = len(P)
+        if n and (view.class_ids.min() < 0 or view.class_ids.max() >= self.n_classes):
+            raise ValueError(f"view {view.view_id}: class id outside 0..{self.n_classes - 1}")
+        self.n_views += 1
+        if n == 0:
+            return
+        a, b = areas(P), bboxes(P)
+        edges_i, edges_j, edges_v = [], [], []
+        if n0:
+            i, j, v = pairwise_iou(P, self.corners, a, self._area, b, self._box)
+            edges_i.append(i + n0)
+            edges_j.append(j)
+            edges_v.append(v)
+        i, j, v = pairwise_iou(P, None, a, None, b, None)
+        edges_i.append(i + n0)
+        edges_j.append(j + n0)
+        edges_v.append(v)
+        self.corners = np.concatenate([self.corners, P])
+        self._area = np.concatenate([self._area, a])
+        self._box = np.concatenate([self._box, b])
+        self.view_ids = np.concatenate([self.view_ids, np.full(n, view.view_id, np.int64)])
+        self.class_ids = np.concatenate([self.class_ids, view.class_ids.astype(np.int64)])
+        self.scores = np.concatenate([self.scores, view.scores.astype(float)])
+        self.det_index = np.concatenate([self.det_index, view.det_index.astype(np.int64)])
+        self._uf.add(n)
+        for ei, ej, ev in zip(edges_i, edges_j, edges_v):
+            self._ei.append(ei)
+            self._ej.append(ej)
+            self._ev.append(ev)
+            for x, y in zip(ei[ev > self.match_iou].tolist(), ej[ev > self.match_iou].tolist()):
+                self._uf.union(x, y)
+
+    def edges(self):
+        """All polygon pairs with positive overlap: ``(i, j, iou)``."""
+        if not self._ei:
+            e = np.zeros(0, np.int64)
+            return e, e, np.zeros(0)
+        return np.concatenate(self._ei), np.concatenate(self._ej), np.concatenate(self._ev)
+
+    def result(self) -> FinalMap:
+        """Candidates, final polygons (Eq. 2) and classes (steps 1-4) for the views added so far."""
+        N = len(self.corners)
+        if N == 0:
+            return FinalMap(self.n_views, [], self.corners, self.view_ids, self.class_ids, self.scores)
+        roots = self._uf.roots()
+        uniq, comp = np.unique(roots, return_inverse=True)
+        ei, ej, ev = self.edges()
+        inside = comp[ei] == comp[ej]
+        s = np.zeros(N)
+        np.add.at(s, ei[inside], ev[inside])
+        np.add.at(s, ej[inside], ev[inside])
+        # Eq. 2 per component: max summed IoU, then max score, then lowest index
+        order = np.lexsort((np.arange(N), -self.scores, -s, comp))
+        first = np.ones(N, dtype=bool)
+        first[1:] = comp[order[1:]] != comp[order[:-1]]
+        final_of = np.empty(len(uniq), np.int64)
+        final_of[comp[order[first]]] = order[first]
+        C, K = len(uniq), self.n_classes
+        V = np.zeros((C, K), np.int64)
+        np.add.at(V, (comp, self.class_ids), 1)
+        S = np.zeros((C, K))
+        np.add.at(S, (comp, self.class_ids), self.scores)
+        assignment, conflicts = assign_classes(V, S)
+        members_sorted = np.argsort(comp, kind="stable")
+        bounds = np.searchsorted(comp[members_sorted], np.arange(C + 1))
+        conflict_set = set(conflicts)
+        cands = []
+        for c in range(C):
+            mem = members_sorted[bounds[c]:bounds[c + 1]]
+            votes = {int(k): int(V[c, k]) for k in np.flatnonzero(V[c])}
+            k = int(assignment[c])
+            if k >= 0:
+                cls, status = k, "assigned"
+            else:
+                cls = None
+                status = "conflict" if conflict_set & set(votes) else "unassigned"
+            cands.append(Candidate(mem, int(final_of[c]), votes, cls, status))
+        return FinalMap(self.n_views, cands, self.corners, self.view_ids, self.class_ids, self.scores,
+                        sorted(conflict_set))
+
+
+def fuse(views, n_classes: int, match_iou: float = 0.3) -> FinalMap:
+    """Fuse all views at once: the final location map of :class:`MultiViewMap`."""
+    m = MultiViewMap(n_classes, match_iou)
+    for v in views:
+        m.add_view(v)
+    return m.result()
