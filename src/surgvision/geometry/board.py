@@ -137,7 +137,11 @@ def detect_board(image, board: Board, source=None):
     if ch_ids is None or len(ch_ids) < 6:
         return None, None
     obj = board.object_points()[ch_ids.ravel()]
-    return ch_corners.reshape(-1, 2).astype(float), obj
+    # ChArUco corners are interpolated from marker homographies; a sub-pixel refinement on the
+    # chessboard saddle points makes them as precise as plain chessboard corners.
+    refined = cv2.cornerSubPix(gray, ch_corners.astype(np.float32).reshape(-1, 1, 2), (4, 4), (-1, -1),
+                               (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-3))
+    return refined.reshape(-1, 2).astype(float), obj
 
 
 def board_pose(image_points, object_points, K) -> np.ndarray:

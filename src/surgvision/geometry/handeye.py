@@ -105,3 +105,66 @@ def hand_eye_residual(ee2base, board2cam, cam2ee) -> tuple[float, float]:
     Rm = U @ np.diag([1, 1, np.linalg.det(U @ Vt)]) @ Vt
     ang = np.array([rotation_angle(Rm.T @ w[:3, :3]) for w in W])
     return rms_mm, float(np.degrees(np.sqrt(np.mean(ang ** 2))))
+
+
+def read_poses(path) -> list:
+    """Robot poses for calibration: ``{"poses": [[X, Y, Z, A, B, C], ...]}``, a view plan of
+    :func:`surgvision.table.planning.plan_to_dict`, or an ``N x 6`` ``.npy`` (the A0 layout)."""
+    from pathlib import Path
+
+    from surgvision.geometry.poses import matrix_from_xyzabc
+    from surgvision.io.jsonfile import read_json
+
+    path = Path(path)
+    if path.suffix == ".npy":
+        try:
+            arr = np.load(path, allow_pickle=False)
+        except (ValueError, OSError, EOFError) as e:
+            raise InputError(f"cannot read poses: {e}", source=path) from None
+        if arr.ndim != 2 or arr.shape[1] != 6:
+            raise InputError(f"expected N x 6 poses, got {arr.shape}", source=path)
+        return [matrix_from_xyzabc(p, path, f"row {i}") for i, p in enumerate(arr)]
+    d = read_json(path, "poses")
+    if isinstance(d, dict) and isinstance(d.get("views"), list):
+        out = []
+        for i, v in enumerate(d["views"]):
+            if not isinstance(v, dict) or "ee2base" not in v:
+                raise InputError("each view needs ee2base", path, f"views[{i}]")
+            out.append(check_transform(v["ee2base"], path, f"views[{i}].ee2base"))
+        return out
+    if isinstance(d, dict) and isinstance(d.get("poses"), list):
+        return [matrix_from_xyzabc(p, path, f"poses[{i}]") for i, p in enumerate(d["poses"])]
+    raise InputError("expected {\"poses\": [[X, Y, Z, A, B, C], ...]} or a view plan", source=path)
+
+
+def calibrate_from_images(images, ee2base, board, camera, method: str = "PARK") -> tuple[HandEyeResult, list]:
+    """Detect the board in each image, solve PnP, and calibrate (:func:`calibrate_hand_eye`).
+
+    Returns the result and, per image, ``None`` if used or the reason it was skipped.
+    """
+    import cv2
+
+    from surgvision.geometry.board import board_pose, detect_board
+
+    if len(images) != len(ee2base):
+        raise InputError(f"{len(images)} images but {len(ee2base)} poses", field="--images/--poses")
+    A, B, skipped = [], [], []
+    for path, T in zip(images, ee2base):
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if img is None:
+            raise InputError("unreadable or corrupt image", source=path)
+        if img.shape[:2] != (camera.height, camera.width):
+            raise InputError(f"image is {img.shape[1]}x{img.shape[0]}, intrinsics say {camera.width}x{camera.height}",
+                             source=path)
+        pts, obj = detect_board(cv2.cvtColor(img, cv2.COLOR_BGR2RGB), board)
+        if pts is None:
+            skipped.append("board not found")
+            continue
+        P = board_pose(pts, obj, camera.K)
+        if P is None:
+            skipped.append("solvePnP failed")
+            continue
+        A.append(T)
+        B.append(P)
+        skipped.append(None)
+    return calibrate_hand_eye(A, B, method), skipped

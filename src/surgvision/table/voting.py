@@ -32,7 +32,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from surgvision.table.locmap import ViewMap
-from surgvision.table.polyiou import areas, bboxes, pairwise_iou
+from surgvision.table.polyiou import (assign_core, candidate_tables, pairwise_iou, quad_stats,
+                                      union_edges)
 
 
 @dataclass
@@ -115,64 +116,12 @@ def assign_classes(votes: np.ndarray, score_sums: np.ndarray | None = None):
     >>> a.tolist(), conf
     ([-1, -1, 0], [1])
     """
-    V = np.array(votes, dtype=float, copy=True)
-    C, K = V.shape
-    S = np.zeros_like(V) if score_sums is None else np.asarray(score_sums, dtype=float)
-    assignment = np.full(C, -1, dtype=np.int64)
-    conflicts: list[int] = []
-    eligible = np.ones(C, dtype=bool)
-    open_cls = np.ones(K, dtype=bool)
-    while eligible.any() and open_cls.any():
-        W = np.where(eligible[:, None] & open_cls[None, :], V, 0.0)
-        m = W.max()
-        if m <= 0:
-            break
-        at_max = W == m
-        per_class = at_max.sum(axis=0)
-        clash = np.flatnonzero(per_class >= 2)
-        if clash.size:
-            for k in clash:
-                conflicts.append(int(k))
-                open_cls[k] = False
-            continue
-        rows, cols = np.nonzero(at_max)
-        # candidate order: lowest candidate index first; within a candidate, higher score sum, lower class
-        c = rows.min()
-        ks = cols[rows == c]
-        k = ks[np.lexsort((ks, -S[c, ks]))][0]
-        assignment[c] = k
-        eligible[c] = False
-        open_cls[k] = False
-    return assignment, conflicts
-
-
-class _UnionFind:
-    def __init__(self):
-        self.parent: list[int] = []
-
-    def add(self, n: int):
-        start = len(self.parent)
-        self.parent.extend(range(start, start + n))
-
-    def find(self, a: int) -> int:
-        p = self.parent
-        root = a
-        while p[root] != root:
-            root = p[root]
-        while p[a] != root:
-            p[a], a = root, p[a]
-        return root
-
-    def union(self, a: int, b: int):
-        ra, rb = self.find(a), self.find(b)
-        if ra != rb:
-            if ra < rb:
-                self.parent[rb] = ra
-            else:
-                self.parent[ra] = rb
-
-    def roots(self) -> np.ndarray:
-        return np.array([self.find(i) for i in range(len(self.parent))], dtype=np.int64)
+    V = np.asarray(votes, dtype=np.float64)
+    S = np.zeros_like(V) if score_sums is None else np.asarray(score_sums, dtype=np.float64)
+    if V.ndim != 2 or S.shape != V.shape:
+        raise ValueError("votes and score_sums must be (candidates, classes) arrays of one shape")
+    assignment, conflict = assign_core(np.ascontiguousarray(V), np.ascontiguousarray(S))
+    return assignment, [int(k) for k in np.flatnonzero(conflict)]
 
 
 class MultiViewMap:
@@ -212,7 +161,7 @@ class MultiViewMap:
         self._ei: list[np.ndarray] = []
         self._ej: list[np.ndarray] = []
         self._ev: list[np.ndarray] = []
-        self._uf = _UnionFind()
+        self._parent = np.zeros(64, np.int64)
         self.n_views = 0
 
     def add_view(self, view: ViewMap) -> None:
@@ -225,7 +174,7 @@ class MultiViewMap:
         self.n_views += 1
         if n == 0:
             return
-        a, b = areas(P), bboxes(P)
+        a, b = quad_stats(P)
         edges_i, edges_j, edges_v = [], [], []
         if n0:
             i, j, v = pairwise_iou(P, self.corners, a, self._area, b, self._box)
@@ -243,44 +192,37 @@ class MultiViewMap:
         self.class_ids = np.concatenate([self.class_ids, view.class_ids.astype(np.int64)])
         self.scores = np.concatenate([self.scores, view.scores.astype(float)])
         self.det_index = np.concatenate([self.det_index, view.det_index.astype(np.int64)])
-        self._uf.add(n)
+        if n0 + n > len(self._parent):
+            grown = np.arange(max(2 * len(self._parent), n0 + n), dtype=np.int64)
+            grown[:n0] = self._parent[:n0]
+            self._parent = grown
+        self._parent[n0:n0 + n] = np.arange(n0, n0 + n)
         for ei, ej, ev in zip(edges_i, edges_j, edges_v):
             self._ei.append(ei)
             self._ej.append(ej)
             self._ev.append(ev)
-            for x, y in zip(ei[ev > self.match_iou].tolist(), ej[ev > self.match_iou].tolist()):
-                self._uf.union(x, y)
+            union_edges(self._parent, ei, ej, ev, self.match_iou)
 
     def edges(self):
         """All polygon pairs with positive overlap: ``(i, j, iou)``."""
         if not self._ei:
             e = np.zeros(0, np.int64)
             return e, e, np.zeros(0)
-        return np.concatenate(self._ei), np.concatenate(self._ej), np.concatenate(self._ev)
+        if len(self._ei) > 1:  # consolidate once, so later calls and views concatenate less
+            self._ei = [np.concatenate(self._ei)]
+            self._ej = [np.concatenate(self._ej)]
+            self._ev = [np.concatenate(self._ev)]
+        return self._ei[0], self._ej[0], self._ev[0]
 
     def result(self) -> FinalMap:
         """Candidates, final polygons (Eq. 2) and classes (steps 1-4) for the views added so far."""
         N = len(self.corners)
         if N == 0:
             return FinalMap(self.n_views, [], self.corners, self.view_ids, self.class_ids, self.scores)
-        roots = self._uf.roots()
-        uniq, comp = np.unique(roots, return_inverse=True)
         ei, ej, ev = self.edges()
-        inside = comp[ei] == comp[ej]
-        s = np.zeros(N)
-        np.add.at(s, ei[inside], ev[inside])
-        np.add.at(s, ej[inside], ev[inside])
-        # Eq. 2 per component: max summed IoU, then max score, then lowest index
-        order = np.lexsort((np.arange(N), -self.scores, -s, comp))
-        first = np.ones(N, dtype=bool)
-        first[1:] = comp[order[1:]] != comp[order[:-1]]
-        final_of = np.empty(len(uniq), np.int64)
-        final_of[comp[order[first]]] = order[first]
-        C, K = len(uniq), self.n_classes
-        V = np.zeros((C, K), np.int64)
-        np.add.at(V, (comp, self.class_ids), 1)
-        S = np.zeros((C, K))
-        np.add.at(S, (comp, self.class_ids), self.scores)
+        comp, final_of, V, S = candidate_tables(self._parent, N, ei, ej, ev, self.scores, self.class_ids,
+                                                self.n_classes)
+        C = len(final_of)
         assignment, conflicts = assign_classes(V, S)
         members_sorted = np.argsort(comp, kind="stable")
         bounds = np.searchsorted(comp[members_sorted], np.arange(C + 1))

@@ -1,0 +1,1 @@
+"""Benchmarks: medians over repeats, printed as ratios against a baseline run in the same process."""

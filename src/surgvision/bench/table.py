@@ -1,0 +1,153 @@
+"""``surgvision bench table``: multi-view voting speed against a plain all-pairs shapely baseline.
+
+Cases: fusing a 15-view capture with 25 polygons per view (target 5 ms), adding the 15th view to a
+14-view map including the new final map (target 1 ms), and fusing 5 to 60 views (growth). Polygons
+are drawn like real ones: 25 instruments, each seen in every view with a few mm of position noise,
+a few degrees of angle noise, 10 % truncated, 10 % misclassified and one false detection per view.
+"""
+
+from __future__ import annotations
+
+import resource
+import time
+
+import numpy as np
+
+from surgvision.table.locmap import ViewMap
+from surgvision.table.voting import MultiViewMap, assign_classes
+
+
+def synthetic_views(n_views: int, per_view: int = 25, n_classes: int = 25, seed: int = 0) -> list[ViewMap]:
+    """Per-view maps of ``per_view`` instruments (rectangles 100-180 x 5-70 mm) on a table."""
+    rng = np.random.default_rng(seed)
+    n_inst = per_view - 1
+    gx, gy = np.meshgrid(np.arange(6), np.arange(4))
+    centres = np.stack([gx.ravel() * 110.0, gy.ravel() * 190.0], 1)[:n_inst] + rng.uniform(-10, 10, (n_inst, 2))
+    L = rng.uniform(100, 180, n_inst)
+    W = rng.uniform(5, 70, n_inst)
+    ang = rng.uniform(np.pi / 2 - 0.4, np.pi / 2 + 0.4, n_inst)
+    cls = rng.permutation(n_classes)[:n_inst]
+    views = []
+    for v in range(n_views):
+        corners, k = [], []
+        for i in range(n_inst):
+            c = centres[i] + rng.normal(0, 2.0, 2)
+            a = ang[i] + rng.normal(0, 0.03)
+            length = L[i] * (rng.uniform(0.4, 0.8) if rng.uniform() < 0.1 else rng.normal(1.0, 0.02))
+            corners.append(_rect(c, length, W[i] * rng.normal(1.0, 0.05), a))
+            k.append(cls[i] if rng.uniform() > 0.1 else rng.integers(n_classes))
+        corners.append(_rect(rng.uniform([0, 0], [550, 570]), rng.uniform(40, 120), rng.uniform(8, 30), rng.uniform(0, np.pi)))
+        k.append(rng.integers(n_classes))
+        views.append(ViewMap(v + 1, np.array(corners), np.array(k), rng.uniform(0.5, 1.0, per_view)))
+    return views
+
+
+def _rect(c, length, width, a):
+    d = np.array([np.cos(a), np.sin(a)])
+    n = np.array([-d[1], d[0]])
+    h, w = length / 2, width / 2
+    return np.array([c - h * d - w * n, c + h * d - w * n, c + h * d + w * n, c - h * d + w * n])
+
+
+def fuse_shapely_allpairs(views, n_classes: int, match_iou: float = 0.3):
+    """The plain reference: shapely IoU of all N^2 pairs, connected components, Eq. 2, steps 1-4.
+
+    Returns ``(candidates, finals, assignment)``: member index arrays, the final polygon of each and
+    the class per candidate (-1 none), candidates ordered by their smallest member.
+    """
+    import shapely
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    corners = np.concatenate([v.corners for v in views])
+    cls = np.concatenate([v.class_ids for v in views])
+    scores = np.concatenate([v.scores for v in views])
+    polys = shapely.polygons(corners)
+    a, b = polys[:, None], polys[None, :]
+    inter = shapely.area(shapely.intersection(a, b))
+    area = shapely.area(polys)
+    iou = inter / (area[:, None] + area[None, :] - inter)
+    np.fill_diagonal(iou, 0.0)
+    N = len(corners)
+    i, j = np.nonzero(iou > match_iou)
+    n_comp, comp = connected_components(coo_matrix((np.ones(len(i)), (i, j)), shape=(N, N)), directed=False)
+    # relabel components by smallest member so that the order matches MultiViewMap
+    first = np.full(n_comp, N)
+    np.minimum.at(first, comp, np.arange(N))
+    relabel = np.argsort(np.argsort(first))
+    comp = relabel[comp]
+    cands, finals = [], []
+    for c in range(n_comp):
+        mem = np.flatnonzero(comp == c)
+        s = iou[np.ix_(mem, mem)].sum(axis=1)
+        order = np.lexsort((mem, -scores[mem], -s))
+        cands.append(mem)
+        finals.append(int(mem[order[0]]))
+    V = np.zeros((n_comp, n_classes), np.int64)
+    S = np.zeros((n_comp, n_classes))
+    np.add.at(V, (comp, cls), 1)
+    np.add.at(S, (comp, cls), scores)
+    assignment, _ = assign_classes(V, S)
+    return cands, finals, assignment
+
+
+def _fuse(views, n_classes):
+    m = MultiViewMap(n_classes)
+    for v in views:
+        m.add_view(v)
+    return m.result()
+
+
+def _median(fn, repeats: int, setup=None) -> float:
+    times = []
+    for _ in range(repeats):
+        arg = setup() if setup else None
+        t0 = time.perf_counter()
+        fn(arg) if setup else fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def _rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def run_table_bench(repeats: int = 30, quick: bool = False) -> dict:
+    """Run all cases; returns ``{"cases": [...]}`` as DESIGN.md specifies."""
+    n_classes = 25
+    base_repeats = 3 if quick else 5
+    repeats = 3 if quick else repeats
+    views15 = synthetic_views(15)
+    _fuse(views15[:2], n_classes)  # compile the numba kernels outside the timings
+    cases = []
+
+    t_ours = _median(lambda: _fuse(views15, n_classes), repeats)
+    t_base = _median(lambda: fuse_shapely_allpairs(views15, n_classes), base_repeats)
+    cases.append(_case("fuse_15_views_25_polygons", t_ours, "shapely_all_pairs", t_base, 0.005, 375))
+
+    def setup():
+        m = MultiViewMap(n_classes)
+        for v in views15[:14]:
+            m.add_view(v)
+        return m
+
+    def add(m):
+        m.add_view(views15[14])
+        m.result()
+
+    t_add = _median(add, repeats, setup)
+    t_add_base = _median(lambda: fuse_shapely_allpairs(views15, n_classes), base_repeats)
+    cases.append(_case("add_15th_view_with_result", t_add, "shapely_all_pairs_refuse", t_add_base, 0.001, 25))
+
+    for n in ([5, 15, 30] if quick else [5, 10, 15, 30, 45, 60]):
+        vs = synthetic_views(n, seed=n)
+        t = _median(lambda: _fuse(vs, n_classes), max(3, repeats // 3))
+        tb = _median(lambda: fuse_shapely_allpairs(vs, n_classes), 1 if n > 15 else base_repeats)
+        cases.append(_case(f"fuse_{n}_views_25_polygons", t, "shapely_all_pairs", tb, None, 25 * n))
+    return {"cases": cases}
+
+
+def _case(name, t, base, tb, target, n_poly) -> dict:
+    return {"case": name, "median_s": t, "baseline": base, "baseline_median_s": tb, "target_s": target,
+            "paper_s": None, "peak_rss_mb": round(_rss_mb(), 1), "n_polygons": n_poly,
+            "speedup": tb / t if t > 0 else None}

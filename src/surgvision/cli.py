@@ -1,0 +1,371 @@
+"""The ``surgvision`` command: verbs grouped by task (``surgvision table map``, ``surgvision demo``).
+
+Errors from bad input print one line (``surgvision: error: <file>: <field>: <what>``) and exit 2;
+heavy libraries are imported inside the verbs so that ``surgvision --help`` is instant.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from surgvision import __version__
+from surgvision.errors import InputError, SurgvisionError
+
+
+def _floats(text: str) -> list[float]:
+    try:
+        return [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
+
+
+def _unit(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not 0.0 <= v < 1.0:
+        raise argparse.ArgumentTypeError(f"expected a value in [0, 1), got {v}")
+    return v
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
+    return v
+
+
+def _json_arg(value: str | None, what: str):
+    """A JSON file path, or inline JSON (starting with '{' or '[')."""
+    from surgvision.io.jsonfile import read_json
+
+    if value is None:
+        return None, None
+    if value.lstrip().startswith(("{", "[")):
+        try:
+            return json.loads(value), f"--{what}"
+        except json.JSONDecodeError as e:
+            raise InputError(f"invalid inline JSON: {e.msg}", field=f"--{what}") from None
+    return read_json(value, what), value
+
+
+# ---------------------------------------------------------------- table verbs
+
+def _load_capture(args):
+    from surgvision.table.capture import is_a0_layout, read_a0, read_capture
+
+    path = Path(args.capture)
+    if not path.exists():
+        raise InputError("no such capture", source=path)
+    if path.is_dir() and is_a0_layout(path) and not (path / "capture.json").exists():
+        cfg, src = _json_arg(getattr(args, "config", None), "config")
+        cfg = dict(cfg or {})
+        for key, arg in (("intrinsics", "intrinsics"), ("table_plane", "plane")):
+            val, _ = _json_arg(getattr(args, arg, None), arg)
+            if val is not None:
+                cfg[key] = val
+        he, _ = _json_arg(getattr(args, "hand_eye", None), "hand-eye")
+        if he is not None:
+            cfg.update({k: he[k] for k in ("cam2ee", "ee2cam") if k in he} if isinstance(he, dict) else {"cam2ee": he})
+        if getattr(args, "predictions", None):
+            cfg["predictions"] = args.predictions
+        cap = read_a0(path, cfg, src)
+        if cap.predictions is None:
+            raise InputError("A0 layout has no predictions: give --predictions (COCO results, image_id = view K)",
+                             source=path)
+        return cap
+    cap = read_capture(path)
+    if getattr(args, "predictions", None):
+        cap.predictions = Path(args.predictions)
+    if getattr(args, "plane", None):
+        from surgvision.geometry.plane import Plane
+
+        val, src = _json_arg(args.plane, "plane")
+        cap.table_plane = Plane.from_dict(val, src)
+    return cap
+
+
+def cmd_table_map(args) -> int:
+    from surgvision.table.jobs import map_job
+
+    cap = _load_capture(args)
+    out = Path(args.out) if args.out else Path("surgvision-runs") / "map" / cap.name
+    summary = map_job(cap, out, args.match_iou, args.radius, not args.no_plot, args.gt, args.eval_iou)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"{summary['capture']}: {summary['instruments']} instruments, {summary['unassigned']} unassigned "
+              f"candidates, {summary['rejected']} rejected instances from {summary['views']} views")
+        if "errors" in summary:
+            e = summary["errors"]
+            print(f"against ground truth: {e['correct']} correct, {e['errors']} errors "
+                  f"(misclassification {e['misclassification']}, omission {e['omission']}, "
+                  f"false detection {e['false_detection']}, redundancy {e['redundancy']}); MNVC {summary['mnvc']}")
+        print(f"wrote {out / 'location_map.geojson'}")
+    return 0
+
+
+def cmd_table_evaluate(args) -> int:
+    from surgvision.table.jobs import evaluate_dataset, format_table
+
+    results, doc = evaluate_dataset(args.dataset, args.match_iou, args.eval_iou, args.radius,
+                                    Path(args.out) if args.out else None, args.plots, args.gt)
+    if args.json:
+        print(json.dumps(doc))
+    else:
+        print(format_table(results, doc))
+    return 0
+
+
+def cmd_table_sweep(args) -> int:
+    from surgvision.io.atomic import write_json
+    from surgvision.table.jobs import sweep_dataset
+    from surgvision.table.plot import plot_sweep
+
+    for t in args.iou:
+        if not 0 <= t < 1:
+            raise InputError(f"matching thresholds must be in [0, 1), got {t}", field="--iou")
+    doc = sweep_dataset(args.dataset, args.iou, args.eval_iou, args.radius)
+    raw = doc.pop("_raw")
+    out = Path(args.out)
+    write_json(out / "sweep.json", doc)
+    plot_sweep(out / "sweep.png", args.iou, raw, title="Correct instruments vs views (Fig. 6)")
+    if args.json:
+        print(json.dumps(doc))
+    else:
+        for t in args.iou:
+            m = doc["mean"][f"{t:g}"]
+            print(f"IoU {t:<4g} mean correct after 1/5/10/last views: {m[0]:.2f} / {m[min(4, len(m) - 1)]:.2f} / "
+                  f"{m[min(9, len(m) - 1)]:.2f} / {m[-1]:.2f}")
+        print(f"wrote {out / 'sweep.png'} and {out / 'sweep.json'}")
+    return 0
+
+
+def cmd_table_simulate(args) -> int:
+    from surgvision.sim.detector import get_profile
+    from surgvision.sim.table_capture import simulate_dataset
+
+    if args.boards:
+        from surgvision.geometry.board import Board
+        from surgvision.sim.boards import simulate_calibration
+
+        board = Board("charuco", 8, 6, 30.0, 22.0) if args.boards == "charuco" else Board("chessboard", 9, 6, 25.0)
+        simulate_calibration(Path(args.out), board, args.views, args.seed)
+        print(f"wrote {args.views} {args.boards} views, poses.json, board.json, intrinsics.json into {args.out}")
+        return 0
+    profile = get_profile(args.profile)
+    paths = simulate_dataset(Path(args.out), args.arrangements, args.views, profile, args.seed)
+    print(f"wrote {len(paths)} captures ({args.views} views, profile {profile.name}) into {args.out}")
+    return 0
+
+
+def cmd_table_plan(args) -> int:
+    from surgvision.io.atomic import write_json
+    from surgvision.table.planning import PoseSampler, plan_to_dict
+
+    kw = {}
+    if args.base:
+        if len(args.base) != 3:
+            raise InputError("expected X0,Y0,Z0 in mm", field="--base")
+        kw = dict(zip(("x0", "y0", "z0"), args.base))
+    sampler = PoseSampler(**kw)
+    doc = plan_to_dict(sampler.plan(args.views, args.seed), sampler, args.seed)
+    write_json(args.out, doc)
+    print(f"wrote {args.views} poses (home first) to {args.out}")
+    return 0
+
+
+def cmd_table_calibrate(args) -> int:
+    import glob
+
+    from surgvision.geometry.board import Board
+    from surgvision.geometry.camera import PinholeCamera
+    from surgvision.geometry.handeye import calibrate_from_images, read_poses
+    from surgvision.io.atomic import write_json
+
+    images = []
+    for pattern in args.images:
+        p = Path(pattern)
+        if p.is_dir():
+            images += sorted(str(q) for q in p.iterdir() if q.suffix.lower() in (".png", ".jpg", ".jpeg", ".bmp"))
+        else:
+            images += sorted(glob.glob(pattern))
+    if not images:
+        raise InputError("no images found", field="--images")
+    board_d, bsrc = _json_arg(args.board, "board")
+    board = Board.from_dict(board_d, bsrc)
+    intr, isrc = _json_arg(args.intrinsics, "intrinsics")
+    camera = PinholeCamera.from_dict(intr, isrc)
+    poses = read_poses(args.poses)
+    res, skipped = calibrate_from_images(images, poses, board, camera, args.method)
+    doc = res.to_dict()
+    doc["images"] = [{"image": str(i), "used": s is None, **({"skipped": s} if s else {})} for i, s in zip(images, skipped)]
+    write_json(args.out, doc)
+    print(f"{res.method}: cam2ee from {res.n_views} of {len(images)} views; residual {res.residual_mm:.3f} mm, "
+          f"{res.residual_deg:.3f} deg (board pose spread in the base frame)")
+    print(f"wrote {args.out} (cam2ee = camera to end effector = the paper's X^-1; ee2cam = X)")
+    return 0
+
+
+# ---------------------------------------------------------------- demo and bench
+
+def cmd_demo(args) -> int:
+    from surgvision.sim.detector import get_profile
+    from surgvision.sim.table_capture import simulate_dataset
+    from surgvision.table.jobs import evaluate_dataset, format_table, map_job, sweep_dataset
+    from surgvision.table.plot import plot_sweep
+    from surgvision.io.atomic import write_json, write_text
+
+    out = Path(args.out)
+    data = out / "captures"
+    print(f"simulating {args.arrangements} arrangements x 15 views (detector profile M1, seed 0) ...", flush=True)
+    simulate_dataset(data, args.arrangements, 15, get_profile("M1"), 0)
+    print("mapping the first capture ...", flush=True)
+    s = map_job(data / "arr_00", out / "map_arr_00")
+    print(f"  {s['instruments']} instruments mapped; wrote {out / 'map_arr_00' / 'location_map.geojson'} and .png")
+    print("evaluating every capture (Table 1) ...", flush=True)
+    results, doc = evaluate_dataset(data, out=out / "evaluation", plots=True)
+    table = format_table(results, doc)
+    write_text(out / "table1.txt", table + "\n")
+    print(table)
+    print("sweeping the matching threshold (Fig. 6) ...", flush=True)
+    sw = sweep_dataset(data, [0.1, 0.3, 0.5, 0.7])
+    raw = sw.pop("_raw")
+    write_json(out / "sweep.json", sw)
+    plot_sweep(out / "sweep.png", [0.1, 0.3, 0.5, 0.7], raw, title="Correct instruments vs views (Fig. 6, M1)")
+    print(f"done: see {out}/ (table1.txt, evaluation/, map_arr_00/, sweep.png)")
+    return 0
+
+
+def cmd_bench_table(args) -> int:
+    from surgvision.bench.table import run_table_bench
+
+    doc = run_table_bench(repeats=args.repeats, quick=args.quick)
+    if args.json:
+        print(json.dumps(doc))
+    else:
+        for c in doc["cases"]:
+            base = f"  baseline {c['baseline']} {1e3 * c['baseline_median_s']:.2f} ms, x{c['speedup']:.1f}" if c["baseline"] else ""
+            tgt = f"  target {1e3 * c['target_s']:.1f} ms" if c["target_s"] else ""
+            print(f"{c['case']:<34} {1e3 * c['median_s']:8.3f} ms{tgt}{base}")
+    return 0
+
+
+# ---------------------------------------------------------------- parser
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="surgvision", description="Surgical instrument detection and pose.")
+    p.add_argument("--version", action="version", version=f"surgvision {__version__}")
+    p.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
+    sub = p.add_subparsers(dest="task", metavar="TASK")
+
+    d = sub.add_parser("demo", help="simulate, map, evaluate and plot a scrub-nurse table (offline)")
+    d.add_argument("--out", default="surgvision-demo", help="output folder (default ./surgvision-demo)")
+    d.add_argument("--arrangements", type=_positive_int, default=10, help="simulated arrangements (default 10)")
+    d.set_defaults(func=cmd_demo)
+
+    t = sub.add_parser("table", help="scrub-nurse table mapping (multi-view voting)")
+    ts = t.add_subparsers(dest="mode", metavar="MODE")
+
+    def common_map(q):
+        q.add_argument("--match-iou", type=_unit, default=0.3, help="polygon matching threshold (paper: 0.3)")
+        q.add_argument("--eval-iou", type=_unit, default=0.3, help="evaluation threshold (paper: 0.3)")
+        q.add_argument("--radius", type=int, default=4, help="pixels searched around invalid depth (default 4)")
+
+    m = ts.add_parser("map", help="fuse a capture's views into a location map (GeoJSON + PNG)")
+    m.add_argument("capture", help="capture folder (capture.json) or the authors' A0 layout")
+    m.add_argument("--out", help="run folder (default surgvision-runs/map/<capture>)")
+    m.add_argument("--predictions", help="COCO results file overriding the capture's")
+    m.add_argument("--intrinsics", help="JSON file or inline JSON {fx, fy, cx, cy, width, height} (A0 layout)")
+    m.add_argument("--hand-eye", help="JSON with cam2ee or ee2cam, e.g. from 'table calibrate' (A0 layout)")
+    m.add_argument("--plane", help="table plane JSON {normal, offset} (base frame, mm)")
+    m.add_argument("--config", help="JSON with any of intrinsics, cam2ee/ee2cam, table_plane, classes (A0 layout)")
+    m.add_argument("--gt", help="ground truth (GeoJSON location map or COCO of the home view)")
+    m.add_argument("--no-plot", action="store_true", help="skip the PNG")
+    m.add_argument("--json", action="store_true", help="print a JSON summary")
+    common_map(m)
+    m.set_defaults(func=cmd_table_map)
+
+    e = ts.add_parser("evaluate", help="Table 1: ESV, EMV, MNVC, mIoU over a dataset of captures")
+    e.add_argument("dataset", help="folder of captures (sub-folders with capture.json) or one capture")
+    e.add_argument("--json", action="store_true", help="print one JSON object")
+    e.add_argument("--out", help="write evaluation.json (and with --plots one map per arrangement) here")
+    e.add_argument("--plots", action="store_true", help="with --out: a Fig. 5-style PNG per arrangement")
+    e.add_argument("--gt", choices=["location_map", "coco"], help="which ground truth of the capture to use")
+    common_map(e)
+    e.set_defaults(func=cmd_table_evaluate)
+
+    s = ts.add_parser("sweep", help="Fig. 6: correct instruments vs views per matching threshold")
+    s.add_argument("dataset")
+    s.add_argument("--iou", type=_floats, default=[0.1, 0.3, 0.5, 0.7], help="thresholds, e.g. 0.1,0.3,0.5,0.7")
+    s.add_argument("--out", default="surgvision-runs/sweep", help="folder for sweep.png and sweep.json")
+    s.add_argument("--json", action="store_true")
+    s.add_argument("--eval-iou", type=_unit, default=0.3)
+    s.add_argument("--radius", type=int, default=4)
+    s.set_defaults(func=cmd_table_sweep)
+
+    si = ts.add_parser("simulate", help="simulated captures (predictions of a detector profile)")
+    si.add_argument("out")
+    si.add_argument("--arrangements", type=_positive_int, default=20)
+    si.add_argument("--views", type=_positive_int, default=15)
+    si.add_argument("--profile", default="M1", help="detector error profile: M1, M2 or M3")
+    si.add_argument("--seed", type=int, default=0)
+    si.add_argument("--boards", choices=["chessboard", "charuco"],
+                    help="instead: rendered calibration-board views with their poses (for 'table calibrate')")
+    si.set_defaults(func=cmd_table_simulate)
+
+    pl = ts.add_parser("plan", help="home pose + random viewpoints by the paper's Eq. 3, for a robot controller")
+    pl.add_argument("--views", type=_positive_int, default=15)
+    pl.add_argument("--seed", type=int, default=0)
+    pl.add_argument("--base", type=_floats, help="X0,Y0,Z0 in mm (default 500,0,650)")
+    pl.add_argument("--out", required=True)
+    pl.set_defaults(func=cmd_table_plan)
+
+    c = ts.add_parser("calibrate", help="hand-eye calibration (Park & Martin) from board images and robot poses")
+    c.add_argument("--images", nargs="+", required=True, help="image files, globs or a folder (sorted by name)")
+    c.add_argument("--poses", required=True, help="poses JSON ({poses: [[X,Y,Z,A,B,C],..]} or a view plan) or N x 6 .npy")
+    c.add_argument("--board", required=True, help="board JSON {type: chessboard|charuco, cols, rows, square_mm, ...}")
+    c.add_argument("--intrinsics", required=True, help="intrinsics JSON {fx, fy, cx, cy, width, height}")
+    c.add_argument("--method", default="PARK", help="PARK (default), TSAI, HORAUD, ANDREFF, DANIILIDIS")
+    c.add_argument("--out", default="handeye.json")
+    c.set_defaults(func=cmd_table_calibrate)
+
+    b = sub.add_parser("bench", help="benchmarks (ratios against a baseline run in the same process)")
+    bs = b.add_subparsers(dest="mode", metavar="MODE")
+    bt = bs.add_parser("table", help="multi-view voting: fuse, add a view, scaling 5..60 views")
+    bt.add_argument("--json", action="store_true")
+    bt.add_argument("--repeats", type=_positive_int, default=30)
+    bt.add_argument("--quick", action="store_true", help="fewer repeats and sizes (smoke test)")
+    bt.set_defaults(func=cmd_bench_table)
+    return p
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    from surgvision.log import setup_logging
+
+    setup_logging(args.verbose)
+    if not hasattr(args, "func"):
+        sub = {"table": "table", "bench": "bench"}.get(getattr(args, "task", None))
+        parser.parse_args(([sub] if sub else []) + ["--help"])
+        return 2
+    try:
+        return args.func(args)
+    except SurgvisionError as e:
+        print(f"surgvision: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("surgvision: interrupted; finished outputs are kept, run again to resume", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,135 @@
+"""Whole-dataset jobs behind the CLI: map one capture, evaluate and sweep many."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from surgvision.io.atomic import write_json
+from surgvision.io.geojson import location_map_geojson, write_geojson
+from surgvision.log import progress
+from surgvision.table.capture import read_capture
+from surgvision.table.evaluate import evaluate_run, match_errors, summarize
+from surgvision.table.groundtruth import ground_truth
+from surgvision.table.pipeline import lift_capture, map_capture, vote_incrementally
+
+
+def map_job(capture, out: Path, match_iou: float = 0.3, radius: int = 4, plot: bool = True,
+            gt_path=None, eval_iou: float = 0.3) -> dict:
+    """Map one capture; write ``location_map.geojson``, ``views.json``, ``config.json`` and a plot."""
+    cap = capture if not isinstance(capture, (str, Path)) else read_capture(capture)
+    run = map_capture(cap, match_iou, radius)
+    final = run.final
+    gt = None
+    if gt_path is not None or cap.ground_truth:
+        gt = ground_truth(cap, gt_path)
+    geo = location_map_geojson(final, cap.classes, cap.plane(), run.rejected(),
+                               meta={"capture": cap.name, "match_iou": match_iou})
+    out = Path(out)
+    write_geojson(out / "location_map.geojson", geo)
+    per_view = []
+    for vm, fm in zip(run.view_maps, run.maps):
+        per_view.append({"view": vm.view_id, "polygons": int(len(vm.corners)), "rejected": len(vm.rejected),
+                         "instruments": len(fm.assigned),
+                         "classes": sorted(cap.classes[k] for k in fm.class_layout())})
+    write_json(out / "views.json", per_view)
+    write_json(out / "config.json", {"capture": str(cap.source), "match_iou": match_iou, "radius_px": radius,
+                                     "eval_iou": eval_iou, "table_plane": cap.plane().to_dict()})
+    summary = {"capture": cap.name, "views": len(cap.views), "instruments": len(final.assigned),
+               "unassigned": sum(c.class_id is None for c in final.candidates),
+               "rejected": len(run.rejected()), "conflicts": [cap.classes[k] for k in final.conflicts]}
+    report = None
+    if gt is not None:
+        from surgvision.table.convergence import mnvc
+
+        cls, polys = final.instruments()
+        report = match_errors(cls, polys, gt[0], gt[1], eval_iou)
+        summary["errors"] = report.counts()
+        summary["mnvc"] = mnvc([fm.class_layout() for fm in run.maps])
+    if plot:
+        from surgvision.table.plot import plot_location_map
+
+        plot_location_map(out / "location_map.png", final, cap.classes, *(gt or (None, None)), report,
+                          title=f"{cap.name}: multi-view voting, {final.n_views} views")
+    return summary
+
+
+def evaluate_dataset(dataset, match_iou: float = 0.3, eval_iou: float = 0.3, radius: int = 4,
+                     out: Path | None = None, plots: bool = False, gt_kind: str | None = None,
+                     show_progress: bool | None = None):
+    """ESV, EMV, MNVC and mIoU of every capture of a dataset (Table 1)."""
+    from surgvision.table.capture import find_captures
+
+    results = []
+    for path in progress(find_captures(dataset), "evaluate", enabled=show_progress):
+        cap = read_capture(path)
+        gt_path = cap.ground_truth.get(gt_kind) if gt_kind else None
+        gcls, gpolys = ground_truth(cap, gt_path, gt_kind)
+        vms = lift_capture(cap, radius)
+        maps = vote_incrementally(vms, len(cap.classes), match_iou)
+        res = evaluate_run(cap.name, vms, maps, gcls, gpolys, eval_iou)
+        results.append(res)
+        if out is not None and plots:
+            from surgvision.table.plot import plot_location_map
+
+            at = (res.mnvc or len(maps)) - 1
+            plot_location_map(Path(out) / f"{cap.name}_map.png", maps[at], cap.classes, gcls, gpolys, res.multi,
+                              title=f"{cap.name}: final map at {at + 1} views (ESV {res.esv}, EMV {res.emv})")
+            write_geojson(Path(out) / f"{cap.name}_map.geojson",
+                          location_map_geojson(maps[at], cap.classes, cap.plane(),
+                                               [dict(r, view_id=v.view_id) for v in vms for r in v.rejected]))
+    summary = summarize(results)
+    doc = {"arrangements": [r.to_dict() for r in results], **summary,
+           "config": {"match_iou": match_iou, "eval_iou": eval_iou, "radius_px": radius}}
+    if out is not None:
+        write_json(Path(out) / "evaluation.json", doc)
+    return results, doc
+
+
+def format_table(results, doc) -> str:
+    """A Table-1-style text table: ESV, EMV, MNVC per arrangement, sums and means, mIoU."""
+    ids = [r.id for r in results]
+    w = max(4, *(len(i) for i in ids)) if ids else 4
+
+    def row(name, vals, s, m):
+        cells = "".join(f"{v:>{w + 1}}" for v in vals)
+        return f"{name:<6}{cells}{s:>7}{m:>8}"
+
+    fmt = lambda v: "-" if v is None else str(v)  # noqa: E731
+    mean = doc["mean"]
+    lines = [row("Arr", ids, "Sum", "Ave"),
+             row("ESV", [r.esv for r in results], doc["sum"]["esv"], f"{mean['esv']:.2f}"),
+             row("EMV", [r.emv for r in results], doc["sum"]["emv"], f"{mean['emv']:.2f}"),
+             row("MNVC", [fmt(r.mnvc) for r in results], fmt(doc["sum"]["mnvc"]),
+                 "-" if mean["mnvc"] is None else f"{mean['mnvc']:.2f}")]
+    red = doc["error_reduction"]
+    miou = mean["miou"]
+    lines.append(f"mIoU {'-' if miou is None else f'{100 * miou:.1f} %'}   error reduction "
+                 f"{'-' if red is None else f'{100 * red:.1f} %'}   not converged {doc['not_converged']}"
+                 f" of {len(results)}")
+    return "\n".join(lines)
+
+
+def sweep_dataset(dataset, thresholds, eval_iou: float = 0.3, radius: int = 4, show_progress=None) -> dict:
+    """Fig. 6: correct instruments after each view, per matching threshold, per arrangement."""
+    from surgvision.table.capture import find_captures
+
+    correct = {t: [] for t in thresholds}
+    names = []
+    for path in progress(find_captures(dataset), "sweep", enabled=show_progress):
+        cap = read_capture(path)
+        gcls, gpolys = ground_truth(cap)
+        vms = lift_capture(cap, radius)
+        names.append(cap.name)
+        for t in thresholds:
+            maps = vote_incrementally(vms, len(cap.classes), t)
+            row = []
+            for fm in maps:
+                cls, polys = fm.instruments()
+                row.append(match_errors(cls, polys, gcls, gpolys, eval_iou).n_correct)
+            correct[t].append(row)
+    return {"thresholds": list(thresholds), "arrangements": names,
+            "correct": {f"{t:g}": correct[t] for t in thresholds},
+            "mean": {f"{t:g}": np.mean(np.asarray(correct[t], float), axis=0).round(4).tolist() for t in thresholds},
+            "_raw": correct}

@@ -1,0 +1,108 @@
+"""Plots in the style of the MVVS paper: location maps (Fig. 4/5) and the threshold sweep (Fig. 6)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from surgvision.io.atomic import atomic_path
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _colour(k, n):
+    import matplotlib
+
+    return matplotlib.colormaps["tab20"](k % 20 / 19.0 if n > 1 else 0.0)
+
+
+def _closed(p):
+    p = np.asarray(p)
+    return np.vstack([p, p[:1]])
+
+
+def plot_location_map(path, final_map, classes, gt_classes=None, gt_polys=None, report=None, title: str = ""):
+    """Two panels: every view's polygons coloured by class (Fig. 4a) and the final map (Fig. 4b/5c)
+    with labels, ground truth (dashed) and each error marked."""
+    plt = _plt()
+    fig, (a, b) = plt.subplots(1, 2, figsize=(14, 6.2), sharex=True, sharey=True)
+    n = len(classes)
+    for poly, k in zip(final_map.corners, final_map.class_ids):
+        q = _closed(poly)
+        a.plot(q[:, 0], q[:, 1], lw=0.6, color=_colour(int(k), n), alpha=0.7)
+    a.set_title(f"all views: {len(final_map.corners)} polygons from {final_map.n_views} views")
+    if gt_polys is not None:
+        for ax in (a, b):
+            for p in gt_polys:
+                q = _closed(p)
+                ax.plot(q[:, 0], q[:, 1], "k--", lw=0.8, alpha=0.6)
+    for c in final_map.candidates:
+        q = _closed(final_map.corners[c.final])
+        if c.class_id is None:
+            b.plot(q[:, 0], q[:, 1], color="0.6", lw=0.8, ls=":")
+            continue
+        b.fill(q[:, 0], q[:, 1], color=_colour(c.class_id, n), alpha=0.45, lw=0)
+        b.plot(q[:, 0], q[:, 1], color=_colour(c.class_id, n), lw=1.2)
+        cx, cy = q[:-1].mean(axis=0)
+        b.text(cx, cy, classes[c.class_id], fontsize=7, ha="center", va="center")
+    if report is not None and gt_polys is not None:
+        assigned = final_map.assigned
+        marks = []
+        for g, p, _ in report.misclassified:
+            marks.append((np.mean(gt_polys[g], axis=0), "misclassification", "tab:orange"))
+        for g in report.omitted:
+            marks.append((np.mean(gt_polys[g], axis=0), "omission", "tab:red"))
+        for p in report.false:
+            marks.append((np.mean(final_map.corners[assigned[p].final], axis=0), "false detection", "tab:purple"))
+        for p, g in report.redundant:
+            marks.append((np.mean(final_map.corners[assigned[p].final], axis=0), "redundancy", "tab:brown"))
+        seen = set()
+        for (x, y), label, col in marks:
+            b.plot(x, y, "X", ms=12, color=col, mec="k", label=None if label in seen else label)
+            seen.add(label)
+        if seen:
+            b.legend(loc="upper right", fontsize=8)
+        b.set_title(f"final map: {report.n_correct} correct, {report.n_errors} errors")
+    else:
+        b.set_title(f"final map: {len(final_map.assigned)} instruments")
+    for ax in (a, b):
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (mm, base frame)")
+        ax.grid(alpha=0.3)
+    a.set_ylabel("y (mm, base frame)")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+
+
+def plot_sweep(path, thresholds, correct, n_instruments: int = 18, title: str = ""):
+    """Fig. 6: correct instruments against the number of views, one line per matching threshold.
+
+    ``correct[t]`` is an ``(A, V)`` array: arrangements x views.
+    """
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for t in thresholds:
+        arr = np.asarray(correct[t], dtype=float)
+        v = np.arange(1, arr.shape[1] + 1)
+        ax.plot(v, arr.mean(axis=0), marker="o", ms=3, label=f"IoU {t:g}")
+        ax.fill_between(v, arr.min(axis=0), arr.max(axis=0), alpha=0.1)
+    ax.axhline(n_instruments, color="k", lw=0.8, ls="--")
+    ax.set_xlabel("number of viewpoints")
+    ax.set_ylabel("correctly identified instruments (mean, min-max band)")
+    ax.set_title(title or "correct instruments vs views per matching threshold")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
+    plt.close(fig)
