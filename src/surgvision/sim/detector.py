@@ -56,12 +56,13 @@ class DetectorProfile:
     weak_classes: tuple = ()
     weak_miss: float = 0.0
     weak_confusion: float = 0.0
+    weak_coherence: float = 3.0
     persistent_sites: int = 1
     persistent_rate: float = 0.3
-    oblique_gain: float = 0.6
-    partial_gain: float = 1.0
-    view_quality_sigma: float = 0.3
-    coherence: float = 3.0
+    oblique_gain: float = 0.3
+    partial_gain: float = 0.5
+    view_quality_sigma: float = 0.2
+    coherence: float = 8.0
     min_visible: float = 0.3
     mask_jitter_px: float = 1.0
 
@@ -79,12 +80,13 @@ class DetectorProfile:
 
 
 PROFILES = {
-    "M1": DetectorProfile("M1", miss=0.07, confusion=0.09, redundant=0.05, false_rate=0.9),
-    "M2": DetectorProfile("M2", miss=0.07, confusion=0.10, redundant=0.06, false_rate=1.2,
-                          weak_classes=(6, 11), weak_miss=0.25, weak_confusion=0.45),
-    "M3": DetectorProfile("M3", miss=0.06, confusion=0.10, redundant=0.06, false_rate=1.1,
-                          weak_classes=(4, 16), weak_miss=0.25, weak_confusion=0.55,
-                          persistent_sites=2, persistent_rate=0.4),
+    "M1": DetectorProfile("M1", miss=0.07, confusion=0.045, redundant=0.07, false_rate=1.8),
+    "M2": DetectorProfile("M2", miss=0.08, confusion=0.05, redundant=0.08, false_rate=2.0,
+                          weak_classes=(6, 11), weak_miss=0.2, weak_confusion=0.25, weak_coherence=5.0,
+                          persistent_sites=0),
+    "M3": DetectorProfile("M3", miss=0.08, confusion=0.05, redundant=0.08, false_rate=2.1,
+                          weak_classes=(4, 16), weak_miss=0.25, weak_confusion=0.3, weak_coherence=4.0,
+                          persistent_sites=1, persistent_rate=0.4),
 }
 
 
@@ -142,12 +144,13 @@ def draw_arrangement_errors(profile: DetectorProfile, classes, site_region, rng)
     inst = []
     for k in classes:
         k = int(k)
+        coh = profile.weak_coherence if k in profile.weak_classes else profile.coherence
         if rng.uniform() < 0.8:
             target = LOOKALIKE[k]
         else:
             target = int(rng.choice([c for c in range(N_CLASSES) if c != k]))
-        inst.append(InstrumentErrors(LatentField.draw(rng, profile.coherence), LatentField.draw(rng, profile.coherence),
-                                     LatentField.draw(rng, profile.coherence), target,
+        inst.append(InstrumentErrors(LatentField.draw(rng, coh), LatentField.draw(rng, coh),
+                                     LatentField.draw(rng, coh), target,
                                      bool(rng.uniform() < 0.3), float(rng.uniform(0.5, 0.75))))
     sites = []
     x0, y0, x1, y1 = site_region

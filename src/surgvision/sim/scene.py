@@ -63,12 +63,20 @@ class Rig:
 
     @classmethod
     def default(cls) -> "Rig":
-        """A D435 colour stream (640x480, fx = fy = 614, cx = 317, cy = 249), a camera 40 mm beyond
-        the flange and 60 mm off its axis, rotated 90 degrees about it and tilted 1.5 degrees; a
-        table 20 mm above the base origin."""
+        """A D435 colour stream (640x480, fx = fy = 614, cx = 317, cy = 249) and a robot whose
+        reported pose is a tool-centre point (TCP) 450 mm in front of the camera, 60 mm off its
+        axis, with the camera rotated 90 degrees about the axis and tilted 1.5 degrees.
+
+        Why a TCP ahead of the camera: the authors' A0 views, sampled by Eq. 3 with tilts up to
+        about 25 degrees, still see nearly the whole arrangement (a 21-degree tilt shifts view 18 by
+        about a quarter image), so the pivot of the sampled rotations lies a few hundred mm in front
+        of the camera, as with a TCP set at the camera's working point. The table lies 750 mm below
+        the camera at the home pose (Z0 = 650 mm), at z = 350 mm in the base frame; the home view
+        covers about 780 x 590 mm of it, the instruments lie on a 580 x 430 mm cloth in the middle.
+        """
         cam = PinholeCamera(614.0, 614.0, 317.0, 249.0, 640, 480)
-        cam2ee = matrix_from_xyzabc([-60.0, 8.0, 40.0, np.pi / 2, np.radians(1.5), np.radians(-1.0)])
-        return cls(cam, cam2ee, Plane.horizontal(20.0))
+        cam2ee = matrix_from_xyzabc([-60.0, 8.0, -450.0, np.pi / 2, np.radians(1.5), np.radians(-1.0)])
+        return cls(cam, cam2ee, Plane.horizontal(350.0))
 
     def cam2base(self, ee2base) -> np.ndarray:
         return np.asarray(ee2base) @ self.cam2ee
@@ -125,12 +133,20 @@ class Arrangement:
         return len(self.classes)
 
 
+CLOTH_MM = (580.0, 430.0)
+
+
 def random_arrangement(rig: Rig, home_ee2base, rng: np.random.Generator, n: int = 18,
                        margin_mm: float = 15.0, gap_mm: float = 8.0, max_tries: int = 20000) -> Arrangement:
-    """Place ``n`` instruments (classes 0..n-1) without overlap inside the home view's table area."""
+    """Place ``n`` instruments (classes 0..n-1) without overlap on the cloth (``CLOTH_MM``, centred
+    in the home view) and inside the home view's table area."""
     import shapely
 
-    region = shapely.Polygon(rig.view_footprint(home_ee2base)).buffer(-margin_mm)
+    view = rig.view_footprint(home_ee2base)
+    cx, cy = view.mean(axis=0)
+    w, h = CLOTH_MM
+    region = shapely.Polygon(view).buffer(-margin_mm).intersection(
+        shapely.box(cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2))
     minx, miny, maxx, maxy = region.bounds
     order = np.argsort([-INSTRUMENTS[k][0] * INSTRUMENTS[k][1] for k in range(n)], kind="stable")
     placed, centres, angles = [], np.zeros((n, 2)), np.zeros(n)
