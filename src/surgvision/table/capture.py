@@ -25,10 +25,11 @@ from pathlib import Path
 import numpy as np
 
 from surgvision.errors import InputError
-from surgvision.geometry.camera import PinholeCamera, check_cloud
+from surgvision.geometry.camera import PinholeCamera, check_cloud, valid_depth
 from surgvision.geometry.plane import Plane, fit_plane_ransac
 from surgvision.geometry.poses import check_transform, invert, matrix_from_xyzabc, transform_points
 from surgvision.io.jsonfile import read_json
+from surgvision.log import logger
 
 FORMAT = "surgvision.capture"
 VERSION = 1
@@ -83,7 +84,10 @@ class Capture:
                 raise InputError("point cloud file not found", source=view.xyz) from None
             except (ValueError, OSError, EOFError) as e:
                 raise InputError(f"corrupt point cloud: {e}", source=view.xyz) from None
-            return check_cloud(arr, self.camera, source=view.xyz, field="xyz")
+            cloud = check_cloud(arr, self.camera, source=view.xyz, field="xyz")
+            if not valid_depth(cloud).any():
+                logger.warning("%s: no valid depth at all; every corner falls back to the table plane", view.xyz)
+            return cloud
         if view.depth is not None:
             import cv2
 

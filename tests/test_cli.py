@@ -1,0 +1,104 @@
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from surgvision.cli import main
+
+
+def test_help_is_fast_and_lists_tasks():
+    out = subprocess.run([sys.executable, "-X", "importtime", "-m", "surgvision.cli", "--help"],
+                         capture_output=True, text=True, check=True)
+    assert "table" in out.stdout and "demo" in out.stdout
+    # heavy libraries are imported lazily
+    imported = {line.rsplit("|", 1)[-1].strip() for line in out.stderr.splitlines() if "|" in line}
+    assert "surgvision.cli" in imported or "argparse" in imported
+    assert not imported & {"cv2", "shapely", "numba", "matplotlib", "pycocotools", "scipy"}
+
+
+def test_plan_writes_home_and_eq3_poses(tmp_path, capsys):
+    out = tmp_path / "poses.json"
+    assert main(["table", "plan", "--views", "15", "--seed", "4", "--out", str(out)]) == 0
+    d = json.loads(out.read_text())
+    assert len(d["views"]) == 15 and d["views"][0]["home"]
+    np.testing.assert_allclose(d["views"][0]["xyz_mm"], [500, 0, 650])
+    for v in d["views"][1:]:
+        x, y, z = v["xyz_mm"]
+        assert abs(x - 500) <= 100 and abs(y) <= 300 and abs(z - 650) <= 200
+        T = np.array(v["ee2base"])
+        np.testing.assert_allclose(T[:3, :3].T @ T[:3, :3], np.eye(3), atol=1e-8)
+    again = tmp_path / "again.json"
+    main(["table", "plan", "--views", "15", "--seed", "4", "--out", str(again)])
+    assert again.read_bytes() == out.read_bytes()
+
+
+def test_evaluate_json_schema(sim_dataset, capsys):
+    assert main(["table", "evaluate", str(sim_dataset), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert {"arrangements", "sum", "mean", "error_reduction"} <= set(doc)
+    a = doc["arrangements"][0]
+    assert {"id", "esv", "emv", "mnvc", "miou"} <= set(a)
+    assert doc["sum"]["esv"] == sum(x["esv"] for x in doc["arrangements"])
+
+
+def test_evaluate_table_text(sim_dataset, capsys):
+    assert main(["table", "evaluate", str(sim_dataset)]) == 0
+    out = capsys.readouterr().out
+    assert out.splitlines()[1].startswith("ESV") and "error reduction" in out
+
+
+def test_map_writes_geojson_and_plot(sim_dataset, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["table", "map", str(sim_dataset / "arr_01"), "--out", str(out)]) == 0
+    geo = json.loads((out / "location_map.geojson").read_text())
+    inst = [f for f in geo["features"] if f["properties"]["kind"] == "instrument"]
+    assert 12 <= len(inst) <= 18
+    f = inst[0]
+    assert f["geometry"]["type"] == "Polygon" and f["properties"]["votes"] and f["properties"]["views"]
+    assert (out / "location_map.png").stat().st_size > 10_000
+    assert json.loads((out / "config.json").read_text())["match_iou"] == 0.3
+
+
+def test_simulate_resumes(tmp_path, capsys):
+    out = tmp_path / "ds"
+    assert main(["table", "simulate", str(out), "--arrangements", "2", "--views", "3", "--profile", "M3"]) == 0
+    stamp = (out / "arr_00" / "capture.json").stat().st_mtime_ns
+    (out / "arr_01" / "capture.json").unlink()  # as if interrupted while writing arr_01
+    assert main(["table", "simulate", str(out), "--arrangements", "2", "--views", "3", "--profile", "M3"]) == 0
+    assert (out / "arr_00" / "capture.json").stat().st_mtime_ns == stamp
+    assert (out / "arr_01" / "capture.json").is_file()
+    rc = main(["table", "simulate", str(out), "--profile", "M9"])
+    assert rc == 2 and "unknown detector profile" in capsys.readouterr().err
+
+
+def test_calibrate_cli(tmp_path, capsys):
+    cal = tmp_path / "cal"
+    assert main(["table", "simulate", str(cal), "--boards", "chessboard", "--views", "8"]) == 0
+    out = tmp_path / "he.json"
+    assert main(["table", "calibrate", "--images", str(cal / "images"), "--poses", str(cal / "poses.json"),
+                 "--board", str(cal / "board.json"), "--intrinsics", str(cal / "intrinsics.json"),
+                 "--out", str(out)]) == 0
+    d = json.loads(out.read_text())
+    truth = np.array(json.loads((cal / "truth.json").read_text())["cam2ee"])
+    assert np.linalg.norm(np.array(d["cam2ee"])[:3, 3] - truth[:3, 3]) < 1.0
+    assert d["method"] == "PARK" and all(i["used"] for i in d["images"])
+
+
+def test_bench_json_schema(capsys):
+    assert main(["bench", "table", "--quick", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    for c in doc["cases"]:
+        assert {"case", "median_s", "baseline", "baseline_median_s", "target_s", "paper_s", "peak_rss_mb"} <= set(c)
+        assert c["median_s"] > 0
+    assert {c["case"] for c in doc["cases"]} >= {"fuse_15_views_25_polygons", "add_15th_view_with_result"}
+
+
+def test_demo_small(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(["demo", "--arrangements", "2"]) == 0
+    d = tmp_path / "surgvision-demo"
+    for name in ("table1.txt", "sweep.png", "sweep.json", "evaluation/evaluation.json",
+                 "evaluation/arr_00_map.png", "map_arr_00/location_map.geojson"):
+        assert (d / name).is_file(), name

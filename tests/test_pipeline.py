@@ -1,0 +1,77 @@
+import json
+
+import numpy as np
+import pytest
+
+from surgvision.table.capture import find_captures, read_capture
+from surgvision.table.evaluate import evaluate_run, iou_matrix
+from surgvision.table.groundtruth import ground_truth
+from surgvision.table.jobs import evaluate_dataset, sweep_dataset
+from surgvision.table.pipeline import map_capture
+
+
+def test_simulate_map_evaluate(sim_dataset):
+    results, doc = evaluate_dataset(sim_dataset, show_progress=False)
+    assert len(results) == 3
+    for r in results:
+        assert r.n_views == 8
+        assert 0 <= r.emv <= r.esv + 2
+        assert r.multi.n_correct >= 15  # voting recovers nearly all 18 instruments
+        assert r.mnvc is None or 1 <= r.mnvc <= 5
+    assert doc["sum"]["esv"] == sum(r.esv for r in results)
+    assert doc["mean"]["miou"] > 0.6
+
+
+def test_lifted_home_view_matches_ground_truth(sim_dataset):
+    # correct detections of the home view, lifted through the depth maps and Eq. 1, must land on
+    # the true footprints: an independent check of the whole geometry chain
+    cap = read_capture(find_captures(sim_dataset)[0])
+    run = map_capture(cap)
+    gcls, gpolys = ground_truth(cap)
+    home = run.view_maps[0]
+    M = iou_matrix(gpolys, list(home.corners))
+    best = M.max(axis=0)
+    assert np.median(best) > 0.7
+    plane = cap.plane()
+    assert plane.offset == pytest.approx(350.0, abs=3.5)  # RANSAC on the clouds (instruments 3 mm high)
+
+
+def test_coco_ground_truth_agrees_with_location_map(sim_dataset):
+    cap = read_capture(find_captures(sim_dataset)[1])
+    run = map_capture(cap)
+    a = evaluate_run("x", run.view_maps, run.maps, *ground_truth(cap))
+    b = evaluate_run("x", run.view_maps, run.maps, *ground_truth(cap, cap.root / "gt_home_coco.json"))
+    assert abs(a.multi.n_correct - b.multi.n_correct) <= 1
+    assert a.mnvc == b.mnvc
+
+
+def test_sweep_counts(sim_dataset):
+    doc = sweep_dataset(sim_dataset, [0.1, 0.3, 0.7], show_progress=False)
+    assert len(doc["correct"]["0.3"]) == 3 and len(doc["correct"]["0.3"][0]) == 8
+    assert all(0 <= c <= 18 for row in doc["correct"]["0.7"] for c in row)
+
+
+def test_simulation_is_deterministic(tmp_path):
+    from surgvision.sim.detector import get_profile
+    from surgvision.sim.table_capture import simulate_dataset
+
+    for d in ("a", "b"):
+        simulate_dataset(tmp_path / d, 1, 3, get_profile("M2"), seed=5, show_progress=False)
+    for name in ("capture.json", "predictions.json", "ground_truth.geojson", "depth/view_2.png"):
+        assert (tmp_path / "a/arr_00" / name).read_bytes() == (tmp_path / "b/arr_00" / name).read_bytes()
+
+
+def test_depth_holes_like_real_captures(sim_dataset):
+    import cv2
+
+    cap = read_capture(find_captures(sim_dataset)[0])
+    d = cv2.imread(str(cap.views[0].depth), cv2.IMREAD_UNCHANGED)
+    frac = (d == 0).mean()
+    assert 0.01 <= frac <= 0.08  # the A0 BG_view images have 1-6 % of invalid-depth pixels
+
+
+def test_predictions_are_coco_results(sim_dataset):
+    recs = json.loads((find_captures(sim_dataset)[0] / "predictions.json").read_text())
+    r = recs[0]
+    assert set(r) == {"image_id", "category_id", "segmentation", "score"}
+    assert set(r["segmentation"]) == {"size", "counts"} and r["segmentation"]["size"] == [480, 640]

@@ -1,0 +1,52 @@
+"""Tests on the MVVS authors' A0 capture (skipped where ../shared/data is absent)."""
+
+import numpy as np
+import pytest
+
+from surgvision.data import dataset
+from surgvision.errors import InputError
+from surgvision.table.capture import read_a0
+
+A0 = dataset("rsn-mvvs-A0")
+pytestmark = pytest.mark.skipif(A0 is None, reason="real data rsn-mvvs-A0 not found (set SURGVISION_DATA)")
+
+CONFIG = {"intrinsics": {"fx": 614.0, "fy": 614.0, "cx": 317.0, "cy": 249.0, "width": 640, "height": 480},
+          "cam2ee": np.eye(4).tolist(), "table_plane": {"normal": [0, 0, 1], "offset": 0.0}}
+
+
+def test_missing_pieces_are_named():
+    with pytest.raises(InputError) as e:
+        read_a0(A0, {})
+    msg = str(e.value)
+    assert "intrinsics" in msg and "hand-eye" in msg and "table plane" in msg
+
+
+def test_reads_views_and_poses():
+    cap = read_a0(A0, CONFIG)
+    assert cap.view_ids == [2, 3, 4, 5, 8, 9, 13, 14, 16, 17, 18, 23, 24, 27]
+    raw = np.loadtxt(A0 / "pose" / "pose.txt").reshape(-1, 6)
+    for v in cap.views:
+        np.testing.assert_allclose(v.pose, raw[v.id])
+        R = v.ee2base[:3, :3]
+        # every view looks down at the table: the tool z axis is within 35 degrees of -z
+        assert R[2, 2] < -np.cos(np.radians(35))
+
+
+def test_real_poses_respect_eq3_bounds():
+    from surgvision.geometry.poses import wrap_angle
+
+    p = np.load(A0 / "pose" / "pose.npy")
+    d = p - [500, 0, 650, -np.pi, 0, np.pi]
+    d[:, 3:] = wrap_angle(d[:, 3:])
+    bounds = np.array([100, 300, 200, 2 * np.pi / 8, np.pi / 8, np.pi / 8])
+    assert np.all(np.abs(d) <= bounds + 1e-9)
+
+
+def test_invalid_depth_fraction_of_bg_images():
+    import cv2
+
+    fr = []
+    for f in sorted((A0 / "bg").glob("BG_view_*.png")):
+        im = cv2.imread(str(f))
+        fr.append(np.all(im == 0, axis=2).mean())
+    assert 0.005 < np.median(fr) < 0.07
