@@ -31,7 +31,13 @@ def plot_location_map(path, final_map, classes, gt_classes=None, gt_polys=None, 
     """Two panels: every view's polygons coloured by class (Fig. 4a) and the final map (Fig. 4b/5c)
     with labels, ground truth (dashed) and each error marked."""
     plt = _plt()
-    fig, (a, b) = plt.subplots(1, 2, figsize=(14, 6.2), sharex=True, sharey=True)
+    focus = [final_map.corners[c.final] for c in final_map.assigned] + list(gt_polys or [])
+    if not focus:
+        focus = list(final_map.corners) or [np.zeros((1, 2))]
+    pts = np.concatenate(focus)
+    lo, hi = pts.min(axis=0) - 80, pts.max(axis=0) + 80
+    w, h = hi - lo
+    fig, (a, b) = plt.subplots(1, 2, figsize=(12, max(4.0, min(9.0, 6.0 * h / w)) + 0.8), sharex=True, sharey=True)
     n = len(classes)
     for poly, k in zip(final_map.corners, final_map.class_ids):
         q = _closed(poly)
@@ -50,7 +56,8 @@ def plot_location_map(path, final_map, classes, gt_classes=None, gt_polys=None, 
         b.fill(q[:, 0], q[:, 1], color=_colour(c.class_id, n), alpha=0.45, lw=0)
         b.plot(q[:, 0], q[:, 1], color=_colour(c.class_id, n), lw=1.2)
         cx, cy = q[:-1].mean(axis=0)
-        b.text(cx, cy, classes[c.class_id], fontsize=7, ha="center", va="center")
+        b.text(cx, cy, classes[c.class_id], fontsize=7, ha="center", va="center",
+               bbox={"boxstyle": "round,pad=0.1", "fc": "white", "ec": "none", "alpha": 0.6})
     if report is not None and gt_polys is not None:
         assigned = final_map.assigned
         marks = []
@@ -64,14 +71,20 @@ def plot_location_map(path, final_map, classes, gt_classes=None, gt_polys=None, 
             marks.append((np.mean(final_map.corners[assigned[p].final], axis=0), "redundancy", "tab:brown"))
         seen = set()
         for (x, y), label, col in marks:
-            b.plot(x, y, "X", ms=12, color=col, mec="k", label=None if label in seen else label)
+            b.plot(x + 0.02 * w, y + 0.02 * h, "X", ms=11, color=col, mec="k", alpha=0.85,
+                   label=None if label in seen else label)
             seen.add(label)
         if seen:
             b.legend(loc="upper right", fontsize=8)
         b.set_title(f"final map: {report.n_correct} correct, {report.n_errors} errors")
     else:
         b.set_title(f"final map: {len(final_map.assigned)} instruments")
+    outside = int(np.sum(np.any((final_map.corners.reshape(-1, 2) < lo) | (final_map.corners.reshape(-1, 2) > hi), axis=1)))
+    if outside:
+        a.text(0.01, 0.01, "polygons beyond the instruments are cut off", transform=a.transAxes, fontsize=7, color="0.4")
     for ax in (a, b):
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
         ax.set_aspect("equal")
         ax.set_xlabel("x (mm, base frame)")
         ax.grid(alpha=0.3)
