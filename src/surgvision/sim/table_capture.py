@@ -9,11 +9,12 @@ home view, as the paper annotates) and ``sim.json`` (the injected errors, for di
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from surgvision.geometry.poses import matrix_from_xyzabc, transform_points
+from surgvision.geometry.poses import matrix_from_xyzabc
 from surgvision.io.atomic import atomic_path, write_json
 from surgvision.io.coco import encode_mask
 from surgvision.io.geojson import ground_truth_geojson, write_geojson
@@ -69,9 +70,111 @@ def _visible_fraction(poly_uv, view_uv):
     return float(inter.area / p.area), inter
 
 
+@dataclass
+class _Scene:
+    """What stays fixed over the views of one simulated capture."""
+
+    rig: Rig
+    profile: DetectorProfile
+    arr: object
+    polys: list
+    errs: object
+    miss_rate: np.ndarray
+    conf_rate: np.ndarray
+    pix: np.ndarray
+
+
+def _view_direction(scene: _Scene, i: int, cam_pos) -> np.ndarray:
+    """Unit vector from instrument ``i`` to the camera, in the instrument's own frame."""
+    d = cam_pos - scene.rig.plane.to_3d(scene.arr.centres[i])
+    d /= np.linalg.norm(d)
+    ca, sa = np.cos(-scene.arr.angles[i]), np.sin(-scene.arr.angles[i])
+    return np.array([ca * d[0] - sa * d[1], sa * d[0] + ca * d[1], d[2]])
+
+
+def _instrument_predictions(scene: _Scene, i, ee2base, view_uv, tilt, quality, cam_pos, rng, vid,
+                            records, injected, shape) -> np.ndarray | None:
+    """Predictions of instrument ``i`` in one view (appended to ``records``); returns its true mask."""
+    px, front = scene.rig.project_table(ee2base, scene.polys[i])
+    if not front.all():
+        return None
+    true_mask = _rasterize(px, shape)
+    prof = scene.profile
+    f, _ = _visible_fraction(scene.polys[i], view_uv)
+    if f < prof.min_visible:
+        return true_mask
+    d_local = _view_direction(scene, i, cam_pos)
+    e = scene.errs.instruments[i]
+    k = int(scene.arr.classes[i])
+    if e.miss.uniform(d_local) < rate(scene.miss_rate[k], tilt, f, quality, prof):
+        injected.append({"view": vid, "instrument": i, "error": "miss"})
+        return true_mask
+    cls = k
+    if e.confusion.uniform(d_local) < rate(scene.conf_rate[k], tilt, f, quality, prof):
+        cls = e.confused_as
+        injected.append({"view": vid, "instrument": i, "error": "confusion", "as": cls})
+    mask = _rasterize(px, shape, rng, prof.mask_jitter_px, int(rng.integers(-1, 2)))
+    if mask.any():
+        records.append((mask, cls, float(rng.uniform(0.7, 1.0) if cls == k else rng.uniform(0.5, 0.9))))
+    if e.redundant.uniform(d_local) < rate(prof.redundant, tilt, f, quality, prof):
+        ppx, pfront = scene.rig.project_table(ee2base, scene.arr.partial_polygon(i, e.redundant_frac))
+        if pfront.all():
+            rm = _rasterize(ppx, shape, rng, prof.mask_jitter_px)
+            if rm.any():
+                rcls = e.confused_as if e.redundant_class_swap else cls
+                records.append((rm, rcls, float(rng.uniform(0.4, 0.8))))
+                injected.append({"view": vid, "instrument": i, "error": "redundant", "as": rcls})
+    return true_mask
+
+
+def _false_detections(scene: _Scene, ee2base, view_uv, tilt, quality, cam_pos, rng, vid, records, injected, shape):
+    """Random false detections anywhere in the view, and the arrangement's persistent sites."""
+    prof = scene.profile
+    fds = []
+    n_false = rng.poisson(quality * prof.false_rate * (1 + prof.oblique_gain * tilt / (np.pi / 8)))
+    for _ in range(int(n_false)):
+        c = view_uv.mean(axis=0) + rng.uniform(-0.45, 0.45, 2) * (view_uv.max(axis=0) - view_uv.min(axis=0))
+        fds.append((c, rng.uniform(-np.pi, np.pi), rng.uniform(40, 120), rng.uniform(8, 30), int(rng.integers(18)), "random"))
+    for (c, a, L, Wd, sc, fld) in scene.errs.sites:
+        d = cam_pos - scene.rig.plane.to_3d(c)
+        if fld.uniform(d / np.linalg.norm(d)) < prof.persistent_rate:
+            fds.append((c, a, L, Wd, sc, "persistent"))
+    for (c, a, L, Wd, sc, kind) in fds:
+        R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+        rect = np.array([[-L / 2, -Wd / 2], [L / 2, -Wd / 2], [L / 2, Wd / 2], [-L / 2, Wd / 2]]) @ R.T + c
+        px, front = scene.rig.project_table(ee2base, rect)
+        if not front.all():
+            continue
+        m = _rasterize(px, shape, rng, prof.mask_jitter_px)
+        if m.sum() < 30:
+            continue
+        records.append((m, sc, float(rng.uniform(0.5, 0.85))))
+        injected.append({"view": vid, "error": f"false_{kind}", "as": sc})
+
+
+def _depth_image(scene: _Scene, cam2base, inst_union, rng) -> np.ndarray:
+    """16-bit depth (``DEPTH_SCALE_MM`` units) by ray-plane intersection: instruments a raised plane
+    ``THICKNESS_MM`` above the cloth, blob-shaped invalid-depth holes (0) on the cloth and specular
+    spots on the instruments, as in the A0 ``BG_view`` images."""
+    cam = scene.rig.camera
+    H, W = cam.height, cam.width
+    rays = cam.rays(scene.pix)
+    n_cam = cam2base[:3, :3].T @ np.asarray(scene.rig.plane.normal)
+    o_cam = cam2base[:3, :3].T @ (scene.rig.plane.origin - cam2base[:3, 3])
+    t = (o_cam @ n_cam) / (rays @ n_cam)
+    t_top = (o_cam @ n_cam + THICKNESS_MM) / (rays @ n_cam)
+    z = np.where(inst_union, t_top.reshape(H, W), t.reshape(H, W))
+    holes = _holes((H, W), float(rng.uniform(0.01, 0.04)), rng) | (inst_union & _holes((H, W), 0.15, rng, 2.0))
+    return np.where(holes | ~(z > 0), 0, np.rint(z / DEPTH_SCALE_MM)).astype(np.uint16)
+
+
 def simulate_capture(out: Path, profile: DetectorProfile, n_views: int, rng: np.random.Generator,
                      rig: Rig | None = None, sampler: PoseSampler | None = None, name: str = "") -> Path:
-    """Simulate and write one arrangement's capture into ``out``; returns the capture folder."""
+    """Simulate and write one arrangement's capture into ``out``; returns the capture folder.
+
+    The detector error model is :mod:`surgvision.sim.detector`'s; the views are the home pose and
+    Eq. 3 poses (:class:`surgvision.table.planning.PoseSampler`).
+    """
     import cv2
 
     rig = rig or Rig.default()
@@ -84,12 +187,12 @@ def simulate_capture(out: Path, profile: DetectorProfile, n_views: int, rng: np.
     polys = [arr.polygon(i) for i in range(len(arr))]
     home_view = rig.view_footprint(T[0])
     errs = draw_arrangement_errors(profile, arr.classes, (*home_view.min(axis=0) - 40, *home_view.max(axis=0) + 40), rng)
-    miss_rate, conf_rate = profile.class_rates()
     cam = rig.camera
     H, W = cam.height, cam.width
-    preds, gt_anns, views, injected = [], [], [], []
     u_grid, v_grid = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float))
-    pix = np.stack([u_grid, v_grid], axis=-1).reshape(-1, 2)
+    scene = _Scene(rig, profile, arr, polys, errs, *profile.class_rates(),
+                   np.stack([u_grid, v_grid], axis=-1).reshape(-1, 2))
+    preds, gt_anns, views, injected = [], [], [], []
     for vi, (pose, ee2base) in enumerate(zip(poses, T)):
         vid = vi + 1
         cam2base = rig.cam2base(ee2base)
@@ -99,105 +202,48 @@ def simulate_capture(out: Path, profile: DetectorProfile, n_views: int, rng: np.
         cam_pos = cam2base[:3, 3]
         inst_union = np.zeros((H, W), bool)
         records = []
-        for i, poly in enumerate(polys):
-            px, front = rig.project_table(ee2base, poly)
-            if not front.all():
+        for i in range(len(polys)):
+            true_mask = _instrument_predictions(scene, i, ee2base, view_uv, tilt, quality, cam_pos, rng, vid,
+                                                records, injected, (H, W))
+            if true_mask is None:
                 continue
-            true_mask = _rasterize(px, (H, W))
             inst_union |= true_mask.astype(bool)
             if vi == 0:
                 gt_anns.append({"id": len(gt_anns) + 1, "image_id": vid, "category_id": int(arr.classes[i]) + 1,
                                 "segmentation": encode_mask(true_mask), "area": int(true_mask.sum()),
                                 "bbox": [float(v) for v in cv2.boundingRect(true_mask)], "iscrowd": 0})
-            f, _ = _visible_fraction(poly, view_uv)
-            if f < profile.min_visible:
-                continue
-            centre3 = rig.plane.to_3d(arr.centres[i])
-            d = cam_pos - centre3
-            d /= np.linalg.norm(d)
-            ca, sa = np.cos(-arr.angles[i]), np.sin(-arr.angles[i])
-            d_local = np.array([ca * d[0] - sa * d[1], sa * d[0] + ca * d[1], d[2]])
-            e = errs.instruments[i]
-            k = int(arr.classes[i])
-            p_miss = rate(miss_rate[k], tilt, f, quality, profile)
-            p_conf = rate(conf_rate[k], tilt, f, quality, profile)
-            p_red = rate(profile.redundant, tilt, f, quality, profile)
-            if e.miss.uniform(d_local) < p_miss:
-                injected.append({"view": vid, "instrument": i, "error": "miss"})
-                continue
-            cls = k
-            if e.confusion.uniform(d_local) < p_conf:
-                cls = e.confused_as
-                injected.append({"view": vid, "instrument": i, "error": "confusion", "as": cls})
-            mask = _rasterize(px, (H, W), rng, profile.mask_jitter_px, int(rng.integers(-1, 2)))
-            if mask.any():
-                records.append((mask, cls, float(rng.uniform(0.7, 1.0) if cls == k else rng.uniform(0.5, 0.9))))
-            if e.redundant.uniform(d_local) < p_red:
-                part = arr.partial_polygon(i, e.redundant_frac)
-                ppx, pfront = rig.project_table(ee2base, part)
-                if pfront.all():
-                    rm = _rasterize(ppx, (H, W), rng, profile.mask_jitter_px)
-                    if rm.any():
-                        rcls = e.confused_as if e.redundant_class_swap else cls
-                        records.append((rm, rcls, float(rng.uniform(0.4, 0.8))))
-                        injected.append({"view": vid, "instrument": i, "error": "redundant", "as": rcls})
-        # false detections anywhere in the view, and persistent sites
-        fds = []
-        n_false = rng.poisson(quality * profile.false_rate * (1 + profile.oblique_gain * tilt / (np.pi / 8)))
-        for _ in range(int(n_false)):
-            c = view_uv.mean(axis=0) + rng.uniform(-0.45, 0.45, 2) * (view_uv.max(axis=0) - view_uv.min(axis=0))
-            fds.append((c, rng.uniform(-np.pi, np.pi), rng.uniform(40, 120), rng.uniform(8, 30), int(rng.integers(18)), "random"))
-        for (c, a, L, Wd, sc, fld) in errs.sites:
-            d = cam_pos - rig.plane.to_3d(c)
-            d /= np.linalg.norm(d)
-            if fld.uniform(d) < profile.persistent_rate:
-                fds.append((c, a, L, Wd, sc, "persistent"))
-        for (c, a, L, Wd, sc, kind) in fds:
-            R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
-            rect = np.array([[-L / 2, -Wd / 2], [L / 2, -Wd / 2], [L / 2, Wd / 2], [-L / 2, Wd / 2]]) @ R.T + c
-            px, front = rig.project_table(ee2base, rect)
-            if not front.all():
-                continue
-            m = _rasterize(px, (H, W), rng, profile.mask_jitter_px)
-            if m.sum() < 30:
-                continue
-            records.append((m, sc, float(rng.uniform(0.5, 0.85))))
-            injected.append({"view": vid, "error": f"false_{kind}", "as": sc})
-        order = rng.permutation(len(records))
-        for j in order:
+        _false_detections(scene, ee2base, view_uv, tilt, quality, cam_pos, rng, vid, records, injected, (H, W))
+        for j in rng.permutation(len(records)):
             m, cls, score = records[j]
             preds.append({"image_id": vid, "category_id": int(cls) + 1, "segmentation": encode_mask(m),
                           "score": round(score, 4)})
-        # depth: ray-plane intersection, instruments THICKNESS_MM above the cloth, invalid-depth holes
-        rays = cam.rays(pix)
-        n_cam = cam2base[:3, :3].T @ np.asarray(rig.plane.normal)
-        o_cam = cam2base[:3, :3].T @ (rig.plane.origin - cam_pos)
-        t = (o_cam @ n_cam) / (rays @ n_cam)
-        # instruments are a raised plane THICKNESS_MM above the cloth
-        t_top = (o_cam @ n_cam + THICKNESS_MM) / (rays @ n_cam)
-        z = np.where(inst_union, t_top.reshape(H, W), t.reshape(H, W))
-        holes = _holes((H, W), float(rng.uniform(0.01, 0.04)), rng) | (inst_union & _holes((H, W), 0.15, rng, 2.0))
-        depth = np.where(holes | ~(z > 0), 0, np.rint(z / DEPTH_SCALE_MM)).astype(np.uint16)
+        depth = _depth_image(scene, cam2base, inst_union, rng)
         with atomic_path(out / "depth" / f"view_{vid}.png") as tmp:
             cv2.imwrite(str(tmp), depth)
         views.append({"id": vid, "pose": [round(float(x), 9) for x in pose], "depth": f"depth/view_{vid}.png"})
+    _write_capture_files(out, name or out.name, scene, preds, gt_anns, views, injected)
+    return out
+
+
+def _write_capture_files(out: Path, name: str, scene: _Scene, preds, gt_anns, views, injected) -> None:
+    """Predictions, ground truths and diagnostics first, ``capture.json`` last (the resume marker)."""
+    arr, rig, cam = scene.arr, scene.rig, scene.rig.camera
     write_json(out / "predictions.json", preds, indent=None)
-    gt_classes = [int(k) for k in arr.classes]
     write_geojson(out / "ground_truth.geojson",
-                  ground_truth_geojson(gt_classes, [arr.rectangle(i) for i in range(len(arr))], CLASSES, rig.plane))
+                  ground_truth_geojson([int(k) for k in arr.classes], [arr.rectangle(i) for i in range(len(arr))],
+                                       CLASSES, rig.plane))
     write_json(out / "gt_home_coco.json", {
-        "images": [{"id": 1, "width": W, "height": H, "file_name": "rgb/view_1.png"}],
+        "images": [{"id": 1, "width": cam.width, "height": cam.height, "file_name": "rgb/view_1.png"}],
         "annotations": gt_anns, "categories": [{"id": i + 1, "name": c} for i, c in enumerate(CLASSES)]}, indent=None)
-    write_json(out / "sim.json", {"profile": profile.to_dict(), "injected": injected,
+    write_json(out / "sim.json", {"profile": scene.profile.to_dict(), "injected": injected,
                                   "instruments": [{"class": CLASSES[int(k)], "centre": arr.centres[i].round(3).tolist(),
                                                    "angle": round(float(arr.angles[i]), 6)}
                                                   for i, k in enumerate(arr.classes)]})
     write_json(out / "capture.json", {
-        "format": FORMAT, "version": VERSION, "name": name or out.name, "pose_convention": POSE_CONVENTION,
+        "format": FORMAT, "version": VERSION, "name": name, "pose_convention": POSE_CONVENTION,
         "intrinsics": cam.to_dict(), "cam2ee": np.round(rig.cam2ee, 12).tolist(), "classes": CLASSES,
         "depth_scale_mm": DEPTH_SCALE_MM, "views": views, "predictions": "predictions.json",
         "ground_truth": {"location_map": "ground_truth.geojson"}})
-    return out
 
 
 def simulate_dataset(out, n_arrangements: int, n_views: int, profile: DetectorProfile, seed: int,
