@@ -50,3 +50,30 @@ def test_invalid_depth_fraction_of_bg_images():
         im = cv2.imread(str(f))
         fr.append(np.all(im == 0, axis=2).mean())
     assert 0.005 < np.median(fr) < 0.07
+
+
+def test_cli_maps_a0_with_plane_fallback(tmp_path, capsys):
+    import json
+
+    from surgvision.cli import main
+    from surgvision.io.coco import encode_mask
+
+    views = [2, 3, 4, 5, 8, 9, 13, 14, 16, 17, 18, 23, 24, 27]
+    m = np.zeros((480, 640), np.uint8)
+    m[200:230, 250:420] = 1  # one instrument-sized mask in the middle of every view
+    preds = [{"image_id": k, "category_id": 4, "segmentation": encode_mask(m), "score": 0.9} for k in views]
+    (tmp_path / "preds.json").write_text(json.dumps(preds))
+    cfg = tmp_path / "he.json"
+    cfg.write_text(json.dumps({"cam2ee": CONFIG["cam2ee"]}))
+    args = ["table", "map", str(A0), "--out", str(tmp_path / "out"), "--no-plot",
+            "--intrinsics", json.dumps(CONFIG["intrinsics"]), "--hand-eye", str(cfg),
+            "--plane", json.dumps(CONFIG["table_plane"])]
+    rc = main(args)
+    err = capsys.readouterr().err
+    assert rc == 2 and "no predictions" in err and len(err.strip().splitlines()) == 1
+    assert main(args + ["--predictions", str(tmp_path / "preds.json")]) == 0
+    geo = json.loads((tmp_path / "out" / "location_map.geojson").read_text())
+    kinds = [f["properties"]["kind"] for f in geo["features"]]
+    assert "instrument" in kinds or "unassigned" in kinds
+    views_json = json.loads((tmp_path / "out" / "views.json").read_text())
+    assert [v["view"] for v in views_json] == views

@@ -112,18 +112,12 @@ def read_poses(path) -> list:
     :func:`surgvision.table.planning.plan_to_dict`, or an ``N x 6`` ``.npy`` (the A0 layout)."""
     from pathlib import Path
 
-    from surgvision.geometry.poses import matrix_from_xyzabc
+    from surgvision.geometry.poses import matrix_from_xyzabc, read_pose_array
     from surgvision.io.jsonfile import read_json
 
     path = Path(path)
     if path.suffix == ".npy":
-        try:
-            arr = np.load(path, allow_pickle=False)
-        except (ValueError, OSError, EOFError) as e:
-            raise InputError(f"cannot read poses: {e}", source=path) from None
-        if arr.ndim != 2 or arr.shape[1] != 6:
-            raise InputError(f"expected N x 6 poses, got {arr.shape}", source=path)
-        return [matrix_from_xyzabc(p, path, f"row {i}") for i, p in enumerate(arr)]
+        return [matrix_from_xyzabc(p, path, f"row {i}") for i, p in enumerate(read_pose_array(path))]
     d = read_json(path, "poses")
     if isinstance(d, dict) and isinstance(d.get("views"), list):
         out = []

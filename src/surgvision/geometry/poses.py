@@ -139,3 +139,18 @@ def rotation_angle(R) -> float:
     c = (np.trace(R) - 1.0) / 2.0
     s = np.linalg.norm([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / 2.0
     return float(np.arctan2(s, c))
+
+
+def read_pose_array(path) -> np.ndarray:
+    """Read an ``N x 6`` ``.npy`` of XYZABC poses (the A0 layout's ``pose.npy``), validated."""
+    from surgvision.errors import InputError
+
+    try:
+        arr = np.load(path, allow_pickle=False)
+    except FileNotFoundError:
+        raise InputError("pose file not found", source=path) from None
+    except (ValueError, OSError, EOFError) as e:
+        raise InputError(f"cannot read poses: {e}", source=path) from None
+    if arr.ndim != 2 or arr.shape[1] != 6:
+        raise InputError(f"expected N x 6 poses, got shape {arr.shape}", source=path)
+    return arr.astype(float)

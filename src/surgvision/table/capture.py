@@ -27,7 +27,8 @@ import numpy as np
 from surgvision.errors import InputError
 from surgvision.geometry.camera import PinholeCamera, check_cloud, valid_depth
 from surgvision.geometry.plane import Plane, fit_plane_ransac
-from surgvision.geometry.poses import check_transform, invert, matrix_from_xyzabc, transform_points
+from surgvision.geometry.poses import (check_transform, invert, matrix_from_xyzabc, read_pose_array,
+                                       transform_points)
 from surgvision.io.jsonfile import read_json
 from surgvision.log import logger
 
@@ -255,12 +256,7 @@ def read_a0(path: str | Path, config: dict | None = None, config_source=None) ->
     path = Path(path)
     config = config or {}
     pose_file = path / "pose" / "pose.npy"
-    try:
-        poses = np.load(pose_file, allow_pickle=False)
-    except (ValueError, OSError, EOFError) as e:
-        raise InputError(f"cannot read poses: {e}", source=pose_file) from None
-    if poses.ndim != 2 or poses.shape[1] != 6:
-        raise InputError(f"expected N x 6 poses, got shape {poses.shape}", source=pose_file)
+    poses = read_pose_array(pose_file)
     ks = sorted(int(p.stem.split("_")[1]) for p in (path / "rgb").glob("view_*.png")
                 if p.stem.split("_")[1].isdigit())
     if not ks:
