@@ -28,8 +28,10 @@ The model, per instrument i and view v:
   table edge) detected from a viewpoint-coherent subset of views with a fixed class.
 * **Mask noise.** Vertex jitter (``mask_jitter_px``) and a random 1-pixel dilation or erosion.
 
-Base rates per profile were calibrated (``surgvision table simulate`` + ``table evaluate`` over 20
-arrangements) so that the mean single-view error count is close to the paper's.
+Base rates per profile were calibrated (``surgvision table simulate`` + ``table evaluate`` over 20 and
+60 arrangements) so that the mean home-view error count is close to the paper's (4.9, 6.7, 6.4); the
+weak classes' errors are more coherent over viewpoints (``weak_coherence``), which is what lets
+them defeat the voting. The multi-view figures are then outcomes, not fitted: see the README.
 """
 
 from __future__ import annotations
