@@ -4,6 +4,11 @@
 with ``u ~ U(-1, 1)``. The paper writes one symbol u; the authors' A0 poses show independent draws
 per coordinate (view 2: u_X = 0.50, u_Y = 0.25, u_Z = 0.31), which we follow. Constants: X0 = 500 mm,
 Y0 = 0, Z0 = 650 mm, Ta = 100 mm, A0 = -pi, B0 = 0, C0 = pi, Oa = pi/8.
+
+Noticed, not changed: the 28 published A0 poses stay within |Y| <= 169 mm and |A - A0| <= 0.33 rad,
+far inside Eq. 3's +-300 mm and +-0.79 rad (28 uniform draws would exceed 250 mm and 0.6 rad almost
+surely), so the authors' robot probably sampled narrower ranges than printed. We follow the paper
+as printed; pass other constants to :class:`PoseSampler` to match a real rig.
 """
 
 from __future__ import annotations
