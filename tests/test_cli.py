@@ -102,3 +102,15 @@ def test_demo_small(tmp_path, capsys, monkeypatch):
     for name in ("table1.txt", "sweep.png", "sweep.json", "evaluation/evaluation.json",
                  "evaluation/arr_00_map.png", "map_arr_00/location_map.geojson"):
         assert (d / name).is_file(), name
+
+
+def test_bench_features_json_schema(capsys):
+    assert main(["bench", "features", "--quick", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    names = {c["case"] for c in doc["cases"]}
+    assert names == {"reduced_fhog_640x480", "pyramid_13_levels_640x480", "conv_111x6x6x10_pyramid_640x480",
+                     "conv_1122x10x10x10_pyramid_640x360"}
+    for c in doc["cases"]:
+        assert {"case", "median_s", "baseline", "baseline_median_s", "target_s", "paper_s", "peak_rss_mb"} <= set(c)
+    conv = [c for c in doc["cases"] if c["case"].startswith("conv")]
+    assert all(c["flops"] > 1e9 and c["gemm_bound_s"] > 0 for c in conv)

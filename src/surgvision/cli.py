@@ -258,6 +258,24 @@ def cmd_bench_table(args) -> int:
     return 0
 
 
+def cmd_bench_features(args) -> int:
+    from surgvision.bench.features import run_features_bench
+
+    doc = run_features_bench(repeats=args.repeats, quick=args.quick)
+    if args.json:
+        print(json.dumps(doc))
+    else:
+        for c in doc["cases"]:
+            line = f"{c['case']:<36} {1e3 * c['median_s']:9.2f} ms  target {1e3 * c['target_s']:.0f} ms"
+            if c.get("baseline_median_s"):
+                line += f"  baseline {1e3 * c['baseline_median_s']:.0f} ms ({c['baseline']}), x{c['speedup']:.0f}"
+            if c.get("flops"):
+                line += (f"  {c['flops'] / 1e9:.1f} GFLOP = {1e3 * c['gemm_bound_s']:.0f} ms at the measured"
+                         f" {c['gemm_gflops']:.0f} GFLOP/s; traced peak {c['traced_peak_mb']:.0f} MB")
+            print(line)
+    return 0
+
+
 # ---------------------------------------------------------------- parser
 
 def build_parser() -> argparse.ArgumentParser:
@@ -344,6 +362,11 @@ def build_parser() -> argparse.ArgumentParser:
     bt.add_argument("--repeats", type=_positive_int, default=30)
     bt.add_argument("--quick", action="store_true", help="fewer repeats and sizes (smoke test)")
     bt.set_defaults(func=cmd_bench_table)
+    bf = bs.add_parser("features", help="FHOG, pyramids and multi-template convolution")
+    bf.add_argument("--json", action="store_true")
+    bf.add_argument("--repeats", type=_positive_int, default=10)
+    bf.add_argument("--quick", action="store_true", help="fewer repeats (smoke test)")
+    bf.set_defaults(func=cmd_bench_features)
     return p
 
 
