@@ -99,3 +99,21 @@ def test_empty_views_and_bad_class():
     assert m.result().candidates == []
     with pytest.raises(ValueError, match="class id"):
         m.add_view(ViewMap(2, box(0, 0, 1, 1)[None], [5], [1.0]))
+
+
+def test_tie_order_within_one_vote_count():
+    # c0 {A:3, B:3}, c1 {A:3}: assigning first gives B to c0 (its sole holder) and then A to c1;
+    # withholding ties first loses A to the conflict and c1 gets nothing
+    V = np.array([[3, 3], [3, 0]])
+    a, conflicts = assign_classes(V)
+    assert a.tolist() == [1, 0] and conflicts == []
+    a, conflicts = assign_classes(V, assign_first=False)
+    assert a.tolist() == [1, -1] and conflicts == [0]
+
+
+@pytest.mark.parametrize("assign_first", [True, False])
+def test_both_tie_orders_agree_with_the_reference(assign_first):
+    views = synthetic_views(15, seed=4)
+    fm = fuse(views, 25, assign_first=assign_first)
+    _, _, assignment = fuse_shapely_allpairs(views, 25, assign_first=assign_first)
+    assert [(-1 if c.class_id is None else c.class_id) for c in fm.candidates] == assignment.tolist()

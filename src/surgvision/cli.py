@@ -97,7 +97,8 @@ def cmd_table_map(args) -> int:
 
     cap = _load_capture(args)
     out = Path(args.out) if args.out else Path("surgvision-runs") / "map" / cap.name
-    summary = map_job(cap, out, args.match_iou, args.radius, not args.no_plot, args.gt, args.eval_iou)
+    summary = map_job(cap, out, args.match_iou, args.radius, not args.no_plot, args.gt, args.eval_iou,
+                      not args.conflict_first)
     if args.json:
         print(json.dumps(summary))
     else:
@@ -116,7 +117,8 @@ def cmd_table_evaluate(args) -> int:
     from surgvision.table.jobs import evaluate_dataset, format_table
 
     results, doc = evaluate_dataset(args.dataset, args.match_iou, args.eval_iou, args.radius,
-                                    Path(args.out) if args.out else None, args.plots, args.gt)
+                                    Path(args.out) if args.out else None, args.plots, args.gt,
+                                    assign_first=not args.conflict_first)
     if args.json:
         print(json.dumps(doc))
     else:
@@ -132,7 +134,7 @@ def cmd_table_sweep(args) -> int:
     for t in args.iou:
         if not 0 <= t < 1:
             raise InputError(f"matching thresholds must be in [0, 1), got {t}", field="--iou")
-    doc = sweep_dataset(args.dataset, args.iou, args.eval_iou, args.radius)
+    doc = sweep_dataset(args.dataset, args.iou, args.eval_iou, args.radius, assign_first=not args.conflict_first)
     raw = doc.pop("_raw")
     out = Path(args.out)
     write_json(out / "sweep.json", doc)
@@ -296,6 +298,8 @@ def build_parser() -> argparse.ArgumentParser:
         q.add_argument("--match-iou", type=_unit, default=0.3, help="polygon matching threshold (paper: 0.3)")
         q.add_argument("--eval-iou", type=_unit, default=0.3, help="evaluation threshold (paper: 0.3)")
         q.add_argument("--radius", type=int, default=4, help="pixels searched around invalid depth (default 4)")
+        q.add_argument("--conflict-first", action="store_true",
+                       help="withhold every tied class before assigning at a vote count (default: assign first)")
 
     m = ts.add_parser("map", help="fuse a capture's views into a location map (GeoJSON + PNG)")
     m.add_argument("capture", help="capture folder (capture.json) or the authors' A0 layout")
@@ -327,6 +331,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true")
     s.add_argument("--eval-iou", type=_unit, default=0.3)
     s.add_argument("--radius", type=int, default=4)
+    s.add_argument("--conflict-first", action="store_true", help="tie order, see 'table evaluate --help'")
     s.set_defaults(func=cmd_table_sweep)
 
     si = ts.add_parser("simulate", help="simulated captures (predictions of a detector profile)")

@@ -49,7 +49,7 @@ def _rect(c, length, width, a):
     return np.array([c - h * d - w * n, c + h * d - w * n, c + h * d + w * n, c - h * d + w * n])
 
 
-def fuse_shapely_allpairs(views, n_classes: int, match_iou: float = 0.3):
+def fuse_shapely_allpairs(views, n_classes: int, match_iou: float = 0.3, assign_first: bool = True):
     """The plain reference: shapely IoU of all N^2 pairs, connected components, Eq. 2, steps 1-4.
 
     Returns ``(candidates, finals, assignment)``: member index arrays, the final polygon of each and
@@ -87,7 +87,7 @@ def fuse_shapely_allpairs(views, n_classes: int, match_iou: float = 0.3):
     S = np.zeros((n_comp, n_classes))
     np.add.at(V, (comp, cls), 1)
     np.add.at(S, (comp, cls), scores)
-    assignment, _ = assign_classes(V, S)
+    assignment, _ = assign_classes(V, S, assign_first)
     return cands, finals, assignment
 
 

@@ -16,10 +16,10 @@ from surgvision.table.pipeline import lift_capture, map_capture, vote_incrementa
 
 
 def map_job(capture, out: Path, match_iou: float = 0.3, radius: int = 4, plot: bool = True,
-            gt_path=None, eval_iou: float = 0.3) -> dict:
+            gt_path=None, eval_iou: float = 0.3, assign_first: bool = True) -> dict:
     """Map one capture; write ``location_map.geojson``, ``views.json``, ``config.json`` and a plot."""
     cap = capture if not isinstance(capture, (str, Path)) else read_capture(capture)
-    run = map_capture(cap, match_iou, radius)
+    run = map_capture(cap, match_iou, radius, assign_first)
     final = run.final
     gt = None
     if gt_path is not None or cap.ground_truth:
@@ -35,7 +35,8 @@ def map_job(capture, out: Path, match_iou: float = 0.3, radius: int = 4, plot: b
                          "classes": sorted(cap.classes[k] for k in fm.class_layout())})
     write_json(out / "views.json", per_view)
     write_json(out / "config.json", {"capture": str(cap.source), "match_iou": match_iou, "radius_px": radius,
-                                     "eval_iou": eval_iou, "table_plane": cap.plane().to_dict()})
+                                     "eval_iou": eval_iou, "assign_first": assign_first,
+                                     "table_plane": cap.plane().to_dict()})
     summary = {"capture": cap.name, "views": len(cap.views), "instruments": len(final.assigned),
                "unassigned": sum(c.class_id is None for c in final.candidates),
                "rejected": len(run.rejected()), "conflicts": [cap.classes[k] for k in final.conflicts]}
@@ -57,7 +58,7 @@ def map_job(capture, out: Path, match_iou: float = 0.3, radius: int = 4, plot: b
 
 def evaluate_dataset(dataset, match_iou: float = 0.3, eval_iou: float = 0.3, radius: int = 4,
                      out: Path | None = None, plots: bool = False, gt_kind: str | None = None,
-                     show_progress: bool | None = None):
+                     show_progress: bool | None = None, assign_first: bool = True):
     """ESV, EMV, MNVC and mIoU of every capture of a dataset (Table 1)."""
     from surgvision.table.capture import find_captures
 
@@ -67,7 +68,7 @@ def evaluate_dataset(dataset, match_iou: float = 0.3, eval_iou: float = 0.3, rad
         gt_path = cap.ground_truth.get(gt_kind) if gt_kind else None
         gcls, gpolys = ground_truth(cap, gt_path, gt_kind)
         vms = lift_capture(cap, radius)
-        maps = vote_incrementally(vms, len(cap.classes), match_iou)
+        maps = vote_incrementally(vms, len(cap.classes), match_iou, assign_first)
         res = evaluate_run(cap.name, vms, maps, gcls, gpolys, eval_iou)
         results.append(res)
         if out is not None and plots:
@@ -81,7 +82,8 @@ def evaluate_dataset(dataset, match_iou: float = 0.3, eval_iou: float = 0.3, rad
                                                [dict(r, view_id=v.view_id) for v in vms for r in v.rejected]))
     summary = summarize(results)
     doc = {"arrangements": [r.to_dict() for r in results], **summary,
-           "config": {"match_iou": match_iou, "eval_iou": eval_iou, "radius_px": radius}}
+           "config": {"match_iou": match_iou, "eval_iou": eval_iou, "radius_px": radius,
+                      "assign_first": assign_first}}
     if out is not None:
         write_json(Path(out) / "evaluation.json", doc)
     return results, doc
@@ -111,7 +113,8 @@ def format_table(results, doc) -> str:
     return "\n".join(lines)
 
 
-def sweep_dataset(dataset, thresholds, eval_iou: float = 0.3, radius: int = 4, show_progress=None) -> dict:
+def sweep_dataset(dataset, thresholds, eval_iou: float = 0.3, radius: int = 4, show_progress=None,
+                  assign_first: bool = True) -> dict:
     """Fig. 6: correct instruments after each view, per matching threshold, per arrangement."""
     from surgvision.table.capture import find_captures
 
@@ -123,7 +126,7 @@ def sweep_dataset(dataset, thresholds, eval_iou: float = 0.3, radius: int = 4, s
         vms = lift_capture(cap, radius)
         names.append(cap.name)
         for t in thresholds:
-            maps = vote_incrementally(vms, len(cap.classes), t)
+            maps = vote_incrementally(vms, len(cap.classes), t, assign_first)
             row = []
             for fm in maps:
                 cls, polys = fm.instruments()

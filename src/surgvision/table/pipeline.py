@@ -58,9 +58,10 @@ def lift_capture(cap: Capture, radius: int = 4) -> list[ViewMap]:
     return maps
 
 
-def vote_incrementally(view_maps, n_classes: int, match_iou: float = 0.3) -> list[FinalMap]:
+def vote_incrementally(view_maps, n_classes: int, match_iou: float = 0.3,
+                       assign_first: bool = True) -> list[FinalMap]:
     """The final map after each added view (the paper's incremental protocol)."""
-    mv = MultiViewMap(n_classes, match_iou)
+    mv = MultiViewMap(n_classes, match_iou, assign_first)
     out = []
     for vm in view_maps:
         mv.add_view(vm)
@@ -68,7 +69,7 @@ def vote_incrementally(view_maps, n_classes: int, match_iou: float = 0.3) -> lis
     return out
 
 
-def map_capture(cap: Capture, match_iou: float = 0.3, radius: int = 4) -> MappingRun:
+def map_capture(cap: Capture, match_iou: float = 0.3, radius: int = 4, assign_first: bool = True) -> MappingRun:
     """Lift every view and vote incrementally."""
     vms = lift_capture(cap, radius)
-    return MappingRun(cap, vms, vote_incrementally(vms, len(cap.classes), match_iou))
+    return MappingRun(cap, vms, vote_incrementally(vms, len(cap.classes), match_iou, assign_first))

@@ -250,7 +250,7 @@ def candidate_tables(parent, n, ei, ej, ev, scores, class_ids, n_classes):
 
 
 @njit(cache=True)
-def assign_core(V, S):
+def assign_core(V, S, assign_first):
     """The class-assignment loop of :func:`surgvision.table.voting.assign_classes`."""
     C, K = V.shape
     assignment = np.full(C, -1, np.int64)
@@ -258,6 +258,7 @@ def assign_core(V, S):
     eligible = np.ones(C, np.bool_)
     open_cls = np.ones(K, np.bool_)
     n_elig, n_open = C, K
+    count = np.zeros(K, np.int64)
     while n_elig > 0 and n_open > 0:
         m = 0.0
         for c in range(C):
@@ -267,32 +268,35 @@ def assign_core(V, S):
                         m = V[c, k]
         if m <= 0:
             break
-        clash = False
         for k in range(K):
+            count[k] = 0
             if open_cls[k]:
-                cnt = 0
                 for c in range(C):
                     if eligible[c] and V[c, k] == m:
-                        cnt += 1
-                if cnt >= 2:
-                    conflict[k] = True
-                    open_cls[k] = False
-                    n_open -= 1
-                    clash = True
-        if clash:
-            continue
-        # lowest candidate at the maximum; within it the higher score sum, then the lower class
+                        count[k] += 1
+        # lowest candidate at the maximum for a class it alone holds there; within that candidate the
+        # higher score sum, then the lower class
         best_c, best_k = -1, -1
         for c in range(C):
             if eligible[c]:
                 for k in range(K):
-                    if open_cls[k] and V[c, k] == m:
+                    if open_cls[k] and V[c, k] == m and count[k] == 1:
                         if best_c < 0:
                             best_c, best_k = c, k
                         elif c == best_c and S[c, k] > S[c, best_k]:
                             best_k = k
                 if best_c >= 0:
                     break
+        clash = False
+        if best_c < 0 or not assign_first:
+            for k in range(K):
+                if open_cls[k] and count[k] >= 2:
+                    conflict[k] = True
+                    open_cls[k] = False
+                    n_open -= 1
+                    clash = True
+        if clash or best_c < 0:
+            continue
         assignment[best_c] = best_k
         eligible[best_c] = False
         open_cls[best_k] = False

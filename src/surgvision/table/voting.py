@@ -15,9 +15,13 @@ Three steps over the polygons of all views:
 3. **Classes** (steps 1-4 of the paper): repeatedly take the (candidate, class) pair with the most
    votes among eligible candidates and unmatched classes, assign it, drop the candidate and all votes
    for that class. *Conflict*: when the current maximum is reached by two or more candidates for the
-   same class, that class is not matched at all and its votes are dropped (conflicts are resolved
-   before any assignment at the same vote count). A candidate whose top count ties between two
-   classes takes the class with the higher summed score of its votes, then the lower class id. The
+   same class, that class is not matched at all and its votes are dropped. The paper leaves the order
+   within one vote count open; by default pairs whose class is held at that count by one candidate
+   alone are assigned first, and a class is declared in conflict only when nothing else is left at
+   that count (assigning first can dissolve a tie: a candidate tied for class A that is the sole
+   holder of class B takes B, and A goes to the other candidate). ``assign_first=False`` withholds
+   every tied class first. A candidate whose top count ties between two classes takes the class
+   with the higher summed score of its votes, then the lower class id. The
    loop ends when all classes are matched, no eligible candidate is left, or no votes for unmatched
    classes remain. Candidates that get no class stay in the output as unassigned, with their votes.
 
@@ -88,7 +92,7 @@ class FinalMap:
         return [c.class_id for c in a], [self.corners[c.final] for c in a]
 
 
-def assign_classes(votes: np.ndarray, score_sums: np.ndarray | None = None):
+def assign_classes(votes: np.ndarray, score_sums: np.ndarray | None = None, assign_first: bool = True):
     """The paper's class-assignment steps 1-4 with its conflict rule.
 
     Parameters
@@ -98,6 +102,10 @@ def assign_classes(votes: np.ndarray, score_sums: np.ndarray | None = None):
     score_sums : (C, K) float ndarray, optional
         Summed detection scores of those votes, used only to break a tie between two classes of
         one candidate.
+    assign_first : bool
+        Order within one vote count (the paper does not say): True (default) first assigns the
+        pairs whose class is held at that count by one candidate alone and declares a conflict only
+        when nothing else is left at that count; False withholds every tied class first.
 
     Returns
     -------
@@ -120,7 +128,7 @@ def assign_classes(votes: np.ndarray, score_sums: np.ndarray | None = None):
     S = np.zeros_like(V) if score_sums is None else np.asarray(score_sums, dtype=np.float64)
     if V.ndim != 2 or S.shape != V.shape:
         raise ValueError("votes and score_sums must be (candidates, classes) arrays of one shape")
-    assignment, conflict = assign_core(np.ascontiguousarray(V), np.ascontiguousarray(S))
+    assignment, conflict = assign_core(np.ascontiguousarray(V), np.ascontiguousarray(S), bool(assign_first))
     return assignment, [int(k) for k in np.flatnonzero(conflict)]
 
 
@@ -133,6 +141,8 @@ class MultiViewMap:
         Number of instrument classes (class ids ``0 .. n_classes-1``).
     match_iou : float
         Matching threshold; polygons with IoU strictly greater are joined (paper: 0.3).
+    assign_first : bool
+        Tie order of :func:`assign_classes`.
 
     Examples
     --------
@@ -146,11 +156,12 @@ class MultiViewMap:
     [1]
     """
 
-    def __init__(self, n_classes: int, match_iou: float = 0.3):
+    def __init__(self, n_classes: int, match_iou: float = 0.3, assign_first: bool = True):
         if not 0.0 <= match_iou < 1.0:
             raise ValueError(f"match_iou must be in [0, 1), got {match_iou}")
         self.n_classes = int(n_classes)
         self.match_iou = float(match_iou)
+        self.assign_first = bool(assign_first)
         self.corners = np.zeros((0, 4, 2))
         self._area = np.zeros(0)
         self._box = np.zeros((0, 4))
@@ -223,7 +234,7 @@ class MultiViewMap:
         comp, final_of, V, S = candidate_tables(self._parent, N, ei, ej, ev, self.scores, self.class_ids,
                                                 self.n_classes)
         C = len(final_of)
-        assignment, conflicts = assign_classes(V, S)
+        assignment, conflicts = assign_classes(V, S, self.assign_first)
         members_sorted = np.argsort(comp, kind="stable")
         bounds = np.searchsorted(comp[members_sorted], np.arange(C + 1))
         conflict_set = set(conflicts)
@@ -242,9 +253,9 @@ class MultiViewMap:
                         sorted(conflict_set))
 
 
-def fuse(views, n_classes: int, match_iou: float = 0.3) -> FinalMap:
+def fuse(views, n_classes: int, match_iou: float = 0.3, assign_first: bool = True) -> FinalMap:
     """Fuse all views at once: the final location map of :class:`MultiViewMap`."""
-    m = MultiViewMap(n_classes, match_iou)
+    m = MultiViewMap(n_classes, match_iou, assign_first)
     for v in views:
         m.add_view(v)
     return m.result()
