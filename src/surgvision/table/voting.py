@@ -36,8 +36,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from surgvision.table.locmap import ViewMap
-from surgvision.table.polyiou import (assign_core, candidate_tables, pairwise_iou, quad_stats,
-                                      union_edges)
+from surgvision.table.polyiou import pairwise_iou, quad_stats
+from surgvision.table.voting_kernels import assign_core, candidate_tables, union_edges
 
 
 @dataclass
