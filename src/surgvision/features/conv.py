@@ -80,7 +80,7 @@ def convolve(feat, templates) -> list[np.ndarray]:
             raise InputError(f"template {i} must be (h, w, c), got shape {t.shape}", field="templates")
         groups[t.shape].append(i)
     out = [None] * len(tlist)
-    for shape, idx in groups.items():
+    for idx in groups.values():
         R = convolve_same_size(feat, np.stack([tlist[i] for i in idx]))
         for k, i in enumerate(idx):
             out[i] = R[k]

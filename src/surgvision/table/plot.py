@@ -61,13 +61,13 @@ def plot_location_map(path, final_map, classes, gt_classes=None, gt_polys=None, 
     if report is not None and gt_polys is not None:
         assigned = final_map.assigned
         marks = []
-        for g, p, _ in report.misclassified:
+        for g, _, _ in report.misclassified:
             marks.append((np.mean(gt_polys[g], axis=0), "misclassification", "tab:orange"))
         for g in report.omitted:
             marks.append((np.mean(gt_polys[g], axis=0), "omission", "tab:red"))
         for p in report.false:
             marks.append((np.mean(final_map.corners[assigned[p].final], axis=0), "false detection", "tab:purple"))
-        for p, g in report.redundant:
+        for p, _ in report.redundant:
             marks.append((np.mean(final_map.corners[assigned[p].final], axis=0), "redundancy", "tab:brown"))
         seen = set()
         for (x, y), label, col in marks:
