@@ -64,6 +64,7 @@ class Capture:
     depth_scale_mm: float = 1.0
     source: Path | None = None
     name: str = ""
+    _clouds: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def view_ids(self) -> list:
@@ -77,7 +78,15 @@ class Capture:
         return list(range(1, len(self.classes) + 1))
 
     def load_cloud(self, view: View) -> np.ndarray | None:
-        """The view's organized cloud (camera frame, mm), or None when the capture has none."""
+        """The view's organized cloud (camera frame, mm), or None when the capture has none.
+
+        Clouds are read once and kept: the plane fit and the lifting both need them.
+        """
+        if view.id not in self._clouds:
+            self._clouds[view.id] = self._read_cloud(view)
+        return self._clouds[view.id]
+
+    def _read_cloud(self, view: View) -> np.ndarray | None:
         if view.xyz is not None:
             try:
                 arr = np.load(view.xyz, allow_pickle=False)
