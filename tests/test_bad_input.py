@@ -195,3 +195,18 @@ def test_atomic_write_keeps_old_file_on_failure(tmp_path):
             raise RuntimeError("interrupted")
     assert target.read_text() == "old"
     assert [p.name for p in tmp_path.iterdir()] == ["x.json"]
+
+
+def test_evaluate_keep_going_lists_the_bad_capture(sim_dataset, tmp_path, capsys):
+    ds = tmp_path / "ds"
+    shutil.copytree(sim_dataset, ds)
+    (ds / "arr_01" / "predictions.json").write_text("[{")
+    rc, err = run(capsys, "table", "evaluate", str(ds))
+    assert_one_line_error(rc, err, "arr_01", "predictions.json")
+    rc = main(["table", "evaluate", str(ds), "--keep-going", "--json"])
+    captured = capsys.readouterr()
+    doc = json.loads(captured.out)
+    assert rc == 2
+    assert [a["id"] for a in doc["arrangements"]] == ["arr_00", "arr_02"]
+    assert len(doc["failures"]) == 1 and "arr_01" in doc["failures"][0]["capture"]
+    assert "predictions.json" in captured.err and "Traceback" not in captured.err

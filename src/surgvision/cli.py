@@ -118,12 +118,14 @@ def cmd_table_evaluate(args) -> int:
 
     results, doc = evaluate_dataset(args.dataset, args.match_iou, args.eval_iou, args.radius,
                                     Path(args.out) if args.out else None, args.plots, args.gt,
-                                    assign_first=not args.conflict_first)
+                                    assign_first=not args.conflict_first, keep_going=args.keep_going)
     if args.json:
         print(json.dumps(doc))
-    else:
+    elif results:
         print(format_table(results, doc))
-    return 0
+    for f in doc["failures"]:
+        print(f"surgvision: error: {f['error']}", file=sys.stderr)
+    return 2 if doc["failures"] else 0
 
 
 def cmd_table_sweep(args) -> int:
@@ -321,6 +323,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--out", help="write evaluation.json (and with --plots one map per arrangement) here")
     e.add_argument("--plots", action="store_true", help="with --out: a Fig. 5-style PNG per arrangement")
     e.add_argument("--gt", choices=["location_map", "coco"], help="which ground truth of the capture to use")
+    e.add_argument("--keep-going", action="store_true",
+                   help="evaluate the other captures when one has bad input; list it and exit 2 at the end")
     common_map(e)
     e.set_defaults(func=cmd_table_evaluate)
 

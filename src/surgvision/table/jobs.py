@@ -8,7 +8,7 @@ import numpy as np
 
 from surgvision.io.atomic import write_json
 from surgvision.io.geojson import location_map_geojson, write_geojson
-from surgvision.log import progress
+from surgvision.log import logger, progress
 from surgvision.table.capture import read_capture
 from surgvision.table.evaluate import evaluate_run, match_errors, summarize
 from surgvision.table.groundtruth import ground_truth
@@ -58,16 +58,28 @@ def map_job(capture, out: Path, match_iou: float = 0.3, radius: int = 4, plot: b
 
 def evaluate_dataset(dataset, match_iou: float = 0.3, eval_iou: float = 0.3, radius: int = 4,
                      out: Path | None = None, plots: bool = False, gt_kind: str | None = None,
-                     show_progress: bool | None = None, assign_first: bool = True):
-    """ESV, EMV, MNVC and mIoU of every capture of a dataset (Table 1)."""
+                     show_progress: bool | None = None, assign_first: bool = True, keep_going: bool = False):
+    """ESV, EMV, MNVC and mIoU of every capture of a dataset (Table 1).
+
+    With ``keep_going`` a capture with bad input is listed in ``doc["failures"]`` (file and reason)
+    and the others are still evaluated; otherwise the first bad capture raises.
+    """
+    from surgvision.errors import SurgvisionError
     from surgvision.table.capture import find_captures
 
-    results = []
+    results, failures = [], []
     for path in progress(find_captures(dataset), "evaluate", enabled=show_progress):
-        cap = read_capture(path)
-        gt_path = cap.ground_truth.get(gt_kind) if gt_kind else None
-        gcls, gpolys = ground_truth(cap, gt_path, gt_kind)
-        vms = lift_capture(cap, radius)
+        try:
+            cap = read_capture(path)
+            gt_path = cap.ground_truth.get(gt_kind) if gt_kind else None
+            gcls, gpolys = ground_truth(cap, gt_path, gt_kind)
+            vms = lift_capture(cap, radius)
+        except SurgvisionError as e:
+            if not keep_going:
+                raise
+            logger.warning("skipped %s: %s", path, e)
+            failures.append({"capture": str(path), "error": str(e)})
+            continue
         maps = vote_incrementally(vms, len(cap.classes), match_iou, assign_first)
         res = evaluate_run(cap.name, vms, maps, gcls, gpolys, eval_iou)
         results.append(res)
@@ -81,7 +93,7 @@ def evaluate_dataset(dataset, match_iou: float = 0.3, eval_iou: float = 0.3, rad
                           location_map_geojson(maps[at], cap.classes, cap.plane(),
                                                [dict(r, view_id=v.view_id) for v in vms for r in v.rejected]))
     summary = summarize(results)
-    doc = {"arrangements": [r.to_dict() for r in results], **summary,
+    doc = {"arrangements": [r.to_dict() for r in results], **summary, "failures": failures,
            "config": {"match_iou": match_iou, "eval_iou": eval_iou, "radius_px": radius,
                       "assign_first": assign_first}}
     if out is not None:
