@@ -1,0 +1,263 @@
+"""Step 2 of the RPMM detector: pooling shaft sub-part scores along line segments (Algorithm 1).
+
+Line segments run between every ordered pair of cells ``(b1, b2)`` of the border stripe ``L_b``
+(``|W| = |L_b|^2``), rasterised (Bresenham) from the tool's entry point ``b1``. For every prefix of
+``q >= N`` cells, i.e. a shaft entering at ``b1`` and ending at the q-th cell, ``N`` sub-part scores
+of the segment's shaft type are pooled; the best pooled score of each type at each ending cell goes
+to ``Y[j]`` and its entry point to ``X[j]``.
+
+Pooling rules (sec. 5.4.2), over the scores ``s_1..s_q`` of the prefix, each divided by ``N`` as in
+Eq. 4 (``mean`` divides by ``q``):
+
+* ``partNbest`` (the paper's choice, Algorithm 1): the prefix is split into ``M = N / N*``
+  subsegments with equal numbers of sub-parts (boundaries ``floor(m q / M)``) and the ``N*`` best
+  scores of each are summed;
+* ``Nbest``: the ``N`` best of the prefix;
+* ``mean``: the mean of the prefix;
+* ``Nmedian``: the ``N`` middle values of the sorted prefix (from index ``(q - N) // 2``);
+* ``Nrandom``: ``N`` distinct positions of the prefix drawn at random (seeded).
+
+Reuse of shorter prefixes (the paper's "auxiliary array of sorted scores"): along one segment the
+first subsegment and the ``Nbest`` pool only grow, so their best scores are kept in small sorted
+buffers updated with each new cell; the later subsegments slide and are rescanned.
+
+The shaft type of a segment is the component whose orientation is nearest to the segment's angle,
+measured from the shaft ending towards the entry point (``atan2(dy, dx)``, image axes, y down: the
+LAPA convention).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from surgvision.errors import InputError
+
+RULES = ("partNbest", "Nbest", "mean", "Nmedian", "Nrandom")
+
+
+def border_stripe(shape, width: int = 1, kind: str = "rect", fov=None) -> np.ndarray:
+    """Cells ``(y, x)`` of the border stripe of an ``H x W`` score table.
+
+    Parameters
+    ----------
+    shape : (int, int)
+    width : int
+        Stripe width in cells.
+    kind : {"rect", "circle"}
+        The table's outer rectangle, or the ring of the largest centred circle (a round
+        laparoscope field of view).
+    fov : (H, W) bool ndarray, optional
+        The actual field of view (e.g. inside a black laparoscope frame): the stripe is the inner
+        rim of this mask, ``width`` cells wide. Overrides ``kind``.
+    """
+    import cv2
+
+    H, W = int(shape[0]), int(shape[1])
+    if width < 1:
+        raise InputError(f"stripe width must be >= 1, got {width}", field="width")
+    if fov is not None:
+        m = np.asarray(fov, bool)
+        if m.shape != (H, W):
+            raise InputError(f"field-of-view mask is {m.shape}, tables are {(H, W)}", field="fov")
+    elif kind == "rect":
+        m = np.ones((H, W), bool)
+    elif kind == "circle":
+        yy, xx = np.mgrid[:H, :W]
+        r = min(H, W) / 2.0
+        m = (yy + 0.5 - H / 2) ** 2 + (xx + 0.5 - W / 2) ** 2 <= r * r
+    else:
+        raise InputError(f"kind must be 'rect' or 'circle', got {kind!r}", field="kind")
+    padded = np.pad(m, 1).astype(np.uint8)
+    inner = cv2.erode(padded, np.ones((3, 3), np.uint8), iterations=width)[1:-1, 1:-1].astype(bool)
+    return np.argwhere(m & ~inner).astype(np.int64)
+
+
+@njit(cache=True)
+def raster_line(y0, x0, y1, x1):
+    """Cells of the Bresenham line from ``(y0, x0)`` to ``(y1, x1)``, both included, in order."""
+    dy = abs(y1 - y0)
+    dx = abs(x1 - x0)
+    n = max(dx, dy) + 1
+    out = np.empty((n, 2), np.int64)
+    sy = 1 if y1 >= y0 else -1
+    sx = 1 if x1 >= x0 else -1
+    err = dx - dy
+    y, x = y0, x0
+    for k in range(n):
+        out[k, 0] = y
+        out[k, 1] = x
+        e2 = 2 * err
+        if e2 > -dy:
+            err -= dy
+            x += sx
+        if e2 < dx:
+            err += dx
+            y += sy
+    return out
+
+
+@njit(cache=True)
+def _insert_top(buf, k, filled, v):
+    """Insert v into the descending top-k buffer ``buf[:filled]``; returns the new fill."""
+    if filled < k:
+        i = filled
+        filled += 1
+    elif v > buf[k - 1]:
+        i = k - 1
+    else:
+        return filled
+    while i > 0 and buf[i - 1] < v:
+        buf[i] = buf[i - 1]
+        i -= 1
+    buf[i] = v
+    return filled
+
+
+@njit(cache=True)
+def _top_sum(s, a, b, k, buf):
+    filled = 0
+    for t in range(a, b):
+        filled = _insert_top(buf, k, filled, s[t])
+    tot = 0.0
+    for t in range(filled):
+        tot += buf[t]
+    return tot
+
+
+@njit(cache=True)
+def _pool_prefixes(s, N, n_star, rule, out):
+    """Pooled score of every prefix ``s[:q]``, ``q = N .. len(s)``, into ``out[q - N]``."""
+    L = s.shape[0]
+    M = N // n_star
+    buf = np.empty(max(N, 1))
+    first = np.empty(max(n_star, 1))
+    f_fill = 0
+    grow = np.empty(max(N, 1))
+    g_fill = 0
+    first_end = 0
+    running = 0.0
+    for q in range(1, L + 1):
+        v = s[q - 1]
+        running += v
+        if rule == 1:
+            g_fill = _insert_top(grow, N, g_fill, v)
+        if rule == 0:
+            # the first subsegment [0, floor(q / M)) only grows: keep its best n_star scores
+            end = q // M
+            while first_end < end:
+                f_fill = _insert_top(first, n_star, f_fill, s[first_end])
+                first_end += 1
+        if q < N:
+            continue
+        if rule == 0:
+            tot = 0.0
+            for t in range(f_fill):
+                tot += first[t]
+            for m in range(1, M):
+                tot += _top_sum(s, (m * q) // M, ((m + 1) * q) // M, n_star, buf)
+            out[q - N] = tot / N
+        elif rule == 1:
+            tot = 0.0
+            for t in range(g_fill):
+                tot += grow[t]
+            out[q - N] = tot / N
+        elif rule == 2:
+            out[q - N] = running / q
+        elif rule == 3:
+            srt = np.sort(s[:q])
+            a = (q - N) // 2
+            out[q - N] = srt[a:a + N].sum() / N
+        else:
+            idx = np.random.permutation(q)[:N]
+            tot = 0.0
+            for t in idx:
+                tot += s[t]
+            out[q - N] = tot / N
+
+
+@njit(cache=True)
+def _pool_all(tables, stripe, seg_type, N, n_star, rule, seed, Y, X):
+    np.random.seed(seed)
+    K = stripe.shape[0]
+    p = 0
+    for a in range(K):
+        for b in range(K):
+            if a == b:
+                continue
+            j = seg_type[p]
+            p += 1
+            if j < 0:
+                continue
+            cells = raster_line(stripe[a, 0], stripe[a, 1], stripe[b, 0], stripe[b, 1])
+            L = cells.shape[0]
+            if L < N:
+                continue
+            s = np.empty(L)
+            for t in range(L):
+                s[t] = tables[j, cells[t, 0], cells[t, 1]]
+            Q = np.empty(L - N + 1)
+            _pool_prefixes(s, N, n_star, rule, Q)
+            for q in range(N, L + 1):
+                y, x = cells[q - 1, 0], cells[q - 1, 1]
+                if Q[q - N] > Y[j, y, x]:
+                    Y[j, y, x] = Q[q - N]
+                    X[j, y, x, 0] = stripe[a, 0]
+                    X[j, y, x, 1] = stripe[a, 1]
+
+
+def segment_types(stripe, angles) -> np.ndarray:
+    """Shaft type of every ordered pair ``(b1, b2)``, ``b1 != b2``, in :func:`pool_shafts` order."""
+    st = np.asarray(stripe, float)
+    d = st[:, None, :] - st[None, :, :]          # b1 - b2: from the far end towards the entry point
+    ang = np.arctan2(d[..., 0], d[..., 1])         # (dy, dx) -> angle in image axes
+    diff = np.angle(np.exp(1j * (ang[..., None] - np.asarray(angles, float))))
+    types = np.argmin(np.abs(diff), axis=-1)
+    off = ~np.eye(len(st), dtype=bool)
+    return types[off].astype(np.int64)
+
+
+def pool_shafts(tables, stripe, angles, n_best: int = 6, n_star: int = 3, rule: str = "partNbest",
+                seed: int = 0):
+    """Algorithm 1: pooled shaft score tables ``Y`` and entry points ``X``.
+
+    Parameters
+    ----------
+    tables : (n_S, H, W) array_like
+        Shaft sub-part score tables ``I^j`` (Step 1 responses), one per shaft component.
+    stripe : (K, 2) int array_like
+        Border-stripe cells ``(y, x)`` (:func:`border_stripe`).
+    angles : (n_S,) array_like
+        Orientation (rad) of each shaft component, ending -> entry point.
+    n_best, n_star : int
+        ``N`` and ``N*`` (paper: 6 and 3); ``N`` must be a multiple of ``N*`` for ``partNbest``.
+    rule : str
+        One of :data:`RULES`.
+    seed : int
+        Seed of ``Nrandom``.
+
+    Returns
+    -------
+    Y : (n_S, H, W) float64 ndarray
+        Best pooled score of a shaft of type j ending at each cell (``-inf`` where none ends).
+    X : (n_S, H, W, 2) int64 ndarray
+        Entry point ``(y, x)`` of that shaft (-1 where none).
+    """
+    T = np.ascontiguousarray(tables, dtype=np.float64)
+    if T.ndim != 3:
+        raise InputError(f"tables must be (n_S, H, W), got shape {T.shape}", field="tables")
+    if rule not in RULES:
+        raise InputError(f"unknown pooling rule {rule!r}; one of {', '.join(RULES)}", field="rule")
+    if n_best < 1 or n_star < 1 or (rule == "partNbest" and n_best % n_star):
+        raise InputError(f"need N >= 1, N* >= 1 and N a multiple of N* (got {n_best}, {n_star})", field="n_best")
+    st = np.ascontiguousarray(stripe, dtype=np.int64).reshape(-1, 2)
+    if len(st) and (st.min() < 0 or st[:, 0].max() >= T.shape[1] or st[:, 1].max() >= T.shape[2]):
+        raise InputError("stripe cells outside the tables", field="stripe")
+    ang = np.asarray(angles, float).reshape(-1)
+    if len(ang) != T.shape[0]:
+        raise InputError(f"{len(ang)} shaft angles for {T.shape[0]} tables", field="angles")
+    Y = np.full(T.shape, -np.inf)
+    X = np.full(T.shape + (2,), -1, np.int64)
+    if len(st) >= 2:
+        _pool_all(T, st, segment_types(st, ang), int(n_best), int(n_star), RULES.index(rule), int(seed), Y, X)
+    return Y, X
