@@ -42,6 +42,16 @@ def _positive_int(text: str) -> int:
     return v
 
 
+def _nonneg_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {v}")
+    return v
+
+
 def _json_arg(value: str | None, what: str):
     """A JSON file path, or inline JSON (starting with '{' or '[')."""
     from surgvision.io.jsonfile import read_json
@@ -299,7 +309,7 @@ def build_parser() -> argparse.ArgumentParser:
     def common_map(q):
         q.add_argument("--match-iou", type=_unit, default=0.3, help="polygon matching threshold (paper: 0.3)")
         q.add_argument("--eval-iou", type=_unit, default=0.3, help="evaluation threshold (paper: 0.3)")
-        q.add_argument("--radius", type=int, default=4, help="pixels searched around invalid depth (default 4)")
+        q.add_argument("--radius", type=_nonneg_int, default=4, help="pixels searched around invalid depth (default 4)")
         q.add_argument("--conflict-first", action="store_true",
                        help="withhold every tied class before assigning at a vote count (default: assign first)")
 
@@ -334,7 +344,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default="surgvision-runs/sweep", help="folder for sweep.png and sweep.json")
     s.add_argument("--json", action="store_true")
     s.add_argument("--eval-iou", type=_unit, default=0.3)
-    s.add_argument("--radius", type=int, default=4)
+    s.add_argument("--radius", type=_nonneg_int, default=4)
     s.add_argument("--conflict-first", action="store_true", help="tie order, see 'table evaluate --help'")
     s.set_defaults(func=cmd_table_sweep)
 
