@@ -29,11 +29,13 @@ LAPA convention).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from surgvision.errors import InputError
 
 RULES = ("partNbest", "Nbest", "mean", "Nmedian", "Nrandom")
+# entry-point ranges pooled in parallel; fixed, so results do not depend on the thread count
+N_CHUNKS = 8
 
 
 def border_stripe(shape, width: int = 1, kind: str = "rect", fov=None) -> np.ndarray:
@@ -177,16 +179,14 @@ def _pool_prefixes(s, N, n_star, rule, out):
 
 
 @njit(cache=True)
-def _pool_all(tables, stripe, seg_type, N, n_star, rule, seed, Y, X):
-    np.random.seed(seed)
+def _pool_range(tables, stripe, seg_type, a0, a1, N, n_star, rule, Y, X):
+    """Segments entering at stripe cells ``a0 .. a1 - 1``, in order; strict ``>`` keeps the first."""
     K = stripe.shape[0]
-    p = 0
-    for a in range(K):
+    for a in range(a0, a1):
         for b in range(K):
             if a == b:
                 continue
-            j = seg_type[p]
-            p += 1
+            j = seg_type[a * (K - 1) + (b if b < a else b - 1)]
             if j < 0:
                 continue
             cells = raster_line(stripe[a, 0], stripe[a, 1], stripe[b, 0], stripe[b, 1])
@@ -204,6 +204,33 @@ def _pool_all(tables, stripe, seg_type, N, n_star, rule, seed, Y, X):
                     Y[j, y, x] = Q[q - N]
                     X[j, y, x, 0] = stripe[a, 0]
                     X[j, y, x, 1] = stripe[a, 1]
+
+
+@njit(cache=True)
+def _pool_sequential(tables, stripe, seg_type, N, n_star, rule, seed, Y, X):
+    np.random.seed(seed)  # Nrandom: one stream, one thread, reproducible
+    _pool_range(tables, stripe, seg_type, 0, stripe.shape[0], N, n_star, rule, Y, X)
+
+
+@njit(cache=True, parallel=True)
+def _pool_parallel(tables, stripe, seg_type, N, n_star, rule, n_chunks, Y, X):
+    """Entry points split into ``n_chunks`` ranges pooled in parallel into private tables, then
+    merged in range order with strict ``>``: the result equals the sequential one exactly."""
+    K = stripe.shape[0]
+    nS, H, W = tables.shape
+    Yp = np.full((n_chunks, nS, H, W), -np.inf)
+    Xp = np.full((n_chunks, nS, H, W, 2), -1, np.int64)
+    for c in prange(n_chunks):
+        _pool_range(tables, stripe, seg_type, (K * c) // n_chunks, (K * (c + 1)) // n_chunks, N, n_star, rule,
+                    Yp[c], Xp[c])
+    for c in range(n_chunks):
+        for j in range(nS):
+            for y in range(H):
+                for x in range(W):
+                    if Yp[c, j, y, x] > Y[j, y, x]:
+                        Y[j, y, x] = Yp[c, j, y, x]
+                        X[j, y, x, 0] = Xp[c, j, y, x, 0]
+                        X[j, y, x, 1] = Xp[c, j, y, x, 1]
 
 
 def segment_types(stripe, angles) -> np.ndarray:
@@ -259,5 +286,9 @@ def pool_shafts(tables, stripe, angles, n_best: int = 6, n_star: int = 3, rule: 
     Y = np.full(T.shape, -np.inf)
     X = np.full(T.shape + (2,), -1, np.int64)
     if len(st) >= 2:
-        _pool_all(T, st, segment_types(st, ang), int(n_best), int(n_star), RULES.index(rule), int(seed), Y, X)
+        types = segment_types(st, ang)
+        if rule == "Nrandom":
+            _pool_sequential(T, st, types, int(n_best), int(n_star), RULES.index(rule), int(seed), Y, X)
+        else:
+            _pool_parallel(T, st, types, int(n_best), int(n_star), RULES.index(rule), N_CHUNKS, Y, X)
     return Y, X
