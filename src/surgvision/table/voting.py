@@ -21,9 +21,8 @@ Three steps over the polygons of all views:
    that count (assigning first can dissolve a tie: a candidate tied for class A that is the sole
    holder of class B takes B, and A goes to the other candidate). ``assign_first=False`` withholds
    every tied class first. A candidate whose top count ties between two classes takes the class
-   with the higher summed score of its votes, then the lower class id. The
-   loop ends when all classes are matched, no eligible candidate is left, or no votes for unmatched
-   classes remain. Candidates that get no class stay in the output as unassigned, with their votes.
+   with the higher summed score of its votes, then the lower class id. The loop ends when all
+   classes are matched, no eligible candidate is left, or no votes for unmatched classes remain. Candidates that get no class stay in the output as unassigned, with their votes.
 
 :class:`MultiViewMap` adds views one at a time (home view first) and gives the final location map
 after each view; union-find makes matching incremental because candidates only ever merge.
