@@ -17,9 +17,11 @@ Eq. 4 (``mean`` divides by ``q``):
 * ``Nmedian``: the ``N`` middle values of the sorted prefix (from index ``(q - N) // 2``);
 * ``Nrandom``: ``N`` distinct positions of the prefix drawn at random (seeded).
 
-Reuse of shorter prefixes (the paper's "auxiliary array of sorted scores"): along one segment the
-first subsegment and the ``Nbest`` pool only grow, so their best scores are kept in small sorted
-buffers updated with each new cell; the later subsegments slide and are rescanned.
+Reuse of shorter prefixes (the paper's "auxiliary array of sorted scores in each subsegment"):
+along one segment every subsegment keeps its ``N*`` best scores and their positions; growing the
+prefix by one cell moves each boundary by at most one cell, so a score enters (inserted) or leaves
+(a rescan of that subsegment only if the leaving score was kept). ``Nbest`` keeps the ``N`` best of
+the growing prefix.
 
 The shaft type of a segment is the component whose orientation is nearest to the segment's angle,
 measured from the shaft ending towards the entry point (``atan2(dy, dx)``, image axes, y down: the
@@ -78,10 +80,17 @@ def border_stripe(shape, width: int = 1, kind: str = "rect", fov=None) -> np.nda
 @njit(cache=True)
 def raster_line(y0, x0, y1, x1):
     """Cells of the Bresenham line from ``(y0, x0)`` to ``(y1, x1)``, both included, in order."""
+    out = np.empty((max(abs(x1 - x0), abs(y1 - y0)) + 1, 2), np.int64)
+    _raster_into(y0, x0, y1, x1, out)
+    return out
+
+
+@njit(cache=True)
+def _raster_into(y0, x0, y1, x1, out):
+    """:func:`raster_line` into ``out``; returns the number of cells."""
     dy = abs(y1 - y0)
     dx = abs(x1 - x0)
     n = max(dx, dy) + 1
-    out = np.empty((n, 2), np.int64)
     sy = 1 if y1 >= y0 else -1
     sx = 1 if x1 >= x0 else -1
     err = dx - dy
@@ -96,7 +105,7 @@ def raster_line(y0, x0, y1, x1):
         if e2 < dx:
             err += dx
             y += sy
-    return out
+    return n
 
 
 @njit(cache=True)
@@ -117,47 +126,83 @@ def _insert_top(buf, k, filled, v):
 
 
 @njit(cache=True)
-def _top_sum(s, a, b, k, buf):
+def _insert_top_idx(vals, idxs, k, filled, v, i):
+    """Insert (v, i) into the descending top-k buffers; returns the new fill."""
+    if filled < k:
+        t = filled
+        filled += 1
+    elif v > vals[k - 1]:
+        t = k - 1
+    else:
+        return filled
+    while t > 0 and vals[t - 1] < v:
+        vals[t] = vals[t - 1]
+        idxs[t] = idxs[t - 1]
+        t -= 1
+    vals[t] = v
+    idxs[t] = i
+    return filled
+
+
+@njit(cache=True)
+def _refill(s, lo, hi, vals, idxs, k):
     filled = 0
-    for t in range(a, b):
-        filled = _insert_top(buf, k, filled, s[t])
-    tot = 0.0
-    for t in range(filled):
-        tot += buf[t]
-    return tot
+    for t in range(lo, hi):
+        filled = _insert_top_idx(vals, idxs, k, filled, s[t], t)
+    return filled
 
 
 @njit(cache=True)
 def _pool_prefixes(s, N, n_star, rule, out):
-    """Pooled score of every prefix ``s[:q]``, ``q = N .. len(s)``, into ``out[q - N]``."""
-    L = s.shape[0]
+    """Pooled score of every prefix ``s[:q]`` (allocating its own work buffers)."""
     M = N // n_star
-    buf = np.empty(max(N, 1))
-    first = np.empty(max(n_star, 1))
-    f_fill = 0
-    grow = np.empty(max(N, 1))
+    _pool_prefixes_work(s, s.shape[0], N, n_star, rule, out, np.empty((M, n_star)), np.empty((M, n_star), np.int64),
+                        np.empty(M, np.int64), np.empty(M, np.int64), np.empty(M, np.int64), np.empty(max(N, 1)))
+
+
+@njit(cache=True)
+def _pool_prefixes_work(s, L, N, n_star, rule, out, topv, topi, cnt, lo, hi, grow):
+    """Pooled score of every prefix ``s[:q]``, ``q = N .. len(s)``, into ``out[q - N]``.
+
+    partNbest keeps, for each of the M subsegments, its best N* scores with their positions. As q
+    grows every subsegment boundary moves right by at most one cell: an entering score is inserted,
+    and only when a kept score leaves is that subsegment rescanned. Nbest keeps the best N of the
+    growing prefix; mean a running sum.
+    """
+    M = N // n_star
+    k = n_star
+    cnt[:] = 0
+    lo[:] = 0
+    hi[:] = 0
     g_fill = 0
-    first_end = 0
     running = 0.0
     for q in range(1, L + 1):
         v = s[q - 1]
         running += v
         if rule == 1:
             g_fill = _insert_top(grow, N, g_fill, v)
-        if rule == 0:
-            # the first subsegment [0, floor(q / M)) only grows: keep its best n_star scores
-            end = q // M
-            while first_end < end:
-                f_fill = _insert_top(first, n_star, f_fill, s[first_end])
-                first_end += 1
+        elif rule == 0:
+            for m in range(M):
+                new_lo = (m * q) // M
+                new_hi = ((m + 1) * q) // M
+                while hi[m] < new_hi:  # cells entering at the right end
+                    cnt[m] = _insert_top_idx(topv[m], topi[m], k, cnt[m], s[hi[m]], hi[m])
+                    hi[m] += 1
+                rescan = False
+                while lo[m] < new_lo:  # cells leaving at the left end
+                    for t in range(cnt[m]):
+                        if topi[m, t] == lo[m]:
+                            rescan = True
+                    lo[m] += 1
+                if rescan:
+                    cnt[m] = _refill(s, lo[m], hi[m], topv[m], topi[m], k)
         if q < N:
             continue
         if rule == 0:
             tot = 0.0
-            for t in range(f_fill):
-                tot += first[t]
-            for m in range(1, M):
-                tot += _top_sum(s, (m * q) // M, ((m + 1) * q) // M, n_star, buf)
+            for m in range(M):
+                for t in range(cnt[m]):
+                    tot += topv[m, t]
             out[q - N] = tot / N
         elif rule == 1:
             tot = 0.0
@@ -182,6 +227,18 @@ def _pool_prefixes(s, N, n_star, rule, out):
 def _pool_range(tables, stripe, seg_type, a0, a1, N, n_star, rule, Y, X):
     """Segments entering at stripe cells ``a0 .. a1 - 1``, in order; strict ``>`` keeps the first."""
     K = stripe.shape[0]
+    nS, H, W = tables.shape
+    max_len = max(H, W) + 1
+    cells = np.empty((max_len, 2), np.int64)
+    sc = np.empty(max_len)
+    Q = np.empty(max_len)
+    M = N // n_star
+    topv = np.empty((M, n_star))
+    topi = np.empty((M, n_star), np.int64)
+    cnt = np.empty(M, np.int64)
+    lo = np.empty(M, np.int64)
+    hi = np.empty(M, np.int64)
+    grow = np.empty(max(N, 1))
     for a in range(a0, a1):
         for b in range(K):
             if a == b:
@@ -189,15 +246,12 @@ def _pool_range(tables, stripe, seg_type, a0, a1, N, n_star, rule, Y, X):
             j = seg_type[a * (K - 1) + (b if b < a else b - 1)]
             if j < 0:
                 continue
-            cells = raster_line(stripe[a, 0], stripe[a, 1], stripe[b, 0], stripe[b, 1])
-            L = cells.shape[0]
+            L = _raster_into(stripe[a, 0], stripe[a, 1], stripe[b, 0], stripe[b, 1], cells)
             if L < N:
                 continue
-            s = np.empty(L)
             for t in range(L):
-                s[t] = tables[j, cells[t, 0], cells[t, 1]]
-            Q = np.empty(L - N + 1)
-            _pool_prefixes(s, N, n_star, rule, Q)
+                sc[t] = tables[j, cells[t, 0], cells[t, 1]]
+            _pool_prefixes_work(sc, L, N, n_star, rule, Q, topv, topi, cnt, lo, hi, grow)
             for q in range(N, L + 1):
                 y, x = cells[q - 1, 0], cells[q - 1, 1]
                 if Q[q - N] > Y[j, y, x]:
