@@ -40,6 +40,21 @@ RULES = ("partNbest", "Nbest", "mean", "Nmedian", "Nrandom")
 N_CHUNKS = 8
 
 
+def check_pooling(cfg, source=None) -> dict:
+    """Validate pooling settings ``{"rule", "n_best", "n_star"}`` (paper: partNbest, 6, 3)."""
+    if not isinstance(cfg, dict):
+        raise InputError("expected {rule, n_best, n_star}", source, "pooling")
+    rule, n, ns = cfg.get("rule"), cfg.get("n_best"), cfg.get("n_star")
+    if rule not in RULES:
+        raise InputError(f"unknown pooling rule {rule!r}; one of {', '.join(RULES)}", source, "pooling.rule")
+    for key, v in (("n_best", n), ("n_star", ns)):
+        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+            raise InputError(f"must be a positive integer, got {v!r}", source, f"pooling.{key}")
+    if rule == "partNbest" and n % ns:
+        raise InputError(f"n_best ({n}) must be a multiple of n_star ({ns})", source, "pooling")
+    return cfg
+
+
 def border_stripe(shape, width: int = 1, kind: str = "rect", fov=None) -> np.ndarray:
     """Cells ``(y, x)`` of the border stripe of an ``H x W`` score table.
 

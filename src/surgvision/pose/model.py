@@ -1,0 +1,204 @@
+"""The rigid part mixtures model (paper sec. 3.1, Eq. 1-3) and its file format.
+
+A model is a pair of files: ``NAME.npz`` (arrays, read with ``allow_pickle=False``) and ``NAME.json``
+(versioned metadata). Every field is validated on load: shapes, finite values, links pointing at
+existing components; a model of another version or a truncated file is refused with the file and
+field named.
+"""
+
+from __future__ import annotations
+
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from surgvision.errors import InputError
+from surgvision.pose.pooling import check_pooling
+
+FORMAT = "surgvision.rpmm"
+VERSION = 1
+KEYPOINTS = ("shaft_begin", "center", "left_tip", "right_tip", "head")
+
+
+@dataclass
+class EndEffector:
+    """One end-effector mixture component.
+
+    Attributes
+    ----------
+    template : (h, w, c) float32 ndarray
+        Appearance template ``w_E^i``.
+    anchors : (A, 2) int ndarray
+        Offsets ``(dy, dx)`` in cells from the window's top-left cell to the shaft ending, in the
+        shaft table's grid.
+    keypoints : (K, 2) float ndarray
+        ``(x, y)`` of each model keypoint in cells from the window's top-left corner; NaN where the
+        component has no such keypoint (e.g. no head).
+    skeleton : list of (P, 2) float ndarray
+        Optional polylines ``(x, y)`` in the same units, transferred like keypoints.
+    resolution : int
+        Resolution type (0 = the base resolution, 1 = lower, ...).
+    """
+
+    template: np.ndarray
+    anchors: np.ndarray
+    keypoints: np.ndarray
+    skeleton: list = field(default_factory=list)
+    resolution: int = 0
+
+
+@dataclass
+class Shaft:
+    """One shaft mixture component: a canonical sub-part template and its orientation (rad, from the
+    shaft ending towards where it enters the image, image axes)."""
+
+    template: np.ndarray
+    angle: float
+
+
+@dataclass
+class RPMModel:
+    """End-effector and shaft mixtures, their co-occurrence biases ``b_ES^ij`` (``-inf`` = not
+    linked) and the detection settings."""
+
+    end_effectors: list
+    shafts: list
+    bias: np.ndarray
+    keypoint_names: tuple = KEYPOINTS
+    sbin: int = 8
+    n_levels: int = 13
+    pad: tuple = (6, 6)
+    pooling: dict = field(default_factory=lambda: {"rule": "partNbest", "n_best": 6, "n_star": 3})
+    stripe: dict = field(default_factory=lambda: {"kind": "rect", "width": 1})
+
+    def __post_init__(self):
+        self.validate()
+        check_pooling(self.pooling)
+
+    def validate(self, source=None) -> None:
+        """Check shapes, finiteness and links; raise :class:`InputError` naming the field."""
+        if not self.end_effectors:
+            raise InputError("a model needs at least one end-effector component", source, "end_effectors")
+        c = None
+        for i, e in enumerate(self.end_effectors):
+            f = f"end_effectors[{i}]"
+            t = np.asarray(e.template)
+            if t.ndim != 3 or 0 in t.shape or not np.all(np.isfinite(t)):
+                raise InputError(f"template must be a finite (h, w, c) array, got {t.shape}", source, f"{f}.template")
+            c = t.shape[2] if c is None else c
+            if t.shape[2] != c:
+                raise InputError(f"template has {t.shape[2]} channels, others {c}", source, f"{f}.template")
+            a = np.asarray(e.anchors)
+            if a.ndim != 2 or a.shape[1] != 2 or len(a) == 0 and self.shafts:
+                raise InputError(f"anchors must be (A, 2) offsets, got {a.shape}", source, f"{f}.anchors")
+            k = np.asarray(e.keypoints, float)
+            if k.shape != (len(self.keypoint_names), 2):
+                raise InputError(f"keypoints must be ({len(self.keypoint_names)}, 2), got {k.shape}", source,
+                                 f"{f}.keypoints")
+            if np.isinf(k).any():
+                raise InputError("keypoints must be finite or NaN (absent)", source, f"{f}.keypoints")
+        for j, s in enumerate(self.shafts):
+            t = np.asarray(s.template)
+            if t.ndim != 3 or t.shape[2] != c or not np.all(np.isfinite(t)):
+                raise InputError(f"shaft template must be a finite (h, w, {c}) array, got {t.shape}", source,
+                                 f"shafts[{j}].template")
+            if not np.isfinite(s.angle):
+                raise InputError("angle must be finite", source, f"shafts[{j}].angle")
+        b = np.asarray(self.bias, float)
+        if b.shape != (len(self.end_effectors), len(self.shafts)):
+            raise InputError(f"bias must be ({len(self.end_effectors)}, {len(self.shafts)}), got {b.shape}",
+                             source, "bias")
+        if np.isnan(b).any() or np.isposinf(b).any():
+            raise InputError("bias must be finite or -inf (not linked)", source, "bias")
+        if self.shafts:
+            for i in range(len(b)):
+                if not np.isfinite(b[i]).any():
+                    raise InputError(f"end-effector {i} links to no shaft component", source, f"bias[{i}]")
+
+    def save(self, path) -> tuple[Path, Path]:
+        """Write ``path.npz`` and ``path.json`` atomically; returns both paths."""
+        from surgvision.io.atomic import atomic_path, write_json
+
+        base = Path(path).with_suffix("")
+        arrays = {"bias": np.asarray(self.bias, float)}
+        for i, e in enumerate(self.end_effectors):
+            arrays[f"ee{i}_template"] = np.asarray(e.template, np.float32)
+            arrays[f"ee{i}_anchors"] = np.asarray(e.anchors, np.int64).reshape(-1, 2)
+            arrays[f"ee{i}_keypoints"] = np.asarray(e.keypoints, float)
+            for p, poly in enumerate(e.skeleton):
+                arrays[f"ee{i}_skeleton{p}"] = np.asarray(poly, float)
+        for j, s in enumerate(self.shafts):
+            arrays[f"shaft{j}_template"] = np.asarray(s.template, np.float32)
+        with atomic_path(base.with_suffix(".npz")) as tmp:
+            np.savez_compressed(tmp, **arrays)
+        meta = {"format": FORMAT, "version": VERSION, "keypoint_names": list(self.keypoint_names),
+                "sbin": self.sbin, "n_levels": self.n_levels, "pad": list(self.pad), "pooling": dict(self.pooling),
+                "stripe": dict(self.stripe),
+                "end_effectors": [{"resolution": int(e.resolution), "skeleton_polylines": len(e.skeleton)}
+                                  for e in self.end_effectors],
+                "shafts": [{"angle": float(s.angle)} for s in self.shafts]}
+        write_json(base.with_suffix(".json"), meta)
+        return base.with_suffix(".npz"), base.with_suffix(".json")
+
+
+def _get(meta, key, kind, src):
+    if key not in meta:
+        raise InputError("missing", src, key)
+    v = meta[key]
+    if not isinstance(v, kind) or isinstance(v, bool):
+        raise InputError(f"expected {kind.__name__ if isinstance(kind, type) else kind}, got {v!r}", src, key)
+    return v
+
+
+def load_model(path) -> RPMModel:
+    """Read and validate ``path.json`` + ``path.npz`` (see :meth:`RPMModel.save`)."""
+    from surgvision.io.jsonfile import read_json
+
+    base = Path(path).with_suffix("")
+    jpath, npath = base.with_suffix(".json"), base.with_suffix(".npz")
+    meta = read_json(jpath, "model metadata")
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise InputError(f"not a {FORMAT} model file", jpath, "format")
+    if meta.get("version") != VERSION:
+        raise InputError(f"model version {meta.get('version')!r}; this surgvision reads version {VERSION}",
+                         jpath, "version")
+    names = tuple(_get(meta, "keypoint_names", list, jpath))
+    ees = _get(meta, "end_effectors", list, jpath)
+    shafts = _get(meta, "shafts", list, jpath)
+    try:
+        with open(npath, "rb") as fh, np.load(fh, allow_pickle=False) as z:  # our handle: closed even on error
+            arrays = {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise InputError("model arrays not found", source=npath) from None
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as e:
+        raise InputError(f"corrupt or truncated model arrays: {e}", source=npath) from None
+
+    def arr(key):
+        if key not in arrays:
+            raise InputError("missing array", npath, key)
+        return arrays[key]
+
+    end_effectors = []
+    for i, e in enumerate(ees):
+        if not isinstance(e, dict):
+            raise InputError("expected an object", jpath, f"end_effectors[{i}]")
+        n_sk = e.get("skeleton_polylines", 0)
+        end_effectors.append(EndEffector(arr(f"ee{i}_template").astype(np.float32), arr(f"ee{i}_anchors"),
+                                         arr(f"ee{i}_keypoints"), [arr(f"ee{i}_skeleton{p}") for p in range(n_sk)],
+                                         int(e.get("resolution", 0))))
+    sh = []
+    for j, s in enumerate(shafts):
+        if not isinstance(s, dict) or not isinstance(s.get("angle"), (int, float)):
+            raise InputError("expected {\"angle\": radians}", jpath, f"shafts[{j}]")
+        sh.append(Shaft(arr(f"shaft{j}_template").astype(np.float32), float(s["angle"])))
+    pad = _get(meta, "pad", list, jpath)
+    model = RPMModel.__new__(RPMModel)
+    model.__dict__.update(end_effectors=end_effectors, shafts=sh, bias=arr("bias"), keypoint_names=names,
+                          sbin=int(_get(meta, "sbin", int, jpath)), n_levels=int(_get(meta, "n_levels", int, jpath)),
+                          pad=tuple(int(p) for p in pad), pooling=_get(meta, "pooling", dict, jpath),
+                          stripe=_get(meta, "stripe", dict, jpath))
+    model.validate(source=f"{jpath} / {npath.name}")
+    check_pooling(model.pooling, jpath)
+    return model
