@@ -1,0 +1,208 @@
+"""The RPMM detector: Steps 1-3 on every pyramid level, candidates, NMS, pose transfer (sec. 4.1).
+
+Coordinates: a response cell ``(y, x)`` of a template of ``h x w`` cells is the template's
+top-left cell in the padded feature level; its pixel position in the original image is
+:meth:`surgvision.features.pyramid.FeaturePyramid.cell_to_pixel`. Shaft tables are indexed the
+same way by the sub-part window; a shaft ending or entry point is reported at its window's centre.
+The border stripe is the rim of the image region in the shaft table's grid (the positions whose
+sub-part window centre lies inside the image), or of a given field-of-view mask.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from surgvision.errors import InputError
+from surgvision.features.conv import convolve
+from surgvision.features.pyramid import feature_pyramid
+from surgvision.pose.dp import compose
+from surgvision.pose.model import RPMModel
+from surgvision.pose.nms import nms_oriented
+from surgvision.pose.pooling import border_stripe, pool_shafts
+
+MODES = ("full", "end_effector", "shaft")
+
+
+@dataclass
+class ToolDetection:
+    """One detected tool, in original-image pixels ``(x, y)``."""
+
+    score: float
+    level: int
+    scale: float
+    component: int
+    keypoints: np.ndarray          # (K, 2), NaN where the component has none
+    shaft_end: np.ndarray | None   # (2,)
+    shaft_begin: np.ndarray | None  # (2,) entry point at the border
+    angle: float | None            # shaft orientation, ending -> entry, rad
+    box: np.ndarray                # (4, 2) oriented box around window and shaft
+    skeleton: list = field(default_factory=list)
+
+
+def _fov_cells(level_shape, pad, win, fov_mask=None, pyr=None, level=0):
+    """Boolean map (shaft-table grid) of positions whose window centre lies inside the image."""
+    H, W = level_shape
+    hh, ww = win
+    py, px = pad
+    ys = np.arange(H - hh + 1) + hh / 2.0
+    xs = np.arange(W - ww + 1) + ww / 2.0
+    inside_y = (ys >= py) & (ys < H - py)
+    inside_x = (xs >= px) & (xs < W - px)
+    m = inside_y[:, None] & inside_x[None, :]
+    if fov_mask is not None:
+        gx, gy = pyr.cell_to_pixel(level, ys[:, None] * np.ones_like(xs), xs[None, :] * np.ones_like(ys)[:, None])
+        ix = np.clip(np.rint(gx).astype(int), 0, fov_mask.shape[1] - 1)
+        iy = np.clip(np.rint(gy).astype(int), 0, fov_mask.shape[0] - 1)
+        m &= fov_mask[iy, ix]
+    return m
+
+
+def detect(model: RPMModel, image, threshold: float = -np.inf, overlap: float = 0.1, mode: str = "full",
+           max_per_level: int = 100, fov_mask=None, pooling: dict | None = None):
+    """Detect tools in one image.
+
+    Parameters
+    ----------
+    model : RPMModel
+    image : (H, W[, 3]) array_like
+    threshold : float
+        Candidates scoring below are dropped before NMS.
+    overlap : float
+        NMS IoU threshold (paper: 0.1).
+    mode : {"full", "end_effector", "shaft"}
+        The full model, the end-effector-only baseline (0 sub-parts), or the shaft-only detector
+        (sec. 5.4.2 scenario ii).
+    max_per_level : int
+        Best candidates kept per level before NMS.
+    fov_mask : (H, W) bool ndarray, optional
+        The field of view (e.g. inside a black laparoscope frame); the stripe follows its rim.
+    pooling : dict, optional
+        Overrides the model's pooling rule settings.
+
+    Returns
+    -------
+    detections : list of ToolDetection
+        Best first.
+    timings : dict
+        Seconds spent in features, convolution, pooling, DP and NMS.
+    """
+    if mode not in MODES:
+        raise InputError(f"mode must be one of {MODES}, got {mode!r}", field="mode")
+    if mode != "end_effector" and not model.shafts:
+        raise InputError("the model has no shaft components; use mode='end_effector'", field="mode")
+    pool = dict(model.pooling, **(pooling or {}))
+    t = {"features": 0.0, "convolution": 0.0, "pooling": 0.0, "dp": 0.0, "nms": 0.0}
+    t0 = time.perf_counter()
+    pyr = feature_pyramid(image, model.sbin, model.n_levels, pad=tuple(model.pad))
+    t["features"] += time.perf_counter() - t0
+    ee_t = [e.template for e in model.end_effectors]
+    sh_t = [s.template for s in model.shafts]
+    angles = np.array([s.angle for s in model.shafts])
+    cands = []
+    for lev, F in enumerate(pyr.levels):
+        t0 = time.perf_counter()
+        resp = convolve(F, ee_t + sh_t)
+        E, S = resp[:len(ee_t)], resp[len(ee_t):]
+        t["convolution"] += time.perf_counter() - t0
+        if any(r.size == 0 for r in E if mode != "shaft"):
+            continue
+        Y = X = None
+        win = None
+        if mode != "end_effector":
+            hs = min(s.shape[0] for s in S)
+            ws = min(s.shape[1] for s in S)
+            if hs <= 0 or ws <= 0:
+                continue
+            tables = np.stack([s[:hs, :ws] for s in S])
+            win = sh_t[0].shape[:2]
+            t0 = time.perf_counter()
+            mask = _fov_cells(F.shape[:2], model.pad, win, fov_mask, pyr, lev)
+            stripe = border_stripe(mask.shape, int(model.stripe.get("width", 1)), fov=mask)
+            Y, X = pool_shafts(tables, stripe, angles, pool["n_best"], pool["n_star"], pool["rule"])
+            t["pooling"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        if mode == "full":
+            res = compose(E, Y, [e.anchors for e in model.end_effectors], model.bias)
+            score = res.score
+        elif mode == "end_effector":
+            H = max(r.shape[0] for r in E)
+            W = max(r.shape[1] for r in E)
+            score = np.full((H, W), -np.inf)
+            comp = np.full((H, W), -1)
+            for i, r in enumerate(E):
+                reg = score[:r.shape[0], :r.shape[1]]
+                better = r > reg
+                reg[better] = r[better]
+                comp[:r.shape[0], :r.shape[1]][better] = i
+            res = None
+        else:
+            score = Y.max(axis=0)
+            res = None
+        flat = np.flatnonzero(np.isfinite(score) & (score >= threshold))
+        if flat.size:
+            top = flat[np.argsort(-score.ravel()[flat], kind="stable")[:max_per_level]]
+            for f in top:
+                y, x = np.unravel_index(f, score.shape)
+                if mode == "full":
+                    i, a, j = int(res.component[y, x]), int(res.anchor[y, x]), int(res.shaft[y, x])
+                elif mode == "end_effector":
+                    i, a, j = int(comp[y, x]), -1, -1
+                else:
+                    i, a, j = -1, -1, int(np.argmax(Y[:, y, x]))
+                cands.append(_candidate(model, pyr, lev, float(score[y, x]), y, x, i, a, j, X, win))
+        t["dp"] += time.perf_counter() - t0
+    t0 = time.perf_counter()
+    if not cands:
+        t["nms"] += time.perf_counter() - t0
+        return [], t
+    keep = nms_oriented(np.stack([c.box for c in cands]), [c.score for c in cands], overlap)
+    t["nms"] += time.perf_counter() - t0
+    return [cands[k] for k in keep], t
+
+
+def _centre_px(pyr, lev, y, x, win):
+    return np.array(pyr.cell_to_pixel(lev, y + win[0] / 2.0, x + win[1] / 2.0), float)
+
+
+def _candidate(model, pyr, lev, score, y, x, i, a, j, X, win):
+    K = len(model.keypoint_names)
+    kp = np.full((K, 2), np.nan)
+    skel = []
+    pts = []
+    if i >= 0:
+        e = model.end_effectors[i]
+        h, w = e.template.shape[:2]
+        kx, ky = pyr.cell_to_pixel(lev, y + e.keypoints[:, 1], x + e.keypoints[:, 0])
+        kp = np.stack([kx, ky], axis=1)
+        for poly in e.skeleton:
+            sx, sy = pyr.cell_to_pixel(lev, y + poly[:, 1], x + poly[:, 0])
+            skel.append(np.stack([sx, sy], axis=1))
+        cx, cy = pyr.cell_to_pixel(lev, np.array([y, y, y + h, y + h]), np.array([x, x + w, x + w, x]))
+        pts.append(np.stack([cx, cy], axis=1))
+    end = begin = None
+    angle = None
+    if j >= 0:
+        if i >= 0:
+            ey, ex = y + int(model.end_effectors[i].anchors[a, 0]), x + int(model.end_effectors[i].anchors[a, 1])
+        else:
+            ey, ex = y, x
+        end = _centre_px(pyr, lev, ey, ex, win)
+        by, bx = X[j, ey, ex]
+        begin = _centre_px(pyr, lev, by, bx, win)
+        d = begin - end
+        angle = float(np.arctan2(d[1], d[0]))
+        pts.append(np.stack([end, begin]))
+        if "shaft_begin" in model.keypoint_names:
+            kp[list(model.keypoint_names).index("shaft_begin")] = begin
+    box = _box(np.concatenate(pts), model.sbin / pyr.scales[lev])
+    return ToolDetection(score, lev, float(pyr.scales[lev]), i, kp, end, begin, angle, box, skel)
+
+
+def _box(points, min_width):
+    import cv2
+
+    (cx, cy), (w, h), ang = cv2.minAreaRect(np.asarray(points, np.float32))
+    return cv2.boxPoints(((cx, cy), (max(w, min_width), max(h, min_width)), ang)).astype(float)
