@@ -113,3 +113,12 @@ def test_bench_features_json_schema(capsys):
         assert {"case", "median_s", "baseline", "baseline_median_s", "target_s", "paper_s", "peak_rss_mb"} <= set(c)
     conv = [c for c in doc["cases"] if c["case"].startswith("conv")]
     assert all(c["flops"] > 1e9 and c["gemm_bound_s"] > 0 for c in conv)
+
+
+def test_bench_pose_json_schema(capsys):
+    assert main(["bench", "pose", "--quick", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert len(doc["cases"]) == 3
+    for c in doc["cases"]:
+        assert {"case", "median_s", "baseline", "baseline_median_s", "target_s", "paper_s", "peak_rss_mb"} <= set(c)
+        assert set(c["step_share"]) == {"features", "convolution", "pooling", "dp", "nms"}

@@ -289,6 +289,20 @@ def cmd_bench_features(args) -> int:
     return 0
 
 
+def cmd_bench_pose(args) -> int:
+    from surgvision.bench.pose import run_pose_bench
+
+    doc = run_pose_bench(repeats=args.repeats, quick=args.quick)
+    if args.json:
+        print(json.dumps(doc))
+    else:
+        for c in doc["cases"]:
+            shares = ", ".join(f"{k} {100 * v:.0f} %" for k, v in c["step_share"].items())
+            print(f"{c['case']:<38} {c['median_s']:7.3f} s  target {c['target_s']:.2f} s  paper {c['paper_s']:.1f} s"
+                  f"  traced peak {c['traced_peak_mb']:.0f} MB  ({shares})")
+    return 0
+
+
 # ---------------------------------------------------------------- parser
 
 def build_parser() -> argparse.ArgumentParser:
@@ -385,6 +399,11 @@ def build_parser() -> argparse.ArgumentParser:
     bf.add_argument("--repeats", type=_positive_int, default=10)
     bf.add_argument("--quick", action="store_true", help="fewer repeats (smoke test)")
     bf.set_defaults(func=cmd_bench_features)
+    bp = bs.add_parser("pose", help="RPMM detection per frame with models of the paper's sizes (random templates)")
+    bp.add_argument("--json", action="store_true")
+    bp.add_argument("--repeats", type=_positive_int, default=3)
+    bp.add_argument("--quick", action="store_true", help="20 end-effector templates, one repeat (smoke test)")
+    bp.set_defaults(func=cmd_bench_pose)
     return p
 
 

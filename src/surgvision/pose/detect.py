@@ -61,7 +61,7 @@ def _fov_cells(level_shape, pad, win, fov_mask=None, pyr=None, level=0):
 
 
 def detect(model: RPMModel, image, threshold: float = -np.inf, overlap: float = 0.1, mode: str = "full",
-           max_per_level: int = 100, fov_mask=None, pooling: dict | None = None):
+           max_per_level: int = 30, fov_mask=None, pooling: dict | None = None):
     """Detect tools in one image.
 
     Parameters
@@ -76,7 +76,7 @@ def detect(model: RPMModel, image, threshold: float = -np.inf, overlap: float = 
         The full model, the end-effector-only baseline (0 sub-parts), or the shaft-only detector
         (sec. 5.4.2 scenario ii).
     max_per_level : int
-        Best candidates kept per level before NMS.
+        Best candidates (local maxima of the score map) kept per level before NMS.
     fov_mask : (H, W) bool ndarray, optional
         The field of view (e.g. inside a black laparoscope frame); the stripe follows its rim.
     pooling : dict, optional
@@ -141,7 +141,12 @@ def detect(model: RPMModel, image, threshold: float = -np.inf, overlap: float = 
         else:
             score = Y.max(axis=0)
             res = None
-        flat = np.flatnonzero(np.isfinite(score) & (score >= threshold))
+        # candidates: local maxima of the level's score map (3 x 3 cells), best first
+        from scipy.ndimage import maximum_filter
+
+        finite = np.isfinite(score)
+        peak = finite & (score >= threshold) & (score == maximum_filter(np.where(finite, score, -np.inf), size=3))
+        flat = np.flatnonzero(peak)
         if flat.size:
             top = flat[np.argsort(-score.ravel()[flat], kind="stable")[:max_per_level]]
             for f in top:

@@ -18,6 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit, prange
 
 from surgvision.errors import InputError
 
@@ -36,15 +37,29 @@ class DPResult:
     shaft: np.ndarray
 
 
-def _shifted(Y, dy, dx, H, W):
-    """``Y[y + dy, x + dx]`` on an ``H x W`` grid, ``-inf`` outside ``Y``."""
-    out = np.full((H, W), -np.inf)
-    hy, hx = Y.shape
-    y0, y1 = max(0, -dy), min(H, hy - dy)
-    x0, x1 = max(0, -dx), min(W, hx - dx)
-    if y0 < y1 and x0 < x1:
-        out[y0:y1, x0:x1] = Y[y0 + dy:y1 + dy, x0 + dx:x1 + dx]
-    return out
+@njit(cache=True, parallel=True)
+def _compose(E, valid_h, valid_w, Y, anchors, n_anchors, bias, links, n_links, best, comp, anc, sh):
+    n_e, H, W = E.shape
+    n_s, hs, ws = Y.shape
+    for y in prange(H):
+        for x in range(W):
+            for i in range(n_e):
+                if y >= valid_h[i] or x >= valid_w[i]:
+                    continue
+                e = E[i, y, x]
+                for a in range(n_anchors[i]):
+                    yy = y + anchors[i, a, 0]
+                    xx = x + anchors[i, a, 1]
+                    if yy < 0 or xx < 0 or yy >= hs or xx >= ws:
+                        continue
+                    for t in range(n_links[i]):  # only the shaft components linked to i
+                        j = links[i, t]
+                        v = e + Y[j, yy, xx] + bias[i, j]
+                        if v > best[y, x]:
+                            best[y, x] = v
+                            comp[y, x] = i
+                            anc[y, x] = a
+                            sh[y, x] = j
 
 
 def compose(ee_responses, pooled, anchors, bias) -> DPResult:
@@ -67,29 +82,32 @@ def compose(ee_responses, pooled, anchors, bias) -> DPResult:
         raise InputError(f"{n_e} components but {len(anchors)} anchor sets and bias {np.shape(bias)}", field="model")
     H = max(r.shape[0] for r in ee_responses) if n_e else 0
     W = max(r.shape[1] for r in ee_responses) if n_e else 0
+    E = np.full((n_e, H, W), -np.inf)
+    vh = np.zeros(n_e, np.int64)
+    vw = np.zeros(n_e, np.int64)
+    for i, r in enumerate(ee_responses):
+        E[i, :r.shape[0], :r.shape[1]] = r
+        vh[i], vw[i] = r.shape
+    a_max = max((len(np.reshape(a, (-1, 2))) for a in anchors), default=0)
+    A = np.zeros((n_e, max(a_max, 1), 2), np.int64)
+    n_a = np.zeros(n_e, np.int64)
+    for i, a in enumerate(anchors):
+        a = np.asarray(a, np.int64).reshape(-1, 2)
+        A[i, :len(a)] = a
+        n_a[i] = len(a)
     best = np.full((H, W), -np.inf)
     comp = np.full((H, W), -1, np.int64)
     anc = np.full((H, W), -1, np.int64)
     sh = np.full((H, W), -1, np.int64)
-    for i, E in enumerate(ee_responses):
-        h, w = E.shape
-        if h == 0 or w == 0:
-            continue
-        shaft_best = np.full((h, w), -np.inf)
-        shaft_a = np.full((h, w), -1, np.int64)
-        shaft_j = np.full((h, w), -1, np.int64)
-        for j in np.flatnonzero(np.isfinite(bias[i])):
-            for a, (dy, dx) in enumerate(np.asarray(anchors[i], np.int64).reshape(-1, 2)):
-                cand = _shifted(pooled[j], int(dy), int(dx), h, w) + bias[i, j]
-                better = cand > shaft_best
-                shaft_best[better] = cand[better]
-                shaft_a[better] = a
-                shaft_j[better] = j
-        total = E + shaft_best
-        region = (slice(0, h), slice(0, w))
-        better = total > best[region]
-        best[region][better] = total[better]
-        comp[region][better] = i
-        anc[region][better] = shaft_a[better]
-        sh[region][better] = shaft_j[better]
+    Y = np.ascontiguousarray(pooled, dtype=np.float64)
+    if Y.ndim != 3:
+        Y = np.zeros((0, 1, 1))
+    B = np.asarray(bias, np.float64)
+    linked = [np.flatnonzero(np.isfinite(B[i])) for i in range(n_e)]
+    links = np.zeros((n_e, max([len(l) for l in linked] + [1])), np.int64)
+    n_l = np.zeros(n_e, np.int64)
+    for i, l in enumerate(linked):
+        links[i, :len(l)] = l
+        n_l[i] = len(l)
+    _compose(E, vh, vw, Y, A, n_a, B, links, n_l, best, comp, anc, sh)
     return DPResult(best, comp, anc, sh)

@@ -1,7 +1,7 @@
 """Greedy non-maximum suppression of oriented boxes (RPMM paper sec. 5.2: overlap threshold 10 %).
 
-Overlap is the IoU of the two convex boxes, computed by the same exact convex-polygon kernel as the
-table mapping (:func:`surgvision.table.polyiou.pairwise_iou`).
+Overlap is the IoU of the two convex boxes, computed by the same exact convex-polygon clipping as the
+table mapping (:mod:`surgvision.table.polyiou`); each box is compared only with the boxes kept so far.
 """
 
 from __future__ import annotations
@@ -9,7 +9,32 @@ from __future__ import annotations
 import numpy as np
 
 from surgvision.errors import InputError
-from surgvision.table.polyiou import orient_ccw, pairwise_iou
+from numba import njit
+
+from surgvision.table.polyiou import clip_area, orient_ccw, quad_stats
+
+
+@njit(cache=True)
+def _greedy(P, area, box, overlap):
+    n = P.shape[0]
+    keep = np.empty(n, np.int64)
+    k = 0
+    for a in range(n):
+        ok = True
+        for t in range(k):
+            b = keep[t]
+            if (box[a, 0] >= box[b, 2] or box[b, 0] >= box[a, 2] or box[a, 1] >= box[b, 3]
+                    or box[b, 1] >= box[a, 3]):
+                continue
+            inter = clip_area(P[a], P[b])
+            union = area[a] + area[b] - inter
+            if union > 0 and inter / union > overlap:
+                ok = False
+                break
+        if ok:
+            keep[k] = a
+            k += 1
+    return keep[:k]
 
 
 def nms_oriented(boxes, scores, overlap: float = 0.1) -> np.ndarray:
@@ -43,17 +68,5 @@ def nms_oriented(boxes, scores, overlap: float = 0.1) -> np.ndarray:
         return np.zeros(0, np.int64)
     order = np.argsort(-s, kind="stable")
     P = orient_ccw(B[order])
-    i, j, v = pairwise_iou(P)
-    hit = v > overlap
-    neighbours = [[] for _ in range(n)]
-    for a, b in zip(i[hit].tolist(), j[hit].tolist()):
-        neighbours[a].append(b)  # a < b: a scores higher
-    suppressed = np.zeros(n, bool)
-    keep = []
-    for a in range(n):
-        if suppressed[a]:
-            continue
-        keep.append(a)
-        for b in neighbours[a]:
-            suppressed[b] = True
-    return order[np.array(keep, np.int64)]
+    area, box = quad_stats(P)
+    return order[_greedy(P, area, box, float(overlap))]

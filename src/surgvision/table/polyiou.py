@@ -94,6 +94,10 @@ def _pairs(A, Abox, Aarea, B, Bbox, Barea, same, out_i, out_j, out_iou):
     return cnt
 
 
+# public name for other modules (oriented-box NMS): area of the intersection of two convex CCW polygons
+clip_area = _clip_area
+
+
 def orient_ccw(corners) -> np.ndarray:
     """Return ``(N, K, 2)`` polygons with counter-clockwise vertex order."""
     c = np.ascontiguousarray(corners, dtype=np.float64)

@@ -1,0 +1,71 @@
+"""``surgvision bench pose``: per-frame detection time with models of the paper's sizes (Table 1).
+
+Random templates (timing only): each end-effector component has 3 anchors and links to 2 shaft
+components; pooling partNbest with N = 6, N* = 3; 13 levels. The paper's times (Matlab/C++, its
+machine) are printed beside ours; the share of each step comes from the detector's own timers.
+"""
+
+from __future__ import annotations
+
+import time
+import tracemalloc
+
+import numpy as np
+
+CASES = [
+    # name, image (h, w), n_ee, ee size, n_shaft, shaft size, target s, paper s
+    ("remi_111x6x6_6shafts_640x480", (480, 640), 111, 6, 6, 3, 0.25, 0.5),
+    ("lapa_86x20x20_5shafts_384x288", (288, 384), 86, 20, 5, 4, 0.4, 3.8),
+    ("phdv_1122x10x10_10shafts_640x360", (360, 640), 1122, 10, 10, 3, 2.0, 17.9),
+]
+
+
+def random_model(n_ee, ee_size, n_shaft, shaft_size, seed=0):
+    from surgvision.pose.model import KEYPOINTS, EndEffector, RPMModel, Shaft
+
+    rng = np.random.default_rng(seed)
+    ees = []
+    for _ in range(n_ee):
+        anchors = rng.integers(-2, ee_size + 2, size=(3, 2))
+        kp = rng.uniform(0, ee_size, size=(len(KEYPOINTS), 2))
+        ees.append(EndEffector(rng.normal(size=(ee_size, ee_size, 10)).astype(np.float32), anchors, kp))
+    shafts = [Shaft(rng.normal(size=(shaft_size, shaft_size, 10)).astype(np.float32), a)
+              for a in np.linspace(-np.pi, np.pi, n_shaft, endpoint=False)]
+    bias = np.full((n_ee, n_shaft), -np.inf)
+    for i in range(n_ee):
+        bias[i, rng.choice(n_shaft, 2, replace=False)] = rng.normal(0, 0.1, 2)
+    return RPMModel(ees, shafts, bias)
+
+
+def run_pose_bench(repeats: int = 3, quick: bool = False) -> dict:
+    """Run the cases; returns ``{"cases": [...]}`` as DESIGN.md specifies."""
+    from surgvision.pose.detect import detect
+    from surgvision.sim.tool import render_tool
+
+    cases = []
+    for name, shape, n_ee, es, n_s, ss, target, paper in CASES:
+        if quick:
+            n_ee = min(n_ee, 20)
+        model = random_model(n_ee, es, n_s, ss)
+        img, _ = render_tool(shape, (shape[1] * 0.45, shape[0] * 0.55), np.radians(-30), 1.0)
+        detect(model, img[:64, :64])  # compile outside the timing
+        times, steps = [], []
+        for _ in range(1 if quick else repeats):
+            t0 = time.perf_counter()
+            _, t = detect(model, img)
+            times.append(time.perf_counter() - t0)
+            steps.append(t)
+        tracemalloc.start()
+        detect(model, img)
+        _, peak = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+        med = float(np.median(times))
+        share = {k: round(float(np.median([s[k] for s in steps])) / med, 3) for k in steps[0]}
+        import resource
+
+        cases.append({"case": name + ("_quick" if quick else ""), "median_s": med, "baseline": "paper (its machine)",
+                      "baseline_median_s": paper, "target_s": target, "paper_s": paper,
+                      "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+                      "traced_peak_mb": round(peak / 2**20, 1), "step_share": share,
+                      "n_end_effector": n_ee, "n_shaft": n_s})
+    return {"cases": cases}
