@@ -1,43 +1,10 @@
 import numpy as np
 import pytest
 
-from surgvision.features.pyramid import feature_pyramid
 from surgvision.pose.detect import detect
-from surgvision.pose.model import KEYPOINTS, EndEffector, RPMModel, Shaft
-from surgvision.sim.tool import render_tool
-
-SBIN, PAD = 8, (6, 6)
-ANGLE = np.radians(-35.0)  # shaft towards the upper right
-
-
-def cell(p):
-    """Pixel coordinate -> padded level-0 cell coordinate (inverse of cell_to_pixel at scale 1)."""
-    return np.asarray(p, float) / SBIN - 1 + np.asarray(PAD[::-1], float)
-
-
-def build_model(shape=(288, 384)):
-    """A model cut by hand from the features of one rendered tool (no learning)."""
-    img, kp = render_tool(shape, (150, 170), ANGLE, 1.0, rng=np.random.default_rng(1))
-    F = feature_pyramid(img, SBIN, n_levels=1, pad=PAD).levels[0]
-    c = cell(kp["center"])
-    tips = (cell(kp["left_tip"]) + cell(kp["right_tip"])) / 2
-    mid = (c + tips) / 2                      # window centred between the centre and the tips
-    wx, wy = int(round(mid[0] - 3)), int(round(mid[1] - 3))
-    patch = F[wy:wy + 6, wx:wx + 6]
-    ee_t = patch - patch.mean(axis=(0, 1))
-    s = cell(np.asarray(kp["center"]) + 60 * np.array([np.cos(ANGLE), np.sin(ANGLE)]))
-    sx, sy = int(round(s[0] - 1.5)), int(round(s[1] - 1.5))
-    sp = F[sy:sy + 3, sx:sx + 3]
-    shaft_t = sp - sp.mean(axis=(0, 1))
-    # anchor: from the window's top-left cell to the shaft-table cell whose 3x3 window is centred
-    # on the tool centre
-    anchor = np.array([[int(round(c[1] - 1.5)) - wy, int(round(c[0] - 1.5)) - wx]])
-    kps = np.full((len(KEYPOINTS), 2), np.nan)
-    for name in ("center", "left_tip", "right_tip"):
-        kps[KEYPOINTS.index(name)] = cell(kp[name]) - [wx, wy]
-    ee = EndEffector(ee_t.astype(np.float32), anchor, kps)
-    return RPMModel([ee], [Shaft(shaft_t.astype(np.float32), ANGLE)], np.zeros((1, 1)), sbin=SBIN,
-                    n_levels=13, pad=PAD)
+from surgvision.pose.model import KEYPOINTS
+from surgvision.sim.tool import ANGLE, SBIN, render_tool
+from surgvision.sim.tool import hand_built_model as build_model
 
 
 def test_hand_built_model_finds_a_larger_tool_elsewhere():
