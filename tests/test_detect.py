@@ -42,3 +42,63 @@ def test_bad_input():
     assert detect(model, np.zeros((20, 20, 3), np.uint8))[0] == []  # smaller than any template
     with pytest.raises(InputError, match="mode"):
         detect(model, np.zeros((100, 100, 3), np.uint8), mode="fast")
+
+
+def test_pose_detect_cli(tmp_path, capsys):
+    import json
+
+    import cv2
+
+    from surgvision.cli import main
+
+    build_model().save(tmp_path / "tool")
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    truth = {}
+    for k, (c, s) in enumerate([((150, 170), 1.0), ((300, 280), 1.5)]):
+        img, kp = render_tool((432, 576), c, ANGLE, s, rng=np.random.default_rng(k))
+        cv2.imwrite(str(frames / f"{k:06d}.png"), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+        truth[k + 1] = kp
+    (frames / "notes.txt").write_text("ignored")
+    out = tmp_path / "res.json"
+    assert main(["pose", "detect", str(tmp_path / "tool"), str(frames), "--out", str(out),
+                 "--plot", str(tmp_path / "plots")]) == 0
+    doc = json.loads(out.read_text())
+    assert [im["file_name"] for im in doc["images"]] == ["000000.png", "000001.png"]
+    for r in doc["results"]:
+        kp = np.array(r["keypoints"]).reshape(-1, 3)
+        centre = kp[KEYPOINTS.index("center")]
+        assert centre[2] == 2
+        assert np.linalg.norm(centre[:2] - truth[r["image_id"]]["center"]) < SBIN / r["scale"]
+    assert len(list((tmp_path / "plots").glob("*.png"))) == 2
+    # with a ground truth, its image ids are used and the file is a plain COCO results list
+    gt = tmp_path / "gt.json"
+    gt.write_text(json.dumps({"images": [{"id": 7, "file_name": "000000.png"}, {"id": 9, "file_name": "000001.png"}],
+                              "annotations": [], "categories": [{"id": 1, "name": "tool"}]}))
+    assert main(["pose", "detect", str(tmp_path / "tool"), str(frames), "--out", str(out), "--gt", str(gt)]) == 0
+    assert sorted(r["image_id"] for r in json.loads(out.read_text())) == [7, 9]
+    # a corrupt frame: one-line error naming the file, exit 2
+    (frames / "000002.png").write_bytes(b"not a png")
+    assert main(["pose", "detect", str(tmp_path / "tool"), str(frames), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "000002.png" in err and "corrupt" in err and len(err.strip().splitlines()) == 1
+
+
+def test_pose_detect_reads_video(tmp_path):
+    import cv2
+
+    from surgvision.pose.frames import iter_frames
+
+    path = tmp_path / "clip.avi"
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 5, (64, 48))
+    for k in range(3):
+        w.write(np.full((48, 64, 3), 40 * k, np.uint8))
+    w.release()
+    names = [n for n, f in iter_frames([path])]
+    assert names == ["clip.avi#0", "clip.avi#1", "clip.avi#2"]
+    bad = tmp_path / "bad.mp4"
+    bad.write_bytes(b"\x00" * 100)
+    from surgvision.errors import InputError
+
+    with pytest.raises(InputError, match="bad.mp4"):
+        list(iter_frames([bad]))

@@ -227,6 +227,19 @@ def cmd_table_calibrate(args) -> int:
     return 0
 
 
+# ---------------------------------------------------------------- pose verbs
+
+def cmd_pose_detect(args) -> int:
+    from surgvision.pose.jobs import detect_job
+    from surgvision.pose.model import load_model
+
+    model = load_model(args.model)
+    s = detect_job(model, args.images, Path(args.out), args.gt, Path(args.plot) if args.plot else None,
+                   args.threshold, args.top, args.det_mode)
+    print(f"{s['detections']} detections in {s['frames']} frames; wrote {args.out}")
+    return 0
+
+
 # ---------------------------------------------------------------- demo and bench
 
 def cmd_demo(args) -> int:
@@ -387,6 +400,21 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--out", default="handeye.json")
     c.set_defaults(func=cmd_table_calibrate)
 
+    po = sub.add_parser("pose", help="tool pose in surgical video (rigid part mixtures model)")
+    ps = po.add_subparsers(dest="mode", metavar="MODE")
+    pd = ps.add_parser("detect", help="detect tools in images, folders of frames or videos; COCO keypoint results")
+    pd.add_argument("model", help="model path without suffix (MODEL.npz + MODEL.json)")
+    pd.add_argument("images", nargs="+", help="image files, folders of frames, or video files")
+    pd.add_argument("--out", required=True, help="results JSON")
+    pd.add_argument("--gt", help="COCO keypoints file whose image ids the results use")
+    pd.add_argument("--plot", help="folder for overlays (box, shaft, keypoints)")
+    pd.add_argument("--threshold", type=float, default=float("-inf"),
+                    help="drop candidates scoring below")
+    pd.add_argument("--top", type=_nonneg_int, default=1, help="detections kept per frame (0 = all after NMS)")
+    pd.add_argument("--mode", default="full", choices=["full", "end_effector", "shaft"], dest="det_mode",
+                    help="full model, end-effector only (0 sub-parts) or shaft only")
+    pd.set_defaults(func=cmd_pose_detect)
+
     b = sub.add_parser("bench", help="benchmarks (ratios against a baseline run in the same process)")
     bs = b.add_subparsers(dest="mode", metavar="MODE")
     bt = bs.add_parser("table", help="multi-view voting: fuse, add a view, scaling 5..60 views")
@@ -414,7 +442,7 @@ def main(argv=None) -> int:
 
     setup_logging(args.verbose)
     if not hasattr(args, "func"):
-        sub = {"table": "table", "bench": "bench"}.get(getattr(args, "task", None))
+        sub = {"table": "table", "bench": "bench", "pose": "pose"}.get(getattr(args, "task", None))
         parser.parse_args(([sub] if sub else []) + ["--help"])
         return 2
     try:

@@ -1,0 +1,69 @@
+"""Frames from image files, folders of frames and video files (OpenCV), as RGB arrays."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+from surgvision.errors import InputError
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".mpg", ".mpeg", ".m4v")
+
+
+def list_inputs(paths) -> list[tuple[Path, int | None]]:
+    """Expand paths into ``(file, frame_index or None)`` items; folders give their sorted images.
+
+    Video files are expanded frame by frame later (:func:`iter_frames`), here they stay one item.
+    """
+    items = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            files = sorted(q for q in p.iterdir() if q.suffix.lower() in IMAGE_SUFFIXES)
+            if not files:
+                raise InputError("folder holds no images", source=p)
+            items += [(f, None) for f in files]
+        elif p.is_file():
+            if p.suffix.lower() not in IMAGE_SUFFIXES + VIDEO_SUFFIXES:
+                raise InputError(f"not an image or video file (suffix {p.suffix!r})", source=p)
+            items.append((p, None))
+        else:
+            raise InputError("no such file or folder", source=p)
+    return items
+
+
+def read_image(path) -> np.ndarray:
+    """An image file as ``H x W x 3`` RGB uint8 (grey images are expanded); corrupt files raise."""
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise InputError("unreadable or corrupt image", source=path)
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def iter_frames(paths) -> Iterator[tuple[str, np.ndarray]]:
+    """Yield ``(name, RGB frame)``: images by file name, video frames as ``file#index``."""
+    import cv2
+
+    for path, _ in list_inputs(paths):
+        if path.suffix.lower() in VIDEO_SUFFIXES:
+            cap = cv2.VideoCapture(str(path))
+            if not cap.isOpened():
+                raise InputError("cannot open video", source=path)
+            k = 0
+            try:
+                while True:
+                    ok, frame = cap.read()
+                    if not ok:
+                        break
+                    yield f"{path.name}#{k}", cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
+                    k += 1
+            finally:
+                cap.release()
+            if k == 0:
+                raise InputError("video has no readable frames (corrupt or unsupported codec)", source=path)
+        else:
+            yield path.name, read_image(path)
