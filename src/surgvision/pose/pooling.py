@@ -302,15 +302,31 @@ def _pool_parallel(tables, stripe, seg_type, N, n_star, rule, n_chunks, Y, X):
                         X[j, y, x, 1] = Xp[c, j, y, x, 1]
 
 
+@njit(cache=True)
+def _segment_types(st, angles):
+    K = st.shape[0]
+    out = np.empty(K * (K - 1), np.int64)
+    p = 0
+    for a in range(K):
+        for b in range(K):
+            if a == b:
+                continue
+            ang = np.arctan2(st[a, 0] - st[b, 0], st[a, 1] - st[b, 1])  # b1 - b2: ending -> entry
+            best, best_j = 10.0, 0
+            for j in range(angles.shape[0]):
+                d = abs((ang - angles[j] + np.pi) % (2 * np.pi) - np.pi)
+                if d < best - 1e-12:
+                    best, best_j = d, j
+            out[p] = best_j
+            p += 1
+    return out
+
+
 def segment_types(stripe, angles) -> np.ndarray:
-    """Shaft type of every ordered pair ``(b1, b2)``, ``b1 != b2``, in :func:`pool_shafts` order."""
-    st = np.asarray(stripe, float)
-    d = st[:, None, :] - st[None, :, :]          # b1 - b2: from the far end towards the entry point
-    ang = np.arctan2(d[..., 0], d[..., 1])         # (dy, dx) -> angle in image axes
-    diff = np.angle(np.exp(1j * (ang[..., None] - np.asarray(angles, float))))
-    types = np.argmin(np.abs(diff), axis=-1)
-    off = ~np.eye(len(st), dtype=bool)
-    return types[off].astype(np.int64)
+    """Shaft type of every ordered pair ``(b1, b2)``, ``b1 != b2``, in :func:`pool_shafts` order:
+    the component whose angle is nearest (circularly) to that of ``b1 - b2`` (ending -> entry)."""
+    return _segment_types(np.ascontiguousarray(stripe, dtype=np.float64).reshape(-1, 2),
+                          np.asarray(angles, dtype=np.float64).reshape(-1))
 
 
 def pool_shafts(tables, stripe, angles, n_best: int = 6, n_star: int = 3, rule: str = "partNbest",
