@@ -124,23 +124,6 @@ def _raster_into(y0, x0, y1, x1, out):
 
 
 @njit(cache=True)
-def _insert_top(buf, k, filled, v):
-    """Insert v into the descending top-k buffer ``buf[:filled]``; returns the new fill."""
-    if filled < k:
-        i = filled
-        filled += 1
-    elif v > buf[k - 1]:
-        i = k - 1
-    else:
-        return filled
-    while i > 0 and buf[i - 1] < v:
-        buf[i] = buf[i - 1]
-        i -= 1
-    buf[i] = v
-    return filled
-
-
-@njit(cache=True)
 def _insert_top_idx(vals, idxs, k, filled, v, i):
     """Insert (v, i) into the descending top-k buffers; returns the new fill."""
     if filled < k:
@@ -172,11 +155,12 @@ def _pool_prefixes(s, N, n_star, rule, out):
     """Pooled score of every prefix ``s[:q]`` (allocating its own work buffers)."""
     M = N // n_star
     _pool_prefixes_work(s, s.shape[0], N, n_star, rule, out, np.empty((M, n_star)), np.empty((M, n_star), np.int64),
-                        np.empty(M, np.int64), np.empty(M, np.int64), np.empty(M, np.int64), np.empty(max(N, 1)))
+                        np.empty(M, np.int64), np.empty(M, np.int64), np.empty(M, np.int64), np.empty(max(N, 1)),
+                        np.empty(max(N, 1), np.int64))
 
 
 @njit(cache=True)
-def _pool_prefixes_work(s, L, N, n_star, rule, out, topv, topi, cnt, lo, hi, grow):
+def _pool_prefixes_work(s, L, N, n_star, rule, out, topv, topi, cnt, lo, hi, grow, grow_i):
     """Pooled score of every prefix ``s[:q]``, ``q = N .. len(s)``, into ``out[q - N]``.
 
     partNbest keeps, for each of the M subsegments, its best N* scores with their positions. As q
@@ -195,7 +179,7 @@ def _pool_prefixes_work(s, L, N, n_star, rule, out, topv, topi, cnt, lo, hi, gro
         v = s[q - 1]
         running += v
         if rule == 1:
-            g_fill = _insert_top(grow, N, g_fill, v)
+            g_fill = _insert_top_idx(grow, grow_i, N, g_fill, v, q - 1)
         elif rule == 0:
             for m in range(M):
                 new_lo = (m * q) // M
@@ -254,6 +238,7 @@ def _pool_range(tables, stripe, seg_type, a0, a1, N, n_star, rule, Y, X):
     lo = np.empty(M, np.int64)
     hi = np.empty(M, np.int64)
     grow = np.empty(max(N, 1))
+    grow_i = np.empty(max(N, 1), np.int64)
     for a in range(a0, a1):
         for b in range(K):
             if a == b:
@@ -266,7 +251,7 @@ def _pool_range(tables, stripe, seg_type, a0, a1, N, n_star, rule, Y, X):
                 continue
             for t in range(L):
                 sc[t] = tables[j, cells[t, 0], cells[t, 1]]
-            _pool_prefixes_work(sc, L, N, n_star, rule, Q, topv, topi, cnt, lo, hi, grow)
+            _pool_prefixes_work(sc, L, N, n_star, rule, Q, topv, topi, cnt, lo, hi, grow, grow_i)
             for q in range(N, L + 1):
                 y, x = cells[q - 1, 0], cells[q - 1, 1]
                 if Q[q - N] > Y[j, y, x]:
