@@ -1,0 +1,67 @@
+import numpy as np
+import pytest
+
+from surgvision.pose.metrics import (angle_difference, apk, ee_box_size, k_plus, kbb, kt, match_image,
+                                     strict_pcp)
+
+
+def test_kt_by_definition():
+    gt = np.array([[10.0, 10.0], [50.0, 50.0], [np.nan, np.nan]])
+    pred = np.array([[13.0, 14.0], [50.0, 70.0], [0.0, 0.0]])  # distances 5, 20, (gt missing)
+    r = kt(pred, gt, 20)
+    assert r[0] == 1 and r[1] == 0 and np.isnan(r[2])  # strict: 20 is not < 20
+    assert kt([[np.nan, np.nan]], [[1.0, 1.0]], 5)[0] == 0  # a missing detection is wrong
+
+
+def test_strict_pcp_normalises_by_the_ground_truth_stick():
+    g1, g2 = np.array([0.0, 0.0]), np.array([100.0, 0.0])  # D = 100
+    assert strict_pcp([10.0, 0.0], [100.0, 15.0], g1, g2, 0.2) == 1
+    assert strict_pcp([10.0, 0.0], [100.0, 25.0], g1, g2, 0.2) == 0  # second endpoint 25 > 20
+
+
+def test_kbb_size_and_scale_invariance(rng):
+    ee = np.array([[10.0, 10.0], [30.0, 14.0], [26.0, 40.0]])  # w = 20, h = 30 -> D = 30
+    assert ee_box_size(ee) == 30
+    pred = ee + rng.normal(0, 4, ee.shape)
+    for s in (0.5, 2.0, 3.7):  # scaling the image scales D and the errors alike
+        np.testing.assert_array_equal(kbb(pred * s, ee * s, ee_box_size(ee * s), 0.2),
+                                      kbb(pred, ee, ee_box_size(ee), 0.2))
+    assert kbb([[10.0, 15.9]], [[10.0, 10.0]], 30, 0.2)[0] == 1  # 5.9 / 30 < 0.2
+    assert kbb([[10.0, 16.1]], [[10.0, 10.0]], 30, 0.2)[0] == 0
+
+
+def test_k_plus_wraps_angles():
+    assert angle_difference(np.radians(359), np.radians(1)) == pytest.approx(np.radians(2))
+    assert angle_difference(0.0, np.pi) == pytest.approx(np.pi)
+    # ending 10 px off with D = 25 (0.4) and 2 degrees off with D_phi = 3 degrees (0.67): 1.07
+    v = k_plus([110.0, 0.0], np.radians(359), [100.0, 0.0], np.radians(1), 25, np.radians(3), 1.1)
+    assert v == 1
+    assert k_plus([110.0, 0.0], np.radians(359), [100.0, 0.0], np.radians(1), 25, np.radians(3), 1.0) == 0
+
+
+def test_apk_two_candidates_for_one_tool():
+    # the higher score claims the tool although the other candidate is closer
+    tp, n = match_image([[11.0, 10.0], [10.0, 10.0]], [0.9, 0.5], [[10.0, 10.0]], [20.0], 0.2)
+    assert tp.tolist() == [True, False] and n == 1
+
+
+def test_apk_one_candidate_between_two_tools_goes_to_the_longer_radius():
+    # candidate at x = 10 is inside both circles (radius 0.5 * 30 = 15 and 0.5 * 40 = 20)
+    tp, n = match_image([[10.0, 0.0]], [0.8], [[0.0, 0.0], [22.0, 0.0]], [30.0, 40.0], 0.5)
+    assert tp.tolist() == [True] and n == 2
+    # with a second candidate near tool 0 only, both tools are found
+    tp, _ = match_image([[10.0, 0.0], [1.0, 0.0]], [0.8, 0.7], [[0.0, 0.0], [22.0, 0.0]], [30.0, 40.0], 0.5)
+    assert tp.tolist() == [True, True]
+
+
+def test_apk_absent_tools_and_misses():
+    images = [
+        ([[10.0, 10.0]], [0.9], [[10.0, 10.0]], [20.0]),          # TP
+        ([[50.0, 50.0]], [0.8], np.zeros((0, 2)), np.zeros(0)),   # tool absent: FP
+        (np.zeros((0, 2)), np.zeros(0), [[5.0, 5.0]], [20.0]),    # missed tool: FN
+    ]
+    r = apk(images, 0.2)
+    assert (r.n_gt, r.n_tp, r.n_fp) == (2, 1, 1)
+    # ranked: TP (p 1, r 0.5), FP (p 0.5, r 0.5): AP = 0.5 * 1.0
+    assert r.ap == pytest.approx(0.5)
+    assert apk([([[0.0, 0.0]], [1.0], [[0.0, 0.0]], [10.0])], 0.1).ap == pytest.approx(1.0)
