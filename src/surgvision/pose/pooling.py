@@ -160,19 +160,21 @@ def _pool_prefixes(s, N, n_star, rule, out):
 
 
 @njit(cache=True)
-def _pool_prefixes_work(s, L, N, n_star, rule, out, topv, topi, cnt, lo, hi, grow, grow_i):
-    """Pooled score of every prefix ``s[:q]``, ``q = N .. len(s)``, into ``out[q - N]``.
+def _pool_prefixes_work(s, L, N, n_star, rule, out, topv, topi, cnt, bnd, rem, grow, grow_i):
+    """Pooled score of every prefix ``s[:q]``, ``q = N .. L``, into ``out[q - N]``.
 
     partNbest keeps, for each of the M subsegments, its best N* scores with their positions. As q
-    grows every subsegment boundary moves right by at most one cell: an entering score is inserted,
-    and only when a kept score leaves is that subsegment rescanned. Nbest keeps the best N of the
-    growing prefix; mean a running sum.
+    grows by one the new cell enters the last subsegment and every interior boundary
+    ``b_m = floor(m q / M)`` moves right by 0 or 1 (tracked by its remainder ``m q mod M``): the cell
+    at the old boundary leaves subsegment m (rescanned only if it was kept there) and enters m - 1.
+    Going through m downwards keeps every rescan range current. Nbest keeps the best N of the
+    growing prefix; mean a running sum. ``bnd`` and ``rem`` are (M,) work arrays.
     """
     M = N // n_star
     k = n_star
     cnt[:] = 0
-    lo[:] = 0
-    hi[:] = 0
+    bnd[:] = 0
+    rem[:] = 0
     g_fill = 0
     running = 0.0
     for q in range(1, L + 1):
@@ -181,20 +183,19 @@ def _pool_prefixes_work(s, L, N, n_star, rule, out, topv, topi, cnt, lo, hi, gro
         if rule == 1:
             g_fill = _insert_top_idx(grow, grow_i, N, g_fill, v, q - 1)
         elif rule == 0:
-            for m in range(M):
-                new_lo = (m * q) // M
-                new_hi = ((m + 1) * q) // M
-                while hi[m] < new_hi:  # cells entering at the right end
-                    cnt[m] = _insert_top_idx(topv[m], topi[m], k, cnt[m], s[hi[m]], hi[m])
-                    hi[m] += 1
-                rescan = False
-                while lo[m] < new_lo:  # cells leaving at the left end
+            cnt[M - 1] = _insert_top_idx(topv[M - 1], topi[M - 1], k, cnt[M - 1], v, q - 1)
+            for m in range(M - 1, 0, -1):
+                rem[m] += m
+                if rem[m] >= M:
+                    rem[m] -= M
+                    e = bnd[m]
+                    bnd[m] = e + 1
+                    cnt[m - 1] = _insert_top_idx(topv[m - 1], topi[m - 1], k, cnt[m - 1], s[e], e)
                     for t in range(cnt[m]):
-                        if topi[m, t] == lo[m]:
-                            rescan = True
-                    lo[m] += 1
-                if rescan:
-                    cnt[m] = _refill(s, lo[m], hi[m], topv[m], topi[m], k)
+                        if topi[m, t] == e:
+                            end = bnd[m + 1] if m + 1 < M else q
+                            cnt[m] = _refill(s, e + 1, end, topv[m], topi[m], k)
+                            break
         if q < N:
             continue
         if rule == 0:
