@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from surgvision.errors import InputError
-from surgvision.features.conv import convolve
+from surgvision.features.conv import convolve, convolve_same_size
 from surgvision.features.pyramid import feature_pyramid
 from surgvision.pose.dp import compose
 from surgvision.pose.model import RPMModel
@@ -100,12 +100,18 @@ def detect(model: RPMModel, image, threshold: float = -np.inf, overlap: float = 
     t["features"] += time.perf_counter() - t0
     ee_t = [e.template for e in model.end_effectors]
     sh_t = [s.template for s in model.shafts]
+    one_size = len({t.shape for t in ee_t}) == 1
+    ee_stack = np.stack(ee_t) if one_size else None
     angles = np.array([s.angle for s in model.shafts])
     cands = []
     for lev, F in enumerate(pyr.levels):
         t0 = time.perf_counter()
-        resp = convolve(F, ee_t + sh_t)
-        E, S = resp[:len(ee_t)], resp[len(ee_t):]
+        if one_size:  # the common case: one matrix product, responses already stacked
+            E = convolve_same_size(F, ee_stack)
+            S = convolve(F, sh_t)
+        else:
+            resp = convolve(F, ee_t + sh_t)
+            E, S = resp[:len(ee_t)], resp[len(ee_t):]
         t["convolution"] += time.perf_counter() - t0
         if any(r.size == 0 for r in E if mode != "shaft"):
             continue

@@ -39,22 +39,26 @@ class DPResult:
 
 @njit(cache=True, parallel=True)
 def _compose(E, valid_h, valid_w, Y, anchors, n_anchors, bias, links, n_links, best, comp, anc, sh):
+    # rows in parallel; per row the (i, a, j) order of the exhaustive search, x innermost so that
+    # E[i, y, :] and Y[j, y + dy, :] are read contiguously
     n_e, H, W = E.shape
     n_s, hs, ws = Y.shape
     for y in prange(H):
-        for x in range(W):
-            for i in range(n_e):
-                if y >= valid_h[i] or x >= valid_w[i]:
+        for i in range(n_e):
+            if y >= valid_h[i]:
+                continue
+            for a in range(n_anchors[i]):
+                yy = y + anchors[i, a, 0]
+                dx = anchors[i, a, 1]
+                if yy < 0 or yy >= hs:
                     continue
-                e = E[i, y, x]
-                for a in range(n_anchors[i]):
-                    yy = y + anchors[i, a, 0]
-                    xx = x + anchors[i, a, 1]
-                    if yy < 0 or xx < 0 or yy >= hs or xx >= ws:
-                        continue
-                    for t in range(n_links[i]):  # only the shaft components linked to i
-                        j = links[i, t]
-                        v = e + Y[j, yy, xx] + bias[i, j]
+                x0 = max(0, -dx)
+                x1 = min(valid_w[i], ws - dx)
+                for t in range(n_links[i]):  # only the shaft components linked to i
+                    j = links[i, t]
+                    b = bias[i, j]
+                    for x in range(x0, x1):
+                        v = E[i, y, x] + Y[j, yy, x + dx] + b
                         if v > best[y, x]:
                             best[y, x] = v
                             comp[y, x] = i
@@ -67,9 +71,9 @@ def compose(ee_responses, pooled, anchors, bias) -> DPResult:
 
     Parameters
     ----------
-    ee_responses : list of (H_i, W_i) ndarray
+    ee_responses : list of (H_i, W_i) ndarray, or one (n_E, H, W) ndarray
         End-effector responses ``E_i`` (sizes differ with the template size; the result grid is
-        the largest).
+        the largest). A stacked array (one template size) is used without copying.
     pooled : (n_S, Hs, Ws) ndarray
         Pooled shaft tables ``Y_j``.
     anchors : list of (A_i, 2) int ndarray
@@ -80,14 +84,20 @@ def compose(ee_responses, pooled, anchors, bias) -> DPResult:
     n_e = len(ee_responses)
     if len(anchors) != n_e or np.shape(bias) != (n_e, len(pooled)):
         raise InputError(f"{n_e} components but {len(anchors)} anchor sets and bias {np.shape(bias)}", field="model")
-    H = max(r.shape[0] for r in ee_responses) if n_e else 0
-    W = max(r.shape[1] for r in ee_responses) if n_e else 0
-    E = np.full((n_e, H, W), -np.inf)
-    vh = np.zeros(n_e, np.int64)
-    vw = np.zeros(n_e, np.int64)
-    for i, r in enumerate(ee_responses):
-        E[i, :r.shape[0], :r.shape[1]] = r
-        vh[i], vw[i] = r.shape
+    if isinstance(ee_responses, np.ndarray) and ee_responses.ndim == 3:
+        E = ee_responses  # one template size: already stacked, no copy
+        H, W = E.shape[1:]
+        vh = np.full(n_e, H, np.int64)
+        vw = np.full(n_e, W, np.int64)
+    else:
+        H = max(r.shape[0] for r in ee_responses) if n_e else 0
+        W = max(r.shape[1] for r in ee_responses) if n_e else 0
+        E = np.full((n_e, H, W), -np.inf, np.result_type(*[np.asarray(r).dtype for r in ee_responses]))
+        vh = np.zeros(n_e, np.int64)
+        vw = np.zeros(n_e, np.int64)
+        for i, r in enumerate(ee_responses):
+            E[i, :r.shape[0], :r.shape[1]] = r
+            vh[i], vw[i] = r.shape
     a_max = max((len(np.reshape(a, (-1, 2))) for a in anchors), default=0)
     A = np.zeros((n_e, max(a_max, 1), 2), np.int64)
     n_a = np.zeros(n_e, np.int64)
