@@ -77,3 +77,35 @@ def test_cli_maps_a0_with_plane_fallback(tmp_path, capsys):
     assert "instrument" in kinds or "unassigned" in kinds
     views_json = json.loads((tmp_path / "out" / "views.json").read_text())
     assert [v["view"] for v in views_json] == views
+
+
+LAPA = dataset("lapa-sznitman-2012")
+
+
+@pytest.mark.skipif(LAPA is None, reason="real data lapa-sznitman-2012 not found (set SURGVISION_DATA)")
+def test_lapa_conversion_against_points_checked_by_eye(tmp_path):
+    import json
+
+    from surgvision.cli import main
+    from surgvision.pose.model import KEYPOINTS
+
+    out = tmp_path / "test.json"
+    assert main(["pose", "convert", "lapa", str(LAPA / "test.xml"), "--images", str(LAPA / "test"),
+                 "--out", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert len(doc["images"]) == 300  # 307 <frame>s: 7 frames are annotated twice, the first is kept
+    # tool centres drawn on frames 1575 and 1723 and checked by eye (jaw-shaft joints, 2026-12-12):
+    # frame 1575: (268, 208) lower-right tool, (174, 123) upper tool; frame 1723: (267, 235), (191, 109)
+    seen = {(a["image_id"], tuple(np.array(a["keypoints"]).reshape(-1, 3)[KEYPOINTS.index("center"), :2]))
+            for a in doc["annotations"]}
+    for item in [(1575, (268.0, 208.0)), (1575, (174.0, 123.0)), (1723, (267.0, 235.0)), (1723, (191.0, 109.0))]:
+        assert item in seen
+    a = next(a for a in doc["annotations"] if a["image_id"] == 1575 and a["keypoints"][3] == 268.0)
+    kp = np.array(a["keypoints"]).reshape(-1, 3)
+    begin = kp[KEYPOINTS.index("shaft_begin")]
+    # the lower-right tool's shaft runs up and right (angle 5.85 rad): it leaves at the right edge
+    # of the field of view, inside the black frame border
+    im = next(i for i in doc["images"] if i["id"] == 1575)
+    assert begin[2] == 1 and a["shaft_begin_derived"]
+    assert begin[0] == pytest.approx(im["fov"][2], abs=1) and 100 < begin[1] < 208
+    assert 0 < im["fov"][0] < 20 and im["width"] - 20 < im["fov"][2] < im["width"]

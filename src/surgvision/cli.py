@@ -240,6 +240,16 @@ def cmd_pose_detect(args) -> int:
     return 0
 
 
+def cmd_pose_convert(args) -> int:
+    from surgvision.io.atomic import write_json
+    from surgvision.pose.lapa import lapa_to_coco
+
+    doc = lapa_to_coco(args.xml, args.images)
+    write_json(args.out, doc, indent=None)
+    print(f"{len(doc['images'])} frames, {len(doc['annotations'])} tools; wrote {args.out}")
+    return 0
+
+
 # ---------------------------------------------------------------- demo and bench
 
 def cmd_demo(args) -> int:
@@ -414,6 +424,13 @@ def build_parser() -> argparse.ArgumentParser:
     pd.add_argument("--mode", default="full", choices=["full", "end_effector", "shaft"], dest="det_mode",
                     help="full model, end-effector only (0 sub-parts) or shaft only")
     pd.set_defaults(func=cmd_pose_detect)
+
+    pc = ps.add_parser("convert", help="dataset annotations to COCO keypoints")
+    pc.add_argument("format", choices=["lapa"], help="the source layout (LAPA: Sznitman et al. 2012)")
+    pc.add_argument("xml", help="the annotation file (train.xml, test.xml)")
+    pc.add_argument("--images", required=True, help="folder with the NNNNNN.png frames")
+    pc.add_argument("--out", required=True, help="COCO keypoints JSON")
+    pc.set_defaults(func=cmd_pose_convert)
 
     b = sub.add_parser("bench", help="benchmarks (ratios against a baseline run in the same process)")
     bs = b.add_subparsers(dest="mode", metavar="MODE")

@@ -1,0 +1,138 @@
+"""The LAPA annotations (Sznitman et al., MICCAI 2012) as COCO keypoints.
+
+Each ``<frame>`` has ``<PositionIndex>`` (the file number, ``NNNNNN.png``) and one ``<tool>`` per
+instrument with four numbers: **row, column, scale, angle** (row first, verified by drawing them on
+the frames, see ``../shared/README.md``). ``(x, y) = (column, row)`` is the tool centre, where the
+jaws meet the shaft; ``(cos angle, sin angle)`` in image axes points from the centre along the shaft
+towards where the tool enters the image; ``scale`` is a length of the order of the head size.
+
+COCO output: keypoints in :data:`surgvision.pose.model.KEYPOINTS` order; ``center`` labelled
+(v = 2), ``shaft_begin`` derived (v = 1, and ``"shaft_begin_derived": true``) where the shaft ray
+leaves the field of view (the frame minus its black border), the tips and head unlabelled (v = 0).
+The shaft direction and the scale are kept as ``shaft_angle`` and ``scale``; the box is the
+``scale``-sided square around the centre.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+from surgvision.errors import InputError
+from surgvision.log import logger
+from surgvision.pose.model import KEYPOINTS
+
+
+def read_lapa_xml(path) -> list[tuple[int, list]]:
+    """``[(position_index, [(row, col, scale, angle), ...]), ...]`` from a LAPA XML file."""
+    import xml.etree.ElementTree as ET
+
+    path = Path(path)
+    try:
+        root = ET.parse(path).getroot()
+    except FileNotFoundError:
+        raise InputError("annotation file not found", source=path) from None
+    except ET.ParseError as e:
+        raise InputError(f"corrupt or truncated XML: {e}", source=path) from None
+    frames = []
+    for i, fr in enumerate(root.iter("frame")):
+        idx = fr.findtext("PositionIndex")
+        if idx is None or not idx.strip().isdigit():
+            raise InputError(f"PositionIndex must be an integer, got {idx!r}", path, f"frame[{i}].PositionIndex")
+        tools = []
+        for t, tool in enumerate(fr.iter("tool")):
+            vals = (tool.text or "").split()
+            try:
+                nums = [float(v) for v in vals]
+            except ValueError:
+                nums = []
+            if len(nums) != 4 or not np.all(np.isfinite(nums)):
+                raise InputError(f"expected 4 numbers row col scale angle, got {tool.text!r}", path,
+                                 f"frame[{i}].tool[{t}]")
+            tools.append(tuple(nums))
+        frames.append((int(idx), tools))
+    if not frames:
+        raise InputError("no <frame> elements", source=path)
+    # the published files repeat some frames with slightly different numbers (test.xml: 7 of 307,
+    # train.xml: 2 of 402); the first annotation of a frame is kept, and the repeats are reported
+    seen, unique, repeats = set(), [], []
+    for idx, tools in frames:
+        if idx in seen:
+            repeats.append(idx)
+            continue
+        seen.add(idx)
+        unique.append((idx, tools))
+    if repeats:
+        logger.warning("%s: frames annotated twice, first kept: %s", path, ", ".join(map(str, repeats)))
+    return unique
+
+
+def field_of_view(image) -> tuple[int, int, int, int]:
+    """``(x0, y0, x1, y1)`` of the frame inside its dark border.
+
+    The border of the LAPA frames is not black but dark grey (about 27 of 255 after compression):
+    rows and columns count as inside when their mean lies above the midpoint between the border's
+    level (the outermost three rows and columns) and the centre's level. A frame without a darker
+    border keeps its whole extent.
+    """
+    g = np.asarray(image, float).mean(axis=2) if np.ndim(image) == 3 else np.asarray(image, float)
+    H, W = g.shape
+    rim = np.concatenate([g[:3].ravel(), g[-3:].ravel(), g[:, :3].ravel(), g[:, -3:].ravel()])
+    centre = g[H // 4:3 * H // 4, W // 4:3 * W // 4]
+    b, c = np.median(rim), np.median(centre)
+    if not c > b + 10:
+        return 0, 0, W - 1, H - 1
+    thr = (b + c) / 2
+    cols = np.flatnonzero(g.mean(axis=0) > thr)
+    rows = np.flatnonzero(g.mean(axis=1) > thr)
+    if len(cols) == 0 or len(rows) == 0:
+        return 0, 0, W - 1, H - 1
+    return int(cols[0]), int(rows[0]), int(cols[-1]), int(rows[-1])
+
+
+def ray_exit(centre, angle, box) -> np.ndarray:
+    """Where the ray from ``centre`` in direction ``angle`` leaves the box ``(x0, y0, x1, y1)``."""
+    c = np.asarray(centre, float)
+    d = np.array([np.cos(angle), np.sin(angle)])
+    x0, y0, x1, y1 = box
+    ts = []
+    for lim, k in ((x0, 0), (x1, 0), (y0, 1), (y1, 1)):
+        if abs(d[k]) > 1e-12:
+            t = (lim - c[k]) / d[k]
+            if t > 0:
+                ts.append(t)
+    return c + d * (min(ts) if ts else 0.0)
+
+
+def lapa_to_coco(xml_path, images_dir) -> dict:
+    """COCO keypoints of a LAPA annotation file and its frames (see the module docstring)."""
+    from surgvision.pose.frames import read_image
+
+    images_dir = Path(images_dir)
+    images, anns = [], []
+    K = len(KEYPOINTS)
+    for idx, tools in read_lapa_xml(xml_path):
+        f = images_dir / f"{idx:06d}.png"
+        if not f.is_file():
+            raise InputError(f"frame {idx} has no image {f.name}", source=images_dir)
+        img = read_image(f)
+        h, w = img.shape[:2]
+        fov = field_of_view(img)
+        images.append({"id": idx, "file_name": f.name, "width": w, "height": h, "fov": list(fov)})
+        for row, col, scale, angle in tools:
+            kp = np.zeros((K, 3))
+            kp[KEYPOINTS.index("center")] = [col, row, 2]
+            bx, by = ray_exit((col, row), angle, fov)
+            kp[KEYPOINTS.index("shaft_begin")] = [round(bx, 2), round(by, 2), 1]
+            anns.append({"id": len(anns) + 1, "image_id": idx, "category_id": 1,
+                         "keypoints": [float(v) if i % 3 < 2 else int(v) for i, v in enumerate(kp.ravel())],
+                         "num_keypoints": 2, "bbox": [col - scale / 2, row - scale / 2, scale, scale],
+                         "area": float(scale * scale), "iscrowd": 0, "scale": scale, "shaft_angle": angle,
+                         "shaft_begin_derived": True})
+    return {"images": images, "annotations": anns,
+            "categories": [{"id": 1, "name": "tool", "supercategory": "instrument", "keypoints": list(KEYPOINTS),
+                            "skeleton": [[1, 2], [2, 3], [2, 4]]}],
+            "info": {"description": "LAPA (Sznitman et al., MICCAI 2012) converted by surgvision; "
+                                    "shaft_begin derived where the shaft ray leaves the field of view"}}
