@@ -15,7 +15,6 @@ The shaft direction and the scale are kept as ``shaft_angle`` and ``scale``; the
 
 from __future__ import annotations
 
-import re
 from pathlib import Path
 
 import numpy as np
