@@ -73,10 +73,22 @@ def test_pose_detect_cli(tmp_path, capsys):
     assert len(list((tmp_path / "plots").glob("*.png"))) == 2
     # with a ground truth, its image ids are used and the file is a plain COCO results list
     gt = tmp_path / "gt.json"
+    anns = []
+    for image_id, k in ((7, 1), (9, 2)):
+        kp = []
+        for name in KEYPOINTS:
+            kp += [*truth[k][name], 2] if name in truth[k] else [0, 0, 0]
+        anns.append({"id": image_id, "image_id": image_id, "category_id": 1, "keypoints": kp, "shaft_angle": ANGLE})
     gt.write_text(json.dumps({"images": [{"id": 7, "file_name": "000000.png"}, {"id": 9, "file_name": "000001.png"}],
-                              "annotations": [], "categories": [{"id": 1, "name": "tool"}]}))
+                              "annotations": anns, "categories": [{"id": 1, "name": "tool", "keypoints": list(KEYPOINTS)}]}))
     assert main(["pose", "detect", str(tmp_path / "tool"), str(frames), "--out", str(out), "--gt", str(gt)]) == 0
     assert sorted(r["image_id"] for r in json.loads(out.read_text())) == [7, 9]
+    # and the evaluation of those results: both centres within 20 px, both shafts within K+ 2.0
+    capsys.readouterr()
+    assert main(["pose", "evaluate", "--gt", str(gt), "--pred", str(out), "--json", "--plot", str(tmp_path / "ev")]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["summary"]["center_kt20"] == 1.0 and doc["summary"]["tips_kbb0.2"] == 1.0
+    assert (tmp_path / "ev" / "recall.png").is_file()
     # a corrupt frame: one-line error naming the file, exit 2
     (frames / "000002.png").write_bytes(b"not a png")
     assert main(["pose", "detect", str(tmp_path / "tool"), str(frames), "--out", str(out)]) == 2

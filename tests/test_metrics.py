@@ -65,3 +65,69 @@ def test_apk_absent_tools_and_misses():
     # ranked: TP (p 1, r 0.5), FP (p 0.5, r 0.5): AP = 0.5 * 1.0
     assert r.ap == pytest.approx(0.5)
     assert apk([([[0.0, 0.0]], [1.0], [[0.0, 0.0]], [10.0])], 0.1).ap == pytest.approx(1.0)
+
+
+def _write(tmp_path, gt_tools, dets):
+    import json
+
+    from surgvision.pose.model import KEYPOINTS
+
+    def kps(d):
+        out = []
+        for name in KEYPOINTS:
+            out += list(d[name]) + [2] if name in d else [0, 0, 0]
+        return out
+
+    gt = {"images": [{"id": i, "file_name": f"{i}.png", "width": 100, "height": 100} for i in gt_tools],
+          "annotations": [dict(id=k, image_id=i, category_id=1, keypoints=kps(t), scale=20.0, shaft_angle=0.0)
+                          for k, (i, ts) in enumerate(gt_tools.items()) for t in ts],
+          "categories": [{"id": 1, "name": "tool", "keypoints": list(KEYPOINTS)}]}
+    res = [dict(image_id=i, category_id=1, keypoints=kps(d), score=s, shaft_angle=a) for i, d, s, a in dets]
+    (tmp_path / "gt.json").write_text(json.dumps(gt))
+    (tmp_path / "res.json").write_text(json.dumps(res))
+    return tmp_path / "gt.json", tmp_path / "res.json"
+
+
+def test_pose_evaluate_by_hand(tmp_path):
+    from surgvision.pose.evaluate import evaluate
+
+    gt, res = _write(tmp_path, {1: [{"center": (50, 50)}], 2: [{"center": (20, 20)}], 3: [{"center": (70, 70)}]},
+                     [(1, {"center": (60, 50)}, 0.9, 0.01),    # 10 px, 0.6 deg: KT@20 yes
+                      (2, {"center": (50, 20)}, 0.8, 0.5),     # 30 px: no
+                      (2, {"center": (21, 20)}, 0.1, 0.0)])    # second candidate: Hungarian takes it
+    doc = evaluate(gt, res)
+    c = doc["keypoints"]["center"]
+    assert doc["n_tools"] == 3 and c["labelled"] == 3
+    assert c["kt"]["20"] == pytest.approx(2 / 3)  # image 3 has no detection
+    assert c["kt"]["5"] == pytest.approx(1 / 3)
+    # KBB with D = scale = 20 (centre only): 10 / 20 = 0.5 not < 0.2, 1 / 20 = 0.05 < 0.2
+    assert c["kbb"]["0.2"] == pytest.approx(1 / 3)
+    assert doc["summary"]["center_kt20"] == pytest.approx(2 / 3)
+    # K+ at 2.0: image 1: 10/25 + 0.57/3 = 0.59 yes; image 2 (21, 20): 1/25 + 0 yes; image 3 missed
+    assert doc["k_plus"]["2.0"] == pytest.approx(2 / 3)
+
+
+def test_pose_evaluate_bad_results(tmp_path):
+    import json
+
+    from surgvision.errors import InputError
+    from surgvision.pose.evaluate import evaluate
+
+    gt, res = _write(tmp_path, {1: [{"center": (50, 50)}]}, [(1, {"center": (60, 50)}, 0.9, 0.0)])
+    r = json.loads(res.read_text())
+    r[0]["image_id"] = 5
+    res.write_text(json.dumps(r))
+    with pytest.raises(InputError, match=r"\[0\].image_id"):
+        evaluate(gt, res)
+    r[0]["image_id"] = 1
+    r[0]["keypoints"] = r[0]["keypoints"][:-3]
+    res.write_text(json.dumps(r))
+    with pytest.raises(InputError, match="keypoint numbers"):
+        evaluate(gt, res)
+    r[0]["keypoints"] = [0.0] * 15
+    r[0]["score"] = float("nan")
+    res.write_text(json.dumps(r).replace("NaN", "NaN"))
+    with pytest.raises(InputError, match="score"):
+        evaluate(gt, res)
+    res.write_text("[]")
+    assert evaluate(gt, res)["keypoints"]["center"]["kt"]["20"] == 0.0  # empty results: all missed

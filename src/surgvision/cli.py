@@ -240,6 +240,26 @@ def cmd_pose_detect(args) -> int:
     return 0
 
 
+def cmd_pose_evaluate(args) -> int:
+    from surgvision.io.atomic import write_json
+    from surgvision.pose.evaluate import evaluate, plot_curves
+
+    doc = evaluate(args.gt, args.pred)
+    if args.plot:
+        plot_curves(doc, Path(args.plot) / "recall.png")
+        write_json(Path(args.plot) / "metrics.json", doc)
+    if args.json:
+        print(json.dumps(doc))
+    else:
+        print(f"{doc['n_tools']} annotated tools, {doc['n_detections']} detections")
+        for k, v in doc["summary"].items():
+            print(f"  {k:<16} {100 * v:5.1f} %")
+        for name, e in doc["keypoints"].items():
+            ap = e.get("apk", {}).get("0.2")
+            print(f"  {name:<12} KT@20px {100 * e['kt']['20']:5.1f} %" + (f"  APK@0.2 {100 * ap:5.1f} %" if ap is not None else ""))
+    return 0
+
+
 def cmd_pose_convert(args) -> int:
     from surgvision.io.atomic import write_json
     from surgvision.pose.lapa import lapa_to_coco
@@ -424,6 +444,13 @@ def build_parser() -> argparse.ArgumentParser:
     pd.add_argument("--mode", default="full", choices=["full", "end_effector", "shaft"], dest="det_mode",
                     help="full model, end-effector only (0 sub-parts) or shaft only")
     pd.set_defaults(func=cmd_pose_detect)
+
+    pe = ps.add_parser("evaluate", help="KT, KBB, APK and K+ of COCO keypoint results against annotations")
+    pe.add_argument("--gt", required=True, help="COCO keypoints annotations")
+    pe.add_argument("--pred", required=True, help="results of 'pose detect' (or any COCO keypoint results)")
+    pe.add_argument("--plot", help="folder for recall curves and metrics.json")
+    pe.add_argument("--json", action="store_true")
+    pe.set_defaults(func=cmd_pose_evaluate)
 
     pc = ps.add_parser("convert", help="dataset annotations to COCO keypoints")
     pc.add_argument("format", choices=["lapa"], help="the source layout (LAPA: Sznitman et al. 2012)")

@@ -1,0 +1,176 @@
+"""``surgvision pose evaluate``: the paper's metrics over COCO keypoint annotations and results.
+
+Correspondence: in each image, detections are matched one-to-one to annotated tools by the
+Hungarian algorithm on centre distance (scipy), so KT, KBB, strictPCP and K+ score each annotated
+tool with its detection (an unmatched tool counts as missed at every threshold). APK needs no
+correspondence: it matches all detections per keypoint with the paper's protocol.
+
+End-effector size ``D`` (KBB, APK): ``max(w, h)`` of the annotated end-effector keypoints (centre,
+tips, head); where fewer than two are labelled (LAPA has only the centre) the annotation's ``scale``
+is used instead, and the tool is skipped for KBB when it has neither.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from surgvision.errors import InputError
+from surgvision.io.jsonfile import read_json
+from surgvision.pose.metrics import apk, ee_box_size, k_plus, kbb, kt
+from surgvision.pose.model import KEYPOINTS
+
+EE_KEYPOINTS = ("center", "left_tip", "right_tip", "head")
+KT_THRESHOLDS = np.arange(5, 55, 5)
+ALPHAS = np.round(np.arange(0.05, 0.55, 0.05), 2)
+KPLUS_ALPHAS = np.round(np.arange(1.0, 3.75, 0.25), 2)
+
+
+def _keypoints(rec, names, source, field):
+    k = rec.get("keypoints")
+    if not isinstance(k, list) or len(k) != 3 * len(names):
+        raise InputError(f"expected {3 * len(names)} keypoint numbers ({len(names)} keypoints)", source, field)
+    a = np.asarray(k, float).reshape(-1, 3)
+    if not np.all(np.isfinite(a)):
+        raise InputError("keypoints must be finite", source, field)
+    xy = a[:, :2].copy()
+    xy[a[:, 2] <= 0] = np.nan
+    return xy
+
+
+def load(gt_path, pred_path):
+    """Ground truth tools and detections per image id, validated."""
+    gt = read_json(gt_path, "COCO keypoints")
+    if not isinstance(gt, dict) or not isinstance(gt.get("images"), list) or not isinstance(gt.get("annotations"), list):
+        raise InputError("expected a COCO object with images and annotations", source=gt_path)
+    cats = gt.get("categories") or [{}]
+    names = tuple(cats[0].get("keypoints", KEYPOINTS))
+    ids = {im["id"] for im in gt["images"] if isinstance(im, dict) and isinstance(im.get("id"), int)}
+    tools = {i: [] for i in ids}
+    for n, a in enumerate(gt["annotations"]):
+        f = f"annotations[{n}]"
+        if a.get("image_id") not in ids:
+            raise InputError(f"image_id {a.get('image_id')!r} is not in images", gt_path, f"{f}.image_id")
+        tools[a["image_id"]].append({"xy": _keypoints(a, names, gt_path, f"{f}.keypoints"),
+                                     "angle": a.get("shaft_angle"), "scale": a.get("scale")})
+    pred = read_json(pred_path, "results")
+    recs = pred["results"] if isinstance(pred, dict) and "results" in pred else pred
+    if not isinstance(recs, list):
+        raise InputError("expected a COCO results list (or {images, results})", source=pred_path)
+    dets = {i: [] for i in ids}
+    for n, r in enumerate(recs):
+        f = f"[{n}]"
+        if not isinstance(r, dict) or r.get("image_id") not in ids:
+            raise InputError(f"unknown image id {r.get('image_id') if isinstance(r, dict) else r!r}", pred_path,
+                             f"{f}.image_id")
+        s = r.get("score")
+        if not isinstance(s, (int, float)) or isinstance(s, bool) or not np.isfinite(s):
+            raise InputError(f"score must be a finite number, got {s!r}", pred_path, f"{f}.score")
+        dets[r["image_id"]].append({"xy": _keypoints(r, names, pred_path, f"{f}.keypoints"), "score": float(s),
+                                    "angle": r.get("shaft_angle"),
+                                    "end": np.asarray(r["shaft_end"], float) if "shaft_end" in r else None})
+    return names, tools, dets
+
+
+def _size(tool, names):
+    ee = [names.index(k) for k in EE_KEYPOINTS if k in names]
+    pts = tool["xy"][ee]
+    if (~np.isnan(pts).any(axis=1)).sum() >= 2:
+        return ee_box_size(pts)
+    return float(tool["scale"]) if tool.get("scale") else float("nan")
+
+
+def evaluate(gt_path, pred_path) -> dict:
+    """All metrics; see the module docstring. Returns a JSON-ready dict."""
+    from scipy.optimize import linear_sum_assignment
+
+    names, tools, dets = load(gt_path, pred_path)
+    ci = names.index("center")
+    pairs = []  # (tool, detection or None)
+    for img, ts in tools.items():
+        ds = dets[img]
+        if ts and ds:
+            C = np.array([[np.nan_to_num(np.linalg.norm(t["xy"][ci] - d["xy"][ci]), nan=1e9) for d in ds] for t in ts])
+            r, c = linear_sum_assignment(C)
+            matched = dict(zip(r.tolist(), c.tolist()))
+        else:
+            matched = {}
+        pairs += [(t, ds[matched[k]] if k in matched else None) for k, t in enumerate(ts)]
+    out = {"n_tools": len(pairs), "n_detections": sum(len(d) for d in dets.values()), "keypoints": {}}
+    nanxy = np.full(2, np.nan)
+    for k, name in enumerate(names):
+        gt = np.array([t["xy"][k] for t, _ in pairs]).reshape(-1, 2)
+        pr = np.array([d["xy"][k] if d is not None else nanxy for _, d in pairs]).reshape(-1, 2)
+        D = np.array([_size(t, names) for t, _ in pairs])
+        lab = ~np.isnan(gt).any(axis=1)
+        if not lab.any():
+            continue
+        entry = {"labelled": int(lab.sum()),
+                 "kt": {str(int(T)): float(np.nanmean(kt(pr, gt, T))) for T in KT_THRESHOLDS}}
+        okD = lab & np.isfinite(D)
+        if okD.any():
+            entry["kbb"] = {str(a): float(np.nanmean(kbb(pr[okD], gt[okD], D[okD], a))) for a in ALPHAS}
+            images = []
+            for img, ts in tools.items():
+                ds = dets[img]
+                images.append((np.array([d["xy"][k] for d in ds]).reshape(-1, 2), [d["score"] for d in ds],
+                               np.array([t["xy"][k] for t in ts]).reshape(-1, 2),
+                               [_size(t, names) for t in ts]))
+            entry["apk"] = {str(a): apk(images, a).ap for a in (0.1, 0.2, 0.3)}
+        out["keypoints"][name] = entry
+    # K+ of the shaft (ending = the tool centre, as for LAPA), D = 25 px, D_phi = 3 degrees (sec. 5.4.2)
+    sh = [(t, d) for t, d in pairs if t.get("angle") is not None and not np.isnan(t["xy"][ci]).any()]
+    if sh:
+        res = {}
+        for a in KPLUS_ALPHAS:
+            ok = []
+            for t, d in sh:
+                if d is None or d.get("angle") is None:
+                    ok.append(0.0)
+                    continue
+                end = d["end"] if d.get("end") is not None else d["xy"][ci]
+                ok.append(float(k_plus(end, d["angle"], t["xy"][ci], t["angle"], 25.0, np.radians(3), a)))
+            res[str(a)] = float(np.mean(ok))
+        out["k_plus"] = res
+        errs = [abs((d["angle"] - t["angle"] + np.pi) % (2 * np.pi) - np.pi) for t, d in sh
+                if d is not None and d.get("angle") is not None]
+        out["shaft_angle_error_deg"] = {"median": float(np.degrees(np.median(errs))) if errs else None,
+                                        "n": len(errs)}
+    summary = {}
+    if "center" in out["keypoints"]:
+        summary["center_kt20"] = out["keypoints"]["center"]["kt"]["20"]
+    tips = [out["keypoints"][n]["kbb"]["0.2"] for n in ("left_tip", "right_tip")
+            if n in out["keypoints"] and "kbb" in out["keypoints"][n]]
+    if tips:
+        summary["tips_kbb0.2"] = float(np.mean(tips))
+    if "k_plus" in out:
+        summary["shaft_kplus2.0"] = out["k_plus"]["2.0"]
+    out["summary"] = summary
+    return out
+
+
+def plot_curves(doc, path) -> None:
+    """Recall against threshold per keypoint (KT and KBB), in the style of the paper's Fig. 5-7."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    from surgvision.io.atomic import atomic_path
+
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
+    for name, e in doc["keypoints"].items():
+        axes[0].plot([float(t) for t in e["kt"]], list(e["kt"].values()), marker="o", ms=3, label=name)
+        if "kbb" in e:
+            axes[1].plot([float(a) for a in e["kbb"]], list(e["kbb"].values()), marker="o", ms=3, label=name)
+    if "k_plus" in doc:
+        axes[2].plot([float(a) for a in doc["k_plus"]], list(doc["k_plus"].values()), marker="o", ms=3, label="shaft")
+    for ax, xl in zip(axes, ("KT threshold (px)", "KBB alpha", "K+ alpha (D = 25 px, D_phi = 3 deg)")):
+        ax.set_xlabel(xl)
+        ax.set_ylabel("recall")
+        ax.set_ylim(0, 1)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
+    plt.close(fig)
