@@ -300,50 +300,55 @@ def cmd_demo(args) -> int:
     return 0
 
 
-def cmd_bench_table(args) -> int:
-    from surgvision.bench.table import run_table_bench
-
-    doc = run_table_bench(repeats=args.repeats, quick=args.quick)
+def _bench(args, runner, line) -> int:
+    """Run a benchmark; print its JSON, or one formatted line per case."""
+    doc = runner(repeats=args.repeats, quick=args.quick)
     if args.json:
         print(json.dumps(doc))
     else:
         for c in doc["cases"]:
-            base = f"  baseline {c['baseline']} {1e3 * c['baseline_median_s']:.2f} ms, x{c['speedup']:.1f}" if c["baseline"] else ""
-            tgt = f"  target {1e3 * c['target_s']:.1f} ms" if c["target_s"] else ""
-            print(f"{c['case']:<34} {1e3 * c['median_s']:8.3f} ms{tgt}{base}")
+            print(line(c))
     return 0
+
+
+def _table_line(c) -> str:
+    base = f"  baseline {c['baseline']} {1e3 * c['baseline_median_s']:.2f} ms, x{c['speedup']:.1f}" if c["baseline"] else ""
+    tgt = f"  target {1e3 * c['target_s']:.1f} ms" if c["target_s"] else ""
+    return f"{c['case']:<34} {1e3 * c['median_s']:8.3f} ms{tgt}{base}"
+
+
+def _features_line(c) -> str:
+    line = f"{c['case']:<36} {1e3 * c['median_s']:9.2f} ms  target {1e3 * c['target_s']:.0f} ms"
+    if c.get("baseline_median_s"):
+        line += f"  baseline {1e3 * c['baseline_median_s']:.0f} ms ({c['baseline']}), x{c['speedup']:.0f}"
+    if c.get("flops"):
+        line += (f"  {c['flops'] / 1e9:.1f} GFLOP = {1e3 * c['gemm_bound_s']:.0f} ms at the measured"
+                 f" {c['gemm_gflops']:.0f} GFLOP/s; traced peak {c['traced_peak_mb']:.0f} MB")
+    return line
+
+
+def _pose_line(c) -> str:
+    shares = ", ".join(f"{k} {100 * v:.0f} %" for k, v in c["step_share"].items())
+    return (f"{c['case']:<38} {c['median_s']:7.3f} s  target {c['target_s']:.2f} s  paper {c['paper_s']:.1f} s"
+            f"  traced peak {c['traced_peak_mb']:.0f} MB  ({shares})")
+
+
+def cmd_bench_table(args) -> int:
+    from surgvision.bench.table import run_table_bench
+
+    return _bench(args, run_table_bench, _table_line)
 
 
 def cmd_bench_features(args) -> int:
     from surgvision.bench.features import run_features_bench
 
-    doc = run_features_bench(repeats=args.repeats, quick=args.quick)
-    if args.json:
-        print(json.dumps(doc))
-    else:
-        for c in doc["cases"]:
-            line = f"{c['case']:<36} {1e3 * c['median_s']:9.2f} ms  target {1e3 * c['target_s']:.0f} ms"
-            if c.get("baseline_median_s"):
-                line += f"  baseline {1e3 * c['baseline_median_s']:.0f} ms ({c['baseline']}), x{c['speedup']:.0f}"
-            if c.get("flops"):
-                line += (f"  {c['flops'] / 1e9:.1f} GFLOP = {1e3 * c['gemm_bound_s']:.0f} ms at the measured"
-                         f" {c['gemm_gflops']:.0f} GFLOP/s; traced peak {c['traced_peak_mb']:.0f} MB")
-            print(line)
-    return 0
+    return _bench(args, run_features_bench, _features_line)
 
 
 def cmd_bench_pose(args) -> int:
     from surgvision.bench.pose import run_pose_bench
 
-    doc = run_pose_bench(repeats=args.repeats, quick=args.quick)
-    if args.json:
-        print(json.dumps(doc))
-    else:
-        for c in doc["cases"]:
-            shares = ", ".join(f"{k} {100 * v:.0f} %" for k, v in c["step_share"].items())
-            print(f"{c['case']:<38} {c['median_s']:7.3f} s  target {c['target_s']:.2f} s  paper {c['paper_s']:.1f} s"
-                  f"  traced peak {c['traced_peak_mb']:.0f} MB  ({shares})")
-    return 0
+    return _bench(args, run_pose_bench, _pose_line)
 
 
 # ---------------------------------------------------------------- parser
