@@ -262,7 +262,7 @@ def cmd_pose_evaluate(args) -> int:
 
 def cmd_pose_convert(args) -> int:
     from surgvision.io.atomic import write_json
-    from surgvision.pose.lapa import lapa_to_coco
+    from surgvision.pose.sznitman2012 import lapa_to_coco
 
     doc = lapa_to_coco(args.xml, args.images)
     write_json(args.out, doc, indent=None)

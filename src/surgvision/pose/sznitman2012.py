@@ -1,4 +1,4 @@
-"""The LAPA annotations (Sznitman et al., MICCAI 2012) as COCO keypoints.
+"""The LAPA annotations (Sznitman et al., MICCAI 2012) as COCO keypoints (module named after the paper).
 
 Each ``<frame>`` has ``<PositionIndex>`` (the file number, ``NNNNNN.png``) and one ``<tool>`` per
 instrument with four numbers: **row, column, scale, angle** (row first, verified by drawing them on
