@@ -87,11 +87,6 @@ def convolve(feat, templates) -> list[np.ndarray]:
     return out
 
 
-def convolve_pyramid(pyramid, templates) -> list[list[np.ndarray]]:
-    """:func:`convolve` at every level of a :class:`~surgvision.features.pyramid.FeaturePyramid`."""
-    return [convolve(level, templates) for level in pyramid.levels]
-
-
 def convolve_direct(feat, template) -> np.ndarray:
     """The obviously correct loop over template cells (float64), for tests and baselines."""
     F = np.asarray(feat, dtype=np.float64)

@@ -214,9 +214,14 @@ def fhog(image, sbin: int = 8, reduced: bool = True) -> np.ndarray:
     >>> fhog(np.zeros((64, 48, 3), np.uint8)).shape
     (6, 4, 10)
     """
+    return fhog_checked(check_image(image), check_sbin(sbin), bool(reduced))
+
+
+def check_sbin(sbin) -> int:
+    """The cell size as an int; an integer >= 2 or :class:`InputError`."""
     if isinstance(sbin, bool) or not isinstance(sbin, (int, np.integer)) or sbin < 2:
         raise InputError(f"sbin must be an integer >= 2, got {sbin!r}", field="sbin")
-    return fhog_checked(check_image(image), int(sbin), bool(reduced))
+    return int(sbin)
 
 
 def fhog_checked(im: np.ndarray, sbin: int, reduced: bool) -> np.ndarray:

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from surgvision.errors import InputError
-from surgvision.features.fhog import check_image, fhog_checked, pad_features
+from surgvision.features.fhog import check_image, check_sbin, fhog_checked, pad_features
 
 
 @dataclass
@@ -71,8 +71,7 @@ def feature_pyramid(image, sbin: int = 8, n_levels: int = 13, min_scale: float =
         raise InputError(f"min_scale must be in (0, 1], got {min_scale!r}", field="min_scale")
     if any((not isinstance(p, (int, np.integer))) or p < 0 for p in pad):
         raise InputError(f"pad must be two non-negative integers, got {pad!r}", field="pad")
-    if isinstance(sbin, bool) or not isinstance(sbin, (int, np.integer)) or sbin < 2:
-        raise InputError(f"sbin must be an integer >= 2, got {sbin!r}", field="sbin")
+    sbin = check_sbin(sbin)
     im = check_image(image)
     H, W = im.shape[:2]
     scales = np.array([min_scale ** (k / (n_levels - 1)) if n_levels > 1 else 1.0 for k in range(n_levels)])

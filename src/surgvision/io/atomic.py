@@ -5,7 +5,6 @@ A reader never sees a half-written file and an interrupted job leaves the previo
 
 from __future__ import annotations
 
-import io
 import json
 import os
 import tempfile
@@ -51,12 +50,3 @@ def write_text(path: str | Path, text: str) -> None:
 def write_json(path: str | Path, obj: Any, indent: int | None = 1) -> None:
     """Write ``obj`` as JSON atomically; keys keep their order so outputs are byte-stable."""
     write_text(path, json.dumps(obj, indent=indent, allow_nan=False) + "\n")
-
-
-def write_npy(path: str | Path, array) -> None:
-    """Write one numpy array as ``.npy`` atomically."""
-    import numpy as np
-
-    buf = io.BytesIO()
-    np.save(buf, array, allow_pickle=False)
-    write_bytes(path, buf.getvalue())

@@ -151,15 +151,6 @@ def _refill(s, lo, hi, vals, idxs, k):
 
 
 @njit(cache=True)
-def _pool_prefixes(s, N, n_star, rule, out):
-    """Pooled score of every prefix ``s[:q]`` (allocating its own work buffers)."""
-    M = N // n_star
-    _pool_prefixes_work(s, s.shape[0], N, n_star, rule, out, np.empty((M, n_star)), np.empty((M, n_star), np.int64),
-                        np.empty(M, np.int64), np.empty(M, np.int64), np.empty(M, np.int64), np.empty(max(N, 1)),
-                        np.empty(max(N, 1), np.int64))
-
-
-@njit(cache=True)
 def _pool_prefixes_work(s, L, N, n_star, rule, out, topv, topi, cnt, bnd, rem, grow, grow_i):
     """Pooled score of every prefix ``s[:q]``, ``q = N .. L``, into ``out[q - N]``.
 

@@ -21,7 +21,7 @@ from surgvision.io.geojson import ground_truth_geojson, write_geojson
 from surgvision.log import progress
 from surgvision.sim.detector import (DetectorProfile, draw_arrangement_errors, rate)
 from surgvision.sim.scene import CLASSES, Rig, random_arrangement
-from surgvision.table.capture import FORMAT, POSE_CONVENTION, VERSION
+from surgvision.table.capture import Capture, View, capture_to_dict
 from surgvision.table.planning import PoseSampler
 
 DEPTH_SCALE_MM = 0.1
@@ -60,14 +60,14 @@ def _tilt(rig: Rig, ee2base) -> float:
     return float(np.arccos(np.clip(-axis @ np.asarray(rig.plane.normal), -1, 1)))
 
 
-def _visible_fraction(poly_uv, view_uv):
+def _visible_fraction(poly_uv, view_uv) -> float:
+    """Share of a footprint's area inside the view's footprint on the table."""
     import shapely
 
-    p = shapely.Polygon(poly_uv)
     if not np.all(np.isfinite(view_uv)):
-        return 0.0, None
-    inter = p.intersection(shapely.Polygon(view_uv))
-    return float(inter.area / p.area), inter
+        return 0.0
+    p = shapely.Polygon(poly_uv)
+    return float(p.intersection(shapely.Polygon(view_uv)).area / p.area)
 
 
 @dataclass
@@ -100,7 +100,7 @@ def _instrument_predictions(scene: _Scene, i, ee2base, view_uv, tilt, quality, c
         return None
     true_mask = _rasterize(px, shape)
     prof = scene.profile
-    f, _ = _visible_fraction(scene.polys[i], view_uv)
+    f = _visible_fraction(scene.polys[i], view_uv)
     if f < prof.min_visible:
         return true_mask
     d_local = _view_direction(scene, i, cam_pos)
@@ -239,11 +239,12 @@ def _write_capture_files(out: Path, name: str, scene: _Scene, preds, gt_anns, vi
                                   "instruments": [{"class": CLASSES[int(k)], "centre": arr.centres[i].round(3).tolist(),
                                                    "angle": round(float(arr.angles[i]), 6)}
                                                   for i, k in enumerate(arr.classes)]})
-    write_json(out / "capture.json", {
-        "format": FORMAT, "version": VERSION, "name": name, "pose_convention": POSE_CONVENTION,
-        "intrinsics": cam.to_dict(), "cam2ee": np.round(rig.cam2ee, 12).tolist(), "classes": CLASSES,
-        "depth_scale_mm": DEPTH_SCALE_MM, "views": views, "predictions": "predictions.json",
-        "ground_truth": {"location_map": "ground_truth.geojson"}})
+    cap = Capture(out, cam, rig.cam2ee, list(CLASSES),
+                  [View(v["id"], np.asarray(v["pose"]), matrix_from_xyzabc(v["pose"]), depth=out / v["depth"])
+                   for v in views],
+                  predictions=out / "predictions.json", ground_truth={"location_map": out / "ground_truth.geojson"},
+                  depth_scale_mm=DEPTH_SCALE_MM, name=name)
+    write_json(out / "capture.json", capture_to_dict(cap))
 
 
 def simulate_dataset(out, n_arrangements: int, n_views: int, profile: DetectorProfile, seed: int,
