@@ -35,3 +35,15 @@ def test_ray_exit_and_field_of_view():
     img = np.zeros((50, 60, 3), np.uint8)
     img[5:45, 8:52] = 120
     assert field_of_view(img) == (8, 5, 51, 44)
+
+
+def test_lapa_stray_empty_frame_tag_is_ignored(tmp_path, caplog):
+    from surgvision.pose.sznitman2012 import read_lapa_xml
+
+    p = tmp_path / "a.xml"  # the shape of the published train.xml: an opened <frame> never closed
+    p.write_text("<tagDocument><frame><PositionIndex> 3 </PositionIndex><tool> 1 2 3 4 </tool></frame>\n"
+                 "<frame>\n<frame><PositionIndex> 4 </PositionIndex><tool> 5 6 7 8 </tool></frame></tagDocument>")
+    with caplog.at_level("WARNING", logger="surgvision"):
+        frames = read_lapa_xml(p)
+    assert [f[0] for f in frames] == [3, 4]
+    assert "unclosed" in caplog.text

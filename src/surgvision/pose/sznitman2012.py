@@ -15,6 +15,7 @@ The shaft direction and the scale are kept as ``shaft_angle`` and ``scale``; the
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -30,9 +31,16 @@ def read_lapa_xml(path) -> list[tuple[int, list]]:
 
     path = Path(path)
     try:
-        root = ET.parse(path).getroot()
+        text = path.read_text(encoding="utf-8", errors="replace")
     except FileNotFoundError:
         raise InputError("annotation file not found", source=path) from None
+    # the published train.xml opens two empty <frame>s that are never closed (lines 132 and one
+    # more); an opening tag directly followed by another is dropped, and said
+    text, n_stray = re.subn(r"<frame>\s*(?=<frame>)", "", text)
+    if n_stray:
+        logger.warning("%s: %d empty, unclosed <frame> tag(s) ignored", path, n_stray)
+    try:
+        root = ET.fromstring(text)
     except ET.ParseError as e:
         raise InputError(f"corrupt or truncated XML: {e}", source=path) from None
     frames = []
