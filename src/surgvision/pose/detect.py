@@ -40,6 +40,9 @@ class ToolDetection:
     angle: float | None            # shaft orientation, ending -> entry, rad
     box: np.ndarray                # (4, 2) oriented box around window and shaft
     skeleton: list = field(default_factory=list)
+    cell: tuple | None = None          # (y, x) window top-left in the padded level (mining needs it)
+    shaft_cells: tuple | None = None   # ((y, x) ending, (y, x) entry) in the level's shaft table
+    shaft_type: int = -1
 
 
 def _fov_cells(level_shape, pad, win, fov_mask=None, pyr=None, level=0):
@@ -195,6 +198,7 @@ def _candidate(model, pyr, lev, score, y, x, i, a, j, X, win):
         pts.append(np.stack([cx, cy], axis=1))
     end = begin = None
     angle = None
+    shaft_cells = None
     if j >= 0:
         if i >= 0:
             ey, ex = y + int(model.end_effectors[i].anchors[a, 0]), x + int(model.end_effectors[i].anchors[a, 1])
@@ -202,6 +206,7 @@ def _candidate(model, pyr, lev, score, y, x, i, a, j, X, win):
             ey, ex = y, x
         end = _centre_px(pyr, lev, ey, ex, win)
         by, bx = X[j, ey, ex]
+        shaft_cells = ((int(ey), int(ex)), (int(by), int(bx)))
         begin = _centre_px(pyr, lev, by, bx, win)
         d = begin - end
         angle = float(np.arctan2(d[1], d[0]))
@@ -209,7 +214,8 @@ def _candidate(model, pyr, lev, score, y, x, i, a, j, X, win):
         if "shaft_begin" in model.keypoint_names:
             kp[list(model.keypoint_names).index("shaft_begin")] = begin
     box = _box(np.concatenate(pts), model.sbin / pyr.scales[lev])
-    return ToolDetection(score, lev, float(pyr.scales[lev]), i, kp, end, begin, angle, box, skel)
+    return ToolDetection(score, lev, float(pyr.scales[lev]), i, kp, end, begin, angle, box, skel, (int(y), int(x)),
+                         shaft_cells, int(j))
 
 
 def _box(points, min_width):

@@ -132,7 +132,7 @@ class RPMModel:
         for j, s in enumerate(self.shafts):
             arrays[f"shaft{j}_template"] = np.asarray(s.template, np.float32)
         with atomic_path(base.with_suffix(".npz")) as tmp:
-            np.savez_compressed(tmp, **arrays)
+            write_npz(tmp, arrays)
         meta = {"format": FORMAT, "version": VERSION, "keypoint_names": list(self.keypoint_names),
                 "sbin": self.sbin, "n_levels": self.n_levels, "pad": list(self.pad), "pooling": dict(self.pooling),
                 "stripe": dict(self.stripe),
@@ -141,6 +141,20 @@ class RPMModel:
                 "shafts": [{"angle": float(s.angle)} for s in self.shafts]}
         write_json(base.with_suffix(".json"), meta)
         return base.with_suffix(".npz"), base.with_suffix(".json")
+
+
+def write_npz(path, arrays: dict) -> None:
+    """``np.savez_compressed`` with fixed zip timestamps, so equal arrays give equal bytes (training
+    is deterministic down to the file)."""
+    import io
+
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        for name in sorted(arrays):
+            buf = io.BytesIO()
+            np.lib.format.write_array(buf, np.ascontiguousarray(arrays[name]), allow_pickle=False)
+            info = zipfile.ZipInfo(name + ".npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            zf.writestr(info, buf.getvalue())
 
 
 def _get(meta, key, kind, src):

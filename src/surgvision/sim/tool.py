@@ -86,3 +86,46 @@ def hand_built_model(shape=(288, 384)):
     ee = EndEffector(ee_t.astype(np.float32), anchor, kps)
     return RPMModel([ee], [Shaft(shaft_t.astype(np.float32), ANGLE)], np.zeros((1, 1)), sbin=SBIN,
                     n_levels=13, pad=PAD)
+
+
+def simulate_tool_frames(out_dir, n: int = 40, shape=(288, 384), seed: int = 0, angles_deg=(-60.0, -10.0),
+                         scales=(0.8, 1.3), openings=(0.3, 0.9)):
+    """``n`` frames of one tool each, written as ``frame_NNNN.png`` with ``annotations.json``
+    (COCO keypoints in :data:`surgvision.pose.model.KEYPOINTS` order; the head unlabelled).
+
+    Centres are drawn so that the shaft runs into the image border; the shaft direction, scale and
+    jaw opening are uniform in the given ranges. A fixture for learning and detection tests.
+    """
+    from pathlib import Path
+
+    import cv2
+
+    from surgvision.io.atomic import atomic_path, write_json
+    from surgvision.pose.model import KEYPOINTS
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    H, W = shape
+    images, anns = [], []
+    for k in range(n):
+        angle = np.radians(rng.uniform(*angles_deg))
+        scale = rng.uniform(*scales)
+        centre = (rng.uniform(0.3, 0.6) * W, rng.uniform(0.4, 0.7) * H)
+        img, kp = render_tool(shape, centre, angle, scale, rng.uniform(*openings), rng=rng)
+        name = f"frame_{k:04d}.png"
+        with atomic_path(out / name) as tmp:
+            cv2.imwrite(str(tmp), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+        flat = []
+        for nm in KEYPOINTS:
+            if nm in kp:
+                flat += [round(float(kp[nm][0]), 2), round(float(kp[nm][1]), 2), 2]
+            else:
+                flat += [0.0, 0.0, 0]
+        images.append({"id": k + 1, "file_name": name, "width": W, "height": H})
+        anns.append({"id": k + 1, "image_id": k + 1, "category_id": 1, "keypoints": flat, "num_keypoints": 4,
+                     "iscrowd": 0, "shaft_angle": float(angle), "scale": float(38 * scale)})
+    write_json(out / "annotations.json", {
+        "images": images, "annotations": anns,
+        "categories": [{"id": 1, "name": "tool", "keypoints": list(KEYPOINTS), "skeleton": [[1, 2], [2, 3], [2, 4]]}]})
+    return out / "annotations.json"

@@ -1,0 +1,121 @@
+"""Keypoint-annotated training frames read from COCO keypoints (paper sec. 4.2, 5.2 "Positive examples").
+
+Each annotated tool becomes a :class:`ToolAnnotation`: the tool centre (required), the shaft
+direction (the annotation's ``shaft_angle``, else the direction from the centre to a labelled
+``shaft_begin``), the end-effector keypoints that are labelled (tips, head) and a radius ``d``:
+the longer forcep (the longest distance of an end-effector keypoint to the centre, the head
+included, as the paper defines it for robotic tools), or, where no tip is labelled, the
+annotation's ``scale`` (LAPA). Keypoint names are read from the category, so any order works.
+
+Tracks, for the IIR smoothing of radii along a sequence: ``track_id`` where the annotation has one,
+else the tool's rank within its frame (the LAPA files keep the tools in one order); frames are
+ordered by image id within a ``sequence`` (the image's ``sequence`` field, else one sequence).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from surgvision.errors import InputError
+from surgvision.io.jsonfile import read_json
+
+EE_NAMES = ("left_tip", "right_tip", "head")
+
+
+@dataclass
+class ToolAnnotation:
+    """One annotated tool in one frame, in pixels ``(x, y)``."""
+
+    image: Path
+    image_id: int
+    ann_id: int
+    center: np.ndarray
+    angle: float                       # shaft direction, centre -> entry point, rad, image axes
+    radius: float                      # d of the paper, before smoothing
+    points: dict = field(default_factory=dict)   # labelled end-effector keypoints by name
+    shaft_begin: np.ndarray | None = None
+    sequence: str = ""
+    track: int = 0
+
+
+def _num(v):
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def read_training_annotations(coco_path, images_dir) -> list[ToolAnnotation]:
+    """Validated :class:`ToolAnnotation` list, ordered by sequence, track and image id.
+
+    Raises :class:`InputError` naming the file and field for an annotation whose image is missing,
+    whose keypoints are non-finite or outside the image, or which has no centre or shaft direction.
+    """
+    coco_path, images_dir = Path(coco_path), Path(images_dir)
+    doc = read_json(coco_path, "COCO keypoints")
+    if not isinstance(doc, dict) or not isinstance(doc.get("images"), list) \
+            or not isinstance(doc.get("annotations"), list):
+        raise InputError("expected a COCO object with images and annotations", source=coco_path)
+    cats = doc.get("categories") or [{}]
+    names = cats[0].get("keypoints") if isinstance(cats[0], dict) else None
+    if not isinstance(names, list) or "center" not in names:
+        raise InputError("the category must list keypoint names including 'center'", coco_path,
+                         "categories[0].keypoints")
+    images = {}
+    for n, im in enumerate(doc["images"]):
+        if not isinstance(im, dict) or not isinstance(im.get("id"), int) or not isinstance(im.get("file_name"), str):
+            raise InputError("expected {id: int, file_name: str, width, height}", coco_path, f"images[{n}]")
+        images[im["id"]] = im
+    out, rank = [], {}
+    for n, a in enumerate(doc["annotations"]):
+        f = f"annotations[{n}]"
+        if not isinstance(a, dict) or a.get("image_id") not in images:
+            raise InputError(f"image_id {a.get('image_id') if isinstance(a, dict) else a!r} is not in images",
+                             coco_path, f"{f}.image_id")
+        im = images[a["image_id"]]
+        path = images_dir / im["file_name"]
+        if not path.is_file():
+            raise InputError(f"annotation {a.get('id', n)} refers to a missing image {im['file_name']!r}",
+                             coco_path, f"{f}.image_id")
+        k = a.get("keypoints")
+        if not isinstance(k, list) or len(k) != 3 * len(names) or not all(_num(v) for v in k):
+            raise InputError(f"expected {3 * len(names)} keypoint numbers", coco_path, f"{f}.keypoints")
+        kp = np.asarray(k, float).reshape(-1, 3)
+        if not np.all(np.isfinite(kp)):
+            raise InputError("keypoints must be finite", coco_path, f"{f}.keypoints")
+        W, H = im.get("width"), im.get("height")
+        lab = {nm: kp[i, :2] for i, nm in enumerate(names) if kp[i, 2] > 0}
+        if _num(W) and _num(H):
+            for nm, p in lab.items():
+                if not (-0.5 <= p[0] <= W - 0.5 and -0.5 <= p[1] <= H - 0.5):
+                    raise InputError(f"keypoint {nm} at ({p[0]:g}, {p[1]:g}) lies outside the {W}x{H} image",
+                                     coco_path, f"{f}.keypoints")
+        if "center" not in lab:
+            raise InputError("the tool centre is not labelled", coco_path, f"{f}.keypoints")
+        c = lab["center"]
+        if _num(a.get("shaft_angle")) and np.isfinite(a["shaft_angle"]):
+            angle = float(a["shaft_angle"])
+        elif "shaft_begin" in lab and np.hypot(*(lab["shaft_begin"] - c)) > 0:
+            d = lab["shaft_begin"] - c
+            angle = float(np.arctan2(d[1], d[0]))
+        else:
+            raise InputError("no shaft direction: neither shaft_angle nor a labelled shaft_begin", coco_path, f)
+        pts = {nm: lab[nm] for nm in EE_NAMES if nm in lab}
+        if pts:
+            radius = max(float(np.hypot(*(p - c))) for p in pts.values())
+        elif _num(a.get("scale")) and np.isfinite(a["scale"]) and a["scale"] > 0:
+            radius = float(a["scale"])
+        else:
+            raise InputError("no tip, head or scale to size the end-effector window", coco_path, f)
+        if not radius > 0:
+            raise InputError("the end-effector keypoints coincide with the centre", coco_path, f"{f}.keypoints")
+        r = rank.get(a["image_id"], 0)
+        rank[a["image_id"]] = r + 1
+        track = a["track_id"] if isinstance(a.get("track_id"), int) else r
+        seq = im.get("sequence", "")
+        out.append(ToolAnnotation(path, a["image_id"], int(a.get("id", n)), c.copy(), angle, radius, pts,
+                                  lab.get("shaft_begin"), str(seq), int(track)))
+    if not out:
+        raise InputError("no annotated tools", source=coco_path)
+    out.sort(key=lambda t: (t.sequence, t.track, t.image_id))
+    return out

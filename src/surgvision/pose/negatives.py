@@ -1,0 +1,148 @@
+"""Negative examples from images without tools (paper sec. 4.2, 5.2 "Negative examples").
+
+The paper mines hard negatives on a generic set of outdoor scenes (INRIA person's negatives) so
+that the negative weights are not biased to one surgical sequence. Here: a user-given folder, or
+by default the natural images bundled with scikit-image (no download), in the same spirit. Every
+image is used as given and mirrored; images larger than ``max_side`` pixels are shrunk.
+
+Round 0 uses random windows (a random linked end-effector/shaft pair, random level, random
+window and sub-part); later rounds run the current model's detector on every image and keep the
+candidates that violate the margin (``<beta, x> > -1``): their end-effector window and, as the
+shaft feature, the best-scoring sub-part on the detected shaft segment.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from surgvision.errors import InputError
+from surgvision.features.pyramid import feature_pyramid
+from surgvision.pose.pooling import raster_line
+
+IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm"}
+
+
+def default_negative_folder() -> Path:
+    """scikit-image's bundled sample images (astronaut, coffee, rocket, ...)."""
+    try:
+        import skimage
+    except ImportError:  # pragma: no cover - a declared dependency
+        raise InputError("no negative images: install scikit-image or pass --negatives DIR",
+                         field="negatives") from None
+    return Path(skimage.__file__).parent / "data"
+
+
+def negative_images(folder=None, max_side: int = 640) -> list[tuple[str, np.ndarray]]:
+    """``[(name, RGB uint8)]`` of every image in ``folder`` (default: scikit-image's), mirrored too.
+
+    An empty folder or one without readable images is an :class:`InputError`; unreadable files in
+    an otherwise good folder are skipped and said.
+    """
+    import cv2
+
+    from surgvision.log import logger
+    from surgvision.pose.frames import read_image
+
+    default = folder is None
+    folder = default_negative_folder() if default else Path(folder)
+    if not folder.is_dir():
+        raise InputError("negative image folder not found", source=folder, field="negatives")
+    # scikit-image's folder also holds multi-page and 64-bit TIFFs that OpenCV cannot read
+    suffixes = {".png", ".jpg"} if default else IMAGE_SUFFIXES
+    files = sorted(p for p in folder.iterdir() if p.suffix.lower() in suffixes)
+    out = []
+    for p in files:
+        try:
+            im = read_image(p)
+        except InputError as e:
+            logger.warning("negative image skipped: %s", e)
+            continue
+        s = max_side / max(im.shape[:2])
+        if s < 1:
+            im = cv2.resize(im, (int(round(im.shape[1] * s)), int(round(im.shape[0] * s))),
+                            interpolation=cv2.INTER_AREA)
+        out.append((p.name, im))
+        out.append((p.name + "#mirrored", np.ascontiguousarray(im[:, ::-1])))
+    if not out:
+        raise InputError("no readable images (png, jpg, ...) in the negative folder", source=folder,
+                         field="negatives")
+    return out
+
+
+def random_negatives(images, n_total: int, cells: int, shaft_cells: int, pairs, sbin: int, n_levels: int,
+                     seed: int = 0):
+    """``n_total`` random windows spread over the images.
+
+    Returns ``(xe (n, T*T*c), xs (n, ws*ws*c), comp (n,), shaft (n,))`` (unscaled features).
+    ``pairs`` is the ``(P, 2)`` array of linked ``(i, j)`` types to draw from.
+    """
+    rng = np.random.default_rng(seed)
+    per = np.full(len(images), n_total // len(images))
+    per[: n_total - per.sum()] += 1
+    xe, xs, ci, sj = [], [], [], []
+    for (name, im), k in zip(images, per):
+        if k == 0:
+            continue
+        pyr = feature_pyramid(im, sbin, n_levels)
+        levels = [lev for lev, F in enumerate(pyr.levels) if F.shape[0] >= cells and F.shape[1] >= cells]
+        if not levels:
+            continue
+        for _ in range(int(k)):
+            F = pyr.levels[levels[rng.integers(len(levels))]]
+            y, x = rng.integers(F.shape[0] - cells + 1), rng.integers(F.shape[1] - cells + 1)
+            sy, sx = rng.integers(F.shape[0] - shaft_cells + 1), rng.integers(F.shape[1] - shaft_cells + 1)
+            p = pairs[rng.integers(len(pairs))]
+            xe.append(F[y:y + cells, x:x + cells].ravel())
+            xs.append(F[sy:sy + shaft_cells, sx:sx + shaft_cells].ravel())
+            ci.append(p[0])
+            sj.append(p[1])
+    if not xe:
+        raise InputError(f"every negative image is smaller than the {cells}-cell window", field="negatives")
+    return (np.stack(xe).astype(np.float32), np.stack(xs).astype(np.float32), np.array(ci, int),
+            np.array(sj, int))
+
+
+def hard_negatives(model, image, shaft_weights, cells: int, shaft_cells: int, max_per_level: int = 20,
+                   overlap: float = 0.5, margin: float = -1.0):
+    """Candidates of ``model`` on a tool-free image that score above ``margin`` (paper: -1).
+
+    ``shaft_weights`` are the unscaled shaft templates ``(nS, ws*ws*c)`` used to pick the best
+    sub-part on each detected segment. Returns ``(xe, xs, comp, shaft)`` like
+    :func:`random_negatives` (possibly empty).
+    """
+    from surgvision.pose.detect import detect
+
+    dets, _ = detect(model, image, threshold=margin, overlap=overlap, max_per_level=max_per_level)
+    if not dets:
+        return None
+    pyr = feature_pyramid(image, model.sbin, model.n_levels, pad=tuple(model.pad))
+    xe, xs, ci, sj = [], [], [], []
+    for d in dets:
+        F = pyr.levels[d.level]
+        y, x = d.cell
+        win = F[y:y + cells, x:x + cells]
+        if win.shape[:2] != (cells, cells) or d.shaft_cells is None:
+            continue
+        (ey, ex), (by, bx) = d.shaft_cells
+        j = d.shaft_type
+        line = raster_line(ey, ex, by, bx)
+        best, best_s = None, -np.inf
+        for cy, cx in line:
+            sub = F[cy:cy + shaft_cells, cx:cx + shaft_cells]
+            if sub.shape[:2] != (shaft_cells, shaft_cells):
+                continue
+            v = float(sub.ravel() @ shaft_weights[j])
+            if v > best_s:
+                best, best_s = sub, v
+        if best is None:
+            continue
+        xe.append(win.ravel())
+        xs.append(best.ravel())
+        ci.append(d.component)
+        sj.append(j)
+    if not xe:
+        return None
+    return (np.stack(xe).astype(np.float32), np.stack(xs).astype(np.float32), np.array(ci, int),
+            np.array(sj, int))

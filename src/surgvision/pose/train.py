@@ -1,0 +1,434 @@
+"""Learning a rigid part mixtures model from keypoint-annotated frames (paper sec. 4.2, 5.2, 5.4.1).
+
+Stages, each timed: annotations (read, radii smoothed by the IIR filter along each track),
+positives (warped windows and one shaft sub-part per augmented example), labels (mixture types,
+masks, keypoints, anchors, links), negatives (tool-free images, random windows), then mining
+rounds: train the joint SVM (Eq. 9), mine hard negatives with the detector, repeat. The run folder
+keeps the configuration used, per-type counts, training curves, pictures of the learned templates
+(like Fig. 4) and the state after every completed round, from which an interrupted run resumes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+import numpy as np
+
+from surgvision.errors import InputError
+from surgvision.log import logger, progress
+from surgvision.pose import svm
+from surgvision.pose.regularise import READINGS, scale_vectors, shaft_masks, type_masks
+
+STATE_VERSION = 1
+SOLVERS = ("dcd", "liblinear")
+
+
+@dataclass
+class TrainConfig:
+    """Learning settings; defaults are the paper's (sec. 5.2) where it gives them.
+
+    ``rotation_range_deg`` is inclusive, stepped by ``rotation_step_deg`` (paper: every 5 degrees;
+    LAPA 270-360); a rotation turns the frame about the tool centre so that a shaft direction
+    ``phi`` becomes ``phi + theta`` (image axes).
+    """
+
+    sbin: int = 8
+    template_cells: int | None = None     # None: 2 r_c / sbin from the data
+    shaft_cells: int = 3
+    forceps_bin_deg: float = 10.0
+    head_bin_deg: float = 45.0
+    shaft_bin_deg: float = 20.0
+    iir_alpha: float = 0.1
+    multiresolution: bool = True
+    rotation_range_deg: tuple = (0.0, 0.0)
+    rotation_step_deg: float = 5.0
+    flip: bool = False
+    regularization: str = "intent"
+    tau: float = 0.1
+    mask_share: float = 0.1
+    c_pos: float = 2.0
+    c_neg: float = 0.2
+    bias_feature: float = 10.0
+    solver: str = "dcd"
+    min_examples: int = 5
+    random_negatives: int = 4000
+    mining_rounds: int = 3
+    max_negatives: int = 10000
+    mine_per_level: int = 20
+    max_negative_side: int = 640
+    n_levels: int = 13
+    seed: int = 0
+
+    @classmethod
+    def from_mapping(cls, d, source=None) -> "TrainConfig":
+        """Validate a mapping (from YAML or JSON) field by field."""
+        if d is None:
+            d = {}
+        if not isinstance(d, dict):
+            raise InputError("the configuration must be a mapping of settings", source)
+        known = {f.name: f for f in fields(cls)}
+        for k in d:
+            if k not in known:
+                raise InputError(f"unknown setting (known: {', '.join(known)})", source, str(k))
+        cfg = cls()
+        for k, v in d.items():
+            default = getattr(cfg, k)
+            if k == "rotation_range_deg":
+                if not (isinstance(v, (list, tuple)) and len(v) == 2 and all(_num(x) for x in v)):
+                    raise InputError(f"expected [start, stop] in degrees, got {v!r}", source, k)
+                v = (float(v[0]), float(v[1]))
+            elif k == "template_cells":
+                if v is not None and not (isinstance(v, int) and not isinstance(v, bool) and v >= 2):
+                    raise InputError(f"expected null or an integer >= 2, got {v!r}", source, k)
+            elif isinstance(default, bool):
+                if not isinstance(v, bool):
+                    raise InputError(f"expected true or false, got {v!r}", source, k)
+            elif isinstance(default, int):
+                if not (isinstance(v, int) and not isinstance(v, bool)):
+                    raise InputError(f"expected an integer, got {v!r}", source, k)
+            elif isinstance(default, float):
+                if not _num(v) or not np.isfinite(v):
+                    raise InputError(f"expected a number, got {v!r}", source, k)
+                v = float(v)
+            elif isinstance(default, str):
+                if not isinstance(v, str):
+                    raise InputError(f"expected a string, got {v!r}", source, k)
+            setattr(cfg, k, v)
+        cfg.check(source)
+        return cfg
+
+    def check(self, source=None) -> None:
+        if self.regularization not in READINGS:
+            raise InputError(f"must be one of {READINGS}", source, "regularization")
+        if self.solver not in SOLVERS:
+            raise InputError(f"must be one of {SOLVERS}", source, "solver")
+        for k in ("sbin", "shaft_cells", "min_examples", "n_levels"):
+            if getattr(self, k) < 1 or (k == "sbin" and self.sbin < 2):
+                raise InputError("must be positive", source, k)
+        for k in ("c_pos", "c_neg", "bias_feature", "rotation_step_deg", "forceps_bin_deg", "head_bin_deg",
+                  "shaft_bin_deg"):
+            if not getattr(self, k) > 0:
+                raise InputError("must be positive", source, k)
+        if not 0 < self.tau <= 1:
+            raise InputError("must be in (0, 1]", source, "tau")
+        if not 0 < self.iir_alpha <= 1:
+            raise InputError("must be in (0, 1]", source, "iir_alpha")
+        if self.mining_rounds < 0 or self.random_negatives < 1 or self.max_negatives < 1:
+            raise InputError("mining_rounds >= 0, random_negatives and max_negatives >= 1", source, "mining_rounds")
+
+    def rotations(self) -> np.ndarray:
+        a, b = self.rotation_range_deg
+        n = int(np.floor((b - a) / self.rotation_step_deg + 1e-9)) + 1 if b >= a else 1
+        return np.radians(a + self.rotation_step_deg * np.arange(max(n, 1)))
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["rotation_range_deg"] = list(self.rotation_range_deg)
+        return d
+
+
+def _num(v):
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def read_config(path) -> TrainConfig:
+    """A YAML (or JSON, a subset of YAML) configuration file, validated (``yaml.safe_load``)."""
+    import yaml
+
+    path = Path(path)
+    try:
+        d = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError("configuration file not found", source=path) from None
+    except (yaml.YAMLError, UnicodeDecodeError) as e:
+        raise InputError(f"corrupt configuration: {e}", source=path) from None
+    return TrainConfig.from_mapping(d, path)
+
+
+@dataclass
+class Labelled:
+    """Positive examples with their types, and everything per type the model needs."""
+
+    pos: object                # examples.Positives (rows kept)
+    comp: np.ndarray
+    shaft: np.ndarray
+    ee_types: list
+    shaft_types: list
+    ee_masks: np.ndarray
+    sh_masks: np.ndarray
+    shaft_angles: np.ndarray
+    links: np.ndarray          # (nE, nS) bool
+    can: object
+
+
+def label_examples(pos, can, cfg: TrainConfig) -> Labelled:
+    """Mixture labels (sec. 4.2), masks (Eq. 9) and links of the positive examples."""
+    from surgvision.pose.labels import assign_types, shaft_keys
+
+    nb = {"t": int(round(360 / cfg.forceps_bin_deg)), "j": int(round(360 / cfg.forceps_bin_deg)),
+          "h": int(round(360 / cfg.head_bin_deg)), "s": int(round(360 / cfg.shaft_bin_deg))}
+    comp, ee_types = assign_types(pos.keys, list(pos.resolution), cfg.min_examples, nb, "end-effector")
+    sk = [(("s", int(k)),) for k in shaft_keys(pos.angle, cfg.shaft_bin_deg)]
+    shaft, sh_types = assign_types(sk, [0] * len(sk), cfg.min_examples, nb, "shaft")
+    keep = (comp >= 0) & (shaft >= 0)
+    if not keep.any() or not ee_types or not sh_types:
+        raise InputError(f"too few examples: no type reaches min_examples = {cfg.min_examples}",
+                         field="min_examples")
+    from surgvision.pose.examples import Positives
+
+    pos = Positives(*(getattr(pos, f.name)[keep] if isinstance(getattr(pos, f.name), np.ndarray)
+                      else [v for v, k in zip(getattr(pos, f.name), keep) if k] for f in fields(Positives)))
+    comp, shaft = comp[keep], shaft[keep]
+    # types that lost every example to the other part's dropping are removed and renumbered
+    used_e, used_s = np.unique(comp), np.unique(shaft)
+    comp = np.searchsorted(used_e, comp)
+    shaft = np.searchsorted(used_s, shaft)
+    ee_types = [ee_types[i] for i in used_e]
+    sh_types = [sh_types[j] for j in used_s]
+    angles = np.array([np.angle(np.mean(np.exp(1j * pos.angle[shaft == j]))) for j in range(len(sh_types))])
+    links = np.zeros((len(ee_types), len(sh_types)), bool)
+    links[comp, shaft] = True
+    return Labelled(pos, comp, shaft, ee_types, sh_types, type_masks(pos.masks, comp, len(ee_types), cfg.mask_share),
+                    shaft_masks(angles, can.shaft_cells, can.sbin), angles, links, can)
+
+
+def assemble_model(w: svm.Weights, lab: Labelled, re: np.ndarray, rs: np.ndarray, cfg: TrainConfig):
+    """The :class:`RPMModel` of the learned weights (templates = scale * beta~)."""
+    from surgvision.pose.examples import KP_NAMES
+    from surgvision.pose.model import KEYPOINTS, EndEffector, RPMModel, Shaft
+
+    T, ws, c = lab.can.cells, lab.can.shaft_cells, lab.pos.xe.shape[-1]
+    ees = []
+    for i, (key, res) in enumerate(lab.ee_types):
+        sel = lab.comp == i
+        kp_in = lab.pos.keypoints[sel]
+        with np.errstate(all="ignore"):
+            mean = {nm: np.nanmean(kp_in[:, k], axis=0) for k, nm in enumerate(KP_NAMES)
+                    if np.isfinite(kp_in[:, k]).all(axis=1).any()}
+        kps = np.full((len(KEYPOINTS), 2), np.nan)
+        for nm, v in mean.items():
+            if nm != "shaft_begin":
+                kps[KEYPOINTS.index(nm)] = v
+        # the anchor: the shaft-table cell whose sub-part window is centred on the tool centre
+        cy, cx = mean["center"][1], mean["center"][0]
+        anchor = np.array([[int(round(cy - ws / 2)), int(round(cx - ws / 2))]])
+        skeleton = []
+        if "left_tip" in mean and "right_tip" in mean:
+            skeleton = [np.stack([mean["left_tip"], mean["center"], mean["right_tip"]])]
+        ees.append(EndEffector((w.we[i] * re[i]).reshape(T, T, c).astype(np.float32), anchor, kps, skeleton,
+                               int(res)))
+    shafts = [Shaft((w.ws[j] * rs[j]).reshape(ws, ws, c).astype(np.float32), float(lab.shaft_angles[j]))
+              for j in range(len(lab.shaft_types))]
+    bias = np.where(lab.links, w.b * cfg.bias_feature, -np.inf)
+    pad = max(6, T // 2)
+    return RPMModel(ees, shafts, bias, sbin=cfg.sbin, n_levels=cfg.n_levels, pad=(pad, pad))
+
+
+def _digest(cfg: TrainConfig, coco_path, neg_names) -> str:
+    h = hashlib.sha256(json.dumps(cfg.to_dict(), sort_keys=True).encode())
+    h.update(Path(coco_path).read_bytes())
+    h.update("\n".join(neg_names).encode())
+    return h.hexdigest()
+
+
+def _save_state(run: Path, rnd: int, digest: str, w, neg, curves) -> None:
+    from surgvision.io.atomic import atomic_path, write_json
+    from surgvision.pose.model import write_npz
+
+    with atomic_path(run / "state.npz") as tmp:
+        write_npz(tmp, {"b": w.b, "we": w.we, "ws": w.ws, "neg_xe": neg[0], "neg_xs": neg[1], "neg_comp": neg[2],
+                        "neg_shaft": neg[3], "neg_alpha": neg[4], "pos_alpha": neg[5]})
+    write_json(run / "state.json", {"version": STATE_VERSION, "round": rnd, "digest": digest, "curves": curves})
+
+
+def _load_state(run: Path, digest: str):
+    from surgvision.io.jsonfile import read_json
+
+    sj, sn = run / "state.json", run / "state.npz"
+    if not sj.is_file() or not sn.is_file():
+        return None
+    meta = read_json(sj, "training state")
+    if not isinstance(meta, dict) or meta.get("version") != STATE_VERSION or meta.get("digest") != digest:
+        logger.warning("%s: the saved state belongs to another configuration or data; starting afresh", sj)
+        return None
+    try:
+        with open(sn, "rb") as fh, np.load(fh, allow_pickle=False) as z:
+            a = {k: z[k] for k in z.files}
+        w = svm.Weights(a["b"], a["we"], a["ws"])
+        neg = [a["neg_xe"], a["neg_xs"], a["neg_comp"], a["neg_shaft"], a["neg_alpha"], a["pos_alpha"]]
+    except (OSError, ValueError, KeyError, EOFError) as e:
+        logger.warning("%s: unreadable training state (%s); starting afresh", sn, e)
+        return None
+    if not isinstance(meta.get("round"), int) or not isinstance(meta.get("curves"), list):
+        return None
+    return meta["round"], w, neg, meta["curves"]
+
+
+def _svm_round(lab, pxe, pxs, neg, n_e, n_s, cfg, rnd):
+    """Train Eq. 9 on the positives and the negative cache (warm-started); update the cache's duals."""
+    t0 = time.perf_counter()
+    npos = len(lab.comp)
+    ex = svm.Examples(np.concatenate([pxe, neg[0]]), np.concatenate([pxs, neg[1]]),
+                      np.concatenate([lab.comp, neg[2]]), np.concatenate([lab.shaft, neg[3]]),
+                      np.concatenate([np.ones(npos, np.int8), -np.ones(len(neg[2]), np.int8)]))
+    cost = ex.costs(cfg.c_pos, cfg.c_neg)
+    if cfg.solver == "dcd":
+        w, alpha, epochs = svm.train_dcd(ex, n_e, n_s, cost, cfg.bias_feature, np.concatenate([neg[5], neg[4]]),
+                                         seed=cfg.seed + rnd)
+    else:
+        w = svm.train_liblinear(ex, n_e, n_s, cost, cfg.bias_feature, seed=cfg.seed + rnd)
+        alpha, epochs = np.zeros(len(ex)), -1
+    sc = svm.scores(ex, w, cfg.bias_feature)
+    obj = svm.objective(ex, w, cost, cfg.bias_feature)
+    neg[5], neg[4] = alpha[:npos], alpha[npos:]
+    t = time.perf_counter() - t0
+    logger.info("round %d: objective %.4g, %d negatives, %d epochs, %.2f s", rnd, obj, len(neg[2]), epochs, t)
+    return w, {"round": rnd, "objective": obj, "negatives": int(len(neg[2])), "epochs": int(epochs),
+               "positives_above_margin": float(np.mean(sc[:npos] >= 1.0 - 1e-9)),
+               "negatives_below_margin": float(np.mean(sc[npos:] <= -1.0 + 1e-9)), "svm_s": t}
+
+
+def train(coco_path, images_dir, out, negatives=None, config: TrainConfig | None = None, run_dir=None,
+          show_progress=None, plots: bool = True) -> dict:
+    """Learn a model; write ``out.npz`` / ``out.json`` and the run folder; return the report.
+
+    Parameters
+    ----------
+    coco_path, images_dir : path
+        COCO keypoint annotations and the folder of the frames they name.
+    out : path
+        Model path (``.npz`` + ``.json`` written atomically).
+    negatives : path, optional
+        Folder of images without tools (default: scikit-image's bundled images).
+    config : TrainConfig, optional
+    run_dir : path, optional
+        Default ``out`` with the suffix ``.run``; holds the resumable state.
+    """
+    from surgvision.io.atomic import write_json
+    from surgvision.pose.annotations import read_training_annotations
+    from surgvision.pose.examples import canonical_window, extract_positives
+    from surgvision.pose.labels import iir_smooth
+    from surgvision.pose.negatives import (
+        hard_negatives,
+        negative_images,
+        random_negatives,
+    )
+
+    cfg = config or TrainConfig()
+    cfg.check()
+    out = Path(out).with_suffix("")
+    run = Path(run_dir) if run_dir is not None else out.with_suffix(".run")
+    run.mkdir(parents=True, exist_ok=True)
+    times = {}
+    t0 = time.perf_counter()
+    anns = read_training_annotations(coco_path, images_dir)
+    radii = iir_smooth([a.radius for a in anns], [(a.sequence, a.track) for a in anns], cfg.iir_alpha)
+    can = canonical_window(radii, cfg.sbin, cfg.template_cells, cfg.shaft_cells)
+    negs = negative_images(negatives, cfg.max_negative_side)
+    times["annotations"] = time.perf_counter() - t0
+    logger.info("%d annotated tools; canonical radius %.1f px, window %d x %d cells", len(anns), can.radius,
+                can.cells, can.cells)
+
+    t0 = time.perf_counter()
+    flips = (False, True) if cfg.flip else (False,)
+    with progress(None, "positives", total=len({a.image for a in anns}), enabled=show_progress) as bar:
+        pos = extract_positives(anns, radii, can, cfg.rotations(), flips, cfg.multiresolution, cfg.forceps_bin_deg,
+                                cfg.head_bin_deg, cfg.seed, bar)
+    times["positives"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    lab = label_examples(pos, can, cfg)
+    n_e, n_s = len(lab.ee_types), len(lab.shaft_types)
+    ch = lab.pos.xe.shape[-1]
+    re = scale_vectors(lab.ee_masks, ch, cfg.regularization, cfg.tau)
+    rs = scale_vectors(lab.sh_masks, ch, cfg.regularization, cfg.tau)
+    pxe = lab.pos.xe.reshape(len(lab.comp), -1) * re[lab.comp]
+    pxs = lab.pos.xs.reshape(len(lab.comp), -1) * rs[lab.shaft]
+    times["labels"] = time.perf_counter() - t0
+    counts = np.bincount(lab.comp, minlength=n_e)
+    logger.info("%d positives, %d end-effector types, %d shaft types, %d links", len(lab.comp), n_e, n_s,
+                int(lab.links.sum()))
+
+    digest = _digest(cfg, coco_path, [n for n, _ in negs])
+    state = _load_state(run, digest)
+    pairs = np.argwhere(lab.links)
+    t0 = time.perf_counter()
+    if state is None:
+        start, curves = 0, []
+        xe, xs, ci, sj = random_negatives(negs, cfg.random_negatives, can.cells, can.shaft_cells, pairs, cfg.sbin,
+                                          cfg.n_levels, cfg.seed)
+        neg = [xe * re[ci], xs * rs[sj], ci, sj, np.zeros(len(ci)), np.zeros(len(lab.comp))]
+        w = None
+    else:
+        start, w, neg, curves = state
+        start += 1
+        logger.info("resuming after mining round %d from %s", start - 1, run)
+    times["negatives"] = time.perf_counter() - t0
+    times["svm"] = times["mining"] = 0.0
+    cfg_doc = cfg.to_dict()
+    write_json(run / "config.json", cfg_doc)
+
+    for rnd in range(start, cfg.mining_rounds + 1):
+        # every round trains, a resumed one on the negatives mined before the run stopped
+        w, entry = _svm_round(lab, pxe, pxs, neg, n_e, n_s, cfg, rnd)
+        times["svm"] += entry["svm_s"]
+        curves.append(entry)
+        if rnd == cfg.mining_rounds:
+            _save_state(run, rnd, digest, w, neg, curves)
+            break
+        # mine hard negatives with the current model
+        t0 = time.perf_counter()
+        model = assemble_model(w, lab, re, rs, cfg)
+        shaft_w = np.stack([s.template.ravel() for s in model.shafts])
+        new = [[], [], [], []]
+        for name, im in progress(negs, f"mining round {rnd + 1}", enabled=show_progress):
+            got = hard_negatives(model, im, shaft_w, can.cells, can.shaft_cells, cfg.mine_per_level)
+            if got is not None:
+                for k in range(4):
+                    new[k].append(got[k])
+        n_new = sum(len(a) for a in new[2])
+        if n_new:
+            nxe = np.concatenate(new[0]) * re[np.concatenate(new[2])]
+            nxs = np.concatenate(new[1]) * rs[np.concatenate(new[3])]
+            nci, nsj = np.concatenate(new[2]), np.concatenate(new[3])
+            neg = [np.concatenate([neg[0], nxe]), np.concatenate([neg[1], nxs]), np.concatenate([neg[2], nci]),
+                   np.concatenate([neg[3], nsj]), np.concatenate([neg[4], np.zeros(len(nci))]), neg[5]]
+            if len(neg[2]) > cfg.max_negatives:  # keep the hardest (bounded cache)
+                ex_n = svm.Examples(neg[0], neg[1], neg[2], neg[3], -np.ones(len(neg[2]), np.int8))
+                keep = np.sort(np.argsort(-svm.scores(ex_n, w, cfg.bias_feature), kind="stable")[:cfg.max_negatives])
+                neg = [a[keep] for a in neg[:5]] + [neg[5]]
+        t_mine = time.perf_counter() - t0
+        times["mining"] += t_mine
+        curves[-1]["mined"] = int(n_new)
+        curves[-1]["mining_s"] = t_mine
+        _save_state(run, rnd, digest, w, neg, curves)
+        if n_new == 0:
+            logger.info("round %d: no hard negatives left; stopping early", rnd + 1)
+            break
+
+    t0 = time.perf_counter()
+    model = assemble_model(w, lab, re, rs, cfg)
+    model.save(out)
+    types = [{"index": i, "key": [list(k) for k in key], "resolution": int(res), "examples": int(counts[i]),
+              "mask_cells": int(lab.ee_masks[i].sum()), "links": [int(j) for j in np.flatnonzero(lab.links[i])]}
+             for i, (key, res) in enumerate(lab.ee_types)]
+    write_json(run / "types.json", {"end_effectors": types,
+                                    "shafts": [{"index": j, "angle_deg": float(np.degrees(a)),
+                                                "examples": int(np.sum(lab.shaft == j))}
+                                               for j, a in enumerate(lab.shaft_angles)]})
+    times["model"] = time.perf_counter() - t0
+    report = {"config": cfg_doc, "times_s": times, "positives": int(len(lab.comp)), "end_effector_types": n_e,
+              "shaft_types": n_s, "links": int(lab.links.sum()), "canonical_radius_px": can.radius,
+              "template_cells": can.cells, "rounds": curves, "run_dir": str(run),
+              "model": str(out.with_suffix(".npz"))}
+    write_json(run / "curves.json", report)
+    if plots:
+        from surgvision.pose.trainplot import plot_curves, plot_templates
+
+        plot_templates(model, counts, run / "templates.png")
+        plot_curves(curves, run / "curves.png")
+    return report
