@@ -260,6 +260,21 @@ def cmd_pose_evaluate(args) -> int:
     return 0
 
 
+def cmd_pose_train(args) -> int:
+    from surgvision.pose.train import TrainConfig, read_config, train
+
+    cfg = read_config(args.config) if args.config else TrainConfig()
+    if args.seed is not None:
+        cfg.seed = args.seed
+    rep = train(args.coco, args.images, Path(args.out), args.negatives, cfg, args.run, show_progress=None)
+    t = rep["times_s"]
+    print(f"{rep['positives']} positives, {rep['end_effector_types']} end-effector types, {rep['shaft_types']} shaft "
+          f"types ({rep['template_cells']} x {rep['template_cells']} cells), {len(rep['rounds'])} rounds")
+    print("  time per stage: " + ", ".join(f"{k} {v:.1f} s" for k, v in t.items()))
+    print(f"wrote {rep['model']} (+ .json); run folder {rep['run_dir']}")
+    return 0
+
+
 def cmd_pose_convert(args) -> int:
     from surgvision.io.atomic import write_json
     from surgvision.pose.sznitman2012 import lapa_to_coco
@@ -456,6 +471,16 @@ def build_parser() -> argparse.ArgumentParser:
     pe.add_argument("--plot", help="folder for recall curves and metrics.json")
     pe.add_argument("--json", action="store_true")
     pe.set_defaults(func=cmd_pose_evaluate)
+
+    pt = ps.add_parser("train", help="learn a model from COCO keypoint annotations (SVM + hard-negative mining)")
+    pt.add_argument("--coco", required=True, help="COCO keypoints of the training frames")
+    pt.add_argument("--images", required=True, help="folder of the frames the annotations name")
+    pt.add_argument("--negatives", help="folder of images without tools (default: scikit-image's sample images)")
+    pt.add_argument("--config", help="YAML (or JSON) settings; see surgvision.pose.train.TrainConfig")
+    pt.add_argument("--seed", type=int, help="overrides the configuration's seed")
+    pt.add_argument("--run", help="run folder (default OUT.run): configuration, curves, pictures, resumable state")
+    pt.add_argument("--out", required=True, help="model path without suffix (writes OUT.npz + OUT.json)")
+    pt.set_defaults(func=cmd_pose_train)
 
     pc = ps.add_parser("convert", help="dataset annotations to COCO keypoints")
     pc.add_argument("format", choices=["lapa"], help="the source layout (LAPA: Sznitman et al. 2012)")

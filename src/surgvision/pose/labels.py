@@ -106,15 +106,15 @@ def assign_types(keys, resolutions, min_examples: int = 5, n_bins=None, what: st
     # the smallest type joins its nearest neighbour (same resolution and key layout), repeatedly,
     # until every type has min_examples; a small type with no neighbour is dropped
     while True:
-        small = sorted((t for t in alive if size[t] < min_examples), key=lambda t: (size[t], str(t)))
+        small = sorted((t for t in alive if size[t] < min_examples), key=lambda t: (size[t], t[1], t[0]))
         if not small:
             break
         t = small[0]
-        cands = [(_key_distance(t[0], u[0], n_bins), -size[u], str(u), u) for u in alive if u != t and u[1] == t[1]]
+        cands = [(_key_distance(t[0], u[0], n_bins), -size[u], u[1], u[0], u) for u in alive if u != t and u[1] == t[1]]
         cands = [c for c in cands if np.isfinite(c[0])]
         alive.discard(t)
         if cands:
-            u = min(cands)[3]
+            u = min(cands)[4]
             size[u] += size[t]
             target[t] = u
             n_merged += 1
@@ -133,7 +133,7 @@ def assign_types(keys, resolutions, min_examples: int = 5, n_bins=None, what: st
     if n_dropped:
         logger.warning("%d %s examples dropped: their types have fewer than %d examples and no neighbour",
                        n_dropped, what, min_examples)
-    kept = sorted(alive, key=lambda t: (t[1], str(t[0])))
+    kept = sorted(alive, key=lambda t: (t[1], t[0]))
     target = {t: final(t) for t in target}
     index = {t: i for i, t in enumerate(kept)}
     labels = np.array([index[target[t]] if target[t] is not None else -1 for t in full], int)

@@ -14,7 +14,11 @@ Objective (Eq. 9 with the regularisation folded into the features, see
 Two solvers: :func:`train_dcd`, dual coordinate descent (Hsieh et al. 2008; the solver Yang &
 Ramanan use, which the paper names) in numba over the blocks, and :func:`train_liblinear`,
 scikit-learn's ``LinearSVC`` (liblinear, L1 loss, dual) with per-sample weights on the
-equivalent sparse matrix. Both minimise the same objective (:func:`objective`).
+equivalent sparse matrix. Both minimise the same objective (:func:`objective`) and stop on the same
+rule (projected-gradient spread). Measured on the LAPA problem (14,117 positives, 3,846 random
+negatives, 41 + 11 types of 17 x 17 and 3 x 3 cells, 2 cores): at tolerance 0.01 liblinear took
+12.6 s (objective 16.963), this DCD 25.4 s (16.955), so liblinear, which shrinks its active set,
+is the default; DCD stays for warm starts and as the independent second method of the tests.
 """
 
 from __future__ import annotations

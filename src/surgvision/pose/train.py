@@ -53,7 +53,8 @@ class TrainConfig:
     c_pos: float = 2.0
     c_neg: float = 0.2
     bias_feature: float = 10.0
-    solver: str = "dcd"
+    solver: str = "liblinear"             # measured 2x faster than "dcd" at equal objective (see svm.py)
+    svm_tol: float = 0.01                 # projected-gradient spread at which both solvers stop
     min_examples: int = 5
     random_negatives: int = 4000
     mining_rounds: int = 3
@@ -109,7 +110,7 @@ class TrainConfig:
         for k in ("sbin", "shaft_cells", "min_examples", "n_levels"):
             if getattr(self, k) < 1 or (k == "sbin" and self.sbin < 2):
                 raise InputError("must be positive", source, k)
-        for k in ("c_pos", "c_neg", "bias_feature", "rotation_step_deg", "forceps_bin_deg", "head_bin_deg",
+        for k in ("c_pos", "c_neg", "bias_feature", "svm_tol", "rotation_step_deg", "forceps_bin_deg", "head_bin_deg",
                   "shaft_bin_deg"):
             if not getattr(self, k) > 0:
                 raise InputError("must be positive", source, k)
@@ -278,9 +279,10 @@ def _svm_round(lab, pxe, pxs, neg, n_e, n_s, cfg, rnd):
     cost = ex.costs(cfg.c_pos, cfg.c_neg)
     if cfg.solver == "dcd":
         w, alpha, epochs = svm.train_dcd(ex, n_e, n_s, cost, cfg.bias_feature, np.concatenate([neg[5], neg[4]]),
-                                         seed=cfg.seed + rnd)
+                                         seed=cfg.seed + rnd, max_epochs=2000, eps=cfg.svm_tol)
     else:
-        w = svm.train_liblinear(ex, n_e, n_s, cost, cfg.bias_feature, seed=cfg.seed + rnd)
+        w = svm.train_liblinear(ex, n_e, n_s, cost, cfg.bias_feature, seed=cfg.seed + rnd, tol=cfg.svm_tol,
+                                max_iter=20000)
         alpha, epochs = np.zeros(len(ex)), -1
     sc = svm.scores(ex, w, cfg.bias_feature)
     obj = svm.objective(ex, w, cost, cfg.bias_feature)

@@ -88,13 +88,29 @@ def hand_built_model(shape=(288, 384)):
                     n_levels=13, pad=PAD)
 
 
+def distractor(img, p, angle) -> None:
+    """Draw three short bright parallel bars at ``p`` along ``angle`` (a background structure)."""
+    import cv2
+
+    u = np.array([np.cos(angle), np.sin(angle)])
+    v = np.array([-u[1], u[0]])
+    for k in (-6, 0, 6):
+        a, b = p + v * k - u * 9, p + v * k + u * 9
+        cv2.line(img, tuple(np.rint(a).astype(int)), tuple(np.rint(b).astype(int)), (250, 250, 250), 2, cv2.LINE_AA)
+
+
 def simulate_tool_frames(out_dir, n: int = 40, shape=(288, 384), seed: int = 0, angles_deg=(-60.0, -10.0),
-                         scales=(0.8, 1.3), openings=(0.3, 0.9)):
+                         scales=(0.8, 1.3), openings=(0.3, 0.9), background_bias: str | None = None):
     """``n`` frames of one tool each, written as ``frame_NNNN.png`` with ``annotations.json``
     (COCO keypoints in :data:`surgvision.pose.model.KEYPOINTS` order; the head unlabelled).
 
     Centres are drawn so that the shaft runs into the image border; the shaft direction, scale and
     jaw opening are uniform in the given ranges. A fixture for learning and detection tests.
+
+    ``background_bias``: ``"near"`` draws a :func:`distractor` beside every tool (26 px across the
+    shaft, inside the end-effector window but off the tool): a training set whose background is
+    biased, as video frames are (paper sec. 5.4.1); ``"away"`` draws it far from the tool (a test
+    set that punishes a model that learned it).
     """
     from pathlib import Path
 
@@ -113,6 +129,11 @@ def simulate_tool_frames(out_dir, n: int = 40, shape=(288, 384), seed: int = 0, 
         scale = rng.uniform(*scales)
         centre = (rng.uniform(0.3, 0.6) * W, rng.uniform(0.4, 0.7) * H)
         img, kp = render_tool(shape, centre, angle, scale, rng.uniform(*openings), rng=rng)
+        if background_bias == "near":
+            distractor(img, np.asarray(centre) + 26 * scale * np.array([-np.sin(angle), np.cos(angle)]), angle)
+        elif background_bias == "away":
+            far = np.array([0.18 * W, 0.78 * H]) if centre[0] > 0.4 * W else np.array([0.86 * W, 0.83 * H])
+            distractor(img, far, angle)
         name = f"frame_{k:04d}.png"
         with atomic_path(out / name) as tmp:
             cv2.imwrite(str(tmp), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
