@@ -107,6 +107,19 @@ def test_pose_evaluate_by_hand(tmp_path):
     assert doc["k_plus"]["2.0"] == pytest.approx(2 / 3)
 
 
+def test_pose_evaluate_per_tool(tmp_path):
+    from surgvision.pose.evaluate import evaluate
+
+    # two tools per frame; the detections find tool 0 in both frames and tool 1 in one
+    gt, res = _write(tmp_path, {1: [{"center": (20, 20)}, {"center": (80, 80)}],
+                                2: [{"center": (30, 30)}, {"center": (70, 20)}]},
+                     [(1, {"center": (21, 20)}, 0.9, 0.0), (1, {"center": (50, 90)}, 0.5, 0.0),
+                      (2, {"center": (30, 31)}, 0.9, 0.0), (2, {"center": (70, 25)}, 0.4, 0.0)])
+    doc = evaluate(gt, res)
+    assert doc["center_kt20_by_tool"] == {"0": 1.0, "1": 0.5}
+    assert doc["summary"]["center_kt20"] == pytest.approx(0.75)
+
+
 def test_pose_evaluate_bad_results(tmp_path):
     import json
 

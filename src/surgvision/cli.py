@@ -49,6 +49,7 @@ def _int_at_least(low: int):
 
 _positive_int = _int_at_least(1)
 _nonneg_int = _int_at_least(0)
+_pos_int = _int_at_least(1)
 
 
 def _json_arg(value: str | None, what: str):
@@ -275,6 +276,14 @@ def cmd_pose_train(args) -> int:
     return 0
 
 
+def cmd_pose_simulate(args) -> int:
+    from surgvision.sim.video import simulate_video
+
+    ann = simulate_video(args.out, args.frames, args.seed, args.tools)
+    print(f"wrote {args.frames} frames with {args.tools} tool(s) and {ann}")
+    return 0
+
+
 def cmd_pose_convert(args) -> int:
     from surgvision.io.atomic import write_json
     from surgvision.pose.sznitman2012 import lapa_to_coco
@@ -295,6 +304,15 @@ def cmd_demo(args) -> int:
     from surgvision.io.atomic import write_json, write_text
 
     out = Path(args.out)
+    if args.part in ("all", "video"):
+        from surgvision.pose.demo import video_demo
+
+        print("== tool pose in video ==", flush=True)
+        video_demo(out / "video", say=lambda m: print(m, flush=True))
+        print(f"video half done: see {out / 'video'}/ (recall.png, metrics.json, overlays/, model.run/)")
+        if args.part == "video":
+            return 0
+        print("== scrub-nurse table mapping ==", flush=True)
     data = out / "captures"
     print(f"simulating {args.arrangements} arrangements x 15 views (detector profile M1, seed 0) ...", flush=True)
     simulate_dataset(data, args.arrangements, 15, get_profile("M1"), 0)
@@ -366,6 +384,14 @@ def cmd_bench_pose(args) -> int:
     return _bench(args, run_pose_bench, _pose_line)
 
 
+def cmd_bench_lapa(args) -> int:
+    from surgvision.bench.lapa import format_report, run_lapa_bench
+
+    r = run_lapa_bench(Path(args.out), args.model)
+    print(json.dumps(r) if args.json else format_report(r))
+    return 0
+
+
 # ---------------------------------------------------------------- parser
 
 def build_parser() -> argparse.ArgumentParser:
@@ -374,9 +400,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
     sub = p.add_subparsers(dest="task", metavar="TASK")
 
-    d = sub.add_parser("demo", help="simulate, map, evaluate and plot a scrub-nurse table (offline)")
+    d = sub.add_parser("demo", help="offline: simulated tool video -> learn -> detect -> metrics; simulated "
+                                    "scrub-nurse table -> map -> evaluate -> plots")
     d.add_argument("--out", default="surgvision-demo", help="output folder (default ./surgvision-demo)")
     d.add_argument("--arrangements", type=_positive_int, default=10, help="simulated arrangements (default 10)")
+    d.add_argument("--part", choices=["all", "video", "table"], default="all", help="which half to run (default all)")
     d.set_defaults(func=cmd_demo)
 
     t = sub.add_parser("table", help="scrub-nurse table mapping (multi-view voting)")
@@ -482,6 +510,13 @@ def build_parser() -> argparse.ArgumentParser:
     pt.add_argument("--out", required=True, help="model path without suffix (writes OUT.npz + OUT.json)")
     pt.set_defaults(func=cmd_pose_train)
 
+    pm = ps.add_parser("simulate", help="synthetic tool video (frames + COCO keypoints) for tests and demos")
+    pm.add_argument("out", help="output folder")
+    pm.add_argument("--frames", type=_pos_int, default=120)
+    pm.add_argument("--seed", type=int, default=0)
+    pm.add_argument("--tools", type=int, choices=[1, 2], default=1)
+    pm.set_defaults(func=cmd_pose_simulate)
+
     pc = ps.add_parser("convert", help="dataset annotations to COCO keypoints")
     pc.add_argument("format", choices=["lapa"], help="the source layout (LAPA: Sznitman et al. 2012)")
     pc.add_argument("xml", help="the annotation file (train.xml, test.xml)")
@@ -506,6 +541,11 @@ def build_parser() -> argparse.ArgumentParser:
     bp.add_argument("--repeats", type=_positive_int, default=3)
     bp.add_argument("--quick", action="store_true", help="20 end-effector templates, one repeat (smoke test)")
     bp.set_defaults(func=cmd_bench_pose)
+    bl = bs.add_parser("lapa", help="train on the LAPA training frames, detect and evaluate on its test frames")
+    bl.add_argument("--out", default="lapa-bench", help="folder for the model, results and metrics")
+    bl.add_argument("--model", help="evaluate this model instead of training one")
+    bl.add_argument("--json", action="store_true")
+    bl.set_defaults(func=cmd_bench_lapa)
     return p
 
 

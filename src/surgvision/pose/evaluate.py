@@ -94,7 +94,7 @@ def evaluate(gt_path, pred_path) -> dict:
             matched = dict(zip(r.tolist(), c.tolist()))
         else:
             matched = {}
-        pairs += [(t, ds[matched[k]] if k in matched else None) for k, t in enumerate(ts)]
+        pairs += [(dict(t, rank=k), ds[matched[k]] if k in matched else None) for k, t in enumerate(ts)]
     out = {"n_tools": len(pairs), "n_detections": sum(len(d) for d in dets.values()), "keypoints": {}}
     nanxy = np.full(2, np.nan)
     for k, name in enumerate(names):
@@ -138,6 +138,13 @@ def evaluate(gt_path, pred_path) -> dict:
     summary = {}
     if "center" in out["keypoints"]:
         summary["center_kt20"] = out["keypoints"]["center"]["kt"]["20"]
+        # per tool, by its rank within the frame's annotations (LAPA: tool 0 moves, tool 1 barely)
+        by = {}
+        for t, d in pairs:
+            if not np.isnan(t["xy"][ci]).any():
+                hit = d is not None and bool(kt(d["xy"][ci], t["xy"][ci], 20.0))
+                by.setdefault(t["rank"], []).append(hit)
+        out["center_kt20_by_tool"] = {str(r): float(np.mean(v)) for r, v in sorted(by.items())}
     tips = [out["keypoints"][n]["kbb"]["0.2"] for n in ("left_tip", "right_tip")
             if n in out["keypoints"] and "kbb" in out["keypoints"][n]]
     if tips:

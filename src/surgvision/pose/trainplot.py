@@ -25,8 +25,8 @@ def hog_picture(template: np.ndarray, cell_px: int = 12, sign: int = 1) -> np.nd
         p1 = tuple(int(v) for v in np.rint([half + d[0], half + d[1]]))
         cv2.line(bar, p0, p1, 1.0, 1, cv2.LINE_AA)
         out += np.kron(wt[..., o], bar)
-    m = out.max()
-    return out / m if m > 0 else out
+    m = np.percentile(out[out > 0], 99) if (out > 0).any() else 0.0  # a few strong bars do not dim the rest
+    return np.clip(out / m, 0, 1) if m > 0 else out
 
 
 def plot_templates(model, counts, path, max_types: int = 24) -> None:
@@ -39,7 +39,7 @@ def plot_templates(model, counts, path, max_types: int = 24) -> None:
 
     order = np.argsort(-np.asarray(counts), kind="stable")[:max_types]
     n_cols = 8
-    n_rows = 2 + 2 * int(np.ceil(len(order) / n_cols)) + 2 * int(np.ceil(len(model.shafts) / n_cols))
+    n_rows = 3 + 2 * int(np.ceil(len(order) / n_cols)) + 2 * int(np.ceil(len(model.shafts) / n_cols))
     fig = plt.figure(figsize=(n_cols * 1.6, n_rows * 1.6 + 1))
     gs = fig.add_gridspec(n_rows, n_cols)
     ax = fig.add_subplot(gs[0:2, 0:5])
@@ -54,7 +54,7 @@ def plot_templates(model, counts, path, max_types: int = 24) -> None:
     ax.set_title("bias b_ES (blank: not linked)")
     ax.set_xlabel("shaft type")
     ax.set_ylabel("end-effector type")
-    row = 2
+    row = 3  # row 2 stays empty: room for the axis labels above
     for group, title in (([model.end_effectors[i].template for i in order], [f"E{i}" for i in order]),
                          ([s.template for s in model.shafts],
                           [f"S{j} {np.degrees(s.angle):.0f}°" for j, s in enumerate(model.shafts)])):

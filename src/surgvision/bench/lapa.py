@@ -1,0 +1,85 @@
+"""The LAPA benchmark (evaluation issue; paper sec. 5.5, Table 2): train on the shared LAPA training
+frames, detect on the shared test frames, evaluate, and print our figures beside the paper's.
+
+Protocol: the model is learned with ``configs/lapa.yaml``'s settings (rotations 270-360 degrees,
+regularised multiresolution features); detection keeps the two best tools per frame after NMS
+(the frames show two tools); correspondence is Hungarian on centre distance. The paper reports
+one tool on its own LAPA split (POSE 58.0, FMP 57.9, RPMM 66.7 % centre KT at 20 px); we report
+each annotated tool (tool 0 is the moving one the paper evaluates) and both together.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+PAPER_CENTRE_KT20 = {"POSE": 0.580, "FMP": 0.579, "RPMM": 0.667}
+LAPA_CONFIG = {"rotation_range_deg": [270, 360], "rotation_step_deg": 5, "flip": False,
+               "regularization": "intent", "multiresolution": True, "mining_rounds": 3}
+
+
+def run_lapa_bench(out, model=None, show_progress=None) -> dict:
+    """Train (unless ``model`` is given), detect, evaluate; returns the JSON-ready report."""
+    from surgvision.data import dataset
+    from surgvision.errors import InputError
+    from surgvision.io.atomic import write_json
+    from surgvision.pose.evaluate import evaluate
+    from surgvision.pose.jobs import detect_job
+    from surgvision.pose.model import load_model
+    from surgvision.pose.sznitman2012 import lapa_to_coco
+    from surgvision.pose.train import TrainConfig, train
+
+    lapa = dataset("lapa-sznitman-2012")
+    if lapa is None:
+        raise InputError("lapa-sznitman-2012 not found: set SURGVISION_DATA", field="SURGVISION_DATA")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / "train.json", lapa_to_coco(lapa / "train.xml", lapa / "train"), indent=None)
+    write_json(out / "test.json", lapa_to_coco(lapa / "test.xml", lapa / "test"), indent=None)
+    report = {}
+    if model is None:
+        t0 = time.perf_counter()
+        rep = train(out / "train.json", lapa / "train", out / "model", config=TrainConfig.from_mapping(LAPA_CONFIG),
+                    show_progress=show_progress)
+        report["train"] = {"s": time.perf_counter() - t0, "times_s": rep["times_s"],
+                           "end_effector_types": rep["end_effector_types"], "shaft_types": rep["shaft_types"]}
+        model = out / "model"
+    m = load_model(model)
+    frames = sorted(str(p) for p in (lapa / "test").glob("*.png"))
+    t0 = time.perf_counter()
+    detect_job(m, frames, out / "results.json", gt=out / "test.json", top=2, show_progress=show_progress)
+    report["detect_s_per_frame"] = (time.perf_counter() - t0) / len(frames)
+    ev = evaluate(out / "test.json", out / "results.json")
+    write_json(out / "metrics.json", ev)
+    report.update({"frames": len(frames), "tools": ev["n_tools"],
+                   "center_kt20": ev["summary"]["center_kt20"], "center_kt20_by_tool": ev["center_kt20_by_tool"],
+                   "center_apk0.2": ev["keypoints"]["center"].get("apk", {}).get("0.2"),
+                   "shaft_kplus2.0": ev.get("k_plus", {}).get("2.0"),
+                   "shaft_angle_error_deg": ev.get("shaft_angle_error_deg", {}).get("median"),
+                   "paper_center_kt20": PAPER_CENTRE_KT20, "target_center_kt20": 0.70})
+    write_json(out / "bench.json", report)
+    return report
+
+
+def format_report(r: dict) -> str:
+    by = r["center_kt20_by_tool"]
+    lines = [f"LAPA: {r['frames']} test frames, {r['tools']} annotated tools, "
+             f"detection {r['detect_s_per_frame']:.2f} s/frame (paper 3.8 s)"]
+    if "train" in r:
+        t = r["train"]
+        lines.append(f"  training {t['s'] / 60:.1f} min ({t['end_effector_types']} end-effector, {t['shaft_types']} "
+                     "shaft types): " + ", ".join(f"{k} {v:.0f} s" for k, v in t["times_s"].items()))
+    lines.append("  centre KT@20px   " + "  ".join(f"tool {k}: {100 * v:5.1f} %" for k, v in by.items())
+                 + f"  both: {100 * r['center_kt20']:5.1f} %   (target >= 70 %)")
+    lines.append("  paper (one tool, its own split): " + ", ".join(f"{k} {100 * v:.1f} %"
+                                                                  for k, v in r["paper_center_kt20"].items()))
+    if r.get("center_apk0.2") is not None:
+        lines.append(f"  centre APK@0.2   {100 * r['center_apk0.2']:5.1f} %")
+    if r.get("shaft_kplus2.0") is not None:
+        lines.append(f"  shaft K+@2.0     {100 * r['shaft_kplus2.0']:5.1f} %   median orientation error "
+                     f"{r['shaft_angle_error_deg']:.1f} deg")
+    return "\n".join(lines)
+
+
