@@ -59,6 +59,32 @@ def test_equals_brute_force(rng, rule, N, n_star):
     assert (X == Xr).all()
 
 
+def test_segments_beyond_max_angle_are_not_pooled(rng):
+    T = rng.normal(size=(5, 9, 11))
+    st = border_stripe((9, 11))
+    max_angle = np.radians(25)
+    Y, X = pool_shafts(T, st, ANGLES, 6, 3, "partNbest", max_angle=max_angle)
+    # reference: the segment's own angle, computed here, decides its type or its absence
+    Yr = np.full(T.shape, -np.inf)
+    for a in range(len(st)):
+        for b in range(len(st)):
+            if a == b:
+                continue
+            ang = np.arctan2(st[a][0] - st[b][0], st[a][1] - st[b][1])
+            d = np.abs(np.angle(np.exp(1j * (ang - ANGLES))))
+            if d.min() > max_angle:
+                continue
+            j = int(np.argmin(d))
+            cells = raster_line(*st[a], *st[b])
+            s = T[j][cells[:, 0], cells[:, 1]]
+            for q in range(6, len(cells) + 1):
+                y, x = cells[q - 1]
+                Yr[j, y, x] = max(Yr[j, y, x], pooled_by_definition(s[:q], "partNbest", 6, 3))
+    np.testing.assert_allclose(Y, Yr, atol=1e-12)
+    full, _ = pool_shafts(T, st, ANGLES, 6, 3, "partNbest")
+    assert np.isfinite(full).sum() > np.isfinite(Y).sum()
+
+
 def test_partitioned_prefix_by_hand():
     # N = 4, N* = 2, M = 2; prefix of 5 scores: subsegments [0, 2) and [2, 5)
     s = np.array([1.0, 5.0, 2.0, 9.0, 3.0])

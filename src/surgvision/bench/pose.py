@@ -1,7 +1,8 @@
 """``surgvision bench pose``: per-frame detection time with models of the paper's sizes (Table 1).
 
 Random templates (timing only): each end-effector component has 3 anchors and links to 2 shaft
-components; pooling partNbest with N = 6, N* = 3; 13 levels. The paper's times (Matlab/C++, its
+components; shaft types in adjacent 20-degree bins (as learning makes them) with segments more
+than 20 degrees from every type not pooled; pooling partNbest with N = 6, N* = 3; 13 levels. The paper's times (Matlab/C++, its
 machine) are printed beside ours; the share of each step comes from the detector's own timers.
 """
 
@@ -29,12 +30,14 @@ def random_model(n_ee, ee_size, n_shaft, shaft_size, seed=0):
         anchors = rng.integers(-2, ee_size + 2, size=(3, 2))
         kp = rng.uniform(0, ee_size, size=(len(KEYPOINTS), 2))
         ees.append(EndEffector(rng.normal(size=(ee_size, ee_size, 10)).astype(np.float32), anchors, kp))
+    # shaft types as learning makes them: adjacent 20-degree bins (REMI's 6 types cover 120 degrees);
+    # segments more than one bin from every type are not pooled, as in a learned model
     shafts = [Shaft(rng.normal(size=(shaft_size, shaft_size, 10)).astype(np.float32), a)
-              for a in np.linspace(-np.pi, np.pi, n_shaft, endpoint=False)]
+              for a in np.radians(-150 + 20 * np.arange(n_shaft))]
     bias = np.full((n_ee, n_shaft), -np.inf)
     for i in range(n_ee):
         bias[i, rng.choice(n_shaft, 2, replace=False)] = rng.normal(0, 0.1, 2)
-    return RPMModel(ees, shafts, bias)
+    return RPMModel(ees, shafts, bias, pooling={"rule": "partNbest", "n_best": 6, "n_star": 3, "max_angle_deg": 20.0})
 
 
 def run_pose_bench(repeats: int = 3, quick: bool = False) -> dict:
@@ -49,12 +52,16 @@ def run_pose_bench(repeats: int = 3, quick: bool = False) -> dict:
         model = random_model(n_ee, es, n_s, ss)
         img, _ = render_tool(shape, (shape[1] * 0.45, shape[0] * 0.55), np.radians(-30), 1.0)
         detect(model, img[:64, :64])  # compile outside the timing
-        times, steps = [], []
+        times, steps, every = [], [], []
         for _ in range(1 if quick else repeats):
             t0 = time.perf_counter()
             _, t = detect(model, img)
             times.append(time.perf_counter() - t0)
             steps.append(t)
+            # the same model pooling every segment with its nearest type (no angular limit), interleaved
+            t0 = time.perf_counter()
+            detect(model, img, pooling={"max_angle_deg": None})
+            every.append(time.perf_counter() - t0)
         tracemalloc.start()
         detect(model, img)
         _, peak = tracemalloc.get_traced_memory()
@@ -67,5 +74,6 @@ def run_pose_bench(repeats: int = 3, quick: bool = False) -> dict:
                       "baseline_median_s": paper, "target_s": target, "paper_s": paper,
                       "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
                       "traced_peak_mb": round(peak / 2**20, 1), "step_share": share,
-                      "n_end_effector": n_ee, "n_shaft": n_s})
+                      "n_end_effector": n_ee, "n_shaft": n_s,
+                      "all_segments_median_s": float(np.median(every))})
     return {"cases": cases}

@@ -130,7 +130,9 @@ def detect(model: RPMModel, image, threshold: float = -np.inf, overlap: float = 
             t0 = time.perf_counter()
             mask = _fov_cells(F.shape[:2], model.pad, win, fov_mask, pyr, lev)
             stripe = border_stripe(mask.shape, int(model.stripe.get("width", 1)), fov=mask)
-            Y, X = pool_shafts(tables, stripe, angles, pool["n_best"], pool["n_star"], pool["rule"])
+            ma = pool.get("max_angle_deg")
+            Y, X = pool_shafts(tables, stripe, angles, pool["n_best"], pool["n_star"], pool["rule"],
+                               max_angle=np.radians(ma) if ma else None)
             t["pooling"] += time.perf_counter() - t0
         t0 = time.perf_counter()
         if mode == "full":

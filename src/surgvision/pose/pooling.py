@@ -41,7 +41,8 @@ N_CHUNKS = 8
 
 
 def check_pooling(cfg, source=None) -> dict:
-    """Validate pooling settings ``{"rule", "n_best", "n_star"}`` (paper: partNbest, 6, 3)."""
+    """Validate pooling settings ``{"rule", "n_best", "n_star"[, "max_angle_deg"]}`` (paper:
+    partNbest, 6, 3; see :func:`pool_shafts` for ``max_angle_deg``)."""
     if not isinstance(cfg, dict):
         raise InputError("expected {rule, n_best, n_star}", source, "pooling")
     rule, n, ns = cfg.get("rule"), cfg.get("n_best"), cfg.get("n_star")
@@ -52,6 +53,10 @@ def check_pooling(cfg, source=None) -> dict:
             raise InputError(f"must be a positive integer, got {v!r}", source, f"pooling.{key}")
     if rule == "partNbest" and n % ns:
         raise InputError(f"n_best ({n}) must be a multiple of n_star ({ns})", source, "pooling")
+    m = cfg.get("max_angle_deg")
+    if m is not None and (not isinstance(m, (int, float)) or isinstance(m, bool) or not 0 < m <= 180):
+        raise InputError(f"must be null or a number of degrees in (0, 180], got {m!r}", source,
+                         "pooling.max_angle_deg")
     return cfg
 
 
@@ -280,7 +285,7 @@ def _pool_parallel(tables, stripe, seg_type, N, n_star, rule, n_chunks, Y, X):
 
 
 @njit(cache=True)
-def _segment_types(st, angles):
+def _segment_types(st, angles, max_angle):
     K = st.shape[0]
     out = np.empty(K * (K - 1), np.int64)
     p = 0
@@ -294,20 +299,22 @@ def _segment_types(st, angles):
                 d = abs((ang - angles[j] + np.pi) % (2 * np.pi) - np.pi)
                 if d < best - 1e-12:
                     best, best_j = d, j
-            out[p] = best_j
+            out[p] = best_j if best <= max_angle else -1
             p += 1
     return out
 
 
-def segment_types(stripe, angles) -> np.ndarray:
+def segment_types(stripe, angles, max_angle: float | None = None) -> np.ndarray:
     """Shaft type of every ordered pair ``(b1, b2)``, ``b1 != b2``, in :func:`pool_shafts` order:
-    the component whose angle is nearest (circularly) to that of ``b1 - b2`` (ending -> entry)."""
+    the component whose angle is nearest (circularly) to that of ``b1 - b2`` (ending -> entry);
+    ``-1`` (not pooled) where even the nearest is more than ``max_angle`` (rad) away."""
     return _segment_types(np.ascontiguousarray(stripe, dtype=np.float64).reshape(-1, 2),
-                          np.asarray(angles, dtype=np.float64).reshape(-1))
+                          np.asarray(angles, dtype=np.float64).reshape(-1),
+                          np.inf if max_angle is None else float(max_angle))
 
 
 def pool_shafts(tables, stripe, angles, n_best: int = 6, n_star: int = 3, rule: str = "partNbest",
-                seed: int = 0):
+                seed: int = 0, max_angle: float | None = None):
     """Algorithm 1: pooled shaft score tables ``Y`` and entry points ``X``.
 
     Parameters
@@ -324,6 +331,10 @@ def pool_shafts(tables, stripe, angles, n_best: int = 6, n_star: int = 3, rule: 
         One of :data:`RULES`.
     seed : int
         Seed of ``Nrandom``.
+    max_angle : float, optional
+        Segments whose orientation is farther than this (rad) from every component's are not
+        pooled: a shaft type is learned from an angular interval (paper: 20 degrees) and says
+        nothing about orientations outside it. None: every segment takes its nearest type.
 
     Returns
     -------
@@ -348,7 +359,7 @@ def pool_shafts(tables, stripe, angles, n_best: int = 6, n_star: int = 3, rule: 
     Y = np.full(T.shape, -np.inf)
     X = np.full(T.shape + (2,), -1, np.int64)
     if len(st) >= 2:
-        types = segment_types(st, ang)
+        types = segment_types(st, ang, max_angle)
         if rule == "Nrandom":
             _pool_sequential(T, st, types, int(n_best), int(n_star), RULES.index(rule), int(seed), Y, X)
         else:

@@ -226,7 +226,10 @@ def assemble_model(w: svm.Weights, lab: Labelled, re: np.ndarray, rs: np.ndarray
               for j in range(len(lab.shaft_types))]
     bias = np.where(lab.links, w.b * cfg.bias_feature, -np.inf)
     pad = max(6, T // 2)
-    return RPMModel(ees, shafts, bias, sbin=cfg.sbin, n_levels=cfg.n_levels, pad=(pad, pad))
+    # a shaft type knows the orientations of its bin: segments more than one bin away from every
+    # learned type are not pooled (they cannot be a shaft this model has seen)
+    pooling = {"rule": "partNbest", "n_best": 6, "n_star": 3, "max_angle_deg": cfg.shaft_bin_deg}
+    return RPMModel(ees, shafts, bias, sbin=cfg.sbin, n_levels=cfg.n_levels, pad=(pad, pad), pooling=pooling)
 
 
 def _digest(cfg: TrainConfig, coco_path, neg_names) -> str:
