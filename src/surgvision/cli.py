@@ -236,7 +236,7 @@ def cmd_pose_detect(args) -> int:
 
     model = load_model(args.model)
     s = detect_job(model, args.images, Path(args.out), args.gt, Path(args.plot) if args.plot else None,
-                   args.threshold, args.top, args.det_mode)
+                   args.threshold, args.top, args.det_mode, overlap=args.overlap)
     print(f"{s['detections']} detections in {s['frames']} frames; wrote {args.out}")
     return 0
 
@@ -490,6 +490,7 @@ def build_parser() -> argparse.ArgumentParser:
     pd.add_argument("--threshold", type=float, default=float("-inf"),
                     help="drop candidates scoring below")
     pd.add_argument("--top", type=_nonneg_int, default=1, help="detections kept per frame (0 = all after NMS)")
+    pd.add_argument("--overlap", type=float, default=0.1, help="NMS overlap threshold (paper: 0.1)")
     pd.add_argument("--mode", default="full", choices=["full", "end_effector", "shaft"], dest="det_mode",
                     help="full model, end-effector only (0 sub-parts) or shaft only")
     pd.set_defaults(func=cmd_pose_detect)

@@ -6,6 +6,13 @@ regularised multiresolution features); detection keeps the two best tools per fr
 (the frames show two tools); correspondence is Hungarian on centre distance. The paper reports
 one tool on its own LAPA split (POSE 58.0, FMP 57.9, RPMM 66.7 % centre KT at 20 px); we report
 each annotated tool (tool 0 is the moving one the paper evaluates) and both together.
+
+NMS: the paper runs none on LAPA (Table 1) because it keeps one tool; keeping both needs it, and
+the paper's PHDV overlap (10 %) suppresses the second tool here because the oriented boxes span the
+shaft to the border. The overlap is chosen on a validation split of the *training* frames (first
+300 train, last 100 validate, ``python -m surgvision.bench.train`` model): tool 0 / tool 1 centre
+KT@20 at overlaps 0.1: 74.0 / 70.9 %, 0.2: 78.0 / 80.2 %, 0.3: 76.0 / 80.2 %, 0.4: 75.0 / 79.1 %,
+0.5: 74.0 / 70.9 %, hence 0.2.
 """
 
 from __future__ import annotations
@@ -16,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 PAPER_CENTRE_KT20 = {"POSE": 0.580, "FMP": 0.579, "RPMM": 0.667}
+NMS_OVERLAP = 0.2
 LAPA_CONFIG = {"rotation_range_deg": [270, 360], "rotation_step_deg": 5, "flip": False,
                "regularization": "intent", "multiresolution": True, "mining_rounds": 3}
 
@@ -49,11 +57,12 @@ def run_lapa_bench(out, model=None, show_progress=None) -> dict:
     m = load_model(model)
     frames = sorted(str(p) for p in (lapa / "test").glob("*.png"))
     t0 = time.perf_counter()
-    detect_job(m, frames, out / "results.json", gt=out / "test.json", top=2, show_progress=show_progress)
+    detect_job(m, frames, out / "results.json", gt=out / "test.json", top=2, show_progress=show_progress,
+               overlap=NMS_OVERLAP)
     report["detect_s_per_frame"] = (time.perf_counter() - t0) / len(frames)
     ev = evaluate(out / "test.json", out / "results.json")
     write_json(out / "metrics.json", ev)
-    report.update({"frames": len(frames), "tools": ev["n_tools"],
+    report.update({"frames": len(frames), "tools": ev["n_tools"], "nms_overlap": NMS_OVERLAP,
                    "center_kt20": ev["summary"]["center_kt20"], "center_kt20_by_tool": ev["center_kt20_by_tool"],
                    "center_apk0.2": ev["keypoints"]["center"].get("apk", {}).get("0.2"),
                    "shaft_kplus2.0": ev.get("k_plus", {}).get("2.0"),

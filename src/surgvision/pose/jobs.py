@@ -69,7 +69,7 @@ def draw(image, dets, names, path) -> None:
 
 
 def detect_job(model: RPMModel, inputs, out, gt=None, plot_dir=None, threshold=-np.inf, top: int = 1,
-               mode: str = "full", show_progress=None) -> dict:
+               mode: str = "full", show_progress=None, overlap: float = 0.1) -> dict:
     """Detect over all frames; write COCO keypoint results to ``out``.
 
     With ``gt`` the results are a plain COCO results list using its image ids (frames missing from
@@ -86,7 +86,7 @@ def detect_job(model: RPMModel, inputs, out, gt=None, plot_dir=None, threshold=-
         else:
             image_id = k + 1
             images.append({"id": image_id, "file_name": name})
-        dets, _ = detect(model, frame, threshold=threshold, mode=mode)
+        dets, _ = detect(model, frame, threshold=threshold, mode=mode, overlap=overlap)
         dets = dets[:top] if top else dets
         results += [result_record(d, image_id, model.keypoint_names) for d in dets]
         if plot_dir is not None:
