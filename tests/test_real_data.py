@@ -109,3 +109,32 @@ def test_lapa_conversion_against_points_checked_by_eye(tmp_path):
     assert begin[2] == 1 and a["shaft_begin_derived"]
     assert begin[0] == pytest.approx(im["fov"][2], abs=1) and 100 < begin[1] < 208
     assert 0 < im["fov"][0] < 20 and im["width"] - 20 < im["fov"][2] < im["width"]
+
+
+@pytest.mark.skipif(LAPA is None, reason="real data lapa-sznitman-2012 not found (set SURGVISION_DATA)")
+def test_learning_on_real_lapa_frames_finds_tools_in_later_frames(tmp_path):
+    """A small model learned from 60 real frames (no augmentation, one mining round) finds a tool
+    centre within 20 px in most of 20 later, unseen frames."""
+    import json
+
+    from surgvision.bench.train import split
+    from surgvision.pose.detect import detect
+    from surgvision.pose.frames import read_image
+    from surgvision.pose.model import KEYPOINTS, load_model
+    from surgvision.pose.sznitman2012 import lapa_to_coco
+    from surgvision.pose.train import TrainConfig, train
+
+    doc = lapa_to_coco(LAPA / "train.xml", LAPA / "train")
+    tr, rest = split(doc, 60)
+    va, _ = split(rest, 20)
+    (tmp_path / "tr.json").write_text(json.dumps(tr))
+    train(tmp_path / "tr.json", LAPA / "train", tmp_path / "m",
+          config=TrainConfig(mining_rounds=1, random_negatives=1000), show_progress=False, plots=False)
+    m = load_model(tmp_path / "m")
+    ci = KEYPOINTS.index("center")
+    hits = []
+    for im in va["images"]:
+        dets, _ = detect(m, read_image(LAPA / "train" / im["file_name"]), overlap=0.2)
+        gts = [np.array(a["keypoints"]).reshape(-1, 3)[ci, :2] for a in va["annotations"] if a["image_id"] == im["id"]]
+        hits.append(bool(dets) and min(np.hypot(*(dets[0].keypoints[ci] - g)) for g in gts) < 20)
+    assert np.mean(hits) >= 0.6, hits

@@ -23,6 +23,10 @@ from pathlib import Path
 import numpy as np
 
 PAPER_CENTRE_KT20 = {"POSE": 0.580, "FMP": 0.579, "RPMM": 0.667}
+# the paper's LAPA columns: Table 2 (KT-based: shaft K+ 2.0, centre KT 20 px, tips KBB 0.2) and
+# Table 3 (KBB-based: shaft K+ 2.0, centre and tips KBB 0.2), "Ours" rows
+PAPER_TABLE2 = {"shaft": 0.363, "center": 0.667, "left_tip": 0.601, "right_tip": 0.527}
+PAPER_TABLE3 = {"shaft": 0.391, "center": 0.643, "left_tip": 0.803, "right_tip": 0.749}
 NMS_OVERLAP = 0.2
 LAPA_CONFIG = {"rotation_range_deg": [270, 360], "rotation_step_deg": 5, "flip": False,
                "regularization": "intent", "multiresolution": True, "mining_rounds": 3}
@@ -65,6 +69,8 @@ def run_lapa_bench(out, model=None, show_progress=None) -> dict:
     report.update({"frames": len(frames), "tools": ev["n_tools"], "nms_overlap": NMS_OVERLAP,
                    "center_kt20": ev["summary"]["center_kt20"], "center_kt20_by_tool": ev["center_kt20_by_tool"],
                    "center_apk0.2": ev["keypoints"]["center"].get("apk", {}).get("0.2"),
+                   "center_kbb0.2": ev["keypoints"]["center"].get("kbb", {}).get("0.2"),
+                   "paper_table2": PAPER_TABLE2, "paper_table3": PAPER_TABLE3,
                    "shaft_kplus2.0": ev.get("k_plus", {}).get("2.0"),
                    "shaft_angle_error_deg": ev.get("shaft_angle_error_deg", {}).get("median"),
                    "paper_center_kt20": PAPER_CENTRE_KT20, "target_center_kt20": 0.70})
@@ -86,6 +92,16 @@ def format_report(r: dict) -> str:
                                                                   for k, v in r["paper_center_kt20"].items()))
     if r.get("center_apk0.2") is not None:
         lines.append(f"  centre APK@0.2   {100 * r['center_apk0.2']:5.1f} %")
+    lines.append("  like Tables 2-3 (LAPA column; tips are not annotated in the shared data):")
+    lines.append(f"    {'':<8}{'ours':>8}{'Table 2':>9}{'Table 3':>9}")
+    ours = {"shaft": r.get("shaft_kplus2.0"), "center": r["center_kt20"], "center KBB": r.get("center_kbb0.2")}
+    for name, v in ours.items():
+        key = name.split()[0]
+        t2 = r["paper_table2"][key] if name != "center KBB" else None
+        t3 = r["paper_table3"][key] if name != "center" else None
+        cell = f"{100 * v:7.1f}" if v is not None else "      -"
+        lines.append(f"    {name:<10}{cell} {'' if t2 is None else f'{100 * t2:8.1f}':>8} "
+                     f"{'' if t3 is None else f'{100 * t3:8.1f}':>8}")
     if r.get("shaft_kplus2.0") is not None:
         lines.append(f"  shaft K+@2.0     {100 * r['shaft_kplus2.0']:5.1f} %   median orientation error "
                      f"{r['shaft_angle_error_deg']:.1f} deg")
