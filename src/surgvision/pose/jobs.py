@@ -90,7 +90,8 @@ def detect_job(model: RPMModel, inputs, out, gt=None, plot_dir=None, threshold=-
         dets = dets[:top] if top else dets
         results += [result_record(d, image_id, model.keypoint_names) for d in dets]
         if plot_dir is not None:
-            draw(frame, dets, model.keypoint_names, Path(plot_dir) / (name.replace("#", "_") + ".png"))
+            stem = Path(name).stem if "#" not in name else name.replace("#", "_")  # frame.png, video.mp4_12
+            draw(frame, dets, model.keypoint_names, Path(plot_dir) / (stem + ".png"))
     doc = results if ids is not None else {"images": images, "results": results,
                                             "keypoint_names": list(model.keypoint_names)}
     write_json(out, doc, indent=None)
