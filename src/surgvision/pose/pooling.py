@@ -304,13 +304,29 @@ def _segment_types(st, angles, max_angle):
     return out
 
 
+_TYPES_CACHE: dict = {}
+_TYPES_CACHE_SIZE = 64  # a video's frames share their levels' stripes: a few dozen entries suffice
+
+
 def segment_types(stripe, angles, max_angle: float | None = None) -> np.ndarray:
     """Shaft type of every ordered pair ``(b1, b2)``, ``b1 != b2``, in :func:`pool_shafts` order:
     the component whose angle is nearest (circularly) to that of ``b1 - b2`` (ending -> entry);
-    ``-1`` (not pooled) where even the nearest is more than ``max_angle`` (rad) away."""
-    return _segment_types(np.ascontiguousarray(stripe, dtype=np.float64).reshape(-1, 2),
-                          np.asarray(angles, dtype=np.float64).reshape(-1),
-                          np.inf if max_angle is None else float(max_angle))
+    ``-1`` (not pooled) where even the nearest is more than ``max_angle`` (rad) away.
+
+    Cached by stripe, angles and limit (read-only result): consecutive frames of one video have the
+    same level shapes, and recomputing the types cost 7 % of a 640 x 480 frame."""
+    st = np.ascontiguousarray(stripe, dtype=np.float64).reshape(-1, 2)
+    ang = np.ascontiguousarray(angles, dtype=np.float64).reshape(-1)
+    lim = np.inf if max_angle is None else float(max_angle)
+    key = (st.tobytes(), ang.tobytes(), lim)
+    out = _TYPES_CACHE.get(key)
+    if out is None:
+        out = _segment_types(st, ang, lim)
+        out.flags.writeable = False
+        if len(_TYPES_CACHE) >= _TYPES_CACHE_SIZE:
+            _TYPES_CACHE.pop(next(iter(_TYPES_CACHE)))
+        _TYPES_CACHE[key] = out
+    return out
 
 
 def pool_shafts(tables, stripe, angles, n_best: int = 6, n_star: int = 3, rule: str = "partNbest",
