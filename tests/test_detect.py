@@ -20,7 +20,7 @@ def test_hand_built_model_finds_a_larger_tool_elsewhere():
         err = np.linalg.norm(best.keypoints[KEYPOINTS.index(name)] - kp[name])
         assert err < cell_px, (name, err)
     assert abs(np.angle(np.exp(1j * (best.angle - ANGLE)))) < np.radians(15)
-    assert np.linalg.norm(best.shaft_begin - kp["shaft_begin"]) < 2 * cell_px
+    assert np.linalg.norm(best.shaft_begin - kp["shaft_begin"]) < cell_px
     assert set(timings) == {"features", "convolution", "pooling", "dp", "nms"}
 
 

@@ -144,3 +144,20 @@ def test_pose_evaluate_bad_results(tmp_path):
         evaluate(gt, res)
     res.write_text("[]")
     assert evaluate(gt, res)["keypoints"]["center"]["kt"]["20"] == 0.0  # empty results: all missed
+
+
+def test_pose_evaluate_strict_pcp_tables_and_pr(tmp_path):
+    from surgvision.pose.evaluate import evaluate
+
+    t = {"center": (50, 50), "left_tip": (30, 60), "right_tip": (30, 40)}  # jaw sticks of length 22.4
+    gt, res = _write(tmp_path, {1: [t], 2: [t]},
+                     [(1, {"center": (52, 50), "left_tip": (31, 61), "right_tip": (30, 40)}, 0.9, 0.0),
+                      # image 2: the left tip 15 px off (> 0.5 * 22.4 = 11.2): its stick fails at 0.5
+                      (2, {"center": (50, 50), "left_tip": (30, 75), "right_tip": (30, 41)}, 0.8, 0.0)])
+    doc = evaluate(gt, res)
+    assert doc["strict_pcp"]["center-left_tip"]["0.5"] == pytest.approx(0.5)
+    assert doc["strict_pcp"]["center-right_tip"]["0.5"] == pytest.approx(1.0)
+    assert doc["tables"]["table2"]["center"] == doc["keypoints"]["center"]["kt"]["20"] == 1.0
+    assert doc["tables"]["table3"]["left_tip"] == doc["keypoints"]["left_tip"]["kbb"]["0.2"]
+    pr = doc["keypoints"]["center"]["pr_0.2"]
+    assert len(pr["recall"]) == len(pr["precision"]) == 2 and pr["recall"][-1] == 1.0

@@ -258,6 +258,13 @@ def cmd_pose_evaluate(args) -> int:
         for name, e in doc["keypoints"].items():
             ap = e.get("apk", {}).get("0.2")
             print(f"  {name:<12} KT@20px {100 * e['kt']['20']:5.1f} %" + (f"  APK@0.2 {100 * ap:5.1f} %" if ap is not None else ""))
+        for stick, e in doc.get("strict_pcp", {}).items():
+            print(f"  strictPCP {stick:<18} @0.5 {100 * e['0.5']:5.1f} %")
+        print("  like the paper's tables:      shaft  center    left   right")
+        for t, label in (("table2", "Table 2 (KT-based)"), ("table3", "Table 3 (KBB-based)")):
+            row = doc["tables"][t]
+            print(f"    {label:<24}" + "".join(f"{'' if row[k] is None else f'{100 * row[k]:.1f}':>8}"
+                                             for k in ("shaft", "center", "left_tip", "right_tip")))
     return 0
 
 

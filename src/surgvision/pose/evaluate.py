@@ -16,13 +16,22 @@ import numpy as np
 
 from surgvision.errors import InputError
 from surgvision.io.jsonfile import read_json
-from surgvision.pose.metrics import apk, ee_box_size, k_plus, kbb, kt
+from surgvision.pose.metrics import apk, ee_box_size, k_plus, kbb, kt, strict_pcp
 from surgvision.pose.model import KEYPOINTS
 
 EE_KEYPOINTS = ("center", "left_tip", "right_tip", "head")
 KT_THRESHOLDS = np.arange(5, 55, 5)
 ALPHAS = np.round(np.arange(0.05, 0.55, 0.05), 2)
 KPLUS_ALPHAS = np.round(np.arange(1.0, 3.75, 0.25), 2)
+PCP_ALPHAS = np.round(np.arange(0.1, 1.05, 0.1), 2)
+STICKS = (("center", "left_tip"), ("center", "right_tip"))  # the jaws, as in the paper's REMI tables
+
+
+def _pr(res, max_points: int = 200) -> dict:
+    """A precision-recall curve, thinned to at most ``max_points`` for the JSON."""
+    k = max(1, int(np.ceil(len(res.recall) / max_points)))
+    return {"recall": [round(float(v), 4) for v in res.recall[::k]],
+            "precision": [round(float(v), 4) for v in res.precision[::k]]}
 
 
 def _keypoints(rec, names, source, field):
@@ -115,8 +124,24 @@ def evaluate(gt_path, pred_path) -> dict:
                 images.append((np.array([d["xy"][k] for d in ds]).reshape(-1, 2), [d["score"] for d in ds],
                                np.array([t["xy"][k] for t in ts]).reshape(-1, 2),
                                [_size(t, names) for t in ts]))
-            entry["apk"] = {str(a): apk(images, a).ap for a in (0.1, 0.2, 0.3)}
+            res = {a: apk(images, a) for a in (0.1, 0.2, 0.3)}
+            entry["apk"] = {str(a): r.ap for a, r in res.items()}
+            entry["pr_0.2"] = _pr(res[0.2])
         out["keypoints"][name] = entry
+    # strictPCP of the jaw sticks where both ends are annotated
+    for k1, k2 in STICKS:
+        if k1 not in names or k2 not in names:
+            continue
+        i1, i2 = names.index(k1), names.index(k2)
+        sel = [(t, d) for t, d in pairs if not np.isnan(t["xy"][[i1, i2]]).any()]
+        if not sel:
+            continue
+        g1 = np.array([t["xy"][i1] for t, _ in sel])
+        g2 = np.array([t["xy"][i2] for t, _ in sel])
+        p1 = np.array([d["xy"][i1] if d is not None else nanxy for _, d in sel])
+        p2 = np.array([d["xy"][i2] if d is not None else nanxy for _, d in sel])
+        out.setdefault("strict_pcp", {})[f"{k1}-{k2}"] = {
+            str(a): float(np.nanmean(strict_pcp(p1, p2, g1, g2, a))) for a in PCP_ALPHAS}
     # K+ of the shaft (ending = the tool centre, as for LAPA), D = 25 px, D_phi = 3 degrees (sec. 5.4.2)
     sh = [(t, d) for t, d in pairs if t.get("angle") is not None and not np.isnan(t["xy"][ci]).any()]
     if sh:
@@ -152,6 +177,14 @@ def evaluate(gt_path, pred_path) -> dict:
     if "k_plus" in out:
         summary["shaft_kplus2.0"] = out["k_plus"]["2.0"]
     out["summary"] = summary
+    # the rows of the paper's Tables 2 (KT-based) and 3 (KBB-based) at their thresholds
+    kp = out["keypoints"]
+    out["tables"] = {
+        "table2": {"shaft": out.get("k_plus", {}).get("2.0"), "center": kp.get("center", {}).get("kt", {}).get("20"),
+                   "left_tip": kp.get("left_tip", {}).get("kbb", {}).get("0.2"),
+                   "right_tip": kp.get("right_tip", {}).get("kbb", {}).get("0.2")},
+        "table3": {"shaft": out.get("k_plus", {}).get("2.0"),
+                   **{n: kp.get(n, {}).get("kbb", {}).get("0.2") for n in ("center", "left_tip", "right_tip")}}}
     return out
 
 
@@ -164,16 +197,22 @@ def plot_curves(doc, path) -> None:
 
     from surgvision.io.atomic import atomic_path
 
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
+    fig, axes = plt.subplots(1, 4, figsize=(17, 3.8))
     for name, e in doc["keypoints"].items():
         axes[0].plot([float(t) for t in e["kt"]], list(e["kt"].values()), marker="o", ms=3, label=name)
         if "kbb" in e:
             axes[1].plot([float(a) for a in e["kbb"]], list(e["kbb"].values()), marker="o", ms=3, label=name)
     if "k_plus" in doc:
         axes[2].plot([float(a) for a in doc["k_plus"]], list(doc["k_plus"].values()), marker="o", ms=3, label="shaft")
-    for ax, xl in zip(axes, ("KT threshold (px)", "KBB alpha", "K+ alpha (D = 25 px, D_phi = 3 deg)")):
+    for name, e in doc["keypoints"].items():
+        if "pr_0.2" in e:
+            axes[3].plot(e["pr_0.2"]["recall"], e["pr_0.2"]["precision"], label=f"{name} (AP {e['apk']['0.2']:.2f})")
+    axes[3].set_xlim(0, 1)
+    axes[3].set_title("APK precision-recall, alpha = 0.2", fontsize=9)
+    for ax, xl, yl in zip(axes, ("KT threshold (px)", "KBB alpha", "K+ alpha (D = 25 px, D_phi = 3 deg)", "recall"),
+                          ("recall", "recall", "recall", "precision")):
         ax.set_xlabel(xl)
-        ax.set_ylabel("recall")
+        ax.set_ylabel(yl)
         ax.set_ylim(0, 1)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
