@@ -96,11 +96,21 @@ def test_bench_json_schema(capsys):
 
 def test_demo_small(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    assert main(["demo", "--arrangements", "2"]) == 0
+    assert main(["demo", "--arrangements", "2", "--part", "table"]) == 0
     d = tmp_path / "surgvision-demo"
     for name in ("table1.txt", "sweep.png", "sweep.json", "evaluation/evaluation.json",
                  "evaluation/arr_00_map.png", "map_arr_00/location_map.geojson"):
         assert (d / name).is_file(), name
+
+
+def test_demo_video_half(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path / "d"), "--part", "video"]) == 0
+    d = tmp_path / "d" / "video"
+    for name in ("recall.png", "metrics.json", "results.json", "model.npz", "model.run/templates.png",
+                 "overlays/frame_000000.png"):
+        assert (d / name).is_file(), name
+    summary = json.loads((d / "metrics.json").read_text())["summary"]
+    assert summary["center_kt20"] >= 0.8  # seed 0 gives 93.3 %; a broken learner gives ~0
 
 
 def test_bench_features_json_schema(capsys):

@@ -243,9 +243,11 @@ def cmd_pose_detect(args) -> int:
 
 def cmd_pose_evaluate(args) -> int:
     from surgvision.io.atomic import write_json
-    from surgvision.pose.evaluate import evaluate, plot_curves
+    from surgvision.pose.evaluate import evaluate, plot_curves, select_metrics
 
     doc = evaluate(args.gt, args.pred)
+    if args.metrics:
+        doc = select_metrics(doc, args.metrics)
     if args.plot:
         plot_curves(doc, Path(args.plot) / "recall.png")
         write_json(Path(args.plot) / "metrics.json", doc)
@@ -256,8 +258,9 @@ def cmd_pose_evaluate(args) -> int:
         for k, v in doc["summary"].items():
             print(f"  {k:<16} {100 * v:5.1f} %")
         for name, e in doc["keypoints"].items():
-            ap = e.get("apk", {}).get("0.2")
-            print(f"  {name:<12} KT@20px {100 * e['kt']['20']:5.1f} %" + (f"  APK@0.2 {100 * ap:5.1f} %" if ap is not None else ""))
+            kt20, ap = e.get("kt", {}).get("20"), e.get("apk", {}).get("0.2")
+            print(f"  {name:<12}" + (f" KT@20px {100 * kt20:5.1f} %" if kt20 is not None else "")
+                  + (f"  APK@0.2 {100 * ap:5.1f} %" if ap is not None else ""))
         for stick, e in doc.get("strict_pcp", {}).items():
             print(f"  strictPCP {stick:<18} @0.5 {100 * e['0.5']:5.1f} %")
         print("  like the paper's tables:      shaft  center    left   right")
@@ -507,6 +510,7 @@ def build_parser() -> argparse.ArgumentParser:
     pe.add_argument("--pred", required=True, help="results of 'pose detect' (or any COCO keypoint results)")
     pe.add_argument("--plot", help="folder for recall curves and metrics.json")
     pe.add_argument("--json", action="store_true")
+    pe.add_argument("--metrics", help="comma-separated subset of kt,kbb,apk,pcp,kplus (default all)")
     pe.set_defaults(func=cmd_pose_evaluate)
 
     pt = ps.add_parser("train", help="learn a model from COCO keypoint annotations (SVM + hard-negative mining)")

@@ -188,6 +188,31 @@ def evaluate(gt_path, pred_path) -> dict:
     return out
 
 
+METRICS = ("kt", "kbb", "apk", "pcp", "kplus")
+
+
+def select_metrics(doc: dict, wanted) -> dict:
+    """``doc`` with only the metrics named in ``wanted`` (a list or a comma-separated string)."""
+    names = [w.strip() for w in wanted.split(",")] if isinstance(wanted, str) else list(wanted)
+    bad = [w for w in names if w not in METRICS]
+    if bad or not names:
+        raise InputError(f"unknown metrics {bad}; choose from {', '.join(METRICS)}", field="--metrics")
+    out = dict(doc)
+    out["keypoints"] = {}
+    for name, e in doc["keypoints"].items():
+        keep = {"labelled": e["labelled"]}
+        for m, keys in (("kt", ("kt",)), ("kbb", ("kbb",)), ("apk", ("apk", "pr_0.2"))):
+            if m in names:
+                keep.update({k: e[k] for k in keys if k in e})
+        out["keypoints"][name] = keep
+    if "pcp" not in names:
+        out.pop("strict_pcp", None)
+    if "kplus" not in names:
+        for k in ("k_plus", "shaft_angle_error_deg"):
+            out.pop(k, None)
+    return out
+
+
 def plot_curves(doc, path) -> None:
     """Recall against threshold per keypoint (KT and KBB), in the style of the paper's Fig. 5-7."""
     import matplotlib
@@ -199,7 +224,8 @@ def plot_curves(doc, path) -> None:
 
     fig, axes = plt.subplots(1, 4, figsize=(17, 3.8))
     for name, e in doc["keypoints"].items():
-        axes[0].plot([float(t) for t in e["kt"]], list(e["kt"].values()), marker="o", ms=3, label=name)
+        if "kt" in e:
+            axes[0].plot([float(t) for t in e["kt"]], list(e["kt"].values()), marker="o", ms=3, label=name)
         if "kbb" in e:
             axes[1].plot([float(a) for a in e["kbb"]], list(e["kbb"].values()), marker="o", ms=3, label=name)
     if "k_plus" in doc:
