@@ -126,9 +126,11 @@ def cmd_table_map(args) -> int:
 def cmd_table_evaluate(args) -> int:
     from surgvision.table.jobs import evaluate_dataset, format_table
 
-    results, doc = evaluate_dataset(args.dataset, args.match_iou, args.eval_iou, args.radius,
-                                    Path(args.out) if args.out else None, args.plots, args.gt,
-                                    assign_first=not args.conflict_first, keep_going=args.keep_going)
+    with _executor(args) as ex:
+        results, doc = evaluate_dataset(args.dataset, args.match_iou, args.eval_iou, args.radius,
+                                        Path(args.out) if args.out else None, args.plots, args.gt,
+                                        assign_first=not args.conflict_first, keep_going=args.keep_going,
+                                        executor=ex)
     if args.json:
         print(json.dumps(doc))
     elif results:
@@ -146,7 +148,9 @@ def cmd_table_sweep(args) -> int:
     for t in args.iou:
         if not 0 <= t < 1:
             raise InputError(f"matching thresholds must be in [0, 1), got {t}", field="--iou")
-    doc = sweep_dataset(args.dataset, args.iou, args.eval_iou, args.radius, assign_first=not args.conflict_first)
+    with _executor(args) as ex:
+        doc = sweep_dataset(args.dataset, args.iou, args.eval_iou, args.radius, assign_first=not args.conflict_first,
+                            executor=ex)
     raw = doc.pop("_raw")
     out = Path(args.out)
     write_json(out / "sweep.json", doc)
@@ -175,7 +179,8 @@ def cmd_table_simulate(args) -> int:
         print(f"wrote {args.views} {args.boards} views, poses.json, board.json, intrinsics.json into {args.out}")
         return 0
     profile = get_profile(args.profile)
-    paths = simulate_dataset(Path(args.out), args.arrangements, args.views, profile, args.seed)
+    with _executor(args) as ex:
+        paths = simulate_dataset(Path(args.out), args.arrangements, args.views, profile, args.seed, executor=ex)
     print(f"wrote {len(paths)} captures ({args.views} views, profile {profile.name}) into {args.out}")
     return 0
 
@@ -235,10 +240,25 @@ def cmd_pose_detect(args) -> int:
     from surgvision.pose.model import load_model
 
     model = load_model(args.model)
-    s = detect_job(model, args.images, Path(args.out), args.gt, Path(args.plot) if args.plot else None,
-                   args.threshold, args.top, args.det_mode, overlap=args.overlap)
+    with _executor(args) as ex:
+        s = detect_job(model, args.images, Path(args.out), args.gt, Path(args.plot) if args.plot else None,
+                       args.threshold, args.top, args.det_mode, overlap=args.overlap, executor=ex)
     print(f"{s['detections']} detections in {s['frames']} frames; wrote {args.out}")
+    if s["failures"]:
+        raise InputError(f"{len(s['failures'])} input(s) failed, the rest is in {args.out}: "
+                         + "; ".join(s["failures"]))
     return 0
+
+
+def _executor(args):
+    from surgvision.batch import get_executor
+
+    return get_executor(getattr(args, "workers", None), getattr(args, "scheduler", None))
+
+
+def _add_batch_args(p) -> None:
+    p.add_argument("--workers", type=_pos_int, help="run the tasks on a local Dask cluster of N worker processes")
+    p.add_argument("--scheduler", help="run the tasks on an existing Dask cluster (tcp://HOST:PORT)")
 
 
 def cmd_pose_evaluate(args) -> int:
@@ -277,7 +297,9 @@ def cmd_pose_train(args) -> int:
     cfg = read_config(args.config) if args.config else TrainConfig()
     if args.seed is not None:
         cfg.seed = args.seed
-    rep = train(args.coco, args.images, Path(args.out), args.negatives, cfg, args.run, show_progress=None)
+    with _executor(args) as ex:
+        rep = train(args.coco, args.images, Path(args.out), args.negatives, cfg, args.run, show_progress=None,
+                    executor=ex)
     t = rep["times_s"]
     print(f"{rep['positives']} positives, {rep['end_effector_types']} end-effector types, {rep['shaft_types']} shaft "
           f"types ({rep['template_cells']} x {rep['template_cells']} cells), {len(rep['rounds'])} rounds")
@@ -451,6 +473,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--keep-going", action="store_true",
                    help="evaluate the other captures when one has bad input; list it and exit 2 at the end")
     common_map(e)
+    _add_batch_args(e)
     e.set_defaults(func=cmd_table_evaluate)
 
     s = ts.add_parser("sweep", help="Fig. 6: correct instruments vs views per matching threshold")
@@ -461,6 +484,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--eval-iou", type=_unit, default=0.3)
     s.add_argument("--radius", type=_nonneg_int, default=4)
     s.add_argument("--conflict-first", action="store_true", help="tie order, see 'table evaluate --help'")
+    _add_batch_args(s)
     s.set_defaults(func=cmd_table_sweep)
 
     si = ts.add_parser("simulate", help="simulated captures (predictions of a detector profile)")
@@ -471,6 +495,7 @@ def build_parser() -> argparse.ArgumentParser:
     si.add_argument("--seed", type=int, default=0)
     si.add_argument("--boards", choices=["chessboard", "charuco"],
                     help="instead: rendered calibration-board views with their poses (for 'table calibrate')")
+    _add_batch_args(si)
     si.set_defaults(func=cmd_table_simulate)
 
     pl = ts.add_parser("plan", help="home pose + random viewpoints by the paper's Eq. 3, for a robot controller")
@@ -501,6 +526,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="drop candidates scoring below")
     pd.add_argument("--top", type=_nonneg_int, default=1, help="detections kept per frame (0 = all after NMS)")
     pd.add_argument("--overlap", type=float, default=0.1, help="NMS overlap threshold (paper: 0.1)")
+    _add_batch_args(pd)
     pd.add_argument("--mode", default="full", choices=["full", "end_effector", "shaft"], dest="det_mode",
                     help="full model, end-effector only (0 sub-parts) or shaft only")
     pd.set_defaults(func=cmd_pose_detect)
@@ -521,6 +547,7 @@ def build_parser() -> argparse.ArgumentParser:
     pt.add_argument("--seed", type=int, help="overrides the configuration's seed")
     pt.add_argument("--run", help="run folder (default OUT.run): configuration, curves, pictures, resumable state")
     pt.add_argument("--out", required=True, help="model path without suffix (writes OUT.npz + OUT.json)")
+    _add_batch_args(pt)
     pt.set_defaults(func=cmd_pose_train)
 
     pm = ps.add_parser("simulate", help="synthetic tool video (frames + COCO keypoints) for tests and demos")

@@ -20,7 +20,6 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-import numpy as np
 
 PAPER_CENTRE_KT20 = {"POSE": 0.580, "FMP": 0.579, "RPMM": 0.667}
 # the paper's LAPA columns: Table 2 (KT-based: shaft K+ 2.0, centre KT 20 px, tips KBB 0.2) and

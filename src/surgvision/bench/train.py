@@ -11,7 +11,6 @@ the time per training stage. Needs ``lapa-sznitman-2012`` (``SURGVISION_DATA``).
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 

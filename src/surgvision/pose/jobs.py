@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -68,32 +69,149 @@ def draw(image, dets, names, path) -> None:
         cv2.imwrite(str(tmp), img)
 
 
+CHUNK = 16  # image frames per task: large enough to amortise a task, small enough to balance
+
+
+@dataclass
+class DetectTask:
+    """One task: a chunk of image files, or one whole video (read in order on the worker)."""
+
+    index: int
+    paths: list
+
+    def __str__(self):
+        return ", ".join(str(p) for p in self.paths)
+
+
+def detect_tasks(inputs, chunk: int | None = None) -> list[DetectTask]:
+    """Image files in chunks of ``chunk`` (default :data:`CHUNK`), each video file on its own."""
+    from surgvision.pose.frames import VIDEO_SUFFIXES
+
+    chunk = chunk or CHUNK
+    tasks, pending = [], []
+    for path, _ in list_inputs(inputs):
+        if path.suffix.lower() in VIDEO_SUFFIXES:
+            if pending:
+                tasks.append(DetectTask(len(tasks), pending))
+                pending = []
+            tasks.append(DetectTask(len(tasks), [path]))
+        else:
+            pending.append(path)
+            if len(pending) == chunk:
+                tasks.append(DetectTask(len(tasks), pending))
+                pending = []
+    if pending:
+        tasks.append(DetectTask(len(tasks), pending))
+    return tasks
+
+
+def _detect_task(task: DetectTask, shared) -> dict:
+    """Frames of one task -> ``{"frames": [[name, [detections as records without ids]]], "failures": [...]}``.
+    A corrupt image is a failure of its own; the other frames of the chunk still run."""
+    model, settings = shared
+    frames, failures = [], []
+    for path in task.paths:
+        try:
+            for name, frame in iter_frames([path]):
+                dets, _ = detect(model, frame, threshold=settings["threshold"], mode=settings["mode"],
+                                 overlap=settings["overlap"])
+                dets = dets[:settings["top"]] if settings["top"] else dets
+                frames.append([name, [result_record(d, 0, model.keypoint_names) for d in dets]])
+                if settings["plot_dir"] is not None:
+                    stem = Path(name).stem if "#" not in name else name.replace("#", "_")  # frame.png, video.mp4_12
+                    draw(frame, dets, model.keypoint_names, Path(settings["plot_dir"]) / (stem + ".png"))
+        except InputError as e:
+            failures.append(str(e))
+    return {"frames": frames, "failures": failures}
+
+
+def _job_digest(model_path_or_model, tasks, settings) -> str:
+    import hashlib
+    import json
+
+    h = hashlib.sha256(json.dumps({k: str(v) for k, v in settings.items()}, sort_keys=True).encode())
+    for t in tasks:
+        h.update(("|".join(str(p) for p in t.paths) + "\n").encode())
+    m = model_path_or_model
+    arrays = [e.template for e in m.end_effectors] + [s.template for s in m.shafts] + [np.asarray(m.bias)]
+    for a in arrays:
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
 def detect_job(model: RPMModel, inputs, out, gt=None, plot_dir=None, threshold=-np.inf, top: int = 1,
-               mode: str = "full", show_progress=None, overlap: float = 0.1) -> dict:
+               mode: str = "full", show_progress=None, overlap: float = 0.1, executor=None) -> dict:
     """Detect over all frames; write COCO keypoint results to ``out``.
 
     With ``gt`` the results are a plain COCO results list using its image ids (frames missing from
     it are an error); without, the file is ``{"images": [{id, file_name}], "results": [...]}``.
+
+    Work runs as tasks (:func:`detect_tasks`) on ``executor`` (default in-process,
+    :mod:`surgvision.batch`). Each finished task is kept in ``out``'s ``.parts`` folder (atomic
+    files); a rerun of the same job skips them, so an interrupted job resumes. Corrupt frames are
+    listed in the returned ``failures`` and the rest is done.
     """
+    from surgvision.batch import InProcess
+    from surgvision.io.jsonfile import read_json
+
     ids = image_ids_from_gt(gt) if gt is not None else None
-    list_inputs(inputs)  # fail early on a missing path
-    images, results = [], []
-    for k, (name, frame) in enumerate(progress(iter_frames(inputs), "detect", enabled=show_progress)):
-        if ids is not None:
-            if name not in ids:
-                raise InputError(f"frame {name!r} is not in the ground truth's images", source=gt, field="images")
-            image_id = ids[name]
-        else:
-            image_id = k + 1
-            images.append({"id": image_id, "file_name": name})
-        dets, _ = detect(model, frame, threshold=threshold, mode=mode, overlap=overlap)
-        dets = dets[:top] if top else dets
-        results += [result_record(d, image_id, model.keypoint_names) for d in dets]
-        if plot_dir is not None:
-            stem = Path(name).stem if "#" not in name else name.replace("#", "_")  # frame.png, video.mp4_12
-            draw(frame, dets, model.keypoint_names, Path(plot_dir) / (stem + ".png"))
+    tasks = detect_tasks(inputs)
+    settings = {"threshold": threshold, "top": top, "mode": mode, "overlap": overlap,
+                "plot_dir": None if plot_dir is None else str(plot_dir)}
+    out = Path(out)
+    parts = out.with_name(out.name + ".parts")
+    digest = _job_digest(model, tasks, settings)
+    done = {}
+    meta = parts / "job.json"
+    if meta.is_file():
+        try:
+            same = read_json(meta, "job state").get("digest") == digest
+        except (InputError, AttributeError):
+            same = False
+        if same:
+            for t in tasks:
+                f = parts / f"task_{t.index:05d}.json"
+                if f.is_file():
+                    try:
+                        done[t.index] = read_json(f, "task result")
+                    except InputError:
+                        pass
+    parts.mkdir(parents=True, exist_ok=True)
+    write_json(meta, {"digest": digest, "tasks": len(tasks)})
+    todo = [t for t in tasks if t.index not in done]
+    ex = executor or InProcess()
+    # one round of the executor per batch of tasks, so that finished tasks are saved as they come:
+    # one task at a time in-process, four per worker on a cluster (keeps every worker busy)
+    batch = 1 if isinstance(ex, InProcess) and not hasattr(ex, "client") else max(1, 4 * ex.workers)
+    for k in progress(range(0, len(todo), batch), "detect", total=(len(todo) + batch - 1) // batch,
+                      enabled=show_progress):
+        chunk = todo[k:k + batch]
+        for t, r in zip(chunk, ex.map(_detect_task, chunk, shared=(model, settings), desc="frames",
+                                      show_progress=False)):
+            if not isinstance(r, dict):  # a whole task failed (e.g. a video that cannot be opened)
+                r = {"frames": [], "failures": [r.error]}
+            write_json(parts / f"task_{t.index:05d}.json", r, indent=None)
+            done[t.index] = r
+    images, results, failures = [], [], []
+    k = 0
+    for t in tasks:
+        r = done[t.index]
+        failures += r["failures"]
+        for name, recs in r["frames"]:
+            if ids is not None:
+                if name not in ids:
+                    raise InputError(f"frame {name!r} is not in the ground truth's images", source=gt, field="images")
+                image_id = ids[name]
+            else:
+                k += 1
+                image_id = k
+                images.append({"id": image_id, "file_name": name})
+            results += [dict(rec, image_id=image_id) for rec in recs]
     doc = results if ids is not None else {"images": images, "results": results,
                                             "keypoint_names": list(model.keypoint_names)}
     write_json(out, doc, indent=None)
-    return {"frames": len(images) if ids is None else len({r["image_id"] for r in results}),
-            "detections": len(results)}
+    import shutil
+
+    shutil.rmtree(parts, ignore_errors=True)
+    n_frames = len(images) if ids is None else sum(len(done[t.index]["frames"]) for t in tasks)
+    return {"frames": n_frames, "detections": len(results), "failures": failures}

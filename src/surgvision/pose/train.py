@@ -297,8 +297,16 @@ def _svm_round(lab, pxe, pxs, neg, n_e, n_s, cfg, rnd):
                "negatives_below_margin": float(np.mean(sc[npos:] <= -1.0 + 1e-9)), "svm_s": t}
 
 
+def _mine_image(item, shared):
+    """Hard negatives of one tool-free image (a batch task)."""
+    from surgvision.pose import negatives as neg_mod
+
+    model, shaft_w, cells, shaft_cells, per_level = shared
+    return neg_mod.hard_negatives(model, item[1], shaft_w, cells, shaft_cells, per_level)
+
+
 def train(coco_path, images_dir, out, negatives=None, config: TrainConfig | None = None, run_dir=None,
-          show_progress=None, plots: bool = True) -> dict:
+          show_progress=None, plots: bool = True, executor=None) -> dict:
     """Learn a model; write ``out.npz`` / ``out.json`` and the run folder; return the report.
 
     Parameters
@@ -312,19 +320,19 @@ def train(coco_path, images_dir, out, negatives=None, config: TrainConfig | None
     config : TrainConfig, optional
     run_dir : path, optional
         Default ``out`` with the suffix ``.run``; holds the resumable state.
+    executor : optional
+        Runs the mining over the negative images (:mod:`surgvision.batch`; default in-process).
     """
+    from surgvision.batch import InProcess, TaskFailure
     from surgvision.io.atomic import write_json
     from surgvision.pose.annotations import read_training_annotations
     from surgvision.pose.examples import canonical_window, extract_positives
     from surgvision.pose.labels import iir_smooth
-    from surgvision.pose.negatives import (
-        hard_negatives,
-        negative_images,
-        random_negatives,
-    )
+    from surgvision.pose.negatives import negative_images, random_negatives
 
     cfg = config or TrainConfig()
     cfg.check()
+    ex = executor or InProcess()
     out = Path(out).with_suffix("")
     run = Path(run_dir) if run_dir is not None else out.with_suffix(".run")
     run.mkdir(parents=True, exist_ok=True)
@@ -390,8 +398,11 @@ def train(coco_path, images_dir, out, negatives=None, config: TrainConfig | None
         model = assemble_model(w, lab, re, rs, cfg)
         shaft_w = np.stack([s.template.ravel() for s in model.shafts])
         new = [[], [], [], []]
-        for name, im in progress(negs, f"mining round {rnd + 1}", enabled=show_progress):
-            got = hard_negatives(model, im, shaft_w, can.cells, can.shaft_cells, cfg.mine_per_level)
+        mined = ex.map(_mine_image, negs, shared=(model, shaft_w, can.cells, can.shaft_cells, cfg.mine_per_level),
+                       desc=f"mining round {rnd + 1}", show_progress=show_progress)
+        for (name, _), got in zip(negs, mined):
+            if isinstance(got, TaskFailure):
+                raise InputError(f"mining on {name}: {got.error}")
             if got is not None:
                 for k in range(4):
                     new[k].append(got[k])

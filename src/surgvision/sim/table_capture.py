@@ -18,7 +18,6 @@ from surgvision.geometry.poses import matrix_from_xyzabc
 from surgvision.io.atomic import atomic_path, write_json
 from surgvision.io.coco import encode_mask
 from surgvision.io.geojson import ground_truth_geojson, write_geojson
-from surgvision.log import progress
 from surgvision.sim.detector import (DetectorProfile, draw_arrangement_errors, rate)
 from surgvision.sim.scene import CLASSES, Rig, random_arrangement
 from surgvision.table.capture import Capture, View, capture_to_dict
@@ -247,15 +246,28 @@ def _write_capture_files(out: Path, name: str, scene: _Scene, preds, gt_anns, vi
     write_json(out / "capture.json", capture_to_dict(cap))
 
 
+def _simulate_one(item, st) -> str:
+    """One arrangement (a batch task): ``item`` is ``(index, seed sequence)``."""
+    a, child = item
+    folder = Path(st["out"]) / f"arr_{a:02d}"
+    simulate_capture(folder, st["profile"], st["n_views"], np.random.default_rng(child), name=f"arr_{a:02d}")
+    return str(folder)
+
+
 def simulate_dataset(out, n_arrangements: int, n_views: int, profile: DetectorProfile, seed: int,
-                     show_progress: bool | None = None) -> list[Path]:
-    """Simulate ``n_arrangements`` captures into ``out/arr_NN``; finished ones are kept (resume)."""
+                     show_progress: bool | None = None, executor=None) -> list[Path]:
+    """Simulate ``n_arrangements`` captures into ``out/arr_NN``; finished ones are kept (resume).
+
+    Each arrangement draws from its own child of ``SeedSequence(seed)``, so the captures do not
+    depend on the order or the machine they are made on (``executor``, :mod:`surgvision.batch`)."""
+    from surgvision.batch import InProcess, TaskFailure
+    from surgvision.errors import InputError
+
     out = Path(out)
     children = np.random.SeedSequence(seed).spawn(n_arrangements)
-    paths = []
-    for a in progress(range(n_arrangements), "simulate", enabled=show_progress):
-        folder = out / f"arr_{a:02d}"
-        if not (folder / "capture.json").is_file():
-            simulate_capture(folder, profile, n_views, np.random.default_rng(children[a]), name=f"arr_{a:02d}")
-        paths.append(folder)
-    return paths
+    todo = [(a, children[a]) for a in range(n_arrangements) if not (out / f"arr_{a:02d}" / "capture.json").is_file()]
+    st = {"out": str(out), "profile": profile, "n_views": n_views}
+    for r in (executor or InProcess()).map(_simulate_one, todo, shared=st, desc="simulate", show_progress=show_progress):
+        if isinstance(r, TaskFailure):
+            raise InputError(r.error)
+    return [out / f"arr_{a:02d}" for a in range(n_arrangements)]

@@ -8,7 +8,7 @@ import numpy as np
 
 from surgvision.io.atomic import write_json
 from surgvision.io.geojson import location_map_geojson, write_geojson
-from surgvision.log import logger, progress
+from surgvision.log import logger
 from surgvision.table.capture import read_capture
 from surgvision.table.evaluate import evaluate_run, match_errors, summarize
 from surgvision.table.groundtruth import ground_truth
@@ -56,42 +56,54 @@ def map_job(capture, out: Path, match_iou: float = 0.3, radius: int = 4, plot: b
     return summary
 
 
+def _evaluate_capture(path, st):
+    """One capture's evaluation (a batch task; bad input raises and becomes the task's failure)."""
+    cap = read_capture(path)
+    gt_path = cap.ground_truth.get(st["gt_kind"]) if st["gt_kind"] else None
+    gcls, gpolys = ground_truth(cap, gt_path, st["gt_kind"])
+    vms = lift_capture(cap, st["radius"])
+    maps = vote_incrementally(vms, len(cap.classes), st["match_iou"], st["assign_first"])
+    res = evaluate_run(cap.name, vms, maps, gcls, gpolys, st["eval_iou"])
+    if st["plots_to"] is not None:
+        from surgvision.table.plot import plot_location_map
+
+        out = Path(st["plots_to"])
+        at = (res.mnvc or len(maps)) - 1
+        plot_location_map(out / f"{cap.name}_map.png", maps[at], cap.classes, gcls, gpolys, res.multi,
+                          title=f"{cap.name}: final map at {at + 1} views (ESV {res.esv}, EMV {res.emv})")
+        write_geojson(out / f"{cap.name}_map.geojson",
+                      location_map_geojson(maps[at], cap.classes, cap.plane(),
+                                           [dict(r, view_id=v.view_id) for v in vms for r in v.rejected]))
+    return res
+
+
 def evaluate_dataset(dataset, match_iou: float = 0.3, eval_iou: float = 0.3, radius: int = 4,
                      out: Path | None = None, plots: bool = False, gt_kind: str | None = None,
-                     show_progress: bool | None = None, assign_first: bool = True, keep_going: bool = False):
+                     show_progress: bool | None = None, assign_first: bool = True, keep_going: bool = False,
+                     executor=None):
     """ESV, EMV, MNVC and mIoU of every capture of a dataset (Table 1).
 
     With ``keep_going`` a capture with bad input is listed in ``doc["failures"]`` (file and reason)
     and the others are still evaluated; otherwise the first bad capture raises.
     """
-    from surgvision.errors import SurgvisionError
+    from surgvision.batch import InProcess, TaskFailure
+    from surgvision.errors import InputError
     from surgvision.table.capture import find_captures
 
+    settings = {"match_iou": match_iou, "eval_iou": eval_iou, "radius": radius, "gt_kind": gt_kind,
+                "assign_first": assign_first, "plots_to": str(out) if (out is not None and plots) else None}
+    paths = find_captures(dataset)
+    ex = executor or InProcess()
     results, failures = [], []
-    for path in progress(find_captures(dataset), "evaluate", enabled=show_progress):
-        try:
-            cap = read_capture(path)
-            gt_path = cap.ground_truth.get(gt_kind) if gt_kind else None
-            gcls, gpolys = ground_truth(cap, gt_path, gt_kind)
-            vms = lift_capture(cap, radius)
-        except SurgvisionError as e:
+    for path, r in zip(paths, ex.map(_evaluate_capture, paths, shared=settings, desc="evaluate",
+                                     show_progress=show_progress)):
+        if isinstance(r, TaskFailure):
             if not keep_going:
-                raise
-            logger.warning("skipped %s: %s", path, e)
-            failures.append({"capture": str(path), "error": str(e)})
-            continue
-        maps = vote_incrementally(vms, len(cap.classes), match_iou, assign_first)
-        res = evaluate_run(cap.name, vms, maps, gcls, gpolys, eval_iou)
-        results.append(res)
-        if out is not None and plots:
-            from surgvision.table.plot import plot_location_map
-
-            at = (res.mnvc or len(maps)) - 1
-            plot_location_map(Path(out) / f"{cap.name}_map.png", maps[at], cap.classes, gcls, gpolys, res.multi,
-                              title=f"{cap.name}: final map at {at + 1} views (ESV {res.esv}, EMV {res.emv})")
-            write_geojson(Path(out) / f"{cap.name}_map.geojson",
-                          location_map_geojson(maps[at], cap.classes, cap.plane(),
-                                               [dict(r, view_id=v.view_id) for v in vms for r in v.rejected]))
+                raise InputError(r.error)
+            logger.warning("skipped %s: %s", path, r.error)
+            failures.append({"capture": str(path), "error": r.error})
+        else:
+            results.append(r)
     summary = summarize(results)
     doc = {"arrangements": [r.to_dict() for r in results], **summary, "failures": failures,
            "config": {"match_iou": match_iou, "eval_iou": eval_iou, "radius_px": radius,
@@ -125,25 +137,35 @@ def format_table(results, doc) -> str:
     return "\n".join(lines)
 
 
+def _sweep_capture(path, st) -> tuple[str, dict]:
+    """One capture's correct-instrument counts after each view, per threshold (a batch task)."""
+    cap = read_capture(path)
+    gcls, gpolys = ground_truth(cap)
+    vms = lift_capture(cap, st["radius"])
+    rows = {}
+    for t in st["thresholds"]:
+        maps = vote_incrementally(vms, len(cap.classes), t, st["assign_first"])
+        rows[t] = [match_errors(*fm.instruments(), gcls, gpolys, st["eval_iou"]).n_correct for fm in maps]
+    return cap.name, rows
+
+
 def sweep_dataset(dataset, thresholds, eval_iou: float = 0.3, radius: int = 4, show_progress=None,
-                  assign_first: bool = True) -> dict:
+                  assign_first: bool = True, executor=None) -> dict:
     """Fig. 6: correct instruments after each view, per matching threshold, per arrangement."""
+    from surgvision.batch import InProcess, TaskFailure
+    from surgvision.errors import InputError
     from surgvision.table.capture import find_captures
 
+    st = {"thresholds": list(thresholds), "eval_iou": eval_iou, "radius": radius, "assign_first": assign_first}
     correct = {t: [] for t in thresholds}
     names = []
-    for path in progress(find_captures(dataset), "sweep", enabled=show_progress):
-        cap = read_capture(path)
-        gcls, gpolys = ground_truth(cap)
-        vms = lift_capture(cap, radius)
-        names.append(cap.name)
+    for r in (executor or InProcess()).map(_sweep_capture, find_captures(dataset), shared=st, desc="sweep",
+                                          show_progress=show_progress):
+        if isinstance(r, TaskFailure):
+            raise InputError(r.error)
+        names.append(r[0])
         for t in thresholds:
-            maps = vote_incrementally(vms, len(cap.classes), t, assign_first)
-            row = []
-            for fm in maps:
-                cls, polys = fm.instruments()
-                row.append(match_errors(cls, polys, gcls, gpolys, eval_iou).n_correct)
-            correct[t].append(row)
+            correct[t].append(r[1][t])
     return {"thresholds": list(thresholds), "arrangements": names,
             "correct": {f"{t:g}": correct[t] for t in thresholds},
             "mean": {f"{t:g}": np.mean(np.asarray(correct[t], float), axis=0).round(4).tolist() for t in thresholds},

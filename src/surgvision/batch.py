@@ -1,0 +1,109 @@
+"""One executor for every batch verb: in-process (default) or a Dask cluster (``dask.distributed``).
+
+Tasks are independent (chunks of frames, one capture, one negative image). An executor maps a
+module-level function over the items with an optional ``shared`` object (a model) that a cluster
+receives once (scattered to every worker), not with every task; results come back in input order.
+A task that fails on bad input (:class:`surgvision.errors.SurgvisionError`) returns a
+:class:`TaskFailure` naming its item and the job goes on; a worker that dies is retried by Dask
+(``retries``). One progress bar counts finished tasks either way.
+
+Dask is an optional extra (``pip install "surgvision[dask]"``); asking for a cluster without it
+raises a clear :class:`InputError`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from surgvision.errors import InputError, SurgvisionError
+from surgvision.log import progress
+
+# numba and BLAS threads per worker: two workers on two cores should not each start two threads
+WORKER_ENV = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+@dataclass
+class TaskFailure:
+    """A task that failed on bad input: its item and the one-line error."""
+
+    item: str
+    error: str
+
+
+def _run(fn, item, shared):
+    try:
+        return fn(item, shared)
+    except SurgvisionError as e:
+        return TaskFailure(str(item), str(e))
+
+
+class InProcess:
+    """Run tasks one after the other in this process."""
+
+    name = "in-process"
+    workers = 1
+
+    def map(self, fn, items, shared=None, desc: str = "tasks", show_progress=None) -> list:
+        return [_run(fn, it, shared) for it in progress(list(items), desc, enabled=show_progress)]
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class DaskExecutor(InProcess):
+    """Tasks on a Dask cluster: a local one with ``workers`` processes, or the one at ``scheduler``."""
+
+    def __init__(self, workers: int | None = None, scheduler: str | None = None, retries: int = 2):
+        try:
+            from dask.distributed import Client, LocalCluster
+        except ImportError:
+            raise InputError('a Dask cluster needs the optional extra: pip install "surgvision[dask]"',
+                             field="--workers/--scheduler") from None
+        self.retries = retries
+        self._cluster = None
+        if scheduler:
+            try:
+                self.client = Client(scheduler, timeout="10s")
+            except OSError as e:
+                raise InputError(f"cannot reach the Dask scheduler: {e}", field="--scheduler") from None
+            self.name = f"dask {scheduler}"
+        else:
+            n = int(workers or 2)
+            self._cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                                         env=WORKER_ENV, silence_logs=40)
+            self.client = Client(self._cluster)
+            self.name = f"dask local cluster, {n} workers"
+        self.workers = len(self.client.scheduler_info().get("workers", {})) or int(workers or 1)
+
+    def map(self, fn, items, shared=None, desc: str = "tasks", show_progress=None) -> list:
+        from dask.distributed import as_completed
+
+        items = list(items)
+        if not items:
+            return []
+        shared_f = self.client.scatter(shared, broadcast=True, hash=False) if shared is not None else None
+        futures = [self.client.submit(_run, fn, it, shared_f, retries=self.retries, pure=False) for it in items]
+        index = {f.key: k for k, f in enumerate(futures)}
+        out = [None] * len(items)
+        bar = progress(as_completed(futures), desc, total=len(items), enabled=show_progress)
+        for f in bar:
+            out[index[f.key]] = f.result()
+        return out
+
+    def close(self) -> None:
+        self.client.close()
+        if self._cluster is not None:
+            self._cluster.close()
+
+
+def get_executor(workers: int | None = None, scheduler: str | None = None):
+    """``InProcess()`` unless ``workers`` (> 0) or ``scheduler`` asks for Dask."""
+    if scheduler or workers:
+        return DaskExecutor(workers, scheduler)
+    return InProcess()
