@@ -417,6 +417,18 @@ def cmd_bench_pose(args) -> int:
     return _bench(args, run_pose_bench, _pose_line)
 
 
+def _batch_line(c) -> str:
+    return (f"{c['case']:<30} cluster ({c['workers']} workers) {c['throughput_per_s']:7.1f} {c['unit']}/s, "
+            f"in-process {c['baseline_throughput_per_s']:7.1f} {c['unit']}/s: x{c['speedup']:.2f} "
+            f"(target >= x{c['target_ratio']}), outputs identical")
+
+
+def cmd_bench_batch(args) -> int:
+    from surgvision.bench.batch import run_batch_bench
+
+    return _bench(args, run_batch_bench, _batch_line)
+
+
 def cmd_bench_lapa(args) -> int:
     from surgvision.bench.lapa import format_report, run_lapa_bench
 
@@ -581,6 +593,11 @@ def build_parser() -> argparse.ArgumentParser:
     bp.add_argument("--repeats", type=_positive_int, default=3)
     bp.add_argument("--quick", action="store_true", help="20 end-effector templates, one repeat (smoke test)")
     bp.set_defaults(func=cmd_bench_pose)
+    bb = bs.add_parser("batch", help="batch verbs in-process vs a local Dask cluster of 2 workers")
+    bb.add_argument("--json", action="store_true")
+    bb.add_argument("--repeats", type=_pos_int, default=1)
+    bb.add_argument("--quick", action="store_true", help="40 frames and 20 captures")
+    bb.set_defaults(func=cmd_bench_batch)
     bl = bs.add_parser("lapa", help="train on the LAPA training frames, detect and evaluate on its test frames")
     bl.add_argument("--out", default="lapa-bench", help="folder for the model, results and metrics")
     bl.add_argument("--model", help="evaluate this model instead of training one")
