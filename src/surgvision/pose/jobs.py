@@ -125,15 +125,19 @@ def _detect_task(task: DetectTask, shared) -> dict:
     return {"frames": frames, "failures": failures}
 
 
-def _job_digest(model_path_or_model, tasks, settings) -> str:
+def _job_digest(model, tasks, settings) -> str:
+    """What identifies a detection job (resume only the same job): settings, inputs, model arrays."""
     import hashlib
     import json
 
     h = hashlib.sha256(json.dumps({k: str(v) for k, v in settings.items()}, sort_keys=True).encode())
     for t in tasks:
         h.update(("|".join(str(p) for p in t.paths) + "\n").encode())
-    m = model_path_or_model
-    arrays = [e.template for e in m.end_effectors] + [s.template for s in m.shafts] + [np.asarray(m.bias)]
+    m = model
+    h.update(json.dumps([m.pooling, m.stripe, list(m.pad), m.sbin, m.n_levels], sort_keys=True, default=str).encode())
+    arrays = [np.asarray(m.bias)] + [s.template for s in m.shafts]
+    for e in m.end_effectors:
+        arrays += [e.template, np.asarray(e.anchors), np.asarray(e.keypoints, float)]
     for a in arrays:
         h.update(np.ascontiguousarray(a).tobytes())
     return h.hexdigest()
