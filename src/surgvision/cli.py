@@ -430,7 +430,7 @@ def cmd_bench_batch(args) -> int:
 
 
 def cmd_bench_lapa(args) -> int:
-    from surgvision.bench.lapa import format_report, run_lapa_bench
+    from surgvision.bench.sznitman2012 import format_report, run_lapa_bench
 
     r = run_lapa_bench(Path(args.out), args.model)
     print(json.dumps(r) if args.json else format_report(r))

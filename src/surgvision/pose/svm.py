@@ -73,18 +73,22 @@ class Weights:
         return cls(np.zeros((n_e, n_s)), np.zeros((n_e, d_e)), np.zeros((n_s, d_s)))
 
 
+@njit(cache=True, inline="always")
+def _score_one(xe, xs, k, i, j, b, we, ws, bias_feature):
+    """``<beta, x_k>`` over the example's three blocks."""
+    s = b[i, j] * bias_feature
+    for t in range(xe.shape[1]):
+        s += we[i, t] * xe[k, t]
+    for t in range(xs.shape[1]):
+        s += ws[j, t] * xs[k, t]
+    return s
+
+
 @njit(cache=True)
 def _scores(xe, xs, comp, shaft, b, we, ws, bias_feature):
-    n = xe.shape[0]
-    out = np.empty(n)
-    for k in range(n):
-        i, j = comp[k], shaft[k]
-        s = b[i, j] * bias_feature
-        for t in range(xe.shape[1]):
-            s += we[i, t] * xe[k, t]
-        for t in range(xs.shape[1]):
-            s += ws[j, t] * xs[k, t]
-        out[k] = s
+    out = np.empty(xe.shape[0])
+    for k in range(xe.shape[0]):
+        out[k] = _score_one(xe, xs, k, comp[k], shaft[k], b, we, ws, bias_feature)
     return out
 
 
@@ -118,12 +122,7 @@ def _dcd(xe, xs, comp, shaft, y, c, alpha, b, we, ws, bias_feature, order, max_e
         for r in range(n):
             k = order[ep, r]
             i, j = comp[k], shaft[k]
-            g = b[i, j] * bias_feature
-            for t in range(xe.shape[1]):
-                g += we[i, t] * xe[k, t]
-            for t in range(xs.shape[1]):
-                g += ws[j, t] * xs[k, t]
-            g = y[k] * g - 1.0
+            g = y[k] * _score_one(xe, xs, k, i, j, b, we, ws, bias_feature) - 1.0
             a = alpha[k]
             if a <= 0.0:
                 pg = min(g, 0.0)

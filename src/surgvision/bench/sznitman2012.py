@@ -1,7 +1,8 @@
-"""The LAPA benchmark (evaluation issue; paper sec. 5.5, Table 2): train on the shared LAPA training
-frames, detect on the shared test frames, evaluate, and print our figures beside the paper's.
+"""The LAPA benchmark, ``surgvision bench lapa`` (module named after the dataset's paper, Sznitman et
+al. 2012; RPMM paper sec. 5.5, Tables 2-3): train on the shared LAPA training frames, detect on the
+shared test frames, evaluate, and print our figures beside the paper's.
 
-Protocol: the model is learned with ``configs/lapa.yaml``'s settings (rotations 270-360 degrees,
+Protocol: the model is learned with ``configs/sznitman2012.yaml``'s settings (rotations 270-360 degrees,
 regularised multiresolution features); detection keeps the two best tools per frame after NMS
 (the frames show two tools); correspondence is Hungarian on centre distance. The paper reports
 one tool on its own LAPA split (POSE 58.0, FMP 57.9, RPMM 66.7 % centre KT at 20 px); we report

@@ -1,8 +1,0 @@
-# Learning the LAPA tool model as in the paper's Table 1 (sec. 5.2): rotations every 5 degrees
-# within 270-360 degrees, no flips, regularised and multiresolution features; the rest defaults.
-rotation_range_deg: [270, 360]
-rotation_step_deg: 5
-flip: false
-regularization: intent
-multiresolution: true
-mining_rounds: 3
