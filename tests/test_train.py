@@ -285,3 +285,13 @@ def test_cli_train_reports_bad_input_with_exit_2(tmp_path, capsys):
     assert main(["pose", "train", "--coco", str(p), "--images", str(tmp_path), "--out", str(tmp_path / "m")]) == 2
     err = capsys.readouterr().err
     assert "missing.png" in err and "Traceback" not in err
+
+
+def test_the_shipped_lapa_config_is_the_benchmark_s():
+    from pathlib import Path
+
+    from surgvision.bench.sznitman2012 import LAPA_CONFIG
+    from surgvision.pose.train import TrainConfig, read_config
+
+    shipped = read_config(Path(__file__).parents[1] / "configs" / "sznitman2012.yaml")
+    assert shipped.to_dict() == TrainConfig.from_mapping(LAPA_CONFIG).to_dict()

@@ -399,34 +399,26 @@ def _pose_line(c) -> str:
             f"  traced peak {c['traced_peak_mb']:.0f} MB  ({shares})")
 
 
-def cmd_bench_table(args) -> int:
-    from surgvision.bench.table import run_table_bench
-
-    return _bench(args, run_table_bench, _table_line)
-
-
-def cmd_bench_features(args) -> int:
-    from surgvision.bench.features import run_features_bench
-
-    return _bench(args, run_features_bench, _features_line)
-
-
-def cmd_bench_pose(args) -> int:
-    from surgvision.bench.pose import run_pose_bench
-
-    return _bench(args, run_pose_bench, _pose_line)
-
-
 def _batch_line(c) -> str:
     return (f"{c['case']:<30} cluster ({c['workers']} workers) {c['throughput_per_s']:7.1f} {c['unit']}/s, "
             f"in-process {c['baseline_throughput_per_s']:7.1f} {c['unit']}/s: x{c['speedup']:.2f} "
             f"(target >= x{c['target_ratio']}), outputs identical")
 
 
-def cmd_bench_batch(args) -> int:
-    from surgvision.bench.batch import run_batch_bench
+def _bench_cmd(module: str, runner: str, line):
+    """The command of one benchmark: import its runner lazily (keeps --help fast), print its lines."""
+    def cmd(args) -> int:
+        import importlib
 
-    return _bench(args, run_batch_bench, _batch_line)
+        return _bench(args, getattr(importlib.import_module(f"surgvision.bench.{module}"), runner), line)
+
+    return cmd
+
+
+cmd_bench_table = _bench_cmd("table", "run_table_bench", _table_line)
+cmd_bench_features = _bench_cmd("features", "run_features_bench", _features_line)
+cmd_bench_pose = _bench_cmd("pose", "run_pose_bench", _pose_line)
+cmd_bench_batch = _bench_cmd("batch", "run_batch_bench", _batch_line)
 
 
 def cmd_bench_lapa(args) -> int:
