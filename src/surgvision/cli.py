@@ -570,26 +570,20 @@ def build_parser() -> argparse.ArgumentParser:
 
     b = sub.add_parser("bench", help="benchmarks (ratios against a baseline run in the same process)")
     bs = b.add_subparsers(dest="mode", metavar="MODE")
-    bt = bs.add_parser("table", help="multi-view voting: fuse, add a view, scaling 5..60 views")
-    bt.add_argument("--json", action="store_true")
-    bt.add_argument("--repeats", type=_positive_int, default=30)
-    bt.add_argument("--quick", action="store_true", help="fewer repeats and sizes (smoke test)")
-    bt.set_defaults(func=cmd_bench_table)
-    bf = bs.add_parser("features", help="FHOG, pyramids and multi-template convolution")
-    bf.add_argument("--json", action="store_true")
-    bf.add_argument("--repeats", type=_positive_int, default=10)
-    bf.add_argument("--quick", action="store_true", help="fewer repeats (smoke test)")
-    bf.set_defaults(func=cmd_bench_features)
-    bp = bs.add_parser("pose", help="RPMM detection per frame with models of the paper's sizes (random templates)")
-    bp.add_argument("--json", action="store_true")
-    bp.add_argument("--repeats", type=_positive_int, default=3)
-    bp.add_argument("--quick", action="store_true", help="20 end-effector templates, one repeat (smoke test)")
-    bp.set_defaults(func=cmd_bench_pose)
-    bb = bs.add_parser("batch", help="batch verbs in-process vs a local Dask cluster of 2 workers")
-    bb.add_argument("--json", action="store_true")
-    bb.add_argument("--repeats", type=_pos_int, default=1)
-    bb.add_argument("--quick", action="store_true", help="40 frames and 20 captures")
-    bb.set_defaults(func=cmd_bench_batch)
+    for name, help_, repeats, quick, func in (
+            ("table", "multi-view voting: fuse, add a view, scaling 5..60 views", 30,
+             "fewer repeats and sizes (smoke test)", cmd_bench_table),
+            ("features", "FHOG, pyramids and multi-template convolution", 10, "fewer repeats (smoke test)",
+             cmd_bench_features),
+            ("pose", "RPMM detection per frame with models of the paper's sizes (random templates)", 3,
+             "20 end-effector templates, one repeat (smoke test)", cmd_bench_pose),
+            ("batch", "batch verbs in-process vs a local Dask cluster of 2 workers", 1, "40 frames and 20 captures",
+             cmd_bench_batch)):
+        bx = bs.add_parser(name, help=help_)
+        bx.add_argument("--json", action="store_true")
+        bx.add_argument("--repeats", type=_positive_int, default=repeats)
+        bx.add_argument("--quick", action="store_true", help=quick)
+        bx.set_defaults(func=func)
     bl = bs.add_parser("lapa", help="train on the LAPA training frames, detect and evaluate on its test frames")
     bl.add_argument("--out", default="lapa-bench", help="folder for the model, results and metrics")
     bl.add_argument("--model", help="evaluate this model instead of training one")
