@@ -395,7 +395,8 @@ def _features_line(c) -> str:
 def _pose_line(c) -> str:
     shares = ", ".join(f"{k} {100 * v:.0f} %" for k, v in c["step_share"].items())
     return (f"{c['case']:<38} {c['median_s']:7.3f} s  target {c['target_s']:.2f} s  paper {c['paper_s']:.1f} s"
-            f"  (every segment pooled: {c['all_segments_median_s']:.3f} s)"
+            f"  (every segment pooled: {c['all_segments_median_s']:.3f} s; BLAS threads free:"
+            f" {c['blas_threads_free_median_s']:.3f} s)"
             f"  traced peak {c['traced_peak_mb']:.0f} MB  ({shares})")
 
 

@@ -62,6 +62,16 @@ def run_pose_bench(repeats: int = 3, quick: bool = False) -> dict:
             t0 = time.perf_counter()
             detect(model, img, pooling={"max_angle_deg": None})
             every.append(time.perf_counter() - t0)
+        # the same model with BLAS free to use its threads (detect() limits it to one), in a block of
+        # its own after a settling run: interleaving single calls mixes the two states
+        from surgvision.pose.detect import _detect
+
+        _detect(model, img)
+        free = []
+        for _ in range(1 if quick else repeats):
+            t0 = time.perf_counter()
+            _detect(model, img)
+            free.append(time.perf_counter() - t0)
         tracemalloc.start()
         detect(model, img)
         _, peak = tracemalloc.get_traced_memory()
@@ -75,5 +85,6 @@ def run_pose_bench(repeats: int = 3, quick: bool = False) -> dict:
                       "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
                       "traced_peak_mb": round(peak / 2**20, 1), "step_share": share,
                       "n_end_effector": n_ee, "n_shaft": n_s,
-                      "all_segments_median_s": float(np.median(every))})
+                      "all_segments_median_s": float(np.median(every)),
+                      "blas_threads_free_median_s": float(np.median(free))})
     return {"cases": cases}

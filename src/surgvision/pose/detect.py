@@ -64,8 +64,31 @@ def _fov_cells(level_shape, pad, win, fov_mask=None, pyr=None, level=0):
     return m
 
 
+_CONTROLLER = None
+
+
+def _one_blas_thread():
+    """A context with BLAS limited to one thread. OpenBLAS's idle threads spin after each matrix
+    product and take the cores from the numba kernels that follow (pooling, DP, FHOG). Measured in
+    one process, in blocks of three frames on 2 cores: REMI-size 0.668 -> 0.410 s, LAPA-size
+    0.268 -> 0.221 s per frame; ``surgvision bench pose`` prints both."""
+    global _CONTROLLER
+    from threadpoolctl import ThreadpoolController
+
+    if _CONTROLLER is None:
+        _CONTROLLER = ThreadpoolController()
+    return _CONTROLLER.limit(limits=1, user_api="blas")
+
+
 def detect(model: RPMModel, image, threshold: float = -np.inf, overlap: float = 0.1, mode: str = "full",
            max_per_level: int = 30, fov_mask=None, pooling: dict | None = None):
+    """Detect tools in one image (see :func:`_detect`); BLAS runs on one thread meanwhile."""
+    with _one_blas_thread():
+        return _detect(model, image, threshold, overlap, mode, max_per_level, fov_mask, pooling)
+
+
+def _detect(model: RPMModel, image, threshold: float = -np.inf, overlap: float = 0.1, mode: str = "full",
+            max_per_level: int = 30, fov_mask=None, pooling: dict | None = None):
     """Detect tools in one image.
 
     Parameters
