@@ -81,15 +81,8 @@ def _one_blas_thread():
 
 
 def detect(model: RPMModel, image, threshold: float = -np.inf, overlap: float = 0.1, mode: str = "full",
-           max_per_level: int = 30, fov_mask=None, pooling: dict | None = None):
-    """Detect tools in one image (see :func:`_detect`); BLAS runs on one thread meanwhile."""
-    with _one_blas_thread():
-        return _detect(model, image, threshold, overlap, mode, max_per_level, fov_mask, pooling)
-
-
-def _detect(model: RPMModel, image, threshold: float = -np.inf, overlap: float = 0.1, mode: str = "full",
-            max_per_level: int = 30, fov_mask=None, pooling: dict | None = None):
-    """Detect tools in one image.
+           max_per_level: int = 30, fov_mask=None, pooling: dict | None = None, pyramid=None):
+    """Detect tools in one image (BLAS on one thread meanwhile, see :func:`_one_blas_thread`).
 
     Parameters
     ----------
@@ -108,6 +101,9 @@ def _detect(model: RPMModel, image, threshold: float = -np.inf, overlap: float =
         The field of view (e.g. inside a black laparoscope frame); the stripe follows its rim.
     pooling : dict, optional
         Overrides the model's pooling rule settings.
+    pyramid : FeaturePyramid, optional
+        The image's features, already computed with the model's ``sbin``, ``n_levels`` and ``pad``
+        (hard-negative mining cuts its windows from the same pyramid).
 
     Returns
     -------
@@ -116,6 +112,13 @@ def _detect(model: RPMModel, image, threshold: float = -np.inf, overlap: float =
     timings : dict
         Seconds spent in features, convolution, pooling, DP and NMS.
     """
+    with _one_blas_thread():
+        return _detect(model, image, threshold, overlap, mode, max_per_level, fov_mask, pooling, pyramid)
+
+
+def _detect(model: RPMModel, image, threshold: float = -np.inf, overlap: float = 0.1, mode: str = "full",
+            max_per_level: int = 30, fov_mask=None, pooling: dict | None = None, pyramid=None):
+    """:func:`detect` without the BLAS thread limit (the benchmark's baseline)."""
     if mode not in MODES:
         raise InputError(f"mode must be one of {MODES}, got {mode!r}", field="mode")
     if mode != "end_effector" and not model.shafts:
@@ -123,7 +126,12 @@ def _detect(model: RPMModel, image, threshold: float = -np.inf, overlap: float =
     pool = dict(model.pooling, **(pooling or {}))
     t = {"features": 0.0, "convolution": 0.0, "pooling": 0.0, "dp": 0.0, "nms": 0.0}
     t0 = time.perf_counter()
-    pyr = feature_pyramid(image, model.sbin, model.n_levels, pad=tuple(model.pad))
+    if pyramid is not None:
+        if (pyramid.sbin, len(pyramid.levels), tuple(pyramid.pad)) != (model.sbin, model.n_levels, tuple(model.pad)):
+            raise InputError("the pyramid was built with other sbin, levels or padding than the model's", field="pyramid")
+        pyr = pyramid
+    else:
+        pyr = feature_pyramid(image, model.sbin, model.n_levels, pad=tuple(model.pad))
     t["features"] += time.perf_counter() - t0
     H0, W0 = pyr.image_shape  # where shafts enter: the frame's edge, or the field of view's box
     frame_box = (0.0, 0.0, W0 - 1.0, H0 - 1.0)

@@ -114,10 +114,10 @@ def hard_negatives(model, image, shaft_weights, cells: int, shaft_cells: int, ma
     """
     from surgvision.pose.detect import detect
 
-    dets, _ = detect(model, image, threshold=margin, overlap=overlap, max_per_level=max_per_level)
+    pyr = feature_pyramid(image, model.sbin, model.n_levels, pad=tuple(model.pad))
+    dets, _ = detect(model, image, threshold=margin, overlap=overlap, max_per_level=max_per_level, pyramid=pyr)
     if not dets:
         return None
-    pyr = feature_pyramid(image, model.sbin, model.n_levels, pad=tuple(model.pad))
     xe, xs, ci, sj = [], [], [], []
     for d in dets:
         F = pyr.levels[d.level]
