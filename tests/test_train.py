@@ -259,6 +259,10 @@ def test_empty_negative_folder_and_bad_config(tmp_path):
     (tmp_path / "neg").mkdir()
     with pytest.raises(InputError, match="no readable images"):
         negative_images(tmp_path / "neg")
+    (tmp_path / "c.yaml").write_text("tau: [1\n")
+    with pytest.raises(InputError, match=r"corrupt configuration \(line 2, column 1\)") as e:
+        read_config(tmp_path / "c.yaml")
+    assert "\n" not in str(e.value)
     (tmp_path / "c.yaml").write_text("tau: 2.0\n")
     with pytest.raises(InputError, match="tau"):
         read_config(tmp_path / "c.yaml")

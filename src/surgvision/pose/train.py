@@ -145,8 +145,12 @@ def read_config(path) -> TrainConfig:
         d = yaml.safe_load(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise InputError("configuration file not found", source=path) from None
-    except (yaml.YAMLError, UnicodeDecodeError) as e:
-        raise InputError(f"corrupt configuration: {e}", source=path) from None
+    except UnicodeDecodeError as e:
+        raise InputError(f"unreadable configuration: {e}", source=path) from None
+    except yaml.YAMLError as e:  # one line: the problem and where (PyYAML's text spans lines)
+        mark = getattr(e, "problem_mark", None)
+        where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
+        raise InputError(f"corrupt configuration{where}: {getattr(e, 'problem', None) or e}", source=path) from None
     return TrainConfig.from_mapping(d, path)
 
 
