@@ -49,7 +49,7 @@ def run_batch_bench(repeats: int = 1, quick: bool = False, workers: int = 2, dat
         for name, fn, n, unit in (("pose_detect_%d_frames" % n_frames, detect, n_frames, "frames"),
                                   ("table_evaluate_%d_captures" % n_caps, evaluate, n_caps, "captures")):
             t_in, t_cl = [], []
-            for r in range(repeats):
+            for _ in range(repeats):
                 t0 = time.perf_counter()
                 a = fn(InProcess(), root / f"{name}_a.json")
                 t_in.append(time.perf_counter() - t0)

@@ -82,7 +82,7 @@ def random_negatives(images, n_total: int, cells: int, shaft_cells: int, pairs, 
     per = np.full(len(images), n_total // len(images))
     per[: n_total - per.sum()] += 1
     xe, xs, ci, sj = [], [], [], []
-    for (name, im), k in zip(images, per):
+    for (_, im), k in zip(images, per):
         if k == 0:
             continue
         pyr = feature_pyramid(im, sbin, n_levels)

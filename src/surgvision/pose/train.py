@@ -208,7 +208,7 @@ def assemble_model(w: svm.Weights, lab: Labelled, re: np.ndarray, rs: np.ndarray
 
     T, ws, c = lab.can.cells, lab.can.shaft_cells, lab.pos.xe.shape[-1]
     ees = []
-    for i, (key, res) in enumerate(lab.ee_types):
+    for i, (_, res) in enumerate(lab.ee_types):
         sel = lab.comp == i
         kp_in = lab.pos.keypoints[sel]
         with np.errstate(all="ignore"):
