@@ -75,7 +75,8 @@ class DaskExecutor(InProcess):
             self.name = f"dask {scheduler}"
         else:
             n = int(workers or 2)
-            self._cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+            # dashboard on a free port (":0"): two clusters on one machine must not collide on 8787
+            self._cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
                                          env=WORKER_ENV, silence_logs=40)
             self.client = Client(self._cluster)
             self.name = f"dask local cluster, {n} workers"
