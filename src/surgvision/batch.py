@@ -42,6 +42,7 @@ class InProcess:
 
     name = "in-process"
     workers = 1
+    batch_size = 1  # tasks per round when a caller saves results as they finish (one at a time here)
 
     def map(self, fn, items, shared=None, desc: str = "tasks", show_progress=None) -> list:
         return [_run(fn, it, shared) for it in progress(list(items), desc, enabled=show_progress)]
@@ -81,6 +82,7 @@ class DaskExecutor(InProcess):
             self.client = Client(self._cluster)
             self.name = f"dask local cluster, {n} workers"
         self.workers = len(self.client.scheduler_info().get("workers", {})) or int(workers or 1)
+        self.batch_size = 4 * self.workers  # enough tasks in flight to keep every worker busy
 
     def map(self, fn, items, shared=None, desc: str = "tasks", show_progress=None) -> list:
         from dask.distributed import as_completed

@@ -18,11 +18,11 @@ import numpy as np
 from surgvision.errors import InputError
 from surgvision.features.conv import convolve, convolve_same_size
 from surgvision.features.pyramid import feature_pyramid
+from surgvision.geometry.rays import frame_box, ray_exit
 from surgvision.pose.dp import compose
 from surgvision.pose.model import RPMModel
 from surgvision.pose.nms import nms_oriented
 from surgvision.pose.pooling import border_stripe, pool_shafts
-from surgvision.pose.sznitman2012 import ray_exit
 
 MODES = ("full", "end_effector", "shaft")
 
@@ -133,11 +133,10 @@ def _detect(model: RPMModel, image, threshold: float = -np.inf, overlap: float =
     else:
         pyr = feature_pyramid(image, model.sbin, model.n_levels, pad=tuple(model.pad))
     t["features"] += time.perf_counter() - t0
-    H0, W0 = pyr.image_shape  # where shafts enter: the frame's edge, or the field of view's box
-    frame_box = (0.0, 0.0, W0 - 1.0, H0 - 1.0)
+    box = frame_box(pyr.image_shape)  # where shafts enter: the frame's edge, or the field of view's box
     if fov_mask is not None and np.any(fov_mask):
         ys, xs = np.nonzero(fov_mask)
-        frame_box = (float(xs.min()), float(ys.min()), float(xs.max()), float(ys.max()))
+        box = (float(xs.min()), float(ys.min()), float(xs.max()), float(ys.max()))
     ee_t = [e.template for e in model.end_effectors]
     sh_t = [s.template for s in model.shafts]
     one_size = len({t.shape for t in ee_t}) == 1
@@ -205,7 +204,7 @@ def _detect(model: RPMModel, image, threshold: float = -np.inf, overlap: float =
                     i, a, j = int(comp[y, x]), -1, -1
                 else:
                     i, a, j = -1, -1, int(np.argmax(Y[:, y, x]))
-                cands.append(_candidate(model, pyr, lev, float(score[y, x]), y, x, i, a, j, X, win, frame_box))
+                cands.append(_candidate(model, pyr, lev, float(score[y, x]), y, x, i, a, j, X, win, box))
         t["dp"] += time.perf_counter() - t0
     t0 = time.perf_counter()
     if not cands:
@@ -220,7 +219,7 @@ def _centre_px(pyr, lev, y, x, win):
     return np.array(pyr.cell_to_pixel(lev, y + win[0] / 2.0, x + win[1] / 2.0), float)
 
 
-def _candidate(model, pyr, lev, score, y, x, i, a, j, X, win, frame_box):
+def _candidate(model, pyr, lev, score, y, x, i, a, j, X, win, box):
     K = len(model.keypoint_names)
     kp = np.full((K, 2), np.nan)
     skel = []
@@ -251,7 +250,7 @@ def _candidate(model, pyr, lev, score, y, x, i, a, j, X, win, frame_box):
         angle = float(np.arctan2(d[1], d[0]))
         # the entry sub-part's window centre lies up to half a window inside the frame: report where
         # the shaft's ray crosses the frame's edge, as annotations mark it
-        begin = ray_exit(end, angle, frame_box) if np.linalg.norm(d) > 0 else begin
+        begin = ray_exit(end, angle, box) if np.linalg.norm(d) > 0 else begin
         pts.append(np.stack([end, begin]))
         if "shaft_begin" in model.keypoint_names:
             kp[list(model.keypoint_names).index("shaft_begin")] = begin

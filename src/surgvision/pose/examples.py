@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from surgvision.features.fhog import fhog_checked
+from surgvision.geometry.rays import frame_box, ray_exit
 from surgvision.pose.annotations import ToolAnnotation
 from surgvision.pose.labels import end_effector_key
 
@@ -104,15 +105,7 @@ def entry_distance(t: ToolAnnotation, shape) -> float:
     border of the frame along the shaft ray."""
     if t.shaft_begin is not None:
         return float(np.hypot(*(np.asarray(t.shaft_begin) - t.center)))
-    H, W = shape[:2]
-    d = np.array([np.cos(t.angle), np.sin(t.angle)])
-    ts = []
-    for lim, k in ((0.0, 0), (W - 1.0, 0), (0.0, 1), (H - 1.0, 1)):
-        if abs(d[k]) > 1e-12:
-            v = (lim - t.center[k]) / d[k]
-            if v > 0:
-                ts.append(v)
-    return float(min(ts)) if ts else 0.0
+    return float(np.hypot(*(ray_exit(t.center, t.angle, frame_box(shape)) - t.center)))
 
 
 def example_mask(can: Canonical, kp_cells: dict, angle: float, radius_px: float) -> np.ndarray:

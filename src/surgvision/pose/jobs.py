@@ -184,9 +184,8 @@ def detect_job(model: RPMModel, inputs, out, gt=None, plot_dir=None, threshold=-
     write_json(meta, {"digest": digest, "tasks": len(tasks)})
     todo = [t for t in tasks if t.index not in done]
     ex = executor or InProcess()
-    # one round of the executor per batch of tasks, so that finished tasks are saved as they come:
-    # one task at a time in-process, four per worker on a cluster (keeps every worker busy)
-    batch = 1 if isinstance(ex, InProcess) and not hasattr(ex, "client") else max(1, 4 * ex.workers)
+    # one round of the executor per batch of tasks, so that finished tasks are saved as they come
+    batch = ex.batch_size
     for k in progress(range(0, len(todo), batch), "detect", total=(len(todo) + batch - 1) // batch,
                       enabled=show_progress):
         chunk = todo[k:k + batch]

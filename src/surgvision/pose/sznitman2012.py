@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from surgvision.errors import InputError
+from surgvision.geometry.rays import ray_exit  # noqa: F401  (also this module's public helper)
 from surgvision.log import logger
 from surgvision.pose.model import KEYPOINTS
 
@@ -97,20 +98,6 @@ def field_of_view(image) -> tuple[int, int, int, int]:
     if len(cols) == 0 or len(rows) == 0:
         return 0, 0, W - 1, H - 1
     return int(cols[0]), int(rows[0]), int(cols[-1]), int(rows[-1])
-
-
-def ray_exit(centre, angle, box) -> np.ndarray:
-    """Where the ray from ``centre`` in direction ``angle`` leaves the box ``(x0, y0, x1, y1)``."""
-    c = np.asarray(centre, float)
-    d = np.array([np.cos(angle), np.sin(angle)])
-    x0, y0, x1, y1 = box
-    ts = []
-    for lim, k in ((x0, 0), (x1, 0), (y0, 1), (y1, 1)):
-        if abs(d[k]) > 1e-12:
-            t = (lim - c[k]) / d[k]
-            if t > 0:
-                ts.append(t)
-    return c + d * (min(ts) if ts else 0.0)
 
 
 def lapa_to_coco(xml_path, images_dir) -> dict:

@@ -18,7 +18,7 @@ from surgvision.geometry.poses import matrix_from_xyzabc
 from surgvision.io.atomic import atomic_path, write_json
 from surgvision.io.coco import encode_mask
 from surgvision.io.geojson import ground_truth_geojson, write_geojson
-from surgvision.sim.detector import (DetectorProfile, draw_arrangement_errors, rate)
+from surgvision.sim.detector import DetectorProfile, draw_arrangement_errors, rate
 from surgvision.sim.scene import CLASSES, Rig, random_arrangement
 from surgvision.table.capture import Capture, View, capture_to_dict
 from surgvision.table.planning import PoseSampler

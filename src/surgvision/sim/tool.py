@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from surgvision.geometry.rays import frame_box, ray_exit
+
 
 def tissue(shape, rng) -> np.ndarray:
     """A smooth reddish ``H x W x 3`` uint8 background with blotches."""
@@ -16,17 +18,6 @@ def tissue(shape, rng) -> np.ndarray:
     base = cv2.GaussianBlur(base, (0, 0), 6.0) * 60
     img = base + np.array([170, 80, 70], np.float32)
     return np.clip(img, 0, 255).astype(np.uint8)
-
-
-def border_crossing(centre, angle, shape) -> np.ndarray:
-    """Where the ray from ``centre`` along ``angle`` first crosses the image border (the shaft's
-    entry point)."""
-    c = np.asarray(centre, float)
-    d = np.array([np.cos(angle), np.sin(angle)])
-    H, W = shape[:2]
-    ts = [t for t in ((0 - c[0]) / d[0] if d[0] else np.inf, (W - 1 - c[0]) / d[0] if d[0] else np.inf,
-                      (0 - c[1]) / d[1] if d[1] else np.inf, (H - 1 - c[1]) / d[1] if d[1] else np.inf) if t > 0]
-    return c + d * (min(ts) if ts else 0.0)
 
 
 def render_tool(shape, centre, angle, scale: float = 1.0, opening: float = 0.6, rng=None):
@@ -51,7 +42,7 @@ def render_tool(shape, centre, angle, scale: float = 1.0, opening: float = 0.6, 
         cv2.line(img, tuple(np.rint(c).astype(int)), tuple(np.rint(tip).astype(int)), (215, 215, 220),
                  max(2, int(round(5 * scale))), lineType=cv2.LINE_AA)
         tips.append(tip)
-    begin = border_crossing(c, angle, shape)
+    begin = ray_exit(c, angle, frame_box(shape))
     kp = {"shaft_begin": tuple(begin), "center": tuple(c), "left_tip": tuple(tips[0]), "right_tip": tuple(tips[1])}
     return img, kp
 

@@ -19,7 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from surgvision.sim.tool import border_crossing, tissue
+from surgvision.geometry.rays import frame_box, ray_exit
+from surgvision.sim.tool import tissue
 
 JAW_PX = 38.0       # jaw length at scale 1
 SHAFT_PX = 14.0     # shaft width at scale 1
@@ -82,7 +83,7 @@ def draw_tool(img, centre, angle, scale, opening, roll) -> dict:
         cv2.line(img, pt(c), pt(tip), (205, 205, 212), thick, cv2.LINE_AA)
         cv2.line(img, pt(c), pt(tip), (240, 240, 245), max(1, thick // 3), cv2.LINE_AA)
         tips.append(tip)
-    begin = border_crossing(c, angle, img.shape)
+    begin = ray_exit(c, angle, frame_box(img.shape))
     return {"shaft_begin": begin, "center": c, "left_tip": tips[0], "right_tip": tips[1]}
 
 
