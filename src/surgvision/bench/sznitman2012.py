@@ -11,9 +11,9 @@ each annotated tool (tool 0 is the moving one the paper evaluates) and both toge
 NMS: the paper runs none on LAPA (Table 1) because it keeps one tool; keeping both needs it, and
 the paper's PHDV overlap (10 %) suppresses the second tool here because the oriented boxes span the
 shaft to the border. The overlap is chosen on a validation split of the *training* frames (first
-300 train, last 100 validate, ``python -m surgvision.bench.train`` model): tool 0 / tool 1 centre
-KT@20 at overlaps 0.1: 74.0 / 70.9 %, 0.2: 78.0 / 80.2 %, 0.3: 76.0 / 80.2 %, 0.4: 75.0 / 79.1 %,
-0.5: 74.0 / 70.9 %, hence 0.2.
+300 train, last 100 validate; ``python -m surgvision.bench.train --out D`` then ``--out D
+--overlaps``): tool 0 / tool 1 centre KT@20 at overlaps 0.1: 74.0 / 70.9 %, 0.2: 78.0 / 80.2 %,
+0.3: 76.0 / 80.2 %, 0.4: 76.0 / 80.2 %, 0.5: 74.0 / 74.4 %, hence 0.2.
 """
 
 from __future__ import annotations

@@ -70,12 +70,38 @@ def run(out: Path, rounds: int = 3, n_train: int = 300, configs=None) -> dict:
     return results
 
 
+def overlap_sweep(out: Path, model: str = "reg+multires", overlaps=(0.1, 0.2, 0.3, 0.4, 0.5)) -> dict:
+    """Centre KT@20 per tool on the validation split for each NMS overlap (top 2 per frame): how
+    ``surgvision bench lapa``'s overlap was chosen without looking at the test frames."""
+    from surgvision.data import dataset
+    from surgvision.io.jsonfile import read_json
+    from surgvision.pose.evaluate import evaluate
+    from surgvision.pose.jobs import detect_job
+    from surgvision.pose.model import load_model
+
+    lapa = dataset("lapa-sznitman-2012")
+    frames = [str(lapa / "train" / im["file_name"]) for im in read_json(out / "val.json")["images"]]
+    m = load_model(out / model)
+    res = {}
+    for ov in overlaps:
+        detect_job(m, frames, out / f"{model}.overlap{ov}.json", gt=out / "val.json", top=2, overlap=ov)
+        res[str(ov)] = evaluate(out / "val.json", out / f"{model}.overlap{ov}.json")["center_kt20_by_tool"]
+        print(f"overlap {ov}: centre KT@20 by tool " + ", ".join(f"{k}: {100 * v:.1f} %" for k, v in res[str(ov)].items()),
+              flush=True)
+    return res
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", default="lapa-diagnostics", type=Path)
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--only", nargs="*", choices=list(CONFIGS))
+    p.add_argument("--overlaps", action="store_true",
+                   help="instead: the NMS overlap sweep of an earlier run's reg+multires model in --out")
     a = p.parse_args(argv)
+    if a.overlaps:
+        overlap_sweep(a.out)
+        return 0
     run(a.out, a.rounds, configs={k: CONFIGS[k] for k in a.only} if a.only else None)
     return 0
 
