@@ -49,7 +49,7 @@ ANGLES = np.linspace(-np.pi, np.pi, 5, endpoint=False)
 
 
 @pytest.mark.parametrize("rule", ["partNbest", "Nbest", "mean", "Nmedian"])
-@pytest.mark.parametrize("N, n_star", [(6, 3), (4, 1), (6, 6)])
+@pytest.mark.parametrize("N, n_star", [(6, 3), (4, 1), (6, 6), (6, 2), (8, 4)])
 def test_equals_brute_force(rng, rule, N, n_star):
     T = rng.normal(size=(5, 9, 11))
     st = border_stripe((9, 11))

@@ -18,10 +18,13 @@ Eq. 4 (``mean`` divides by ``q``):
 * ``Nrandom``: ``N`` distinct positions of the prefix drawn at random (seeded).
 
 Reuse of shorter prefixes (the paper's "auxiliary array of sorted scores in each subsegment"):
-along one segment every subsegment keeps its ``N*`` best scores and their positions; growing the
-prefix by one cell moves each boundary by at most one cell, so a score enters (inserted) or leaves
-(a rescan of that subsegment only if the leaving score was kept). ``Nbest`` keeps the ``N`` best of
-the growing prefix.
+along one segment the pooled score of every prefix comes from the previous prefix's state. The
+subsegment boundaries ``floor(m q / M)`` only move right as the prefix grows, so each subsegment
+is a queue whose cells enter at its end and leave at its start; it is kept as a two-stack queue (a
+back holding its best ``N*`` values, a front holding suffix sums of its best 1..N* values, rebuilt
+from the back when the front runs empty), and the best ``N*`` of the subsegment is the best split
+between front and back. Amortised O(N*) per cell, no rescans, no data-dependent branches. ``Nbest``
+is the case of one subsegment that never loses a cell.
 
 The shaft type of a segment is the component whose orientation is nearest to the segment's angle,
 measured from the shaft ending towards the entry point (``atan2(dy, dx)``, image axes, y down: the
@@ -128,114 +131,208 @@ def _raster_into(y0, x0, y1, x1, out):
     return n
 
 
-@njit(cache=True)
-def _insert_top_idx(vals, idxs, k, filled, v, i):
-    """Insert (v, i) into the descending top-k buffers; returns the new fill."""
-    if filled < k:
-        t = filled
-        filled += 1
-    elif v > vals[k - 1]:
-        t = k - 1
-    else:
-        return filled
-    while t > 0 and vals[t - 1] < v:
-        vals[t] = vals[t - 1]
-        idxs[t] = idxs[t - 1]
-        t -= 1
-    vals[t] = v
-    idxs[t] = i
-    return filled
+NEG = -np.inf
+
+
+@njit(cache=True, inline="always")
+def _insert(buf, off, k, v):
+    """Insert ``v`` into the descending top-k ``buf[off:off + k]`` (``-inf`` = empty slot).
+
+    Branch-free (min/max only): the scores are noise-like, so an insertion test mispredicts often."""
+    for t in range(k - 1, 0, -1):
+        buf[off + t] = max(buf[off + t], min(buf[off + t - 1], v))
+    buf[off] = max(buf[off], v)
 
 
 @njit(cache=True)
-def _refill(s, lo, hi, vals, idxs, k):
-    filled = 0
-    for t in range(lo, hi):
-        filled = _insert_top_idx(vals, idxs, k, filled, s[t], t)
-    return filled
+def _range_63(tables, stripe, seg_type, a0, a1, Y, E):
+    """partNbest with the paper's N = 6, N* = 3 (two subsegments), its state in scalars.
 
-
-@njit(cache=True)
-def _pool_prefixes_work(s, L, N, n_star, rule, out, topv, topi, cnt, bnd, rem, grow, grow_i):
-    """Pooled score of every prefix ``s[:q]``, ``q = N .. L``, into ``out[q - N]``.
-
-    partNbest keeps, for each of the M subsegments, its best N* scores with their positions. As q
-    grows by one the new cell enters the last subsegment and every interior boundary
-    ``b_m = floor(m q / M)`` moves right by 0 or 1 (tracked by its remainder ``m q mod M``): the cell
-    at the old boundary leaves subsegment m (rescanned only if it was kept there) and enters m - 1.
-    Going through m downwards keeps every rescan range current. Nbest keeps the best N of the
-    growing prefix; mean a running sum. ``bnd`` and ``rem`` are (M,) work arrays.
-    """
-    M = N // n_star
-    k = n_star
-    cnt[:] = 0
-    bnd[:] = 0
-    rem[:] = 0
-    g_fill = 0
-    running = 0.0
-    for q in range(1, L + 1):
-        v = s[q - 1]
-        running += v
-        if rule == 1:
-            g_fill = _insert_top_idx(grow, grow_i, N, g_fill, v, q - 1)
-        elif rule == 0:
-            cnt[M - 1] = _insert_top_idx(topv[M - 1], topi[M - 1], k, cnt[M - 1], v, q - 1)
-            for m in range(M - 1, 0, -1):
-                rem[m] += m
-                if rem[m] >= M:
-                    rem[m] -= M
-                    e = bnd[m]
-                    bnd[m] = e + 1
-                    cnt[m - 1] = _insert_top_idx(topv[m - 1], topi[m - 1], k, cnt[m - 1], s[e], e)
-                    for t in range(cnt[m]):
-                        if topi[m, t] == e:
-                            end = bnd[m + 1] if m + 1 < M else q
-                            cnt[m] = _refill(s, e + 1, end, topv[m], topi[m], k)
-                            break
-        if q < N:
-            continue
-        if rule == 0:
-            tot = 0.0
-            for m in range(M):
-                for t in range(cnt[m]):
-                    tot += topv[m, t]
-            out[q - N] = tot / N
-        elif rule == 1:
-            tot = 0.0
-            for t in range(g_fill):
-                tot += grow[t]
-            out[q - N] = tot / N
-        elif rule == 2:
-            out[q - N] = running / q
-        elif rule == 3:
-            srt = np.sort(s[:q])
-            a = (q - N) // 2
-            out[q - N] = srt[a:a + N].sum() / N
-        else:
-            idx = np.random.permutation(q)[:N]
-            tot = 0.0
-            for t in idx:
-                tot += s[t]
-            out[q - N] = tot / N
-
-
-@njit(cache=True)
-def _pool_range(tables, stripe, seg_type, a0, a1, N, n_star, rule, Y, X):
-    """Segments entering at stripe cells ``a0 .. a1 - 1``, in order; strict ``>`` keeps the first."""
+    Subsegment 0 of the prefix ``s[:q]`` is ``[0, q // 2)``: a growing prefix, top 3 in
+    ``p0 >= p1 >= p2``. Subsegment 1 is ``[q // 2, q)``: both ends only move right, so it is kept as
+    a two-stack queue: a back ``[mid, q)`` with its top 3 in ``c0..c2`` and a front ``[lo, mid)``
+    whose suffix sums of the 1, 2, 3 best (``f1..f3``) were computed when the back last became the
+    front. The best 3 of front and back is the best split ``max(f3, f2 + c0, f1 + c0 + c1,
+    c0 + c1 + c2)``. Each cell is inserted at most three times per segment; nothing is rescanned.
+    Kept apart from :func:`_range_topk` because scalars stay in registers (4x faster here)."""
     K = stripe.shape[0]
     nS, H, W = tables.shape
     max_len = max(H, W) + 1
-    cells = np.empty((max_len, 2), np.int64)
     sc = np.empty(max_len)
-    Q = np.empty(max_len)
-    M = N // n_star
-    topv = np.empty((M, n_star))
-    topi = np.empty((M, n_star), np.int64)
-    cnt = np.empty(M, np.int64)
+    f1 = np.empty(max_len)
+    f2 = np.empty(max_len)
+    f3 = np.empty(max_len)
+    for a in range(a0, a1):
+        y0, x0 = stripe[a, 0], stripe[a, 1]
+        for b in range(K):
+            if a == b:
+                continue
+            j = seg_type[a * (K - 1) + (b if b < a else b - 1)]
+            if j < 0:
+                continue
+            y1, x1 = stripe[b, 0], stripe[b, 1]
+            dy, dx = abs(y1 - y0), abs(x1 - x0)
+            L = max(dx, dy) + 1
+            if L < 6:
+                continue
+            sy = 1 if y1 >= y0 else -1
+            sx = 1 if x1 >= x0 else -1
+            err = dx - dy  # Bresenham as in raster_line
+            y, x = y0, x0
+            p0 = p1 = p2 = NEG
+            c0 = c1 = c2 = NEG
+            lo = mid = 0
+            Tj = tables[j]
+            Yj = Y[j]
+            Ej = E[j]
+            for q in range(1, L + 1):
+                v = Tj[y, x]
+                sc[q - 1] = v
+                c2 = max(c2, min(c1, v))
+                c1 = max(c1, min(c0, v))
+                c0 = max(c0, v)
+                if q % 2 == 0:  # the boundary q // 2 moves: cell lo leaves subsegment 1 for 0
+                    w = sc[lo]
+                    lo += 1
+                    p2 = max(p2, min(p1, w))
+                    p1 = max(p1, min(p0, w))
+                    p0 = max(p0, w)
+                    if lo >= mid:  # front exhausted: the back becomes the front
+                        r0 = r1 = r2 = NEG
+                        for i in range(q - 1, lo - 1, -1):
+                            u = sc[i]
+                            r2 = max(r2, min(r1, u))
+                            r1 = max(r1, min(r0, u))
+                            r0 = max(r0, u)
+                            f1[i] = r0
+                            f2[i] = r0 + r1
+                            f3[i] = (r0 + r1) + r2
+                        mid = q
+                        c0 = c1 = c2 = NEG
+                if q >= 6:
+                    if lo < mid:
+                        d2 = c0 + c1
+                        best = max(max(f3[lo], f2[lo] + c0), max(f1[lo] + d2, d2 + c2))
+                    else:
+                        best = (c0 + c1) + c2
+                    tot = (((p0 + p1) + p2) + best) / 6
+                    if tot > Yj[y, x]:
+                        Yj[y, x] = tot
+                        Ej[y, x] = a
+                e2 = 2 * err
+                if e2 > -dy:
+                    err -= dy
+                    x += sx
+                if e2 < dx:
+                    err += dx
+                    y += sy
+
+
+@njit(cache=True)
+def _range_topk(tables, stripe, seg_type, a0, a1, N, n_star, rule, Y, E):
+    """partNbest (any N, N*), Nbest (M = 1, k = N) and mean: the scheme of :func:`_range_63`
+    with M subsegments in arrays. Subsegment m is ``[floor(m q / M), floor((m + 1) q / M))``;
+    as q grows each interior boundary moves right by 0 or 1 (its remainder ``m q mod M`` says
+    when), so every subsegment is a queue with a back (top k) and a front (suffix sums ``suf``)."""
+    K = stripe.shape[0]
+    nS, H, W = tables.shape
+    max_len = max(H, W) + 1
+    sc = np.empty(max_len)
+    M = N // n_star if rule == 0 else 1
+    k = n_star if rule == 0 else N
+    # suf[i, t]: sum of the t best of sc[i:mid] (-inf where fewer); row max_len is an empty front
+    suf = np.empty((max_len + 1, k + 1))
+    suf[:, 0] = 0.0
+    suf[max_len, 1:] = NEG
+    run = np.empty(k)
+    back = np.empty(M * k)
     lo = np.empty(M, np.int64)
+    mid = np.empty(M, np.int64)
     hi = np.empty(M, np.int64)
-    grow = np.empty(max(N, 1))
-    grow_i = np.empty(max(N, 1), np.int64)
+    rem = np.empty(M, np.int64)
+    for a in range(a0, a1):
+        y0, x0 = stripe[a, 0], stripe[a, 1]
+        for b in range(K):
+            if a == b:
+                continue
+            j = seg_type[a * (K - 1) + (b if b < a else b - 1)]
+            if j < 0:
+                continue
+            y1, x1 = stripe[b, 0], stripe[b, 1]
+            dy, dx = abs(y1 - y0), abs(x1 - x0)
+            L = max(dx, dy) + 1
+            if L < N:
+                continue
+            sy = 1 if y1 >= y0 else -1
+            sx = 1 if x1 >= x0 else -1
+            err = dx - dy
+            y, x = y0, x0
+            lo[:] = 0
+            mid[:] = 0
+            hi[:] = 0
+            rem[:] = 0
+            back[:] = NEG
+            running = 0.0
+            for q in range(1, L + 1):
+                v = tables[j, y, x]
+                sc[q - 1] = v
+                if rule == 2:
+                    running += v
+                else:
+                    _insert(back, (M - 1) * k, k, v)
+                    hi[M - 1] = q
+                    for m in range(M - 1, 0, -1):
+                        rem[m] += m
+                        if rem[m] < M:
+                            continue
+                        rem[m] -= M
+                        e = lo[m]
+                        lo[m] = e + 1
+                        if lo[m] >= mid[m] and lo[m] < hi[m]:
+                            run[:] = NEG
+                            for i in range(hi[m] - 1, lo[m] - 1, -1):
+                                _insert(run, 0, k, sc[i])
+                                acc = 0.0
+                                for t in range(k):
+                                    acc += run[t]
+                                    suf[i, t + 1] = acc
+                            mid[m] = hi[m]
+                            back[m * k:(m + 1) * k] = NEG
+                        _insert(back, (m - 1) * k, k, sc[e])
+                        hi[m - 1] = e + 1
+                if q >= N:
+                    if rule == 2:
+                        tot = running / q
+                    else:
+                        tot = 0.0
+                        for m in range(M):
+                            r = lo[m] if lo[m] < mid[m] else max_len
+                            best = suf[r, k]
+                            acc = 0.0
+                            for t in range(1, k + 1):
+                                acc += back[m * k + t - 1]
+                                best = max(best, suf[r, k - t] + acc)
+                            tot += best
+                        tot = tot / N
+                    if tot > Y[j, y, x]:
+                        Y[j, y, x] = tot
+                        E[j, y, x] = a
+                e2 = 2 * err
+                if e2 > -dy:
+                    err -= dy
+                    x += sx
+                if e2 < dx:
+                    err += dx
+                    y += sy
+
+
+@njit(cache=True)
+def _range_sorted(tables, stripe, seg_type, a0, a1, N, rule, Y, E):
+    """Nmedian and Nrandom, recomputed per prefix (diagnostic rules of sec. 5.4.2 only)."""
+    K = stripe.shape[0]
+    nS, H, W = tables.shape
+    cells = np.empty((max(H, W) + 1, 2), np.int64)
+    sc = np.empty(max(H, W) + 1)
     for a in range(a0, a1):
         for b in range(K):
             if a == b:
@@ -244,44 +341,61 @@ def _pool_range(tables, stripe, seg_type, a0, a1, N, n_star, rule, Y, X):
             if j < 0:
                 continue
             L = _raster_into(stripe[a, 0], stripe[a, 1], stripe[b, 0], stripe[b, 1], cells)
-            if L < N:
-                continue
             for t in range(L):
                 sc[t] = tables[j, cells[t, 0], cells[t, 1]]
-            _pool_prefixes_work(sc, L, N, n_star, rule, Q, topv, topi, cnt, lo, hi, grow, grow_i)
             for q in range(N, L + 1):
+                if rule == 3:
+                    srt = np.sort(sc[:q])
+                    lo = (q - N) // 2
+                    tot = srt[lo:lo + N].sum() / N
+                else:
+                    idx = np.random.permutation(q)[:N]
+                    tot = 0.0
+                    for t in idx:
+                        tot += sc[t]
+                    tot = tot / N
                 y, x = cells[q - 1, 0], cells[q - 1, 1]
-                if Q[q - N] > Y[j, y, x]:
-                    Y[j, y, x] = Q[q - N]
-                    X[j, y, x, 0] = stripe[a, 0]
-                    X[j, y, x, 1] = stripe[a, 1]
+                if tot > Y[j, y, x]:
+                    Y[j, y, x] = tot
+                    E[j, y, x] = a
 
 
 @njit(cache=True)
-def _pool_sequential(tables, stripe, seg_type, N, n_star, rule, seed, Y, X):
+def _pool_range(tables, stripe, seg_type, a0, a1, N, n_star, rule, Y, E):
+    """Segments entering at stripe cells ``a0 .. a1 - 1``, in order; strict ``>`` keeps the first.
+    ``E`` receives the index of the entry cell in the stripe."""
+    if rule == 0 and N == 6 and n_star == 3:
+        _range_63(tables, stripe, seg_type, a0, a1, Y, E)
+    elif rule <= 2:
+        _range_topk(tables, stripe, seg_type, a0, a1, N, n_star, rule, Y, E)
+    else:
+        _range_sorted(tables, stripe, seg_type, a0, a1, N, rule, Y, E)
+
+
+@njit(cache=True)
+def _pool_sequential(tables, stripe, seg_type, N, n_star, rule, seed, Y, E):
     np.random.seed(seed)  # Nrandom: one stream, one thread, reproducible
-    _pool_range(tables, stripe, seg_type, 0, stripe.shape[0], N, n_star, rule, Y, X)
+    _pool_range(tables, stripe, seg_type, 0, stripe.shape[0], N, n_star, rule, Y, E)
 
 
 @njit(cache=True, parallel=True)
-def _pool_parallel(tables, stripe, seg_type, N, n_star, rule, n_chunks, Y, X):
+def _pool_parallel(tables, stripe, seg_type, N, n_star, rule, n_chunks, Y, E):
     """Entry points split into ``n_chunks`` ranges pooled in parallel into private tables, then
     merged in range order with strict ``>``: the result equals the sequential one exactly."""
     K = stripe.shape[0]
     nS, H, W = tables.shape
     Yp = np.full((n_chunks, nS, H, W), -np.inf)
-    Xp = np.full((n_chunks, nS, H, W, 2), -1, np.int64)
+    Ep = np.full((n_chunks, nS, H, W), -1, np.int64)
     for c in prange(n_chunks):
         _pool_range(tables, stripe, seg_type, (K * c) // n_chunks, (K * (c + 1)) // n_chunks, N, n_star, rule,
-                    Yp[c], Xp[c])
+                    Yp[c], Ep[c])
     for c in range(n_chunks):
         for j in range(nS):
             for y in range(H):
                 for x in range(W):
                     if Yp[c, j, y, x] > Y[j, y, x]:
                         Y[j, y, x] = Yp[c, j, y, x]
-                        X[j, y, x, 0] = Xp[c, j, y, x, 0]
-                        X[j, y, x, 1] = Xp[c, j, y, x, 1]
+                        E[j, y, x] = Ep[c, j, y, x]
 
 
 @njit(cache=True)
@@ -373,11 +487,15 @@ def pool_shafts(tables, stripe, angles, n_best: int = 6, n_star: int = 3, rule: 
     if len(ang) != T.shape[0]:
         raise InputError(f"{len(ang)} shaft angles for {T.shape[0]} tables", field="angles")
     Y = np.full(T.shape, -np.inf)
-    X = np.full(T.shape + (2,), -1, np.int64)
+    E = np.full(T.shape, -1, np.int64)
     if len(st) >= 2:
         types = segment_types(st, ang, max_angle)
+        args = (T, st, types, int(n_best), int(n_star), RULES.index(rule))
         if rule == "Nrandom":
-            _pool_sequential(T, st, types, int(n_best), int(n_star), RULES.index(rule), int(seed), Y, X)
+            _pool_sequential(*args, int(seed), Y, E)
         else:
-            _pool_parallel(T, st, types, int(n_best), int(n_star), RULES.index(rule), N_CHUNKS, Y, X)
+            _pool_parallel(*args, N_CHUNKS, Y, E)
+    X = np.full(T.shape + (2,), -1, np.int64)
+    found = E >= 0
+    X[found] = st[E[found]]
     return Y, X
