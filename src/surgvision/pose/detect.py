@@ -19,7 +19,7 @@ from surgvision.errors import InputError
 from surgvision.features.conv import convolve, convolve_same_size
 from surgvision.features.pyramid import feature_pyramid
 from surgvision.geometry.rays import frame_box, ray_exit
-from surgvision.pose.dp import compose
+from surgvision.pose.dp import compose, links_table
 from surgvision.pose.model import RPMModel
 from surgvision.pose.nms import nms_oriented
 from surgvision.pose.pooling import border_stripe, pool_shafts
@@ -142,6 +142,8 @@ def _detect(model: RPMModel, image, threshold: float = -np.inf, overlap: float =
     one_size = len({t.shape for t in ee_t}) == 1
     ee_stack = np.stack(ee_t) if one_size else None
     angles = np.array([s.angle for s in model.shafts])
+    anchors = [e.anchors for e in model.end_effectors]
+    links = links_table(anchors, model.bias) if mode == "full" else None
     cands = []
     for lev, F in enumerate(pyr.levels):
         t0 = time.perf_counter()
@@ -172,7 +174,7 @@ def _detect(model: RPMModel, image, threshold: float = -np.inf, overlap: float =
             t["pooling"] += time.perf_counter() - t0
         t0 = time.perf_counter()
         if mode == "full":
-            res = compose(E, Y, [e.anchors for e in model.end_effectors], model.bias)
+            res = compose(E, Y, anchors, model.bias, links)
             score = res.score
         elif mode == "end_effector":
             H = max(r.shape[0] for r in E)
@@ -215,11 +217,11 @@ def _detect(model: RPMModel, image, threshold: float = -np.inf, overlap: float =
     return [cands[k] for k in keep], t
 
 
-def _centre_px(pyr, lev, y, x, win):
-    return np.array(pyr.cell_to_pixel(lev, y + win[0] / 2.0, x + win[1] / 2.0), float)
-
-
 def _candidate(model, pyr, lev, score, y, x, i, a, j, X, win, box):
+    # pixel = (cell - pad + 1) * s, as FeaturePyramid.cell_to_pixel; written out with scalars
+    # because a frame has hundreds of candidates (1/7 of a REMI-size frame went here)
+    s = model.sbin / float(pyr.scales[lev])
+    oy, ox = 1 - pyr.pad[0], 1 - pyr.pad[1]
     K = len(model.keypoint_names)
     kp = np.full((K, 2), np.nan)
     skel = []
@@ -227,13 +229,13 @@ def _candidate(model, pyr, lev, score, y, x, i, a, j, X, win, box):
     if i >= 0:
         e = model.end_effectors[i]
         h, w = e.template.shape[:2]
-        kx, ky = pyr.cell_to_pixel(lev, y + e.keypoints[:, 1], x + e.keypoints[:, 0])
-        kp = np.stack([kx, ky], axis=1)
+        kp = np.empty((len(e.keypoints), 2))
+        kp[:, 0] = (x + e.keypoints[:, 0] + ox) * s
+        kp[:, 1] = (y + e.keypoints[:, 1] + oy) * s
         for poly in e.skeleton:
-            sx, sy = pyr.cell_to_pixel(lev, y + poly[:, 1], x + poly[:, 0])
-            skel.append(np.stack([sx, sy], axis=1))
-        cx, cy = pyr.cell_to_pixel(lev, np.array([y, y, y + h, y + h]), np.array([x, x + w, x + w, x]))
-        pts.append(np.stack([cx, cy], axis=1))
+            skel.append(np.stack([(x + poly[:, 0] + ox) * s, (y + poly[:, 1] + oy) * s], axis=1))
+        x0, y0, x1, y1 = (x + ox) * s, (y + oy) * s, (x + w + ox) * s, (y + h + oy) * s
+        pts += [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
     end = begin = None
     angle = None
     shaft_cells = None
@@ -242,19 +244,20 @@ def _candidate(model, pyr, lev, score, y, x, i, a, j, X, win, box):
             ey, ex = y + int(model.end_effectors[i].anchors[a, 0]), x + int(model.end_effectors[i].anchors[a, 1])
         else:
             ey, ex = y, x
-        end = _centre_px(pyr, lev, ey, ex, win)
-        by, bx = X[j, ey, ex]
-        shaft_cells = ((int(ey), int(ex)), (int(by), int(bx)))
-        begin = _centre_px(pyr, lev, by, bx, win)
+        by, bx = int(X[j, ey, ex, 0]), int(X[j, ey, ex, 1])
+        shaft_cells = ((int(ey), int(ex)), (by, bx))
+        end = np.array([(ex + win[1] / 2.0 + ox) * s, (ey + win[0] / 2.0 + oy) * s])
+        begin = np.array([(bx + win[1] / 2.0 + ox) * s, (by + win[0] / 2.0 + oy) * s])
         d = begin - end
         angle = float(np.arctan2(d[1], d[0]))
         # the entry sub-part's window centre lies up to half a window inside the frame: report where
         # the shaft's ray crosses the frame's edge, as annotations mark it
-        begin = ray_exit(end, angle, box) if np.linalg.norm(d) > 0 else begin
-        pts.append(np.stack([end, begin]))
+        if d[0] or d[1]:
+            begin = ray_exit(end, angle, box)
+        pts += [tuple(end), tuple(begin)]
         if "shaft_begin" in model.keypoint_names:
             kp[list(model.keypoint_names).index("shaft_begin")] = begin
-    box = _box(np.concatenate(pts), model.sbin / pyr.scales[lev])
+    box = _box(pts, s)
     return ToolDetection(score, lev, float(pyr.scales[lev]), i, kp, end, begin, angle, box, skel, (int(y), int(x)),
                          shaft_cells, int(j))
 
