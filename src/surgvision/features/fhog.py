@@ -64,27 +64,34 @@ def _histograms(im, sbin, uu, vv, n_parts):
         col_s[x] = min(x, W - 2)
     for part in prange(n_parts):
         hist = parts[part]
+        # votes of one pixel row, by horizontal cell (shifted by one: column 0 is cell -1); the
+        # vertical weights are the same along a row, so a row is voted into two cell rows at once:
+        # half the scattered additions of voting every pixel into four cells
+        row = np.zeros((bw + 2, 18), np.float32)
         y0 = 1 + (rows * part) // n_parts
         y1 = 1 + (rows * (part + 1)) // n_parts
         for y in range(y0, y1):
             sy = min(y, H - 2)
             yp = (y + 0.5) / sbin - 0.5
             iyp = int(np.floor(yp))
-            vy0 = yp - iyp
-            vy1 = 1.0 - vy0
+            vy0 = np.float32(yp - iyp)
+            vy1 = np.float32(1.0) - vy0
+            row[:] = 0.0
             for x in range(1, vis_w - 1):
                 sx = col_s[x]
                 best_v = -1.0
                 dx = 0.0
                 dy = 0.0
+                # selects rather than branches: which channel and orientation win is noise-like,
+                # and mispredicted branches were most of this loop's time
                 for c in range(C):
                     ddx = im[sy, sx + 1, c] - im[sy, sx - 1, c]
                     ddy = im[sy + 1, sx, c] - im[sy - 1, sx, c]
                     v = ddx * ddx + ddy * ddy
-                    if v > best_v:
-                        best_v = v
-                        dx = ddx
-                        dy = ddy
+                    take = v > best_v
+                    best_v = v if take else best_v
+                    dx = ddx if take else dx
+                    dy = ddy if take else dy
                 v = np.sqrt(best_v)
                 # voc-dpm's snapping: the largest |<u_o, g>| over 9 directions, the sign picks o or o+9
                 best_dot = 0.0
@@ -93,23 +100,23 @@ def _histograms(im, sbin, uu, vv, n_parts):
                 for o in range(9):
                     dot = uu[o] * dx + vv[o] * dy
                     a = abs(dot)
-                    if a > best_dot:
-                        best_dot = a
-                        best_o = o
-                        best_s = dot
-                if best_s < 0.0:
-                    best_o += 9
+                    take = a > best_dot
+                    best_dot = a if take else best_dot
+                    best_o = o if take else best_o
+                    best_s = dot if take else best_s
+                best_o += 9 if best_s < 0.0 else 0
                 ixp = col_i[x]
                 vx0 = col_w[x]
-                vx1 = 1.0 - vx0
-                if ixp >= 0 and iyp >= 0:
-                    hist[iyp, ixp, best_o] += vx1 * vy1 * v
-                if ixp + 1 < bw and iyp >= 0:
-                    hist[iyp, ixp + 1, best_o] += vx0 * vy1 * v
-                if ixp >= 0 and iyp + 1 < bh:
-                    hist[iyp + 1, ixp, best_o] += vx1 * vy0 * v
-                if ixp + 1 < bw and iyp + 1 < bh:
-                    hist[iyp + 1, ixp + 1, best_o] += vx0 * vy0 * v
+                row[ixp + 1, best_o] += (1.0 - vx0) * v
+                row[ixp + 2, best_o] += vx0 * v
+            if iyp >= 0:
+                for ix in range(bw):
+                    for o in range(18):
+                        hist[iyp, ix, o] += vy1 * row[ix + 1, o]
+            if iyp + 1 < bh:
+                for ix in range(bw):
+                    for o in range(18):
+                        hist[iyp + 1, ix, o] += vy0 * row[ix + 1, o]
     out = parts[0].copy()
     for part in range(1, n_parts):
         out += parts[part]
