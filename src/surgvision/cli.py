@@ -185,6 +185,39 @@ def cmd_table_simulate(args) -> int:
     return 0
 
 
+def cmd_table_train(args) -> int:
+    from surgvision.table import perview
+
+    det = perview.train(args.data, args.backend, args.out, seed=args.seed)
+    print(f"{args.backend} detector: {len(det.class_names)} classes, {det.stats['views']} views "
+          f"({det.stats['views_not_segmented']} not segmented, their masks used), {det.stats['seconds']} s -> {args.out}")
+    return 0
+
+
+def cmd_table_val(args) -> int:
+    from surgvision.io.atomic import write_json
+    from surgvision.table import perview
+
+    det = perview.load(args.model)
+    report, _, results = perview.validate(det, args.data)
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        write_json(out / "report.json", report)
+        write_json(out / "predictions.json", results)
+        perview.plot_validation(report, det.class_names, out / "validation.png")
+    if args.json:
+        print(json.dumps(report))
+    else:
+        for kind, name in (("bbox", "box"), ("segm", "mask")):
+            r = report[kind]
+            print(f"{name:4s} AP {r['AP']:5.1f}  AP50 {r['AP50']:5.1f}   ({report['instances']} instances, "
+                  f"{report['images']} images)")
+        print("per-class mask AP: " + ", ".join(f"{k} {v}" for k, v in report["segm"]["per_class_AP"].items()))
+        print(f"median prediction time per view: {report['median_predict_s'] * 1e3:.0f} ms")
+    return 0
+
+
 def cmd_table_plan(args) -> int:
     from surgvision.io.atomic import write_json
     from surgvision.table.planning import PoseSampler, plan_to_dict
@@ -502,6 +535,20 @@ def build_parser() -> argparse.ArgumentParser:
                     help="instead: rendered calibration-board views with their poses (for 'table calibrate')")
     _add_batch_args(si)
     si.set_defaults(func=cmd_table_simulate)
+
+    tr = ts.add_parser("train", help="train a per-view instrument detector from single-instrument photos")
+    tr.add_argument("--data", required=True, help="singles folder: inst_XX/*.png with inst_XX/masks/, BG/*.png")
+    tr.add_argument("--backend", default="classical", help="detector backend (default classical)")
+    tr.add_argument("--out", required=True, help="model path (writes .npz + .json)")
+    tr.add_argument("--seed", type=int, default=0)
+    tr.set_defaults(func=cmd_table_train)
+
+    va = ts.add_parser("val", help="COCO box and mask AP of a detector on label images (im_N.png + masks/)")
+    va.add_argument("--model", required=True)
+    va.add_argument("--data", required=True, help="folder of images with masks/ label images (pixel = class id)")
+    va.add_argument("--out", help="folder for report.json, predictions.json (COCO results) and validation.png")
+    va.add_argument("--json", action="store_true", help="print the report as JSON")
+    va.set_defaults(func=cmd_table_val)
 
     pl = ts.add_parser("plan", help="home pose + random viewpoints by the paper's Eq. 3, for a robot controller")
     pl.add_argument("--views", type=_positive_int, default=15)

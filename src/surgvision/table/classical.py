@@ -1,0 +1,339 @@
+"""The ``classical`` per-view instrument detector: cloth colour model, instances, linear classifier.
+
+The MVVS paper feeds its voting with Mask R-CNN (sec. 2.1); this backend is its CPU-trainable
+counterpart with the same output (instance masks, class ids, scores). Steps and why:
+
+1. **Cloth model.** The table is covered by one cloth, so "not cloth" is a strong instrument cue.
+   The cloth's colour is local, though: the single-instrument photos and the views differ in
+   lighting, vignetting and folds, and a global colour model (a Gaussian mixture over Lab pixels
+   of the empty tables, tried first) segmented 24 of 216 training photos. So the cloth colour is
+   the median of a ~120-pixel window (wider than any instrument) and a pixel is foreground where
+   its Lab distance to it exceeds the 99.9th percentile of that distance on the empty tables
+   (folds, texture). On the validation images 98 % of the annotated instruments then have a
+   component with IoU >= 0.5. Near-black pixels (the depth-invalid holes of the published images)
+   join an adjacent foreground.
+2. **Instances** are the connected components of the foreground (instruments on a scrub-nurse table
+   rarely touch; touching ones merge, a known limit). Components smaller than ``min_area`` pixels
+   are noise.
+3. **Features** of a rotation-normalised instance: the component's minimal-area rectangle is turned
+   so its long side is horizontal and cut to 48 x 160 pixels; FHOG (the project's, 31 channels) of
+   the masked crop, the downsampled mask, the rectangle's length and width and the mask's area
+   (the camera's height over the table is nearly fixed, so size is a cue), the number of holes
+   (finger rings) and the Lab mean and spread of the instrument's pixels.
+4. **Classifier**: multinomial logistic regression (scikit-learn) over standardised features with
+   a background class (components of the empty tables and stray regions of the training photos),
+   trained on the four symmetric versions of each crop (turned 180 degrees, mirrored both ways:
+   the rectangle does not say which end is which); at prediction the class probabilities of the
+   four versions are averaged. Logistic regression gives probabilities directly, calibrated on the
+   training set by construction of its loss; scores are those probabilities.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from surgvision.errors import InputError
+from surgvision.log import logger as log
+from surgvision.log import progress as progress_
+
+FORMAT = "surgvision-classical-detector"
+VERSION = 1
+CROP = (48, 160)
+MEDIAN_KERNEL = 31  # cells of the 4x-reduced image: ~120 px
+BLACK = 25    # max(R, G, B) below this: no colour information (depth hole)
+
+
+
+@dataclass
+class Instances:
+    """Per-view predictions: ``masks`` (n, H, W) bool, ``class_ids`` (n,) int, ``scores`` (n,)."""
+
+    masks: np.ndarray
+    class_ids: np.ndarray
+    scores: np.ndarray
+
+
+def _lab(image) -> np.ndarray:
+    import cv2
+
+    return cv2.cvtColor(cv2.GaussianBlur(image, (3, 3), 0), cv2.COLOR_RGB2LAB)
+
+
+def cloth_distance(image, kernel: int = MEDIAN_KERNEL) -> np.ndarray:
+    """Per pixel, the Lab distance (lightness weighted 0.7) to the local cloth colour: the median
+    of a ``kernel``-cell window on the image reduced 4 times (about 120 pixels: wider than any
+    instrument, so the median is cloth)."""
+    import cv2
+
+    lab = _lab(image).astype(np.float32)
+    small = cv2.resize(lab, None, fx=0.25, fy=0.25, interpolation=cv2.INTER_AREA)
+    bg = np.stack([cv2.medianBlur(np.ascontiguousarray(small[..., c]).astype(np.uint8), kernel)
+                   for c in range(3)], axis=-1).astype(np.float32)
+    bg = cv2.resize(bg, (image.shape[1], image.shape[0]), interpolation=cv2.INTER_LINEAR)
+    d = lab - bg
+    d[..., 0] *= 0.7
+    return np.sqrt((d * d).sum(axis=-1))
+
+
+def fit_threshold(backgrounds, quantile: float = 99.9, floor: float = 12.0) -> float:
+    """Foreground threshold: the ``quantile`` of :func:`cloth_distance` over the empty tables
+    (their folds and texture), at least ``floor``."""
+    vals = [np.percentile(cloth_distance(im)[im.max(axis=2) >= BLACK], quantile) for im in backgrounds]
+    if not vals:
+        raise InputError("no background images", field="backgrounds")
+    return float(max(floor, np.median(vals)))
+
+
+def foreground(image, threshold: float) -> np.ndarray:
+    """Boolean map of pixels away from the local cloth colour (step 1). Near-black pixels (depth
+    holes) next to the foreground join it; then a 3x3 opening and a 7x7 closing."""
+    import cv2
+
+    black = image.max(axis=2) < BLACK
+    fg = ((cloth_distance(image) > threshold) & ~black).astype(np.uint8)
+    near = cv2.dilate(fg, np.ones((9, 9), np.uint8)).astype(bool)
+    fg[black & near] = 1
+    fg = cv2.morphologyEx(fg, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    fg = cv2.morphologyEx(fg, cv2.MORPH_CLOSE, np.ones((7, 7), np.uint8))
+    return fg.astype(bool)
+
+
+def components(fg, min_area: int = 150) -> list[np.ndarray]:
+    """Connected components of a foreground map with at least ``min_area`` pixels (step 2)."""
+    import cv2
+
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(fg.astype(np.uint8), connectivity=8)
+    return [lab == k for k in range(1, n) if stats[k, cv2.CC_STAT_AREA] >= min_area]
+
+
+def _canonical(image, mask):
+    """The instance turned long side horizontal, cut to CROP; returns crop, mask crop, (long, short)."""
+    import cv2
+
+    ys, xs = np.nonzero(mask)
+    pts = np.stack([xs, ys], axis=1).astype(np.float32)
+    (cx, cy), (w, h), ang = cv2.minAreaRect(pts)
+    if w < h:
+        w, h, ang = h, w, ang + 90.0
+    long_, short = max(w, 1.0), max(h, 1.0)
+    Hc, Wc = CROP
+    s = min(Wc / (long_ * 1.1), Hc / (short * 1.2))
+    M = cv2.getRotationMatrix2D((cx, cy), ang, s)
+    M[0, 2] += Wc / 2.0 - cx
+    M[1, 2] += Hc / 2.0 - cy
+    crop = cv2.warpAffine(image, M, (Wc, Hc), flags=cv2.INTER_LINEAR, borderValue=0)
+    mcrop = cv2.warpAffine(mask.astype(np.uint8), M, (Wc, Hc), flags=cv2.INTER_NEAREST, borderValue=0)
+    return crop, mcrop, (long_, short)
+
+
+def _variants(crop, mcrop):
+    return [(crop, mcrop), (crop[::-1, ::-1], mcrop[::-1, ::-1]), (crop[::-1], mcrop[::-1]),
+            (crop[:, ::-1], mcrop[:, ::-1])]
+
+
+def instance_features(image, mask) -> np.ndarray:
+    """Feature vectors ``(4, D)`` of one instance, one per symmetric version of its crop (step 3)."""
+    import cv2
+
+    from surgvision.features.fhog import fhog
+
+    crop, mcrop, (long_, short) = _canonical(image, mask)
+    area = float(mask.sum())
+    contours, hier = cv2.findContours(mask.astype(np.uint8), cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+    holes = 0
+    if hier is not None:
+        holes = sum(1 for k in range(len(contours)) if hier[0][k][3] >= 0 and cv2.contourArea(contours[k]) >= 20)
+    lab = _lab(image)[mask.astype(bool)].astype(np.float64)
+    shape = np.array([np.log(long_), np.log(short), np.log(area), area / (long_ * short), min(holes, 4),
+                      *(lab.mean(axis=0) / 255.0), *(lab.std(axis=0) / 255.0)])
+    out = []
+    for c, m in _variants(crop, mcrop):
+        masked = np.ascontiguousarray(c * m[..., None])
+        h = fhog(masked.astype(np.float32), 8, reduced=False)
+        small = cv2.resize(np.ascontiguousarray(m).astype(np.float32), (40, 12), interpolation=cv2.INTER_AREA)
+        out.append(np.concatenate([h.ravel(), small.ravel(), shape]))
+    return np.stack(out)
+
+
+def _match(comps, gt_mask):
+    """Index of the component with the largest IoU with ``gt_mask``, and the IoUs."""
+    ious = np.array([(c & gt_mask).sum() / max((c | gt_mask).sum(), 1) for c in comps])
+    return (int(np.argmax(ious)) if len(ious) else -1), ious
+
+
+class ClassicalDetector:
+    """Cloth model + components + logistic regression; see the module docstring.
+
+    Parameters
+    ----------
+    class_names : list of str
+        Names of classes 1..n (0 is the background).
+    min_area : int
+        Smallest instance, in pixels.
+    """
+
+    def __init__(self, class_names, min_area: int = 150):
+        self.class_names = list(class_names)
+        self.min_area = int(min_area)
+        self.threshold = None
+        self.mean = self.scale = self.coef = self.intercept = None
+
+    # -- learning ---------------------------------------------------------------------------
+    def fit(self, views, backgrounds, C: float = 0.05, seed: int = 0, progress: bool = False):
+        """Learn from single-instrument views (:func:`surgvision.table.instruments.list_singles`).
+
+        Every view is segmented like a test view; the component that overlaps its mask best (IoU
+        >= 0.5) is a positive of its class, components with IoU < 0.1 and every component of the
+        empty tables are background."""
+        from sklearn.linear_model import LogisticRegression
+
+        from surgvision.table.instruments import read_mask, read_rgb
+
+        t0 = time.perf_counter()
+        bg_images = [read_rgb(p) for p in backgrounds]
+        photos = []
+        for v in views:
+            im = read_rgb(v.image)
+            gt = read_mask(v.mask, im.shape).astype(bool)
+            if not gt.any():
+                raise InputError("empty mask", source=v.mask)
+            photos.append((im, gt))
+        self.threshold = fit_threshold(bg_images)
+        X, y = [], []
+        missed = 0
+        for v, (im, gt) in zip(views, progress_(photos, "training views") if progress else photos):
+            comps = components(foreground(im, self.threshold), self.min_area)
+            k, ious = _match(comps, gt)
+            if k < 0 or ious[k] < 0.5:
+                missed += 1
+                # the annotated mask itself still teaches the class
+                comps.append(gt)
+                k = len(comps) - 1
+                ious = np.append(ious, 1.0)
+            for i, c in enumerate(comps):
+                if i == k:
+                    X.append(instance_features(im, c))
+                    y += [v.class_id] * 4
+                elif ious[i] < 0.1:
+                    X.append(instance_features(im, c))
+                    y += [0] * 4
+        for im in bg_images:
+            for c in components(foreground(im, self.threshold), self.min_area):
+                X.append(instance_features(im, c))
+                y += [0] * 4
+        X = np.concatenate(X)
+        y = np.asarray(y)
+        self.mean = X.mean(axis=0)
+        self.scale = X.std(axis=0) + 1e-6
+        clf = LogisticRegression(C=C, max_iter=3000, random_state=seed)
+        clf.fit((X - self.mean) / self.scale, y)
+        coef = np.zeros((len(self.class_names) + 1, X.shape[1]))
+        icpt = np.full(len(self.class_names) + 1, -1e3)  # classes never seen in training never win
+        coef[clf.classes_] = clf.coef_
+        icpt[clf.classes_] = clf.intercept_
+        self.coef, self.intercept = coef, icpt
+        self.stats = {"views": len(views), "views_not_segmented": missed, "examples": int(len(y)),
+                      "background_examples": int((y == 0).sum()), "seconds": round(time.perf_counter() - t0, 1)}
+        log.info("classical detector: %s", self.stats)
+        return self
+
+    # -- prediction -------------------------------------------------------------------------
+    def class_probabilities(self, feats) -> np.ndarray:
+        """Mean over the symmetric versions of the softmax probabilities, ``(n_classes + 1,)``."""
+        z = ((feats - self.mean) / self.scale) @ self.coef.T + self.intercept
+        z -= z.max(axis=1, keepdims=True)
+        p = np.exp(z)
+        p /= p.sum(axis=1, keepdims=True)
+        return p.mean(axis=0)
+
+    def predict(self, image, top: int = 2, min_score: float = 0.02) -> Instances:
+        """Instances of one RGB view: each component gives its ``top`` likeliest instrument classes
+        as separate predictions (COCO evaluation rewards a ranked second guess at a lower score)."""
+        if self.coef is None:
+            raise InputError("the detector is not trained", field="model")
+        im = np.asarray(image)
+        if im.ndim != 3 or im.shape[2] != 3 or im.dtype != np.uint8:
+            raise InputError(f"expected an H x W x 3 uint8 RGB image, got {im.dtype} {im.shape}", field="image")
+        masks, cls, scores = [], [], []
+        for c in components(foreground(im, self.threshold), self.min_area):
+            p = self.class_probabilities(instance_features(im, c))
+            order = np.argsort(-p[1:])[:top] + 1
+            for k in order:
+                if p[k] >= min_score:
+                    masks.append(c)
+                    cls.append(int(k))
+                    scores.append(float(p[k]))
+        H, W = im.shape[:2]
+        return Instances(np.array(masks, bool).reshape(-1, H, W), np.array(cls, np.int64), np.array(scores))
+
+    # -- files ------------------------------------------------------------------------------
+    def save(self, path) -> tuple[Path, Path]:
+        """``path.npz`` (arrays) and ``path.json`` (versioned metadata), both written atomically."""
+        from surgvision.io.atomic import atomic_path, write_json
+        from surgvision.pose.model import write_npz
+
+        base = Path(path).with_suffix("")
+        base.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_path(base.with_suffix(".npz")) as tmp:
+            write_npz(tmp, {"mean": self.mean, "scale": self.scale,
+                            "coef": self.coef, "intercept": self.intercept})
+        write_json(base.with_suffix(".json"), {"format": FORMAT, "version": VERSION, "backend": "classical",
+                                               "class_names": self.class_names, "min_area": self.min_area,
+                                               "threshold": self.threshold,
+                                               "crop": list(CROP), "training": getattr(self, "stats", {})})
+        return base.with_suffix(".npz"), base.with_suffix(".json")
+
+
+def load_classical(path) -> ClassicalDetector:
+    """Read and validate a model written by :meth:`ClassicalDetector.save`."""
+    import zipfile
+
+    from surgvision.io.jsonfile import read_json
+
+    base = Path(path).with_suffix("")
+    jpath, npath = base.with_suffix(".json"), base.with_suffix(".npz")
+    meta = read_json(jpath, "detector metadata")
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise InputError(f"not a {FORMAT} file", jpath, "format")
+    if meta.get("version") != VERSION:
+        raise InputError(f"detector version {meta.get('version')!r}; this surgvision reads version {VERSION}",
+                         jpath, "version")
+    names = meta.get("class_names")
+    if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
+        raise InputError("expected a non-empty list of names", jpath, "class_names")
+    area = meta.get("min_area")
+    if not isinstance(area, int) or isinstance(area, bool) or area < 1:
+        raise InputError(f"must be a positive integer, got {area!r}", jpath, "min_area")
+    if meta.get("crop") != list(CROP):
+        raise InputError(f"crop {meta.get('crop')!r}; this surgvision uses {list(CROP)}", jpath, "crop")
+    try:
+        with open(npath, "rb") as fh, np.load(fh, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise InputError("detector arrays not found", source=npath) from None
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as e:
+        raise InputError(f"corrupt or truncated detector arrays: {e}", source=npath) from None
+    thr = meta.get("threshold")
+    if not isinstance(thr, (int, float)) or isinstance(thr, bool) or not np.isfinite(thr) or thr <= 0:
+        raise InputError(f"must be a positive number, got {thr!r}", jpath, "threshold")
+    for key in ("mean", "scale", "coef", "intercept"):
+        if key not in arrays:
+            raise InputError("missing array", npath, key)
+        if not np.all(np.isfinite(arrays[key])):
+            raise InputError("non-finite values", npath, key)
+    n = len(names) + 1
+    d = arrays["mean"].shape
+    if (len(d) != 1 or arrays["scale"].shape != d
+            or arrays["coef"].shape != (n, d[0]) or arrays["intercept"].shape != (n,) or (arrays["scale"] <= 0).any()):
+        raise InputError("array shapes do not fit together (mean/scale (D,), coef (n+1, D), "
+                         "intercept (n+1,))", source=npath)
+    det = ClassicalDetector(names, area)
+    det.threshold = float(thr)
+    det.mean, det.scale, det.coef, det.intercept = (arrays[k].astype(np.float64)
+                                                    for k in ("mean", "scale", "coef", "intercept"))
+    det.stats = meta.get("training", {})
+    return det

@@ -1,0 +1,132 @@
+"""Real instrument images on disk: single-instrument photos for training, label images for validation.
+
+Layouts (those of the MVVS authors' ``rsn-instruments-2022`` release, described in
+``../shared/README.md``):
+
+* singles: ``DIR/inst_XX/inst_XX_K.png`` with ``DIR/inst_XX/masks/inst_XX_K.png`` (binary mask of
+  the one instrument), and ``DIR/BG/*.png`` empty-table images. Class id of ``inst_XX`` is
+  ``XX + 1`` (0 is the background).
+* label images: ``DIR/im_N.png`` with ``DIR/masks/im_N.png``, pixel value = class id (1..n), 0 =
+  background, at most one instance per class per image.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from surgvision.errors import InputError
+
+_INST = re.compile(r"^inst_(\d+)$")
+
+
+@dataclass
+class SingleView:
+    """One photo of one instrument alone on the cloth."""
+
+    image: Path
+    mask: Path
+    class_id: int
+
+
+def read_rgb(path) -> np.ndarray:
+    """An image as ``H x W x 3`` RGB uint8; a corrupt or missing file raises :class:`InputError`."""
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise InputError("unreadable or corrupt image", source=path)
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def read_mask(path, shape=None, binary: bool = True) -> np.ndarray:
+    """A mask or label image as ``H x W`` uint8 (binary: 0/1); checked against ``shape``."""
+    import cv2
+
+    m = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if m is None:
+        raise InputError("unreadable or corrupt mask", source=path)
+    if m.ndim == 3:
+        m = m[..., 0]
+    if shape is not None and m.shape != tuple(shape[:2]):
+        raise InputError(f"mask is {m.shape[1]}x{m.shape[0]}, its image is {shape[1]}x{shape[0]}", source=path)
+    return (m > 0).astype(np.uint8) if binary else m.astype(np.uint8)
+
+
+def list_singles(folder) -> tuple[list[SingleView], list[Path], list[str]]:
+    """Single-instrument views, background images and class names (index = class id - 1).
+
+    Every view needs its mask; a class folder without views or a ``BG`` folder without images is
+    refused, naming the folder."""
+    root = Path(folder)
+    if not root.is_dir():
+        raise InputError("singles folder not found", source=root)
+    classes = sorted((p for p in root.iterdir() if p.is_dir() and _INST.match(p.name)),
+                     key=lambda p: int(_INST.match(p.name).group(1)))
+    if not classes:
+        raise InputError("no inst_XX class folders", source=root)
+    names = [f"inst_{int(_INST.match(p.name).group(1)):02d}" for p in classes]
+    views = []
+    for p in classes:
+        cid = int(_INST.match(p.name).group(1)) + 1
+        images = sorted(q for q in p.iterdir() if q.suffix.lower() == ".png")
+        if not images:
+            raise InputError("class folder has no images", source=p)
+        for q in images:
+            m = p / "masks" / q.name
+            if not m.is_file():
+                raise InputError("cut-out without its mask", source=q, field=str(m.relative_to(root)))
+            views.append(SingleView(q, m, cid))
+    if [int(_INST.match(p.name).group(1)) for p in classes] != list(range(len(classes))):
+        raise InputError("class folders must be inst_00 .. inst_{n-1} without gaps", source=root)
+    bg_dir = root / "BG"
+    backgrounds = sorted(q for q in bg_dir.iterdir() if q.suffix.lower() == ".png") if bg_dir.is_dir() else []
+    if not backgrounds:
+        raise InputError("background folder has no images", source=bg_dir)
+    return views, backgrounds, names
+
+
+def label_images_to_coco(folder, n_classes: int | None = None) -> tuple[dict, list[Path]]:
+    """COCO instances of a label-image folder (one instance per class present in an image).
+
+    Returns the COCO dict (image ids 1.., file names relative to ``folder``) and the image paths."""
+    from surgvision.io.coco import encode_mask
+
+    root = Path(folder)
+    if not root.is_dir():
+        raise InputError("folder not found", source=root)
+    images = sorted((q for q in root.iterdir() if q.suffix.lower() == ".png"),
+                    key=lambda q: [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", q.name)])
+    if not images:
+        raise InputError("no .png images", source=root)
+    out_images, anns = [], []
+    max_id = 0
+    for k, q in enumerate(images, start=1):
+        mpath = root / "masks" / q.name
+        if not mpath.is_file():
+            raise InputError("image without its label image", source=q, field=f"masks/{q.name}")
+        import cv2
+
+        shape = cv2.imread(str(q), cv2.IMREAD_UNCHANGED)
+        if shape is None:
+            raise InputError("unreadable or corrupt image", source=q)
+        lab = read_mask(mpath, shape.shape, binary=False)
+        out_images.append({"id": k, "file_name": q.name, "height": int(lab.shape[0]), "width": int(lab.shape[1])})
+        for c in np.unique(lab):
+            if c == 0:
+                continue
+            if n_classes is not None and c > n_classes:
+                raise InputError(f"class id {int(c)} but the model knows {n_classes} classes", source=mpath)
+            m = lab == c
+            ys, xs = np.nonzero(m)
+            anns.append({"id": len(anns) + 1, "image_id": k, "category_id": int(c), "iscrowd": 0,
+                         "area": float(m.sum()), "segmentation": encode_mask(m),
+                         "bbox": [float(xs.min()), float(ys.min()), float(xs.max() - xs.min() + 1),
+                                  float(ys.max() - ys.min() + 1)]})
+            max_id = max(max_id, int(c))
+    n = n_classes or max_id
+    cats = [{"id": c, "name": f"inst_{c - 1:02d}"} for c in range(1, n + 1)]
+    return {"images": out_images, "annotations": anns, "categories": cats}, images

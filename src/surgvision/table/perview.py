@@ -1,0 +1,123 @@
+"""Per-view instrument detectors behind one interface: train, load, validate (``table train/val``).
+
+A detector maps an RGB view to :class:`~surgvision.table.classical.Instances` (masks, class ids,
+scores), exported as COCO results; the voting reads only those. Backends: ``classical``
+(:mod:`surgvision.table.classical`). Mask R-CNN is planned behind the same functions.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from surgvision.errors import InputError
+
+BACKENDS = ("classical",)
+
+
+def train(data, backend: str = "classical", out=None, seed: int = 0, progress: bool = True):
+    """Train a detector from a singles folder (:func:`surgvision.table.instruments.list_singles`)
+    and write it to ``out`` (``.npz`` + ``.json``); returns the detector."""
+    from surgvision.table.classical import ClassicalDetector
+    from surgvision.table.instruments import list_singles
+
+    if backend not in BACKENDS:
+        raise InputError(f"unknown backend {backend!r}; available: {', '.join(BACKENDS)}", field="--backend")
+    views, backgrounds, names = list_singles(data)
+    det = ClassicalDetector(names).fit(views, backgrounds, seed=seed, progress=progress)
+    if out is not None:
+        det.save(out)
+    return det
+
+
+def load(path):
+    """Load a detector model (the backend is named in its JSON)."""
+    from surgvision.io.jsonfile import read_json
+    from surgvision.table.classical import load_classical
+
+    meta = read_json(Path(path).with_suffix(".json"), "detector metadata")
+    backend = meta.get("backend") if isinstance(meta, dict) else None
+    if backend != "classical":
+        raise InputError(f"unknown detector backend {backend!r}", Path(path).with_suffix(".json"), "backend")
+    return load_classical(path)
+
+
+def validate(det, data, progress: bool = True) -> tuple[dict, dict, list[dict]]:
+    """COCO box and mask AP of ``det`` on a label-image folder; returns (report, gt, results)."""
+    import time
+
+    from surgvision.log import progress as bar
+    from surgvision.table.detval import coco_ap, predictions_to_coco
+    from surgvision.table.instruments import label_images_to_coco, read_rgb
+
+    gt, paths = label_images_to_coco(data, len(det.class_names))
+    results, times = [], []
+    for im, p in zip(gt["images"], bar(paths, "views", enabled=None if progress else False)):
+        img = read_rgb(p)
+        t0 = time.perf_counter()
+        inst = det.predict(img)
+        times.append(time.perf_counter() - t0)
+        results += predictions_to_coco(inst, im["id"])
+    report = coco_ap(gt, results)
+    report["images"] = len(paths)
+    report["instances"] = len(gt["annotations"])
+    report["median_predict_s"] = round(float(np.median(times)), 4)
+    report["confusion"] = confusion(gt, results, len(det.class_names))
+    return report, gt, results
+
+
+def confusion(gt: dict, results: list[dict], n_classes: int, iou: float = 0.5) -> list[list[int]]:
+    """Rows: true class 1..n; columns: predicted class 1..n, then "missed". Each annotated instance
+    takes the class of the highest-scoring prediction whose mask overlaps it with IoU >= ``iou``."""
+    from pycocotools import mask as mask_utils
+
+    C = np.zeros((n_classes, n_classes + 1), int)
+    by_image: dict = {}
+    for r in results:
+        by_image.setdefault(r["image_id"], []).append(r)
+    for a in gt["annotations"]:
+        preds = sorted(by_image.get(a["image_id"], []), key=lambda r: -r["score"])
+        g = {"size": a["segmentation"]["size"], "counts": a["segmentation"]["counts"].encode("ascii")}
+        col = n_classes
+        if preds:
+            d = [{"size": r["segmentation"]["size"], "counts": r["segmentation"]["counts"].encode("ascii")} for r in preds]
+            ious = mask_utils.iou(d, [g], [0])[:, 0]
+            hit = np.flatnonzero(ious >= iou)
+            if hit.size:
+                col = preds[hit[0]]["category_id"] - 1
+        C[a["category_id"] - 1, col] += 1
+    return C.tolist()
+
+
+def plot_validation(report: dict, class_names, path) -> None:
+    """Confusion matrix and per-class mask/box AP, one PNG (written atomically)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from surgvision.io.atomic import atomic_path
+
+    C = np.array(report["confusion"])
+    fig, (a, b) = plt.subplots(1, 2, figsize=(14, 6))
+    a.imshow(C, cmap="Blues")
+    a.set_xticks(range(C.shape[1]), [n[-2:] for n in class_names] + ["miss"], rotation=90)
+    a.set_yticks(range(C.shape[0]), class_names)
+    for (i, j), v in np.ndenumerate(C):
+        if v:
+            a.text(j, i, str(v), ha="center", va="center", fontsize=7)
+    a.set_xlabel("predicted (best-scoring mask with IoU >= 0.5)")
+    a.set_title("confusion on the validation instances")
+    x = np.arange(len(class_names))
+    for k, (kind, off) in enumerate((("segm", -0.2), ("bbox", 0.2))):
+        per = report[kind]["per_class_AP"]
+        b.bar(x + off, [per.get(n, 0.0) for n in class_names], 0.4,
+              label=f"{'mask' if kind == 'segm' else 'box'} AP (all {report[kind]['AP']}, AP50 {report[kind]['AP50']})")
+    b.set_xticks(x, class_names, rotation=90)
+    b.set_ylabel("AP (IoU 0.5:0.95), %")
+    b.legend()
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
+    plt.close(fig)

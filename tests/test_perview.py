@@ -1,0 +1,141 @@
+"""Per-view detector: classical backend, COCO AP, model files, bad input, real images."""
+
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+
+from surgvision.cli import main
+from surgvision.data import dataset
+from surgvision.errors import InputError
+from surgvision.io.coco import encode_mask
+from surgvision.sim.singles import write_labelled, write_singles
+from surgvision.table import perview
+from surgvision.table.classical import load_classical
+from surgvision.table.detval import coco_ap
+
+
+@pytest.fixture(scope="module")
+def singles(tmp_path_factory):
+    return write_singles(tmp_path_factory.mktemp("singles"))
+
+
+@pytest.fixture(scope="module")
+def trained(singles, tmp_path_factory):
+    out = tmp_path_factory.mktemp("model") / "det"
+    return perview.train(singles, out=out, progress=False), out
+
+
+def test_finds_and_names_rendered_instruments(trained, tmp_path):
+    det, _ = trained
+    labelled = write_labelled(tmp_path / "val")
+    report, gt, results = perview.validate(det, labelled, progress=False)
+    # three images with every class once, drawn by the simulator: the truth is known exactly
+    assert report["instances"] == 9
+    assert np.trace(np.array(report["confusion"])[:, :3]) >= 8
+    assert report["segm"]["AP50"] >= 80 and report["bbox"]["AP50"] >= 80
+
+
+def test_model_round_trip_gives_identical_predictions(trained, tmp_path):
+    det, path = trained
+    again = load_classical(path)
+    img = cv2.cvtColor(cv2.imread(str(write_labelled(tmp_path / "v") / "im_1.png")), cv2.COLOR_BGR2RGB)
+    a, b = det.predict(img), again.predict(img)
+    assert np.array_equal(a.masks, b.masks) and np.array_equal(a.class_ids, b.class_ids)
+    np.testing.assert_allclose(a.scores, b.scores)
+
+
+def _gt_two_instances():
+    m1 = np.zeros((40, 60), bool)
+    m1[5:15, 5:25] = True
+    m2 = np.zeros((40, 60), bool)
+    m2[25:35, 30:55] = True
+    anns = [{"id": k + 1, "image_id": 1, "category_id": 1, "iscrowd": 0, "area": float(m.sum()),
+             "segmentation": encode_mask(m), "bbox": list(map(float, cv2.boundingRect(m.astype(np.uint8))))}
+            for k, m in enumerate((m1, m2))]
+    gt = {"images": [{"id": 1, "height": 40, "width": 60}], "annotations": anns,
+          "categories": [{"id": 1, "name": "a"}, {"id": 2, "name": "b"}]}
+    return gt, m1, m2
+
+
+def _res(m, cat, score):
+    return {"image_id": 1, "category_id": cat, "score": score, "segmentation": encode_mask(m),
+            "bbox": list(map(float, cv2.boundingRect(m.astype(np.uint8))))}
+
+
+def test_ap_by_hand():
+    gt, m1, m2 = _gt_two_instances()
+    assert coco_ap(gt, [_res(m1, 1, 0.9), _res(m2, 1, 0.8)])["segm"]["AP"] == 100.0
+    # one of two found, no false positive: precision 1 up to recall 0.5 -> 51 of COCO's 101 recall points
+    r = coco_ap(gt, [_res(m1, 1, 0.9)])
+    assert r["segm"]["AP50"] == pytest.approx(50.5, abs=0.1) and r["bbox"]["AP50"] == pytest.approx(50.5, abs=0.1)
+    # the right masks with the wrong class score nothing for class a
+    assert coco_ap(gt, [_res(m1, 2, 0.9), _res(m2, 2, 0.8)])["segm"]["per_class_AP"]["a"] == 0.0
+
+
+def _copy(singles, tmp_path):
+    dst = tmp_path / "s"
+    shutil.copytree(singles, dst)
+    return dst
+
+
+def test_bad_singles_folders(singles, tmp_path):
+    d = _copy(singles, tmp_path)
+    (d / "inst_01" / "masks" / "inst_01_2.png").unlink()
+    with pytest.raises(InputError, match="without its mask"):
+        perview.train(d, progress=False)
+    d = _copy(singles, tmp_path / "b")
+    cv2.imwrite(str(d / "inst_00" / "masks" / "inst_00_1.png"), np.zeros((10, 10), np.uint8))
+    with pytest.raises(InputError, match="mask is 10x10"):
+        perview.train(d, progress=False)
+    d = _copy(singles, tmp_path / "c")
+    cv2.imwrite(str(d / "inst_00" / "masks" / "inst_00_1.png"), np.zeros((240, 320), np.uint8))
+    with pytest.raises(InputError, match="empty mask"):
+        perview.train(d, progress=False)
+    d = _copy(singles, tmp_path / "d")
+    (d / "inst_02" / "inst_02_3.png").write_bytes(b"\x89PNG\r\n\x1a\n truncated")
+    with pytest.raises(InputError, match="corrupt image"):
+        perview.train(d, progress=False)
+    d = _copy(singles, tmp_path / "e")
+    for p in (d / "BG").iterdir():
+        p.unlink()
+    with pytest.raises(InputError, match="background folder has no images"):
+        perview.train(d, progress=False)
+
+
+def test_bad_model_files(trained, tmp_path, capsys):
+    _, path = trained
+    j = path.with_suffix(".json").read_text()
+    (tmp_path / "v.json").write_text(j.replace('"version": 1', '"version": 99'))
+    shutil.copy(path.with_suffix(".npz"), tmp_path / "v.npz")
+    with pytest.raises(InputError, match="version 99"):
+        load_classical(tmp_path / "v")
+    (tmp_path / "t.json").write_text(j)
+    (tmp_path / "t.npz").write_bytes(path.with_suffix(".npz").read_bytes()[:200])
+    with pytest.raises(InputError, match="truncated"):
+        load_classical(tmp_path / "t")
+    assert main(["table", "val", "--model", str(tmp_path / "t"), "--data", str(tmp_path)]) == 2
+    assert "truncated" in capsys.readouterr().err
+
+
+def test_cli_train_and_val(singles, tmp_path, capsys):
+    model = tmp_path / "m" / "det"
+    assert main(["table", "train", "--data", str(singles), "--out", str(model)]) == 0
+    val = write_labelled(tmp_path / "val")
+    assert main(["table", "val", "--model", str(model), "--data", str(val), "--out", str(tmp_path / "r")]) == 0
+    assert (tmp_path / "r" / "validation.png").stat().st_size > 1000
+    assert "mask AP" in capsys.readouterr().out
+
+
+REAL = dataset("rsn-instruments-2022")
+
+
+@pytest.mark.skipif(REAL is None, reason="real data rsn-instruments-2022 not found (set SURGVISION_DATA)")
+def test_real_validation_images(tmp_path):
+    """Trained only on the singles photos, measured on the 27 real validation images. The figure
+    (mask AP50 52.5 when written) is below the issue's target of 80; this guards against regress."""
+    det = perview.train(REAL / "singles", progress=False)
+    report, _, _ = perview.validate(det, REAL / "val", progress=False)
+    assert report["instances"] == 154
+    assert report["segm"]["AP50"] >= 45 and report["bbox"]["AP50"] >= 45
