@@ -156,7 +156,7 @@ def _range_63(tables, stripe, seg_type, a0, a1, Y, E):
     c0 + c1 + c2)``. Each cell is inserted at most three times per segment; nothing is rescanned.
     Kept apart from :func:`_range_topk` because scalars stay in registers (4x faster here)."""
     K = stripe.shape[0]
-    nS, H, W = tables.shape
+    _, H, W = tables.shape
     max_len = max(H, W) + 1
     sc = np.empty(max_len)
     f1 = np.empty(max_len)
@@ -235,7 +235,7 @@ def _range_topk(tables, stripe, seg_type, a0, a1, N, n_star, rule, Y, E):
     as q grows each interior boundary moves right by 0 or 1 (its remainder ``m q mod M`` says
     when), so every subsegment is a queue with a back (top k) and a front (suffix sums ``suf``)."""
     K = stripe.shape[0]
-    nS, H, W = tables.shape
+    _, H, W = tables.shape
     max_len = max(H, W) + 1
     sc = np.empty(max_len)
     M = N // n_star if rule == 0 else 1
@@ -330,7 +330,7 @@ def _range_topk(tables, stripe, seg_type, a0, a1, N, n_star, rule, Y, E):
 def _range_sorted(tables, stripe, seg_type, a0, a1, N, rule, Y, E):
     """Nmedian and Nrandom, recomputed per prefix (diagnostic rules of sec. 5.4.2 only)."""
     K = stripe.shape[0]
-    nS, H, W = tables.shape
+    _, H, W = tables.shape
     cells = np.empty((max(H, W) + 1, 2), np.int64)
     sc = np.empty(max(H, W) + 1)
     for a in range(a0, a1):
