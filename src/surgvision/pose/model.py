@@ -157,6 +157,18 @@ def write_npz(path, arrays: dict) -> None:
             zf.writestr(info, buf.getvalue())
 
 
+def read_npz(path, what: str = "model") -> dict:
+    """All arrays of an ``.npz`` (no pickles); a missing, corrupt or truncated file raises
+    :class:`InputError` naming it."""
+    try:
+        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:  # our handle: closed even on error
+            return {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise InputError(f"{what} arrays not found", source=path) from None
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as e:
+        raise InputError(f"corrupt or truncated {what} arrays: {e}", source=path) from None
+
+
 def _get(meta, key, kind, src):
     if key not in meta:
         raise InputError("missing", src, key)
@@ -181,13 +193,7 @@ def load_model(path) -> RPMModel:
     names = tuple(_get(meta, "keypoint_names", list, jpath))
     ees = _get(meta, "end_effectors", list, jpath)
     shafts = _get(meta, "shafts", list, jpath)
-    try:
-        with open(npath, "rb") as fh, np.load(fh, allow_pickle=False) as z:  # our handle: closed even on error
-            arrays = {k: z[k] for k in z.files}
-    except FileNotFoundError:
-        raise InputError("model arrays not found", source=npath) from None
-    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as e:
-        raise InputError(f"corrupt or truncated model arrays: {e}", source=npath) from None
+    arrays = read_npz(npath, "model")
 
     def arr(key):
         if key not in arrays:

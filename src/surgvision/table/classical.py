@@ -290,9 +290,8 @@ class ClassicalDetector:
 
 def load_classical(path) -> ClassicalDetector:
     """Read and validate a model written by :meth:`ClassicalDetector.save`."""
-    import zipfile
-
     from surgvision.io.jsonfile import read_json
+    from surgvision.pose.model import read_npz
 
     base = Path(path).with_suffix("")
     jpath, npath = base.with_suffix(".json"), base.with_suffix(".npz")
@@ -310,13 +309,7 @@ def load_classical(path) -> ClassicalDetector:
         raise InputError(f"must be a positive integer, got {area!r}", jpath, "min_area")
     if meta.get("crop") != list(CROP):
         raise InputError(f"crop {meta.get('crop')!r}; this surgvision uses {list(CROP)}", jpath, "crop")
-    try:
-        with open(npath, "rb") as fh, np.load(fh, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-    except FileNotFoundError:
-        raise InputError("detector arrays not found", source=npath) from None
-    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as e:
-        raise InputError(f"corrupt or truncated detector arrays: {e}", source=npath) from None
+    arrays = read_npz(npath, "detector")
     thr = meta.get("threshold")
     if not isinstance(thr, (int, float)) or isinstance(thr, bool) or not np.isfinite(thr) or thr <= 0:
         raise InputError(f"must be a positive number, got {thr!r}", jpath, "threshold")
