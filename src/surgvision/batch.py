@@ -90,7 +90,7 @@ class DaskExecutor(InProcess):
         items = list(items)
         if not items:
             return []
-        shared_f = self.client.scatter(shared, broadcast=True, hash=False) if shared is not None else None
+        shared_f = self._scatter(shared) if shared is not None else None
         futures = [self.client.submit(_run, fn, it, shared_f, retries=self.retries, pure=False) for it in items]
         index = {f.key: k for k, f in enumerate(futures)}
         out = [None] * len(items)
@@ -98,6 +98,20 @@ class DaskExecutor(InProcess):
         for f in bar:
             out[index[f.key]] = f.result()
         return out
+
+    def _scatter(self, shared):
+        """Broadcast ``shared`` to every worker. A job maps in rounds and broadcasts each round; a
+        worker that dies during a broadcast (the nanny restarts it) is waited for and the
+        broadcast retried, rather than failing the job (seen in CI once detection got faster)."""
+        from distributed.comm.core import CommClosedError
+
+        for attempt in range(3):
+            try:
+                return self.client.scatter(shared, broadcast=True, hash=False)
+            except (CommClosedError, OSError, TimeoutError):
+                if attempt == 2:
+                    raise
+                self.client.wait_for_workers(1, timeout=60)
 
     def close(self) -> None:
         self.client.close()
