@@ -121,17 +121,37 @@ def _raster_into(y0, x0, y1, x1, out):
     for k in range(n):
         out[k, 0] = y
         out[k, 1] = x
-        e2 = 2 * err
-        if e2 > -dy:
-            err -= dy
-            x += sx
-        if e2 < dx:
-            err += dx
-            y += sy
+        err, y, x = _step(err, y, x, dy, dx, sy, sx)
     return n
 
 
 NEG = -np.inf
+
+
+@njit(cache=True, inline="always")
+def _segment(stripe, seg_type, a, b):
+    """Shaft type ``j`` of the segment entering at stripe cell ``a`` towards ``b`` (-1: not
+    pooled) and its Bresenham set-up ``(L, dy, dx, sy, sx)``, as :func:`raster_line` draws it."""
+    K = stripe.shape[0]
+    j = seg_type[a * (K - 1) + (b if b < a else b - 1)] if a != b else -1
+    dy = abs(stripe[b, 0] - stripe[a, 0])
+    dx = abs(stripe[b, 1] - stripe[a, 1])
+    sy = 1 if stripe[b, 0] >= stripe[a, 0] else -1
+    sx = 1 if stripe[b, 1] >= stripe[a, 1] else -1
+    return j, max(dx, dy) + 1, dy, dx, sy, sx
+
+
+@njit(cache=True, inline="always")
+def _step(err, y, x, dy, dx, sy, sx):
+    """One Bresenham step: the next ``(err, y, x)``."""
+    e2 = 2 * err
+    if e2 > -dy:
+        err -= dy
+        x += sx
+    if e2 < dx:
+        err += dx
+        y += sy
+    return err, y, x
 
 
 @njit(cache=True, inline="always")
@@ -165,19 +185,10 @@ def _range_63(tables, stripe, seg_type, a0, a1, Y, E):
     for a in range(a0, a1):
         y0, x0 = stripe[a, 0], stripe[a, 1]
         for b in range(K):
-            if a == b:
+            j, L, dy, dx, sy, sx = _segment(stripe, seg_type, a, b)
+            if j < 0 or L < 6:
                 continue
-            j = seg_type[a * (K - 1) + (b if b < a else b - 1)]
-            if j < 0:
-                continue
-            y1, x1 = stripe[b, 0], stripe[b, 1]
-            dy, dx = abs(y1 - y0), abs(x1 - x0)
-            L = max(dx, dy) + 1
-            if L < 6:
-                continue
-            sy = 1 if y1 >= y0 else -1
-            sx = 1 if x1 >= x0 else -1
-            err = dx - dy  # Bresenham as in raster_line
+            err = dx - dy
             y, x = y0, x0
             p0 = p1 = p2 = NEG
             c0 = c1 = c2 = NEG
@@ -219,13 +230,7 @@ def _range_63(tables, stripe, seg_type, a0, a1, Y, E):
                     if tot > Yj[y, x]:
                         Yj[y, x] = tot
                         Ej[y, x] = a
-                e2 = 2 * err
-                if e2 > -dy:
-                    err -= dy
-                    x += sx
-                if e2 < dx:
-                    err += dx
-                    y += sy
+                err, y, x = _step(err, y, x, dy, dx, sy, sx)
 
 
 @njit(cache=True)
@@ -253,18 +258,9 @@ def _range_topk(tables, stripe, seg_type, a0, a1, N, n_star, rule, Y, E):
     for a in range(a0, a1):
         y0, x0 = stripe[a, 0], stripe[a, 1]
         for b in range(K):
-            if a == b:
+            j, L, dy, dx, sy, sx = _segment(stripe, seg_type, a, b)
+            if j < 0 or L < N:
                 continue
-            j = seg_type[a * (K - 1) + (b if b < a else b - 1)]
-            if j < 0:
-                continue
-            y1, x1 = stripe[b, 0], stripe[b, 1]
-            dy, dx = abs(y1 - y0), abs(x1 - x0)
-            L = max(dx, dy) + 1
-            if L < N:
-                continue
-            sy = 1 if y1 >= y0 else -1
-            sx = 1 if x1 >= x0 else -1
             err = dx - dy
             y, x = y0, x0
             lo[:] = 0
@@ -317,13 +313,7 @@ def _range_topk(tables, stripe, seg_type, a0, a1, N, n_star, rule, Y, E):
                     if tot > Y[j, y, x]:
                         Y[j, y, x] = tot
                         E[j, y, x] = a
-                e2 = 2 * err
-                if e2 > -dy:
-                    err -= dy
-                    x += sx
-                if e2 < dx:
-                    err += dx
-                    y += sy
+                err, y, x = _step(err, y, x, dy, dx, sy, sx)
 
 
 @njit(cache=True)
