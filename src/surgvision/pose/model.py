@@ -8,13 +8,13 @@ field named.
 
 from __future__ import annotations
 
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from surgvision.errors import InputError
+from surgvision.io.modelfile import read_meta, read_npz, write_npz
 from surgvision.pose.pooling import check_pooling
 
 FORMAT = "surgvision.rpmm"
@@ -143,32 +143,6 @@ class RPMModel:
         return base.with_suffix(".npz"), base.with_suffix(".json")
 
 
-def write_npz(path, arrays: dict) -> None:
-    """``np.savez_compressed`` with fixed zip timestamps, so equal arrays give equal bytes (training
-    is deterministic down to the file)."""
-    import io
-
-    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as zf:
-        for name in sorted(arrays):
-            buf = io.BytesIO()
-            np.lib.format.write_array(buf, np.ascontiguousarray(arrays[name]), allow_pickle=False)
-            info = zipfile.ZipInfo(name + ".npy", date_time=(1980, 1, 1, 0, 0, 0))
-            info.compress_type = zipfile.ZIP_DEFLATED
-            zf.writestr(info, buf.getvalue())
-
-
-def read_npz(path, what: str = "model") -> dict:
-    """All arrays of an ``.npz`` (no pickles); a missing, corrupt or truncated file raises
-    :class:`InputError` naming it."""
-    try:
-        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:  # our handle: closed even on error
-            return {k: z[k] for k in z.files}
-    except FileNotFoundError:
-        raise InputError(f"{what} arrays not found", source=path) from None
-    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as e:
-        raise InputError(f"corrupt or truncated {what} arrays: {e}", source=path) from None
-
-
 def _get(meta, key, kind, src):
     if key not in meta:
         raise InputError("missing", src, key)
@@ -180,16 +154,10 @@ def _get(meta, key, kind, src):
 
 def load_model(path) -> RPMModel:
     """Read and validate ``path.json`` + ``path.npz`` (see :meth:`RPMModel.save`)."""
-    from surgvision.io.jsonfile import read_json
 
     base = Path(path).with_suffix("")
     jpath, npath = base.with_suffix(".json"), base.with_suffix(".npz")
-    meta = read_json(jpath, "model metadata")
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        raise InputError(f"not a {FORMAT} model file", jpath, "format")
-    if meta.get("version") != VERSION:
-        raise InputError(f"model version {meta.get('version')!r}; this surgvision reads version {VERSION}",
-                         jpath, "version")
+    meta = read_meta(jpath, FORMAT, VERSION, "model")
     names = tuple(_get(meta, "keypoint_names", list, jpath))
     ees = _get(meta, "end_effectors", list, jpath)
     shafts = _get(meta, "shafts", list, jpath)

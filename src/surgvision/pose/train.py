@@ -245,7 +245,7 @@ def _digest(cfg: TrainConfig, coco_path, neg_names) -> str:
 
 def _save_state(run: Path, rnd: int, digest: str, w, neg, curves) -> None:
     from surgvision.io.atomic import atomic_path, write_json
-    from surgvision.pose.model import write_npz
+    from surgvision.io.modelfile import write_npz
 
     with atomic_path(run / "state.npz") as tmp:
         write_npz(tmp, {"b": w.b, "we": w.we, "ws": w.ws, "neg_xe": neg[0], "neg_xs": neg[1], "neg_comp": neg[2],

@@ -274,7 +274,7 @@ class ClassicalDetector:
     def save(self, path) -> tuple[Path, Path]:
         """``path.npz`` (arrays) and ``path.json`` (versioned metadata), both written atomically."""
         from surgvision.io.atomic import atomic_path, write_json
-        from surgvision.pose.model import write_npz
+        from surgvision.io.modelfile import write_npz
 
         base = Path(path).with_suffix("")
         base.parent.mkdir(parents=True, exist_ok=True)
@@ -290,17 +290,11 @@ class ClassicalDetector:
 
 def load_classical(path) -> ClassicalDetector:
     """Read and validate a model written by :meth:`ClassicalDetector.save`."""
-    from surgvision.io.jsonfile import read_json
-    from surgvision.pose.model import read_npz
+    from surgvision.io.modelfile import read_meta, read_npz
 
     base = Path(path).with_suffix("")
     jpath, npath = base.with_suffix(".json"), base.with_suffix(".npz")
-    meta = read_json(jpath, "detector metadata")
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        raise InputError(f"not a {FORMAT} file", jpath, "format")
-    if meta.get("version") != VERSION:
-        raise InputError(f"detector version {meta.get('version')!r}; this surgvision reads version {VERSION}",
-                         jpath, "version")
+    meta = read_meta(jpath, FORMAT, VERSION, "detector")
     names = meta.get("class_names")
     if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
         raise InputError("expected a non-empty list of names", jpath, "class_names")

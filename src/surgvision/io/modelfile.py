@@ -1,0 +1,47 @@
+"""Model files: arrays in ``.npz`` (never pickles) beside versioned JSON metadata."""
+
+from __future__ import annotations
+
+import io
+import zipfile
+
+import numpy as np
+
+from surgvision.errors import InputError
+
+
+def write_npz(path, arrays: dict) -> None:
+    """``np.savez_compressed`` with fixed zip timestamps, so equal arrays give equal bytes (training
+    is deterministic down to the file)."""
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        for name in sorted(arrays):
+            buf = io.BytesIO()
+            np.lib.format.write_array(buf, np.ascontiguousarray(arrays[name]), allow_pickle=False)
+            info = zipfile.ZipInfo(name + ".npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            zf.writestr(info, buf.getvalue())
+
+
+def read_npz(path, what: str = "model") -> dict:
+    """All arrays of an ``.npz`` (no pickles); a missing, corrupt or truncated file raises
+    :class:`InputError` naming it."""
+    try:
+        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:  # our handle: closed even on error
+            return {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise InputError(f"{what} arrays not found", source=path) from None
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as e:
+        raise InputError(f"corrupt or truncated {what} arrays: {e}", source=path) from None
+
+
+def read_meta(path, fmt: str, version: int, what: str = "model") -> dict:
+    """The metadata JSON of a model file, refused unless its ``format`` and ``version`` match."""
+    from surgvision.io.jsonfile import read_json
+
+    meta = read_json(path, f"{what} metadata")
+    if not isinstance(meta, dict) or meta.get("format") != fmt:
+        raise InputError(f"not a {fmt} {what} file", path, "format")
+    if meta.get("version") != version:
+        raise InputError(f"{what} version {meta.get('version')!r}; this surgvision reads version {version}",
+                         path, "version")
+    return meta
