@@ -178,10 +178,36 @@ def cmd_table_simulate(args) -> int:
         simulate_calibration(Path(args.out), board, args.views, args.seed)
         print(f"wrote {args.views} {args.boards} views, poses.json, board.json, intrinsics.json into {args.out}")
         return 0
+    if args.render:
+        from surgvision.sim.rendered_capture import render_dataset
+
+        with _executor(args) as ex:
+            paths = render_dataset(Path(args.out), args.arrangements, args.views, args.seed, args.singles,
+                                   args.instruments, executor=ex)
+        src = f"cut-outs of {args.singles}" if args.singles else "procedural instruments"
+        print(f"rendered {len(paths)} captures ({args.views} views, {src}) into {args.out}; "
+              f"next: 'surgvision table detect {args.out} --model M'")
+        return 0
+    if args.singles or args.instruments:
+        raise InputError("--singles and --instruments need --render", field="--render")
     profile = get_profile(args.profile)
     with _executor(args) as ex:
         paths = simulate_dataset(Path(args.out), args.arrangements, args.views, profile, args.seed, executor=ex)
     print(f"wrote {len(paths)} captures ({args.views} views, profile {profile.name}) into {args.out}")
+    return 0
+
+
+def cmd_table_detect(args) -> int:
+    from surgvision.table.detect_capture import detect_dataset
+
+    rows = detect_dataset(args.data, args.model, force=args.force, top=args.top)
+    done = [r for r in rows if not r.get("skipped")]
+    for r in done:
+        print(f"{r['capture']}: {r['views']} views, {r['predictions']} predictions, "
+              f"{r['median_ms_per_view']:.0f} ms per view")
+    if len(done) < len(rows):
+        print(f"{len(rows) - len(done)} captures already had this model's predictions (--force redoes them)")
+    print(f"next: 'surgvision table evaluate {args.data}'")
     return 0
 
 
@@ -531,10 +557,26 @@ def build_parser() -> argparse.ArgumentParser:
     si.add_argument("--views", type=_positive_int, default=15)
     si.add_argument("--profile", default="M1", help="detector error profile: M1, M2 or M3")
     si.add_argument("--seed", type=int, default=0)
+    si.add_argument("--render", action="store_true",
+                    help="render pixels (RGB, depth, ground-truth masks) instead of simulating predictions; "
+                         "then run 'table detect' (--profile is not used)")
+    si.add_argument("--singles", help="with --render: real cut-outs from a singles folder "
+                                      "(inst_XX/*.png + masks/, BG/); default: procedural instruments")
+    si.add_argument("--instruments", type=_positive_int,
+                    help="with --render: instruments per table (default: one of each class)")
     si.add_argument("--boards", choices=["chessboard", "charuco"],
                     help="instead: rendered calibration-board views with their poses (for 'table calibrate')")
     _add_batch_args(si)
     si.set_defaults(func=cmd_table_simulate)
+
+    de = ts.add_parser("detect", help="run a per-view detector on every view of a capture (or of every capture "
+                                      "below a folder): writes predictions.json and names it in capture.json")
+    de.add_argument("data", help="capture folder or dataset folder")
+    de.add_argument("--model", required=True, help="detector model from 'table train'")
+    de.add_argument("--top", type=_positive_int, default=1,
+                    help="classes kept per instance (default 1: second guesses would be redundant detections)")
+    de.add_argument("--force", action="store_true", help="redo captures that already have this model's predictions")
+    de.set_defaults(func=cmd_table_detect)
 
     tr = ts.add_parser("train", help="train a per-view instrument detector from single-instrument photos")
     tr.add_argument("--data", required=True, help="singles folder: inst_XX/*.png with inst_XX/masks/, BG/*.png")

@@ -151,15 +151,21 @@ def _false_detections(scene: _Scene, ee2base, view_uv, tilt, quality, cam_pos, r
         injected.append({"view": vid, "error": f"false_{kind}", "as": sc})
 
 
-def _depth_image(scene: _Scene, cam2base, inst_union, rng) -> np.ndarray:
+def pixel_grid(camera) -> np.ndarray:
+    """``(H * W, 2)`` pixel centres (u, v), row by row."""
+    u, v = np.meshgrid(np.arange(camera.width, dtype=float), np.arange(camera.height, dtype=float))
+    return np.stack([u, v], axis=-1).reshape(-1, 2)
+
+
+def depth_image(rig: Rig, cam2base, pix, inst_union, rng) -> np.ndarray:
     """16-bit depth (``DEPTH_SCALE_MM`` units) by ray-plane intersection: instruments a raised plane
     ``THICKNESS_MM`` above the cloth, blob-shaped invalid-depth holes (0) on the cloth and specular
-    spots on the instruments, as in the A0 ``BG_view`` images."""
-    cam = scene.rig.camera
+    spots on the instruments, as in the A0 ``BG_view`` images. ``pix`` is :func:`pixel_grid`."""
+    cam = rig.camera
     H, W = cam.height, cam.width
-    rays = cam.rays(scene.pix)
-    n_cam = cam2base[:3, :3].T @ np.asarray(scene.rig.plane.normal)
-    o_cam = cam2base[:3, :3].T @ (scene.rig.plane.origin - cam2base[:3, 3])
+    rays = cam.rays(pix)
+    n_cam = cam2base[:3, :3].T @ np.asarray(rig.plane.normal)
+    o_cam = cam2base[:3, :3].T @ (rig.plane.origin - cam2base[:3, 3])
     t = (o_cam @ n_cam) / (rays @ n_cam)
     t_top = (o_cam @ n_cam + THICKNESS_MM) / (rays @ n_cam)
     z = np.where(inst_union, t_top.reshape(H, W), t.reshape(H, W))
@@ -188,9 +194,7 @@ def simulate_capture(out: Path, profile: DetectorProfile, n_views: int, rng: np.
     errs = draw_arrangement_errors(profile, arr.classes, (*home_view.min(axis=0) - 40, *home_view.max(axis=0) + 40), rng)
     cam = rig.camera
     H, W = cam.height, cam.width
-    u_grid, v_grid = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float))
-    scene = _Scene(rig, profile, arr, polys, errs, *profile.class_rates(),
-                   np.stack([u_grid, v_grid], axis=-1).reshape(-1, 2))
+    scene = _Scene(rig, profile, arr, polys, errs, *profile.class_rates(), pixel_grid(cam))
     preds, gt_anns, views, injected = [], [], [], []
     for vi, (pose, ee2base) in enumerate(zip(poses, T)):
         vid = vi + 1
@@ -216,7 +220,7 @@ def simulate_capture(out: Path, profile: DetectorProfile, n_views: int, rng: np.
             m, cls, score = records[j]
             preds.append({"image_id": vid, "category_id": int(cls) + 1, "segmentation": encode_mask(m),
                           "score": round(score, 4)})
-        depth = _depth_image(scene, cam2base, inst_union, rng)
+        depth = depth_image(rig, cam2base, scene.pix, inst_union, rng)
         with atomic_path(out / "depth" / f"view_{vid}.png") as tmp:
             cv2.imwrite(str(tmp), depth)
         views.append({"id": vid, "pose": [round(float(x), 9) for x in pose], "depth": f"depth/view_{vid}.png"})

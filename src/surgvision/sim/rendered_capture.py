@@ -1,0 +1,188 @@
+"""Write rendered scrub-nurse captures: pixels, depth and ground truth, no predictions.
+
+Each arrangement is a folder ``arr_NN/`` with ``rgb/view_K.png`` (the colour stream),
+``depth/view_K.png`` (16-bit, 0.1 mm units, 0 = invalid), ``gt_views_coco.json`` (COCO instance
+masks of every view; image id = view id), ``ground_truth.geojson`` (the true minimal-area
+rectangles of the footprints), ``sim.json`` (which cut-out lies where) and ``capture.json``,
+written last: a folder without it is unfinished and is redone on resume. A per-view detector fills
+in the predictions (``surgvision table detect``).
+
+As in the authors' published views, bright instrument pixels whose depth is invalid (specular metal)
+are black: their RGB is aligned to the depth stream. Their cloth shows few such holes, so the cloth's
+depth holes are left out of the colour image.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from surgvision.geometry.poses import matrix_from_xyzabc
+from surgvision.io.atomic import atomic_path, write_json
+from surgvision.io.coco import encode_mask
+from surgvision.io.geojson import ground_truth_geojson, write_geojson
+from surgvision.sim.cutouts import CutoutSet, procedural_cutouts, singles_cutouts
+from surgvision.sim.render import compose_table, photometric, render_geometry
+from surgvision.sim.scene import Rig
+from surgvision.sim.table_capture import DEPTH_SCALE_MM, depth_image, pixel_grid
+from surgvision.table.capture import Capture, View, capture_to_dict
+from surgvision.table.planning import PoseSampler
+
+_CUTSETS: dict = {}
+
+
+def cutout_set(singles=None) -> CutoutSet:
+    """The real cut-outs of ``singles`` or, with ``None``, the procedural ones (kept per process)."""
+    key = str(singles) if singles else None
+    if key not in _CUTSETS:
+        _CUTSETS[key] = singles_cutouts(singles) if singles else procedural_cutouts()
+    return _CUTSETS[key]
+
+
+def specular_holes(rgb, depth, instruments) -> np.ndarray:
+    """Instrument pixels with invalid depth that are among the brightest quarter of the instrument
+    pixels: where the real colour stream turns black (specular metal)."""
+    sel = instruments & (depth == 0)
+    if not sel.any():
+        return sel
+    v = rgb.max(axis=2)
+    return sel & (v >= np.percentile(v[instruments], 75))
+
+
+def view_annotations(labels, view_id: int, class_ids, min_area: int = 30) -> list[dict]:
+    """COCO annotations of one rendered view's instance labels (instruments of at least
+    ``min_area`` visible pixels)."""
+    import cv2
+
+    anns = []
+    for i, c in enumerate(class_ids):
+        m = (labels == i + 1).astype(np.uint8)
+        a = int(m.sum())
+        if a < min_area:
+            continue
+        anns.append({"image_id": view_id, "category_id": int(c), "segmentation": encode_mask(m), "area": a,
+                     "bbox": [float(v) for v in cv2.boundingRect(m)], "iscrowd": 0, "instrument": i})
+    return anns
+
+
+def render_capture(out, cutset: CutoutSet, n_views: int, rng: np.random.Generator, rig: Rig | None = None,
+                   sampler: PoseSampler | None = None, n_instruments: int | None = None, name: str = "") -> Path:
+    """Render one arrangement seen from the home pose and ``n_views - 1`` Eq. 3 poses into ``out``."""
+    import cv2
+
+    rig = rig or Rig.default()
+    sampler = sampler or PoseSampler()
+    out = Path(out)
+    for d in ("rgb", "depth"):
+        (out / d).mkdir(parents=True, exist_ok=True)
+    poses = sampler.plan(n_views, int(rng.integers(2**31)))
+    T = [matrix_from_xyzabc(p) for p in poses]
+    n_cls = len(cutset.names)
+    ids = (np.arange(1, n_cls + 1) if n_instruments is None or n_instruments >= n_cls
+           else np.sort(rng.choice(np.arange(1, n_cls + 1), n_instruments, replace=False)))
+    scene = compose_table(cutset, rig, T[0], rng, ids)
+    pix = pixel_grid(rig.camera)
+    anns, views = [], []
+    for vi, (pose, ee2base) in enumerate(zip(poses, T)):
+        vid = vi + 1
+        rgb, lab = render_geometry(scene, rig, ee2base)
+        inst = lab > 0
+        rgb = photometric(rgb, inst, rng, strength=0.5 if vi == 0 else 1.0)
+        depth = depth_image(rig, rig.cam2base(ee2base), pix, inst, rng)
+        rgb[specular_holes(rgb, depth, inst)] = 0
+        anns += view_annotations(lab, vid, scene.class_ids)
+        with atomic_path(out / "rgb" / f"view_{vid}.png") as tmp:
+            cv2.imwrite(str(tmp), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+        with atomic_path(out / "depth" / f"view_{vid}.png") as tmp:
+            cv2.imwrite(str(tmp), depth)
+        views.append({"id": vid, "pose": [round(float(x), 9) for x in pose]})
+    for k, a in enumerate(anns, start=1):
+        a["id"] = k
+    cam = rig.camera
+    write_json(out / "gt_views_coco.json", {
+        "images": [{"id": v["id"], "width": cam.width, "height": cam.height, "file_name": f"rgb/view_{v['id']}.png"}
+                   for v in views],
+        "annotations": anns, "categories": [{"id": i + 1, "name": c} for i, c in enumerate(cutset.names)]},
+        indent=None)
+    write_geojson(out / "ground_truth.geojson",
+                  ground_truth_geojson([c - 1 for c in scene.class_ids], scene.rectangles(), cutset.names, rig.plane))
+    write_json(out / "sim.json", {"renderer": "surgvision.sim.render", "cutouts": cutset.source,
+                                  "instruments": [{"class": cutset.names[c - 1], "outline_mm": np.round(o, 2).tolist()}
+                                                  for c, o in zip(scene.class_ids, scene.outlines)]})
+    cap = Capture(out, cam, rig.cam2ee, list(cutset.names),
+                  [View(v["id"], np.asarray(v["pose"]), matrix_from_xyzabc(v["pose"]),
+                        image=out / "rgb" / f"view_{v['id']}.png", depth=out / "depth" / f"view_{v['id']}.png")
+                   for v in views],
+                  ground_truth={"location_map": out / "ground_truth.geojson"}, depth_scale_mm=DEPTH_SCALE_MM,
+                  name=name or out.name)
+    write_json(out / "capture.json", capture_to_dict(cap))
+    return out
+
+
+def _render_one(item, st) -> str:
+    a, child = item
+    folder = Path(st["out"]) / f"arr_{a:02d}"
+    render_capture(folder, cutout_set(st["singles"]), st["n_views"], np.random.default_rng(child),
+                   n_instruments=st["n_instruments"], name=f"arr_{a:02d}")
+    return str(folder)
+
+
+def render_dataset(out, n_arrangements: int, n_views: int, seed: int, singles=None, n_instruments=None,
+                   show_progress: bool | None = None, executor=None) -> list[Path]:
+    """Render ``n_arrangements`` captures into ``out/arr_NN``; finished ones are kept (resume).
+
+    Each arrangement draws from its own child of ``SeedSequence(seed)`` (order- and
+    machine-independent, like :func:`surgvision.sim.table_capture.simulate_dataset`)."""
+    from surgvision.batch import InProcess, TaskFailure
+    from surgvision.errors import InputError
+
+    cutout_set(singles)  # validate the folder before any task starts
+    out = Path(out)
+    children = np.random.SeedSequence(seed).spawn(n_arrangements)
+    todo = [(a, children[a]) for a in range(n_arrangements) if not (out / f"arr_{a:02d}" / "capture.json").is_file()]
+    st = {"out": str(out), "singles": str(singles) if singles else None, "n_views": n_views,
+          "n_instruments": n_instruments}
+    for r in (executor or InProcess()).map(_render_one, todo, shared=st, desc="render", show_progress=show_progress):
+        if isinstance(r, TaskFailure):
+            raise InputError(r.error)
+    return [out / f"arr_{a:02d}" for a in range(n_arrangements)]
+
+
+def write_rendered_singles(folder, cutset: CutoutSet | None = None, views: int = 6, backgrounds: int = 4,
+                           seed: int = 0, rig: Rig | None = None) -> Path:
+    """A singles folder (``inst_XX/inst_XX_K.png`` + ``masks/``, ``BG/bg_K.png``) of rendered
+    photos: each instrument alone on the cloth, seen from the home pose shifted by up to 60 mm and
+    turned by up to 5 degrees, with the colour stream's effects. Trains a detector for rendered
+    captures with no data at all (``surgvision demo``, the tests)."""
+    import cv2
+
+    from surgvision.sim.render import compose_table
+
+    cutset = cutset or procedural_cutouts()
+    rig = rig or Rig.default()
+    rng = np.random.default_rng(seed)
+    root = Path(folder)
+    home = PoseSampler().home
+
+    def shot(class_ids):
+        pose = home + np.r_[rng.uniform(-60, 60, 2), 0.0, np.radians(rng.uniform(-5, 5)), 0.0, 0.0]
+        T = matrix_from_xyzabc(pose)
+        scene = compose_table(cutset, rig, T, rng, class_ids, margin_mm=80.0)
+        rgb, lab = render_geometry(scene, rig, T)
+        return photometric(rgb, lab > 0, rng, strength=0.7), lab > 0
+
+    for c, name in enumerate(cutset.names, start=1):
+        (root / name / "masks").mkdir(parents=True, exist_ok=True)
+        for k in range(1, views + 1):
+            rgb, m = shot([c])
+            with atomic_path(root / name / f"{name}_{k}.png") as tmp:
+                cv2.imwrite(str(tmp), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+            with atomic_path(root / name / "masks" / f"{name}_{k}.png") as tmp:
+                cv2.imwrite(str(tmp), m.astype(np.uint8) * 255)
+    (root / "BG").mkdir(parents=True, exist_ok=True)
+    for k in range(1, backgrounds + 1):
+        rgb, _ = shot([])
+        with atomic_path(root / "BG" / f"bg_{k}.png") as tmp:
+            cv2.imwrite(str(tmp), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    return root

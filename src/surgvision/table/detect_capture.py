@@ -1,0 +1,81 @@
+"""Run a per-view detector over captures: COCO results per capture, named in its ``capture.json``.
+
+This is the seam between pixels and the voting (MVVS sec. 2.1 → 2.2): the mapping reads only the
+COCO results, so a capture filled by any detector (classical, Mask R-CNN, an outside model) maps the
+same way. ``predictions.json`` is written first and ``capture.json`` rewritten after it (both
+atomically), so an interrupted run leaves each capture either as it was or complete; a capture whose
+``capture.json`` already names predictions of the same model file is skipped (resume).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from pathlib import Path
+
+import numpy as np
+
+from surgvision.errors import InputError
+from surgvision.io.atomic import write_json
+from surgvision.io.jsonfile import read_json
+from surgvision.table.capture import find_captures, read_capture
+
+
+def model_stamp(model_path) -> str:
+    """SHA-256 (first 16 hex digits) of the model's JSON and arrays: which model made a file."""
+    base = Path(model_path).with_suffix("")
+    h = hashlib.sha256()
+    for p in sorted(base.parent.glob(base.name + ".*")):
+        if p.suffix in (".json", ".npz", ".pt"):
+            h.update(p.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def detect_capture(cap_path, det, stamp: str, out_name: str = "predictions.json", force: bool = False,
+                   top: int = 1) -> dict:
+    """Predict every view of one capture; returns a summary (views, predictions, ms per view).
+
+    ``top`` = 1 keeps one class per instance: the voting counts each prediction as a detection, so
+    the ranked second guesses that COCO AP rewards (``table val``) would be redundant detections
+    here (the paper's "redundant" error)."""
+    from surgvision.table.detval import predictions_to_coco
+    from surgvision.table.instruments import read_rgb
+
+    cap = read_capture(cap_path)
+    raw = read_json(cap.source, "capture")
+    stamp = f"{stamp}/top{top}"
+    if not force and raw.get("predicted_by") == stamp and cap.predictions is not None and cap.predictions.is_file():
+        return {"capture": cap.name, "skipped": True}
+    if list(cap.classes) != list(det.class_names):
+        raise InputError(f"the capture's classes {cap.classes[:3]}... are not the model's "
+                         f"{det.class_names[:3]}... (same names, same order)", cap.source, "classes")
+    results, times = [], []
+    for v in cap.views:
+        if v.image is None:
+            raise InputError("view has no image to detect on", cap.source, f"views[id={v.id}].image")
+        img = read_rgb(v.image)
+        if img.shape[:2] != (cap.camera.height, cap.camera.width):
+            raise InputError(f"image is {img.shape[1]}x{img.shape[0]} but the intrinsics say "
+                             f"{cap.camera.width}x{cap.camera.height}", v.image)
+        t0 = time.perf_counter()
+        inst = det.predict(img, top=top)
+        times.append(time.perf_counter() - t0)
+        results += predictions_to_coco(inst, v.id)
+    write_json(cap.root / out_name, results, indent=None)
+    raw["predictions"] = out_name
+    raw["predicted_by"] = stamp
+    write_json(cap.source, raw)
+    return {"capture": cap.name, "views": len(cap.views), "predictions": len(results),
+            "median_ms_per_view": round(1e3 * float(np.median(times)), 1)}
+
+
+def detect_dataset(path, model_path, force: bool = False, top: int = 1, progress: bool = True) -> list[dict]:
+    """:func:`detect_capture` for a capture folder or every capture below ``path``."""
+    from surgvision.log import progress as bar
+    from surgvision.table import perview
+
+    det = perview.load(model_path)
+    stamp = model_stamp(model_path)
+    caps = find_captures(path)
+    return [detect_capture(c, det, stamp, force=force, top=top)
+            for c in bar(caps, "captures", enabled=None if progress else False)]
