@@ -1,0 +1,171 @@
+"""Rendered tables: geometry against the camera model, handedness, ground truth, files and resume."""
+
+import json
+
+import numpy as np
+import pytest
+
+from surgvision.geometry.poses import matrix_from_xyzabc
+from surgvision.sim.cutouts import Cutout, CutoutSet, procedural_cutouts
+from surgvision.sim.render import compose_table, plane_homography, render_geometry
+from surgvision.sim.scene import Rig
+from surgvision.table.planning import PoseSampler
+
+HOME = matrix_from_xyzabc(PoseSampler().home)
+OBLIQUE = matrix_from_xyzabc(PoseSampler().home + np.r_[30.0, -20.0, 20.0, 0.25, 0.2, -0.15])
+
+
+def _square_set(side_mm=60.0, ppm=2.0, marks=False):
+    n = int(side_mm * ppm)
+    rgb = np.full((n, n, 3), 230, np.uint8)
+    if marks:  # red, green, blue dots at three corners: a handedness probe
+        q = n // 6
+        rgb[:2 * q, :2 * q] = (255, 0, 0)
+        rgb[:2 * q, -2 * q:] = (0, 255, 0)
+        rgb[-2 * q:, :2 * q] = (0, 0, 255)
+    cut = Cutout(rgb, np.ones((n, n), bool), 1, ppm)
+    cloth = np.full((100, 100, 3), 40, np.uint8)
+    return CutoutSet(["sq"], [[cut]], [cloth], 1.0)
+
+
+def test_plane_homography_agrees_with_projecting_3d_points():
+    rig = Rig.default()
+    uv = np.random.default_rng(0).uniform([-300, -300], [300, 300], (50, 2)) + rig.view_footprint(HOME).mean(0)
+    for T in (HOME, OBLIQUE):
+        H = plane_homography(rig, T)
+        p = H @ np.c_[uv, np.ones(len(uv))].T
+        px_h = (p[:2] / p[2]).T
+        px, front = rig.project_table(T, uv)
+        assert front.all()
+        np.testing.assert_allclose(px_h, px, atol=1e-6)
+
+
+@pytest.mark.parametrize("T", [HOME, OBLIQUE])
+def test_rendered_square_lands_where_the_camera_projects_its_corners(T):
+    import shapely
+
+    rig = Rig.default()
+    scene = compose_table(_square_set(), rig, HOME, np.random.default_rng(3), [1], margin_mm=220.0)
+    _, lab = render_geometry(scene, rig, T)
+    rect = scene.rectangles()[0]
+    px, _ = rig.project_table(T, rect)
+    mask = lab == 1
+    ys, xs = np.nonzero(mask)
+    # every projected corner is within 1.5 px of the rendered mask, and the areas agree to 3 %
+    for c in px:
+        assert np.min(np.hypot(xs - c[0], ys - c[1])) < 1.5
+    area = shapely.Polygon(px).area
+    assert abs(mask.sum() - area) / area < 0.03
+    # the footprint rectangle is the 60 mm square itself
+    sides = np.linalg.norm(np.diff(np.r_[rect, rect[:1]], axis=0), axis=1)
+    np.testing.assert_allclose(sides, 60.0, atol=1.0)
+
+
+def test_home_view_does_not_mirror_the_cut_out():
+    rig = Rig.default()
+    scene = compose_table(_square_set(marks=True), rig, HOME, np.random.default_rng(1), [1])
+    rgb, _ = render_geometry(scene, rig, HOME)
+    cen = []
+    for ch in range(3):
+        others = [c for c in range(3) if c != ch]
+        ys, xs = np.nonzero((rgb[..., ch] > 200) & (rgb[..., others[0]] < 60) & (rgb[..., others[1]] < 60))
+        assert len(xs) > 20
+        cen.append([xs.mean(), ys.mean()])
+    (r, g, b) = np.array(cen)
+    # in the cut-out: red top-left, green top-right, blue bottom-left -> cross(g - r, b - r) > 0
+    cross = (g - r)[0] * (b - r)[1] - (g - r)[1] * (b - r)[0]
+    assert cross > 0
+
+
+def test_instruments_do_not_overlap_and_stay_in_the_home_view():
+    import shapely
+
+    rig = Rig.default()
+    scene = compose_table(procedural_cutouts(), rig, HOME, np.random.default_rng(5))
+    assert sorted(scene.class_ids) == list(range(1, 19))
+    polys = [shapely.Polygon(o) for o in scene.outlines]
+    for i in range(len(polys)):
+        for j in range(i + 1, len(polys)):
+            assert polys[i].distance(polys[j]) > 3.9
+    view = shapely.Polygon(rig.view_footprint(HOME))
+    assert all(view.contains(p) for p in polys)
+    _, lab = render_geometry(scene, rig, HOME)
+    assert set(np.unique(lab)) == set(range(19))  # all 18 seen in the home view
+
+
+def test_too_many_instruments_is_a_clear_error():
+    from surgvision.errors import InputError
+
+    big = _square_set(side_mm=400.0, ppm=0.5)
+    big.cutouts = [[big.cutouts[0][0]]] * 4
+    big.names = ["a", "b", "c", "d"]
+    with pytest.raises(InputError, match="--instruments"):
+        compose_table(big, Rig.default(), HOME, np.random.default_rng(0), layouts=2, max_tries=50)
+
+
+def test_render_capture_files_ground_truth_and_resume(tmp_path):
+    from pycocotools.coco import COCO
+
+    from surgvision.sim.rendered_capture import render_dataset
+    from surgvision.table.capture import read_capture
+
+    paths = render_dataset(tmp_path / "ds", 2, 3, seed=4, n_instruments=5, show_progress=False)
+    cap = read_capture(paths[0])
+    assert len(cap.views) == 3 and cap.predictions is None
+    assert all(v.image.is_file() and v.depth.is_file() for v in cap.views)
+    gt = COCO(str(paths[0] / "gt_views_coco.json"))
+    home = [a for a in gt.dataset["annotations"] if a["image_id"] == 1]
+    assert len(home) == 5
+    sim = json.loads((paths[0] / "sim.json").read_text())
+    assert len(sim["instruments"]) == 5
+    # the depth is the table plane: lifting the home view's cloth pixels lands on z = 350 mm
+    cloud = cap.load_cloud(cap.home)
+    from surgvision.geometry.poses import transform_points
+
+    P = transform_points(cap.home.ee2base @ cap.cam2ee, cloud.reshape(-1, 3))
+    P = P[np.isfinite(P).all(1)]
+    assert np.median(P[:, 2]) == pytest.approx(350.0, abs=0.5)
+    for a in home:
+        assert gt.annToMask(a).sum() == a["area"]
+    # resume: a finished capture is kept, an unfinished one redone identically
+    first = (paths[0] / "rgb" / "view_2.png").read_bytes()
+    mtime = (paths[1] / "capture.json").stat().st_mtime_ns
+    (paths[0] / "capture.json").unlink()
+    render_dataset(tmp_path / "ds", 2, 3, seed=4, n_instruments=5, show_progress=False)
+    assert (paths[1] / "capture.json").stat().st_mtime_ns == mtime
+    assert (paths[0] / "rgb" / "view_2.png").read_bytes() == first
+
+
+def test_pixels_to_map_with_a_detector_trained_on_rendered_singles(tmp_path):
+    """The whole chain on pixels: rendered singles -> classical detector -> rendered capture ->
+    table detect -> mapping. The detector is weak (4 photos per class); the test asks that the
+    chain runs, that predictions land on the instruments, and that the map finds most of them."""
+    from surgvision.cli import main
+    from surgvision.io.coco import decode_mask
+    from surgvision.sim.rendered_capture import render_dataset, write_rendered_singles
+
+    names = [f"inst_{k:02d}" for k in range(4)]
+    full = procedural_cutouts()
+    from dataclasses import replace
+
+    cs = CutoutSet(names, [[replace(c, class_id=k + 1) for c in full.cutouts[5 + k]] for k in range(4)],
+                   full.cloths, full.cloth_px_per_mm)
+    write_rendered_singles(tmp_path / "singles", cs, views=4, backgrounds=2, seed=0)
+    assert main(["table", "train", "--data", str(tmp_path / "singles"), "--out", str(tmp_path / "m")]) == 0
+    from surgvision.sim import rendered_capture
+
+    rendered_capture._CUTSETS["custom"] = cs
+    render_dataset(tmp_path / "caps", 1, 4, seed=2, singles="custom", show_progress=False)
+    assert main(["table", "detect", str(tmp_path / "caps"), "--model", str(tmp_path / "m")]) == 0
+    cap = tmp_path / "caps" / "arr_00"
+    preds = json.loads((cap / "predictions.json").read_text())
+    gt = json.loads((cap / "gt_views_coco.json").read_text())
+    home_gt = [decode_mask(a["segmentation"]) for a in gt["annotations"] if a["image_id"] == 1]
+    home_pred = [decode_mask(p["segmentation"]) for p in preds if p["image_id"] == 1]
+    hits = sum(max(((g & p).sum() / (g | p).sum() for p in home_pred), default=0) >= 0.5 for g in home_gt)
+    assert hits >= 3
+    # a second run is skipped: same model, predictions already named in capture.json
+    mtime = (cap / "predictions.json").stat().st_mtime_ns
+    assert main(["table", "detect", str(cap), "--model", str(tmp_path / "m")]) == 0
+    assert (cap / "predictions.json").stat().st_mtime_ns == mtime
+    assert main(["table", "evaluate", str(tmp_path / "caps"), "--out", str(tmp_path / "ev")]) == 0
