@@ -211,6 +211,17 @@ def cmd_table_detect(args) -> int:
     return 0
 
 
+def cmd_table_compose(args) -> int:
+    from surgvision.sim.compose import compose_dataset
+
+    if len(args.per_image) != 2 or any(v != int(v) for v in args.per_image):
+        raise InputError("expected two whole numbers min,max", field="--per-image")
+    out = compose_dataset(args.singles, args.n, args.out, args.seed, int(args.per_image[0]), int(args.per_image[1]))
+    print(f"wrote {args.n} composed images (label images in masks/, annotations.json) into {out}; "
+          f"next: 'surgvision table train --data {out} --out M'")
+    return 0
+
+
 def cmd_table_train(args) -> int:
     from surgvision.table import perview
 
@@ -578,8 +589,18 @@ def build_parser() -> argparse.ArgumentParser:
     de.add_argument("--force", action="store_true", help="redo captures that already have this model's predictions")
     de.set_defaults(func=cmd_table_detect)
 
+    co = ts.add_parser("compose", help="composed training images: cut-outs laid on cloth photos and rendered "
+                                       "from robot poses (label-image layout + COCO annotations)")
+    co.add_argument("--singles", help="singles folder with the cut-outs and cloth photos (default: procedural)")
+    co.add_argument("--n", type=_positive_int, default=500, help="images (default 500)")
+    co.add_argument("--per-image", type=_floats, default=[2, 8], help="min,max instruments per image (default 2,8)")
+    co.add_argument("--out", required=True)
+    co.add_argument("--seed", type=int, default=0)
+    co.set_defaults(func=cmd_table_compose)
+
     tr = ts.add_parser("train", help="train a per-view instrument detector from single-instrument photos")
-    tr.add_argument("--data", required=True, help="singles folder: inst_XX/*.png with inst_XX/masks/, BG/*.png")
+    tr.add_argument("--data", required=True, help="singles folder (inst_XX/*.png with inst_XX/masks/, BG/*.png) "
+                                                  "or label-image folder (im_N.png + masks/, from 'table compose')")
     tr.add_argument("--backend", default="classical", help="detector backend (default classical)")
     tr.add_argument("--out", required=True, help="model path (writes .npz + .json)")
     tr.add_argument("--seed", type=int, default=0)

@@ -139,6 +139,8 @@ def _lay_out(cuts, order, region, rng, gap_mm, spread_deg, max_tries):
     for idx in order:
         cut = cuts[idx]
         hull = shapely.Polygon(cut.outline_mm() * [1, -1]).buffer(0)  # texture y down = plane v up
+        if hull.geom_type == "MultiPolygon":  # a self-touching contour, mended in parts
+            hull = max(hull.geoms, key=lambda g: g.area)
         # the cut-out's own long axis, so that "parallel" means parallel instruments
         rect = cv2.minAreaRect(cut.outline_mm().astype(np.float32))
         own = rect[2] + (90.0 if rect[1][1] > rect[1][0] else 0.0)

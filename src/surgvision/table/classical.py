@@ -165,6 +165,52 @@ def _match(comps, gt_mask):
     return (int(np.argmax(ious)) if len(ious) else -1), ious
 
 
+@dataclass
+class TrainingSample:
+    """An annotated training image: ``name`` for messages, ``files`` whose size and time key the
+    feature cache, ``load()`` -> ``(rgb, [(mask, class id), ...])``."""
+
+    name: object
+    files: tuple
+    load: object
+
+
+class _FeatureCache:
+    """Per-sample features in a folder, keyed by the files' names, sizes and times and the
+    foreground threshold (a changed image or cloth model is recomputed)."""
+
+    def __init__(self, folder, threshold: float):
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.threshold = threshold
+
+    def _path(self, smp) -> Path:
+        import hashlib
+
+        h = hashlib.sha256(f"{VERSION}|{self.threshold!r}".encode())
+        for f in smp.files:
+            st = Path(f).stat()
+            h.update(f"|{Path(f).resolve()}|{st.st_size}|{st.st_mtime_ns}".encode())
+        return self.folder / f"{h.hexdigest()[:24]}.npz"
+
+    def get(self, smp):
+        p = self._path(smp)
+        if not p.is_file():
+            return None
+        try:
+            with np.load(p, allow_pickle=False) as z:
+                return z["X"], z["y"], int(z["missed"])
+        except (OSError, ValueError, KeyError, EOFError):
+            return None  # a damaged cache entry is recomputed
+
+    def put(self, smp, got) -> None:
+        from surgvision.io.atomic import atomic_path
+
+        with atomic_path(self._path(smp)) as tmp:
+            with open(tmp, "wb") as f:
+                np.savez(f, X=got[0], y=got[1], missed=np.int64(got[2]))
+
+
 class ClassicalDetector:
     """Cloth model + components + logistic regression; see the module docstring.
 
@@ -183,50 +229,58 @@ class ClassicalDetector:
         self.mean = self.scale = self.coef = self.intercept = None
 
     # -- learning ---------------------------------------------------------------------------
-    def fit(self, views, backgrounds, C: float = 0.05, seed: int = 0, progress: bool = False):
-        """Learn from single-instrument views (:func:`surgvision.table.instruments.list_singles`).
-
-        Every view is segmented like a test view; the component that overlaps its mask best (IoU
-        >= 0.5) is a positive of its class, components with IoU < 0.1 and every component of the
-        empty tables are background."""
-        from sklearn.linear_model import LogisticRegression
-
+    def fit(self, views, backgrounds, C: float = 0.05, seed: int = 0, progress: bool = False, cache=None):
+        """Learn from single-instrument views (:func:`surgvision.table.instruments.list_singles`):
+        each photo is a sample with one instrument (:meth:`fit_samples`)."""
         from surgvision.table.instruments import read_mask, read_rgb
 
-        t0 = time.perf_counter()
-        bg_images = [read_rgb(p) for p in backgrounds]
-        photos = []
-        for v in views:
+        def load(v):
             im = read_rgb(v.image)
             gt = read_mask(v.mask, im.shape).astype(bool)
             if not gt.any():
                 raise InputError("empty mask", source=v.mask)
-            photos.append((im, gt))
+            return im, [(gt, v.class_id)]
+
+        samples = [TrainingSample(v.image, (v.image, v.mask), lambda v=v: load(v)) for v in views]
+        return self.fit_samples(samples, backgrounds, C, seed, progress, cache)
+
+    def fit_samples(self, samples, backgrounds, C: float = 0.05, seed: int = 0, progress: bool = False,
+                    cache=None):
+        """Learn from annotated images and empty tables.
+
+        Every sample is segmented like a test view; the component that overlaps an annotated
+        instrument best (IoU >= 0.5) is a positive of its class (an instrument no component finds
+        teaches its class from its annotated mask), components with IoU < 0.1 with every
+        instrument and every component of the empty tables are background.
+
+        ``cache``: a folder for each sample's features, so that an interrupted training resumes
+        where it stopped (the features are most of the time); removed by the caller when done."""
+        from sklearn.linear_model import LogisticRegression
+
+        from surgvision.table.instruments import read_rgb
+
+        t0 = time.perf_counter()
+        bg_images = [read_rgb(p) for p in backgrounds]
         self.threshold = fit_threshold(bg_images)
+        store = _FeatureCache(cache, self.threshold) if cache is not None else None
         X, y = [], []
         missed = 0
-        for v, (im, gt) in zip(views, progress_(photos, "training views") if progress else photos):
-            comps = components(foreground(im, self.threshold), self.min_area)
-            k, ious = _match(comps, gt)
-            if k < 0 or ious[k] < 0.5:
-                missed += 1
-                # the annotated mask itself still teaches the class
-                comps.append(gt)
-                k = len(comps) - 1
-                ious = np.append(ious, 1.0)
-            for i, c in enumerate(comps):
-                if i == k:
-                    X.append(instance_features(im, c))
-                    y += [v.class_id] * 4
-                elif ious[i] < 0.1:
-                    X.append(instance_features(im, c))
-                    y += [0] * 4
+        for smp in (progress_(samples, "training images") if progress else samples):
+            got = store.get(smp) if store is not None else None
+            if got is None:
+                got = self._sample_features(*smp.load())
+                if store is not None:
+                    store.put(smp, got)
+            Xs, ys, miss = got
+            X.append(Xs)
+            y.append(ys)
+            missed += miss
         for im in bg_images:
             for c in components(foreground(im, self.threshold), self.min_area):
                 X.append(instance_features(im, c))
-                y += [0] * 4
+                y.append(np.zeros(4, np.int64))
         X = np.concatenate(X)
-        y = np.asarray(y)
+        y = np.concatenate(y)
         self.mean = X.mean(axis=0)
         self.scale = X.std(axis=0) + 1e-6
         clf = LogisticRegression(C=C, max_iter=3000, random_state=seed)
@@ -236,10 +290,34 @@ class ClassicalDetector:
         coef[clf.classes_] = clf.coef_
         icpt[clf.classes_] = clf.intercept_
         self.coef, self.intercept = coef, icpt
-        self.stats = {"views": len(views), "views_not_segmented": missed, "examples": int(len(y)),
+        self.stats = {"views": len(samples), "views_not_segmented": missed, "examples": int(len(y)),
                       "background_examples": int((y == 0).sum()), "seconds": round(time.perf_counter() - t0, 1)}
         log.info("classical detector: %s", self.stats)
         return self
+
+    def _sample_features(self, im, instruments):
+        """Features and labels of one annotated image; returns ``(X, y, instruments not segmented)``."""
+        comps = components(foreground(im, self.threshold), self.min_area)
+        X, y, missed = [], [], 0
+        best = np.zeros(len(comps))
+        used = set()
+        for gt, cid in instruments:
+            k, ious = _match(comps, gt)
+            if len(ious):
+                best = np.maximum(best, ious)
+            if k < 0 or ious[k] < 0.5 or k in used:
+                missed += 1
+                X.append(instance_features(im, gt))  # the annotated mask still teaches the class
+            else:
+                used.add(k)
+                X.append(instance_features(im, comps[k]))
+            y += [cid] * 4
+        for i, c in enumerate(comps):
+            if i not in used and best[i] < 0.1:
+                X.append(instance_features(im, c))
+                y += [0] * 4
+        D = 0 if not X else X[0].shape[1]
+        return (np.concatenate(X) if X else np.zeros((0, D))), np.asarray(y, np.int64), missed
 
     # -- prediction -------------------------------------------------------------------------
     def class_probabilities(self, feats) -> np.ndarray:

@@ -17,18 +17,83 @@ BACKENDS = ("classical",)
 
 
 def train(data, backend: str = "classical", out=None, seed: int = 0, progress: bool = True):
-    """Train a detector from a singles folder (:func:`surgvision.table.instruments.list_singles`)
-    and write it to ``out`` (``.npz`` + ``.json``); returns the detector."""
+    """Train a detector and write it to ``out`` (``.npz`` + ``.json``); returns the detector.
+
+    ``data`` is a singles folder (:func:`surgvision.table.instruments.list_singles`) or a
+    label-image folder (``im_N.png`` + ``masks/``, e.g. from ``table compose``; its images without
+    instruments are the empty tables). Features are cached beside ``out`` (``out.cache/``) while
+    training, so that an interrupted run resumes; the cache is removed when the model is written."""
+    import shutil
+
     from surgvision.table.classical import ClassicalDetector
-    from surgvision.table.instruments import list_singles
 
     if backend not in BACKENDS:
         raise InputError(f"unknown backend {backend!r}; available: {', '.join(BACKENDS)}", field="--backend")
-    views, backgrounds, names = list_singles(data)
-    det = ClassicalDetector(names).fit(views, backgrounds, seed=seed, progress=progress)
+    root = Path(data)
+    cache = None if out is None else Path(out).with_suffix(".cache")
+    if (root / "masks").is_dir() and not (root / "inst_00").is_dir():
+        samples, backgrounds, names = labelled_samples(root)
+        det = ClassicalDetector(names).fit_samples(samples, backgrounds, seed=seed, progress=progress, cache=cache)
+    else:
+        from surgvision.table.instruments import list_singles
+
+        views, backgrounds, names = list_singles(root)
+        det = ClassicalDetector(names).fit(views, backgrounds, seed=seed, progress=progress, cache=cache)
     if out is not None:
         det.save(out)
+        shutil.rmtree(cache, ignore_errors=True)
     return det
+
+
+def labelled_samples(folder):
+    """Training samples of a label-image folder: ``(samples, empty-table images, class names)``.
+
+    Class names come from ``compose.json`` or ``annotations.json`` when present, else
+    ``inst_XX`` for ids 1..max."""
+    import re
+
+    from surgvision.io.jsonfile import read_json
+    from surgvision.table.classical import TrainingSample
+    from surgvision.table.instruments import read_mask, read_rgb
+
+    root = Path(folder)
+    images = sorted((q for q in root.iterdir() if q.suffix.lower() == ".png"),
+                    key=lambda q: [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", q.name)])
+    if not images:
+        raise InputError("no .png images", source=root)
+    samples, empty, max_id = [], [], 0
+    for q in images:
+        m = root / "masks" / q.name
+        if not m.is_file():
+            raise InputError("image without its label image", source=q, field=f"masks/{q.name}")
+        ids = np.unique(read_mask(m, binary=False))
+        ids = ids[ids > 0]
+        if not ids.size:
+            empty.append(q)
+            continue
+        max_id = max(max_id, int(ids.max()))
+
+        def load(q=q, m=m):
+            im = read_rgb(q)
+            lab = read_mask(m, im.shape, binary=False)
+            return im, [(lab == c, int(c)) for c in np.unique(lab) if c > 0]
+
+        samples.append(TrainingSample(q, (q, m), load))
+    if not empty:
+        raise InputError("no image without instruments: the cloth model needs empty tables "
+                         "('table compose' writes some)", source=root)
+    names = None
+    for meta_file in ("compose.json", "annotations.json"):
+        if (root / meta_file).is_file():
+            meta = read_json(root / meta_file, "dataset metadata")
+            names = meta.get("class_names") if meta_file == "compose.json" else \
+                [c.get("name") for c in sorted(meta.get("categories", []), key=lambda c: c.get("id", 0))]
+            if not isinstance(names, list) or not all(isinstance(n, str) for n in names) or len(names) < max_id:
+                raise InputError(f"class names must be strings covering ids 1..{max_id}", root / meta_file,
+                                 "class_names" if meta_file == "compose.json" else "categories")
+            break
+    names = names or [f"inst_{c:02d}" for c in range(max_id)]
+    return samples, empty, names
 
 
 def load(path):
@@ -52,6 +117,7 @@ def validate(det, data, progress: bool = True) -> tuple[dict, dict, list[dict]]:
     from surgvision.table.instruments import label_images_to_coco, read_rgb
 
     gt, paths = label_images_to_coco(data, len(det.class_names))
+    gt["categories"] = [{"id": c + 1, "name": n} for c, n in enumerate(det.class_names)]
     results, times = [], []
     for im, p in zip(gt["images"], bar(paths, "views", enabled=None if progress else False)):
         img = read_rgb(p)
