@@ -132,3 +132,15 @@ def test_bench_pose_json_schema(capsys):
     for c in doc["cases"]:
         assert {"case", "median_s", "baseline", "baseline_median_s", "target_s", "paper_s", "peak_rss_mb"} <= set(c)
         assert set(c["step_share"]) == {"features", "convolution", "pooling", "dp", "nms"}
+
+
+def test_bench_perview_json_schema(capsys):
+    assert main(["bench", "perview", "--quick", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    names = [c["case"] for c in doc["cases"]]
+    assert names == ["classical_train_rendered_singles", "classical_predict_rendered"]
+    for c in doc["cases"]:
+        assert {"case", "median_s", "baseline", "baseline_median_s", "target_s", "paper_s", "peak_rss_mb"} <= set(c)
+    pred = doc["cases"][1]
+    # the baseline is a part of the measured work: it cannot take longer than the whole
+    assert 0 < pred["baseline_median_s"] <= pred["median_s"] * 1.5 and pred["instances_per_view"] > 5

@@ -492,6 +492,21 @@ cmd_bench_pose = _bench_cmd("pose", "run_pose_bench", _pose_line)
 cmd_bench_batch = _bench_cmd("batch", "run_batch_bench", _batch_line)
 
 
+def _perview_line(c) -> str:
+    line = f"{c['case']:<34} {1e3 * c['median_s']:9.1f} ms"
+    if c.get("target_s"):
+        line += f"  target {1e3 * c['target_s']:.0f} ms"
+    if c.get("baseline"):
+        line += (f"  ({c['baseline']} {1e3 * c['baseline_median_s']:.1f} ms; classifying "
+                 f"{c['instances_per_view']:.0f} instances takes {100 * c['classification_share']:.0f} %)")
+    if c.get("training_photos"):
+        line += f"  ({c['training_photos']} training photos)"
+    return line
+
+
+cmd_bench_perview = _bench_cmd("perview", "run_perview_bench", _perview_line)
+
+
 def cmd_bench_lapa(args) -> int:
     from surgvision.bench.sznitman2012 import format_report, run_lapa_bench
 
@@ -689,7 +704,9 @@ def build_parser() -> argparse.ArgumentParser:
             ("pose", "RPMM detection per frame with models of the paper's sizes (random templates)", 3,
              "20 end-effector templates, one repeat (smoke test)", cmd_bench_pose),
             ("batch", "batch verbs in-process vs a local Dask cluster of 2 workers", 1, "40 frames and 20 captures",
-             cmd_bench_batch)):
+             cmd_bench_batch),
+            ("perview", "per-view instrument detector: prediction per 640x480 view and training time", 3,
+             "fewer views and photos, no real data (smoke test)", cmd_bench_perview)):
         bx = bs.add_parser(name, help=help_)
         bx.add_argument("--json", action="store_true")
         bx.add_argument("--repeats", type=_positive_int, default=repeats)

@@ -136,7 +136,23 @@ def _variants(crop, mcrop):
 
 
 def instance_features(image, mask) -> np.ndarray:
-    """Feature vectors ``(4, D)`` of one instance, one per symmetric version of its crop (step 3)."""
+    """Feature vectors ``(4, D)`` of one instance, one per symmetric version of its crop (step 3).
+
+    Computed on the mask's bounding box plus 4 pixels: every feature reads only masked pixels and
+    their 3 x 3 neighbourhoods (blur, bilinear warp), so the result is that of the whole image up
+    to OpenCV's fixed-point warp coordinates (1/32 px, which depend on the offset and can move a
+    boundary pixel of the nearest-neighbour mask warp), at a fraction of the cost: the
+    whole-image colour conversion per instance was most of the prediction time."""
+    import cv2
+
+    m8 = np.asarray(mask).astype(np.uint8)
+    x, y, w, h = cv2.boundingRect(m8)
+    H, W = m8.shape
+    x0, y0, x1, y1 = max(x - 4, 0), max(y - 4, 0), min(x + w + 4, W), min(y + h + 4, H)
+    return _instance_features(np.ascontiguousarray(image[y0:y1, x0:x1]), m8[y0:y1, x0:x1].astype(bool))
+
+
+def _instance_features(image, mask) -> np.ndarray:
     import cv2
 
     from surgvision.features.fhog import fhog
