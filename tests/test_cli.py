@@ -138,7 +138,7 @@ def test_bench_perview_json_schema(capsys):
     assert main(["bench", "perview", "--quick", "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     names = [c["case"] for c in doc["cases"]]
-    assert names == ["classical_train_rendered_singles", "classical_predict_rendered"]
+    assert names[:2] == ["classical_train_rendered_singles", "classical_predict_rendered"]
     for c in doc["cases"]:
         assert {"case", "median_s", "baseline", "baseline_median_s", "target_s", "paper_s", "peak_rss_mb"} <= set(c)
     pred = doc["cases"][1]

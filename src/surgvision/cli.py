@@ -225,7 +225,17 @@ def cmd_table_compose(args) -> int:
 def cmd_table_train(args) -> int:
     from surgvision.table import perview
 
-    det = perview.train(args.data, args.backend, args.out, seed=args.seed)
+    opts = {"epochs": args.epochs, "device": args.device, "backbone": args.backbone, "batch_size": args.batch_size,
+            "lr": args.lr, "min_size": args.min_size, "init": args.init, "val": args.val, "max_steps": args.max_steps}
+    det = perview.train(args.data, args.backend, args.out, seed=args.seed, options=opts)
+    if args.backend == "maskrcnn":
+        st = det.stats
+        state = "finished" if st["finished"] else "stopped early (run it again to resume)"
+        best = f", best val mask AP50 {st['best_val_mask_AP50']:.1f}" if st.get("best_val_mask_AP50") is not None else ""
+        print(f"maskrcnn ({det.cfg.backbone}, {st['device']}): {len(det.class_names)} classes, {st['steps']} steps, "
+              f"{st['epochs_done']} of {det.cfg.epochs} epochs, {state}{best}; {st['seconds_this_call']} s -> "
+              f"{args.out}/model (losses.png, history.json, last.pt, best.pt)")
+        return 0
     print(f"{args.backend} detector: {len(det.class_names)} classes, {det.stats['views']} views "
           f"({det.stats['views_not_segmented']} not segmented, their masks used), {det.stats['seconds']} s -> {args.out}")
     return 0
@@ -496,7 +506,9 @@ def _perview_line(c) -> str:
     line = f"{c['case']:<34} {1e3 * c['median_s']:9.1f} ms"
     if c.get("target_s"):
         line += f"  target {1e3 * c['target_s']:.0f} ms"
-    if c.get("baseline"):
+    if c.get("baseline") == "input_800px":
+        line += f"  (at 800 px {1e3 * c['baseline_median_s']:.0f} ms: 480 px is x{c['speedup']:.1f} faster; CPU)"
+    elif c.get("baseline"):
         line += (f"  ({c['baseline']} {1e3 * c['baseline_median_s']:.1f} ms; classifying "
                  f"{c['instances_per_view']:.0f} instances takes {100 * c['classification_share']:.0f} %)")
     if c.get("training_photos"):
@@ -616,9 +628,20 @@ def build_parser() -> argparse.ArgumentParser:
     tr = ts.add_parser("train", help="train a per-view instrument detector from single-instrument photos")
     tr.add_argument("--data", required=True, help="singles folder (inst_XX/*.png with inst_XX/masks/, BG/*.png) "
                                                   "or label-image folder (im_N.png + masks/, from 'table compose')")
-    tr.add_argument("--backend", default="classical", help="detector backend (default classical)")
-    tr.add_argument("--out", required=True, help="model path (writes .npz + .json)")
+    tr.add_argument("--backend", default="classical", help="detector backend: classical (default) or maskrcnn "
+                                                            "(needs the extra: pip install 'surgvision[maskrcnn]')")
+    tr.add_argument("--out", required=True, help="model path (classical: writes .npz + .json) or run folder (maskrcnn)")
     tr.add_argument("--seed", type=int, default=0)
+    mr = tr.add_argument_group("maskrcnn only")
+    mr.add_argument("--backbone", choices=["mobilenet_v3", "resnet50"], help="default mobilenet_v3")
+    mr.add_argument("--epochs", type=_positive_int, help="default 12")
+    mr.add_argument("--batch-size", type=_positive_int, help="default 2")
+    mr.add_argument("--lr", type=float, help="SGD learning rate (default 0.01)")
+    mr.add_argument("--min-size", type=_positive_int, help="input short side in px (default 480)")
+    mr.add_argument("--device", help="auto (default: CUDA when present), cpu or cuda[:N]")
+    mr.add_argument("--init", help="initialise from a local checkpoint (state dict or a run's .pt)")
+    mr.add_argument("--val", help="label-image folder validated after every epoch (best.pt keeps the best mask AP50)")
+    mr.add_argument("--max-steps", type=_positive_int, help="stop after this many steps in all (resume later)")
     tr.set_defaults(func=cmd_table_train)
 
     va = ts.add_parser("val", help="COCO box and mask AP of a detector on label images (im_N.png + masks/)")

@@ -9,6 +9,11 @@ Cases, each on 640 x 480 views:
 * ``classical_train_rendered_singles``: the training time of that detector (no target).
 * ``classical_predict_real`` / ``classical_train_real``: the same on ``rsn-instruments-2022`` (its
   singles for training, its ``val`` images for prediction), where the data is present.
+* ``maskrcnn_<backbone>_predict_480``: Mask R-CNN inference per view on the CPU at the backend's
+  480 px input, where torch is installed; baseline: the same model at torchvision's default 800 px.
+  The weights are random (speed does not depend on them), the score threshold is 0 and the
+  detections are capped at 18 (an 18-instrument table), so the mask post-processing costs what
+  it costs on a real view.
 """
 
 from __future__ import annotations
@@ -87,6 +92,7 @@ def run_perview_bench(repeats: int = 3, quick: bool = False) -> dict:
         rgb, lab = render_geometry(scene, rig, T)
         images.append(photometric(rgb, lab > 0, rng))
     cases.append(_predict_cases("classical_predict_rendered", det, images, repeats, {"instruments_per_view": 18}))
+    cases += _maskrcnn_cases(images[:2] if quick else images[:4], 1 if quick else repeats, quick)
     real = dataset("rsn-instruments-2022")
     if real is not None and not quick:
         t0 = time.perf_counter()
@@ -95,3 +101,27 @@ def run_perview_bench(repeats: int = 3, quick: bool = False) -> dict:
         paths = sorted((real / "val").glob("*.png"))[:10]
         cases.append(_predict_cases("classical_predict_real", det, [read_rgb(p) for p in paths], repeats, {}))
     return {"cases": cases}
+
+
+def _maskrcnn_cases(images, repeats: int, quick: bool) -> list[dict]:
+    try:
+        import torch  # noqa: F401
+    except ImportError:
+        return []
+    from surgvision.table.maskrcnn import MaskRCNNConfig, MaskRCNNDetector
+
+    names = [f"inst_{k:02d}" for k in range(18)]
+    out = []
+    for backbone in (("mobilenet_v3",) if quick else ("mobilenet_v3", "resnet50")):
+        t = {}
+        for size in (480, 800):
+            cfg = MaskRCNNConfig(backbone=backbone, min_size=size, max_size=max(640, size * 4 // 3),
+                                 score_threshold=0.0, detections_per_img=18, device="cpu")
+            det = MaskRCNNDetector(names, cfg)
+            det.predict(images[0])
+            t[size] = _per_view(det.predict, images, repeats)
+        out.append({"case": f"maskrcnn_{backbone}_predict_480", "median_s": t[480], "baseline": "input_800px",
+                    "baseline_median_s": t[800], "target_s": None, "paper_s": None,
+                    "peak_rss_mb": round(_rss_mb(), 1), "views": len(images), "detections_per_view": 18,
+                    "speedup": t[800] / t[480], "device": "cpu"})
+    return out

@@ -23,7 +23,9 @@ from surgvision.table.capture import find_captures, read_capture
 
 def model_stamp(model_path) -> str:
     """SHA-256 (first 16 hex digits) of the model's JSON and arrays: which model made a file."""
-    base = Path(model_path).with_suffix("")
+    from surgvision.table.perview import resolve_model
+
+    base = resolve_model(model_path)
     h = hashlib.sha256()
     for p in sorted(base.parent.glob(base.name + ".*")):
         if p.suffix in (".json", ".npz", ".pt"):

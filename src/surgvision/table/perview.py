@@ -13,23 +13,43 @@ import numpy as np
 
 from surgvision.errors import InputError
 
-BACKENDS = ("classical",)
+BACKENDS = ("classical", "maskrcnn")
 
 
-def train(data, backend: str = "classical", out=None, seed: int = 0, progress: bool = True):
+def train(data, backend: str = "classical", out=None, seed: int = 0, progress: bool = True, options=None):
     """Train a detector and write it to ``out`` (``.npz`` + ``.json``); returns the detector.
 
     ``data`` is a singles folder (:func:`surgvision.table.instruments.list_singles`) or a
     label-image folder (``im_N.png`` + ``masks/``, e.g. from ``table compose``; its images without
     instruments are the empty tables). Features are cached beside ``out`` (``out.cache/``) while
-    training, so that an interrupted run resumes; the cache is removed when the model is written."""
+    training, so that an interrupted run resumes; the cache is removed when the model is written.
+
+    ``backend="maskrcnn"`` trains torchvision's Mask R-CNN on a label-image folder into the run
+    folder ``out`` (:func:`surgvision.table.maskrcnn.train_maskrcnn`); ``options`` are its
+    :class:`~surgvision.table.maskrcnn.MaskRCNNConfig` fields plus ``val`` and ``max_steps``."""
     import shutil
 
     from surgvision.table.classical import ClassicalDetector
 
     if backend not in BACKENDS:
         raise InputError(f"unknown backend {backend!r}; available: {', '.join(BACKENDS)}", field="--backend")
+    options = {k: v for k, v in (options or {}).items() if v is not None}
     root = Path(data)
+    if backend == "maskrcnn":
+        from surgvision.table.maskrcnn import MaskRCNNConfig, require_torch, train_maskrcnn
+
+        require_torch()
+        if out is None:
+            raise InputError("a Mask R-CNN run needs an output folder", field="--out")
+        if not (root / "masks").is_dir():
+            raise InputError("Mask R-CNN trains on a label-image folder (im_N.png + masks/), e.g. from "
+                             "'table compose'", source=root)
+        val, max_steps = options.pop("val", None), options.pop("max_steps", None)
+        cfg = MaskRCNNConfig(seed=seed, **options).validate()
+        return train_maskrcnn(root, out, cfg, val=val, progress=progress, max_steps=max_steps)
+    if options:
+        raise InputError(f"{', '.join('--' + k.replace('_', '-') for k in options)}: only for --backend maskrcnn",
+                         field="--backend")
     cache = None if out is None else Path(out).with_suffix(".cache")
     if (root / "masks").is_dir() and not (root / "inst_00").is_dir():
         samples, backgrounds, names = labelled_samples(root)
@@ -45,7 +65,7 @@ def train(data, backend: str = "classical", out=None, seed: int = 0, progress: b
     return det
 
 
-def labelled_samples(folder):
+def labelled_samples(folder, require_empty: bool = True):
     """Training samples of a label-image folder: ``(samples, empty-table images, class names)``.
 
     Class names come from ``compose.json`` or ``annotations.json`` when present, else
@@ -61,7 +81,7 @@ def labelled_samples(folder):
                     key=lambda q: [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", q.name)])
     if not images:
         raise InputError("no .png images", source=root)
-    samples, empty, max_id = [], [], 0
+    samples, empty, max_id = [], [], 0  # empty: images without instruments (the empty tables)
     for q in images:
         m = root / "masks" / q.name
         if not m.is_file():
@@ -79,7 +99,7 @@ def labelled_samples(folder):
             return im, [(lab == c, int(c)) for c in np.unique(lab) if c > 0]
 
         samples.append(TrainingSample(q, (q, m), load))
-    if not empty:
+    if require_empty and not empty:
         raise InputError("no image without instruments: the cloth model needs empty tables "
                          "('table compose' writes some)", source=root)
     names = None
@@ -96,16 +116,32 @@ def labelled_samples(folder):
     return samples, empty, names
 
 
+def resolve_model(path) -> Path:
+    """A model's base path (``M`` for ``M.json`` + arrays); a Mask R-CNN run folder stands for
+    its exported ``model``."""
+    p = Path(path)
+    if p.is_dir() and (p / "model.json").is_file():
+        return p / "model"
+    return p.with_suffix("") if p.suffix in (".json", ".npz", ".pt") else p
+
+
 def load(path):
     """Load a detector model (the backend is named in its JSON)."""
     from surgvision.io.jsonfile import read_json
     from surgvision.table.classical import load_classical
 
-    meta = read_json(Path(path).with_suffix(".json"), "detector metadata")
+    base = resolve_model(path)
+    jpath = Path(str(base) + ".json")
+    meta = read_json(jpath, "detector metadata")
     backend = meta.get("backend") if isinstance(meta, dict) else None
+    if backend == "maskrcnn":
+        from surgvision.table.maskrcnn import load_maskrcnn, require_torch
+
+        require_torch()
+        return load_maskrcnn(base)
     if backend != "classical":
-        raise InputError(f"unknown detector backend {backend!r}", Path(path).with_suffix(".json"), "backend")
-    return load_classical(path)
+        raise InputError(f"unknown detector backend {backend!r}", jpath, "backend")
+    return load_classical(base)
 
 
 def validate(det, data, progress: bool = True) -> tuple[dict, dict, list[dict]]:

@@ -1,0 +1,472 @@
+"""The ``maskrcnn`` per-view detector: torchvision Mask R-CNN, trained offline, no model hub.
+
+The MVVS paper's detectors are Mask R-CNN models (sec. 2.1, 82.6-83.8 box AP50 on its 18
+instruments). This backend builds the same model family with torchvision, with a ResNet-50-FPN or a
+MobileNetV3-Large-FPN backbone, from scratch or initialised from a local checkpoint file, and puts
+it behind the per-view interface (:class:`~surgvision.table.classical.Instances`), so that
+``table val`` and ``table detect`` treat it as they treat the classical backend.
+
+Choices and why:
+
+* **Input size.** 480 px on the short side (torchvision's default is 800): the views are
+  640 x 480 already, and 800 px costs about three times as much on the CPU for no new pixels.
+* **Anchors.** Instruments are long and thin, so the anchors have aspect ratios 1:4 to 4:1
+  (torchvision's default stops at 1:2).
+* **From scratch**, the backbone's batch norms are trained (frozen statistics only make sense for
+  a pretrained backbone); with ``init`` they stay as torchvision sets them.
+* **Files.** A run folder holds ``config.json``, ``history.json`` and ``losses.png``, the
+  checkpoints ``last.pt`` and ``best.pt`` (model, optimiser, scheduler, epoch, step, the position in
+  the epoch) and the exported model ``model.json`` + ``model.pt``. Everything is written
+  atomically and read with ``torch.load(weights_only=True)``: no pickled code.
+
+PyTorch is an optional extra (``pip install 'surgvision[maskrcnn]'``); without it, asking for this
+backend gives a one-line message naming the extra.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+import numpy as np
+
+from surgvision.errors import InputError
+from surgvision.log import logger as log
+
+FORMAT = "surgvision-maskrcnn-detector"
+VERSION = 1
+CHECKPOINT_FORMAT = "surgvision-maskrcnn-checkpoint"
+BACKBONES = ("mobilenet_v3", "resnet50")
+ASPECT_RATIOS = (0.25, 0.5, 1.0, 2.0, 4.0)
+EXTRA = "the maskrcnn backend needs PyTorch: pip install 'surgvision[maskrcnn]'"
+
+
+def require_torch():
+    """``(torch, torchvision)``, or :class:`InputError` naming the optional extra."""
+    try:
+        import torch
+        import torchvision
+    except ImportError:
+        raise InputError(EXTRA, field="--backend") from None
+    return torch, torchvision
+
+
+@dataclass
+class MaskRCNNConfig:
+    """Architecture and schedule of a Mask R-CNN run (``config.json``)."""
+
+    backbone: str = "mobilenet_v3"
+    min_size: int = 480
+    max_size: int = 640
+    epochs: int = 12
+    batch_size: int = 2
+    lr: float = 0.01
+    momentum: float = 0.9
+    weight_decay: float = 1e-4
+    warmup_steps: int = 100
+    save_every: int = 50
+    score_threshold: float = 0.05
+    detections_per_img: int = 50  # a table view holds at most 18-25 instruments
+    seed: int = 0
+    device: str = "auto"
+    init: str | None = None
+
+    def validate(self, source=None) -> "MaskRCNNConfig":
+        if self.backbone not in BACKBONES:
+            raise InputError(f"unknown backbone {self.backbone!r}; one of {', '.join(BACKBONES)}", source, "backbone")
+        for name in ("min_size", "max_size", "epochs", "batch_size", "save_every", "warmup_steps", "detections_per_img"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < (0 if name == "warmup_steps" else 1):
+                raise InputError(f"must be a positive integer, got {v!r}", source, name)
+        for name in ("lr", "momentum", "weight_decay", "score_threshold"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not np.isfinite(v) or v < 0:
+                raise InputError(f"must be a non-negative number, got {v!r}", source, name)
+        if self.device not in ("auto", "cpu", "cuda") and not str(self.device).startswith("cuda:"):
+            raise InputError(f"device must be auto, cpu or cuda[:N], got {self.device!r}", source, "device")
+        return self
+
+    @classmethod
+    def from_dict(cls, d, source=None) -> "MaskRCNNConfig":
+        if not isinstance(d, dict):
+            raise InputError("expected an object", source, "config")
+        known = {f.name for f in fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise InputError(f"unknown settings {sorted(unknown)}", source, "config")
+        return cls(**d).validate(source)
+
+    def architecture(self, n_classes: int) -> dict:
+        """What must agree between a checkpoint and the model it is loaded into."""
+        return {"backbone": self.backbone, "n_classes": int(n_classes), "aspect_ratios": list(ASPECT_RATIOS)}
+
+
+def pick_device(name: str = "auto"):
+    """CUDA when present (``auto``), else the CPU; asking for CUDA without it is an error."""
+    torch, _ = require_torch()
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise InputError("CUDA was asked for but torch sees no CUDA device", field="--device")
+    return torch.device(name)
+
+
+def build_model(n_classes: int, cfg: MaskRCNNConfig):
+    """torchvision Mask R-CNN for ``n_classes`` instrument classes (+ background), random weights."""
+    torch, tv = require_torch()
+    from torchvision.models.detection import MaskRCNN
+    from torchvision.models.detection.anchor_utils import AnchorGenerator
+    from torchvision.ops import MultiScaleRoIAlign
+
+    torch.manual_seed(cfg.seed)
+    kw = {"min_size": cfg.min_size, "max_size": cfg.max_size, "box_score_thresh": cfg.score_threshold,
+          "box_detections_per_img": cfg.detections_per_img}
+    if cfg.backbone == "resnet50":
+        from torchvision.models.detection.backbone_utils import resnet_fpn_backbone
+
+        backbone = resnet_fpn_backbone(backbone_name="resnet50", weights=None, trainable_layers=5,
+                                       norm_layer=torch.nn.BatchNorm2d)
+        sizes = ((32,), (64,), (128,), (256,), (512,))
+        anchors = AnchorGenerator(sizes, (ASPECT_RATIOS,) * len(sizes))
+        return MaskRCNN(backbone, n_classes + 1, rpn_anchor_generator=anchors, **kw)
+    from torchvision.models.detection.backbone_utils import mobilenet_backbone
+
+    backbone = mobilenet_backbone(backbone_name="mobilenet_v3_large", weights=None, fpn=True, trainable_layers=6,
+                                  norm_layer=torch.nn.BatchNorm2d)
+    # the MobileNet FPN has two levels and a pooled one ('0', '1', 'pool'), as torchvision's
+    # fasterrcnn_mobilenet_v3_large_fpn: every anchor size on each level, and RoI pooling on '0', '1'
+    sizes = ((32, 64, 128, 256, 512),) * 3
+    anchors = AnchorGenerator(sizes, (ASPECT_RATIOS,) * 3)
+    return MaskRCNN(backbone, n_classes + 1, rpn_anchor_generator=anchors,
+                    box_roi_pool=MultiScaleRoIAlign(["0", "1"], 7, 2),
+                    mask_roi_pool=MultiScaleRoIAlign(["0", "1"], 14, 2), **kw)
+
+
+# ------------------------------------------------------------------ data
+
+class LabelledImages:
+    """A label-image folder (``im_N.png`` + ``masks/``) as Mask R-CNN training targets.
+
+    Images without instruments are left out (torchvision's Mask R-CNN learns the background from
+    the proposals of every image). ``flip`` mirrors an item left-right when its seeded coin says so.
+    """
+
+    def __init__(self, folder, n_classes: int | None = None):
+        from surgvision.table.perview import labelled_samples
+
+        samples, _, names = labelled_samples(folder, require_empty=False)
+        if not samples:
+            raise InputError("no image with instruments", source=folder)
+        self.samples, self.class_names = samples, names
+        if n_classes is not None and len(names) != n_classes:
+            raise InputError(f"{len(names)} classes here, the model has {n_classes}", source=folder)
+
+    def __len__(self) -> int:
+        return len(self.samples)
+
+    def item(self, i: int, flip: bool = False):
+        torch, _ = require_torch()
+        im, inst = self.samples[i].load()
+        masks = np.stack([m for m, _ in inst]).astype(np.uint8)
+        if flip:
+            im, masks = im[:, ::-1], masks[:, :, ::-1]
+        boxes = []
+        for m in masks:
+            ys, xs = np.nonzero(m)
+            boxes.append([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1])
+        img = torch.from_numpy(np.ascontiguousarray(im)).permute(2, 0, 1).float().div_(255.0)
+        target = {"boxes": torch.tensor(boxes, dtype=torch.float32),
+                  "labels": torch.tensor([c for _, c in inst], dtype=torch.int64),
+                  "masks": torch.from_numpy(np.ascontiguousarray(masks))}
+        return img, target
+
+
+# ------------------------------------------------------------------ the detector
+
+class MaskRCNNDetector:
+    """A trained Mask R-CNN behind the per-view interface."""
+
+    backend = "maskrcnn"
+
+    def __init__(self, class_names, cfg: MaskRCNNConfig, model=None, device=None):
+        self.class_names = list(class_names)
+        self.cfg = cfg
+        self.model = model if model is not None else build_model(len(self.class_names), cfg)
+        self.device = device or pick_device(cfg.device)
+        self.model.to(self.device)
+        self.stats: dict = {}
+
+    def predict(self, image, top: int = 1, min_score: float | None = None):
+        """Instances of one RGB view: masks (soft masks > 0.5), classes and scores. ``top`` is
+        accepted for the interface; Mask R-CNN scores each class of a box separately already."""
+        torch, _ = require_torch()
+        from surgvision.table.classical import Instances
+
+        im = np.asarray(image)
+        if im.ndim != 3 or im.shape[2] != 3 or im.dtype != np.uint8:
+            raise InputError(f"expected an H x W x 3 uint8 RGB image, got {im.dtype} {im.shape}", field="image")
+        thr = self.cfg.score_threshold if min_score is None else min_score
+        self.model.eval()
+        x = torch.from_numpy(np.ascontiguousarray(im)).permute(2, 0, 1).float().div_(255.0).to(self.device)
+        with torch.inference_mode():
+            out = self.model([x])[0]
+        keep = out["scores"] >= thr
+        masks = (out["masks"][keep, 0] > 0.5).cpu().numpy()
+        nonempty = masks.reshape(len(masks), -1).any(axis=1)
+        return Instances(masks[nonempty], out["labels"][keep].cpu().numpy()[nonempty].astype(np.int64),
+                         out["scores"][keep].cpu().numpy()[nonempty].astype(np.float64))
+
+    def save(self, path) -> tuple[Path, Path]:
+        """``path.pt`` (the state dict) and ``path.json`` (versioned metadata), atomically."""
+        torch, _ = require_torch()
+        from surgvision.io.atomic import atomic_path, write_json
+
+        base = Path(path).with_suffix("")
+        base.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_path(base.with_suffix(".pt")) as tmp:
+            torch.save({k: v.detach().cpu() for k, v in self.model.state_dict().items()}, tmp)
+        write_json(base.with_suffix(".json"), {
+            "format": FORMAT, "version": VERSION, "backend": "maskrcnn", "class_names": self.class_names,
+            "architecture": self.cfg.architecture(len(self.class_names)), "config": asdict(self.cfg),
+            "training": self.stats})
+        return base.with_suffix(".pt"), base.with_suffix(".json")
+
+
+def _torch_load(path, what: str):
+    torch, _ = require_torch()
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise InputError(f"{what} not found", source=path) from None
+    except Exception as e:  # truncated zip, not a torch file, pickled objects refused by weights_only
+        raise InputError(f"unreadable or truncated {what} ({type(e).__name__}: {str(e).splitlines()[0][:120]})",
+                         source=path) from None
+
+
+def _load_state(model, state, source) -> None:
+    if not isinstance(state, dict):
+        raise InputError("expected a state dict", source=source)
+    try:
+        missing, unexpected = model.load_state_dict(state, strict=False)
+    except RuntimeError as e:  # same names, other shapes
+        raise InputError("checkpoint is for another architecture: " + str(e).splitlines()[1][:160].strip(),
+                         source=source) from None
+    if missing or unexpected:
+        raise InputError(f"checkpoint is for another architecture ({len(missing)} weights missing, e.g. "
+                         f"{(missing or unexpected)[0]!r}; {len(unexpected)} unknown)", source=source)
+
+
+def load_maskrcnn(path, device: str | None = None) -> MaskRCNNDetector:
+    """Read and validate a model written by :meth:`MaskRCNNDetector.save`."""
+    from surgvision.io.modelfile import read_meta
+
+    base = Path(path).with_suffix("")
+    jpath, ppath = base.with_suffix(".json"), base.with_suffix(".pt")
+    meta = read_meta(jpath, FORMAT, VERSION, "detector")
+    names = meta.get("class_names")
+    if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
+        raise InputError("expected a non-empty list of names", jpath, "class_names")
+    cfg = MaskRCNNConfig.from_dict(meta.get("config"), jpath)
+    if device is not None:
+        cfg.device = device
+    if meta.get("architecture") != cfg.architecture(len(names)):
+        raise InputError(f"architecture {meta.get('architecture')!r} does not match the configuration", jpath,
+                         "architecture")
+    state = _torch_load(ppath, "model weights")
+    det = MaskRCNNDetector(names, cfg, device=pick_device(cfg.device))
+    _load_state(det.model, state, ppath)
+    det.model.to(det.device)
+    det.stats = meta.get("training", {})
+    return det
+
+
+# ------------------------------------------------------------------ training
+
+def _collate(batch):
+    return [b[0] for b in batch], [b[1] for b in batch]
+
+
+def _epoch_order(n: int, seed: int, epoch: int) -> tuple[np.ndarray, np.ndarray]:
+    """The item order and flips of one epoch: a function of (seed, epoch) only, so a resumed run
+    sees the batches the interrupted one would have seen."""
+    rng = np.random.default_rng([seed, epoch])
+    return rng.permutation(n), rng.uniform(size=n) < 0.5
+
+
+def _lr_at(step: int, cfg: MaskRCNNConfig, total: int) -> float:
+    """Linear warm-up, then steps down by 10 at 2/3 and 8/9 of the run (torchvision's recipe)."""
+    if step < cfg.warmup_steps:
+        return cfg.lr * (0.001 + 0.999 * step / max(cfg.warmup_steps, 1))
+    f = step / max(total, 1)
+    return cfg.lr * (0.01 if f >= 8 / 9 else 0.1 if f >= 2 / 3 else 1.0)
+
+
+def _checkpoint(path, model, opt, state: dict) -> None:
+    torch, _ = require_torch()
+    from surgvision.io.atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        torch.save({"format": CHECKPOINT_FORMAT, "version": VERSION, "model": model.state_dict(),
+                    "optimizer": opt.state_dict(), **state}, tmp)
+
+
+def _read_checkpoint(path, arch: dict) -> dict:
+    ck = _torch_load(path, "checkpoint")
+    if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT:
+        raise InputError(f"not a {CHECKPOINT_FORMAT} file", source=path, field="format")
+    if ck.get("version") != VERSION:
+        raise InputError(f"checkpoint version {ck.get('version')!r}; this surgvision reads {VERSION}", path, "version")
+    if ck.get("architecture") != arch:
+        raise InputError(f"checkpoint is for another architecture ({ck.get('architecture')}, this run: {arch})",
+                         path, "architecture")
+    for k, t in (("epoch", int), ("step", int), ("position", int), ("history", list)):
+        if not isinstance(ck.get(k), t):
+            raise InputError(f"missing or malformed {k}", path, k)
+    return ck
+
+
+def train_maskrcnn(data, out, cfg: MaskRCNNConfig | None = None, val=None, progress: bool = True,
+                   max_steps: int | None = None) -> MaskRCNNDetector:
+    """Train on a label-image folder (``table compose``) into the run folder ``out``; resumes
+    from ``out/last.pt`` when it exists. ``val``: a label-image folder validated after every epoch
+    (COCO box and mask AP; ``best.pt`` keeps the best mask AP50). ``max_steps`` stops early (tests,
+    a time budget); the next call continues from there."""
+    torch, _ = require_torch()
+    from surgvision.io.atomic import write_json
+    from surgvision.io.jsonfile import read_json
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    ds = LabelledImages(data)
+    cfg_path = out / "config.json"
+    if cfg_path.is_file():  # resume: the run's own configuration wins, except the number of epochs
+        saved = MaskRCNNConfig.from_dict(read_json(cfg_path, "run configuration").get("config"), cfg_path)
+        if cfg is not None and cfg.epochs != saved.epochs:
+            saved.epochs = cfg.epochs
+        cfg = saved
+    cfg = (cfg or MaskRCNNConfig()).validate()
+    arch = cfg.architecture(len(ds.class_names))
+    write_json(cfg_path, {"config": asdict(cfg), "architecture": arch, "class_names": ds.class_names,
+                          "data": str(data), "val": str(val) if val else None})
+    device = pick_device(cfg.device)
+    det = MaskRCNNDetector(ds.class_names, cfg, device=device)
+    model = det.model
+    if cfg.init:
+        init = _torch_load(cfg.init, "initial checkpoint")
+        _load_state(model, init.get("model", init) if isinstance(init, dict) else init, cfg.init)
+    params = [p for p in model.parameters() if p.requires_grad]
+    opt = torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
+    n_batches = (len(ds) + cfg.batch_size - 1) // cfg.batch_size
+    total = n_batches * cfg.epochs
+    epoch, step, position, history, best = 0, 0, 0, [], -1.0
+    if (out / "last.pt").is_file():
+        ck = _read_checkpoint(out / "last.pt", arch)
+        _load_state(model, ck["model"], out / "last.pt")
+        opt.load_state_dict(ck["optimizer"])
+        epoch, step, position, history = ck["epoch"], ck["step"], ck["position"], ck["history"]
+        best = float(ck.get("best", -1.0))
+        log.info("resuming %s at epoch %d, step %d", out, epoch + 1, step)
+    amp = device.type == "cuda"
+    scaler = torch.amp.GradScaler("cuda") if amp else None
+    t0 = time.perf_counter()
+    stopped = False
+
+    def state():
+        return {"architecture": arch, "epoch": epoch, "step": step, "position": position, "history": history,
+                "best": best, "class_names": ds.class_names}
+
+    from surgvision.log import progress as bar
+
+    while epoch < cfg.epochs and not stopped:
+        order, flips = _epoch_order(len(ds), cfg.seed, epoch)
+        model.train()
+        batches = range(position, n_batches)
+        for b in bar(batches, f"epoch {epoch + 1}/{cfg.epochs}", enabled=None if progress else False):
+            idx = order[b * cfg.batch_size:(b + 1) * cfg.batch_size]
+            imgs, targets = _collate([ds.item(int(i), bool(flips[i])) for i in idx])
+            imgs = [x.to(device) for x in imgs]
+            targets = [{k: v.to(device) for k, v in t.items()} for t in targets]
+            for g in opt.param_groups:
+                g["lr"] = _lr_at(step, cfg, total)
+            with torch.autocast(device.type, enabled=amp):
+                losses = model(imgs, targets)
+                loss = sum(losses.values())
+            if not torch.isfinite(loss):
+                raise InputError(f"training diverged at step {step} (loss {float(loss.detach())}); lower --lr",
+                                 field="--lr")
+            opt.zero_grad(set_to_none=True)
+            if scaler is not None:
+                scaler.scale(loss).backward()
+                scaler.step(opt)
+                scaler.update()
+            else:
+                loss.backward()
+                opt.step()
+            step += 1
+            position = b + 1
+            history.append({"step": step, "epoch": epoch + 1, "loss": round(float(loss.detach()), 5),
+                            **{k: round(float(v.detach()), 5) for k, v in losses.items()}})
+            if step % cfg.save_every == 0:
+                _checkpoint(out / "last.pt", model, opt, state())
+            if max_steps is not None and step >= max_steps:
+                stopped = True
+                break
+        if not stopped:
+            epoch, position = epoch + 1, 0
+            if val is not None:
+                from surgvision.table.perview import validate
+
+                report, _, _ = validate(det, val, progress=False)
+                history.append({"step": step, "epoch": epoch, "val_box_AP": report["bbox"]["AP"],
+                                "val_box_AP50": report["bbox"]["AP50"], "val_mask_AP": report["segm"]["AP"],
+                                "val_mask_AP50": report["segm"]["AP50"]})
+                log.info("epoch %d: val mask AP50 %.1f", epoch, report["segm"]["AP50"])
+                if report["segm"]["AP50"] > best:
+                    best = report["segm"]["AP50"]
+                    _checkpoint(out / "best.pt", model, opt, state())
+        _checkpoint(out / "last.pt", model, opt, state())
+    write_json(out / "history.json", history, indent=None)
+    plot_history(history, out / "losses.png")
+    if (out / "best.pt").is_file() and not stopped and val is not None:
+        _load_state(model, _read_checkpoint(out / "best.pt", arch)["model"], out / "best.pt")
+    det.stats = {"steps": step, "epochs_done": epoch, "seconds_this_call": round(time.perf_counter() - t0, 1),
+                 "device": str(device), "best_val_mask_AP50": best if best >= 0 else None,
+                 "finished": epoch >= cfg.epochs}
+    det.save(out / "model")
+    return det
+
+
+def plot_history(history, path) -> None:
+    """Training losses per step (and validation mask AP50 per epoch), one PNG written atomically."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from surgvision.io.atomic import atomic_path
+
+    steps = [h for h in history if "loss" in h]
+    vals = [h for h in history if "val_mask_AP50" in h]
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    if steps:
+        s = np.array([h["step"] for h in steps])
+        for key in ("loss", "loss_classifier", "loss_box_reg", "loss_mask", "loss_objectness", "loss_rpn_box_reg"):
+            if key in steps[0]:
+                v = np.array([h[key] for h in steps])
+                k = max(1, len(v) // 50)
+                smooth = np.convolve(v, np.ones(k) / k, mode="valid")
+                ax.plot(s[k - 1:], smooth, label=key, lw=2 if key == "loss" else 1)
+        ax.set_yscale("log")
+    ax.set_xlabel("step")
+    ax.set_ylabel("training loss (moving mean)")
+    if vals:
+        ax2 = ax.twinx()
+        ax2.plot([h["step"] for h in vals], [h["val_mask_AP50"] for h in vals], "ko-", label="val mask AP50")
+        ax2.set_ylabel("validation mask AP50 (%)")
+        ax2.legend(loc="upper right")
+    ax.legend(loc="upper left", fontsize=8)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
+    plt.close(fig)
