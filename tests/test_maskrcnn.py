@@ -14,8 +14,8 @@ from surgvision.errors import InputError
 torch = pytest.importorskip("torch", reason="the maskrcnn extra is not installed (pip install 'surgvision[maskrcnn]')")
 pytest.importorskip("torchvision")
 
-from surgvision.table import maskrcnn as mr  # noqa: E402
-from surgvision.table import perview  # noqa: E402
+from surgvision.table import maskrcnn as mr
+from surgvision.table import perview
 
 SMALL = {"min_size": 160, "max_size": 224, "batch_size": 2, "save_every": 1, "warmup_steps": 0, "device": "cpu"}
 

@@ -72,7 +72,7 @@ class MaskRCNNConfig:
     device: str = "auto"
     init: str | None = None
 
-    def validate(self, source=None) -> "MaskRCNNConfig":
+    def validate(self, source=None) -> MaskRCNNConfig:
         if self.backbone not in BACKBONES:
             raise InputError(f"unknown backbone {self.backbone!r}; one of {', '.join(BACKBONES)}", source, "backbone")
         for name in ("min_size", "max_size", "epochs", "batch_size", "save_every", "warmup_steps", "detections_per_img"):
@@ -88,7 +88,7 @@ class MaskRCNNConfig:
         return self
 
     @classmethod
-    def from_dict(cls, d, source=None) -> "MaskRCNNConfig":
+    def from_dict(cls, d, source=None) -> MaskRCNNConfig:
         if not isinstance(d, dict):
             raise InputError("expected an object", source, "config")
         known = {f.name for f in fields(cls)}
@@ -114,7 +114,7 @@ def pick_device(name: str = "auto"):
 
 def build_model(n_classes: int, cfg: MaskRCNNConfig):
     """torchvision Mask R-CNN for ``n_classes`` instrument classes (+ background), random weights."""
-    torch, tv = require_torch()
+    torch, _ = require_torch()
     from torchvision.models.detection import MaskRCNN
     from torchvision.models.detection.anchor_utils import AnchorGenerator
     from torchvision.ops import MultiScaleRoIAlign
@@ -239,7 +239,8 @@ def _torch_load(path, what: str):
         return torch.load(path, map_location="cpu", weights_only=True)
     except FileNotFoundError:
         raise InputError(f"{what} not found", source=path) from None
-    except Exception as e:  # truncated zip, not a torch file, pickled objects refused by weights_only
+    except Exception as e:  # noqa: BLE001 -- torch raises many kinds: truncated zip, not a torch file,
+        # pickled objects refused by weights_only; each is one clear message naming the file
         raise InputError(f"unreadable or truncated {what} ({type(e).__name__}: {str(e).splitlines()[0][:120]})",
                          source=path) from None
 

@@ -36,7 +36,11 @@ def train(data, backend: str = "classical", out=None, seed: int = 0, progress: b
     options = {k: v for k, v in (options or {}).items() if v is not None}
     root = Path(data)
     if backend == "maskrcnn":
-        from surgvision.table.maskrcnn import MaskRCNNConfig, require_torch, train_maskrcnn
+        from surgvision.table.maskrcnn import (
+            MaskRCNNConfig,
+            require_torch,
+            train_maskrcnn,
+        )
 
         require_torch()
         if out is None:
