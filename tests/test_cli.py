@@ -144,3 +144,12 @@ def test_bench_perview_json_schema(capsys):
     pred = doc["cases"][1]
     # the baseline is a part of the measured work: it cannot take longer than the whole
     assert 0 < pred["baseline_median_s"] <= pred["median_s"] * 1.5 and pred["instances_per_view"] > 5
+
+
+def test_demo_pixels_part(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path / "d"), "--part", "pixels"]) == 0
+    out = capsys.readouterr().out
+    assert "ESV" in out and "ms per 640x480 view" in out
+    d = tmp_path / "d" / "pixels"
+    assert (d / "table1.txt").is_file() and (d / "detector.json").is_file()
+    assert len(list((d / "captures").glob("arr_*/predictions.json"))) == 3

@@ -70,6 +70,9 @@ def test_ap_by_hand():
     # one of two found, no false positive: precision 1 up to recall 0.5 -> 51 of COCO's 101 recall points
     r = coco_ap(gt, [_res(m1, 1, 0.9)])
     assert r["segm"]["AP50"] == pytest.approx(50.5, abs=0.1) and r["bbox"]["AP50"] == pytest.approx(50.5, abs=0.1)
+    # its precision-recall curve: 1 up to recall 0.5, then nothing found
+    pr = np.array(r["segm"]["pr50"])
+    assert len(pr) == 101 and (pr[:51] == 1).all() and (pr[51:] == 0).all()
     # the right masks with the wrong class score nothing for class a
     assert coco_ap(gt, [_res(m1, 2, 0.9), _res(m2, 2, 0.8)])["segm"]["per_class_AP"]["a"] == 0.0
 

@@ -424,6 +424,15 @@ def cmd_demo(args) -> int:
         print(f"video half done: see {out / 'video'}/ (recall.png, metrics.json, overlays/, model.run/)")
         if args.part == "video":
             return 0
+    if args.part in ("all", "pixels"):
+        from surgvision.table.pixels_demo import pixels_demo
+
+        print("== scrub-nurse table from pixels (rendered views, classical detector) ==", flush=True)
+        pixels_demo(out / "pixels", say=lambda m: print(m, flush=True))
+        print(f"pixels part done: see {out / 'pixels'}/ (table1.txt, evaluation/, captures/arr_NN/rgb/)")
+        if args.part == "pixels":
+            return 0
+    if args.part in ("all", "table"):
         print("== scrub-nurse table mapping ==", flush=True)
     data = out / "captures"
     print(f"simulating {args.arrangements} arrangements x 15 views (detector profile M1, seed 0) ...", flush=True)
@@ -539,7 +548,9 @@ def build_parser() -> argparse.ArgumentParser:
                                     "scrub-nurse table -> map -> evaluate -> plots")
     d.add_argument("--out", default="surgvision-demo", help="output folder (default ./surgvision-demo)")
     d.add_argument("--arrangements", type=_positive_int, default=10, help="simulated arrangements (default 10)")
-    d.add_argument("--part", choices=["all", "video", "table"], default="all", help="which half to run (default all)")
+    d.add_argument("--part", choices=["all", "video", "pixels", "table"], default="all",
+                   help="which part to run (default all): video, pixels (rendered table views -> detector -> map) "
+                        "or table (simulated predictions -> map)")
     d.set_defaults(func=cmd_demo)
 
     t = sub.add_parser("table", help="scrub-nurse table mapping (multi-view voting)")

@@ -54,5 +54,16 @@ def coco_ap(gt: dict, results: list[dict]) -> dict:
             if (p > -1).any():
                 per[names[cid]] = round(float(p[p > -1].mean()) * 100, 1)
         out[kind] = {"AP": round(float(ev.stats[0]) * 100, 1), "AP50": round(float(ev.stats[1]) * 100, 1),
-                     "per_class_AP": per}
+                     "per_class_AP": per, "pr50": _pr_curve(prec, 0), "pr75": _pr_curve(prec, 5)}
     return out
+
+
+def _pr_curve(prec, t: int) -> list:
+    """COCOeval's interpolated precision at the 101 recall points for IoU threshold index ``t``
+    (0 = 0.5, 5 = 0.75), averaged over the classes that have ground truth; -1 where no class
+    reaches that recall. Its mean (with -1 as 0) is that threshold's AP."""
+    p = prec[t, :, :, 0, -1]  # (R, K)
+    has = (p > -1).any(axis=0)
+    if not has.any():
+        return []
+    return [round(float(v), 4) for v in np.where(p[:, has] > -1, p[:, has], 0).mean(axis=1)]

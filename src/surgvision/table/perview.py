@@ -197,7 +197,8 @@ def confusion(gt: dict, results: list[dict], n_classes: int, iou: float = 0.5) -
 
 
 def plot_validation(report: dict, class_names, path) -> None:
-    """Confusion matrix and per-class mask/box AP, one PNG (written atomically)."""
+    """Confusion matrix, per-class mask/box AP and precision-recall curves at IoU 0.5 and 0.75,
+    one PNG (written atomically)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -206,7 +207,7 @@ def plot_validation(report: dict, class_names, path) -> None:
     from surgvision.io.atomic import atomic_path
 
     C = np.array(report["confusion"])
-    fig, (a, b) = plt.subplots(1, 2, figsize=(14, 6))
+    fig, (a, b, pr) = plt.subplots(1, 3, figsize=(20, 6), gridspec_kw={"width_ratios": [1.2, 1.2, 0.8]})
     a.imshow(C, cmap="Blues")
     a.set_xticks(range(C.shape[1]), [n[-2:] for n in class_names] + ["miss"], rotation=90)
     a.set_yticks(range(C.shape[0]), class_names)
@@ -223,6 +224,19 @@ def plot_validation(report: dict, class_names, path) -> None:
     b.set_xticks(x, class_names, rotation=90)
     b.set_ylabel("AP (IoU 0.5:0.95), %")
     b.legend()
+    recall = np.linspace(0, 1, 101)
+    for kind, colour in (("segm", "C0"), ("bbox", "C1")):
+        for key, style in (("pr50", "-"), ("pr75", "--")):
+            curve = report[kind].get(key) or []
+            if curve:
+                pr.plot(recall, curve, style, color=colour,
+                        label=f"{'mask' if kind == 'segm' else 'box'} IoU {0.5 if key == 'pr50' else 0.75}")
+    pr.set_xlabel("recall")
+    pr.set_ylabel("precision (mean over classes)")
+    pr.set_xlim(0, 1)
+    pr.set_ylim(0, 1.02)
+    pr.set_title("precision-recall")
+    pr.legend()
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=100, format="png")
