@@ -772,6 +772,11 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("surgvision: interrupted; finished outputs are kept, run again to resume", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # output piped into `head` and the like: stop quietly, as Unix tools do
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
 
 
 if __name__ == "__main__":
