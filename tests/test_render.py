@@ -113,6 +113,7 @@ def test_render_capture_files_ground_truth_and_resume(tmp_path):
     cap = read_capture(paths[0])
     assert len(cap.views) == 3 and cap.predictions is None
     assert all(v.image.is_file() and v.depth.is_file() for v in cap.views)
+    assert (paths[0] / "preview.png").stat().st_size > 0
     gt = COCO(str(paths[0] / "gt_views_coco.json"))
     home = [a for a in gt.dataset["annotations"] if a["image_id"] == 1]
     assert len(home) == 5

@@ -3,7 +3,8 @@
 Each arrangement is a folder ``arr_NN/`` with ``rgb/view_K.png`` (the colour stream),
 ``depth/view_K.png`` (16-bit, 0.1 mm units, 0 = invalid), ``gt_views_coco.json`` (COCO instance
 masks of every view; image id = view id), ``ground_truth.geojson`` (the true minimal-area
-rectangles of the footprints), ``sim.json`` (which cut-out lies where) and ``capture.json``,
+rectangles of the footprints), ``sim.json`` (which cut-out lies where), ``preview.png`` (four views
+with the true outlines) and ``capture.json``,
 written last: a folder without it is unfinished and is redone on resume. A per-view detector fills
 in the predictions (``surgvision table detect``).
 
@@ -99,6 +100,7 @@ def render_capture(out, cutset: CutoutSet, n_views: int, rng: np.random.Generato
         views.append({"id": vid, "pose": [round(float(x), 9) for x in pose]})
     for k, a in enumerate(anns, start=1):
         a["id"] = k
+    _write_preview(out, [v["id"] for v in views][:4], anns)
     cam = rig.camera
     write_json(out / "gt_views_coco.json", {
         "images": [{"id": v["id"], "width": cam.width, "height": cam.height, "file_name": f"rgb/view_{v['id']}.png"}
@@ -118,6 +120,31 @@ def render_capture(out, cutset: CutoutSet, n_views: int, rng: np.random.Generato
                   name=name or out.name)
     write_json(out / "capture.json", capture_to_dict(cap))
     return out
+
+
+def _write_preview(out: Path, view_ids, anns) -> None:
+    """``preview.png``: the first four views at half size, each instrument outlined in its class
+    colour (the ground truth the detector is measured against)."""
+    import cv2
+
+    from surgvision.io.coco import decode_mask
+
+    tiles = []
+    for vid in view_ids:
+        img = cv2.imread(str(out / "rgb" / f"view_{vid}.png"))
+        for a in anns:
+            if a["image_id"] == vid:
+                m = decode_mask(a["segmentation"]).astype(np.uint8)
+                cs, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+                hue = int(a["category_id"] * 179 / 19) % 180
+                col = cv2.cvtColor(np.uint8([[[hue, 255, 255]]]), cv2.COLOR_HSV2BGR)[0, 0].tolist()
+                cv2.drawContours(img, cs, -1, col, 2)
+        cv2.putText(img, f"view {vid}", (10, 30), cv2.FONT_HERSHEY_SIMPLEX, 1.0, (255, 255, 255), 2)
+        tiles.append(cv2.resize(img, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA))
+    while len(tiles) < 4:
+        tiles.append(np.zeros_like(tiles[0]))
+    with atomic_path(out / "preview.png") as tmp:
+        cv2.imwrite(str(tmp), np.vstack([np.hstack(tiles[:2]), np.hstack(tiles[2:4])]))
 
 
 def _render_one(item, st) -> str:
