@@ -192,18 +192,18 @@ class TrainingSample:
 
 
 class _FeatureCache:
-    """Per-sample features in a folder, keyed by the files' names, sizes and times and the
-    foreground threshold (a changed image or cloth model is recomputed)."""
+    """Per-sample features in a folder, keyed by the files' names, sizes and times, the crop, the
+    smallest instance and the foreground threshold (a changed image or cloth model is recomputed)."""
 
-    def __init__(self, folder, threshold: float):
+    def __init__(self, folder, threshold: float, min_area: int):
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
-        self.threshold = threshold
+        self.key = f"{VERSION}|{CROP}|{min_area}|{threshold!r}"
 
     def _path(self, smp) -> Path:
         import hashlib
 
-        h = hashlib.sha256(f"{VERSION}|{self.threshold!r}".encode())
+        h = hashlib.sha256(self.key.encode())
         for f in smp.files:
             st = Path(f).stat()
             h.update(f"|{Path(f).resolve()}|{st.st_size}|{st.st_mtime_ns}".encode())
@@ -278,7 +278,7 @@ class ClassicalDetector:
         t0 = time.perf_counter()
         bg_images = [read_rgb(p) for p in backgrounds]
         self.threshold = fit_threshold(bg_images)
-        store = _FeatureCache(cache, self.threshold) if cache is not None else None
+        store = _FeatureCache(cache, self.threshold, self.min_area) if cache is not None else None
         X, y = [], []
         missed = 0
         for smp in (progress_(samples, "training images") if progress else samples):

@@ -1,8 +1,9 @@
 """Per-view instrument detectors behind one interface: train, load, validate (``table train/val``).
 
 A detector maps an RGB view to :class:`~surgvision.table.classical.Instances` (masks, class ids,
-scores), exported as COCO results; the voting reads only those. Backends: ``classical``
-(:mod:`surgvision.table.classical`). Mask R-CNN is planned behind the same functions.
+scores), exported as COCO results; the voting reads only those (``table detect``,
+:mod:`surgvision.table.detect_capture`). Backends: ``classical`` (:mod:`surgvision.table.classical`)
+and ``maskrcnn`` (:mod:`surgvision.table.maskrcnn`, the optional PyTorch extra).
 """
 
 from __future__ import annotations
@@ -110,6 +111,8 @@ def labelled_samples(folder, require_empty: bool = True):
     for meta_file in ("compose.json", "annotations.json"):
         if (root / meta_file).is_file():
             meta = read_json(root / meta_file, "dataset metadata")
+            if not isinstance(meta, dict):
+                raise InputError("expected an object", root / meta_file)
             names = meta.get("class_names") if meta_file == "compose.json" else \
                 [c.get("name") for c in sorted(meta.get("categories", []), key=lambda c: c.get("id", 0))]
             if not isinstance(names, list) or not all(isinstance(n, str) for n in names) or len(names) < max_id:
