@@ -410,6 +410,7 @@ def train_maskrcnn(data, out, cfg: MaskRCNNConfig | None = None, val=None, progr
                             **{k: round(float(v.detach()), 5) for k, v in losses.items()}})
             if step % cfg.save_every == 0:
                 _checkpoint(out / "last.pt", model, opt, state())
+                log.info("step %d of %d: loss %.3f (checkpoint written)", step, total, history[-1]["loss"])
             if max_steps is not None and step >= max_steps:
                 stopped = True
                 break
