@@ -416,24 +416,24 @@ def cmd_demo(args) -> int:
     from surgvision.io.atomic import write_json, write_text
 
     out = Path(args.out)
-    if args.part in ("all", "video"):
-        from surgvision.pose.demo import video_demo
 
-        print("== tool pose in video ==", flush=True)
-        video_demo(out / "video", say=lambda m: print(m, flush=True))
-        print(f"video half done: see {out / 'video'}/ (recall.png, metrics.json, overlays/, model.run/)")
-        if args.part == "video":
-            return 0
-    if args.part in ("all", "pixels"):
-        from surgvision.table.pixels_demo import pixels_demo
+    def say(m):
+        print(m, flush=True)
 
-        print("== scrub-nurse table from pixels (rendered views, classical detector) ==", flush=True)
-        pixels_demo(out / "pixels", say=lambda m: print(m, flush=True))
-        print(f"pixels part done: see {out / 'pixels'}/ (table1.txt, evaluation/, captures/arr_NN/rgb/)")
-        if args.part == "pixels":
-            return 0
-    if args.part in ("all", "table"):
-        print("== scrub-nurse table mapping ==", flush=True)
+    parts = (("video", "tool pose in video", "surgvision.pose.demo", "video_demo",
+              "recall.png, metrics.json, overlays/, model.run/"),
+             ("pixels", "scrub-nurse table from pixels (rendered views, classical detector)",
+              "surgvision.table.pixels_demo", "pixels_demo", "table1.txt, evaluation/, captures/arr_NN/rgb/"))
+    for name, title, module, func, files in parts:
+        if args.part in ("all", name):
+            import importlib
+
+            say(f"== {title} ==")
+            getattr(importlib.import_module(module), func)(out / name, say=say)
+            say(f"{name} part done: see {out / name}/ ({files})")
+            if args.part == name:
+                return 0
+    say("== scrub-nurse table mapping ==")
     data = out / "captures"
     print(f"simulating {args.arrangements} arrangements x 15 views (detector profile M1, seed 0) ...", flush=True)
     simulate_dataset(data, args.arrangements, 15, get_profile("M1"), 0)

@@ -45,3 +45,13 @@ def read_meta(path, fmt: str, version: int, what: str = "model") -> dict:
         raise InputError(f"{what} version {meta.get('version')!r}; this surgvision reads version {version}",
                          path, "version")
     return meta
+
+
+def read_class_names(meta: dict, source) -> list:
+    """The ``class_names`` of a detector's metadata: a non-empty list of strings."""
+    from surgvision.errors import InputError
+
+    names = meta.get("class_names")
+    if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
+        raise InputError("expected a non-empty list of names", source, "class_names")
+    return names

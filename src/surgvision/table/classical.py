@@ -384,14 +384,12 @@ class ClassicalDetector:
 
 def load_classical(path) -> ClassicalDetector:
     """Read and validate a model written by :meth:`ClassicalDetector.save`."""
-    from surgvision.io.modelfile import read_meta, read_npz
+    from surgvision.io.modelfile import read_class_names, read_meta, read_npz
 
     base = Path(path).with_suffix("")
     jpath, npath = base.with_suffix(".json"), base.with_suffix(".npz")
     meta = read_meta(jpath, FORMAT, VERSION, "detector")
-    names = meta.get("class_names")
-    if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
-        raise InputError("expected a non-empty list of names", jpath, "class_names")
+    names = read_class_names(meta, jpath)
     area = meta.get("min_area")
     if not isinstance(area, int) or isinstance(area, bool) or area < 1:
         raise InputError(f"must be a positive integer, got {area!r}", jpath, "min_area")

@@ -260,14 +260,12 @@ def _load_state(model, state, source) -> None:
 
 def load_maskrcnn(path, device: str | None = None) -> MaskRCNNDetector:
     """Read and validate a model written by :meth:`MaskRCNNDetector.save`."""
-    from surgvision.io.modelfile import read_meta
+    from surgvision.io.modelfile import read_class_names, read_meta
 
     base = Path(path).with_suffix("")
     jpath, ppath = base.with_suffix(".json"), base.with_suffix(".pt")
     meta = read_meta(jpath, FORMAT, VERSION, "detector")
-    names = meta.get("class_names")
-    if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
-        raise InputError("expected a non-empty list of names", jpath, "class_names")
+    names = read_class_names(meta, jpath)
     cfg = MaskRCNNConfig.from_dict(meta.get("config"), jpath)
     if device is not None:
         cfg.device = device
