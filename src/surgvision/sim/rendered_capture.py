@@ -84,7 +84,7 @@ def render_capture(out, cutset: CutoutSet, n_views: int, rng: np.random.Generato
            else np.sort(rng.choice(np.arange(1, n_cls + 1), n_instruments, replace=False)))
     scene = compose_table(cutset, rig, T[0], rng, ids)
     pix = pixel_grid(rig.camera)
-    anns, views = [], []
+    anns, views, shown = [], [], []
     for vi, (pose, ee2base) in enumerate(zip(poses, T)):
         vid = vi + 1
         rgb, lab = render_geometry(scene, rig, ee2base)
@@ -93,6 +93,8 @@ def render_capture(out, cutset: CutoutSet, n_views: int, rng: np.random.Generato
         depth = depth_image(rig, rig.cam2base(ee2base), pix, inst, rng)
         rgb[specular_holes(rgb, depth, inst)] = 0
         anns += view_annotations(lab, vid, scene.class_ids)
+        if vi < 4:
+            shown.append((vid, rgb))
         with atomic_path(out / "rgb" / f"view_{vid}.png") as tmp:
             cv2.imwrite(str(tmp), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
         with atomic_path(out / "depth" / f"view_{vid}.png") as tmp:
@@ -100,7 +102,7 @@ def render_capture(out, cutset: CutoutSet, n_views: int, rng: np.random.Generato
         views.append({"id": vid, "pose": [round(float(x), 9) for x in pose]})
     for k, a in enumerate(anns, start=1):
         a["id"] = k
-    _write_preview(out, [v["id"] for v in views][:4], anns)
+    _write_preview(out, shown, anns)
     cam = rig.camera
     write_json(out / "gt_views_coco.json", {
         "images": [{"id": v["id"], "width": cam.width, "height": cam.height, "file_name": f"rgb/view_{v['id']}.png"}
@@ -122,7 +124,7 @@ def render_capture(out, cutset: CutoutSet, n_views: int, rng: np.random.Generato
     return out
 
 
-def _write_preview(out: Path, view_ids, anns) -> None:
+def _write_preview(out: Path, shown, anns) -> None:
     """``preview.png``: the first four views at half size, each instrument outlined in its class
     colour (the ground truth the detector is measured against)."""
     import cv2
@@ -130,8 +132,8 @@ def _write_preview(out: Path, view_ids, anns) -> None:
     from surgvision.io.coco import decode_mask
 
     tiles = []
-    for vid in view_ids:
-        img = cv2.imread(str(out / "rgb" / f"view_{vid}.png"))
+    for vid, rgb in shown:  # the views as rendered: no second read from disk
+        img = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
         for a in anns:
             if a["image_id"] == vid:
                 m = decode_mask(a["segmentation"]).astype(np.uint8)
