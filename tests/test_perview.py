@@ -107,6 +107,28 @@ def test_bad_singles_folders(singles, tmp_path):
         perview.train(d, progress=False)
 
 
+def test_photo_names_win_over_their_folder(singles, tmp_path, caplog):
+    """The published singles have inst_00's photos in inst_04/ and the reverse; a photo's own name
+    labels it, with a warning naming the folder."""
+    from surgvision.table.instruments import list_singles
+
+    d = _copy(singles, tmp_path)
+    ref = {v.image.name: v.class_id for v in list_singles(d)[0]}
+    (d / "inst_00").rename(d / "tmp")
+    (d / "inst_02").rename(d / "inst_00")
+    (d / "tmp").rename(d / "inst_02")
+    with caplog.at_level("WARNING"):
+        views, _, _ = list_singles(d)
+    moved = [v for v in views if v.image.parent.name == "inst_02"]
+    assert moved and all(v.image.name.startswith("inst_00") and v.class_id == 1 for v in moved)
+    assert {v.image.name: v.class_id for v in views} == ref
+    assert "inst_02: photos named inst_00" in caplog.text and "file names" in caplog.text
+    for q in [*(d / "inst_02").glob("inst_00_*.png"), *(d / "inst_02" / "masks").glob("inst_00_*.png")]:
+        q.rename(q.parent / q.name.replace("inst_00", "inst_99"))
+    with pytest.raises(InputError, match="no class folder inst_99"):
+        list_singles(d)
+
+
 def test_bad_model_files(trained, tmp_path, capsys):
     _, path = trained
     j = path.with_suffix(".json").read_text()

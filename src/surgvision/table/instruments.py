@@ -5,7 +5,11 @@ Layouts (those of the MVVS authors' ``rsn-instruments-2022`` release, described 
 
 * singles: ``DIR/inst_XX/inst_XX_K.png`` with ``DIR/inst_XX/masks/inst_XX_K.png`` (binary mask of
   the one instrument), and ``DIR/BG/*.png`` empty-table images. Class id of ``inst_XX`` is
-  ``XX + 1`` (0 is the background).
+  ``XX + 1`` (0 is the background). Where a photo's own name says another instrument
+  (``inst_00/inst_04_3.png``), the name wins and a warning names the folder: in the published
+  release ``inst_00/`` holds ``inst_04_*`` photos and ``inst_04/`` holds ``inst_00_*``, and the
+  annotated validation images agree with the file names (a classifier trained by folder
+  confuses the two: 55.8 % of the 154 validation instruments right, 61.7 % by file name).
 * label images: ``DIR/im_N.png`` with ``DIR/masks/im_N.png``, pixel value = class id (1..n), 0 =
   background, at most one instance per class per image.
 """
@@ -19,8 +23,10 @@ from pathlib import Path
 import numpy as np
 
 from surgvision.errors import InputError
+from surgvision.log import logger as log
 
 _INST = re.compile(r"^inst_(\d+)$")
+_PHOTO = re.compile(r"^inst_(\d+)_\d+\.png$", re.IGNORECASE)
 
 
 @dataclass
@@ -75,13 +81,25 @@ def list_singles(folder) -> tuple[list[SingleView], list[Path], list[str]]:
         images = sorted(q for q in p.iterdir() if q.suffix.lower() == ".png")
         if not images:
             raise InputError("class folder has no images", source=p)
+        renamed = set()
         for q in images:
             m = p / "masks" / q.name
             if not m.is_file():
                 raise InputError("cut-out without its mask", source=q, field=str(m.relative_to(root)))
-            views.append(SingleView(q, m, cid))
+            own = _PHOTO.match(q.name)
+            k = cid if own is None else int(own.group(1)) + 1
+            if k != cid:
+                renamed.add(f"inst_{k - 1:02d}")
+            views.append(SingleView(q, m, k))
+        if renamed:
+            log.warning("%s: photos named %s; labelled by their file names, not the folder",
+                        p, ", ".join(sorted(renamed)))
     if [int(_INST.match(p.name).group(1)) for p in classes] != list(range(len(classes))):
         raise InputError("class folders must be inst_00 .. inst_{n-1} without gaps", source=root)
+    stray = sorted({v.class_id for v in views} - set(range(1, len(classes) + 1)))
+    if stray:
+        raise InputError(f"photos named inst_{stray[0] - 1:02d}_*, but there is no class folder "
+                         f"inst_{stray[0] - 1:02d}", source=root)
     bg_dir = root / "BG"
     backgrounds = sorted(q for q in bg_dir.iterdir() if q.suffix.lower() == ".png") if bg_dir.is_dir() else []
     if not backgrounds:
