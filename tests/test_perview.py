@@ -132,7 +132,7 @@ def test_photo_names_win_over_their_folder(singles, tmp_path, caplog):
 def test_bad_model_files(trained, tmp_path, capsys):
     _, path = trained
     j = path.with_suffix(".json").read_text()
-    (tmp_path / "v.json").write_text(j.replace('"version": 1', '"version": 99'))
+    (tmp_path / "v.json").write_text(j.replace('"version": 2', '"version": 99'))
     shutil.copy(path.with_suffix(".npz"), tmp_path / "v.npz")
     with pytest.raises(InputError, match="version 99"):
         load_classical(tmp_path / "v")
@@ -159,8 +159,9 @@ REAL = dataset("rsn-instruments-2022")
 @pytest.mark.skipif(REAL is None, reason="real data rsn-instruments-2022 not found (set SURGVISION_DATA)")
 def test_real_validation_images(tmp_path):
     """Trained only on the singles photos, measured on the 27 real validation images. The figure
-    (mask AP50 52.5 when written) is below the issue's target of 80; this guards against regress."""
+    (mask AP50 71.6 with the border head, 53.5 before it) is below the issue's target of 80; this
+    guards against regress."""
     det = perview.train(REAL / "singles", progress=False)
     report, _, _ = perview.validate(det, REAL / "val", progress=False)
     assert report["instances"] == 154
-    assert report["segm"]["AP50"] >= 45 and report["bbox"]["AP50"] >= 45
+    assert report["segm"]["AP50"] >= 65 and report["bbox"]["AP50"] >= 65

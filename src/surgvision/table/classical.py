@@ -26,6 +26,17 @@ counterpart with the same output (instance masks, class ids, scores). Steps and 
    the rectangle does not say which end is which); at prediction the class probabilities of the
    four versions are averaged. Logistic regression gives probabilities directly, calibrated on the
    training set by construction of its loss; scores are those probabilities.
+5. **Two heads: whole instruments and instruments cut by the image frame.** In the real
+   validation views 88 of the 154 instruments touch the image border (the top row of a tray is
+   often half out of view). Trained on whole instruments only, 85 % of the inner instruments but
+   44 % of the cut ones were classified right (on their annotated masks): a shaft entering from
+   the border has neither the length nor the outline of the whole instrument. Training one model
+   on whole and cut instruments together (each training instance also cut by the frame at
+   :data:`TRUNCATIONS` random lines, :func:`truncations`) raised the cut ones to 60 % but
+   dropped the inner ones to 68 %. So a component that touches the frame is classified by a
+   second model trained on whole and cut instances, and the others by the first, trained on
+   whole ones: 71 % in all. (A crop at fixed scale anchored at the visible end, tried for the
+   cut ones, gave 55 %; 12 instead of 6 cuts per instance changed nothing.)
 """
 
 from __future__ import annotations
@@ -41,10 +52,13 @@ from surgvision.log import logger as log
 from surgvision.log import progress as progress_
 
 FORMAT = "surgvision-classical-detector"
-VERSION = 1
+VERSION = 2  # 2: a second head for instances cut by the image frame
 CROP = (48, 160)
 MEDIAN_KERNEL = 31  # cells of the 4x-reduced image: ~120 px
 BLACK = 25    # max(R, G, B) below this: no colour information (depth hole)
+HEADS = ("interior", "border")  # step 5: instances inside the view, instances cut by its frame
+TRUNCATIONS = 6  # cut-by-the-frame versions of each training instance (step 5)
+EDGE = 2  # an instance with a pixel this close to the image frame is cut by it
 
 
 
@@ -175,6 +189,41 @@ def _instance_features(image, mask) -> np.ndarray:
     return np.stack(out)
 
 
+def touches_border(mask, margin: int = EDGE) -> bool:
+    """Whether an instance reaches the image frame (it is then classified by the border head)."""
+    m = np.asarray(mask, bool)
+    return bool(m[:margin].any() or m[-margin:].any() or m[:, :margin].any() or m[:, -margin:].any())
+
+
+def truncations(image, mask, rng, n: int = TRUNCATIONS, min_area: int = 150, keep=(0.25, 0.9)):
+    """Versions of an instance cut by the frame of a smaller view (step 5): ``n`` times, one side
+    of the image is moved in across the instance so that a fraction ``keep`` of its extent along
+    that axis stays in view. Returns ``(image, mask)`` crops (views of the inputs); those left
+    smaller than ``min_area`` pixels are dropped."""
+    m = np.asarray(mask, bool)
+    ys, xs = np.nonzero(m)
+    out = []
+    for _ in range(n):
+        side = int(rng.integers(4))
+        f = 1.0 - rng.uniform(*keep)
+        lo, hi = (ys.min(), ys.max()) if side < 2 else (xs.min(), xs.max())
+        cut = int(round(lo + f * (hi - lo))) if side % 2 == 0 else int(round(hi - f * (hi - lo))) + 1
+        sl = (slice(cut, None) if side % 2 == 0 else slice(None, cut))
+        idx = (sl, slice(None)) if side < 2 else (slice(None), sl)
+        mc = m[idx]
+        if mc.sum() >= min_area:
+            out.append((image[idx], mc))
+    return out
+
+
+def _sample_rng(name) -> np.random.Generator:
+    """The cuts of a training image depend on its name only, so a resumed or reordered training
+    draws the same ones."""
+    import zlib
+
+    return np.random.default_rng(zlib.crc32(str(name).encode()))
+
+
 def _match(comps, gt_mask):
     """Index of the component with the largest IoU with ``gt_mask``, and the IoUs."""
     ious = np.array([(c & gt_mask).sum() / max((c | gt_mask).sum(), 1) for c in comps])
@@ -198,7 +247,7 @@ class _FeatureCache:
     def __init__(self, folder, threshold: float, min_area: int):
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
-        self.key = f"{VERSION}|{CROP}|{min_area}|{threshold!r}"
+        self.key = f"{VERSION}|{CROP}|{min_area}|{threshold!r}|{TRUNCATIONS}|{EDGE}"
 
     def _path(self, smp) -> Path:
         import hashlib
@@ -215,7 +264,7 @@ class _FeatureCache:
             return None
         try:
             with np.load(p, allow_pickle=False) as z:
-                return z["X"], z["y"], int(z["missed"])
+                return z["X"], z["y"], z["border"].astype(bool), int(z["missed"])
         except (OSError, ValueError, KeyError, EOFError):
             return None  # a damaged cache entry is recomputed
 
@@ -224,7 +273,7 @@ class _FeatureCache:
 
         with atomic_path(self._path(smp)) as tmp:
             with open(tmp, "wb") as f:
-                np.savez(f, X=got[0], y=got[1], missed=np.int64(got[2]))
+                np.savez(f, X=got[0], y=got[1], border=got[2], missed=np.int64(got[3]))
 
 
 class ClassicalDetector:
@@ -242,6 +291,7 @@ class ClassicalDetector:
         self.class_names = list(class_names)
         self.min_area = int(min_area)
         self.threshold = None
+        # one row per head (HEADS): mean, scale (2, D), coef (2, n + 1, D), intercept (2, n + 1)
         self.mean = self.scale = self.coef = self.intercept = None
 
     # -- learning ---------------------------------------------------------------------------
@@ -267,78 +317,104 @@ class ClassicalDetector:
         Every sample is segmented like a test view; the component that overlaps an annotated
         instrument best (IoU >= 0.5) is a positive of its class (an instrument no component finds
         teaches its class from its annotated mask), components with IoU < 0.1 with every
-        instrument and every component of the empty tables are background.
+        instrument and every component of the empty tables are background. Each positive is also
+        cut by the frame :data:`TRUNCATIONS` times (:func:`truncations`, seeded by the sample's
+        name). The interior head learns from the positives that do not touch the frame, the
+        border head from all of them; both from all background (module docstring, step 5).
 
         ``cache``: a folder for each sample's features, so that an interrupted training resumes
         where it stopped (the features are most of the time); removed by the caller when done."""
-        from sklearn.linear_model import LogisticRegression
-
         from surgvision.table.instruments import read_rgb
 
         t0 = time.perf_counter()
         bg_images = [read_rgb(p) for p in backgrounds]
         self.threshold = fit_threshold(bg_images)
         store = _FeatureCache(cache, self.threshold, self.min_area) if cache is not None else None
-        X, y = [], []
+        X, y, border = [], [], []
         missed = 0
         for smp in (progress_(samples, "training images") if progress else samples):
             got = store.get(smp) if store is not None else None
             if got is None:
-                got = self._sample_features(*smp.load())
+                got = self._sample_features(*smp.load(), rng=_sample_rng(smp.name))
                 if store is not None:
                     store.put(smp, got)
-            Xs, ys, miss = got
+            Xs, ys, bs, miss = got
             X.append(Xs)
             y.append(ys)
+            border.append(bs)
             missed += miss
         for im in bg_images:
             for c in components(foreground(im, self.threshold), self.min_area):
-                X.append(instance_features(im, c))
+                X.append(instance_features(im, c).astype(np.float32))
                 y.append(np.zeros(4, np.int64))
+                border.append(np.full(4, touches_border(c)))
         X = np.concatenate(X)
         y = np.concatenate(y)
-        self.mean = X.mean(axis=0)
-        self.scale = X.std(axis=0) + 1e-6
+        border = np.concatenate(border)
+        heads = [self._fit_head(X[(y == 0) | ~border], y[(y == 0) | ~border], C, seed),
+                 self._fit_head(X, y, C, seed)]
+        self.mean, self.scale, self.coef, self.intercept = (np.stack(a) for a in zip(*heads))
+        self.stats = {"views": len(samples), "views_not_segmented": missed, "examples": int(len(y)) // 4,
+                      "background_examples": int((y == 0).sum()) // 4,
+                      "cut_by_the_frame": int(((y > 0) & border).sum()) // 4,
+                      "truncations_per_instance": TRUNCATIONS, "seconds": round(time.perf_counter() - t0, 1)}
+        log.info("classical detector: %s", self.stats)
+        return self
+
+    def _fit_head(self, X, y, C, seed):
+        """One head's standardisation and multinomial logistic regression (steps 4 and 5)."""
+        from sklearn.linear_model import LogisticRegression
+
+        mean = X.mean(axis=0, dtype=np.float64)
+        scale = X.std(axis=0, dtype=np.float64) + 1e-6
         clf = LogisticRegression(C=C, max_iter=3000, random_state=seed)
-        clf.fit((X - self.mean) / self.scale, y)
+        clf.fit((X - mean) / scale, y)
         coef = np.zeros((len(self.class_names) + 1, X.shape[1]))
         icpt = np.full(len(self.class_names) + 1, -1e3)  # classes never seen in training never win
         coef[clf.classes_] = clf.coef_
         icpt[clf.classes_] = clf.intercept_
-        self.coef, self.intercept = coef, icpt
-        self.stats = {"views": len(samples), "views_not_segmented": missed, "examples": int(len(y)),
-                      "background_examples": int((y == 0).sum()), "seconds": round(time.perf_counter() - t0, 1)}
-        log.info("classical detector: %s", self.stats)
-        return self
+        return mean, scale, coef, icpt
 
-    def _sample_features(self, im, instruments):
-        """Features and labels of one annotated image; returns ``(X, y, instruments not segmented)``."""
+    def _sample_features(self, im, instruments, rng):
+        """Features, labels and border flags (one row per symmetric version) of one annotated
+        image and of its positives cut by the frame; returns ``(X, y, border, instruments not
+        segmented)``. Stored as float32: the cut versions make the training set 7 times larger."""
         comps = components(foreground(im, self.threshold), self.min_area)
-        X, y, missed = [], [], 0
+        X, y, border, missed = [], [], [], 0
         best = np.zeros(len(comps))
         used = set()
+
+        def add(image, mask, cid):
+            X.append(instance_features(image, mask).astype(np.float32))
+            y.extend([cid] * 4)
+            border.extend([touches_border(mask)] * 4)
+
         for gt, cid in instruments:
             k, ious = _match(comps, gt)
             if len(ious):
                 best = np.maximum(best, ious)
             if k < 0 or ious[k] < 0.5 or k in used:
                 missed += 1
-                X.append(instance_features(im, gt))  # the annotated mask still teaches the class
+                m = gt  # the annotated mask still teaches the class
             else:
                 used.add(k)
-                X.append(instance_features(im, comps[k]))
-            y += [cid] * 4
+                m = comps[k]
+            add(im, m, cid)
+            for cim, cm in truncations(im, m, rng, min_area=self.min_area):
+                add(cim, cm, cid)
         for i, c in enumerate(comps):
             if i not in used and best[i] < 0.1:
-                X.append(instance_features(im, c))
-                y += [0] * 4
+                add(im, c, 0)
         D = 0 if not X else X[0].shape[1]
-        return (np.concatenate(X) if X else np.zeros((0, D))), np.asarray(y, np.int64), missed
+        return ((np.concatenate(X) if X else np.zeros((0, D), np.float32)), np.asarray(y, np.int64),
+                np.asarray(border, bool), missed)
 
     # -- prediction -------------------------------------------------------------------------
-    def class_probabilities(self, feats) -> np.ndarray:
-        """Mean over the symmetric versions of the softmax probabilities, ``(n_classes + 1,)``."""
-        z = ((feats - self.mean) / self.scale) @ self.coef.T + self.intercept
+    def class_probabilities(self, feats, border: bool = False) -> np.ndarray:
+        """Mean over the symmetric versions of the softmax probabilities, ``(n_classes + 1,)``, by
+        the interior head or, for an instance cut by the frame, the border head (step 5)."""
+        h = int(bool(border))
+        z = ((feats - self.mean[h]) / self.scale[h]) @ self.coef[h].T + self.intercept[h]
         z -= z.max(axis=1, keepdims=True)
         p = np.exp(z)
         p /= p.sum(axis=1, keepdims=True)
@@ -354,7 +430,7 @@ class ClassicalDetector:
             raise InputError(f"expected an H x W x 3 uint8 RGB image, got {im.dtype} {im.shape}", field="image")
         masks, cls, scores = [], [], []
         for c in components(foreground(im, self.threshold), self.min_area):
-            p = self.class_probabilities(instance_features(im, c))
+            p = self.class_probabilities(instance_features(im, c), touches_border(c))
             order = np.argsort(-p[1:])[:top] + 1
             for k in order:
                 if p[k] >= min_score:
@@ -404,12 +480,12 @@ def load_classical(path) -> ClassicalDetector:
             raise InputError("missing array", npath, key)
         if not np.all(np.isfinite(arrays[key])):
             raise InputError("non-finite values", npath, key)
-    n = len(names) + 1
+    n, k = len(names) + 1, len(HEADS)
     d = arrays["mean"].shape
-    if (len(d) != 1 or arrays["scale"].shape != d
-            or arrays["coef"].shape != (n, d[0]) or arrays["intercept"].shape != (n,) or (arrays["scale"] <= 0).any()):
-        raise InputError("array shapes do not fit together (mean/scale (D,), coef (n+1, D), "
-                         "intercept (n+1,))", source=npath)
+    if (len(d) != 2 or d[0] != k or arrays["scale"].shape != d or arrays["coef"].shape != (k, n, d[1])
+            or arrays["intercept"].shape != (k, n) or (arrays["scale"] <= 0).any()):
+        raise InputError(f"array shapes do not fit together (mean/scale ({k}, D), coef ({k}, n+1, D), "
+                         f"intercept ({k}, n+1), one row per head {HEADS})", source=npath)
     det = ClassicalDetector(names, area)
     det.threshold = float(thr)
     det.mean, det.scale, det.coef, det.intercept = (arrays[k].astype(np.float64)
