@@ -12,6 +12,7 @@ from surgvision.errors import InputError
 from surgvision.io.coco import encode_mask
 from surgvision.sim.singles import write_labelled, write_singles
 from surgvision.table import perview
+from surgvision.table import classical
 from surgvision.table.classical import load_classical
 from surgvision.table.detval import coco_ap
 
@@ -44,6 +45,57 @@ def test_model_round_trip_gives_identical_predictions(trained, tmp_path):
     a, b = det.predict(img), again.predict(img)
     assert np.array_equal(a.masks, b.masks) and np.array_equal(a.class_ids, b.class_ids)
     np.testing.assert_allclose(a.scores, b.scores)
+
+
+def test_unique_scores_by_hand():
+    """Both instances prefer class 1. Jointly, (0->2, 1->1) has log .4 + log .7 = -1.27 against
+    log .6 + log .1 = -2.81 for (0->1, 1->2): instance 0 is demoted on class 1."""
+    S = classical.unique_scores([[0.6, 0.4], [0.7, 0.1]], demote=0.5)
+    np.testing.assert_allclose(S, [[0.3, 0.4], [0.7, 0.05]])
+    # more instances than classes: the third is matched to nothing and demoted everywhere
+    S = classical.unique_scores([[0.9, 0.1], [0.2, 0.8], [0.5, 0.5]], demote=0.5)
+    np.testing.assert_allclose(S, [[0.9, 0.05], [0.1, 0.8], [0.25, 0.25]])
+    assert classical.unique_scores(np.zeros((0, 3))).shape == (0, 3)
+
+
+def test_truncations_are_cut_by_the_frame():
+    img = np.random.default_rng(0).integers(0, 255, (120, 160, 3), np.uint8)
+    mask = np.zeros((120, 160), bool)
+    mask[40:50, 20:140] = True  # a bar, long along x
+    assert not classical.touches_border(mask)
+    assert classical.touches_border(mask[:, 25:])
+    cuts = classical.truncations(img, mask, np.random.default_rng(1), n=40, min_area=1)
+    assert len(cuts) == 40
+    for im, m in cuts:
+        assert im.shape[:2] == m.shape and classical.touches_border(m)
+        kept = m.sum() / mask.sum()
+        assert 0.2 <= kept <= 0.95  # 25 to 90 % of the extent along the cut axis stays in view
+        # a crop of the view, not a new image: its pixels are those of the original
+        assert np.shares_memory(im, img)
+    again = classical.truncations(img, mask, np.random.default_rng(1), n=40, min_area=1)
+    assert all(np.array_equal(a[1], b[1]) for a, b in zip(cuts, again))
+
+
+def test_instances_cut_by_the_frame_use_the_border_head(trained, tmp_path):
+    """Make the interior head say class 2 for everything: an instrument cut by the frame keeps
+    its class and score (border head alone), the whole ones turn to class 2 (both heads)."""
+    det, path = trained
+    d = write_labelled(tmp_path / "v")
+    img = cv2.cvtColor(cv2.imread(str(d / "im_1.png")), cv2.COLOR_BGR2RGB)
+    lab = cv2.imread(str(d / "masks" / "im_1.png"), cv2.IMREAD_UNCHANGED)
+    top = int(np.nonzero((lab == 1).any(axis=1))[0].mean())
+    cut = np.ascontiguousarray(img[top:])  # instrument 1 now leaves the view at the top
+    forced = load_classical(path)
+    forced.coef[0] = 0.0
+    forced.intercept[0] = -50.0
+    forced.intercept[0, 2] = 50.0
+    a, b = det.predict(cut, top=1, unique=False), forced.predict(cut, top=1, unique=False)
+    assert np.array_equal(a.masks, b.masks) and len(a.masks) == 3
+    edge = np.array([classical.touches_border(m) for m in a.masks])
+    assert edge.sum() == 1
+    assert a.class_ids[edge] == b.class_ids[edge] == 1
+    np.testing.assert_allclose(a.scores[edge], b.scores[edge])
+    assert (b.class_ids[~edge] == 2).all() and (a.class_ids[~edge] != 2).any()
 
 
 def _gt_two_instances():
