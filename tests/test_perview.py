@@ -11,8 +11,7 @@ from surgvision.data import dataset
 from surgvision.errors import InputError
 from surgvision.io.coco import encode_mask
 from surgvision.sim.singles import write_labelled, write_singles
-from surgvision.table import perview
-from surgvision.table import classical
+from surgvision.table import classical, perview
 from surgvision.table.classical import load_classical
 from surgvision.table.detval import coco_ap
 

@@ -354,7 +354,7 @@ class ClassicalDetector:
         heads = [self._fit_head(X[(y == 0) | ~border], y[(y == 0) | ~border], C, seed),
                  self._fit_head(X, y, C, seed)]
         self.mean, self.scale, self.coef, self.intercept = (np.stack(a) for a in zip(*heads))
-        self.stats = {"views": len(samples), "views_not_segmented": missed, "examples": int(len(y)) // 4,
+        self.stats = {"views": len(samples), "views_not_segmented": missed, "examples": len(y) // 4,
                       "background_examples": int((y == 0).sum()) // 4,
                       "cut_by_the_frame": int(((y > 0) & border).sum()) // 4,
                       "truncations_per_instance": TRUNCATIONS, "seconds": round(time.perf_counter() - t0, 1)}
