@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from surgvision.geometry.poses import matrix_from_xyzabc
-from surgvision.sim.cutouts import Cutout, CutoutSet, procedural_cutouts
+from surgvision.sim.cutouts import Cutout, CutoutSet, fill_depth_holes, procedural_cutouts
 from surgvision.sim.render import compose_table, plane_homography, render_geometry
 from surgvision.sim.scene import Rig
 from surgvision.table.planning import PoseSampler
@@ -91,6 +91,24 @@ def test_instruments_do_not_overlap_and_stay_in_the_home_view():
     assert all(view.contains(p) for p in polys)
     _, lab = render_geometry(scene, rig, HOME)
     assert set(np.unique(lab)) == set(range(19))  # all 18 seen in the home view
+
+
+def test_cloth_depth_holes_are_filled_from_their_surroundings():
+    """A smooth cloth with a row of black dots along its top edge, as in the published empty
+    tables: the dots take the cloth's colour, every other pixel stays as it was."""
+    yy, xx = np.mgrid[:60, :80]
+    cloth = np.stack([100 + xx, 120 + yy // 2, 90 + 0 * xx], axis=-1).astype(np.uint8)
+    holed = cloth.copy()
+    holed[0:2, 5:75:6] = 0
+    holed[30, 40] = 0
+    out = fill_depth_holes(holed)
+    assert out.max(axis=2).min() >= 25
+    far = np.ones((60, 80), bool)
+    far[0:4, :] = False
+    far[28:33, 38:43] = False
+    assert np.array_equal(out[far], holed[far])
+    assert np.abs(out.astype(int) - cloth.astype(int))[~far].max() <= 12
+    assert fill_depth_holes(cloth) is not None and np.array_equal(fill_depth_holes(cloth), cloth)
 
 
 def test_too_many_instruments_is_a_clear_error():

@@ -91,8 +91,23 @@ def singles_cutouts(folder, px_per_mm: float = SINGLES_PX_PER_MM) -> CutoutSet:
         if not m.any():
             raise InputError("empty mask", source=v.mask)
         cut[v.class_id - 1].append(crop_cutout(im, m, v.class_id, px_per_mm, str(v.image)))
-    cloths = [read_rgb(p) for p in backgrounds]
+    cloths = [fill_depth_holes(read_rgb(p)) for p in backgrounds]
     return CutoutSet(names, cut, cloths, px_per_mm, str(folder))
+
+
+def fill_depth_holes(cloth, black: int = 25) -> np.ndarray:
+    """A cloth photo with its near-black pixels (the published images black out pixels without
+    depth: a row of dots along the top edge) filled from their surroundings (OpenCV's Telea
+    inpainting). Used as a texture of the table plane, such an edge would otherwise be drawn as a
+    dotted line across the rendered views and be segmented as an instrument; the renderer makes
+    its own depth holes on the instruments."""
+    import cv2
+
+    im = np.ascontiguousarray(cloth, np.uint8)
+    holes = (im.max(axis=2) < black).astype(np.uint8)
+    if not holes.any():
+        return im
+    return cv2.inpaint(im, cv2.dilate(holes, np.ones((3, 3), np.uint8)), 3, cv2.INPAINT_TELEA)
 
 
 # ------------------------------------------------------------------ procedural instruments
