@@ -85,9 +85,9 @@ def test_instances_cut_by_the_frame_use_the_border_head(trained, tmp_path):
     top = int(np.nonzero((lab == 1).any(axis=1))[0].mean())
     cut = np.ascontiguousarray(img[top:])  # instrument 1 now leaves the view at the top
     forced = load_classical(path)
-    forced.coef[0] = 0.0
-    forced.intercept[0] = -50.0
-    forced.intercept[0, 2] = 50.0
+    forced.coef[:, 0] = 0.0  # the interior head of every alignment
+    forced.intercept[:, 0] = -50.0
+    forced.intercept[:, 0, 2] = 50.0
     a, b = det.predict(cut, top=1, unique=False), forced.predict(cut, top=1, unique=False)
     assert np.array_equal(a.masks, b.masks) and len(a.masks) == 3
     edge = np.array([classical.touches_border(m) for m in a.masks])
@@ -210,9 +210,9 @@ REAL = dataset("rsn-instruments-2022")
 @pytest.mark.skipif(REAL is None, reason="real data rsn-instruments-2022 not found (set SURGVISION_DATA)")
 def test_real_validation_images(tmp_path):
     """Trained only on the singles photos, measured on the 27 real validation images. The figure
-    (mask AP50 71.6 with the border head, 53.5 before it) is below the issue's target of 80; this
-    guards against regress."""
+    (mask AP50 78.4 with the border head and two alignments, 53.5 before them) is below the
+    issue's target of 80; this guards against regress."""
     det = perview.train(REAL / "singles", progress=False)
     report, _, _ = perview.validate(det, REAL / "val", progress=False)
     assert report["instances"] == 154
-    assert report["segm"]["AP50"] >= 65 and report["bbox"]["AP50"] >= 65
+    assert report["segm"]["AP50"] >= 74 and report["bbox"]["AP50"] >= 74

@@ -16,7 +16,8 @@ counterpart with the same output (instance masks, class ids, scores). Steps and 
    rarely touch; touching ones merge, a known limit). Components smaller than ``min_area`` pixels
    are noise.
 3. **Features** of a rotation-normalised instance: the component's minimal-area rectangle is turned
-   so its long side is horizontal and cut to 48 x 160 pixels; FHOG (the project's, 31 channels) of
+   so its long side is horizontal and cut to 48 x 160 pixels (and, as a second model, the crop
+   turned by the principal axis of the mask's pixels instead: :data:`ALIGNMENTS`, step 5); FHOG (the project's, 31 channels) of
    the masked crop, the downsampled mask, the rectangle's length and width and the mask's area
    (the camera's height over the table is nearly fixed, so size is a cue), the number of holes
    (finger rings) and the Lab mean and spread of the instrument's pixels.
@@ -52,11 +53,12 @@ from surgvision.log import logger as log
 from surgvision.log import progress as progress_
 
 FORMAT = "surgvision-classical-detector"
-VERSION = 2  # 2: a second head for instances cut by the image frame
+VERSION = 2  # 2: a second head for instances cut by the image frame, two alignments
 CROP = (48, 160)
 MEDIAN_KERNEL = 31  # cells of the 4x-reduced image: ~120 px
 BLACK = 25    # max(R, G, B) below this: no colour information (depth hole)
 HEADS = ("interior", "border")  # step 5: instances inside the view, instances cut by its frame
+ALIGNMENTS = ("rectangle", "principal axis")  # step 3: how an instance's crop is turned
 TRUNCATIONS = 6  # cut-by-the-frame versions of each training instance (step 5)
 EDGE = 2  # an instance with a pixel this close to the image frame is cut by it
 
@@ -124,15 +126,31 @@ def components(fg, min_area: int = 150) -> list[np.ndarray]:
     return [lab == k for k in range(1, n) if stats[k, cv2.CC_STAT_AREA] >= min_area]
 
 
-def _canonical(image, mask):
-    """The instance turned long side horizontal, cut to CROP; returns crop, mask crop, (long, short)."""
+def _principal_frame(pts):
+    """Centre, extent along and across, and angle (degrees) of the principal axis of ``pts``."""
+    c = pts.mean(axis=0)
+    d = pts - c
+    _, vec = np.linalg.eigh(d.T @ d)
+    u, v = vec[:, 1], vec[:, 0]
+    pu, pv = d @ u, d @ v
+    cx, cy = c + u * (pu.max() + pu.min()) / 2 + v * (pv.max() + pv.min()) / 2
+    return (float(cx), float(cy)), (pu.max() - pu.min(), pv.max() - pv.min()), float(np.degrees(np.arctan2(u[1], u[0])))
+
+
+def _canonical(image, mask, align: int = 0):
+    """The instance turned so that its long axis is horizontal, cut to CROP; returns crop, mask
+    crop, (long, short). The axis is that of the minimal-area rectangle (``align`` 0) or the
+    principal axis of the mask's pixels (1); see step 3."""
     import cv2
 
     ys, xs = np.nonzero(mask)
     pts = np.stack([xs, ys], axis=1).astype(np.float32)
-    (cx, cy), (w, h), ang = cv2.minAreaRect(pts)
-    if w < h:
-        w, h, ang = h, w, ang + 90.0
+    if ALIGNMENTS[align] == "rectangle":
+        (cx, cy), (w, h), ang = cv2.minAreaRect(pts)
+        if w < h:
+            w, h, ang = h, w, ang + 90.0
+    else:
+        (cx, cy), (w, h), ang = _principal_frame(pts.astype(np.float64))
     long_, short = max(w, 1.0), max(h, 1.0)
     Hc, Wc = CROP
     s = min(Wc / (long_ * 1.1), Hc / (short * 1.2))
@@ -150,7 +168,8 @@ def _variants(crop, mcrop):
 
 
 def instance_features(image, mask) -> np.ndarray:
-    """Feature vectors ``(4, D)`` of one instance, one per symmetric version of its crop (step 3).
+    """Feature vectors ``(4, A, D)`` of one instance: per symmetric version of its crop and per
+    alignment of :data:`ALIGNMENTS` (step 3).
 
     Computed on the mask's bounding box plus 4 pixels: every feature reads only masked pixels and
     their 3 x 3 neighbourhoods (blur, bilinear warp), so the result is that of the whole image up
@@ -163,15 +182,16 @@ def instance_features(image, mask) -> np.ndarray:
     x, y, w, h = cv2.boundingRect(m8)
     H, W = m8.shape
     x0, y0, x1, y1 = max(x - 4, 0), max(y - 4, 0), min(x + w + 4, W), min(y + h + 4, H)
-    return _instance_features(np.ascontiguousarray(image[y0:y1, x0:x1]), m8[y0:y1, x0:x1].astype(bool))
+    im, m = np.ascontiguousarray(image[y0:y1, x0:x1]), m8[y0:y1, x0:x1].astype(bool)
+    return np.stack([_instance_features(im, m, a) for a in range(len(ALIGNMENTS))], axis=1)
 
 
-def _instance_features(image, mask) -> np.ndarray:
+def _instance_features(image, mask, align) -> np.ndarray:
     import cv2
 
     from surgvision.features.fhog import fhog
 
-    crop, mcrop, (long_, short) = _canonical(image, mask)
+    crop, mcrop, (long_, short) = _canonical(image, mask, align)
     area = float(mask.sum())
     contours, hier = cv2.findContours(mask.astype(np.uint8), cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
     holes = 0
@@ -247,7 +267,7 @@ class _FeatureCache:
     def __init__(self, folder, threshold: float, min_area: int):
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
-        self.key = f"{VERSION}|{CROP}|{min_area}|{threshold!r}|{TRUNCATIONS}|{EDGE}"
+        self.key = f"{VERSION}|{CROP}|{min_area}|{threshold!r}|{TRUNCATIONS}|{EDGE}|{ALIGNMENTS}"
 
     def _path(self, smp) -> Path:
         import hashlib
@@ -291,7 +311,8 @@ class ClassicalDetector:
         self.class_names = list(class_names)
         self.min_area = int(min_area)
         self.threshold = None
-        # one row per head (HEADS): mean, scale (2, D), coef (2, n + 1, D), intercept (2, n + 1)
+        # per alignment (A = len(ALIGNMENTS)) and head (H = len(HEADS)): mean, scale (A, H, D),
+        # coef (A, H, n + 1, D), intercept (A, H, n + 1)
         self.mean = self.scale = self.coef = self.intercept = None
 
     # -- learning ---------------------------------------------------------------------------
@@ -348,12 +369,15 @@ class ClassicalDetector:
                 X.append(instance_features(im, c).astype(np.float32))
                 y.append(np.zeros(4, np.int64))
                 border.append(np.full(4, touches_border(c)))
-        X = np.concatenate(X)
+        X = np.concatenate([x for x in X if len(x)])  # an image with nothing found adds no rows
         y = np.concatenate(y)
         border = np.concatenate(border)
-        heads = [self._fit_head(X[(y == 0) | ~border], y[(y == 0) | ~border], C, seed),
-                 self._fit_head(X, y, C, seed)]
-        self.mean, self.scale, self.coef, self.intercept = (np.stack(a) for a in zip(*heads))
+        inner = (y == 0) | ~border
+        fits = [[self._fit_head(X[inner, a], y[inner], C, seed), self._fit_head(X[:, a], y, C, seed)]
+                for a in range(len(ALIGNMENTS))]
+        # fits[a][h] = (mean, scale, coef, intercept)
+        self.mean, self.scale, self.coef, self.intercept = (
+            np.array([[head[k] for head in per] for per in fits]) for k in range(4))
         self.stats = {"views": len(samples), "views_not_segmented": missed, "examples": len(y) // 4,
                       "background_examples": int((y == 0).sum()) // 4,
                       "cut_by_the_frame": int(((y > 0) & border).sum()) // 4,
@@ -405,14 +429,15 @@ class ClassicalDetector:
         for i, c in enumerate(comps):
             if i not in used and best[i] < 0.1:
                 add(im, c, 0)
-        D = 0 if not X else X[0].shape[1]
-        return ((np.concatenate(X) if X else np.zeros((0, D), np.float32)), np.asarray(y, np.int64),
+        return ((np.concatenate(X) if X else np.zeros((0, len(ALIGNMENTS), 0), np.float32)), np.asarray(y, np.int64),
                 np.asarray(border, bool), missed)
 
     # -- prediction -------------------------------------------------------------------------
-    def head_probabilities(self, feats, head: int) -> np.ndarray:
-        """Mean over the symmetric versions of one head's softmax probabilities, ``(n_classes + 1,)``."""
-        z = ((feats - self.mean[head]) / self.scale[head]) @ self.coef[head].T + self.intercept[head]
+    def head_probabilities(self, feats, head: int, align: int = 0) -> np.ndarray:
+        """Mean over the symmetric versions of one head's softmax probabilities, ``(n_classes + 1,)``,
+        from the ``(4, A, D)`` features of :func:`instance_features`."""
+        a, h = align, head
+        z = ((feats[:, a] - self.mean[a, h]) / self.scale[a, h]) @ self.coef[a, h].T + self.intercept[a, h]
         z -= z.max(axis=1, keepdims=True)
         p = np.exp(z)
         p /= p.sum(axis=1, keepdims=True)
@@ -422,10 +447,14 @@ class ClassicalDetector:
         """Class probabilities ``(n_classes + 1,)`` of an instance (step 5): by the border head for
         one cut by the frame; for a whole one, the normalised geometric mean of both heads (both
         learnt whole instruments; the product of the two was right on 87 % of the inner
-        validation instruments, the interior head alone on 82 %, the border head alone on 65 %)."""
-        if border:
-            return self.head_probabilities(feats, 1)
-        logp = sum(np.log(self.head_probabilities(feats, h) + 1e-12) for h in range(len(HEADS))) / len(HEADS)
+        validation instruments, the interior head alone on 82 %, the border head alone on 65 %).
+        Then the normalised geometric mean over the two alignments of step 3: they differ where
+        the minimal-area rectangle lies across the instrument (ring handles), and together they
+        named 75 % of the validation instruments right, each alone 71 and 69 % (65 and 58 % of
+        those cut by the frame)."""
+        heads = (1,) if border else tuple(range(len(HEADS)))
+        logp = sum(np.log(self.head_probabilities(feats, h, a) + 1e-12)
+                   for a in range(len(ALIGNMENTS)) for h in heads) / (len(ALIGNMENTS) * len(heads))
         p = np.exp(logp - logp.max())
         return p / p.sum()
 
@@ -514,12 +543,12 @@ def load_classical(path) -> ClassicalDetector:
             raise InputError("missing array", npath, key)
         if not np.all(np.isfinite(arrays[key])):
             raise InputError("non-finite values", npath, key)
-    n, k = len(names) + 1, len(HEADS)
+    n, a, k = len(names) + 1, len(ALIGNMENTS), len(HEADS)
     d = arrays["mean"].shape
-    if (len(d) != 2 or d[0] != k or arrays["scale"].shape != d or arrays["coef"].shape != (k, n, d[1])
-            or arrays["intercept"].shape != (k, n) or (arrays["scale"] <= 0).any()):
-        raise InputError(f"array shapes do not fit together (mean/scale ({k}, D), coef ({k}, n+1, D), "
-                         f"intercept ({k}, n+1), one row per head {HEADS})", source=npath)
+    if (len(d) != 3 or d[:2] != (a, k) or arrays["scale"].shape != d or arrays["coef"].shape != (a, k, n, d[2])
+            or arrays["intercept"].shape != (a, k, n) or (arrays["scale"] <= 0).any()):
+        raise InputError(f"array shapes do not fit together (mean/scale ({a}, {k}, D), coef ({a}, {k}, n+1, D), "
+                         f"intercept ({a}, {k}, n+1): alignments {ALIGNMENTS} x heads {HEADS})", source=npath)
     det = ClassicalDetector(names, area)
     det.threshold = float(thr)
     det.mean, det.scale, det.coef, det.intercept = (arrays[k].astype(np.float64)
