@@ -6,7 +6,12 @@ import numpy as np
 import pytest
 
 from surgvision.geometry.poses import matrix_from_xyzabc
-from surgvision.sim.cutouts import Cutout, CutoutSet, fill_depth_holes, procedural_cutouts
+from surgvision.sim.cutouts import (
+    Cutout,
+    CutoutSet,
+    fill_depth_holes,
+    procedural_cutouts,
+)
 from surgvision.sim.render import compose_table, plane_homography, render_geometry
 from surgvision.sim.scene import Rig
 from surgvision.table.planning import PoseSampler
