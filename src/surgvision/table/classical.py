@@ -16,9 +16,9 @@ counterpart with the same output (instance masks, class ids, scores). Steps and 
    rarely touch; touching ones merge, a known limit). Components smaller than ``min_area`` pixels
    are noise.
 3. **Features** of a rotation-normalised instance: the component's minimal-area rectangle is turned
-   so its long side is horizontal and cut to 48 x 160 pixels (and, as a second model, the crop
-   turned by the principal axis of the mask's pixels instead: :data:`ALIGNMENTS`, step 5); FHOG (the project's, 31 channels) of
-   the masked crop, the downsampled mask, the rectangle's length and width and the mask's area
+   so its long side is horizontal and cut to 48 x 160 pixels (and, for a second model, the crop is
+   turned by the principal axis of the mask's pixels instead: :data:`ALIGNMENTS`, step 6); FHOG
+   (the project's, 31 channels) of the masked crop, the downsampled mask, the rectangle's length and width and the mask's area
    (the camera's height over the table is nearly fixed, so size is a cue), the number of holes
    (finger rings) and the Lab mean and spread of the instrument's pixels.
 4. **Classifier**: multinomial logistic regression (scikit-learn) over standardised features with
@@ -35,9 +35,14 @@ counterpart with the same output (instance masks, class ids, scores). Steps and 
    on whole and cut instruments together (each training instance also cut by the frame at
    :data:`TRUNCATIONS` random lines, :func:`truncations`) raised the cut ones to 60 % but
    dropped the inner ones to 68 %. So a component that touches the frame is classified by a
-   second model trained on whole and cut instances, and the others by the first, trained on
-   whole ones: 71 % in all. (A crop at fixed scale anchored at the visible end, tried for the
-   cut ones, gave 55 %; 12 instead of 6 cuts per instance changed nothing.)
+   second model (the border head) trained on whole and cut instances; a whole one by the
+   geometric mean of both heads (:meth:`ClassicalDetector.class_probabilities`). (A crop at fixed
+   scale anchored at the visible end, tried for the cut ones, gave 55 %; 12 instead of 6 cuts per
+   instance changed nothing.)
+6. **Two alignments.** Each head exists twice, on crops turned by the minimal-area rectangle and
+   on crops turned by the principal axis, and the two are combined by geometric mean: where the
+   rectangle lies across the instrument (ring handles) the two crops differ. Alone each names
+   71 and 69 % of the annotated validation instruments right, together 75 %.
 """
 
 from __future__ import annotations
@@ -448,9 +453,8 @@ class ClassicalDetector:
         one cut by the frame; for a whole one, the normalised geometric mean of both heads (both
         learnt whole instruments; the product of the two was right on 87 % of the inner
         validation instruments, the interior head alone on 82 %, the border head alone on 65 %).
-        Then the normalised geometric mean over the two alignments of step 3: they differ where
-        the minimal-area rectangle lies across the instrument (ring handles), and together they
-        named 75 % of the validation instruments right, each alone 71 and 69 % (65 and 58 % of
+        Then the normalised geometric mean over the two alignments (step 6): together they named
+        75 % of the validation instruments right, each alone 71 and 69 % (65, 58 and 59 % of
         those cut by the frame)."""
         heads = (1,) if border else tuple(range(len(HEADS)))
         logp = sum(np.log(self.head_probabilities(feats, h, a) + 1e-12)
@@ -461,11 +465,12 @@ class ClassicalDetector:
     def predict(self, image, top: int = 3, min_score: float = 0.02, unique: bool = True) -> Instances:
         """Instances of one RGB view: each component gives its ``top`` likeliest instrument classes
         as separate predictions (COCO evaluation rewards ranked further guesses at lower scores;
-        on the real validation images mask AP50 was 65.3, 71.6, 73.3 with 1, 2, 3 guesses).
+        on the real validation images, with one alignment, mask AP50 was 65.3, 71.6, 73.3 with
+        1, 2, 3 guesses).
 
         ``unique``: a scrub-nurse set holds each instrument once, so the view's components and
         classes are matched one to one (:func:`unique_scores`) and every other guess is scored
-        lower (mask AP50 73.1 -> 74.7 on the validation images, 3 guesses)."""
+        lower (mask AP50 73.1 -> 74.7 on the validation images, 3 guesses, one alignment)."""
         if self.coef is None:
             raise InputError("the detector is not trained", field="model")
         im = np.asarray(image)
