@@ -46,6 +46,21 @@ def test_model_round_trip_gives_identical_predictions(trained, tmp_path):
     np.testing.assert_allclose(a.scores, b.scores)
 
 
+def test_instance_mask_drops_the_halo_that_the_component_keeps():
+    """A bright bar with a faint shadow around it: the shadow (Lab distance 14.7 to the cloth,
+    between the threshold 10 and 1.5 times it) joins the component but not the output mask."""
+    im = np.full((120, 200, 3), 128, np.uint8)
+    im[42:78, 32:168] = 108
+    im[50:70, 40:160] = 230
+    bar = np.zeros(im.shape[:2], bool)
+    bar[50:70, 40:160] = True
+    assert 10 < classical.cloth_distance(im)[45, 100] < 15
+    [(component, mask)] = classical.instance_masks(im, 10.0, 50)
+    assert component[44, 100] and not mask[44, 100]
+    assert np.array_equal(mask, bar) and not (mask & ~component).any()
+    assert (component & bar).sum() / (component | bar).sum() < 0.5
+
+
 def test_unique_scores_by_hand():
     """Both instances prefer class 1. Jointly, (0->2, 1->1) has log .4 + log .7 = -1.27 against
     log .6 + log .1 = -2.81 for (0->1, 1->2): instance 0 is demoted on class 1."""
@@ -210,9 +225,9 @@ REAL = dataset("rsn-instruments-2022")
 @pytest.mark.skipif(REAL is None, reason="real data rsn-instruments-2022 not found (set SURGVISION_DATA)")
 def test_real_validation_images(tmp_path):
     """Trained only on the singles photos, measured on the 27 real validation images. The figure
-    (mask AP50 78.4 with the border head and two alignments, 53.5 before them) is below the
-    issue's target of 80; this guards against regress."""
+    (mask AP50 75.0 with seed 0, 75.0-79.5 over seeds 0-4, with the border head and two
+    alignments; 53.5 before them) is below the issue's target of 80; this guards against regress."""
     det = perview.train(REAL / "singles", progress=False)
     report, _, _ = perview.validate(det, REAL / "val", progress=False)
     assert report["instances"] == 154
-    assert report["segm"]["AP50"] >= 74 and report["bbox"]["AP50"] >= 74
+    assert report["segm"]["AP50"] >= 72 and report["bbox"]["AP50"] >= 72

@@ -44,11 +44,11 @@ def _per_view(fn, images, repeats: int) -> float:
 
 
 def _predict_cases(name: str, det, images, repeats: int, extra: dict) -> dict:
-    from surgvision.table.classical import components, foreground
+    from surgvision.table.classical import instance_masks
 
     det.predict(images[0])  # warm caches and lazy imports outside the timings
     t = _per_view(det.predict, images, repeats)
-    tb = _per_view(lambda im: components(foreground(im, det.threshold), det.min_area), images, repeats)
+    tb = _per_view(lambda im: instance_masks(im, det.threshold, det.min_area), images, repeats)
     n = float(np.mean([len(det.predict(im, top=1).class_ids) for im in images]))
     return {"case": name, "median_s": t, "baseline": "segmentation_only", "baseline_median_s": tb,
             "target_s": 0.1, "paper_s": None, "peak_rss_mb": round(_rss_mb(), 1), "views": len(images),

@@ -66,6 +66,7 @@ HEADS = ("interior", "border")  # step 5: instances inside the view, instances c
 ALIGNMENTS = ("rectangle", "principal axis")  # step 3: how an instance's crop is turned
 TRUNCATIONS = 6  # cut-by-the-frame versions of each training instance (step 5)
 EDGE = 2  # an instance with a pixel this close to the image frame is cut by it
+MASK_FACTOR = 1.5  # an instance's output mask: its pixels beyond this times the foreground threshold
 
 
 
@@ -109,13 +110,15 @@ def fit_threshold(backgrounds, quantile: float = 99.9, floor: float = 12.0) -> f
     return float(max(floor, np.median(vals)))
 
 
-def foreground(image, threshold: float) -> np.ndarray:
+def foreground(image, threshold: float, distance=None) -> np.ndarray:
     """Boolean map of pixels away from the local cloth colour (step 1). Near-black pixels (depth
-    holes) next to the foreground join it; then a 3x3 opening and a 7x7 closing."""
+    holes) next to the foreground join it; then a 3x3 opening and a 7x7 closing. ``distance``:
+    :func:`cloth_distance` of ``image`` where the caller has it."""
     import cv2
 
     black = image.max(axis=2) < BLACK
-    fg = ((cloth_distance(image) > threshold) & ~black).astype(np.uint8)
+    d = cloth_distance(image) if distance is None else distance
+    fg = ((d > threshold) & ~black).astype(np.uint8)
     near = cv2.dilate(fg, np.ones((9, 9), np.uint8)).astype(bool)
     fg[black & near] = 1
     fg = cv2.morphologyEx(fg, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
@@ -129,6 +132,29 @@ def components(fg, min_area: int = 150) -> list[np.ndarray]:
 
     n, lab, stats, _ = cv2.connectedComponentsWithStats(fg.astype(np.uint8), connectivity=8)
     return [lab == k for k in range(1, n) if stats[k, cv2.CC_STAT_AREA] >= min_area]
+
+
+def instance_masks(image, threshold: float, min_area: int = 150) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The instances of a view (step 2) as ``(component, mask)`` pairs: the :func:`components` of
+    the :func:`foreground`, and each narrowed to its pixels beyond :data:`MASK_FACTOR` times the
+    threshold (and its depth holes), closed 3 x 3, as the instance's output mask.
+
+    Hysteresis: the low threshold keeps an instrument in one piece, but its halo (blur, shadow,
+    the 7 x 7 closing that bridges the gap between tweezers' arms) makes the component wider than
+    the instrument. On the real validation images the narrowed masks have median IoU 0.77 with the
+    annotations instead of 0.74, 94 instead of 64 of the 154 reach IoU 0.75, and 149 instead of
+    147 reach 0.5 (1.5 and 2 times the threshold gave 149 and 144 at 0.5). The classifier reads
+    the component: trained and tested on the narrowed masks, it named fewer right (mask AP50
+    71.9 instead of 78.4)."""
+    import cv2
+
+    d = cloth_distance(image)
+    strong = (d > MASK_FACTOR * threshold) | (image.max(axis=2) < BLACK)
+    out = []
+    for c in components(foreground(image, threshold, d), min_area):
+        m = cv2.morphologyEx((c & strong).astype(np.uint8), cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)).astype(bool) & c
+        out.append((c, m if m.sum() >= min_area else c))
+    return out
 
 
 def _principal_frame(pts):
@@ -241,12 +267,14 @@ def truncations(image, mask, rng, n: int = TRUNCATIONS, min_area: int = 150, kee
     return out
 
 
-def _sample_rng(name) -> np.random.Generator:
-    """The cuts of a training image depend on its name only, so a resumed or reordered training
-    draws the same ones."""
+def _sample_rng(name, seed: int = 0) -> np.random.Generator:
+    """The cuts of a training image depend on ``seed`` and on the image's file name and folder
+    only (not on how the dataset's path is spelled), so a resumed or reordered training draws the
+    same ones."""
     import zlib
 
-    return np.random.default_rng(zlib.crc32(str(name).encode()))
+    p = Path(str(name))
+    return np.random.default_rng([int(seed), zlib.crc32(f"{p.parent.name}/{p.name}".encode())])
 
 
 def _match(comps, gt_mask):
@@ -269,10 +297,10 @@ class _FeatureCache:
     """Per-sample features in a folder, keyed by the files' names, sizes and times, the crop, the
     smallest instance and the foreground threshold (a changed image or cloth model is recomputed)."""
 
-    def __init__(self, folder, threshold: float, min_area: int):
+    def __init__(self, folder, threshold: float, min_area: int, seed: int = 0):
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
-        self.key = f"{VERSION}|{CROP}|{min_area}|{threshold!r}|{TRUNCATIONS}|{EDGE}|{ALIGNMENTS}"
+        self.key = f"{VERSION}|{seed}|{CROP}|{min_area}|{threshold!r}|{TRUNCATIONS}|{EDGE}|{ALIGNMENTS}"
 
     def _path(self, smp) -> Path:
         import hashlib
@@ -355,13 +383,13 @@ class ClassicalDetector:
         t0 = time.perf_counter()
         bg_images = [read_rgb(p) for p in backgrounds]
         self.threshold = fit_threshold(bg_images)
-        store = _FeatureCache(cache, self.threshold, self.min_area) if cache is not None else None
+        store = _FeatureCache(cache, self.threshold, self.min_area, seed) if cache is not None else None
         X, y, border = [], [], []
         missed = 0
         for smp in (progress_(samples, "training images") if progress else samples):
             got = store.get(smp) if store is not None else None
             if got is None:
-                got = self._sample_features(*smp.load(), rng=_sample_rng(smp.name))
+                got = self._sample_features(*smp.load(), rng=_sample_rng(smp.name, seed))
                 if store is not None:
                     store.put(smp, got)
             Xs, ys, bs, miss = got
@@ -476,12 +504,12 @@ class ClassicalDetector:
         im = np.asarray(image)
         if im.ndim != 3 or im.shape[2] != 3 or im.dtype != np.uint8:
             raise InputError(f"expected an H x W x 3 uint8 RGB image, got {im.dtype} {im.shape}", field="image")
-        comps = components(foreground(im, self.threshold), self.min_area)
+        found = instance_masks(im, self.threshold, self.min_area)
         P = np.array([self.class_probabilities(instance_features(im, c), touches_border(c))[1:]
-                      for c in comps]).reshape(len(comps), len(self.class_names))
+                      for c, _ in found]).reshape(len(found), len(self.class_names))
         S = unique_scores(P) if unique else P
         masks, cls, scores = [], [], []
-        for c, p, sc in zip(comps, P, S):
+        for (_, c), p, sc in zip(found, P, S):
             for k in np.argsort(-sc)[:top]:
                 if p[k] >= min_score:
                     masks.append(c)
