@@ -90,6 +90,14 @@ def test_truncations_are_cut_by_the_frame():
     assert all(np.array_equal(a[1], b[1]) for a, b in zip(cuts, again))
 
 
+def test_frame_cuts_depend_on_the_seed_and_the_image_not_on_the_path_spelling():
+    draw = lambda name, seed=0: classical._sample_rng(name, seed).random(4)  # noqa: E731
+    a = draw("/data/rsn/singles/inst_03/inst_03_7.png")
+    assert np.array_equal(a, draw("../rsn/singles/inst_03/inst_03_7.png"))
+    assert not np.array_equal(a, draw("/data/rsn/singles/inst_03/inst_03_8.png"))
+    assert not np.array_equal(a, draw("/data/rsn/singles/inst_03/inst_03_7.png", seed=1))
+
+
 def test_instances_cut_by_the_frame_use_the_border_head(trained, tmp_path):
     """Make the interior head say class 2 for everything: an instrument cut by the frame keeps
     its class and score (border head alone), the whole ones turn to class 2 (both heads)."""
