@@ -95,7 +95,7 @@ def singles_cutouts(folder, px_per_mm: float = SINGLES_PX_PER_MM) -> CutoutSet:
     return CutoutSet(names, cut, cloths, px_per_mm, str(folder))
 
 
-def fill_depth_holes(cloth, black: int = 25) -> np.ndarray:
+def fill_depth_holes(cloth, black: int | None = None) -> np.ndarray:
     """A cloth photo with its near-black pixels (the published images black out pixels without
     depth: a row of dots along the top edge) filled from their surroundings (OpenCV's Telea
     inpainting). Used as a texture of the table plane, such an edge would otherwise be drawn as a
@@ -103,6 +103,9 @@ def fill_depth_holes(cloth, black: int = 25) -> np.ndarray:
     its own depth holes on the instruments."""
     import cv2
 
+    from surgvision.table.classical import BLACK
+
+    black = BLACK if black is None else black  # the detector's notion of "no colour information"
     im = np.ascontiguousarray(cloth, np.uint8)
     holes = (im.max(axis=2) < black).astype(np.uint8)
     if not holes.any():
