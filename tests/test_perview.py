@@ -120,6 +120,30 @@ def test_instances_cut_by_the_frame_use_the_border_head(trained, tmp_path):
     assert (b.class_ids[~edge] == 2).all() and (a.class_ids[~edge] != 2).any()
 
 
+def test_border_members_are_averaged_by_hand():
+    """Two border members say (0.9, 0.1) and (0.5, 0.5) for classes (a, b), whatever the features;
+    the interior head says (0.3, 0.7). An instance cut by the frame gets their mean (0.7, 0.3)
+    (a geometric mean would give 0.75, 0.25); a whole one the normalised geometric mean of that
+    and the interior head, (sqrt(.21), sqrt(.21)) normalised: (0.5, 0.5)."""
+    det = classical.ClassicalDetector(["a", "b"], border_members=2)
+    A = len(classical.ALIGNMENTS)
+    det.mean, det.scale = np.zeros((A, 3, 1)), np.ones((A, 3, 1))
+    det.coef = np.zeros((A, 3, 3, 1))
+    det.intercept = np.log(np.array([[1e-9, 0.3, 0.7], [1e-9, 0.9, 0.1], [1e-9, 0.5, 0.5]]))[None].repeat(A, 0)
+    feats = np.random.default_rng(0).normal(size=(4, A, 1))
+    np.testing.assert_allclose(det.class_probabilities(feats, border=True), [0, 0.7, 0.3], atol=1e-6)
+    np.testing.assert_allclose(det.class_probabilities(feats, border=False), [0, 0.5, 0.5], atol=1e-6)
+
+
+def test_border_members_learn_from_their_own_cuts(trained):
+    det, path = trained
+    K = classical.BORDER_MEMBERS
+    assert det.coef.shape[1] == 1 + K and det.stats["border_members"] == K
+    # each member saw other cuts: no two have the same coefficients
+    flat = det.coef[0, 1:].reshape(K, -1)
+    assert min(np.abs(flat[i] - flat[j]).max() for i in range(K) for j in range(i)) > 1e-4
+
+
 def _gt_two_instances():
     m1 = np.zeros((40, 60), bool)
     m1[5:15, 5:25] = True
@@ -206,10 +230,14 @@ def test_photo_names_win_over_their_folder(singles, tmp_path, caplog):
 def test_bad_model_files(trained, tmp_path, capsys):
     _, path = trained
     j = path.with_suffix(".json").read_text()
-    (tmp_path / "v.json").write_text(j.replace('"version": 2', '"version": 99'))
+    (tmp_path / "v.json").write_text(j.replace('"version": 3', '"version": 99'))
     shutil.copy(path.with_suffix(".npz"), tmp_path / "v.npz")
     with pytest.raises(InputError, match="version 99"):
         load_classical(tmp_path / "v")
+    (tmp_path / "k.json").write_text(j.replace('"border_members": 5', '"border_members": 4'))
+    shutil.copy(path.with_suffix(".npz"), tmp_path / "k.npz")
+    with pytest.raises(InputError, match="4 border members"):
+        load_classical(tmp_path / "k")
     (tmp_path / "t.json").write_text(j)
     (tmp_path / "t.npz").write_bytes(path.with_suffix(".npz").read_bytes()[:200])
     with pytest.raises(InputError, match="truncated"):
@@ -232,10 +260,11 @@ REAL = dataset("rsn-instruments-2022")
 
 @pytest.mark.skipif(REAL is None, reason="real data rsn-instruments-2022 not found (set SURGVISION_DATA)")
 def test_real_validation_images(tmp_path):
-    """Trained only on the singles photos, measured on the 27 real validation images. The figure
-    (mask AP50 75.0 with seed 0, 75.0-79.5 over seeds 0-4, with the border head and two
-    alignments; 53.5 before them) is below the issue's target of 80; this guards against regress."""
+    """Trained only on the singles photos, measured on the 27 real validation images: mask AP50
+    81.5 with seed 0 and five border members (one border head: 75.0, and 75.0-79.5 over seeds
+    0-4; 53.5 before the border head and the two alignments). The issue's target is 80; the bound
+    leaves room for other BLAS and solver builds."""
     det = perview.train(REAL / "singles", progress=False)
     report, _, _ = perview.validate(det, REAL / "val", progress=False)
     assert report["instances"] == 154
-    assert report["segm"]["AP50"] >= 72 and report["bbox"]["AP50"] >= 72
+    assert report["segm"]["AP50"] >= 78 and report["bbox"]["AP50"] >= 78

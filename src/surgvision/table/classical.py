@@ -43,6 +43,15 @@ counterpart with the same output (instance masks, class ids, scores). Steps and 
    on crops turned by the principal axis, and the two are combined by geometric mean: where the
    rectangle lies across the instrument (ring handles) the two crops differ. Alone each names
    71 and 69 % of the annotated validation instruments right, together 75 %.
+7. **An ensemble of border heads.** The border head learns from random frame cuts, and heads
+   trained on different draws of them disagree: with one border head, five training seeds gave
+   mask AP50 75.0-79.5 on the real validation images (12 instead of 6 cuts in one head did not
+   help). So :data:`BORDER_MEMBERS` border heads are trained, each on its own draw of cuts, and
+   their probabilities are averaged (:meth:`ClassicalDetector.class_probabilities`): the five
+   draws of seeds 0-4 together scored 81.3, the 10 pairs of them 79.9 on average and the 10
+   triples 80.8; five members trained with ``--seed`` 0-4 (25 draws) gave 80.5-83.8. The
+   interior head sees no cuts and is trained once. The members start from the first one's
+   solution (the same convex problem on slightly different data).
 """
 
 from __future__ import annotations
@@ -58,11 +67,13 @@ from surgvision.log import logger as log
 from surgvision.log import progress as progress_
 
 FORMAT = "surgvision-classical-detector"
-VERSION = 2  # 2: a second head for instances cut by the image frame, two alignments
+VERSION = 3  # 2: a second head for instances cut by the image frame, two alignments; 3: border ensemble
 CROP = (48, 160)
 MEDIAN_KERNEL = 31  # cells of the 4x-reduced image: ~120 px
 BLACK = 25    # max(R, G, B) below this: no colour information (depth hole)
-HEADS = ("interior", "border")  # step 5: instances inside the view, instances cut by its frame
+# step 5: a head for instances inside the view and one for instances cut by its frame; step 7: the
+# border head is an ensemble. A model's head axis is [interior, border member 1, ..., member K].
+BORDER_MEMBERS = 5
 ALIGNMENTS = ("rectangle", "principal axis")  # step 3: how an instance's crop is turned
 TRUNCATIONS = 6  # cut-by-the-frame versions of each training instance (step 5)
 EDGE = 2  # an instance with a pixel this close to the image frame is cut by it
@@ -85,6 +96,14 @@ def _lab(image) -> np.ndarray:
     return cv2.cvtColor(cv2.GaussianBlur(image, (3, 3), 0), cv2.COLOR_RGB2LAB)
 
 
+def is_black(image) -> np.ndarray:
+    """Pixels without colour information (max(R, G, B) < :data:`BLACK`: the depth holes).
+    Channel by channel: numpy's ``max(axis=2)`` over a uint8 image took 7 ms per 640 x 480 view,
+    this 0.6 ms."""
+    im = np.asarray(image)
+    return np.maximum(np.maximum(im[..., 0], im[..., 1]), im[..., 2]) < BLACK
+
+
 def cloth_distance(image, kernel: int = MEDIAN_KERNEL) -> np.ndarray:
     """Per pixel, the Lab distance (lightness weighted 0.7) to the local cloth colour: the median
     of a ``kernel``-cell window on the image reduced 4 times (about 120 pixels: wider than any
@@ -104,7 +123,7 @@ def cloth_distance(image, kernel: int = MEDIAN_KERNEL) -> np.ndarray:
 def fit_threshold(backgrounds, quantile: float = 99.9, floor: float = 12.0) -> float:
     """Foreground threshold: the ``quantile`` of :func:`cloth_distance` over the empty tables
     (their folds and texture), at least ``floor``."""
-    vals = [np.percentile(cloth_distance(im)[im.max(axis=2) >= BLACK], quantile) for im in backgrounds]
+    vals = [np.percentile(cloth_distance(im)[~is_black(im)], quantile) for im in backgrounds]
     if not vals:
         raise InputError("no background images", field="backgrounds")
     return float(max(floor, np.median(vals)))
@@ -116,7 +135,7 @@ def foreground(image, threshold: float, distance=None) -> np.ndarray:
     :func:`cloth_distance` of ``image`` where the caller has it."""
     import cv2
 
-    black = image.max(axis=2) < BLACK
+    black = is_black(image)
     d = cloth_distance(image) if distance is None else distance
     fg = ((d > threshold) & ~black).astype(np.uint8)
     near = cv2.dilate(fg, np.ones((9, 9), np.uint8)).astype(bool)
@@ -149,7 +168,7 @@ def instance_masks(image, threshold: float, min_area: int = 150) -> list[tuple[n
     import cv2
 
     d = cloth_distance(image)
-    strong = (d > MASK_FACTOR * threshold) | (image.max(axis=2) < BLACK)
+    strong = (d > MASK_FACTOR * threshold) | is_black(image)
     out = []
     for c in components(foreground(image, threshold, d), min_area):
         m = cv2.morphologyEx((c & strong).astype(np.uint8), cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)).astype(bool) & c
@@ -297,10 +316,10 @@ class _FeatureCache:
     """Per-sample features in a folder, keyed by the files' names, sizes and times, the crop, the
     smallest instance and the foreground threshold (a changed image or cloth model is recomputed)."""
 
-    def __init__(self, folder, threshold: float, min_area: int, seed: int = 0):
+    def __init__(self, folder, threshold: float, min_area: int, seed: int = 0, members: int = BORDER_MEMBERS):
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
-        self.key = f"{VERSION}|{seed}|{CROP}|{min_area}|{threshold!r}|{TRUNCATIONS}|{EDGE}|{ALIGNMENTS}"
+        self.key = f"{VERSION}|{seed}|{members}|{CROP}|{min_area}|{threshold!r}|{TRUNCATIONS}|{EDGE}|{ALIGNMENTS}"
 
     def _path(self, smp) -> Path:
         import hashlib
@@ -317,7 +336,7 @@ class _FeatureCache:
             return None
         try:
             with np.load(p, allow_pickle=False) as z:
-                return z["X"], z["y"], z["border"].astype(bool), int(z["missed"])
+                return z["X"], z["y"], z["border"].astype(bool), z["member"], int(z["missed"])
         except (OSError, ValueError, KeyError, EOFError):
             return None  # a damaged cache entry is recomputed
 
@@ -326,7 +345,7 @@ class _FeatureCache:
 
         with atomic_path(self._path(smp)) as tmp:
             with open(tmp, "wb") as f:
-                np.savez(f, X=got[0], y=got[1], border=got[2], missed=np.int64(got[3]))
+                np.savez(f, X=got[0], y=got[1], border=got[2], member=got[3], missed=np.int64(got[4]))
 
 
 class ClassicalDetector:
@@ -338,14 +357,19 @@ class ClassicalDetector:
         Names of classes 1..n (0 is the background).
     min_area : int
         Smallest instance, in pixels.
+    border_members : int
+        Border heads, each trained on its own draw of frame cuts (module docstring, step 7).
     """
 
-    def __init__(self, class_names, min_area: int = 150):
+    def __init__(self, class_names, min_area: int = 150, border_members: int = BORDER_MEMBERS):
         self.class_names = list(class_names)
         self.min_area = int(min_area)
+        if int(border_members) < 1:
+            raise InputError(f"must be at least 1, got {border_members!r}", field="border_members")
+        self.border_members = int(border_members)
         self.threshold = None
-        # per alignment (A = len(ALIGNMENTS)) and head (H = len(HEADS)): mean, scale (A, H, D),
-        # coef (A, H, n + 1, D), intercept (A, H, n + 1)
+        # per alignment (A = len(ALIGNMENTS)) and head (H = 1 + border_members: the interior head,
+        # then the border members): mean, scale (A, H, D), coef (A, H, n + 1, D), intercept (A, H, n + 1)
         self.mean = self.scale = self.coef = self.intercept = None
 
     # -- learning ---------------------------------------------------------------------------
@@ -372,9 +396,10 @@ class ClassicalDetector:
         instrument best (IoU >= 0.5) is a positive of its class (an instrument no component finds
         teaches its class from its annotated mask), components with IoU < 0.1 with every
         instrument and every component of the empty tables are background. Each positive is also
-        cut by the frame :data:`TRUNCATIONS` times (:func:`truncations`, seeded by the sample's
-        name). The interior head learns from the positives that do not touch the frame, the
-        border head from all of them; both from all background (module docstring, step 5).
+        cut by the frame :data:`TRUNCATIONS` times per border member (:func:`truncations`; member
+        ``m`` draws with seed ``seed * border_members + m`` and the sample's name). The interior
+        head learns from the positives that do not touch the frame, each border member from all
+        of them and its own cuts; all heads from all background (module docstring, steps 5, 7).
 
         ``cache``: a folder for each sample's features, so that an interrupted training resumes
         where it stopped (the features are most of the time); removed by the caller when done."""
@@ -383,68 +408,86 @@ class ClassicalDetector:
         t0 = time.perf_counter()
         bg_images = [read_rgb(p) for p in backgrounds]
         self.threshold = fit_threshold(bg_images)
-        store = _FeatureCache(cache, self.threshold, self.min_area, seed) if cache is not None else None
-        X, y, border = [], [], []
+        K = self.border_members
+        store = _FeatureCache(cache, self.threshold, self.min_area, seed, K) if cache is not None else None
+        X, y, border, member = [], [], [], []
         missed = 0
         for smp in (progress_(samples, "training images") if progress else samples):
             got = store.get(smp) if store is not None else None
             if got is None:
-                got = self._sample_features(*smp.load(), rng=_sample_rng(smp.name, seed))
+                rngs = [_sample_rng(smp.name, seed * K + m) for m in range(K)]
+                got = self._sample_features(*smp.load(), rngs=rngs)
                 if store is not None:
                     store.put(smp, got)
-            Xs, ys, bs, miss = got
-            X.append(Xs)
-            y.append(ys)
-            border.append(bs)
-            missed += miss
+            for part, v in zip((X, y, border, member), got):
+                part.append(v)
+            missed += got[4]
         for im in bg_images:
             for c in components(foreground(im, self.threshold), self.min_area):
                 X.append(instance_features(im, c).astype(np.float32))
                 y.append(np.zeros(4, np.int64))
                 border.append(np.full(4, touches_border(c)))
+                member.append(np.full(4, -1, np.int64))
         X = np.concatenate([x for x in X if len(x)])  # an image with nothing found adds no rows
-        y = np.concatenate(y)
-        border = np.concatenate(border)
-        inner = (y == 0) | ~border
-        fits = [[self._fit_head(X[inner, a], y[inner], C, seed), self._fit_head(X[:, a], y, C, seed)]
-                for a in range(len(ALIGNMENTS))]
-        # fits[a][h] = (mean, scale, coef, intercept)
+        y, border, member = np.concatenate(y), np.concatenate(border), np.concatenate(member)
+        common = member < 0
+        inner = common & ((y == 0) | ~border)
+        fits = []  # fits[a][h] = (mean, scale, coef, intercept)
+        for a in range(len(ALIGNMENTS)):
+            per = [self._fit_head(X[inner, a], y[inner], C, seed)]
+            for m in range(K):
+                rows = common | (member == m)
+                per.append(self._fit_head(X[rows, a], y[rows], C, seed, start=per[1] if m else None))
+            fits.append(per)
         self.mean, self.scale, self.coef, self.intercept = (
             np.array([[head[k] for head in per] for per in fits]) for k in range(4))
-        self.stats = {"views": len(samples), "views_not_segmented": missed, "examples": len(y) // 4,
+        self.stats = {"views": len(samples), "views_not_segmented": missed, "examples": int(common.sum()) // 4,
                       "background_examples": int((y == 0).sum()) // 4,
-                      "cut_by_the_frame": int(((y > 0) & border).sum()) // 4,
-                      "truncations_per_instance": TRUNCATIONS, "seconds": round(time.perf_counter() - t0, 1)}
+                      "cut_by_the_frame": int(((y > 0) & border & common).sum()) // 4,
+                      "truncations_per_instance": TRUNCATIONS, "border_members": K,
+                      "seconds": round(time.perf_counter() - t0, 1)}
         log.info("classical detector: %s", self.stats)
         return self
 
-    def _fit_head(self, X, y, C, seed):
-        """One head's standardisation and multinomial logistic regression (steps 4 and 5)."""
+    def _fit_head(self, X, y, C, seed, start=None):
+        """One head's standardisation and multinomial logistic regression (steps 4, 5 and 7).
+
+        Fitted in float32 by Newton-CG: on a border head of the real singles 8.6 s, against 36 s
+        for L-BFGS in float32 (0.6 times its float64 time), coefficients within 0.011 of it
+        (their largest is about 1). ``start``: a fitted head on the same classes to start from
+        (the border members, step 7: 11 instead of 17 Newton iterations for one of them)."""
         from sklearn.linear_model import LogisticRegression
 
         mean = X.mean(axis=0, dtype=np.float64)
         scale = X.std(axis=0, dtype=np.float64) + 1e-6
-        clf = LogisticRegression(C=C, max_iter=3000, random_state=seed)
-        clf.fit((X - mean) / scale, y)
+        clf = LogisticRegression(C=C, solver="newton-cg", max_iter=3000, random_state=seed)
+        if start is not None and np.array_equal(np.flatnonzero(start[3] > -1e3), np.unique(y)):
+            known = start[3] > -1e3
+            clf.set_params(warm_start=True)
+            clf.coef_, clf.intercept_ = start[2][known].astype(np.float32), start[3][known].astype(np.float32)
+        clf.fit(((X - mean) / scale).astype(np.float32), y)
         coef = np.zeros((len(self.class_names) + 1, X.shape[1]))
         icpt = np.full(len(self.class_names) + 1, -1e3)  # classes never seen in training never win
         coef[clf.classes_] = clf.coef_
         icpt[clf.classes_] = clf.intercept_
         return mean, scale, coef, icpt
 
-    def _sample_features(self, im, instruments, rng):
-        """Features, labels and border flags (one row per symmetric version) of one annotated
-        image and of its positives cut by the frame; returns ``(X, y, border, instruments not
-        segmented)``. Stored as float32: the cut versions make the training set 7 times larger."""
+    def _sample_features(self, im, instruments, rngs):
+        """Features, labels, border flags and border members (one row per symmetric version) of
+        one annotated image and of its positives cut by the frame, one draw of cuts per generator
+        of ``rngs``; returns ``(X, y, border, member, instruments not segmented)``, ``member``
+        -1 for the rows every head learns from and ``m`` for the cuts of border member ``m``.
+        Stored as float32: the cut versions make the training set 31 times larger."""
         comps = components(foreground(im, self.threshold), self.min_area)
-        X, y, border, missed = [], [], [], 0
+        X, y, border, member, missed = [], [], [], [], 0
         best = np.zeros(len(comps))
         used = set()
 
-        def add(image, mask, cid):
+        def add(image, mask, cid, m=-1):
             X.append(instance_features(image, mask).astype(np.float32))
             y.extend([cid] * 4)
             border.extend([touches_border(mask)] * 4)
+            member.extend([m] * 4)
 
         for gt, cid in instruments:
             k, ious = _match(comps, gt)
@@ -457,13 +500,14 @@ class ClassicalDetector:
                 used.add(k)
                 m = comps[k]
             add(im, m, cid)
-            for cim, cm in truncations(im, m, rng, min_area=self.min_area):
-                add(cim, cm, cid)
+            for k, rng in enumerate(rngs):
+                for cim, cm in truncations(im, m, rng, min_area=self.min_area):
+                    add(cim, cm, cid, k)
         for i, c in enumerate(comps):
             if i not in used and best[i] < 0.1:
                 add(im, c, 0)
         return ((np.concatenate(X) if X else np.zeros((0, len(ALIGNMENTS), 0), np.float32)), np.asarray(y, np.int64),
-                np.asarray(border, bool), missed)
+                np.asarray(border, bool), np.asarray(member, np.int64), missed)
 
     # -- prediction -------------------------------------------------------------------------
     def head_probabilities(self, feats, head: int, align: int = 0) -> np.ndarray:
@@ -483,10 +527,13 @@ class ClassicalDetector:
         validation instruments, the interior head alone on 82 %, the border head alone on 65 %).
         Then the normalised geometric mean over the two alignments (step 6): together they named
         75 % of the validation instruments right, each alone 71 and 69 % (65, 58 and 59 % of
-        those cut by the frame)."""
-        heads = (1,) if border else tuple(range(len(HEADS)))
-        logp = sum(np.log(self.head_probabilities(feats, h, a) + 1e-12)
-                   for a in range(len(ALIGNMENTS)) for h in heads) / (len(ALIGNMENTS) * len(heads))
+        those cut by the frame). The border head's probabilities are the mean of its members'
+        (step 7)."""
+        logp = 0.0
+        for a in range(len(ALIGNMENTS)):
+            cut = np.mean([self.head_probabilities(feats, h, a) for h in range(1, self.coef.shape[1])], axis=0)
+            parts = [cut] if border else [self.head_probabilities(feats, 0, a), cut]
+            logp = logp + sum(np.log(q + 1e-12) for q in parts) / (len(ALIGNMENTS) * len(parts))
         p = np.exp(logp - logp.max())
         return p / p.sum()
 
@@ -531,7 +578,7 @@ class ClassicalDetector:
                             "coef": self.coef, "intercept": self.intercept})
         write_json(base.with_suffix(".json"), {"format": FORMAT, "version": VERSION, "backend": "classical",
                                                "class_names": self.class_names, "min_area": self.min_area,
-                                               "threshold": self.threshold,
+                                               "threshold": self.threshold, "border_members": self.border_members,
                                                "crop": list(CROP), "training": getattr(self, "stats", {})})
         return base.with_suffix(".npz"), base.with_suffix(".json")
 
@@ -576,13 +623,17 @@ def load_classical(path) -> ClassicalDetector:
             raise InputError("missing array", npath, key)
         if not np.all(np.isfinite(arrays[key])):
             raise InputError("non-finite values", npath, key)
-    n, a, k = len(names) + 1, len(ALIGNMENTS), len(HEADS)
+    members = meta.get("border_members")
+    if not isinstance(members, int) or isinstance(members, bool) or members < 1:
+        raise InputError(f"must be a positive integer, got {members!r}", jpath, "border_members")
+    n, a, k = len(names) + 1, len(ALIGNMENTS), 1 + members
     d = arrays["mean"].shape
     if (len(d) != 3 or d[:2] != (a, k) or arrays["scale"].shape != d or arrays["coef"].shape != (a, k, n, d[2])
             or arrays["intercept"].shape != (a, k, n) or (arrays["scale"] <= 0).any()):
         raise InputError(f"array shapes do not fit together (mean/scale ({a}, {k}, D), coef ({a}, {k}, n+1, D), "
-                         f"intercept ({a}, {k}, n+1): alignments {ALIGNMENTS} x heads {HEADS})", source=npath)
-    det = ClassicalDetector(names, area)
+                         f"intercept ({a}, {k}, n+1): alignments {ALIGNMENTS} x the interior head and "
+                         f"{members} border members)", source=npath)
+    det = ClassicalDetector(names, area, members)
     det.threshold = float(thr)
     det.mean, det.scale, det.coef, det.intercept = (arrays[k].astype(np.float64)
                                                     for k in ("mean", "scale", "coef", "intercept"))
