@@ -261,9 +261,9 @@ REAL = dataset("rsn-instruments-2022")
 @pytest.mark.skipif(REAL is None, reason="real data rsn-instruments-2022 not found (set SURGVISION_DATA)")
 def test_real_validation_images(tmp_path):
     """Trained only on the singles photos, measured on the 27 real validation images: mask AP50
-    81.5 with seed 0 and five border members (one border head: 75.0, and 75.0-79.5 over seeds
-    0-4; 53.5 before the border head and the two alignments). The issue's target is 80; the bound
-    leaves room for other BLAS and solver builds."""
+    81.4 with seed 0 and five border members, 80.5-83.8 over seeds 0-4 (one border head: 75.0,
+    and 75.0-79.5 over seeds 0-4; 53.5 before the border head and the two alignments). The
+    issue's target is 80; the bound leaves room for other BLAS and solver builds."""
     det = perview.train(REAL / "singles", progress=False)
     report, _, _ = perview.validate(det, REAL / "val", progress=False)
     assert report["instances"] == 154
