@@ -136,7 +136,7 @@ def test_border_members_are_averaged_by_hand():
 
 
 def test_border_members_learn_from_their_own_cuts(trained):
-    det, path = trained
+    det, _ = trained
     K = classical.BORDER_MEMBERS
     assert det.coef.shape[1] == 1 + K and det.stats["border_members"] == K
     # each member saw other cuts: no two have the same coefficients
