@@ -103,11 +103,11 @@ def fill_depth_holes(cloth, black: int | None = None) -> np.ndarray:
     its own depth holes on the instruments."""
     import cv2
 
-    from surgvision.table.classical import BLACK
+    from surgvision.table.classical import BLACK, is_black
 
-    black = BLACK if black is None else black  # the detector's notion of "no colour information"
     im = np.ascontiguousarray(cloth, np.uint8)
-    holes = (im.max(axis=2) < black).astype(np.uint8)
+    # by default the detector's notion of "no colour information"
+    holes = is_black(im, BLACK if black is None else black).astype(np.uint8)
     if not holes.any():
         return im
     return cv2.inpaint(im, cv2.dilate(holes, np.ones((3, 3), np.uint8)), 3, cv2.INPAINT_TELEA)

@@ -96,12 +96,12 @@ def _lab(image) -> np.ndarray:
     return cv2.cvtColor(cv2.GaussianBlur(image, (3, 3), 0), cv2.COLOR_RGB2LAB)
 
 
-def is_black(image) -> np.ndarray:
-    """Pixels without colour information (max(R, G, B) < :data:`BLACK`: the depth holes).
-    Channel by channel: numpy's ``max(axis=2)`` over a uint8 image took 7 ms per 640 x 480 view,
-    this 0.6 ms."""
+def is_black(image, level: int = BLACK) -> np.ndarray:
+    """Pixels without colour information (max(R, G, B) < ``level``, by default :data:`BLACK`:
+    the depth holes). Channel by channel: numpy's ``max(axis=2)`` over a uint8 image took 7 ms
+    per 640 x 480 view, this 0.6 ms."""
     im = np.asarray(image)
-    return np.maximum(np.maximum(im[..., 0], im[..., 1]), im[..., 2]) < BLACK
+    return np.maximum(np.maximum(im[..., 0], im[..., 1]), im[..., 2]) < level
 
 
 def cloth_distance(image, kernel: int = MEDIAN_KERNEL) -> np.ndarray:
