@@ -173,7 +173,7 @@ def test_unliftable_instance_is_listed_not_dropped():
     from surgvision.geometry.camera import PinholeCamera
     from surgvision.geometry.plane import Plane
     from surgvision.geometry.poses import matrix_from_xyzabc
-    from surgvision.table.locmap import view_map
+    from surgvision.mapping.locmap import view_map
 
     cam = PinholeCamera(614.0, 614.0, 317.0, 249.0, 640, 480)
     m = np.zeros((480, 640), np.uint8)

@@ -49,9 +49,9 @@ def test_detect_same_bytes_in_process_and_on_the_cluster(frames, model, cluster,
 
 
 def test_table_evaluate_same_result_on_the_cluster(cluster, tmp_path):
+    from surgvision.mapping.jobs import evaluate_dataset
     from surgvision.sim.detector import get_profile
     from surgvision.sim.table_capture import simulate_dataset
-    from surgvision.table.jobs import evaluate_dataset
 
     simulate_dataset(tmp_path / "d", 3, 6, get_profile("M2"), 5, executor=cluster)
     simulate_dataset(tmp_path / "e", 3, 6, get_profile("M2"), 5)

@@ -5,7 +5,7 @@ from surgvision.errors import InputError
 from surgvision.geometry.camera import PinholeCamera, check_cloud, lookup_points, valid_depth
 from surgvision.geometry.plane import Plane, fit_plane_ransac
 from surgvision.geometry.poses import matrix_from_xyzabc
-from surgvision.table.locmap import lift_pixels, mask_rectangle
+from surgvision.mapping.locmap import lift_pixels, mask_rectangle
 
 CAM = PinholeCamera(614.0, 614.0, 317.0, 249.0, 640, 480)
 

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from surgvision.cli import main
+from surgvision.detection import classical, train_detector, validate_detector
 from surgvision.io.coco import decode_mask
 from surgvision.sim.compose import compose_dataset
 from surgvision.sim.cutouts import CutoutSet, procedural_cutouts
-from surgvision.table import classical, perview
 
 
 def _four_classes():
@@ -24,7 +24,7 @@ def _four_classes():
 @pytest.fixture(scope="module")
 def composed(tmp_path_factory):
     return compose_dataset(_four_classes(), 24, tmp_path_factory.mktemp("ds"), seed=1, n_min=1, n_max=3,
-                           empty_every=6, progress=False)
+                           empty_every=6, show_progress=False)
 
 
 def test_composed_labels_and_coco_agree(composed):
@@ -50,24 +50,24 @@ def test_compose_resumes_identically(composed, tmp_path):
     before = (ds / "im_5.png").read_bytes()
     (ds / "im_5.png").unlink()
     mtime = (ds / "im_4.png").stat().st_mtime_ns
-    compose_dataset(_four_classes(), 24, ds, seed=1, n_min=1, n_max=3, empty_every=6, progress=False)
+    compose_dataset(_four_classes(), 24, ds, seed=1, n_min=1, n_max=3, empty_every=6, show_progress=False)
     assert (ds / "im_5.png").read_bytes() == before
     assert (ds / "im_4.png").stat().st_mtime_ns == mtime
 
 
 def test_train_on_composed_and_validate_on_other_composed(composed, tmp_path):
-    det = perview.train(composed, out=tmp_path / "m", progress=False)
+    det = train_detector(composed, out=tmp_path / "m", show_progress=False)
     assert det.class_names == [f"inst_{k:02d}" for k in range(4)]
     assert not (tmp_path / "m.cache").exists()  # the feature cache goes once the model is written
     other = compose_dataset(_four_classes(), 8, tmp_path / "val", seed=7, n_min=2, n_max=4, empty_every=0,
-                            progress=False)
-    report, _, _ = perview.validate(det, other, progress=False)
+                            show_progress=False)
+    report, _, _ = validate_detector(det, other, show_progress=False)
     # four clearly different drawn shapes: most are found and named
     assert report["segm"]["AP50"] >= 60
 
 
 def test_interrupted_training_resumes_from_the_cache(composed, tmp_path, monkeypatch):
-    ref = perview.train(composed, out=tmp_path / "ref", progress=False)
+    ref = train_detector(composed, out=tmp_path / "ref", show_progress=False)
     real = classical.instance_features
     calls = {"n": 0}
 
@@ -80,16 +80,16 @@ def test_interrupted_training_resumes_from_the_cache(composed, tmp_path, monkeyp
     stop = {"on": True}
     monkeypatch.setattr(classical, "instance_features", counting)
     with pytest.raises(KeyboardInterrupt):
-        perview.train(composed, out=tmp_path / "m", progress=False)
+        train_detector(composed, out=tmp_path / "m", show_progress=False)
     assert any((tmp_path / "m.cache").iterdir())
     assert not (tmp_path / "m.json").exists()
     full = calls["n"]
     stop["on"] = False
     calls["n"] = 0
-    det = perview.train(composed, out=tmp_path / "m", progress=False)
+    det = train_detector(composed, out=tmp_path / "m", show_progress=False)
     total_fresh = calls["n"]
     calls["n"] = 0
-    perview.train(composed, out=tmp_path / "again", progress=False)
+    train_detector(composed, out=tmp_path / "again", show_progress=False)
     assert total_fresh < calls["n"] and full >= 40  # the resumed run skipped the cached images
     np.testing.assert_allclose(det.coef, ref.coef)
     np.testing.assert_allclose(det.intercept, ref.intercept)

@@ -1,4 +1,4 @@
-from surgvision.table.convergence import mnvc, same_classes
+from surgvision.mapping.convergence import mnvc, same_classes
 
 A = frozenset({0})
 AB = frozenset({0, 7})

@@ -1,6 +1,6 @@
 import numpy as np
 
-from surgvision.table.evaluate import match_errors, summarize, iou_matrix
+from surgvision.mapping.evaluate import iou_matrix, match_errors, summarize
 
 
 def box(x0, y0, x1, y1):

@@ -3,10 +3,10 @@ import numpy as np
 import pytest
 
 from surgvision.errors import InputError
+from surgvision.features._reference import reference_fhog
 from surgvision.features.conv import convolve, convolve_direct, convolve_same_size
 from surgvision.features.fhog import fhog, pad_features
 from surgvision.features.pyramid import feature_pyramid
-from surgvision.features.reference import reference_fhog
 
 
 def natural_image(rng, h=45, w=53):

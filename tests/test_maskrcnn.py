@@ -14,8 +14,8 @@ from surgvision.errors import InputError
 torch = pytest.importorskip("torch", reason="the maskrcnn extra is not installed (pip install 'surgvision[maskrcnn]')")
 pytest.importorskip("torchvision")
 
-from surgvision.table import maskrcnn as mr
-from surgvision.table import perview
+from surgvision.detection import load_detector
+from surgvision.detection import maskrcnn as mr
 
 SMALL = {"min_size": 160, "max_size": 224, "batch_size": 2, "save_every": 1, "warmup_steps": 0, "device": "cpu"}
 
@@ -31,7 +31,7 @@ def toy(tmp_path_factory):
     cs = CutoutSet(["inst_00", "inst_01"], [[replace(c, class_id=k + 1) for c in full.cutouts[(0, 9)[k]]]
                                             for k in range(2)], full.cloths, full.cloth_px_per_mm)
     return compose_dataset(cs, 4, tmp_path_factory.mktemp("toy"), seed=3, n_min=1, n_max=2, empty_every=0,
-                           progress=False)
+                           show_progress=False)
 
 
 def test_training_steps_decrease_the_loss_on_a_fixed_batch(toy):
@@ -58,9 +58,9 @@ def test_training_steps_decrease_the_loss_on_a_fixed_batch(toy):
 def test_save_load_predict_round_trip(toy, tmp_path):
     det = mr.MaskRCNNDetector(["inst_00", "inst_01"], mr.MaskRCNNConfig(**SMALL, score_threshold=0.0))
     det.save(tmp_path / "m")
-    back = perview.load(tmp_path / "m")
+    back = load_detector(tmp_path / "m")
     assert isinstance(back, mr.MaskRCNNDetector) and back.class_names == det.class_names
-    from surgvision.table.instruments import read_rgb
+    from surgvision.io.images import read_rgb
 
     img = read_rgb(toy / "im_1.png")
     a, b = det.predict(img), back.predict(img)
@@ -85,11 +85,10 @@ def test_train_resume_continues_the_step_counter(toy, tmp_path, capsys):
     assert torch.load(run / "last.pt", weights_only=True)["step"] == 4
     assert (run / "losses.png").stat().st_size > 0 and (run / "model.json").is_file()
     # the exported model predicts through the common interface
-    from surgvision.table.detval import predictions_to_coco
-    from surgvision.table.instruments import read_rgb
+    from surgvision.io.images import read_rgb
 
-    det = perview.load(run)
-    res = predictions_to_coco(det.predict(read_rgb(toy / "im_2.png"), min_score=0.0), 7)
+    det = load_detector(run)
+    res = det.predict(read_rgb(toy / "im_2.png"), min_score=0.0).to_coco(7)
     assert all(r["image_id"] == 7 and r["category_id"] in (1, 2) for r in res)
 
 

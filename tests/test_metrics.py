@@ -1,8 +1,7 @@
 import numpy as np
 import pytest
 
-from surgvision.pose.metrics import (angle_difference, apk, ee_box_size, k_plus, kbb, kt, match_image,
-                                     strict_pcp)
+from surgvision.pose.metrics import angle_difference, apk, ee_box_size, k_plus, kbb, kt, match_image, strict_pcp
 
 
 def test_kt_by_definition():

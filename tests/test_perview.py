@@ -8,12 +8,12 @@ import pytest
 
 from surgvision.cli import main
 from surgvision.data import dataset
+from surgvision.detection import classical, train_detector, validate_detector
+from surgvision.detection.classical import load_classical
+from surgvision.detection.metrics import coco_ap
 from surgvision.errors import InputError
 from surgvision.io.coco import encode_mask
 from surgvision.sim.singles import write_labelled, write_singles
-from surgvision.table import classical, perview
-from surgvision.table.classical import load_classical
-from surgvision.table.detval import coco_ap
 
 
 @pytest.fixture(scope="module")
@@ -24,13 +24,13 @@ def singles(tmp_path_factory):
 @pytest.fixture(scope="module")
 def trained(singles, tmp_path_factory):
     out = tmp_path_factory.mktemp("model") / "det"
-    return perview.train(singles, out=out, progress=False), out
+    return train_detector(singles, out=out, show_progress=False), out
 
 
 def test_finds_and_names_rendered_instruments(trained, tmp_path):
     det, _ = trained
     labelled = write_labelled(tmp_path / "val")
-    report, gt, results = perview.validate(det, labelled, progress=False)
+    report, gt, results = validate_detector(det, labelled, show_progress=False)
     # three images with every class once, drawn by the simulator: the truth is known exactly
     assert report["instances"] == 9
     assert np.trace(np.array(report["confusion"])[:, :3]) >= 8
@@ -185,30 +185,30 @@ def test_bad_singles_folders(singles, tmp_path):
     d = _copy(singles, tmp_path)
     (d / "inst_01" / "masks" / "inst_01_2.png").unlink()
     with pytest.raises(InputError, match="without its mask"):
-        perview.train(d, progress=False)
+        train_detector(d, show_progress=False)
     d = _copy(singles, tmp_path / "b")
     cv2.imwrite(str(d / "inst_00" / "masks" / "inst_00_1.png"), np.zeros((10, 10), np.uint8))
     with pytest.raises(InputError, match="mask is 10x10"):
-        perview.train(d, progress=False)
+        train_detector(d, show_progress=False)
     d = _copy(singles, tmp_path / "c")
     cv2.imwrite(str(d / "inst_00" / "masks" / "inst_00_1.png"), np.zeros((240, 320), np.uint8))
     with pytest.raises(InputError, match="empty mask"):
-        perview.train(d, progress=False)
+        train_detector(d, show_progress=False)
     d = _copy(singles, tmp_path / "d")
     (d / "inst_02" / "inst_02_3.png").write_bytes(b"\x89PNG\r\n\x1a\n truncated")
     with pytest.raises(InputError, match="corrupt image"):
-        perview.train(d, progress=False)
+        train_detector(d, show_progress=False)
     d = _copy(singles, tmp_path / "e")
     for p in (d / "BG").iterdir():
         p.unlink()
     with pytest.raises(InputError, match="background folder has no images"):
-        perview.train(d, progress=False)
+        train_detector(d, show_progress=False)
 
 
 def test_photo_names_win_over_their_folder(singles, tmp_path, caplog):
     """The published singles have inst_00's photos in inst_04/ and the reverse; a photo's own name
     labels it, with a warning naming the folder."""
-    from surgvision.table.instruments import list_singles
+    from surgvision.detection.datasets import list_singles
 
     d = _copy(singles, tmp_path)
     ref = {v.image.name: v.class_id for v in list_singles(d)[0]}
@@ -264,7 +264,7 @@ def test_real_validation_images(tmp_path):
     81.4 with seed 0 and five border members, 80.5-83.8 over seeds 0-4 (one border head: 75.0,
     and 75.0-79.5 over seeds 0-4; 53.5 before the border head and the two alignments). The
     issue's target is 80; the bound leaves room for other BLAS and solver builds."""
-    det = perview.train(REAL / "singles", progress=False)
-    report, _, _ = perview.validate(det, REAL / "val", progress=False)
+    det = train_detector(REAL / "singles", show_progress=False)
+    report, _, _ = validate_detector(det, REAL / "val", show_progress=False)
     assert report["instances"] == 154
     assert report["segm"]["AP50"] >= 78 and report["bbox"]["AP50"] >= 78

@@ -3,11 +3,11 @@ import json
 import numpy as np
 import pytest
 
-from surgvision.table.capture import find_captures, read_capture
-from surgvision.table.evaluate import evaluate_run, iou_matrix
-from surgvision.table.groundtruth import ground_truth
-from surgvision.table.jobs import evaluate_dataset, sweep_dataset
-from surgvision.table.pipeline import map_capture
+from surgvision.mapping.capture import find_captures, read_capture
+from surgvision.mapping.evaluate import evaluate_run, iou_matrix
+from surgvision.mapping.groundtruth import ground_truth
+from surgvision.mapping.jobs import evaluate_dataset, sweep_dataset
+from surgvision.mapping.pipeline import map_capture
 
 
 def test_simulate_map_evaluate(sim_dataset):

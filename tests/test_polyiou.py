@@ -1,7 +1,7 @@
 import numpy as np
 import shapely
 
-from surgvision.table.polyiou import orient_ccw, pairwise_iou
+from surgvision.geometry.polygons import orient_ccw, pairwise_iou
 
 
 def _rects(rng, n):

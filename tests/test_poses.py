@@ -3,8 +3,14 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from surgvision.errors import GeometryError
-from surgvision.geometry.poses import (check_transform, invert, matrix_from_xyzabc, rotation_angle,
-                                       wrap_angle, xyzabc_from_matrix)
+from surgvision.geometry.poses import (
+    check_transform,
+    invert,
+    matrix_from_xyzabc,
+    rotation_angle,
+    wrap_angle,
+    xyzabc_from_matrix,
+)
 
 
 def test_home_pose_points_tool_axis_down():

@@ -5,7 +5,7 @@ import pytest
 
 from surgvision.data import dataset
 from surgvision.errors import InputError
-from surgvision.table.capture import read_a0
+from surgvision.mapping.capture import read_a0
 
 A0 = dataset("rsn-mvvs-A0")
 pytestmark = pytest.mark.skipif(A0 is None, reason="real data rsn-mvvs-A0 not found (set SURGVISION_DATA)")
@@ -118,10 +118,10 @@ def test_learning_on_real_lapa_frames_finds_tools_in_later_frames(tmp_path):
     import json
 
     from surgvision.bench.train import split
+    from surgvision.io.images import read_rgb
     from surgvision.pose.detect import detect
-    from surgvision.pose.frames import read_image
+    from surgvision.pose.lapa import lapa_to_coco
     from surgvision.pose.model import KEYPOINTS, load_model
-    from surgvision.pose.sznitman2012 import lapa_to_coco
     from surgvision.pose.train import TrainConfig, train
 
     doc = lapa_to_coco(LAPA / "train.xml", LAPA / "train")
@@ -134,7 +134,7 @@ def test_learning_on_real_lapa_frames_finds_tools_in_later_frames(tmp_path):
     ci = KEYPOINTS.index("center")
     hits = []
     for im in va["images"]:
-        dets, _ = detect(m, read_image(LAPA / "train" / im["file_name"]), overlap=0.2)
+        dets, _ = detect(m, read_rgb(LAPA / "train" / im["file_name"]), overlap=0.2)
         gts = [np.array(a["keypoints"]).reshape(-1, 3)[ci, :2] for a in va["annotations"] if a["image_id"] == im["id"]]
         hits.append(bool(dets) and min(np.hypot(*(dets[0].keypoints[ci] - g)) for g in gts) < 20)
     assert np.mean(hits) >= 0.6, hits

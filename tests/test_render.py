@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from surgvision.geometry.poses import matrix_from_xyzabc
+from surgvision.geometry.viewpoints import PoseSampler
 from surgvision.sim.cutouts import (
     Cutout,
     CutoutSet,
@@ -14,7 +15,6 @@ from surgvision.sim.cutouts import (
 )
 from surgvision.sim.render import compose_table, plane_homography, render_geometry
 from surgvision.sim.scene import Rig
-from surgvision.table.planning import PoseSampler
 
 HOME = matrix_from_xyzabc(PoseSampler().home)
 OBLIQUE = matrix_from_xyzabc(PoseSampler().home + np.r_[30.0, -20.0, 20.0, 0.25, 0.2, -0.15])
@@ -122,15 +122,15 @@ def test_too_many_instruments_is_a_clear_error():
     big = _square_set(side_mm=400.0, ppm=0.5)
     big.cutouts = [[big.cutouts[0][0]]] * 4
     big.names = ["a", "b", "c", "d"]
-    with pytest.raises(InputError, match="--instruments"):
+    with pytest.raises(InputError, match="instruments: could not lay"):
         compose_table(big, Rig.default(), HOME, np.random.default_rng(0), layouts=2, max_tries=50)
 
 
 def test_render_capture_files_ground_truth_and_resume(tmp_path):
     from pycocotools.coco import COCO
 
+    from surgvision.mapping.capture import read_capture
     from surgvision.sim.rendered_capture import render_dataset
-    from surgvision.table.capture import read_capture
 
     paths = render_dataset(tmp_path / "ds", 2, 3, seed=4, n_instruments=5, show_progress=False)
     cap = read_capture(paths[0])

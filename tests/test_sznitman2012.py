@@ -4,7 +4,7 @@ from surgvision.errors import InputError
 
 
 def test_lapa_bad_xml(tmp_path):
-    from surgvision.pose.sznitman2012 import read_lapa_xml
+    from surgvision.pose.lapa import read_lapa_xml
 
     p = tmp_path / "a.xml"
     p.write_text("<tagDocument><frame><PositionIndex> 3 </PositionIndex><tool> 1 2 3 </tool></frame></tagDocument>")
@@ -16,7 +16,7 @@ def test_lapa_bad_xml(tmp_path):
 
 
 def test_lapa_repeated_frames_keep_the_first(tmp_path, caplog):
-    from surgvision.pose.sznitman2012 import read_lapa_xml
+    from surgvision.pose.lapa import read_lapa_xml
 
     p = tmp_path / "a.xml"
     p.write_text("<tagDocument><frame><PositionIndex> 3 </PositionIndex><tool> 1 2 3 4 </tool></frame>"
@@ -28,7 +28,7 @@ def test_lapa_repeated_frames_keep_the_first(tmp_path, caplog):
 def test_ray_exit_and_field_of_view():
     import numpy as np
 
-    from surgvision.pose.sznitman2012 import field_of_view, ray_exit
+    from surgvision.pose.lapa import field_of_view, ray_exit
 
     np.testing.assert_allclose(ray_exit((10, 10), 0.0, (0, 0, 99, 49)), [99, 10])
     np.testing.assert_allclose(ray_exit((10, 10), -np.pi / 2, (0, 0, 99, 49)), [10, 0])
@@ -38,7 +38,7 @@ def test_ray_exit_and_field_of_view():
 
 
 def test_lapa_stray_empty_frame_tag_is_ignored(tmp_path, caplog):
-    from surgvision.pose.sznitman2012 import read_lapa_xml
+    from surgvision.pose.lapa import read_lapa_xml
 
     p = tmp_path / "a.xml"  # the shape of the published train.xml: an opened <frame> never closed
     p.write_text("<tagDocument><frame><PositionIndex> 3 </PositionIndex><tool> 1 2 3 4 </tool></frame>\n"

@@ -7,7 +7,6 @@ import pytest
 
 from surgvision.errors import InputError
 
-
 # ------------------------------------------------------------------ labels and smoothing
 
 def test_iir_matches_the_formula_and_restarts_per_track():
@@ -134,15 +133,15 @@ def synth(tmp_path_factory):
 
 
 def _centre_hits(model_path, coco, folder, tol=10.0):
+    from surgvision.io.images import read_rgb
     from surgvision.pose.detect import detect
-    from surgvision.pose.frames import read_image
     from surgvision.pose.model import load_model
 
     m = load_model(model_path)
     doc = json.loads(coco.read_text())
     hits = []
     for im, a in zip(doc["images"], doc["annotations"]):
-        dets, _ = detect(m, read_image(folder / im["file_name"]))
+        dets, _ = detect(m, read_rgb(folder / im["file_name"]))
         c = np.array(a["keypoints"]).reshape(-1, 3)[1, :2]
         hits.append(bool(dets) and np.hypot(*(dets[0].keypoints[1] - c)) < tol)
     return float(np.mean(hits))
@@ -294,7 +293,7 @@ def test_cli_train_reports_bad_input_with_exit_2(tmp_path, capsys):
 def test_the_shipped_lapa_config_is_the_benchmark_s():
     from pathlib import Path
 
-    from surgvision.bench.sznitman2012 import LAPA_CONFIG
+    from surgvision.bench.lapa import LAPA_CONFIG
     from surgvision.pose.train import TrainConfig, read_config
 
     shipped = read_config(Path(__file__).parents[1] / "configs" / "sznitman2012.yaml")

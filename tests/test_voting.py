@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 
 from surgvision.bench.table import fuse_shapely_allpairs, synthetic_views
-from surgvision.table.locmap import ViewMap
-from surgvision.table.voting import MultiViewMap, assign_classes, fuse
+from surgvision.mapping.locmap import ViewMap
+from surgvision.mapping.voting import MultiViewMap, assign_classes, fuse
 
 
 def box(x0, y0, x1, y1):

@@ -9,6 +9,6 @@ stays instant.
 
 __version__ = "0.1.0"
 
-from surgvision.errors import SurgvisionError, InputError  # noqa: E402
+from surgvision.errors import InputError, SurgvisionError  # noqa: E402
 
 __all__ = ["SurgvisionError", "InputError", "__version__"]

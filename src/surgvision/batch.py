@@ -65,14 +65,14 @@ class DaskExecutor(InProcess):
             from dask.distributed import Client, LocalCluster
         except ImportError:
             raise InputError('a Dask cluster needs the optional extra: pip install "surgvision[dask]"',
-                             field="--workers/--scheduler") from None
+                             field="workers, scheduler") from None
         self.retries = retries
         self._cluster = None
         if scheduler:
             try:
                 self.client = Client(scheduler, timeout="10s")
             except OSError as e:
-                raise InputError(f"cannot reach the Dask scheduler: {e}", field="--scheduler") from None
+                raise InputError(f"cannot reach the Dask scheduler: {e}", field="scheduler") from None
             self.name = f"dask {scheduler}"
         else:
             n = int(workers or 2)

@@ -10,6 +10,8 @@ import logging
 import sys
 from typing import Iterable, TypeVar
 
+from tqdm.auto import tqdm
+
 T = TypeVar("T")
 
 logger = logging.getLogger("surgvision")
@@ -28,7 +30,5 @@ def setup_logging(verbosity: int = 0) -> None:
 def progress(items: Iterable[T], desc: str, total: int | None = None,
              enabled: bool | None = None) -> Iterable[T]:
     """Wrap ``items`` in a tqdm progress bar on stderr (off when stderr is no terminal)."""
-    from tqdm.auto import tqdm
-
     disable = (not sys.stderr.isatty()) if enabled is None else (not enabled)
     return tqdm(items, desc=desc, total=total, disable=disable, leave=False, file=sys.stderr)

@@ -17,16 +17,16 @@ import tempfile
 import time
 from pathlib import Path
 
+from surgvision.batch import DaskExecutor, InProcess
+from surgvision.mapping.jobs import evaluate_dataset
+from surgvision.pose.jobs import detect_job
+from surgvision.sim.detector import get_profile
+from surgvision.sim.table_capture import simulate_dataset
+from surgvision.sim.tool import hand_built_model
+from surgvision.sim.video import simulate_video
+
 
 def run_batch_bench(repeats: int = 1, quick: bool = False, workers: int = 2, data: Path | None = None) -> dict:
-    from surgvision.batch import DaskExecutor, InProcess
-    from surgvision.pose.jobs import detect_job
-    from surgvision.sim.detector import get_profile
-    from surgvision.sim.table_capture import simulate_dataset
-    from surgvision.sim.tool import hand_built_model
-    from surgvision.sim.video import simulate_video
-    from surgvision.table.jobs import evaluate_dataset
-
     n_frames, n_caps = (40, 20) if quick else (200, 200)
     root = Path(data or tempfile.mkdtemp(prefix="surgvision-bench-batch-"))
     cases = []
@@ -64,3 +64,10 @@ def run_batch_bench(repeats: int = 1, quick: bool = False, workers: int = 2, dat
                           "throughput_per_s": n / tcl, "baseline_throughput_per_s": n / tin, "unit": unit,
                           "same_output": True})
     return {"cases": cases}
+
+
+def format_case(c: dict) -> str:
+    """One line of ``surgvision bench batch``."""
+    return (f"{c['case']:<30} cluster ({c['workers']} workers) {c['throughput_per_s']:7.1f} {c['unit']}/s, "
+            f"in-process {c['baseline_throughput_per_s']:7.1f} {c['unit']}/s: x{c['speedup']:.2f} "
+            f"(target >= x{c['target_ratio']}), outputs identical")

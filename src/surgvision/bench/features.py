@@ -16,14 +16,19 @@ import resource
 import time
 import tracemalloc
 
+import cv2
 import numpy as np
+from scipy.signal import correlate
+
+from surgvision.features._reference import reference_fhog
+from surgvision.features.conv import convolve_same_size
+from surgvision.features.fhog import fhog
+from surgvision.features.pyramid import feature_pyramid
 
 PAD = (6, 6)
 
 
 def _image(h, w, seed=0):
-    import cv2
-
     rng = np.random.default_rng(seed)
     im = cv2.GaussianBlur(rng.uniform(0, 255, (h, w, 3)).astype(np.float32), (0, 0), 2.0)
     for _ in range(12):
@@ -54,11 +59,6 @@ def _rss_mb():
 
 
 def _conv_case(name, image, n_templates, size, target, repeats, n_baseline, rate):
-    from scipy.signal import correlate
-
-    from surgvision.features.conv import convolve_same_size
-    from surgvision.features.pyramid import feature_pyramid
-
     pyr = feature_pyramid(image, pad=PAD)
     rng = np.random.default_rng(1)
     T = rng.normal(size=(n_templates, size, size, 10)).astype(np.float32)
@@ -86,17 +86,12 @@ def _conv_case(name, image, n_templates, size, target, repeats, n_baseline, rate
 
 def run_features_bench(repeats: int = 10, quick: bool = False) -> dict:
     """Run all cases; returns ``{"cases": [...]}`` as DESIGN.md specifies."""
-    from surgvision.features.fhog import fhog
-    from surgvision.features.pyramid import feature_pyramid
-
     repeats = 3 if quick else repeats
     im = _image(480, 640)
     fhog(im)
     cases = []
     t = _median(lambda: fhog(im), repeats * 3)
     # baseline: the test suite's literal transcription (pure Python) on a crop, scaled per pixel
-    from surgvision.features.reference import reference_fhog
-
     crop = im[:64, :64]
     base_t = _median(lambda: reference_fhog(crop, 8), 1) * (480 * 640) / (64 * 64)
     base = "python_transcription_scaled_from_64x64"
@@ -112,3 +107,14 @@ def run_features_bench(repeats: int = 10, quick: bool = False) -> dict:
     cases.append(_conv_case("conv_1122x10x10x10_pyramid_640x360", im2, 1122, 10, 0.8, max(3, repeats // 3),
                             2 if quick else 5, rate))
     return {"cases": cases}
+
+
+def format_case(c: dict) -> str:
+    """One line of ``surgvision bench features``."""
+    line = f"{c['case']:<36} {1e3 * c['median_s']:9.2f} ms  target {1e3 * c['target_s']:.0f} ms"
+    if c.get("baseline_median_s"):
+        line += f"  baseline {1e3 * c['baseline_median_s']:.0f} ms ({c['baseline']}), x{c['speedup']:.0f}"
+    if c.get("flops"):
+        line += (f"  {c['flops'] / 1e9:.1f} GFLOP = {1e3 * c['gemm_bound_s']:.0f} ms at the measured"
+                 f" {c['gemm_gflops']:.0f} GFLOP/s; traced peak {c['traced_peak_mb']:.0f} MB")
+    return line

@@ -25,6 +25,18 @@ from pathlib import Path
 
 import numpy as np
 
+from surgvision.data import dataset
+from surgvision.detection import train_detector
+from surgvision.detection.classical import instance_masks
+from surgvision.detection.maskrcnn import MaskRCNNConfig, MaskRCNNDetector
+from surgvision.geometry.poses import matrix_from_xyzabc
+from surgvision.geometry.viewpoints import PoseSampler
+from surgvision.io.images import read_rgb
+from surgvision.sim.cutouts import procedural_cutouts
+from surgvision.sim.render import compose_table, photometric, render_geometry
+from surgvision.sim.rendered_capture import write_rendered_singles
+from surgvision.sim.scene import Rig
+
 
 def _rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
@@ -44,8 +56,6 @@ def _per_view(fn, images, repeats: int) -> float:
 
 
 def _predict_cases(name: str, det, images, repeats: int, extra: dict) -> dict:
-    from surgvision.table.classical import instance_masks
-
     det.predict(images[0])  # warm caches and lazy imports outside the timings
     t = _per_view(det.predict, images, repeats)
     tb = _per_view(lambda im: instance_masks(im, det.threshold, det.min_area), images, repeats)
@@ -63,16 +73,6 @@ def _train_case(name: str, seconds: float, photos: int) -> dict:
 
 def run_perview_bench(repeats: int = 3, quick: bool = False) -> dict:
     """Run the cases; returns ``{"cases": [...]}`` as DESIGN.md specifies."""
-    from surgvision.data import dataset
-    from surgvision.geometry.poses import matrix_from_xyzabc
-    from surgvision.sim.cutouts import procedural_cutouts
-    from surgvision.sim.render import compose_table, photometric, render_geometry
-    from surgvision.sim.rendered_capture import write_rendered_singles
-    from surgvision.sim.scene import Rig
-    from surgvision.table import perview
-    from surgvision.table.instruments import read_rgb
-    from surgvision.table.planning import PoseSampler
-
     repeats = 1 if quick else repeats
     cases = []
     cutset = procedural_cutouts()
@@ -80,7 +80,7 @@ def run_perview_bench(repeats: int = 3, quick: bool = False) -> dict:
         singles = write_rendered_singles(Path(tmp) / "singles", cutset, views=3 if quick else 6,
                                          backgrounds=2 if quick else 4, seed=0)
         t0 = time.perf_counter()
-        det = perview.train(singles, progress=False)
+        det = train_detector(singles, show_progress=False)
         cases.append(_train_case("classical_train_rendered_singles", time.perf_counter() - t0, det.stats["views"]))
     rig, rng = Rig.default(), np.random.default_rng(1)
     sampler = PoseSampler()
@@ -96,7 +96,7 @@ def run_perview_bench(repeats: int = 3, quick: bool = False) -> dict:
     real = dataset("rsn-instruments-2022")
     if real is not None and not quick:
         t0 = time.perf_counter()
-        det = perview.train(real / "singles", progress=False)
+        det = train_detector(real / "singles", show_progress=False)
         cases.append(_train_case("classical_train_real", time.perf_counter() - t0, det.stats["views"]))
         paths = sorted((real / "val").glob("*.png"))[:10]
         cases.append(_predict_cases("classical_predict_real", det, [read_rgb(p) for p in paths], repeats, {}))
@@ -108,8 +108,6 @@ def _maskrcnn_cases(images, repeats: int, quick: bool) -> list[dict]:
         import torch  # noqa: F401
     except ImportError:
         return []
-    from surgvision.table.maskrcnn import MaskRCNNConfig, MaskRCNNDetector
-
     names = [f"inst_{k:02d}" for k in range(18)]
     out = []
     for backbone in (("mobilenet_v3",) if quick else ("mobilenet_v3", "resnet50")):
@@ -125,3 +123,18 @@ def _maskrcnn_cases(images, repeats: int, quick: bool) -> list[dict]:
                     "peak_rss_mb": round(_rss_mb(), 1), "views": len(images), "detections_per_view": 18,
                     "speedup": t[800] / t[480], "device": "cpu"})
     return out
+
+
+def format_case(c: dict) -> str:
+    """One line of ``surgvision bench perview``."""
+    line = f"{c['case']:<34} {1e3 * c['median_s']:9.1f} ms"
+    if c.get("target_s"):
+        line += f"  target {1e3 * c['target_s']:.0f} ms"
+    if c.get("baseline") == "input_800px":
+        line += f"  (at 800 px {1e3 * c['baseline_median_s']:.0f} ms: 480 px is x{c['speedup']:.1f} faster; CPU)"
+    elif c.get("baseline"):
+        line += (f"  ({c['baseline']} {1e3 * c['baseline_median_s']:.1f} ms; classifying "
+                 f"{c['instances_per_view']:.0f} instances takes {100 * c['classification_share']:.0f} %)")
+    if c.get("training_photos"):
+        line += f"  ({c['training_photos']} training photos)"
+    return line

@@ -8,10 +8,15 @@ machine) are printed beside ours; the share of each step comes from the detector
 
 from __future__ import annotations
 
+import resource
 import time
 import tracemalloc
 
 import numpy as np
+
+from surgvision.pose.detect import _detect, detect
+from surgvision.pose.model import KEYPOINTS, EndEffector, RPMModel, Shaft
+from surgvision.sim.tool import render_tool
 
 CASES = [
     # name, image (h, w), n_ee, ee size, n_shaft, shaft size, target s, paper s
@@ -22,8 +27,6 @@ CASES = [
 
 
 def random_model(n_ee, ee_size, n_shaft, shaft_size, seed=0):
-    from surgvision.pose.model import KEYPOINTS, EndEffector, RPMModel, Shaft
-
     rng = np.random.default_rng(seed)
     ees = []
     for _ in range(n_ee):
@@ -42,9 +45,6 @@ def random_model(n_ee, ee_size, n_shaft, shaft_size, seed=0):
 
 def run_pose_bench(repeats: int = 3, quick: bool = False) -> dict:
     """Run the cases; returns ``{"cases": [...]}`` as DESIGN.md specifies."""
-    from surgvision.pose.detect import detect
-    from surgvision.sim.tool import render_tool
-
     cases = []
     for name, shape, n_ee, es, n_s, ss, target, paper in CASES:
         if quick:
@@ -64,8 +64,6 @@ def run_pose_bench(repeats: int = 3, quick: bool = False) -> dict:
             every.append(time.perf_counter() - t0)
         # the same model with BLAS free to use its threads (detect() limits it to one), in a block of
         # its own after a settling run: interleaving single calls mixes the two states
-        from surgvision.pose.detect import _detect
-
         _detect(model, img)
         free = []
         for _ in range(1 if quick else repeats):
@@ -78,8 +76,6 @@ def run_pose_bench(repeats: int = 3, quick: bool = False) -> dict:
         tracemalloc.stop()
         med = float(np.median(times))
         share = {k: round(float(np.median([s[k] for s in steps])) / med, 3) for k in steps[0]}
-        import resource
-
         cases.append({"case": name + ("_quick" if quick else ""), "median_s": med, "baseline": "paper (its machine)",
                       "baseline_median_s": paper, "target_s": target, "paper_s": paper,
                       "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
@@ -88,3 +84,12 @@ def run_pose_bench(repeats: int = 3, quick: bool = False) -> dict:
                       "all_segments_median_s": float(np.median(every)),
                       "blas_threads_free_median_s": float(np.median(free))})
     return {"cases": cases}
+
+
+def format_case(c: dict) -> str:
+    """One line of ``surgvision bench pose``."""
+    shares = ", ".join(f"{k} {100 * v:.0f} %" for k, v in c["step_share"].items())
+    return (f"{c['case']:<38} {c['median_s']:7.3f} s  target {c['target_s']:.2f} s  paper {c['paper_s']:.1f} s"
+            f"  (every segment pooled: {c['all_segments_median_s']:.3f} s; BLAS threads free:"
+            f" {c['blas_threads_free_median_s']:.3f} s)"
+            f"  traced peak {c['traced_peak_mb']:.0f} MB  ({shares})")

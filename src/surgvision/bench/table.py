@@ -12,9 +12,12 @@ import resource
 import time
 
 import numpy as np
+import shapely
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
-from surgvision.table.locmap import ViewMap
-from surgvision.table.voting import MultiViewMap, assign_classes
+from surgvision.mapping.locmap import ViewMap
+from surgvision.mapping.voting import MultiViewMap, assign_classes
 
 
 def synthetic_views(n_views: int, per_view: int = 25, n_classes: int = 25, seed: int = 0) -> list[ViewMap]:
@@ -55,10 +58,6 @@ def fuse_shapely_allpairs(views, n_classes: int, match_iou: float = 0.3, assign_
     Returns ``(candidates, finals, assignment)``: member index arrays, the final polygon of each and
     the class per candidate (-1 none), candidates ordered by their smallest member.
     """
-    import shapely
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     corners = np.concatenate([v.corners for v in views])
     cls = np.concatenate([v.class_ids for v in views])
     scores = np.concatenate([v.scores for v in views])
@@ -151,3 +150,10 @@ def _case(name, t, base, tb, target, n_poly) -> dict:
     return {"case": name, "median_s": t, "baseline": base, "baseline_median_s": tb, "target_s": target,
             "paper_s": None, "peak_rss_mb": round(_rss_mb(), 1), "n_polygons": n_poly,
             "speedup": tb / t if t > 0 else None}
+
+
+def format_case(c: dict) -> str:
+    """One line of ``surgvision bench table``."""
+    base = f"  baseline {c['baseline']} {1e3 * c['baseline_median_s']:.2f} ms, x{c['speedup']:.1f}" if c["baseline"] else ""
+    tgt = f"  target {1e3 * c['target_s']:.1f} ms" if c["target_s"] else ""
+    return f"{c['case']:<34} {1e3 * c['median_s']:8.3f} ms{tgt}{base}"

@@ -14,6 +14,15 @@ import argparse
 import time
 from pathlib import Path
 
+from surgvision.data import dataset
+from surgvision.io.atomic import write_json
+from surgvision.io.jsonfile import read_json
+from surgvision.pose.evaluate import evaluate
+from surgvision.pose.jobs import detect_job
+from surgvision.pose.lapa import lapa_to_coco
+from surgvision.pose.model import load_model
+from surgvision.pose.train import TrainConfig, train
+
 CONFIGS = {"reg+multires": {"regularization": "intent", "multiresolution": True},
            "reg": {"regularization": "intent", "multiresolution": False},
            "noreg+multires": {"regularization": "none", "multiresolution": True},
@@ -33,14 +42,6 @@ def split(doc: dict, n_train: int) -> tuple[dict, dict]:
 
 
 def run(out: Path, rounds: int = 3, n_train: int = 300, configs=None) -> dict:
-    from surgvision.data import dataset
-    from surgvision.io.atomic import write_json
-    from surgvision.pose.evaluate import evaluate
-    from surgvision.pose.jobs import detect_job
-    from surgvision.pose.model import load_model
-    from surgvision.pose.sznitman2012 import lapa_to_coco
-    from surgvision.pose.train import TrainConfig, train
-
     lapa = dataset("lapa-sznitman-2012")
     if lapa is None:
         raise SystemExit("lapa-sznitman-2012 not found (set SURGVISION_DATA)")
@@ -73,12 +74,6 @@ def run(out: Path, rounds: int = 3, n_train: int = 300, configs=None) -> dict:
 def overlap_sweep(out: Path, model: str = "reg+multires", overlaps=(0.1, 0.2, 0.3, 0.4, 0.5)) -> dict:
     """Centre KT@20 per tool on the validation split for each NMS overlap (top 2 per frame): how
     ``surgvision bench lapa``'s overlap was chosen without looking at the test frames."""
-    from surgvision.data import dataset
-    from surgvision.io.jsonfile import read_json
-    from surgvision.pose.evaluate import evaluate
-    from surgvision.pose.jobs import detect_job
-    from surgvision.pose.model import load_model
-
     lapa = dataset("lapa-sznitman-2012")
     frames = [str(lapa / "train" / im["file_name"]) for im in read_json(out / "val.json")["images"]]
     m = load_model(out / model)

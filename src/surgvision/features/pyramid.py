@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from surgvision.errors import InputError
@@ -63,8 +64,6 @@ def feature_pyramid(image, sbin: int = 8, n_levels: int = 13, min_scale: float =
     FeaturePyramid
         Level k has scale ``min_scale ** (k / (K - 1))``.
     """
-    import cv2
-
     if not isinstance(n_levels, (int, np.integer)) or n_levels < 1:
         raise InputError(f"n_levels must be a positive integer, got {n_levels!r}", field="n_levels")
     if not 0 < min_scale <= 1:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from surgvision.errors import InputError
@@ -87,15 +88,11 @@ class Board:
         return np.zeros(2)
 
     def cv_charuco(self):
-        import cv2
-
         dic = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
         return cv2.aruco.CharucoBoard((self.cols, self.rows), self.square_mm, self.marker_mm, dic)
 
     def render(self, px_per_mm: float) -> np.ndarray:
         """A grey image of the printed board, ``px_per_mm`` pixels per mm (white margin excluded)."""
-        import cv2
-
         w_mm, h_mm = self.size_mm()
         W, H = int(round(w_mm * px_per_mm)), int(round(h_mm * px_per_mm))
         if self.kind == "charuco":
@@ -120,8 +117,6 @@ def detect_board(image, board: Board, source=None):
     object_points : (N, 3) ndarray or None
         The matching board-frame points.
     """
-    import cv2
-
     img = np.asarray(image)
     gray = img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
     if board.kind == "chessboard":
@@ -146,8 +141,6 @@ def detect_board(image, board: Board, source=None):
 
 def board_pose(image_points, object_points, K) -> np.ndarray:
     """``board2cam`` (4x4) from corner correspondences by ``cv2.solvePnP`` (iterative, no distortion)."""
-    import cv2
-
     ok, rvec, tvec = cv2.solvePnP(np.asarray(object_points, np.float64), np.asarray(image_points, np.float64),
                                   np.asarray(K, np.float64), None, flags=cv2.SOLVEPNP_ITERATIVE)
     if not ok:

@@ -9,11 +9,15 @@ frame**, i.e. ``cam2ee = X^-1`` directly; this module keeps that name.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
+import cv2
 import numpy as np
 
 from surgvision.errors import CalibrationError, InputError
-from surgvision.geometry.poses import check_transform, invert, rotation_angle
+from surgvision.geometry.board import board_pose, detect_board
+from surgvision.geometry.poses import check_transform, invert, matrix_from_xyzabc, read_pose_array, rotation_angle
+from surgvision.io.jsonfile import read_json
 
 METHODS = ("PARK", "TSAI", "HORAUD", "ANDREFF", "DANIILIDIS")
 
@@ -73,8 +77,6 @@ def calibrate_hand_eye(ee2base, board2cam, method: str = "PARK") -> HandEyeResul
     .. [1] F. C. Park and B. J. Martin, "Robot sensor calibration: solving AX = XB on the Euclidean
            group", IEEE Trans. Robot. Autom. 10(5), 1994. https://doi.org/10.1109/70.326576
     """
-    import cv2
-
     method = method.upper()
     if method not in METHODS:
         raise InputError(f"unknown hand-eye method {method!r}; one of {', '.join(METHODS)}", field="method")
@@ -109,12 +111,7 @@ def hand_eye_residual(ee2base, board2cam, cam2ee) -> tuple[float, float]:
 
 def read_poses(path) -> list:
     """Robot poses for calibration: ``{"poses": [[X, Y, Z, A, B, C], ...]}``, a view plan of
-    :func:`surgvision.table.planning.plan_to_dict`, or an ``N x 6`` ``.npy`` (the A0 layout)."""
-    from pathlib import Path
-
-    from surgvision.geometry.poses import matrix_from_xyzabc, read_pose_array
-    from surgvision.io.jsonfile import read_json
-
+    :func:`surgvision.geometry.viewpoints.plan_to_dict`, or an ``N x 6`` ``.npy`` (the A0 layout)."""
     path = Path(path)
     if path.suffix == ".npy":
         return [matrix_from_xyzabc(p, path, f"row {i}") for i, p in enumerate(read_pose_array(path))]
@@ -136,12 +133,8 @@ def calibrate_from_images(images, ee2base, board, camera, method: str = "PARK") 
 
     Returns the result and, per image, ``None`` if used or the reason it was skipped.
     """
-    import cv2
-
-    from surgvision.geometry.board import board_pose, detect_board
-
     if len(images) != len(ee2base):
-        raise InputError(f"{len(images)} images but {len(ee2base)} poses", field="--images/--poses")
+        raise InputError(f"{len(images)} images but {len(ee2base)} poses", field="images, poses")
     A, B, skipped = [], [], []
     for path, T in zip(images, ee2base):
         img = cv2.imread(str(path), cv2.IMREAD_COLOR)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from surgvision.errors import GeometryError
+from surgvision.errors import GeometryError, InputError
 
 ROTATION_TOL = 1e-6
 
@@ -143,8 +143,6 @@ def rotation_angle(R) -> float:
 
 def read_pose_array(path) -> np.ndarray:
     """Read an ``N x 6`` ``.npy`` of XYZABC poses (the A0 layout's ``pose.npy``), validated."""
-    from surgvision.errors import InputError
-
     try:
         arr = np.load(path, allow_pickle=False)
     except FileNotFoundError:

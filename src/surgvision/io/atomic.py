@@ -12,6 +12,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator
 
+from surgvision.errors import InputError
+
 
 @contextmanager
 def atomic_path(path: str | Path, suffix: str | None = None) -> Iterator[Path]:
@@ -19,9 +21,19 @@ def atomic_path(path: str | Path, suffix: str | None = None) -> Iterator[Path]:
 
     ``suffix`` defaults to the target's suffix so that libraries that choose a format by the file
     name (matplotlib, OpenCV) still do so.
+
+    Raises
+    ------
+    InputError
+        ``path`` is a folder, or one of its parents is a file.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.is_dir():
+        raise InputError("is a folder; a file was expected here", source=path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):
+        raise InputError("cannot write here: a parent is a file, not a folder", source=path) from None
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix or path.suffix or ".tmp",
                                dir=path.parent)
     os.close(fd)

@@ -10,6 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from pycocotools import mask as mask_utils
 
 from surgvision.errors import InputError
 from surgvision.io.jsonfile import read_json
@@ -17,16 +18,12 @@ from surgvision.io.jsonfile import read_json
 
 def encode_mask(mask) -> dict:
     """Compressed RLE of a binary ``(H, W)`` mask, ``counts`` as str (JSON-ready)."""
-    from pycocotools import mask as mask_utils
-
     rle = mask_utils.encode(np.asfortranarray(np.asarray(mask, dtype=np.uint8)))
     return {"size": [int(rle["size"][0]), int(rle["size"][1])], "counts": rle["counts"].decode("ascii")}
 
 
 def decode_mask(rle: dict, source=None, field="segmentation") -> np.ndarray:
     """Decode a COCO RLE (compressed or uncompressed) into a ``(H, W)`` uint8 mask."""
-    from pycocotools import mask as mask_utils
-
     if not isinstance(rle, dict) or "size" not in rle or "counts" not in rle:
         raise InputError("expected an RLE object with size and counts (polygons are not accepted "
                          "for predictions)", source, field)
@@ -139,8 +136,6 @@ def read_instances(path: str | Path) -> dict:
 
 def annotation_mask(ann: dict, height: int, width: int, source=None, field="segmentation") -> np.ndarray:
     """Decode an annotation's segmentation (polygons or RLE) to a ``(H, W)`` mask."""
-    from pycocotools import mask as mask_utils
-
     seg = ann["segmentation"]
     if isinstance(seg, list):
         try:

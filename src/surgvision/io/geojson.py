@@ -30,7 +30,7 @@ def _ring(poly) -> list:
 
 
 def location_map_geojson(final_map, classes, plane=None, rejected=(), view_ids_of=None, meta=None) -> dict:
-    """Build the GeoJSON object of a :class:`~surgvision.table.voting.FinalMap`."""
+    """Build the GeoJSON object of a :class:`~surgvision.mapping.voting.FinalMap`."""
     feats = []
     for cid, c in enumerate(final_map.candidates):
         views = sorted({int(v) for v in final_map.view_ids[c.members]})

@@ -8,6 +8,7 @@ import zipfile
 import numpy as np
 
 from surgvision.errors import InputError
+from surgvision.io.jsonfile import read_json
 
 
 def write_npz(path, arrays: dict) -> None:
@@ -36,8 +37,6 @@ def read_npz(path, what: str = "model") -> dict:
 
 def read_meta(path, fmt: str, version: int, what: str = "model") -> dict:
     """The metadata JSON of a model file, refused unless its ``format`` and ``version`` match."""
-    from surgvision.io.jsonfile import read_json
-
     meta = read_json(path, f"{what} metadata")
     if not isinstance(meta, dict) or meta.get("format") != fmt:
         raise InputError(f"not a {fmt} {what} file", path, "format")
@@ -49,8 +48,6 @@ def read_meta(path, fmt: str, version: int, what: str = "model") -> dict:
 
 def read_class_names(meta: dict, source) -> list:
     """The ``class_names`` of a detector's metadata: a non-empty list of strings."""
-    from surgvision.errors import InputError
-
     names = meta.get("class_names")
     if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
         raise InputError("expected a non-empty list of names", source, "class_names")

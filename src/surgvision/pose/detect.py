@@ -13,14 +13,16 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
+from scipy.ndimage import maximum_filter
+from threadpoolctl import ThreadpoolController
 
 from surgvision.errors import InputError
 from surgvision.features.conv import convolve, convolve_same_size
 from surgvision.features.pyramid import feature_pyramid
 from surgvision.geometry.rays import frame_box, ray_exit
 from surgvision.pose.dp import compose, links_table
-from surgvision.pose.model import RPMModel
 from surgvision.pose.nms import nms_oriented
 from surgvision.pose.pooling import border_stripe, pool_shafts
 
@@ -73,14 +75,12 @@ def _one_blas_thread():
     one process, in blocks of three frames on 2 cores: REMI-size 0.668 -> 0.410 s, LAPA-size
     0.268 -> 0.221 s per frame; ``surgvision bench pose`` prints both."""
     global _CONTROLLER
-    from threadpoolctl import ThreadpoolController
-
     if _CONTROLLER is None:
         _CONTROLLER = ThreadpoolController()
     return _CONTROLLER.limit(limits=1, user_api="blas")
 
 
-def detect(model: RPMModel, image, threshold: float = -np.inf, overlap: float = 0.1, mode: str = "full",
+def detect(model, image, threshold: float = -np.inf, overlap: float = 0.1, mode: str = "full",
            max_per_level: int = 30, fov_mask=None, pooling: dict | None = None, pyramid=None):
     """Detect tools in one image (BLAS on one thread meanwhile, see :func:`_one_blas_thread`).
 
@@ -116,7 +116,7 @@ def detect(model: RPMModel, image, threshold: float = -np.inf, overlap: float = 
         return _detect(model, image, threshold, overlap, mode, max_per_level, fov_mask, pooling, pyramid)
 
 
-def _detect(model: RPMModel, image, threshold: float = -np.inf, overlap: float = 0.1, mode: str = "full",
+def _detect(model, image, threshold: float = -np.inf, overlap: float = 0.1, mode: str = "full",
             max_per_level: int = 30, fov_mask=None, pooling: dict | None = None, pyramid=None):
     """:func:`detect` without the BLAS thread limit (the benchmark's baseline)."""
     if mode not in MODES:
@@ -191,8 +191,6 @@ def _detect(model: RPMModel, image, threshold: float = -np.inf, overlap: float =
             score = Y.max(axis=0)
             res = None
         # candidates: local maxima of the level's score map (3 x 3 cells), best first
-        from scipy.ndimage import maximum_filter
-
         finite = np.isfinite(score)
         peak = finite & (score >= threshold) & (score == maximum_filter(np.where(finite, score, -np.inf), size=3))
         flat = np.flatnonzero(peak)
@@ -263,7 +261,5 @@ def _candidate(model, pyr, lev, score, y, x, i, a, j, X, win, box):
 
 
 def _box(points, min_width):
-    import cv2
-
     (cx, cy), (w, h), ang = cv2.minAreaRect(np.asarray(points, np.float32))
     return cv2.boxPoints(((cx, cy), (max(w, min_width), max(h, min_width)), ang)).astype(float)

@@ -13,8 +13,10 @@ is used instead, and the tool is skipped for KBB when it has neither.
 from __future__ import annotations
 
 import numpy as np
+from scipy.optimize import linear_sum_assignment
 
 from surgvision.errors import InputError
+from surgvision.io.figures import pyplot, save_figure
 from surgvision.io.jsonfile import read_json
 from surgvision.pose.metrics import apk, ee_box_size, k_plus, kbb, kt, strict_pcp
 from surgvision.pose.model import KEYPOINTS
@@ -90,8 +92,6 @@ def _size(tool, names):
 
 def evaluate(gt_path, pred_path) -> dict:
     """All metrics; see the module docstring. Returns a JSON-ready dict."""
-    from scipy.optimize import linear_sum_assignment
-
     names, tools, dets = load(gt_path, pred_path)
     ci = names.index("center")
     pairs = []  # (tool, detection or None)
@@ -196,7 +196,7 @@ def select_metrics(doc: dict, wanted) -> dict:
     names = [w.strip() for w in wanted.split(",")] if isinstance(wanted, str) else list(wanted)
     bad = [w for w in names if w not in METRICS]
     if bad or not names:
-        raise InputError(f"unknown metrics {bad}; choose from {', '.join(METRICS)}", field="--metrics")
+        raise InputError(f"unknown metrics {bad}; choose from {', '.join(METRICS)}", field="metrics")
     out = dict(doc)
     out["keypoints"] = {}
     for name, e in doc["keypoints"].items():
@@ -215,13 +215,7 @@ def select_metrics(doc: dict, wanted) -> dict:
 
 def plot_curves(doc, path) -> None:
     """Recall against threshold per keypoint (KT and KBB), in the style of the paper's Fig. 5-7."""
-    import matplotlib
-
-    matplotlib.use("Agg", force=True)
-    import matplotlib.pyplot as plt
-
-    from surgvision.io.atomic import atomic_path
-
+    plt = pyplot()
     fig, axes = plt.subplots(1, 4, figsize=(17, 3.8))
     for name, e in doc["keypoints"].items():
         if "kt" in e:
@@ -243,6 +237,35 @@ def plot_curves(doc, path) -> None:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
+
+
+def format_report(doc: dict) -> str:
+    """The text report of ``pose evaluate``: recall per metric and keypoint, and the rows of the
+    paper's Tables 2 (KT-based) and 3 (KBB-based).
+
+    Parameters
+    ----------
+    doc : dict
+        The document of :func:`evaluate` (or of :func:`select_metrics`).
+
+    Returns
+    -------
+    str
+        Lines without a final newline.
+    """
+    lines = [f"{doc['n_tools']} annotated tools, {doc['n_detections']} detections"]
+    for k, v in doc["summary"].items():
+        lines.append(f"  {k:<16} {100 * v:5.1f} %")
+    for name, e in doc["keypoints"].items():
+        kt20, ap = e.get("kt", {}).get("20"), e.get("apk", {}).get("0.2")
+        lines.append(f"  {name:<12}" + (f" KT@20px {100 * kt20:5.1f} %" if kt20 is not None else "")
+                     + (f"  APK@0.2 {100 * ap:5.1f} %" if ap is not None else ""))
+    for stick, e in doc.get("strict_pcp", {}).items():
+        lines.append(f"  strictPCP {stick:<18} @0.5 {100 * e['0.5']:5.1f} %")
+    lines.append("  like the paper's tables:      shaft  center    left   right")
+    for t, label in (("table2", "Table 2 (KT-based)"), ("table3", "Table 3 (KBB-based)")):
+        row = doc["tables"][t]
+        lines.append(f"    {label:<24}" + "".join(f"{'' if row[k] is None else f'{100 * row[k]:.1f}':>8}"
+                                                for k in ("shaft", "center", "left_tip", "right_tip")))
+    return "\n".join(lines)

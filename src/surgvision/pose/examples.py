@@ -24,10 +24,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from surgvision.features.fhog import fhog_checked
 from surgvision.geometry.rays import frame_box, ray_exit
+from surgvision.io.images import read_rgb
 from surgvision.pose.annotations import ToolAnnotation
 from surgvision.pose.labels import end_effector_key
 
@@ -74,8 +76,6 @@ def flip_annotation(t: ToolAnnotation, width: int) -> ToolAnnotation:
 
 def scaled_frame(image: np.ndarray, s: float) -> np.ndarray:
     """The frame down-scaled by ``s`` with area interpolation (``s >= 1`` returns it unchanged)."""
-    import cv2
-
     if s >= 1.0:
         return image
     H, W = image.shape[:2]
@@ -85,8 +85,6 @@ def scaled_frame(image: np.ndarray, s: float) -> np.ndarray:
 def warp_patch(scaled: np.ndarray, s: float, centre, theta: float, side: int) -> np.ndarray:
     """The ``side x side`` crop of a frame (already scaled by ``s``) rotated by ``theta`` about
     ``centre`` (original pixels), centred on it; reflected beyond the frame."""
-    import cv2
-
     c = (np.asarray(centre, float) + 0.5) * min(s, 1.0) - 0.5  # pixel centres under cv2.resize
     R = rotation(theta)
     m = np.zeros((2, 3))
@@ -115,8 +113,6 @@ def example_mask(can: Canonical, kp_cells: dict, angle: float, radius_px: float)
     edge, drawn one cell thick. Without tips (LAPA) the annotated tool region instead: a disc of
     half the radius over the jaws (ahead of the centre, away from the shaft) and the shaft band.
     """
-    import cv2
-
     sb = can.sbin
     side = can.cells * sb
     canvas = np.zeros((side, side), np.uint8)
@@ -159,13 +155,11 @@ class Positives:
 
 
 def extract_positives(anns, radii, can: Canonical, rotations=(0.0,), flips=(False,), multiresolution=True,
-                      forceps_deg: float = 10.0, head_deg: float = 45.0, seed: int = 0, progress=None) -> Positives:
+                      forceps_deg: float = 10.0, head_deg: float = 45.0, seed: int = 0, progress_bar=None) -> Positives:
     """Cut every annotation under every rotation (radians) and flip (paper sec. 5.2).
 
     ``radii`` are the smoothed radii (:func:`surgvision.pose.labels.iir_smooth`), one per annotation.
     """
-    from surgvision.pose.frames import read_image
-
     rng = np.random.default_rng(seed)
     T, sb, ws = can.cells, can.sbin, can.shaft_cells
     side, sside = (T + 2) * sb, (ws + 2) * sb
@@ -174,7 +168,7 @@ def extract_positives(anns, radii, can: Canonical, rotations=(0.0,), flips=(Fals
     for n, t in enumerate(anns):
         by_image.setdefault(t.image, []).append(n)
     for path, idx in by_image.items():
-        frame = read_image(path)
+        frame = read_rgb(path)
         for n in idx:
             t0 = anns[n]
             d = float(radii[n])
@@ -210,7 +204,7 @@ def extract_positives(anns, radii, can: Canonical, rotations=(0.0,), flips=(Fals
                     kps.append([cells.get(k, (np.nan, np.nan)) for k in KP_NAMES])
                     masks.append(example_mask(can, cells, phi, d * s))
                     src.append(n)
-            if progress is not None:
-                progress.update(1)
+            if progress_bar is not None:
+                progress_bar.update(1)
     return Positives(np.stack(xe).astype(np.float32), np.stack(xs).astype(np.float32), keys, np.array(res, int),
                      np.array(ang), np.array(kps, float), np.stack(masks), np.array(src, int))

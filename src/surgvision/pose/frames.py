@@ -5,9 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Iterator
 
+import cv2
 import numpy as np
 
 from surgvision.errors import InputError
+from surgvision.io.images import read_rgb
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".mpg", ".mpeg", ".m4v")
@@ -34,20 +36,8 @@ def list_inputs(paths) -> list[tuple[Path, int | None]]:
     return items
 
 
-def read_image(path) -> np.ndarray:
-    """An image file as ``H x W x 3`` RGB uint8 (grey images are expanded); corrupt files raise."""
-    import cv2
-
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise InputError("unreadable or corrupt image", source=path)
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-
-
 def iter_frames(paths) -> Iterator[tuple[str, np.ndarray]]:
     """Yield ``(name, RGB frame)``: images by file name, video frames as ``file#index``."""
-    import cv2
-
     for path, _ in list_inputs(paths):
         if path.suffix.lower() in VIDEO_SUFFIXES:
             cap = cv2.VideoCapture(str(path))
@@ -66,4 +56,4 @@ def iter_frames(paths) -> Iterator[tuple[str, np.ndarray]]:
             if k == 0:
                 raise InputError("video has no readable frames (corrupt or unsupported codec)", source=path)
         else:
-            yield path.name, read_image(path)
+            yield path.name, read_rgb(path)

@@ -2,16 +2,22 @@
 
 from __future__ import annotations
 
+import hashlib
+import json
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 
+from surgvision.batch import InProcess
 from surgvision.errors import InputError
 from surgvision.io.atomic import atomic_path, write_json
+from surgvision.io.jsonfile import read_json
 from surgvision.log import progress
 from surgvision.pose.detect import detect
-from surgvision.pose.frames import iter_frames, list_inputs
+from surgvision.pose.frames import VIDEO_SUFFIXES, iter_frames, list_inputs
 from surgvision.pose.model import RPMModel
 
 
@@ -33,8 +39,6 @@ def result_record(det, image_id: int, names) -> dict:
 
 def image_ids_from_gt(gt_path) -> dict:
     """File name -> image id of a COCO keypoints file."""
-    from surgvision.io.jsonfile import read_json
-
     d = read_json(gt_path, "COCO annotations")
     if not isinstance(d, dict) or not isinstance(d.get("images"), list):
         raise InputError("expected a COCO object with images", source=gt_path, field="images")
@@ -48,8 +52,6 @@ def image_ids_from_gt(gt_path) -> dict:
 
 def draw(image, dets, names, path) -> None:
     """Overlay like the paper's figures: box, shaft from entry to ending, keypoints."""
-    import cv2
-
     img = cv2.cvtColor(np.asarray(image), cv2.COLOR_RGB2BGR)
     colours = {"shaft_begin": (255, 255, 0), "center": (0, 0, 255), "left_tip": (0, 255, 0),
                "right_tip": (255, 0, 255), "head": (0, 255, 255)}
@@ -85,8 +87,6 @@ class DetectTask:
 
 def detect_tasks(inputs, chunk: int | None = None) -> list[DetectTask]:
     """Image files in chunks of ``chunk`` (default :data:`CHUNK`), each video file on its own."""
-    from surgvision.pose.frames import VIDEO_SUFFIXES
-
     chunk = chunk or CHUNK
     tasks, pending = [], []
     for path, _ in list_inputs(inputs):
@@ -127,9 +127,6 @@ def _detect_task(task: DetectTask, shared) -> dict:
 
 def _job_digest(model, tasks, settings) -> str:
     """What identifies a detection job (resume only the same job): settings, inputs, model arrays."""
-    import hashlib
-    import json
-
     h = hashlib.sha256(json.dumps({k: str(v) for k, v in settings.items()}, sort_keys=True).encode())
     for t in tasks:
         h.update(("|".join(str(p) for p in t.paths) + "\n").encode())
@@ -155,9 +152,6 @@ def detect_job(model: RPMModel, inputs, out, gt=None, plot_dir=None, threshold=-
     files); a rerun of the same job skips them, so an interrupted job resumes. Corrupt frames are
     listed in the returned ``failures`` and the rest is done.
     """
-    from surgvision.batch import InProcess
-    from surgvision.io.jsonfile import read_json
-
     ids = image_ids_from_gt(gt) if gt is not None else None
     tasks = detect_tasks(inputs)
     settings = {"threshold": threshold, "top": top, "mode": mode, "overlap": overlap,
@@ -213,8 +207,6 @@ def detect_job(model: RPMModel, inputs, out, gt=None, plot_dir=None, threshold=-
     doc = results if ids is not None else {"images": images, "results": results,
                                             "keypoint_names": list(model.keypoint_names)}
     write_json(out, doc, indent=None)
-    import shutil
-
     shutil.rmtree(parts, ignore_errors=True)
     n_frames = len(images) if ids is None else sum(len(done[t.index]["frames"]) for t in tasks)
     return {"frames": n_frames, "detections": len(results), "failures": failures}

@@ -21,9 +21,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from surgvision.errors import InputError
+
 
 def _dist(a, b):
-    return np.linalg.norm(np.asarray(a, float) - np.asarray(b, float), axis=-1)
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if a.shape[-1:] != (2,) or b.shape[-1:] != (2,):
+        raise InputError(f"keypoints must be (..., 2) arrays of (x, y), got {a.shape} and {b.shape}", field="keypoints")
+    return np.linalg.norm(a - b, axis=-1)
 
 
 def _masked(ok, gt):

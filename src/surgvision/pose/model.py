@@ -14,7 +14,9 @@ from pathlib import Path
 import numpy as np
 
 from surgvision.errors import InputError
+from surgvision.io.atomic import atomic_path, write_json
 from surgvision.io.modelfile import read_meta, read_npz, write_npz
+from surgvision.pose.detect import detect as detect_tools
 from surgvision.pose.pooling import check_pooling
 
 FORMAT = "surgvision.rpmm"
@@ -117,10 +119,26 @@ class RPMModel:
                 if not np.isfinite(b[i]).any():
                     raise InputError(f"end-effector {i} links to no shaft component", source, f"bias[{i}]")
 
+    def detect(self, image, **options) -> list:
+        """Tools in one image with this model, best first (RPMM sec. 4.2-4.3).
+
+        Parameters
+        ----------
+        image : (H, W[, 3]) array_like
+            A frame, RGB or grey.
+        **options
+            ``threshold``, ``overlap`` (NMS, paper 0.1), ``mode``, ``max_per_level``, ``fov_mask``,
+            ``pooling`` and ``pyramid`` of :func:`surgvision.pose.detect.detect`.
+
+        Returns
+        -------
+        list of ToolDetection
+            Keypoints, shaft, oriented box and skeleton of each tool, best first.
+        """
+        return detect_tools(self, image, **options)[0]
+
     def save(self, path) -> tuple[Path, Path]:
         """Write ``path.npz`` and ``path.json`` atomically; returns both paths."""
-        from surgvision.io.atomic import atomic_path, write_json
-
         base = Path(path).with_suffix("")
         arrays = {"bias": np.asarray(self.bias, float)}
         for i, e in enumerate(self.end_effectors):

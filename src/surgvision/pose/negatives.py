@@ -15,10 +15,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from surgvision.errors import InputError
 from surgvision.features.pyramid import feature_pyramid
+from surgvision.io.images import read_rgb
+from surgvision.log import logger
+from surgvision.pose.detect import detect
 from surgvision.pose.pooling import raster_line
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm"}
@@ -29,7 +33,7 @@ def default_negative_folder() -> Path:
     try:
         import skimage
     except ImportError:  # pragma: no cover - a declared dependency
-        raise InputError("no negative images: install scikit-image or pass --negatives DIR",
+        raise InputError("no negative images: install scikit-image or give a folder of tool-free images",
                          field="negatives") from None
     return Path(skimage.__file__).parent / "data"
 
@@ -40,11 +44,6 @@ def negative_images(folder=None, max_side: int = 640) -> list[tuple[str, np.ndar
     An empty folder or one without readable images is an :class:`InputError`; unreadable files in
     an otherwise good folder are skipped and said.
     """
-    import cv2
-
-    from surgvision.log import logger
-    from surgvision.pose.frames import read_image
-
     default = folder is None
     folder = default_negative_folder() if default else Path(folder)
     if not folder.is_dir():
@@ -55,7 +54,7 @@ def negative_images(folder=None, max_side: int = 640) -> list[tuple[str, np.ndar
     out = []
     for p in files:
         try:
-            im = read_image(p)
+            im = read_rgb(p)
         except InputError as e:
             logger.warning("negative image skipped: %s", e)
             continue
@@ -112,8 +111,6 @@ def hard_negatives(model, image, shaft_weights, cells: int, shaft_cells: int, ma
     sub-part on each detected segment. Returns ``(xe, xs, comp, shaft)`` like
     :func:`random_negatives` (possibly empty).
     """
-    from surgvision.pose.detect import detect
-
     pyr = feature_pyramid(image, model.sbin, model.n_levels, pad=tuple(model.pad))
     dets, _ = detect(model, image, threshold=margin, overlap=overlap, max_per_level=max_per_level, pyramid=pyr)
     if not dets:

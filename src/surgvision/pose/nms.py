@@ -1,17 +1,16 @@
 """Greedy non-maximum suppression of oriented boxes (RPMM paper sec. 5.2: overlap threshold 10 %).
 
 Overlap is the IoU of the two convex boxes, computed by the same exact convex-polygon clipping as the
-table mapping (:mod:`surgvision.table.polyiou`); each box is compared only with the boxes kept so far.
+table mapping (:mod:`surgvision.geometry.polygons`); each box is compared only with the boxes kept so far.
 """
 
 from __future__ import annotations
 
 import numpy as np
-
-from surgvision.errors import InputError
 from numba import njit
 
-from surgvision.table.polyiou import clip_area, orient_ccw, quad_stats
+from surgvision.errors import InputError
+from surgvision.geometry.polygons import clip_area, orient_ccw, quad_stats
 
 
 @njit(cache=True)

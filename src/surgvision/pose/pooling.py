@@ -33,6 +33,7 @@ LAPA convention).
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 from numba import njit, prange
 
@@ -78,8 +79,6 @@ def border_stripe(shape, width: int = 1, kind: str = "rect", fov=None) -> np.nda
         The actual field of view (e.g. inside a black laparoscope frame): the stripe is the inner
         rim of this mask, ``width`` cells wide. Overrides ``kind``.
     """
-    import cv2
-
     H, W = int(shape[0]), int(shape[1])
     if width < 1:
         raise InputError(f"stripe width must be >= 1, got {width}", field="width")

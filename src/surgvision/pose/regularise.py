@@ -18,6 +18,7 @@ open a cell; shaft types: a band along the type's orientation through the sub-pa
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from surgvision.errors import InputError
@@ -37,8 +38,6 @@ def type_masks(masks: np.ndarray, labels: np.ndarray, n_types: int, share: float
 
 def shaft_masks(angles, cells: int, sbin: int) -> np.ndarray:
     """``(nS, ws, ws)`` bool: the cells a shaft of half the sub-part's width crosses at each angle."""
-    import cv2
-
     side = cells * sbin
     out = []
     for a in angles:

@@ -27,6 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
+from scipy.sparse import csr_matrix
+from sklearn.svm import LinearSVC
 
 
 @dataclass
@@ -207,8 +209,6 @@ def train_dcd(ex: Examples, n_e: int, n_s: int, c: np.ndarray, bias_feature: flo
 
 def block_matrix(ex: Examples, n_e: int, n_s: int, bias_feature: float = 10.0):
     """The equivalent sparse matrix (columns: biases, end-effector blocks, shaft blocks)."""
-    from scipy.sparse import csr_matrix
-
     n, de, ds = len(ex), ex.xe.shape[1], ex.xs.shape[1]
     nb = n_e * n_s
     cols = np.concatenate([(ex.comp * n_s + ex.shaft)[:, None], nb + ex.comp[:, None] * de + np.arange(de),
@@ -222,8 +222,6 @@ def train_liblinear(ex: Examples, n_e: int, n_s: int, c: np.ndarray, bias_featur
                     seed: int = 0, max_iter: int = 5000, tol: float = 1e-4) -> Weights:
     """Eq. 9 by scikit-learn's ``LinearSVC`` (liblinear dual, hinge loss, no intercept: the
     biases are the indicator columns), ``C = 1`` and the costs as sample weights."""
-    from sklearn.svm import LinearSVC
-
     X = block_matrix(ex, n_e, n_s, bias_feature)
     clf = LinearSVC(C=1.0, loss="hinge", dual=True, fit_intercept=False, tol=tol, max_iter=max_iter,
                     random_state=seed)

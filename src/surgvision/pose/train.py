@@ -17,11 +17,23 @@ from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 import numpy as np
+import yaml
 
+from surgvision.batch import InProcess, TaskFailure
 from surgvision.errors import InputError
+from surgvision.io.atomic import atomic_path, write_json
+from surgvision.io.jsonfile import read_json
+from surgvision.io.modelfile import write_npz
 from surgvision.log import logger, progress
+from surgvision.pose import negatives as neg_mod
 from surgvision.pose import svm
+from surgvision.pose.annotations import read_training_annotations
+from surgvision.pose.examples import KP_NAMES, Positives, canonical_window, extract_positives
+from surgvision.pose.labels import assign_types, iir_smooth, shaft_keys
+from surgvision.pose.model import KEYPOINTS, EndEffector, RPMModel, Shaft
+from surgvision.pose.negatives import negative_images, random_negatives
 from surgvision.pose.regularise import READINGS, scale_vectors, shaft_masks, type_masks
+from surgvision.pose.trainplot import plot_curves, plot_templates
 
 STATE_VERSION = 1
 SOLVERS = ("dcd", "liblinear")
@@ -138,8 +150,6 @@ def _num(v):
 
 def read_config(path) -> TrainConfig:
     """A YAML (or JSON, a subset of YAML) configuration file, validated (``yaml.safe_load``)."""
-    import yaml
-
     path = Path(path)
     try:
         d = yaml.safe_load(path.read_text(encoding="utf-8"))
@@ -172,8 +182,6 @@ class Labelled:
 
 def label_examples(pos, can, cfg: TrainConfig) -> Labelled:
     """Mixture labels (sec. 4.2), masks (Eq. 9) and links of the positive examples."""
-    from surgvision.pose.labels import assign_types, shaft_keys
-
     nb = {"t": int(round(360 / cfg.forceps_bin_deg)), "j": int(round(360 / cfg.forceps_bin_deg)),
           "h": int(round(360 / cfg.head_bin_deg)), "s": int(round(360 / cfg.shaft_bin_deg))}
     comp, ee_types = assign_types(pos.keys, list(pos.resolution), cfg.min_examples, nb, "end-effector")
@@ -183,8 +191,6 @@ def label_examples(pos, can, cfg: TrainConfig) -> Labelled:
     if not keep.any() or not ee_types or not sh_types:
         raise InputError(f"too few examples: no type reaches min_examples = {cfg.min_examples}",
                          field="min_examples")
-    from surgvision.pose.examples import Positives
-
     pos = Positives(*(getattr(pos, f.name)[keep] if isinstance(getattr(pos, f.name), np.ndarray)
                       else [v for v, k in zip(getattr(pos, f.name), keep) if k] for f in fields(Positives)))
     comp, shaft = comp[keep], shaft[keep]
@@ -203,9 +209,6 @@ def label_examples(pos, can, cfg: TrainConfig) -> Labelled:
 
 def assemble_model(w: svm.Weights, lab: Labelled, re: np.ndarray, rs: np.ndarray, cfg: TrainConfig):
     """The :class:`RPMModel` of the learned weights (templates = scale * beta~)."""
-    from surgvision.pose.examples import KP_NAMES
-    from surgvision.pose.model import KEYPOINTS, EndEffector, RPMModel, Shaft
-
     T, ws, c = lab.can.cells, lab.can.shaft_cells, lab.pos.xe.shape[-1]
     ees = []
     for i, (_, res) in enumerate(lab.ee_types):
@@ -244,9 +247,6 @@ def _digest(cfg: TrainConfig, coco_path, neg_names) -> str:
 
 
 def _save_state(run: Path, rnd: int, digest: str, w, neg, curves) -> None:
-    from surgvision.io.atomic import atomic_path, write_json
-    from surgvision.io.modelfile import write_npz
-
     with atomic_path(run / "state.npz") as tmp:
         write_npz(tmp, {"b": w.b, "we": w.we, "ws": w.ws, "neg_xe": neg[0], "neg_xs": neg[1], "neg_comp": neg[2],
                         "neg_shaft": neg[3], "neg_alpha": neg[4], "pos_alpha": neg[5]})
@@ -254,8 +254,6 @@ def _save_state(run: Path, rnd: int, digest: str, w, neg, curves) -> None:
 
 
 def _load_state(run: Path, digest: str):
-    from surgvision.io.jsonfile import read_json
-
     sj, sn = run / "state.json", run / "state.npz"
     if not sj.is_file() or not sn.is_file():
         return None
@@ -303,8 +301,6 @@ def _svm_round(lab, pxe, pxs, neg, n_e, n_s, cfg, rnd):
 
 def _mine_image(item, shared):
     """Hard negatives of one tool-free image (a batch task)."""
-    from surgvision.pose import negatives as neg_mod
-
     model, shaft_w, cells, shaft_cells, per_level = shared
     return neg_mod.hard_negatives(model, item[1], shaft_w, cells, shaft_cells, per_level)
 
@@ -327,13 +323,6 @@ def train(coco_path, images_dir, out, negatives=None, config: TrainConfig | None
     executor : optional
         Runs the mining over the negative images (:mod:`surgvision.batch`; default in-process).
     """
-    from surgvision.batch import InProcess, TaskFailure
-    from surgvision.io.atomic import write_json
-    from surgvision.pose.annotations import read_training_annotations
-    from surgvision.pose.examples import canonical_window, extract_positives
-    from surgvision.pose.labels import iir_smooth
-    from surgvision.pose.negatives import negative_images, random_negatives
-
     cfg = config or TrainConfig()
     cfg.check()
     ex = executor or InProcess()
@@ -447,8 +436,6 @@ def train(coco_path, images_dir, out, negatives=None, config: TrainConfig | None
               "model": str(out.with_suffix(".npz"))}
     write_json(run / "curves.json", report)
     if plots:
-        from surgvision.pose.trainplot import plot_curves, plot_templates
-
         plot_templates(model, counts, run / "templates.png")
         plot_curves(curves, run / "curves.png")
     return report

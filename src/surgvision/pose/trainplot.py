@@ -2,17 +2,16 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
-from surgvision.io.atomic import atomic_path
+from surgvision.io.figures import pyplot, save_figure
 
 
 def hog_picture(template: np.ndarray, cell_px: int = 12, sign: int = 1) -> np.ndarray:
     """Oriented-bar picture of the positive (``sign=1``) or negative (``-1``) weights of a reduced
     FHOG template (voc-dpm's ``visualizeHOG``): each of the 9 contrast-insensitive orientation
     channels draws a bar perpendicular to its gradient direction, as bright as its weight."""
-    import cv2
-
     h, w = template.shape[:2]
     wt = np.maximum(sign * template[..., :9], 0)
     out = np.zeros((h * cell_px, w * cell_px), np.float32)
@@ -32,11 +31,7 @@ def hog_picture(template: np.ndarray, cell_px: int = 12, sign: int = 1) -> np.nd
 def plot_templates(model, counts, path, max_types: int = 24) -> None:
     """Examples per end-effector type, the bias matrix, and the positive/negative weights of the
     most populated end-effector types and of every shaft type (paper Fig. 4)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     order = np.argsort(-np.asarray(counts), kind="stable")[:max_types]
     n_cols = 8
     n_rows = 3 + 2 * int(np.ceil(len(order) / n_cols)) + 2 * int(np.ceil(len(model.shafts) / n_cols))
@@ -69,18 +64,12 @@ def plot_templates(model, counts, path, max_types: int = 24) -> None:
                     ax.set_title(name, fontsize=8)
         row += 2 * int(np.ceil(len(group) / n_cols))
     fig.suptitle("learned model: positive weights (grey) and negative weights (red) per type")
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=80)
-    plt.close(fig)
+    save_figure(fig, path, dpi=80)
 
 
 def plot_curves(curves, path) -> None:
     """Objective, negatives in the cache and margins per mining round."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     r = [c["round"] for c in curves]
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.2))
     axes[0].plot(r, [c["objective"] for c in curves], "o-")
@@ -97,6 +86,4 @@ def plot_curves(curves, path) -> None:
     for ax in axes:
         ax.set_xlabel("mining round")
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=80)
-    plt.close(fig)
+    save_figure(fig, path, dpi=80)

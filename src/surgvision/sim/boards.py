@@ -9,13 +9,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from surgvision.geometry.board import Board
 from surgvision.geometry.poses import invert, matrix_from_xyzabc, xyzabc_from_matrix
+from surgvision.geometry.viewpoints import PoseSampler
 from surgvision.io.atomic import atomic_path, write_json
 from surgvision.sim.scene import Rig
-from surgvision.table.planning import PoseSampler
 
 PX_PER_MM = 4.0
 MARGIN_MM = 15.0
@@ -23,8 +24,6 @@ MARGIN_MM = 15.0
 
 def render_board_view(board: Board, board2base, ee2base, rig: Rig, rng=None, noise: float = 2.0) -> np.ndarray:
     """RGB ``H x W x 3`` uint8 image of the board seen from robot pose ``ee2base``."""
-    import cv2
-
     printed = board.render(PX_PER_MM)
     m = int(round(MARGIN_MM * PX_PER_MM))
     printed = cv2.copyMakeBorder(printed, m, m, m, m, cv2.BORDER_CONSTANT, value=255)
@@ -92,8 +91,6 @@ def default_board2base(rig: Rig, board: Board) -> np.ndarray:
 def simulate_calibration(out, board: Board, n_views: int = 15, seed: int = 0, rig: Rig | None = None) -> dict:
     """Write ``images/view_K.png``, ``poses.json`` (view plan), ``board.json``, ``intrinsics.json`` and
     ``truth.json`` (the true ``cam2ee``) into ``out``."""
-    import cv2
-
     rig = rig or Rig.default()
     out = Path(out)
     rng = np.random.default_rng(seed)

@@ -20,9 +20,20 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 
+from surgvision.errors import InputError
+from surgvision.geometry.poses import matrix_from_xyzabc
+from surgvision.geometry.viewpoints import PoseSampler
 from surgvision.io.atomic import atomic_path, write_json
+from surgvision.io.coco import encode_mask
+from surgvision.log import progress as bar
+from surgvision.sim.cutouts import CutoutSet
+from surgvision.sim.render import compose_table, photometric, render_geometry
+from surgvision.sim.rendered_capture import cutout_set, specular_holes
+from surgvision.sim.scene import Rig
+from surgvision.sim.table_capture import depth_image, pixel_grid
 
 FORMAT = "surgvision.composed"
 VERSION = 1
@@ -30,12 +41,6 @@ VERSION = 1
 
 def compose_image(cutset, rig, rng, n_min: int = 2, n_max: int = 8, empty: bool = False):
     """One composed view: ``(rgb, label image with class ids)``."""
-    from surgvision.geometry.poses import matrix_from_xyzabc
-    from surgvision.sim.render import compose_table, photometric, render_geometry
-    from surgvision.sim.rendered_capture import specular_holes
-    from surgvision.sim.table_capture import depth_image, pixel_grid
-    from surgvision.table.planning import PoseSampler
-
     sampler = PoseSampler()
     n_cls = len(cutset.names)
     k = 0 if empty else int(rng.integers(n_min, min(n_max, n_cls) + 1))
@@ -53,29 +58,19 @@ def compose_image(cutset, rig, rng, n_min: int = 2, n_max: int = 8, empty: bool 
 
 
 def compose_dataset(singles, n: int, out, seed: int = 0, n_min: int = 2, n_max: int = 8,
-                    empty_every: int = 20, progress: bool = True) -> Path:
+                    empty_every: int = 20, show_progress: bool | None = None) -> Path:
     """Write ``n`` composed images into ``out`` (module docstring); returns ``out``.
 
     ``singles``: a singles folder, a :class:`~surgvision.sim.cutouts.CutoutSet`, or None for the
     procedural instruments."""
-    import cv2
-
-    from surgvision.errors import InputError
-    from surgvision.io.coco import encode_mask
-    from surgvision.log import progress as bar
-    from surgvision.sim.rendered_capture import cutout_set
-    from surgvision.sim.scene import Rig
-
     if n_min < 0 or n_max < n_min:
-        raise InputError(f"need 0 <= min <= max instruments per image, got {n_min}..{n_max}", field="--per-image")
-    from surgvision.sim.cutouts import CutoutSet
-
+        raise InputError(f"need 0 <= min <= max instruments per image, got {n_min}..{n_max}", field="per_image")
     cutset = singles if isinstance(singles, CutoutSet) else cutout_set(singles)
     rig = Rig.default()
     out = Path(out)
     (out / "masks").mkdir(parents=True, exist_ok=True)
     children = np.random.SeedSequence(seed).spawn(n)
-    for i in bar(range(n), "compose", enabled=None if progress else False):
+    for i in bar(range(n), "compose", enabled=show_progress):
         img_path, lab_path = out / f"im_{i + 1}.png", out / "masks" / f"im_{i + 1}.png"
         if img_path.is_file() and lab_path.is_file():
             continue

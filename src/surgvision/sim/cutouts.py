@@ -3,7 +3,7 @@
 Two sources:
 
 * :func:`singles_cutouts`: real cut-outs from a folder in the ``rsn-instruments-2022/singles``
-  layout (:func:`surgvision.table.instruments.list_singles`), each photo cropped to its mask, and
+  layout (:func:`surgvision.detection.datasets.list_singles`), each photo cropped to its mask, and
   the empty-table photos as cloth.
 * :func:`procedural_cutouts`: 18 drawn instruments (:func:`procedural_mask`: clamps, scissors,
   tweezers, retractors, a rongeur, elevators, probes, a mirror, curettes, at the sizes of
@@ -20,9 +20,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
+from surgvision.detection.datasets import list_singles
 from surgvision.errors import InputError
+from surgvision.io.images import BLACK, is_black, read_mask, read_rgb
+from surgvision.sim.scene import CLASSES, INSTRUMENTS
 
 SINGLES_PX_PER_MM = 1.0
 PROCEDURAL_PX_PER_MM = 2.0
@@ -45,8 +49,6 @@ class Cutout:
         """Outer contour of the mask's largest part (simplified to 1.5 px), centred on the crop
         centre, in mm (x right, y down). Not the convex hull: ring handles and open jaws would
         keep other instruments far away."""
-        import cv2
-
         cs, _ = cv2.findContours(self.mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
         c = cv2.approxPolyDP(max(cs, key=cv2.contourArea), 1.5, True)[:, 0].astype(float)
         if len(c) < 3:
@@ -81,8 +83,6 @@ def crop_cutout(image, mask, class_id: int, px_per_mm: float, source: str = "", 
 
 def singles_cutouts(folder, px_per_mm: float = SINGLES_PX_PER_MM) -> CutoutSet:
     """Real cut-outs and cloth photos from a singles folder (validated as in ``table train``)."""
-    from surgvision.table.instruments import list_singles, read_mask, read_rgb
-
     views, backgrounds, names = list_singles(folder)
     cut = [[] for _ in names]
     for v in views:
@@ -101,10 +101,6 @@ def fill_depth_holes(cloth, black: int | None = None) -> np.ndarray:
     inpainting). Used as a texture of the table plane, such an edge would otherwise be drawn as a
     dotted line across the rendered views and be segmented as an instrument; the renderer makes
     its own depth holes on the instruments."""
-    import cv2
-
-    from surgvision.table.classical import BLACK, is_black
-
     im = np.ascontiguousarray(cloth, np.uint8)
     # by default the detector's notion of "no colour information"
     holes = is_black(im, BLACK if black is None else black).astype(np.uint8)
@@ -126,10 +122,6 @@ def procedural_mask(k: int, px_per_mm: float = PROCEDURAL_PX_PER_MM) -> np.ndarr
     arms joined at the back), a ring retractor, a rongeur (two curved handles, a head), a mirror, a
     spoon or a plain handle-shaft-tip instrument. Length and width are those of
     :data:`surgvision.sim.scene.INSTRUMENTS`, so the classes differ in shape and size."""
-    import cv2
-
-    from surgvision.sim.scene import INSTRUMENTS
-
     L, W, tip, handle = INSTRUMENTS[k]
     s = px_per_mm
     w, h = int(np.ceil(L * s)) + 8, int(np.ceil(W * s)) + 8
@@ -187,10 +179,6 @@ def procedural_mask(k: int, px_per_mm: float = PROCEDURAL_PX_PER_MM) -> np.ndarr
 def _steel(mask, k, rng, px_per_mm) -> np.ndarray:
     """Shade a mask as brushed steel: a cylinder-like profile across the long axis, a specular
     streak, grain along the axis, and a dark resin handle for some classes."""
-    import cv2
-
-    from surgvision.sim.scene import INSTRUMENTS
-
     h, w = mask.shape
     yy, xx = np.mgrid[:h, :w].astype(np.float32)
     across = (yy - (h - 1) / 2) / max(h / 2, 1)
@@ -209,8 +197,6 @@ def _steel(mask, k, rng, px_per_mm) -> np.ndarray:
 
 def procedural_cloth(shape, rng) -> np.ndarray:
     """A teal surgical drape: low-frequency lighting, soft folds and a fine weave."""
-    import cv2
-
     H, W = shape
     light = cv2.resize(rng.normal(0, 1, (4, 5)).astype(np.float32), (W, H), interpolation=cv2.INTER_CUBIC)
     folds = cv2.GaussianBlur(rng.normal(0, 1, (H, W)).astype(np.float32), (0, 0), sigmaX=25, sigmaY=4)
@@ -225,8 +211,6 @@ def procedural_cloth(shape, rng) -> np.ndarray:
 def procedural_cutouts(seed: int = 0, variants: int = 3, px_per_mm: float = PROCEDURAL_PX_PER_MM,
                        cloths: int = 3) -> CutoutSet:
     """The 18 drawn instruments, ``variants`` shadings each, and ``cloths`` drawn drapes."""
-    from surgvision.sim.scene import CLASSES, INSTRUMENTS
-
     rng = np.random.default_rng(seed)
     cut = []
     for k in range(len(INSTRUMENTS)):

@@ -41,6 +41,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.special import ndtr
 
+from surgvision.errors import InputError
 from surgvision.sim.scene import LOOKALIKE
 
 N_CLASSES = 18
@@ -93,10 +94,8 @@ PROFILES = {
 
 
 def get_profile(name: str, **overrides) -> DetectorProfile:
-    from surgvision.errors import InputError
-
     if name not in PROFILES:
-        raise InputError(f"unknown detector profile {name!r}; one of {', '.join(PROFILES)}", field="--profile")
+        raise InputError(f"unknown detector profile {name!r}; one of {', '.join(PROFILES)}", field="profile")
     return replace(PROFILES[name], **overrides) if overrides else PROFILES[name]
 
 

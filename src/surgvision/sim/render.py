@@ -18,8 +18,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
+import shapely
+from shapely import affinity
 
+from surgvision.errors import InputError
+from surgvision.geometry.poses import invert
 from surgvision.sim.cutouts import CutoutSet
 from surgvision.sim.scene import Rig
 
@@ -46,8 +51,6 @@ class TableScene:
     def rectangles(self) -> list:
         """Minimal-area rectangle of each instrument's footprint (plane coordinates, mm): the ideal
         polygon of the location map."""
-        import cv2
-
         out = []
         for i in range(len(self.class_ids)):
             ys, xs = np.nonzero(self.labels == i + 1)
@@ -59,8 +62,6 @@ class TableScene:
 def plane_homography(rig: Rig, ee2base, plane_from_px=None) -> np.ndarray:
     """``3 x 3`` homography from plane coordinates (or, composed with ``plane_from_px``, texture
     pixels) to image pixels: ``K [R | t]`` applied to ``origin + u e1 + v e2``."""
-    from surgvision.geometry.poses import invert
-
     base2cam = invert(rig.cam2base(ee2base))
     b = rig.plane.basis
     M = np.zeros((4, 3))
@@ -71,8 +72,6 @@ def plane_homography(rig: Rig, ee2base, plane_from_px=None) -> np.ndarray:
 
 def _cloth_texture(cloth, scale: float, shape) -> np.ndarray:
     """A cloth photo resized by ``scale`` and mirror-tiled to ``shape``."""
-    import cv2
-
     H, W = shape
     c = cv2.resize(cloth, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR)
     reps = (int(np.ceil(H / c.shape[0])) + 1, int(np.ceil(W / c.shape[1])) + 1)
@@ -82,8 +81,6 @@ def _cloth_texture(cloth, scale: float, shape) -> np.ndarray:
 
 
 def _placement_region(rig: Rig, home_ee2base, margin_mm: float):
-    import shapely
-
     return shapely.Polygon(rig.view_footprint(home_ee2base)).buffer(-margin_mm)
 
 
@@ -95,8 +92,6 @@ def compose_table(cutset: CutoutSet, rig: Rig, home_ee2base, rng, class_ids=None
     common direction, each turned by up to ``spread_deg`` from it and end for end at random.
 
     Raises :class:`~surgvision.errors.InputError` when ``layouts`` random layouts all fail."""
-    from surgvision.errors import InputError
-
     region = _placement_region(rig, home_ee2base, margin_mm)
     view = rig.view_footprint(home_ee2base)
     u0, v0 = view.min(axis=0) - MARGIN_MM
@@ -116,7 +111,7 @@ def compose_table(cutset: CutoutSet, rig: Rig, home_ee2base, rng, class_ids=None
             break
     else:
         raise InputError(f"could not lay {len(ids)} instruments without overlap in the home view "
-                         f"({layouts} tries); ask for fewer (--instruments)", field="--instruments")
+                         f"({layouts} tries); ask for fewer", field="instruments")
     outlines, classes = [], []
     for idx, (poly, c, a) in zip(order, layout):
         outlines.append(np.asarray(poly.exterior.coords)[:-1])
@@ -128,10 +123,6 @@ def compose_table(cutset: CutoutSet, rig: Rig, home_ee2base, rng, class_ids=None
 def _lay_out(cuts, order, region, rng, gap_mm, spread_deg, max_tries):
     """Random sequential placement; ``[(outline polygon, centre, angle)]`` in ``order``, or None
     when one instrument finds no place."""
-    import cv2
-    import shapely
-    from shapely import affinity
-
     placed, out = [], []  # buffered by the gap: one intersects() test per placed instrument
     minx, miny, maxx, maxy = region.bounds
     # instruments on a tray lie roughly parallel (the authors' views): a common direction, +-spread
@@ -162,8 +153,6 @@ def _lay_out(cuts, order, region, rng, gap_mm, spread_deg, max_tries):
 def _paste(tex, labels, cut, label: int, centre_uv, angle_deg: float, u0: float, v1: float, s: float) -> None:
     """Paste ``cut`` into the texture, centred at plane point ``centre_uv`` and turned by
     ``angle_deg`` counter-clockwise in the plane (clockwise in the texture, whose y points down)."""
-    import cv2
-
     k = s / cut.px_per_mm
     h, w = cut.mask.shape
     cx, cy = (centre_uv[0] - u0) * s - 0.5, (v1 - centre_uv[1]) * s - 0.5
@@ -184,8 +173,6 @@ def _paste(tex, labels, cut, label: int, centre_uv, angle_deg: float, u0: float,
 
 def render_geometry(scene: TableScene, rig: Rig, ee2base) -> tuple[np.ndarray, np.ndarray]:
     """The view's exact RGB and instance labels (no photometric effects)."""
-    import cv2
-
     H = plane_homography(rig, ee2base, scene.texture_to_plane())
     size = (rig.camera.width, rig.camera.height)
     rgb = cv2.warpPerspective(scene.texture, H, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
@@ -197,8 +184,6 @@ def render_geometry(scene: TableScene, rig: Rig, ee2base) -> tuple[np.ndarray, n
 def photometric(rgb, instruments, rng, strength: float = 1.0) -> np.ndarray:
     """What a colour stream adds to the ideal view: exposure (lognormal gain), white balance,
     vignetting, one specular highlight on the metal, Gaussian blur and sensor noise."""
-    import cv2
-
     H, W = instruments.shape
     img = rgb.astype(np.float32)
     gain = np.exp(rng.normal(0.0, 0.12 * strength)) * rng.normal(1.0, 0.03 * strength, 3)

@@ -17,18 +17,21 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 
+from surgvision.batch import InProcess, TaskFailure
+from surgvision.errors import InputError
 from surgvision.geometry.poses import matrix_from_xyzabc
+from surgvision.geometry.viewpoints import PoseSampler
 from surgvision.io.atomic import atomic_path, write_json
-from surgvision.io.coco import encode_mask
+from surgvision.io.coco import decode_mask, encode_mask
 from surgvision.io.geojson import ground_truth_geojson, write_geojson
+from surgvision.mapping.capture import Capture, View, capture_to_dict
 from surgvision.sim.cutouts import CutoutSet, procedural_cutouts, singles_cutouts
 from surgvision.sim.render import compose_table, photometric, render_geometry
 from surgvision.sim.scene import Rig
 from surgvision.sim.table_capture import DEPTH_SCALE_MM, depth_image, pixel_grid
-from surgvision.table.capture import Capture, View, capture_to_dict
-from surgvision.table.planning import PoseSampler
 
 _CUTSETS: dict = {}
 
@@ -54,8 +57,6 @@ def specular_holes(rgb, depth, instruments) -> np.ndarray:
 def view_annotations(labels, view_id: int, class_ids, min_area: int = 30) -> list[dict]:
     """COCO annotations of one rendered view's instance labels (instruments of at least
     ``min_area`` visible pixels)."""
-    import cv2
-
     anns = []
     for i, c in enumerate(class_ids):
         m = (labels == i + 1).astype(np.uint8)
@@ -70,8 +71,6 @@ def view_annotations(labels, view_id: int, class_ids, min_area: int = 30) -> lis
 def render_capture(out, cutset: CutoutSet, n_views: int, rng: np.random.Generator, rig: Rig | None = None,
                    sampler: PoseSampler | None = None, n_instruments: int | None = None, name: str = "") -> Path:
     """Render one arrangement seen from the home pose and ``n_views - 1`` Eq. 3 poses into ``out``."""
-    import cv2
-
     rig = rig or Rig.default()
     sampler = sampler or PoseSampler()
     out = Path(out)
@@ -127,10 +126,6 @@ def render_capture(out, cutset: CutoutSet, n_views: int, rng: np.random.Generato
 def _write_preview(out: Path, shown, anns) -> None:
     """``preview.png``: the first four views at half size, each instrument outlined in its class
     colour (the ground truth the detector is measured against)."""
-    import cv2
-
-    from surgvision.io.coco import decode_mask
-
     tiles = []
     for vid, rgb in shown:  # the views as rendered: no second read from disk
         img = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
@@ -163,9 +158,6 @@ def render_dataset(out, n_arrangements: int, n_views: int, seed: int, singles=No
 
     Each arrangement draws from its own child of ``SeedSequence(seed)`` (order- and
     machine-independent, like :func:`surgvision.sim.table_capture.simulate_dataset`)."""
-    from surgvision.batch import InProcess, TaskFailure
-    from surgvision.errors import InputError
-
     cutout_set(singles)  # validate the folder before any task starts
     out = Path(out)
     children = np.random.SeedSequence(seed).spawn(n_arrangements)
@@ -184,10 +176,6 @@ def write_rendered_singles(folder, cutset: CutoutSet | None = None, views: int =
     photos: each instrument alone on the cloth, seen from the home pose shifted by up to 60 mm and
     turned by up to 5 degrees, with the colour stream's effects. Trains a detector for rendered
     captures with no data at all (``surgvision demo``, the tests)."""
-    import cv2
-
-    from surgvision.sim.render import compose_table
-
     cutset = cutset or procedural_cutouts()
     rig = rig or Rig.default()
     rng = np.random.default_rng(seed)

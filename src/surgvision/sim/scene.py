@@ -10,7 +10,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
+import shapely
 
 from surgvision.geometry.camera import PinholeCamera
 from surgvision.geometry.plane import Plane
@@ -114,8 +116,6 @@ class Arrangement:
 
     def partial_polygon(self, i: int, frac: float) -> np.ndarray:
         """The part of instrument ``i`` from its handle end to ``frac`` of its length (plane 2D)."""
-        import shapely
-
         k = int(self.classes[i])
         L, W = INSTRUMENTS[k][:2]
         part = shapely.Polygon(footprint(k)).intersection(shapely.box(-L / 2, -W, -L / 2 + frac * L, W))
@@ -125,8 +125,6 @@ class Arrangement:
 
     def rectangle(self, i: int) -> np.ndarray:
         """The minimal-area rectangle of instrument ``i``'s footprint: the ideal polygon."""
-        import cv2
-
         return cv2.boxPoints(cv2.minAreaRect(self.polygon(i).astype(np.float32))).astype(float)
 
     def __len__(self) -> int:
@@ -140,8 +138,6 @@ def random_arrangement(rig: Rig, home_ee2base, rng: np.random.Generator, n: int 
                        margin_mm: float = 15.0, gap_mm: float = 8.0, max_tries: int = 20000) -> Arrangement:
     """Place ``n`` instruments (classes 0..n-1) without overlap on the cloth (``CLOTH_MM``, centred
     in the home view) and inside the home view's table area."""
-    import shapely
-
     view = rig.view_footprint(home_ee2base)
     cx, cy = view.mean(axis=0)
     w, h = CLOTH_MM

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 SIZE = (240, 320)  # H, W
@@ -22,8 +23,6 @@ def _cloth(rng):
 
 
 def _shape_mask(kind, centre, angle, rng):
-    import cv2
-
     H, W = SIZE
     m = np.zeros((H, W), np.uint8)
     c, s = np.cos(angle), np.sin(angle)
@@ -50,16 +49,12 @@ def _paint(img, mask, rng):
 
 
 def _write(path, img):
-    import cv2
-
     path.parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(path), cv2.cvtColor(np.clip(img, 0, 255).astype(np.uint8), cv2.COLOR_RGB2BGR))
 
 
 def write_singles(folder, n_classes: int = 3, views: int = 4, backgrounds: int = 3, seed: int = 0) -> Path:
     """Write ``folder/inst_XX/inst_XX_K.png`` + ``masks/``, and ``folder/BG/bg_K.png``."""
-    import cv2
-
     rng = np.random.default_rng(seed)
     root = Path(folder)
     H, W = SIZE
@@ -78,8 +73,6 @@ def write_singles(folder, n_classes: int = 3, views: int = 4, backgrounds: int =
 def write_labelled(folder, n_classes: int = 3, images: int = 3, seed: int = 1) -> Path:
     """Write ``folder/im_N.png`` with ``folder/masks/im_N.png`` (pixel = class id), every class
     once per image, placed apart."""
-    import cv2
-
     rng = np.random.default_rng(seed)
     root = Path(folder)
     H, W = SIZE

@@ -12,24 +12,26 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
+import shapely
 
+from surgvision.batch import InProcess, TaskFailure
+from surgvision.errors import InputError
 from surgvision.geometry.poses import matrix_from_xyzabc
+from surgvision.geometry.viewpoints import PoseSampler
 from surgvision.io.atomic import atomic_path, write_json
 from surgvision.io.coco import encode_mask
 from surgvision.io.geojson import ground_truth_geojson, write_geojson
+from surgvision.mapping.capture import Capture, View, capture_to_dict
 from surgvision.sim.detector import DetectorProfile, draw_arrangement_errors, rate
 from surgvision.sim.scene import CLASSES, Rig, random_arrangement
-from surgvision.table.capture import Capture, View, capture_to_dict
-from surgvision.table.planning import PoseSampler
 
 DEPTH_SCALE_MM = 0.1
 THICKNESS_MM = 3.0
 
 
 def _rasterize(px, shape, rng=None, jitter=0.0, morph=0):
-    import cv2
-
     H, W = shape
     p = np.asarray(px, float)
     if jitter and rng is not None:
@@ -44,8 +46,6 @@ def _rasterize(px, shape, rng=None, jitter=0.0, morph=0):
 
 def _holes(shape, frac, rng, scale=6.0):
     """A boolean map of blob-shaped holes covering about ``frac`` of the pixels."""
-    import cv2
-
     if frac <= 0:
         return np.zeros(shape, bool)
     noise = rng.normal(size=shape).astype(np.float32)
@@ -61,8 +61,6 @@ def _tilt(rig: Rig, ee2base) -> float:
 
 def _visible_fraction(poly_uv, view_uv) -> float:
     """Share of a footprint's area inside the view's footprint on the table."""
-    import shapely
-
     if not np.all(np.isfinite(view_uv)):
         return 0.0
     p = shapely.Polygon(poly_uv)
@@ -178,10 +176,8 @@ def simulate_capture(out: Path, profile: DetectorProfile, n_views: int, rng: np.
     """Simulate and write one arrangement's capture into ``out``; returns the capture folder.
 
     The detector error model is :mod:`surgvision.sim.detector`'s; the views are the home pose and
-    Eq. 3 poses (:class:`surgvision.table.planning.PoseSampler`).
+    Eq. 3 poses (:class:`surgvision.geometry.viewpoints.PoseSampler`).
     """
-    import cv2
-
     rig = rig or Rig.default()
     sampler = sampler or PoseSampler()
     out = Path(out)
@@ -264,9 +260,6 @@ def simulate_dataset(out, n_arrangements: int, n_views: int, profile: DetectorPr
 
     Each arrangement draws from its own child of ``SeedSequence(seed)``, so the captures do not
     depend on the order or the machine they are made on (``executor``, :mod:`surgvision.batch`)."""
-    from surgvision.batch import InProcess, TaskFailure
-    from surgvision.errors import InputError
-
     out = Path(out)
     children = np.random.SeedSequence(seed).spawn(n_arrangements)
     todo = [(a, children[a]) for a in range(n_arrangements) if not (out / f"arr_{a:02d}" / "capture.json").is_file()]

@@ -4,15 +4,19 @@ highlights, blur, smoke, two tools) is :mod:`surgvision.sim.video`."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
+import cv2
 import numpy as np
 
+from surgvision.features.pyramid import feature_pyramid
 from surgvision.geometry.rays import frame_box, ray_exit
+from surgvision.io.atomic import atomic_path, write_json
+from surgvision.pose.model import KEYPOINTS, EndEffector, RPMModel, Shaft
 
 
 def tissue(shape, rng) -> np.ndarray:
     """A smooth reddish ``H x W x 3`` uint8 background with blotches."""
-    import cv2
-
     H, W = shape
     base = rng.normal(0, 1, (H, W, 3)).astype(np.float32)
     base = cv2.GaussianBlur(base, (0, 0), 6.0) * 60
@@ -26,8 +30,6 @@ def render_tool(shape, centre, angle, scale: float = 1.0, opening: float = 0.6, 
     ``angle`` points from the tool centre along the shaft towards where it enters the image (image
     axes, y down); the jaws open symmetrically by ``opening`` rad on the other side.
     """
-    import cv2
-
     rng = rng or np.random.default_rng(0)
     img = tissue(shape, rng)
     c = np.asarray(centre, float)
@@ -60,9 +62,6 @@ def hand_built_model(shape=(288, 384)):
     """A one-component model cut by hand from the features of one rendered tool (no learning):
     a zero-mean 6 x 6 end-effector patch, a zero-mean 3 x 3 shaft patch, the anchor at the tool
     centre and the keypoints measured on the rendering. For tests and demos of the detector."""
-    from surgvision.features.pyramid import feature_pyramid
-    from surgvision.pose.model import KEYPOINTS, EndEffector, RPMModel, Shaft
-
     img, kp = render_tool(shape, (150, 170), ANGLE, 1.0, rng=np.random.default_rng(1))
     F = feature_pyramid(img, SBIN, n_levels=1, pad=PAD).levels[0]
     c = _cell(kp["center"])
@@ -88,8 +87,6 @@ def hand_built_model(shape=(288, 384)):
 
 def distractor(img, p, angle) -> None:
     """Draw three short bright parallel bars at ``p`` along ``angle`` (a background structure)."""
-    import cv2
-
     u = np.array([np.cos(angle), np.sin(angle)])
     v = np.array([-u[1], u[0]])
     for k in (-6, 0, 6):
@@ -110,13 +107,6 @@ def simulate_tool_frames(out_dir, n: int = 40, shape=(288, 384), seed: int = 0, 
     biased, as video frames are (paper sec. 5.4.1); ``"away"`` draws it far from the tool (a test
     set that punishes a model that learned it).
     """
-    from pathlib import Path
-
-    import cv2
-
-    from surgvision.io.atomic import atomic_path, write_json
-    from surgvision.pose.model import KEYPOINTS
-
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)

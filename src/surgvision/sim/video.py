@@ -17,9 +17,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from surgvision.geometry.rays import frame_box, ray_exit
+from surgvision.io.atomic import atomic_path, write_json
+from surgvision.log import progress
+from surgvision.pose.model import KEYPOINTS
 from surgvision.sim.tool import tissue
 
 JAW_PX = 38.0       # jaw length at scale 1
@@ -60,8 +64,6 @@ def tool_path(rng, n, shape, side: int = 0) -> ToolPath:
 
 def draw_tool(img, centre, angle, scale, opening, roll) -> dict:
     """Draw a shaft with a specular stripe and two jaws; returns the keypoints ``{name: (x, y)}``."""
-    import cv2
-
     c = np.asarray(centre, float)
     d = np.array([np.cos(angle), np.sin(angle)])
     n = np.array([-d[1], d[0]])
@@ -88,8 +90,6 @@ def draw_tool(img, centre, angle, scale, opening, roll) -> dict:
 
 
 def _highlights(img, rng, k):
-    import cv2
-
     H, W = img.shape[:2]
     over = np.zeros((H, W), np.float32)
     for _ in range(k):
@@ -100,8 +100,6 @@ def _highlights(img, rng, k):
 
 
 def _smoke(shape, rng):
-    import cv2
-
     H, W = shape
     f = cv2.GaussianBlur(rng.normal(0, 1, (H, W)).astype(np.float32), (0, 0), 25)
     f = (f - f.min()) / (np.ptp(f) + 1e-9)
@@ -110,8 +108,6 @@ def _smoke(shape, rng):
 
 def render_frame(bg, paths, k, rng):
     """Frame ``k``: background, tools, highlights, blur, smoke; returns (RGB uint8, keypoints per tool)."""
-    import cv2
-
     img = bg.copy()
     kps = []
     for p in paths:
@@ -137,12 +133,6 @@ def simulate_video(out_dir, frames: int = 120, seed: int = 0, tools: int = 1, sh
     Smoke: an episode of about 20 frames starts every ``smoke_every`` frames on average (0: none),
     fading in and out to at most 60 % opacity.
     """
-    import cv2
-
-    from surgvision.io.atomic import atomic_path, write_json
-    from surgvision.log import progress
-    from surgvision.pose.model import KEYPOINTS
-
     if tools not in (1, 2):
         raise ValueError("tools must be 1 or 2")
     out = Path(out_dir)

@@ -5,16 +5,16 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from surgvision.io.atomic import write_json
+from surgvision.pose.evaluate import evaluate, plot_curves
+from surgvision.pose.jobs import detect_job
+from surgvision.pose.model import load_model
+from surgvision.pose.train import TrainConfig, train
+from surgvision.sim.video import simulate_video
+
 
 def video_demo(out, train_frames: int = 150, test_frames: int = 60, seed: int = 0, say=print) -> dict:
     """Run the pipeline into ``out``; returns the evaluation summary."""
-    from surgvision.io.atomic import write_json
-    from surgvision.pose.evaluate import evaluate, plot_curves
-    from surgvision.pose.jobs import detect_job
-    from surgvision.pose.model import load_model
-    from surgvision.pose.train import TrainConfig, train
-    from surgvision.sim.video import simulate_video
-
     out = Path(out)
     say(f"simulating {train_frames} training and {test_frames} test frames of tool video (seeds {seed}, {seed + 1}) ...")
     tr = simulate_video(out / "train", train_frames, seed)

@@ -8,9 +8,9 @@ import numpy as np
 
 from surgvision.errors import InputError
 from surgvision.io.coco import decode_mask
-from surgvision.table.capture import Capture, predictions_by_view
-from surgvision.table.locmap import ViewMap, view_map
-from surgvision.table.voting import FinalMap, MultiViewMap
+from surgvision.mapping.capture import Capture, predictions_by_view
+from surgvision.mapping.locmap import ViewMap, view_map
+from surgvision.mapping.voting import FinalMap, MultiViewMap
 
 
 @dataclass

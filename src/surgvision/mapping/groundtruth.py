@@ -8,8 +8,8 @@ import numpy as np
 from surgvision.errors import InputError
 from surgvision.io.coco import annotation_mask, read_instances
 from surgvision.io.geojson import read_instruments
-from surgvision.table.capture import Capture
-from surgvision.table.locmap import view_map
+from surgvision.mapping.capture import Capture
+from surgvision.mapping.locmap import view_map
 
 
 def ground_truth(cap: Capture, path=None, kind: str | None = None):
@@ -20,7 +20,7 @@ def ground_truth(cap: Capture, path=None, kind: str | None = None):
     """
     if path is None:
         if not cap.ground_truth:
-            raise InputError("capture has no ground truth; give --gt", source=cap.source, field="ground_truth")
+            raise InputError("capture has no ground truth: give a ground-truth file", source=cap.source, field="ground_truth")
         kind = "location_map" if "location_map" in cap.ground_truth else "coco"
         path = cap.ground_truth[kind]
     elif kind is None:

@@ -24,8 +24,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import shapely
 
-from surgvision.table.convergence import mnvc as compute_mnvc
+from surgvision.mapping.convergence import mnvc as compute_mnvc
 
 
 @dataclass
@@ -58,8 +59,6 @@ class ErrorReport:
 
 def iou_matrix(polys_a, polys_b) -> np.ndarray:
     """Dense IoU between two lists of polygons (``(K, 2)`` arrays), by shapely."""
-    import shapely
-
     A = [shapely.make_valid(shapely.Polygon(p)) for p in polys_a]
     B = [shapely.make_valid(shapely.Polygon(p)) for p in polys_b]
     if not A or not B:

@@ -27,8 +27,9 @@ import numpy as np
 from surgvision.errors import InputError
 from surgvision.geometry.camera import PinholeCamera, check_cloud, valid_depth
 from surgvision.geometry.plane import Plane, fit_plane_ransac
-from surgvision.geometry.poses import (check_transform, invert, matrix_from_xyzabc, read_pose_array,
-                                       transform_points)
+from surgvision.geometry.poses import check_transform, invert, matrix_from_xyzabc, read_pose_array, transform_points
+from surgvision.io.coco import read_results
+from surgvision.io.images import read_depth
 from surgvision.io.jsonfile import read_json
 from surgvision.log import logger
 
@@ -99,16 +100,7 @@ class Capture:
                 logger.warning("%s: no valid depth at all; every corner falls back to the table plane", view.xyz)
             return cloud
         if view.depth is not None:
-            import cv2
-
-            d = cv2.imread(str(view.depth), cv2.IMREAD_UNCHANGED)
-            if d is None:
-                raise InputError("unreadable or corrupt depth image", source=view.depth)
-            if d.ndim != 2:
-                raise InputError(f"depth image must have one channel, got shape {d.shape}", source=view.depth)
-            if d.shape != (self.camera.height, self.camera.width):
-                raise InputError(f"depth image is {d.shape[1]}x{d.shape[0]} but the image is "
-                                 f"{self.camera.width}x{self.camera.height}", source=view.depth, field="depth")
+            d = read_depth(view.depth, (self.camera.height, self.camera.width))
             return self.camera.cloud_from_depth(d.astype(np.float32) * self.depth_scale_mm)
         return None
 
@@ -128,8 +120,9 @@ class Capture:
                 P = P[rng.choice(len(P), max_points_per_view, replace=False)]
             pts.append(transform_points(v.ee2base @ self.cam2ee, P))
         if not pts:
-            raise InputError("no point clouds and no table_plane: give the plane (--plane or "
-                             "capture.json table_plane) so corners can be lifted", source=self.source,
+            raise InputError("no point clouds and no table_plane: the corners cannot be lifted without the "
+                             "table plane (capture.json table_plane, or a plane given with the capture)",
+                             source=self.source,
                              field="table_plane")
         plane, _ = fit_plane_ransac(np.concatenate(pts), seed=seed)
         self.table_plane = plane
@@ -250,36 +243,58 @@ def capture_to_dict(cap: Capture) -> dict:
     return d
 
 
-def is_a0_layout(path: Path) -> bool:
+def is_a0_layout(path: str | Path) -> bool:
+    """Whether ``path`` is in the MVVS authors' A0 layout (``rgb/view_K.png``, ``pose/pose.npy``)."""
+    path = Path(path)
     return (path / "pose" / "pose.npy").is_file() and (path / "rgb").is_dir()
 
 
-def read_a0(path: str | Path, config: dict | None = None, config_source=None) -> Capture:
+def read_a0(path: str | Path, config: dict | None = None, sources: dict | None = None) -> Capture:
     """Read the MVVS authors' A0 layout (``rgb/view_K.png``, ``pose/pose.npy``) as a capture.
 
-    The published data has no point clouds, intrinsics or hand-eye: ``config`` must give
-    ``intrinsics`` and ``cam2ee``/``ee2cam``, and a ``table_plane`` (corners are lifted by the plane
-    fallback); ``predictions`` and ``classes`` are optional. Views are ordered by K; the first is
-    taken as the home view.
+    Parameters
+    ----------
+    path : str or Path
+        The A0 folder. ``pose.npy`` row K is the end-effector pose of view K (X, Y, Z in mm, A, B,
+        C in rad, ``R = Rz(A) Ry(B) Rx(C)``).
+    config : dict
+        What the published data lacks: ``intrinsics``, ``cam2ee`` or ``ee2cam`` (the paper's X)
+        and ``table_plane`` (A0 has no point clouds, so corners are lifted by the plane
+        fallback); optional ``predictions`` (a COCO results path, ``image_id`` = K) and ``classes``.
+    sources : dict, optional
+        For error messages: the file each key of ``config`` came from.
+
+    Returns
+    -------
+    Capture
+        Views ordered by K; the first is taken as the home view.
+
+    Raises
+    ------
+    InputError
+        No views, a view without a pose row, or a missing or invalid setting.
     """
     path = Path(path)
     config = config or {}
+    sources = sources or {}
     pose_file = path / "pose" / "pose.npy"
     poses = read_pose_array(pose_file)
     ks = sorted(int(p.stem.split("_")[1]) for p in (path / "rgb").glob("view_*.png")
                 if p.stem.split("_")[1].isdigit())
     if not ks:
         raise InputError("no rgb/view_K.png images", source=path)
-    missing = [what for what, key in (("camera intrinsics (--intrinsics)", "intrinsics"),) if key not in config]
+    missing = {}
+    if "intrinsics" not in config:
+        missing["intrinsics"] = "camera intrinsics"
     if "cam2ee" not in config and "ee2cam" not in config:
-        missing.append("hand-eye matrix (--hand-eye)")
+        missing["cam2ee"] = "hand-eye matrix (cam2ee or ee2cam)"
     if "table_plane" not in config:
-        missing.append("table plane (--plane; A0 has no point clouds)")
+        missing["table_plane"] = "table plane (A0 has no point clouds)"
     if missing:
-        raise InputError("A0 layout lacks " + ", ".join(missing), source=path)
-    camera = PinholeCamera.from_dict(config["intrinsics"], config_source)
-    cam2ee = hand_eye_from_dict(config, config_source)
-    plane = Plane.from_dict(config["table_plane"], config_source)
+        raise InputError("A0 layout lacks " + ", ".join(missing.values()), source=path, field=", ".join(missing))
+    camera = PinholeCamera.from_dict(config["intrinsics"], sources.get("intrinsics"))
+    cam2ee = hand_eye_from_dict(config, sources.get("cam2ee", sources.get("ee2cam")))
+    plane = Plane.from_dict(config["table_plane"], sources.get("table_plane"))
     views = []
     for k in ks:
         if k >= len(poses):
@@ -292,12 +307,56 @@ def read_a0(path: str | Path, config: dict | None = None, config_source=None) ->
                    Path(preds) if preds else None, {}, 1.0, path, path.name)
 
 
+def open_capture(path: str | Path, settings: dict | None = None, sources: dict | None = None,
+                 predictions: str | Path | None = None) -> Capture:
+    """A capture folder (``capture.json``) or the authors' A0 layout, with settings given apart.
+
+    Parameters
+    ----------
+    path : str or Path
+        A capture folder, its ``capture.json``, or an A0 folder.
+    settings : dict, optional
+        For the A0 layout, everything :func:`read_a0` reads from ``config``; for a capture folder
+        only ``table_plane`` is taken (it replaces the capture's own).
+    sources : dict, optional
+        The file each setting came from, named in error messages.
+    predictions : str or Path, optional
+        COCO results replacing the capture's own (A0: its only predictions).
+
+    Returns
+    -------
+    Capture
+
+    Raises
+    ------
+    InputError
+        No such path, an invalid capture or setting, or an A0 capture without predictions.
+    """
+    path = Path(path)
+    settings = dict(settings or {})
+    sources = sources or {}
+    if not path.exists():
+        raise InputError("no such capture", source=path)
+    if path.is_dir() and is_a0_layout(path) and not (path / "capture.json").exists():
+        if predictions:
+            settings["predictions"] = str(predictions)
+        cap = read_a0(path, settings, sources)
+        if cap.predictions is None:
+            raise InputError("A0 layout has no predictions: give a COCO results file (image_id = view K)",
+                             source=path, field="predictions")
+        return cap
+    cap = read_capture(path)
+    if predictions:
+        cap.predictions = Path(predictions)
+    if settings.get("table_plane") is not None:
+        cap.table_plane = Plane.from_dict(settings["table_plane"], sources.get("table_plane"))
+    return cap
+
+
 def predictions_by_view(cap: Capture) -> dict:
     """Read the capture's predictions (COCO results) grouped by view id, validated."""
-    from surgvision.io.coco import read_results
-
     if cap.predictions is None:
-        raise InputError("capture has no predictions: run a detector or give --predictions",
+        raise InputError("capture has no predictions: run a detector on its views or give a COCO results file",
                          source=cap.source, field="predictions")
     recs = read_results(cap.predictions, cap.category_ids(), cap.view_ids)
     out = {vid: [] for vid in cap.view_ids}

@@ -4,16 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from surgvision.io.atomic import atomic_path
-
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg", force=True)
-    import matplotlib.pyplot as plt
-
-    return plt
+from surgvision.io.figures import pyplot, save_figure
 
 
 def _colour(k, n):
@@ -30,7 +21,7 @@ def _closed(p):
 def plot_location_map(path, final_map, classes, gt_classes=None, gt_polys=None, report=None, title: str = ""):
     """Two panels: every view's polygons coloured by class (Fig. 4a) and the final map (Fig. 4b/5c)
     with labels, ground truth (dashed) and each error marked."""
-    plt = _plt()
+    plt = pyplot()
     focus = [final_map.corners[c.final] for c in final_map.assigned] + list(gt_polys or [])
     if not focus:
         focus = list(final_map.corners) or [np.zeros((1, 2))]
@@ -92,9 +83,7 @@ def plot_location_map(path, final_map, classes, gt_classes=None, gt_polys=None, 
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
 
 
 def plot_sweep(path, thresholds, correct, n_instruments: int = 18, title: str = ""):
@@ -102,7 +91,7 @@ def plot_sweep(path, thresholds, correct, n_instruments: int = 18, title: str = 
 
     ``correct[t]`` is an ``(A, V)`` array: arrangements x views.
     """
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for t in thresholds:
         arr = np.asarray(correct[t], dtype=float)
@@ -116,6 +105,4 @@ def plot_sweep(path, thresholds, correct, n_instruments: int = 18, title: str = 
     ax.legend()
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)

@@ -3,7 +3,7 @@
 The MVVS paper's detectors are Mask R-CNN models (sec. 2.1, 82.6-83.8 box AP50 on its 18
 instruments). This backend builds the same model family with torchvision, with a ResNet-50-FPN or a
 MobileNetV3-Large-FPN backbone, from scratch or initialised from a local checkpoint file, and puts
-it behind the per-view interface (:class:`~surgvision.table.classical.Instances`), so that
+it behind the per-view interface (:class:`~surgvision.detection.instances.Instances`), so that
 ``table val`` and ``table detect`` treat it as they treat the classical backend.
 
 Choices and why:
@@ -31,8 +31,16 @@ from pathlib import Path
 
 import numpy as np
 
+from surgvision.detection.datasets import labelled_samples
+from surgvision.detection.instances import Instances
+from surgvision.detection.metrics import validate_detector
 from surgvision.errors import InputError
-from surgvision.log import logger as log
+from surgvision.io.atomic import atomic_path, write_json
+from surgvision.io.figures import pyplot, save_figure
+from surgvision.io.jsonfile import read_json
+from surgvision.io.modelfile import read_class_names, read_meta
+from surgvision.log import logger
+from surgvision.log import progress as bar
 
 FORMAT = "surgvision-maskrcnn-detector"
 VERSION = 1
@@ -48,7 +56,7 @@ def require_torch():
         import torch
         import torchvision
     except ImportError:
-        raise InputError(EXTRA, field="--backend") from None
+        raise InputError(EXTRA, field="backend") from None
     return torch, torchvision
 
 
@@ -108,7 +116,7 @@ def pick_device(name: str = "auto"):
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     if name.startswith("cuda") and not torch.cuda.is_available():
-        raise InputError("CUDA was asked for but torch sees no CUDA device", field="--device")
+        raise InputError("CUDA was asked for but torch sees no CUDA device", field="device")
     return torch.device(name)
 
 
@@ -153,8 +161,6 @@ class LabelledImages:
     """
 
     def __init__(self, folder, n_classes: int | None = None):
-        from surgvision.table.perview import labelled_samples
-
         samples, _, names = labelled_samples(folder, require_empty=False)
         if not samples:
             raise InputError("no image with instruments", source=folder)
@@ -201,8 +207,6 @@ class MaskRCNNDetector:
         """Instances of one RGB view: masks (soft masks > 0.5), classes and scores. ``top`` is
         accepted for the interface; Mask R-CNN scores each class of a box separately already."""
         torch, _ = require_torch()
-        from surgvision.table.classical import Instances
-
         im = np.asarray(image)
         if im.ndim != 3 or im.shape[2] != 3 or im.dtype != np.uint8:
             raise InputError(f"expected an H x W x 3 uint8 RGB image, got {im.dtype} {im.shape}", field="image")
@@ -220,8 +224,6 @@ class MaskRCNNDetector:
     def save(self, path) -> tuple[Path, Path]:
         """``path.pt`` (the state dict) and ``path.json`` (versioned metadata), atomically."""
         torch, _ = require_torch()
-        from surgvision.io.atomic import atomic_path, write_json
-
         base = Path(path).with_suffix("")
         base.parent.mkdir(parents=True, exist_ok=True)
         with atomic_path(base.with_suffix(".pt")) as tmp:
@@ -260,8 +262,6 @@ def _load_state(model, state, source) -> None:
 
 def load_maskrcnn(path, device: str | None = None) -> MaskRCNNDetector:
     """Read and validate a model written by :meth:`MaskRCNNDetector.save`."""
-    from surgvision.io.modelfile import read_class_names, read_meta
-
     base = Path(path).with_suffix("")
     jpath, ppath = base.with_suffix(".json"), base.with_suffix(".pt")
     meta = read_meta(jpath, FORMAT, VERSION, "detector")
@@ -303,8 +303,6 @@ def _lr_at(step: int, cfg: MaskRCNNConfig, total: int) -> float:
 
 def _checkpoint(path, model, opt, state: dict) -> None:
     torch, _ = require_torch()
-    from surgvision.io.atomic import atomic_path
-
     with atomic_path(path) as tmp:
         torch.save({"format": CHECKPOINT_FORMAT, "version": VERSION, "model": model.state_dict(),
                     "optimizer": opt.state_dict(), **state}, tmp)
@@ -325,16 +323,13 @@ def _read_checkpoint(path, arch: dict) -> dict:
     return ck
 
 
-def train_maskrcnn(data, out, cfg: MaskRCNNConfig | None = None, val=None, progress: bool = True,
+def train_maskrcnn(data, out, cfg: MaskRCNNConfig | None = None, val=None, show_progress: bool | None = None,
                    max_steps: int | None = None) -> MaskRCNNDetector:
     """Train on a label-image folder (``table compose``) into the run folder ``out``; resumes
     from ``out/last.pt`` when it exists. ``val``: a label-image folder validated after every epoch
     (COCO box and mask AP; ``best.pt`` keeps the best mask AP50). ``max_steps`` stops early (tests,
     a time budget); the next call continues from there."""
     torch, _ = require_torch()
-    from surgvision.io.atomic import write_json
-    from surgvision.io.jsonfile import read_json
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     ds = LabelledImages(data)
@@ -365,7 +360,7 @@ def train_maskrcnn(data, out, cfg: MaskRCNNConfig | None = None, val=None, progr
         opt.load_state_dict(ck["optimizer"])
         epoch, step, position, history = ck["epoch"], ck["step"], ck["position"], ck["history"]
         best = float(ck.get("best", -1.0))
-        log.info("resuming %s at epoch %d, step %d", out, epoch + 1, step)
+        logger.info("resuming %s at epoch %d, step %d", out, epoch + 1, step)
     amp = device.type == "cuda"
     scaler = torch.amp.GradScaler("cuda") if amp else None
     t0 = time.perf_counter()
@@ -375,13 +370,11 @@ def train_maskrcnn(data, out, cfg: MaskRCNNConfig | None = None, val=None, progr
         return {"architecture": arch, "epoch": epoch, "step": step, "position": position, "history": history,
                 "best": best, "class_names": ds.class_names}
 
-    from surgvision.log import progress as bar
-
     while epoch < cfg.epochs and not stopped:
         order, flips = _epoch_order(len(ds), cfg.seed, epoch)
         model.train()
         batches = range(position, n_batches)
-        for b in bar(batches, f"epoch {epoch + 1}/{cfg.epochs}", enabled=None if progress else False):
+        for b in bar(batches, f"epoch {epoch + 1}/{cfg.epochs}", enabled=show_progress):
             idx = order[b * cfg.batch_size:(b + 1) * cfg.batch_size]
             imgs, targets = _collate([ds.item(int(i), bool(flips[i])) for i in idx])
             imgs = [x.to(device) for x in imgs]
@@ -392,8 +385,8 @@ def train_maskrcnn(data, out, cfg: MaskRCNNConfig | None = None, val=None, progr
                 losses = model(imgs, targets)
                 loss = sum(losses.values())
             if not torch.isfinite(loss):
-                raise InputError(f"training diverged at step {step} (loss {float(loss.detach())}); lower --lr",
-                                 field="--lr")
+                raise InputError(f"training diverged at step {step} (loss {float(loss.detach())}); lower the "
+                                 "learning rate", field="lr")
             opt.zero_grad(set_to_none=True)
             if scaler is not None:
                 scaler.scale(loss).backward()
@@ -408,20 +401,18 @@ def train_maskrcnn(data, out, cfg: MaskRCNNConfig | None = None, val=None, progr
                             **{k: round(float(v.detach()), 5) for k, v in losses.items()}})
             if step % cfg.save_every == 0:
                 _checkpoint(out / "last.pt", model, opt, state())
-                log.info("step %d of %d: loss %.3f (checkpoint written)", step, total, history[-1]["loss"])
+                logger.info("step %d of %d: loss %.3f (checkpoint written)", step, total, history[-1]["loss"])
             if max_steps is not None and step >= max_steps:
                 stopped = True
                 break
         if not stopped:
             epoch, position = epoch + 1, 0
             if val is not None:
-                from surgvision.table.perview import validate
-
-                report, _, _ = validate(det, val, progress=False)
+                report, _, _ = validate_detector(det, val, show_progress=False)
                 history.append({"step": step, "epoch": epoch, "val_box_AP": report["bbox"]["AP"],
                                 "val_box_AP50": report["bbox"]["AP50"], "val_mask_AP": report["segm"]["AP"],
                                 "val_mask_AP50": report["segm"]["AP50"]})
-                log.info("epoch %d: val mask AP50 %.1f", epoch, report["segm"]["AP50"])
+                logger.info("epoch %d: val mask AP50 %.1f", epoch, report["segm"]["AP50"])
                 if report["segm"]["AP50"] > best:
                     best = report["segm"]["AP50"]
                     _checkpoint(out / "best.pt", model, opt, state())
@@ -439,13 +430,7 @@ def train_maskrcnn(data, out, cfg: MaskRCNNConfig | None = None, val=None, progr
 
 def plot_history(history, path) -> None:
     """Training losses per step (and validation mask AP50 per epoch), one PNG written atomically."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from surgvision.io.atomic import atomic_path
-
+    plt = pyplot()
     steps = [h for h in history if "loss" in h]
     vals = [h for h in history if "val_mask_AP50" in h]
     fig, ax = plt.subplots(figsize=(8, 4.5))
@@ -467,6 +452,4 @@ def plot_history(history, path) -> None:
         ax2.legend(loc="upper right")
     ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=100, format="png")
-    plt.close(fig)
+    save_figure(fig, path, dpi=100)

@@ -1,5 +1,5 @@
 """The compiled core of multi-view voting: union-find over polygons, candidate tables (Eq. 2 and
-votes) and the class-assignment loop (steps 1-4). :mod:`surgvision.table.voting` wraps them."""
+votes) and the class-assignment loop (steps 1-4). :mod:`surgvision.mapping.voting` wraps them."""
 
 from __future__ import annotations
 
@@ -80,7 +80,7 @@ def candidate_tables(parent, n, ei, ej, ev, scores, class_ids, n_classes):
 
 @njit(cache=True)
 def assign_core(V, S, assign_first):
-    """The class-assignment loop of :func:`surgvision.table.voting.assign_classes`."""
+    """The class-assignment loop of :func:`surgvision.mapping.voting.assign_classes`."""
     C, K = V.shape
     assignment = np.full(C, -1, np.int64)
     conflict = np.zeros(K, np.bool_)

@@ -34,9 +34,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from surgvision.table.locmap import ViewMap
-from surgvision.table.polyiou import pairwise_iou, quad_stats
-from surgvision.table.voting_kernels import assign_core, candidate_tables, union_edges
+from surgvision.geometry.polygons import pairwise_iou, quad_stats
+from surgvision.mapping.locmap import ViewMap
+from surgvision.mapping.voting_kernels import assign_core, candidate_tables, union_edges
 
 
 @dataclass
@@ -146,7 +146,7 @@ class MultiViewMap:
     Examples
     --------
     >>> import numpy as np
-    >>> from surgvision.table.locmap import ViewMap
+    >>> from surgvision.mapping.locmap import ViewMap
     >>> sq = np.array([[[0, 0], [10, 0], [10, 10], [0, 10]]], float)
     >>> m = MultiViewMap(n_classes=2)
     >>> m.add_view(ViewMap(1, sq, np.array([1]), np.array([0.9])))

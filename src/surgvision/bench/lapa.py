@@ -21,6 +21,14 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+from surgvision.data import dataset
+from surgvision.errors import InputError
+from surgvision.io.atomic import write_json
+from surgvision.pose.evaluate import evaluate
+from surgvision.pose.jobs import detect_job
+from surgvision.pose.lapa import lapa_to_coco
+from surgvision.pose.model import load_model
+from surgvision.pose.train import TrainConfig, train
 
 PAPER_CENTRE_KT20 = {"POSE": 0.580, "FMP": 0.579, "RPMM": 0.667}
 # the paper's LAPA columns: Table 2 (KT-based: shaft K+ 2.0, centre KT 20 px, tips KBB 0.2) and
@@ -34,15 +42,6 @@ LAPA_CONFIG = {"rotation_range_deg": [270, 360], "rotation_step_deg": 5, "flip":
 
 def run_lapa_bench(out, model=None, show_progress=None) -> dict:
     """Train (unless ``model`` is given), detect, evaluate; returns the JSON-ready report."""
-    from surgvision.data import dataset
-    from surgvision.errors import InputError
-    from surgvision.io.atomic import write_json
-    from surgvision.pose.evaluate import evaluate
-    from surgvision.pose.jobs import detect_job
-    from surgvision.pose.model import load_model
-    from surgvision.pose.sznitman2012 import lapa_to_coco
-    from surgvision.pose.train import TrainConfig, train
-
     lapa = dataset("lapa-sznitman-2012")
     if lapa is None:
         raise InputError("lapa-sznitman-2012 not found: set SURGVISION_DATA", field="SURGVISION_DATA")

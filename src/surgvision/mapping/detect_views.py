@@ -9,27 +9,17 @@ atomically), so an interrupted run leaves each capture either as it was or compl
 
 from __future__ import annotations
 
-import hashlib
 import time
 
 import numpy as np
 
+from surgvision.detection import load_detector, model_stamp
 from surgvision.errors import InputError
 from surgvision.io.atomic import write_json
+from surgvision.io.images import read_rgb
 from surgvision.io.jsonfile import read_json
-from surgvision.table.capture import find_captures, read_capture
-
-
-def model_stamp(model_path) -> str:
-    """SHA-256 (first 16 hex digits) of the model's JSON and arrays: which model made a file."""
-    from surgvision.table.perview import resolve_model
-
-    base = resolve_model(model_path)
-    h = hashlib.sha256()
-    for p in sorted(base.parent.glob(base.name + ".*")):
-        if p.suffix in (".json", ".npz", ".pt"):
-            h.update(p.read_bytes())
-    return h.hexdigest()[:16]
+from surgvision.log import progress as bar
+from surgvision.mapping.capture import find_captures, read_capture
 
 
 def detect_capture(cap_path, det, stamp: str, out_name: str = "predictions.json", force: bool = False,
@@ -39,9 +29,6 @@ def detect_capture(cap_path, det, stamp: str, out_name: str = "predictions.json"
     ``top`` = 1 keeps one class per instance: the voting counts each prediction as a detection, so
     the ranked second guesses that COCO AP rewards (``table val``) would be redundant detections
     here (the paper's "redundant" error)."""
-    from surgvision.table.detval import predictions_to_coco
-    from surgvision.table.instruments import read_rgb
-
     cap = read_capture(cap_path)
     raw = read_json(cap.source, "capture")
     stamp = f"{stamp}/top{top}"
@@ -61,7 +48,7 @@ def detect_capture(cap_path, det, stamp: str, out_name: str = "predictions.json"
         t0 = time.perf_counter()
         inst = det.predict(img, top=top)
         times.append(time.perf_counter() - t0)
-        results += predictions_to_coco(inst, v.id)
+        results += inst.to_coco(v.id)
     write_json(cap.root / out_name, results, indent=None)
     raw["predictions"] = out_name
     raw["predicted_by"] = stamp
@@ -70,13 +57,10 @@ def detect_capture(cap_path, det, stamp: str, out_name: str = "predictions.json"
             "median_ms_per_view": round(1e3 * float(np.median(times)), 1)}
 
 
-def detect_dataset(path, model_path, force: bool = False, top: int = 1, progress: bool = True) -> list[dict]:
+def detect_dataset(path, model_path, force: bool = False, top: int = 1, show_progress: bool | None = None) -> list[dict]:
     """:func:`detect_capture` for a capture folder or every capture below ``path``."""
-    from surgvision.log import progress as bar
-    from surgvision.table import perview
-
-    det = perview.load(model_path)
+    det = load_detector(model_path)
     stamp = model_stamp(model_path)
     caps = find_captures(path)
     return [detect_capture(c, det, stamp, force=force, top=top)
-            for c in bar(caps, "captures", enabled=None if progress else False)]
+            for c in bar(caps, "captures", enabled=show_progress)]

@@ -14,6 +14,8 @@ instrument location, possibly with more polygons").
 
 from __future__ import annotations
 
+from surgvision.errors import InputError
+
 
 def same_classes(before: dict, after: dict) -> bool:
     """True when ``after`` keeps every class of ``before`` at the same location, and no other."""
@@ -38,6 +40,11 @@ def mnvc(layouts, min_extra: int = 3) -> int | None:
     int or None
         MNVC (1-based), or None when not converged.
 
+    Raises
+    ------
+    InputError
+        ``min_extra`` is not a whole number >= 0.
+
     Examples
     --------
     Classes change at views 2 and 4, then stay for views 5..8: MNVC is 4.
@@ -46,6 +53,8 @@ def mnvc(layouts, min_extra: int = 3) -> int | None:
     >>> mnvc([a, b, b, c, c, c, c, c])
     4
     """
+    if not isinstance(min_extra, int) or isinstance(min_extra, bool) or min_extra < 0:
+        raise InputError(f"must be a whole number >= 0, got {min_extra!r}", field="min_extra")
     N = len(layouts)
     for n in range(1, N - min_extra + 1):
         ref = layouts[n - 1]

@@ -16,20 +16,20 @@ The shaft direction and the scale are kept as ``shaft_angle`` and ``scale``; the
 from __future__ import annotations
 
 import re
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
 
 from surgvision.errors import InputError
 from surgvision.geometry.rays import ray_exit  # noqa: F401  (also this module's public helper)
+from surgvision.io.images import read_rgb
 from surgvision.log import logger
 from surgvision.pose.model import KEYPOINTS
 
 
 def read_lapa_xml(path) -> list[tuple[int, list]]:
     """``[(position_index, [(row, col, scale, angle), ...]), ...]`` from a LAPA XML file."""
-    import xml.etree.ElementTree as ET
-
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8", errors="replace")
@@ -102,8 +102,6 @@ def field_of_view(image) -> tuple[int, int, int, int]:
 
 def lapa_to_coco(xml_path, images_dir) -> dict:
     """COCO keypoints of a LAPA annotation file and its frames (see the module docstring)."""
-    from surgvision.pose.frames import read_image
-
     images_dir = Path(images_dir)
     images, anns = [], []
     K = len(KEYPOINTS)
@@ -111,7 +109,7 @@ def lapa_to_coco(xml_path, images_dir) -> dict:
         f = images_dir / f"{idx:06d}.png"
         if not f.is_file():
             raise InputError(f"frame {idx} has no image {f.name}", source=images_dir)
-        img = read_image(f)
+        img = read_rgb(f)
         h, w = img.shape[:2]
         fov = field_of_view(img)
         images.append({"id": idx, "file_name": f.name, "width": w, "height": h, "fov": list(fov)})

@@ -23,7 +23,10 @@ from pathlib import Path
 import numpy as np
 
 from surgvision.errors import InputError
-from surgvision.log import logger as log
+from surgvision.io.coco import encode_mask
+from surgvision.io.images import read_image_size, read_mask, read_rgb
+from surgvision.io.jsonfile import read_json
+from surgvision.log import logger
 
 _INST = re.compile(r"^inst_(\d+)$")
 _PHOTO = re.compile(r"^inst_(\d+)_\d+\.png$", re.IGNORECASE)
@@ -36,30 +39,6 @@ class SingleView:
     image: Path
     mask: Path
     class_id: int
-
-
-def read_rgb(path) -> np.ndarray:
-    """An image as ``H x W x 3`` RGB uint8; a corrupt or missing file raises :class:`InputError`."""
-    import cv2
-
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise InputError("unreadable or corrupt image", source=path)
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-
-
-def read_mask(path, shape=None, binary: bool = True) -> np.ndarray:
-    """A mask or label image as ``H x W`` uint8 (binary: 0/1); checked against ``shape``."""
-    import cv2
-
-    m = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if m is None:
-        raise InputError("unreadable or corrupt mask", source=path)
-    if m.ndim == 3:
-        m = m[..., 0]
-    if shape is not None and m.shape != tuple(shape[:2]):
-        raise InputError(f"mask is {m.shape[1]}x{m.shape[0]}, its image is {shape[1]}x{shape[0]}", source=path)
-    return (m > 0).astype(np.uint8) if binary else m.astype(np.uint8)
 
 
 def list_singles(folder) -> tuple[list[SingleView], list[Path], list[str]]:
@@ -92,7 +71,7 @@ def list_singles(folder) -> tuple[list[SingleView], list[Path], list[str]]:
                 renamed.add(f"inst_{k - 1:02d}")
             views.append(SingleView(q, m, k))
         if renamed:
-            log.warning("%s: photos named %s; labelled by their file names, not the folder",
+            logger.warning("%s: photos named %s; labelled by their file names, not the folder",
                         p, ", ".join(sorted(renamed)))
     if [int(_INST.match(p.name).group(1)) for p in classes] != list(range(len(classes))):
         raise InputError("class folders must be inst_00 .. inst_{n-1} without gaps", source=root)
@@ -111,8 +90,6 @@ def label_images_to_coco(folder, n_classes: int | None = None) -> tuple[dict, li
     """COCO instances of a label-image folder (one instance per class present in an image).
 
     Returns the COCO dict (image ids 1.., file names relative to ``folder``) and the image paths."""
-    from surgvision.io.coco import encode_mask
-
     root = Path(folder)
     if not root.is_dir():
         raise InputError("folder not found", source=root)
@@ -126,12 +103,7 @@ def label_images_to_coco(folder, n_classes: int | None = None) -> tuple[dict, li
         mpath = root / "masks" / q.name
         if not mpath.is_file():
             raise InputError("image without its label image", source=q, field=f"masks/{q.name}")
-        import cv2
-
-        shape = cv2.imread(str(q), cv2.IMREAD_UNCHANGED)
-        if shape is None:
-            raise InputError("unreadable or corrupt image", source=q)
-        lab = read_mask(mpath, shape.shape, binary=False)
+        lab = read_mask(mpath, read_image_size(q), binary=False)
         out_images.append({"id": k, "file_name": q.name, "height": int(lab.shape[0]), "width": int(lab.shape[1])})
         for c in np.unique(lab):
             if c == 0:
@@ -148,3 +120,60 @@ def label_images_to_coco(folder, n_classes: int | None = None) -> tuple[dict, li
     n = n_classes or max_id
     cats = [{"id": c, "name": f"inst_{c - 1:02d}"} for c in range(1, n + 1)]
     return {"images": out_images, "annotations": anns, "categories": cats}, images
+
+
+@dataclass
+class TrainingSample:
+    """An annotated training image: ``name`` for messages, ``files`` whose size and time key the
+    feature cache, ``load()`` -> ``(rgb, [(mask, class id), ...])``."""
+
+    name: object
+    files: tuple
+    load: object
+
+
+def labelled_samples(folder, require_empty: bool = True):
+    """Training samples of a label-image folder: ``(samples, empty-table images, class names)``.
+
+    Class names come from ``compose.json`` or ``annotations.json`` when present, else
+    ``inst_XX`` for ids 1..max."""
+    root = Path(folder)
+    images = sorted((q for q in root.iterdir() if q.suffix.lower() == ".png"),
+                    key=lambda q: [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", q.name)])
+    if not images:
+        raise InputError("no .png images", source=root)
+    samples, empty, max_id = [], [], 0  # empty: images without instruments (the empty tables)
+    for q in images:
+        m = root / "masks" / q.name
+        if not m.is_file():
+            raise InputError("image without its label image", source=q, field=f"masks/{q.name}")
+        ids = np.unique(read_mask(m, binary=False))
+        ids = ids[ids > 0]
+        if not ids.size:
+            empty.append(q)
+            continue
+        max_id = max(max_id, int(ids.max()))
+
+        def load(q=q, m=m):
+            im = read_rgb(q)
+            lab = read_mask(m, im.shape, binary=False)
+            return im, [(lab == c, int(c)) for c in np.unique(lab) if c > 0]
+
+        samples.append(TrainingSample(q, (q, m), load))
+    if require_empty and not empty:
+        raise InputError("no image without instruments: the cloth model needs empty tables "
+                         "('table compose' writes some)", source=root)
+    names = None
+    for meta_file in ("compose.json", "annotations.json"):
+        if (root / meta_file).is_file():
+            meta = read_json(root / meta_file, "dataset metadata")
+            if not isinstance(meta, dict):
+                raise InputError("expected an object", root / meta_file)
+            names = meta.get("class_names") if meta_file == "compose.json" else \
+                [c.get("name") for c in sorted(meta.get("categories", []), key=lambda c: c.get("id", 0))]
+            if not isinstance(names, list) or not all(isinstance(n, str) for n in names) or len(names) < max_id:
+                raise InputError(f"class names must be strings covering ids 1..{max_id}", root / meta_file,
+                                 "class_names" if meta_file == "compose.json" else "categories")
+            break
+    names = names or [f"inst_{c:02d}" for c in range(max_id)]
+    return samples, empty, names

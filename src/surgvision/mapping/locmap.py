@@ -14,12 +14,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 from surgvision.geometry.camera import PinholeCamera, lookup_points, valid_depth
 from surgvision.geometry.plane import Plane
+from surgvision.geometry.polygons import orient_ccw
 from surgvision.geometry.poses import transform_points
-from surgvision.table.polyiou import orient_ccw
 
 
 @dataclass
@@ -68,8 +69,6 @@ def mask_rectangle(mask) -> np.ndarray:
     Pixel centres of the mask are enclosed, widened by half a pixel on each side so that a one-pixel
     wide mask still has an area.
     """
-    import cv2
-
     pts = cv2.findNonZero(np.ascontiguousarray(mask, dtype=np.uint8))
     if pts is None:
         raise ValueError("empty mask")
@@ -166,8 +165,6 @@ def _convex_quad(uv) -> np.ndarray | None:
     Depth noise can make the lifted quadrilateral non-convex or self-intersecting; then its convex
     hull is used (a triangle repeats a vertex), which keeps matching exact for convex polygons.
     """
-    import cv2
-
     hull = cv2.convexHull(np.asarray(uv, np.float32)).reshape(-1, 2).astype(float)
     if len(hull) < 3:
         return None

@@ -56,21 +56,30 @@ counterpart with the same output (instance masks, class ids, scores). Steps and 
 
 from __future__ import annotations
 
+import hashlib
 import time
-from dataclasses import dataclass
+import zlib
 from pathlib import Path
 
+import cv2
 import numpy as np
+from scipy.optimize import linear_sum_assignment
+from sklearn.linear_model import LogisticRegression
 
+from surgvision.detection.datasets import TrainingSample
+from surgvision.detection.instances import Instances
 from surgvision.errors import InputError
-from surgvision.log import logger as log
+from surgvision.features.fhog import fhog
+from surgvision.io.atomic import atomic_path, write_json
+from surgvision.io.images import is_black, read_mask, read_rgb
+from surgvision.io.modelfile import read_class_names, read_meta, read_npz, write_npz
+from surgvision.log import logger
 from surgvision.log import progress as progress_
 
 FORMAT = "surgvision-classical-detector"
 VERSION = 3  # 2: a second head for instances cut by the image frame, two alignments; 3: border ensemble
 CROP = (48, 160)
 MEDIAN_KERNEL = 31  # cells of the 4x-reduced image: ~120 px
-BLACK = 25    # max(R, G, B) below this: no colour information (depth hole)
 # step 5: a head for instances inside the view and one for instances cut by its frame; step 7: the
 # border head is an ensemble. A model's head axis is [interior, border member 1, ..., member K].
 BORDER_MEMBERS = 5
@@ -81,35 +90,14 @@ MASK_FACTOR = 1.5  # an instance's output mask: its pixels beyond this times the
 
 
 
-@dataclass
-class Instances:
-    """Per-view predictions: ``masks`` (n, H, W) bool, ``class_ids`` (n,) int, ``scores`` (n,)."""
-
-    masks: np.ndarray
-    class_ids: np.ndarray
-    scores: np.ndarray
-
-
 def _lab(image) -> np.ndarray:
-    import cv2
-
     return cv2.cvtColor(cv2.GaussianBlur(image, (3, 3), 0), cv2.COLOR_RGB2LAB)
-
-
-def is_black(image, level: int = BLACK) -> np.ndarray:
-    """Pixels without colour information (max(R, G, B) < ``level``, by default :data:`BLACK`:
-    the depth holes). Channel by channel: numpy's ``max(axis=2)`` over a uint8 image took 7 ms
-    per 640 x 480 view, this 0.6 ms."""
-    im = np.asarray(image)
-    return np.maximum(np.maximum(im[..., 0], im[..., 1]), im[..., 2]) < level
 
 
 def cloth_distance(image, kernel: int = MEDIAN_KERNEL) -> np.ndarray:
     """Per pixel, the Lab distance (lightness weighted 0.7) to the local cloth colour: the median
     of a ``kernel``-cell window on the image reduced 4 times (about 120 pixels: wider than any
     instrument, so the median is cloth)."""
-    import cv2
-
     lab = _lab(image).astype(np.float32)
     small = cv2.resize(lab, None, fx=0.25, fy=0.25, interpolation=cv2.INTER_AREA)
     bg = np.stack([cv2.medianBlur(np.ascontiguousarray(small[..., c]).astype(np.uint8), kernel)
@@ -133,8 +121,6 @@ def foreground(image, threshold: float, distance=None) -> np.ndarray:
     """Boolean map of pixels away from the local cloth colour (step 1). Near-black pixels (depth
     holes) next to the foreground join it; then a 3x3 opening and a 7x7 closing. ``distance``:
     :func:`cloth_distance` of ``image`` where the caller has it."""
-    import cv2
-
     black = is_black(image)
     d = cloth_distance(image) if distance is None else distance
     fg = ((d > threshold) & ~black).astype(np.uint8)
@@ -147,8 +133,6 @@ def foreground(image, threshold: float, distance=None) -> np.ndarray:
 
 def components(fg, min_area: int = 150) -> list[np.ndarray]:
     """Connected components of a foreground map with at least ``min_area`` pixels (step 2)."""
-    import cv2
-
     n, lab, stats, _ = cv2.connectedComponentsWithStats(fg.astype(np.uint8), connectivity=8)
     return [lab == k for k in range(1, n) if stats[k, cv2.CC_STAT_AREA] >= min_area]
 
@@ -165,8 +149,6 @@ def instance_masks(image, threshold: float, min_area: int = 150) -> list[tuple[n
     147 reach 0.5 (1.5 and 2 times the threshold gave 149 and 144 at 0.5). The classifier reads
     the component: trained and tested on the narrowed masks, it named fewer right (mask AP50
     71.9 instead of 78.4)."""
-    import cv2
-
     d = cloth_distance(image)
     strong = (d > MASK_FACTOR * threshold) | is_black(image)
     out = []
@@ -191,8 +173,6 @@ def _canonical(image, mask, align: int = 0):
     """The instance turned so that its long axis is horizontal, cut to CROP; returns crop, mask
     crop, (long, short). The axis is that of the minimal-area rectangle (``align`` 0) or the
     principal axis of the mask's pixels (1); see step 3."""
-    import cv2
-
     ys, xs = np.nonzero(mask)
     pts = np.stack([xs, ys], axis=1).astype(np.float32)
     if ALIGNMENTS[align] == "rectangle":
@@ -226,8 +206,6 @@ def instance_features(image, mask) -> np.ndarray:
     to OpenCV's fixed-point warp coordinates (1/32 px, which depend on the offset and can move a
     boundary pixel of the nearest-neighbour mask warp), at a fraction of the cost: the
     whole-image colour conversion per instance was most of the prediction time."""
-    import cv2
-
     m8 = np.asarray(mask).astype(np.uint8)
     x, y, w, h = cv2.boundingRect(m8)
     H, W = m8.shape
@@ -237,10 +215,6 @@ def instance_features(image, mask) -> np.ndarray:
 
 
 def _instance_features(image, mask, align) -> np.ndarray:
-    import cv2
-
-    from surgvision.features.fhog import fhog
-
     crop, mcrop, (long_, short) = _canonical(image, mask, align)
     area = float(mask.sum())
     contours, hier = cv2.findContours(mask.astype(np.uint8), cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
@@ -290,8 +264,6 @@ def _sample_rng(name, seed: int = 0) -> np.random.Generator:
     """The cuts of a training image depend on ``seed`` and on the image's file name and folder
     only (not on how the dataset's path is spelled), so a resumed or reordered training draws the
     same ones."""
-    import zlib
-
     p = Path(str(name))
     return np.random.default_rng([int(seed), zlib.crc32(f"{p.parent.name}/{p.name}".encode())])
 
@@ -300,16 +272,6 @@ def _match(comps, gt_mask):
     """Index of the component with the largest IoU with ``gt_mask``, and the IoUs."""
     ious = np.array([(c & gt_mask).sum() / max((c | gt_mask).sum(), 1) for c in comps])
     return (int(np.argmax(ious)) if len(ious) else -1), ious
-
-
-@dataclass
-class TrainingSample:
-    """An annotated training image: ``name`` for messages, ``files`` whose size and time key the
-    feature cache, ``load()`` -> ``(rgb, [(mask, class id), ...])``."""
-
-    name: object
-    files: tuple
-    load: object
 
 
 class _FeatureCache:
@@ -322,8 +284,6 @@ class _FeatureCache:
         self.key = f"{VERSION}|{seed}|{members}|{CROP}|{min_area}|{threshold!r}|{TRUNCATIONS}|{EDGE}|{ALIGNMENTS}"
 
     def _path(self, smp) -> Path:
-        import hashlib
-
         h = hashlib.sha256(self.key.encode())
         for f in smp.files:
             st = Path(f).stat()
@@ -341,8 +301,6 @@ class _FeatureCache:
             return None  # a damaged cache entry is recomputed
 
     def put(self, smp, got) -> None:
-        from surgvision.io.atomic import atomic_path
-
         with atomic_path(self._path(smp)) as tmp:
             with open(tmp, "wb") as f:
                 np.savez(f, X=got[0], y=got[1], border=got[2], member=got[3], missed=np.int64(got[4]))
@@ -373,11 +331,9 @@ class ClassicalDetector:
         self.mean = self.scale = self.coef = self.intercept = None
 
     # -- learning ---------------------------------------------------------------------------
-    def fit(self, views, backgrounds, C: float = 0.05, seed: int = 0, progress: bool = False, cache=None):
-        """Learn from single-instrument views (:func:`surgvision.table.instruments.list_singles`):
+    def fit(self, views, backgrounds, C: float = 0.05, seed: int = 0, show_progress: bool | None = None, cache=None):
+        """Learn from single-instrument views (:func:`surgvision.detection.datasets.list_singles`):
         each photo is a sample with one instrument (:meth:`fit_samples`)."""
-        from surgvision.table.instruments import read_mask, read_rgb
-
         def load(v):
             im = read_rgb(v.image)
             gt = read_mask(v.mask, im.shape).astype(bool)
@@ -386,9 +342,9 @@ class ClassicalDetector:
             return im, [(gt, v.class_id)]
 
         samples = [TrainingSample(v.image, (v.image, v.mask), lambda v=v: load(v)) for v in views]
-        return self.fit_samples(samples, backgrounds, C, seed, progress, cache)
+        return self.fit_samples(samples, backgrounds, C, seed, show_progress, cache)
 
-    def fit_samples(self, samples, backgrounds, C: float = 0.05, seed: int = 0, progress: bool = False,
+    def fit_samples(self, samples, backgrounds, C: float = 0.05, seed: int = 0, show_progress: bool | None = None,
                     cache=None):
         """Learn from annotated images and empty tables.
 
@@ -403,8 +359,6 @@ class ClassicalDetector:
 
         ``cache``: a folder for each sample's features, so that an interrupted training resumes
         where it stopped (the features are most of the time); removed by the caller when done."""
-        from surgvision.table.instruments import read_rgb
-
         t0 = time.perf_counter()
         bg_images = [read_rgb(p) for p in backgrounds]
         self.threshold = fit_threshold(bg_images)
@@ -412,7 +366,7 @@ class ClassicalDetector:
         store = _FeatureCache(cache, self.threshold, self.min_area, seed, K) if cache is not None else None
         X, y, border, member = [], [], [], []
         missed = 0
-        for smp in (progress_(samples, "training images") if progress else samples):
+        for smp in progress_(samples, "training images", enabled=show_progress):
             got = store.get(smp) if store is not None else None
             if got is None:
                 rngs = [_sample_rng(smp.name, seed * K + m) for m in range(K)]
@@ -446,7 +400,7 @@ class ClassicalDetector:
                       "cut_by_the_frame": int(((y > 0) & border & common).sum()) // 4,
                       "truncations_per_instance": TRUNCATIONS, "border_members": K,
                       "seconds": round(time.perf_counter() - t0, 1)}
-        log.info("classical detector: %s", self.stats)
+        logger.info("classical detector: %s", self.stats)
         return self
 
     def _fit_head(self, X, y, C, seed, start=None):
@@ -456,8 +410,6 @@ class ClassicalDetector:
         for L-BFGS in float32 (0.6 times its float64 time), coefficients within 0.011 of it
         (their largest is about 1). ``start``: a fitted head on the same classes to start from
         (the border members, step 7: 11 instead of 17 Newton iterations for one of them)."""
-        from sklearn.linear_model import LogisticRegression
-
         mean = X.mean(axis=0, dtype=np.float64)
         scale = X.std(axis=0, dtype=np.float64) + 1e-6
         clf = LogisticRegression(C=C, solver="newton-cg", max_iter=3000, random_state=seed)
@@ -568,9 +520,6 @@ class ClassicalDetector:
     # -- files ------------------------------------------------------------------------------
     def save(self, path) -> tuple[Path, Path]:
         """``path.npz`` (arrays) and ``path.json`` (versioned metadata), both written atomically."""
-        from surgvision.io.atomic import atomic_path, write_json
-        from surgvision.io.modelfile import write_npz
-
         base = Path(path).with_suffix("")
         base.parent.mkdir(parents=True, exist_ok=True)
         with atomic_path(base.with_suffix(".npz")) as tmp:
@@ -591,8 +540,6 @@ def unique_scores(P, demote: float = 0.5) -> np.ndarray:
     probabilities, scipy's Hungarian solver); a matched pair keeps its probability and every other
     pair is multiplied by ``demote``, so it stays a ranked guess but below the matched ones.
     Instances beyond the number of classes are left unmatched."""
-    from scipy.optimize import linear_sum_assignment
-
     P = np.asarray(P, np.float64)
     S = P * demote
     if P.size:
@@ -603,8 +550,6 @@ def unique_scores(P, demote: float = 0.5) -> np.ndarray:
 
 def load_classical(path) -> ClassicalDetector:
     """Read and validate a model written by :meth:`ClassicalDetector.save`."""
-    from surgvision.io.modelfile import read_class_names, read_meta, read_npz
-
     base = Path(path).with_suffix("")
     jpath, npath = base.with_suffix(".json"), base.with_suffix(".npz")
     meta = read_meta(jpath, FORMAT, VERSION, "detector")

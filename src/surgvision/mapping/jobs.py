@@ -6,13 +6,17 @@ from pathlib import Path
 
 import numpy as np
 
+from surgvision.batch import InProcess, TaskFailure
+from surgvision.errors import InputError
 from surgvision.io.atomic import write_json
 from surgvision.io.geojson import location_map_geojson, write_geojson
 from surgvision.log import logger
-from surgvision.table.capture import read_capture
-from surgvision.table.evaluate import evaluate_run, match_errors, summarize
-from surgvision.table.groundtruth import ground_truth
-from surgvision.table.pipeline import lift_capture, map_capture, vote_incrementally
+from surgvision.mapping.capture import find_captures, read_capture
+from surgvision.mapping.convergence import mnvc
+from surgvision.mapping.evaluate import evaluate_run, match_errors, summarize
+from surgvision.mapping.groundtruth import ground_truth
+from surgvision.mapping.pipeline import lift_capture, map_capture, vote_incrementally
+from surgvision.mapping.plot import plot_location_map
 
 
 def map_job(capture, out: Path, match_iou: float = 0.3, radius: int = 4, plot: bool = True,
@@ -42,15 +46,11 @@ def map_job(capture, out: Path, match_iou: float = 0.3, radius: int = 4, plot: b
                "rejected": len(run.rejected()), "conflicts": [cap.classes[k] for k in final.conflicts]}
     report = None
     if gt is not None:
-        from surgvision.table.convergence import mnvc
-
         cls, polys = final.instruments()
         report = match_errors(cls, polys, gt[0], gt[1], eval_iou)
         summary["errors"] = report.counts()
         summary["mnvc"] = mnvc([fm.class_layout() for fm in run.maps])
     if plot:
-        from surgvision.table.plot import plot_location_map
-
         plot_location_map(out / "location_map.png", final, cap.classes, *(gt or (None, None)), report,
                           title=f"{cap.name}: multi-view voting, {final.n_views} views")
     return summary
@@ -65,8 +65,6 @@ def _evaluate_capture(path, st):
     maps = vote_incrementally(vms, len(cap.classes), st["match_iou"], st["assign_first"])
     res = evaluate_run(cap.name, vms, maps, gcls, gpolys, st["eval_iou"])
     if st["plots_to"] is not None:
-        from surgvision.table.plot import plot_location_map
-
         out = Path(st["plots_to"])
         at = (res.mnvc or len(maps)) - 1
         plot_location_map(out / f"{cap.name}_map.png", maps[at], cap.classes, gcls, gpolys, res.multi,
@@ -86,10 +84,6 @@ def evaluate_dataset(dataset, match_iou: float = 0.3, eval_iou: float = 0.3, rad
     With ``keep_going`` a capture with bad input is listed in ``doc["failures"]`` (file and reason)
     and the others are still evaluated; otherwise the first bad capture raises.
     """
-    from surgvision.batch import InProcess, TaskFailure
-    from surgvision.errors import InputError
-    from surgvision.table.capture import find_captures
-
     settings = {"match_iou": match_iou, "eval_iou": eval_iou, "radius": radius, "gt_kind": gt_kind,
                 "assign_first": assign_first, "plots_to": str(out) if (out is not None and plots) else None}
     paths = find_captures(dataset)
@@ -152,10 +146,6 @@ def _sweep_capture(path, st) -> tuple[str, dict]:
 def sweep_dataset(dataset, thresholds, eval_iou: float = 0.3, radius: int = 4, show_progress=None,
                   assign_first: bool = True, executor=None) -> dict:
     """Fig. 6: correct instruments after each view, per matching threshold, per arrangement."""
-    from surgvision.batch import InProcess, TaskFailure
-    from surgvision.errors import InputError
-    from surgvision.table.capture import find_captures
-
     st = {"thresholds": list(thresholds), "eval_iou": eval_iou, "radius": radius, "assign_first": assign_first}
     correct = {t: [] for t in thresholds}
     names = []

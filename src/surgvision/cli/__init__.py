@@ -1,0 +1,65 @@
+"""The ``surgvision`` command: ``TASK MODE`` verbs (``surgvision table map``, ``surgvision pose train``).
+
+One module per verb group (:mod:`.table`, :mod:`.pose`, :mod:`.bench`, :mod:`.demo`), each with its
+parser and thin commands; the work is in the library. Errors from bad input print one line
+(``surgvision: error: <file>: <field>: <what>``) and exit 2; the verbs import the library only
+when they run, so that ``surgvision --help`` is instant.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+from surgvision import __version__
+from surgvision.cli import bench, demo, pose, table
+from surgvision.cli._common import with_flags
+from surgvision.errors import InputError, SurgvisionError
+from surgvision.log import setup_logging
+
+# fields of library errors about arguments (no file) -> the flags that set them
+FLAGS = {"workers": "--workers", "scheduler": "--scheduler", "instruments": "--instruments",
+         "per_image": "--per-image", "profile": "--profile", "images": "--images", "poses": "--poses",
+         "metrics": "--metrics", "negatives": "--negatives"}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The parser of every verb."""
+    p = argparse.ArgumentParser(prog="surgvision", description="Surgical instrument detection and pose.")
+    p.add_argument("--version", action="version", version=f"surgvision {__version__}")
+    p.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
+    sub = p.add_subparsers(dest="task", metavar="TASK")
+    demo.register(sub)
+    table.register(sub)
+    pose.register(sub)
+    bench.register(sub)
+    return p
+
+
+def main(argv=None) -> int:
+    """Run the command line ``argv`` (default ``sys.argv[1:]``); returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    setup_logging(args.verbose)
+    if not hasattr(args, "func"):
+        sub = {"table": "table", "bench": "bench", "pose": "pose"}.get(getattr(args, "task", None))
+        parser.parse_args(([sub] if sub else []) + ["--help"])
+        return 2
+    try:
+        return args.func(args)
+    except SurgvisionError as e:
+        if isinstance(e, InputError) and e.source is None:
+            e = with_flags(e, FLAGS)
+        print(f"surgvision: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("surgvision: interrupted; finished outputs are kept, run again to resume", file=sys.stderr)
+        return 130
+    except BrokenPipeError:  # output piped into `head` and the like: stop quietly, as Unix tools do
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
+
+
+if __name__ == "__main__":
+    sys.exit(main())

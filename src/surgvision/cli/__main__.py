@@ -1,0 +1,8 @@
+"""``python -m surgvision.cli``: the same as the ``surgvision`` command."""
+
+import sys
+
+from surgvision.cli import main
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,127 @@
+"""``surgvision pose MODE``: tool pose in surgical video (RPMM): detect, evaluate, train, simulate,
+convert. Parsing and calls only."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from surgvision.cli._common import add_batch_args, executor, nonneg_int, positive_int
+from surgvision.errors import InputError
+
+
+def cmd_detect(args) -> int:
+    from surgvision.pose.jobs import detect_job
+    from surgvision.pose.model import load_model
+
+    model = load_model(args.model)
+    with executor(args) as ex:
+        s = detect_job(model, args.images, Path(args.out), args.gt, Path(args.plot) if args.plot else None,
+                       args.threshold, args.top, args.det_mode, overlap=args.overlap, executor=ex)
+    print(f"{s['detections']} detections in {s['frames']} frames; wrote {args.out}")
+    if s["failures"]:
+        raise InputError(f"{len(s['failures'])} input(s) failed, the rest is in {args.out}: "
+                         + "; ".join(s["failures"]))
+    return 0
+
+
+def cmd_evaluate(args) -> int:
+    from surgvision.io.atomic import write_json
+    from surgvision.pose.evaluate import evaluate, format_report, plot_curves, select_metrics
+
+    doc = evaluate(args.gt, args.pred)
+    if args.metrics:
+        doc = select_metrics(doc, args.metrics)
+    if args.plot:
+        plot_curves(doc, Path(args.plot) / "recall.png")
+        write_json(Path(args.plot) / "metrics.json", doc)
+    print(json.dumps(doc) if args.json else format_report(doc))
+    return 0
+
+
+def cmd_train(args) -> int:
+    from surgvision.pose.train import TrainConfig, read_config, train
+
+    cfg = read_config(args.config) if args.config else TrainConfig()
+    if args.seed is not None:
+        cfg.seed = args.seed
+    with executor(args) as ex:
+        rep = train(args.coco, args.images, Path(args.out), args.negatives, cfg, args.run, show_progress=None,
+                    executor=ex)
+    t = rep["times_s"]
+    print(f"{rep['positives']} positives, {rep['end_effector_types']} end-effector types, {rep['shaft_types']} shaft "
+          f"types ({rep['template_cells']} x {rep['template_cells']} cells), {len(rep['rounds'])} rounds")
+    print("  time per stage: " + ", ".join(f"{k} {v:.1f} s" for k, v in t.items()))
+    print(f"wrote {rep['model']} (+ .json); run folder {rep['run_dir']}")
+    return 0
+
+
+def cmd_simulate(args) -> int:
+    from surgvision.sim.video import simulate_video
+
+    ann = simulate_video(args.out, args.frames, args.seed, args.tools)
+    print(f"wrote {args.frames} frames with {args.tools} tool(s) and {ann}")
+    return 0
+
+
+def cmd_convert(args) -> int:
+    from surgvision.io.atomic import write_json
+    from surgvision.pose.lapa import lapa_to_coco
+
+    doc = lapa_to_coco(args.xml, args.images)
+    write_json(args.out, doc, indent=None)
+    print(f"{len(doc['images'])} frames, {len(doc['annotations'])} tools; wrote {args.out}")
+    return 0
+
+
+def register(sub) -> None:
+    """Add ``pose`` and its modes to the top-level subparsers ``sub``."""
+    po = sub.add_parser("pose", help="tool pose in surgical video (rigid part mixtures model)")
+    ps = po.add_subparsers(dest="mode", metavar="MODE")
+    pd = ps.add_parser("detect", help="detect tools in images, folders of frames or videos; COCO keypoint results")
+    pd.add_argument("model", help="model path without suffix (MODEL.npz + MODEL.json)")
+    pd.add_argument("images", nargs="+", help="image files, folders of frames, or video files")
+    pd.add_argument("--out", required=True, help="results JSON")
+    pd.add_argument("--gt", help="COCO keypoints file whose image ids the results use")
+    pd.add_argument("--plot", help="folder for overlays (box, shaft, keypoints)")
+    pd.add_argument("--threshold", type=float, default=float("-inf"),
+                    help="drop candidates scoring below")
+    pd.add_argument("--top", type=nonneg_int, default=1, help="detections kept per frame (0 = all after NMS)")
+    pd.add_argument("--overlap", type=float, default=0.1, help="NMS overlap threshold (paper: 0.1)")
+    add_batch_args(pd)
+    pd.add_argument("--mode", default="full", choices=["full", "end_effector", "shaft"], dest="det_mode",
+                    help="full model, end-effector only (0 sub-parts) or shaft only")
+    pd.set_defaults(func=cmd_detect)
+
+    pe = ps.add_parser("evaluate", help="KT, KBB, APK and K+ of COCO keypoint results against annotations")
+    pe.add_argument("--gt", required=True, help="COCO keypoints annotations")
+    pe.add_argument("--pred", required=True, help="results of 'pose detect' (or any COCO keypoint results)")
+    pe.add_argument("--plot", help="folder for recall curves and metrics.json")
+    pe.add_argument("--json", action="store_true")
+    pe.add_argument("--metrics", help="comma-separated subset of kt,kbb,apk,pcp,kplus (default all)")
+    pe.set_defaults(func=cmd_evaluate)
+
+    pt = ps.add_parser("train", help="learn a model from COCO keypoint annotations (SVM + hard-negative mining)")
+    pt.add_argument("--coco", required=True, help="COCO keypoints of the training frames")
+    pt.add_argument("--images", required=True, help="folder of the frames the annotations name")
+    pt.add_argument("--negatives", help="folder of images without tools (default: scikit-image's sample images)")
+    pt.add_argument("--config", help="YAML (or JSON) settings; see surgvision.pose.train.TrainConfig")
+    pt.add_argument("--seed", type=int, help="overrides the configuration's seed")
+    pt.add_argument("--run", help="run folder (default OUT.run): configuration, curves, pictures, resumable state")
+    pt.add_argument("--out", required=True, help="model path without suffix (writes OUT.npz + OUT.json)")
+    add_batch_args(pt)
+    pt.set_defaults(func=cmd_train)
+
+    pm = ps.add_parser("simulate", help="synthetic tool video (frames + COCO keypoints) for tests and demos")
+    pm.add_argument("out", help="output folder")
+    pm.add_argument("--frames", type=positive_int, default=120)
+    pm.add_argument("--seed", type=int, default=0)
+    pm.add_argument("--tools", type=int, choices=[1, 2], default=1)
+    pm.set_defaults(func=cmd_simulate)
+
+    pc = ps.add_parser("convert", help="dataset annotations to COCO keypoints")
+    pc.add_argument("format", choices=["lapa"], help="the source layout (LAPA: Sznitman et al. 2012)")
+    pc.add_argument("xml", help="the annotation file (train.xml, test.xml)")
+    pc.add_argument("--images", required=True, help="folder with the NNNNNN.png frames")
+    pc.add_argument("--out", required=True, help="COCO keypoints JSON")
+    pc.set_defaults(func=cmd_convert)

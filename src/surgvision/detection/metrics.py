@@ -1,0 +1,100 @@
+"""COCO box and mask AP of per-view instrument predictions (pycocotools), per class and overall."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import time
+
+import numpy as np
+from pycocotools import mask as mask_utils
+from pycocotools.coco import COCO
+from pycocotools.cocoeval import COCOeval
+
+from surgvision.detection.datasets import label_images_to_coco
+from surgvision.io.images import read_rgb
+from surgvision.log import progress as bar
+
+
+def coco_ap(gt: dict, results: list[dict]) -> dict:
+    """AP (IoU 0.5:0.95), AP50 and per-class AP for ``bbox`` and ``segm``, in percent.
+
+    Per-class AP is COCOeval's precision averaged over recall and IoU thresholds for that class
+    (all areas, 100 detections); classes without ground truth are left out."""
+    quiet = io.StringIO()
+    with contextlib.redirect_stdout(quiet):
+        cg = COCO()
+        cg.dataset = {k: v for k, v in gt.items()}
+        cg.createIndex()
+        cd = cg.loadRes(results) if results else None
+    out = {}
+    names = {c["id"]: c["name"] for c in gt["categories"]}
+    for kind in ("bbox", "segm"):
+        if cd is None:
+            out[kind] = {"AP": 0.0, "AP50": 0.0, "per_class_AP": {}}
+            continue
+        ev = COCOeval(cg, cd, kind)
+        with contextlib.redirect_stdout(quiet):
+            ev.evaluate()
+            ev.accumulate()
+            ev.summarize()
+        prec = ev.eval["precision"]  # (T, R, K, A, M)
+        per = {}
+        for k, cid in enumerate(ev.params.catIds):
+            p = prec[:, :, k, 0, -1]
+            if (p > -1).any():
+                per[names[cid]] = round(float(p[p > -1].mean()) * 100, 1)
+        out[kind] = {"AP": round(float(ev.stats[0]) * 100, 1), "AP50": round(float(ev.stats[1]) * 100, 1),
+                     "per_class_AP": per, "pr50": _pr_curve(prec, 0), "pr75": _pr_curve(prec, 5)}
+    return out
+
+
+def _pr_curve(prec, t: int) -> list:
+    """COCOeval's interpolated precision at the 101 recall points for IoU threshold index ``t``
+    (0 = 0.5, 5 = 0.75), averaged over the classes that have ground truth; -1 where no class
+    reaches that recall. Its mean (with -1 as 0) is that threshold's AP."""
+    p = prec[t, :, :, 0, -1]  # (R, K)
+    has = (p > -1).any(axis=0)
+    if not has.any():
+        return []
+    return [round(float(v), 4) for v in np.where(p[:, has] > -1, p[:, has], 0).mean(axis=1)]
+
+
+def validate_detector(det, data, show_progress: bool | None = None) -> tuple[dict, dict, list[dict]]:
+    """COCO box and mask AP of ``det`` on a label-image folder; returns (report, gt, results)."""
+    gt, paths = label_images_to_coco(data, len(det.class_names))
+    gt["categories"] = [{"id": c + 1, "name": n} for c, n in enumerate(det.class_names)]
+    results, times = [], []
+    for im, p in zip(gt["images"], bar(paths, "views", enabled=show_progress)):
+        img = read_rgb(p)
+        t0 = time.perf_counter()
+        inst = det.predict(img)
+        times.append(time.perf_counter() - t0)
+        results += inst.to_coco(im["id"])
+    report = coco_ap(gt, results)
+    report["images"] = len(paths)
+    report["instances"] = len(gt["annotations"])
+    report["median_predict_s"] = round(float(np.median(times)), 4)
+    report["confusion"] = confusion(gt, results, len(det.class_names))
+    return report, gt, results
+
+
+def confusion(gt: dict, results: list[dict], n_classes: int, iou: float = 0.5) -> list[list[int]]:
+    """Rows: true class 1..n; columns: predicted class 1..n, then "missed". Each annotated instance
+    takes the class of the highest-scoring prediction whose mask overlaps it with IoU >= ``iou``."""
+    C = np.zeros((n_classes, n_classes + 1), int)
+    by_image: dict = {}
+    for r in results:
+        by_image.setdefault(r["image_id"], []).append(r)
+    for a in gt["annotations"]:
+        preds = sorted(by_image.get(a["image_id"], []), key=lambda r: -r["score"])
+        g = {"size": a["segmentation"]["size"], "counts": a["segmentation"]["counts"].encode("ascii")}
+        col = n_classes
+        if preds:
+            d = [{"size": r["segmentation"]["size"], "counts": r["segmentation"]["counts"].encode("ascii")} for r in preds]
+            ious = mask_utils.iou(d, [g], [0])[:, 0]
+            hit = np.flatnonzero(ious >= iou)
+            if hit.size:
+                col = preds[hit[0]]["category_id"] - 1
+        C[a["category_id"] - 1, col] += 1
+    return C.tolist()
