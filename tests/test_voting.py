@@ -71,6 +71,21 @@ def test_unassigned_candidates_keep_their_votes():
     assert fm.conflicts == [0]
 
 
+def test_conflict_status_names_the_candidates_whose_best_class_was_withheld():
+    # Worked by hand (classes A=0, B=1): X {A:3, B:1}, Y {A:4}, Z {B:2}, W {B:2}.
+    # Max 4: Y takes A. Max 2: B is held by Z and W alike, so B is withheld. X lost its best class,
+    # A, to a stronger candidate, not to the conflict: it is unassigned, although it voted for B.
+    at = {"X": 0, "Y": 100, "Z": 200, "W": 300}
+    labels = {"X": [0, 0, 0, 1], "Y": [0, 0, 0, 0], "Z": [1, 1], "W": [1, 1]}
+    polygons = [(n, k) for n in labels for k in labels[n]]
+    views = [ViewMap(i + 1, box(at[n], 0, at[n] + 10, 10)[None], [k], [0.9]) for i, (n, k) in enumerate(polygons)]
+    fm = fuse(views, 2)
+    by_x = {int(round(fm.corners[c.final][:, 0].min())): c for c in fm.candidates}
+    status = {n: by_x[x].status for n, x in at.items()}
+    assert status == {"X": "unassigned", "Y": "assigned", "Z": "conflict", "W": "conflict"}
+    assert by_x[0].votes == {0: 3, 1: 1} and fm.conflicts == [1]
+
+
 @pytest.mark.parametrize("n_views, seed", [(5, 0), (15, 1), (30, 2)])
 def test_agrees_with_plain_all_pairs_shapely(n_views, seed):
     views = synthetic_views(n_views, seed=seed)

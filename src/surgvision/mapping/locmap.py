@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from surgvision.errors import InputError
 from surgvision.geometry.camera import PinholeCamera, lookup_points, valid_depth
 from surgvision.geometry.plane import Plane
 from surgvision.geometry.polygons import orient_ccw
@@ -60,7 +61,7 @@ class ViewMap:
         self.det_index = np.asarray(self.det_index, dtype=np.int64).reshape(-1)
         n = len(self.corners)
         if not (len(self.class_ids) == len(self.scores) == len(self.det_index) == n):
-            raise ValueError("corners, class_ids, scores and det_index must have the same length")
+            raise InputError("corners, class_ids, scores and det_index must have the same length", field="view map")
 
 
 def mask_rectangle(mask) -> np.ndarray:
@@ -71,7 +72,7 @@ def mask_rectangle(mask) -> np.ndarray:
     """
     pts = cv2.findNonZero(np.ascontiguousarray(mask, dtype=np.uint8))
     if pts is None:
-        raise ValueError("empty mask")
+        raise InputError("empty mask", field="mask")
     (cx, cy), (w, h), ang = cv2.minAreaRect(pts)
     return cv2.boxPoints(((cx, cy), (w + 1.0, h + 1.0), ang)).astype(float)
 

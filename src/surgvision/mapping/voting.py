@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from surgvision.errors import InputError
 from surgvision.geometry.polygons import pairwise_iou, quad_stats
 from surgvision.mapping.locmap import ViewMap
 from surgvision.mapping.voting_kernels import assign_core, candidate_tables, union_edges
@@ -126,7 +127,7 @@ def assign_classes(votes: np.ndarray, score_sums: np.ndarray | None = None, assi
     V = np.asarray(votes, dtype=np.float64)
     S = np.zeros_like(V) if score_sums is None else np.asarray(score_sums, dtype=np.float64)
     if V.ndim != 2 or S.shape != V.shape:
-        raise ValueError("votes and score_sums must be (candidates, classes) arrays of one shape")
+        raise InputError("votes and score_sums must be (candidates, classes) arrays of one shape", field="votes")
     assignment, conflict = assign_core(np.ascontiguousarray(V), np.ascontiguousarray(S), bool(assign_first))
     return assignment, [int(k) for k in np.flatnonzero(conflict)]
 
@@ -157,7 +158,7 @@ class MultiViewMap:
 
     def __init__(self, n_classes: int, match_iou: float = 0.3, assign_first: bool = True):
         if not 0.0 <= match_iou < 1.0:
-            raise ValueError(f"match_iou must be in [0, 1), got {match_iou}")
+            raise InputError(f"must be in [0, 1), got {match_iou}", field="match_iou")
         self.n_classes = int(n_classes)
         self.match_iou = float(match_iou)
         self.assign_first = bool(assign_first)
@@ -180,7 +181,7 @@ class MultiViewMap:
         n0 = len(self.corners)
         n = len(P)
         if n and (view.class_ids.min() < 0 or view.class_ids.max() >= self.n_classes):
-            raise ValueError(f"view {view.view_id}: class id outside 0..{self.n_classes - 1}")
+            raise InputError(f"class id outside 0..{self.n_classes - 1}", field=f"view {view.view_id}: class_ids")
         self.n_views += 1
         if n == 0:
             return
@@ -246,7 +247,9 @@ class MultiViewMap:
                 cls, status = k, "assigned"
             else:
                 cls = None
-                status = "conflict" if conflict_set & set(votes) else "unassigned"
+                # its best class: most votes, then the higher summed score, then the lower id (as assigned)
+                best = max(votes, key=lambda q: (V[c, q], S[c, q], -q))
+                status = "conflict" if best in conflict_set else "unassigned"
             cands.append(Candidate(mem, int(final_of[c]), votes, cls, status))
         return FinalMap(self.n_views, cands, self.corners, self.view_ids, self.class_ids, self.scores,
                         sorted(conflict_set))

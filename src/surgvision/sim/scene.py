@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 import shapely
 
+from surgvision.errors import InputError
 from surgvision.geometry.camera import PinholeCamera
 from surgvision.geometry.plane import Plane
 from surgvision.geometry.poses import invert, matrix_from_xyzabc, transform_points
@@ -157,5 +158,6 @@ def random_arrangement(rig: Rig, home_ee2base, rng: np.random.Generator, n: int 
                 centres[k], angles[k] = c, a
                 break
         else:
-            raise RuntimeError("could not place all instruments without overlap; enlarge the table")
+            raise InputError(f"could not place {n} instruments without overlap; enlarge the table or place fewer",
+                             field="instruments")
     return Arrangement(np.arange(n), centres, angles)

@@ -20,6 +20,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from surgvision.errors import InputError
 from surgvision.geometry.rays import frame_box, ray_exit
 from surgvision.io.atomic import atomic_path, write_json
 from surgvision.log import progress
@@ -134,7 +135,7 @@ def simulate_video(out_dir, frames: int = 120, seed: int = 0, tools: int = 1, sh
     fading in and out to at most 60 % opacity.
     """
     if tools not in (1, 2):
-        raise ValueError("tools must be 1 or 2")
+        raise InputError(f"must be 1 or 2, got {tools!r}", field="tools")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
