@@ -4,6 +4,6 @@
 rotation_range_deg: [270, 360]
 rotation_step_deg: 5
 flip: false
-regularization: intent
+regularisation: intent
 multiresolution: true
 mining_rounds: 3

@@ -3,6 +3,7 @@
 Tiny models at a small input size, a few steps each: seconds on the CPU."""
 
 import json
+import os
 import sys
 
 import numpy as np
@@ -92,12 +93,24 @@ def test_train_resume_continues_the_step_counter(toy, tmp_path, capsys):
     assert all(r["image_id"] == 7 and r["category_id"] in (1, 2) for r in res)
 
 
-def test_resumed_batches_are_those_of_the_uninterrupted_run():
-    order_a, flips_a = mr._epoch_order(10, 0, 3)
-    order_b, flips_b = mr._epoch_order(10, 0, 3)
-    np.testing.assert_array_equal(order_a, order_b)
-    np.testing.assert_array_equal(flips_a, flips_b)
-    assert not np.array_equal(order_a, mr._epoch_order(10, 0, 4)[0])
+def test_an_interrupted_and_resumed_run_equals_the_uninterrupted_one(toy, tmp_path):
+    flags = ["--epochs", "2", "--min-size", "160", "--batch-size", "2", "--device", "cpu", "--seed", "5"]
+
+    def train(run, *extra):
+        return main(["table", "train", "--backend", "maskrcnn", "--data", str(toy), "--out", str(run), *flags, *extra])
+
+    assert train(tmp_path / "whole") == 0
+    assert train(tmp_path / "cut", "--max-steps", "3") == 0  # stops inside the second epoch
+    assert torch.load(tmp_path / "cut" / "last.pt", weights_only=True)["step"] == 3
+    assert train(tmp_path / "cut") == 0
+    a = torch.load(tmp_path / "whole" / "model.pt", weights_only=True)
+    b = torch.load(tmp_path / "cut" / "model.pt", weights_only=True)
+    assert a.keys() == b.keys()
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=1e-6, msg=k)
+    losses = [[h["loss"] for h in json.loads((tmp_path / r / "history.json").read_text()) if "loss" in h]
+              for r in ("whole", "cut")]
+    assert len(losses[0]) == 4 and losses[0] == losses[1]
 
 
 def test_other_architecture_and_truncated_files_are_refused(tmp_path, capsys):
@@ -125,13 +138,19 @@ def test_a_pickled_object_in_a_checkpoint_is_not_executed(tmp_path):
     det = mr.MaskRCNNDetector(["a", "b"], mr.MaskRCNNConfig(**SMALL))
     det.save(tmp_path / "m")
 
+    marker = tmp_path / "payload-ran"
+
     class Evil:
         def __reduce__(self):
-            return (print, ("executed",))
+            return (os.mkdir, (str(marker),))
 
     torch.save({"x": Evil()}, tmp_path / "m.pt")
     with pytest.raises(InputError, match="unreadable"):
         mr.load_maskrcnn(tmp_path / "m")
+    assert not marker.exists()
+    # the same file unpickled without weights_only would run it: the marker shows the payload is live
+    torch.load(tmp_path / "m.pt", weights_only=False)
+    assert marker.is_dir()
 
 
 def test_without_torch_the_message_names_the_extra(monkeypatch, tmp_path, capsys):

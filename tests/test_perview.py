@@ -37,6 +37,21 @@ def test_finds_and_names_rendered_instruments(trained, tmp_path):
     assert report["segm"]["AP50"] >= 80 and report["bbox"]["AP50"] >= 80
 
 
+@pytest.mark.parametrize("n_classes", [1, 2])
+def test_one_and_two_class_detectors_name_their_instruments(tmp_path, n_classes):
+    """scikit-learn fits a binary problem with one logit and refuses a single class; the heads
+    must still give the instrument's class a clear probability (a tied 0.5 means they learnt nothing)."""
+    from surgvision.detection import Detector
+    from surgvision.io.images import read_rgb
+
+    root = write_singles(tmp_path / "s", n_classes=n_classes)
+    det = train_detector(root, show_progress=False)
+    assert isinstance(det, Detector) and det.backend == "classical"
+    for k in range(n_classes):
+        inst = det.predict(read_rgb(root / f"inst_{k:02d}" / f"inst_{k:02d}_1.png"), top=1)
+        assert inst.class_ids.tolist() == [k + 1] and inst.scores[0] > 0.9
+
+
 def test_model_round_trip_gives_identical_predictions(trained, tmp_path):
     det, path = trained
     again = load_classical(path)

@@ -4,10 +4,11 @@ import numpy as np
 import pytest
 
 from surgvision.mapping.capture import find_captures, read_capture
-from surgvision.mapping.evaluate import evaluate_run, iou_matrix
+from surgvision.mapping.evaluate import evaluate_run, iou_matrix, match_errors
 from surgvision.mapping.groundtruth import ground_truth
 from surgvision.mapping.jobs import evaluate_dataset, sweep_dataset
-from surgvision.mapping.pipeline import map_capture
+from surgvision.mapping.pipeline import lift_capture, map_capture
+from surgvision.mapping.voting import fuse
 
 
 def test_simulate_map_evaluate(sim_dataset):
@@ -45,10 +46,21 @@ def test_coco_ground_truth_agrees_with_location_map(sim_dataset):
     assert a.mnvc == b.mnvc
 
 
-def test_sweep_counts(sim_dataset):
-    doc = sweep_dataset(sim_dataset, [0.1, 0.3, 0.7], show_progress=False)
-    assert len(doc["correct"]["0.3"]) == 3 and len(doc["correct"]["0.3"][0]) == 8
-    assert all(0 <= c <= 18 for row in doc["correct"]["0.7"] for c in row)
+def test_sweep_counts_equal_fusing_the_first_n_views_at_once(sim_dataset):
+    """The sweep votes incrementally (union-find, one view at a time); fusing the first n views in
+    one go must place the same instruments after every n, for every threshold."""
+    thresholds = [0.1, 0.3, 0.7]
+    doc = sweep_dataset(sim_dataset, thresholds, show_progress=False)
+    caps = [read_capture(p) for p in find_captures(sim_dataset)]
+    assert doc["arrangements"] == [c.name for c in caps]
+    for a, cap in enumerate(caps):
+        gcls, gpolys = ground_truth(cap)
+        vms = lift_capture(cap)
+        for t in thresholds:
+            batch = [match_errors(*fuse(vms[:n], len(cap.classes), t).instruments(), gcls, gpolys).n_correct
+                     for n in range(1, len(vms) + 1)]
+            assert doc["correct"][f"{t:g}"][a] == batch, (cap.name, t)
+    assert doc["mean"]["0.3"] == np.mean(doc["correct"]["0.3"], axis=0).round(4).tolist()
 
 
 def test_simulation_is_deterministic(tmp_path):

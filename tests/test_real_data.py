@@ -73,10 +73,45 @@ def test_cli_maps_a0_with_plane_fallback(tmp_path, capsys):
     assert rc == 2 and "no predictions" in err and len(err.strip().splitlines()) == 1
     assert main(args + ["--predictions", str(tmp_path / "preds.json")]) == 0
     geo = json.loads((tmp_path / "out" / "location_map.geojson").read_text())
-    kinds = [f["properties"]["kind"] for f in geo["features"]]
-    assert "instrument" in kinds or "unassigned" in kinds
+    # a second reading of the geometry (scipy poses, rays cast by hand, shapely IoU): the same mask
+    # lands on the table plane where each real pose puts it; polygons with IoU > 0.3 form candidates
+    sizes = sorted(_candidate_sizes(views, [(249.5, 199.5), (419.5, 199.5), (419.5, 229.5), (249.5, 229.5)]))
+    assert sizes[-1] > sizes[-2]  # one candidate has the most votes, so it alone takes the class
+    feats = [f["properties"] for f in geo["features"]]
+    assert sorted(f["n_polygons"] for f in feats) == sizes
+    won = [f for f in feats if f["kind"] == "instrument"]
+    assert len(won) == 1 and won[0]["class"] == "C03" and won[0]["votes"] == {"C03": sizes[-1]}
+    assert all(f["kind"] == "unassigned" and f["status"] == "unassigned" for f in feats if f not in won)
     views_json = json.loads((tmp_path / "out" / "views.json").read_text())
     assert [v["view"] for v in views_json] == views
+
+
+def _candidate_sizes(views, corners, match_iou=0.3):
+    """Polygons per candidate when the pixel quadrilateral ``corners`` is seen in every view of A0
+    with CONFIG (cam2ee = identity, plane z = 0), computed without the library's lifting or voting."""
+    import shapely
+    from scipy.spatial.transform import Rotation
+
+    poses = np.load(A0 / "pose" / "pose.npy")
+    K = CONFIG["intrinsics"]
+    polys = []
+    for k in views:
+        R, t = Rotation.from_euler("ZYX", poses[k, 3:]).as_matrix(), poses[k, :3]
+        rays = [R @ [(u - K["cx"]) / K["fx"], (v - K["cy"]) / K["fy"], 1.0] for u, v in corners]
+        polys.append(shapely.Polygon([(t - t[2] / d[2] * d)[:2] for d in rays]))
+    parent = list(range(len(polys)))
+
+    def root(i):
+        while parent[i] != i:
+            i = parent[i]
+        return i
+
+    for i in range(len(polys)):
+        for j in range(i + 1, len(polys)):
+            if polys[i].intersection(polys[j]).area / polys[i].union(polys[j]).area > match_iou:
+                parent[root(i)] = root(j)
+    roots = [root(i) for i in range(len(polys))]
+    return [roots.count(r) for r in set(roots)]
 
 
 LAPA = dataset("lapa-sznitman-2012")

@@ -176,10 +176,7 @@ def test_pixels_to_map_with_a_detector_trained_on_rendered_singles(tmp_path):
                    full.cloths, full.cloth_px_per_mm)
     write_rendered_singles(tmp_path / "singles", cs, views=4, backgrounds=2, seed=0)
     assert main(["table", "train", "--data", str(tmp_path / "singles"), "--out", str(tmp_path / "m")]) == 0
-    from surgvision.sim import rendered_capture
-
-    rendered_capture._CUTSETS["custom"] = cs
-    render_dataset(tmp_path / "caps", 1, 4, seed=2, singles="custom", show_progress=False)
+    render_dataset(tmp_path / "caps", 1, 4, seed=2, singles=cs, show_progress=False)
     assert main(["table", "detect", str(tmp_path / "caps"), "--model", str(tmp_path / "m")]) == 0
     cap = tmp_path / "caps" / "arr_00"
     preds = json.loads((cap / "predictions.json").read_text())

@@ -177,7 +177,7 @@ def test_regularised_model_beats_unregularised_on_a_background_biased_set(synth,
     test = simulate_tool_frames(tmp_path / "test", 20, seed=1, scales=(0.9, 1.2), background_bias="away")
     rates = {}
     for reg in ("intent", "none"):
-        train(coco, coco.parent, tmp_path / reg, negatives=neg, config=_cfg(regularization=reg), show_progress=False,
+        train(coco, coco.parent, tmp_path / reg, negatives=neg, config=_cfg(regularisation=reg), show_progress=False,
               plots=False)
         rates[reg] = _centre_hits(tmp_path / reg, test, test.parent)
     assert rates["intent"] >= rates["none"] + 0.1, rates

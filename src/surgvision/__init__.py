@@ -1,13 +1,15 @@
 """surgvision: surgical instrument detection and pose.
 
-Two halves share this package: ``surgvision.table`` maps the instruments on a scrub-nurse table
-from several robot-held views (multi-view voting, Badilla-Solórzano et al. 2023), and
-``surgvision.pose`` (to come) estimates tool pose in surgical video (rigid part mixtures model,
-Wesierski & Jezierska 2018). Heavy libraries are imported lazily so that ``surgvision --help``
-stays instant.
+Two halves share this package. :mod:`surgvision.mapping` maps the instruments on a scrub-nurse
+table from several robot-held views by multi-view voting (Badilla-Solórzano et al., IJCARS 2023),
+on per-view instance predictions from :mod:`surgvision.detection`. :mod:`surgvision.pose` detects
+tools and their 2D pose in surgical video with a rigid part mixtures model (Wesierski &
+Jezierska, MedIA 2018). Both build on :mod:`surgvision.io`, :mod:`surgvision.geometry` and
+:mod:`surgvision.features`; :mod:`surgvision.sim` makes data for demos and tests. Importing this
+package imports none of them, so that ``surgvision --help`` stays instant.
 """
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 from surgvision.errors import InputError, SurgvisionError  # noqa: E402
 

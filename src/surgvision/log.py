@@ -10,8 +10,6 @@ import logging
 import sys
 from typing import Iterable, TypeVar
 
-from tqdm.auto import tqdm
-
 T = TypeVar("T")
 
 logger = logging.getLogger("surgvision")
@@ -31,4 +29,6 @@ def progress(items: Iterable[T], desc: str, total: int | None = None,
              enabled: bool | None = None) -> Iterable[T]:
     """Wrap ``items`` in a tqdm progress bar on stderr (off when stderr is no terminal)."""
     disable = (not sys.stderr.isatty()) if enabled is None else (not enabled)
+    from tqdm.auto import tqdm  # deferred: the command line imports this module first; --help needs no bar
+
     return tqdm(items, desc=desc, total=total, disable=disable, leave=False, file=sys.stderr)

@@ -37,7 +37,7 @@ PAPER_TABLE2 = {"shaft": 0.363, "center": 0.667, "left_tip": 0.601, "right_tip":
 PAPER_TABLE3 = {"shaft": 0.391, "center": 0.643, "left_tip": 0.803, "right_tip": 0.749}
 NMS_OVERLAP = 0.2
 LAPA_CONFIG = {"rotation_range_deg": [270, 360], "rotation_step_deg": 5, "flip": False,
-               "regularization": "intent", "multiresolution": True, "mining_rounds": 3}
+               "regularisation": "intent", "multiresolution": True, "mining_rounds": 3}
 
 
 def run_lapa_bench(out, model=None, show_progress=None) -> dict:

@@ -23,10 +23,10 @@ from surgvision.pose.lapa import lapa_to_coco
 from surgvision.pose.model import load_model
 from surgvision.pose.train import TrainConfig, train
 
-CONFIGS = {"reg+multires": {"regularization": "intent", "multiresolution": True},
-           "reg": {"regularization": "intent", "multiresolution": False},
-           "noreg+multires": {"regularization": "none", "multiresolution": True},
-           "printed+multires": {"regularization": "printed", "multiresolution": True}}
+CONFIGS = {"reg+multires": {"regularisation": "intent", "multiresolution": True},
+           "reg": {"regularisation": "intent", "multiresolution": False},
+           "noreg+multires": {"regularisation": "none", "multiresolution": True},
+           "printed+multires": {"regularisation": "printed", "multiresolution": True}}
 
 
 def split(doc: dict, n_train: int) -> tuple[dict, dict]:

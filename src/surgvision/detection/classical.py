@@ -1,57 +1,43 @@
 """The ``classical`` per-view instrument detector: cloth colour model, instances, linear classifier.
 
-The MVVS paper feeds its voting with Mask R-CNN (sec. 2.1); this backend is its CPU-trainable
-counterpart with the same output (instance masks, class ids, scores). Steps and why:
+The MVVS paper feeds its voting with the masks and classes of a Mask R-CNN per view (sec. 2.1); this
+backend is its CPU-trainable counterpart with the same output
+(:class:`~surgvision.detection.instances.Instances`), learnt from single-instrument photos and empty
+tables. Why each step is as it is, and the experiments that decided it: ``docs/design/classical-detector.md``.
 
-1. **Cloth model.** The table is covered by one cloth, so "not cloth" is a strong instrument cue.
-   The cloth's colour is local, though: the single-instrument photos and the views differ in
-   lighting, vignetting and folds, and a global colour model (a Gaussian mixture over Lab pixels
-   of the empty tables, tried first) segmented 24 of 216 training photos. So the cloth colour is
-   the median of a ~120-pixel window (wider than any instrument) and a pixel is foreground where
-   its Lab distance to it exceeds the 99.9th percentile of that distance on the empty tables
-   (folds, texture). On the validation images 98 % of the annotated instruments then have a
-   component with IoU >= 0.5. Near-black pixels (the depth-invalid holes of the published images)
+1. **Cloth model.** A pixel is foreground where its Lab distance to the local cloth colour (the
+   median of a ~120-pixel window, wider than any instrument) exceeds the 99.9th percentile of that
+   distance on the empty tables: lighting, vignetting and folds differ between images, so one global
+   cloth colour does not fit. Near-black pixels (the depth-invalid holes of the published images)
    join an adjacent foreground.
-2. **Instances** are the connected components of the foreground (instruments on a scrub-nurse table
-   rarely touch; touching ones merge, a known limit). Components smaller than ``min_area`` pixels
-   are noise.
-3. **Features** of a rotation-normalised instance: the component's minimal-area rectangle is turned
-   so its long side is horizontal and cut to 48 x 160 pixels (and, for a second model, the crop is
-   turned by the principal axis of the mask's pixels instead: :data:`ALIGNMENTS`, step 6); FHOG
-   (the project's, 31 channels) of the masked crop, the downsampled mask, the rectangle's length and width and the mask's area
-   (the camera's height over the table is nearly fixed, so size is a cue), the number of holes
-   (finger rings) and the Lab mean and spread of the instrument's pixels.
-4. **Classifier**: multinomial logistic regression (scikit-learn) over standardised features with
-   a background class (components of the empty tables and stray regions of the training photos),
-   trained on the four symmetric versions of each crop (turned 180 degrees, mirrored both ways:
-   the rectangle does not say which end is which); at prediction the class probabilities of the
-   four versions are averaged. Logistic regression gives probabilities directly, calibrated on the
-   training set by construction of its loss; scores are those probabilities.
-5. **Two heads: whole instruments and instruments cut by the image frame.** In the real
-   validation views 88 of the 154 instruments touch the image border (the top row of a tray is
-   often half out of view). Trained on whole instruments only, 85 % of the inner instruments but
-   44 % of the cut ones were classified right (on their annotated masks): a shaft entering from
-   the border has neither the length nor the outline of the whole instrument. Training one model
-   on whole and cut instruments together (each training instance also cut by the frame at
-   :data:`TRUNCATIONS` random lines, :func:`truncations`) raised the cut ones to 60 % but
-   dropped the inner ones to 68 %. So a component that touches the frame is classified by a
-   second model (the border head) trained on whole and cut instances; a whole one by the
-   geometric mean of both heads (:meth:`ClassicalDetector.class_probabilities`). (A crop at fixed
-   scale anchored at the visible end, tried for the cut ones, gave 55 %; 12 instead of 6 cuts per
-   instance changed nothing.)
-6. **Two alignments.** Each head exists twice, on crops turned by the minimal-area rectangle and
-   on crops turned by the principal axis, and the two are combined by geometric mean: where the
-   rectangle lies across the instrument (ring handles) the two crops differ. Alone each names
-   71 and 69 % of the annotated validation instruments right, together 75 %.
-7. **An ensemble of border heads.** The border head learns from random frame cuts, and heads
-   trained on different draws of them disagree: with one border head, five training seeds gave
-   mask AP50 75.0-79.5 on the real validation images (12 instead of 6 cuts in one head did not
-   help). So :data:`BORDER_MEMBERS` border heads are trained, each on its own draw of cuts, and
-   their probabilities are averaged (:meth:`ClassicalDetector.class_probabilities`): the five
-   draws of seeds 0-4 together scored 81.3, the 10 pairs of them 79.9 on average and the 10
-   triples 80.8; five members trained with ``--seed`` 0-4 (25 draws) gave 80.5-83.8. The
-   interior head sees no cuts and is trained once. The members start from the first one's
-   solution (the same convex problem on slightly different data).
+2. **Instances** are the connected components of the foreground with at least ``min_area`` pixels
+   (instruments on a scrub-nurse table rarely touch; touching ones merge, a known limit). The output
+   mask of each is narrowed to its pixels beyond :data:`MASK_FACTOR` times the threshold, without
+   the halo of blur and shadow; the classifier reads the whole component.
+3. **Features** of the instance turned so that its long axis is horizontal and cut to :data:`CROP`,
+   the axis taken from the minimal-area rectangle or the principal axis (:data:`ALIGNMENTS`, step 6):
+   FHOG (the project's) of the masked crop, the downsampled mask, the length, width and area (the
+   camera's height over the table is nearly fixed, so size is a cue), the number of holes (finger
+   rings) and the Lab mean and spread of the instrument's pixels.
+4. **Classifier**: multinomial logistic regression (scikit-learn) over standardised features with a
+   background class (components of the empty tables, stray regions of the training photos), trained
+   on the four symmetric versions of each crop (the crop does not say which end is which), whose
+   class probabilities are averaged at prediction. The scores are those probabilities, calibrated
+   on the training set by construction of the loss.
+5. **Two heads.** A component that touches the image frame is classified by the border head, trained
+   on whole instances and on each one cut by the frame at :data:`TRUNCATIONS` random lines
+   (:func:`truncations`); a whole one by the normalised geometric mean of the border head and the
+   interior head, trained on whole instances only. Many instruments of a view are cut by its frame
+   (the top row of a tray is often half out of view), and one model for both kinds names fewer of
+   the whole ones right.
+6. **Two alignments.** Each head exists once per alignment, and the two are combined by normalised
+   geometric mean: where the rectangle lies across the instrument (ring handles) the crops differ.
+7. **Border ensemble.** The border head is :data:`BORDER_MEMBERS` heads, each trained on its own
+   draw of frame cuts, whose probabilities are averaged: a single head's accuracy depends on its
+   draw. The interior head sees no cuts and is trained once.
+
+:meth:`ClassicalDetector.predict` matches a view's components and classes one to one
+(:func:`unique_scores`) and gives up to three ranked guesses per component.
 """
 
 from __future__ import annotations
@@ -95,9 +81,23 @@ def _lab(image) -> np.ndarray:
 
 
 def cloth_distance(image, kernel: int = MEDIAN_KERNEL) -> np.ndarray:
-    """Per pixel, the Lab distance (lightness weighted 0.7) to the local cloth colour: the median
-    of a ``kernel``-cell window on the image reduced 4 times (about 120 pixels: wider than any
-    instrument, so the median is cloth)."""
+    """Per-pixel Lab distance to the local cloth colour (step 1).
+
+    The cloth colour is the median of a ``kernel``-cell window on the image reduced 4 times (about 120
+    pixels: wider than any instrument, so the median is cloth); lightness is weighted 0.7.
+
+    Parameters
+    ----------
+    image : (H, W, 3) uint8 ndarray
+        RGB view.
+    kernel : int
+        Size of the median window, in pixels of the image reduced 4 times; odd, at least 3.
+
+    Returns
+    -------
+    (H, W) float32 ndarray
+        Distance in OpenCV's 8-bit Lab units.
+    """
     lab = _lab(image).astype(np.float32)
     small = cv2.resize(lab, None, fx=0.25, fy=0.25, interpolation=cv2.INTER_AREA)
     bg = np.stack([cv2.medianBlur(np.ascontiguousarray(small[..., c]).astype(np.uint8), kernel)
@@ -109,8 +109,28 @@ def cloth_distance(image, kernel: int = MEDIAN_KERNEL) -> np.ndarray:
 
 
 def fit_threshold(backgrounds, quantile: float = 99.9, floor: float = 12.0) -> float:
-    """Foreground threshold: the ``quantile`` of :func:`cloth_distance` over the empty tables
-    (their folds and texture), at least ``floor``."""
+    """Foreground threshold of the cloth model (step 1) from the empty tables.
+
+    Parameters
+    ----------
+    backgrounds : sequence of (H, W, 3) uint8 ndarray
+        RGB images of empty tables.
+    quantile : float
+        Percentile (0-100) of :func:`cloth_distance` over each image's non-black pixels: the distances
+        that the cloth's folds and texture reach.
+    floor : float
+        Smallest threshold returned.
+
+    Returns
+    -------
+    float
+        The median over the images of that percentile, at least ``floor``.
+
+    Raises
+    ------
+    InputError
+        No background images.
+    """
     vals = [np.percentile(cloth_distance(im)[~is_black(im)], quantile) for im in backgrounds]
     if not vals:
         raise InputError("no background images", field="backgrounds")
@@ -118,9 +138,25 @@ def fit_threshold(backgrounds, quantile: float = 99.9, floor: float = 12.0) -> f
 
 
 def foreground(image, threshold: float, distance=None) -> np.ndarray:
-    """Boolean map of pixels away from the local cloth colour (step 1). Near-black pixels (depth
-    holes) next to the foreground join it; then a 3x3 opening and a 7x7 closing. ``distance``:
-    :func:`cloth_distance` of ``image`` where the caller has it."""
+    """Pixels away from the local cloth colour (step 1).
+
+    Near-black pixels (depth holes) within 4 pixels of the foreground join it; then a 3 x 3 opening and
+    a 7 x 7 closing.
+
+    Parameters
+    ----------
+    image : (H, W, 3) uint8 ndarray
+        RGB view.
+    threshold : float
+        Foreground threshold (:func:`fit_threshold`).
+    distance : (H, W) float ndarray, optional
+        :func:`cloth_distance` of ``image``, where the caller has it.
+
+    Returns
+    -------
+    (H, W) bool ndarray
+        The foreground map.
+    """
     black = is_black(image)
     d = cloth_distance(image) if distance is None else distance
     fg = ((d > threshold) & ~black).astype(np.uint8)
@@ -132,23 +168,48 @@ def foreground(image, threshold: float, distance=None) -> np.ndarray:
 
 
 def components(fg, min_area: int = 150) -> list[np.ndarray]:
-    """Connected components of a foreground map with at least ``min_area`` pixels (step 2)."""
+    """Connected components (8-connected) of a foreground map (step 2).
+
+    Parameters
+    ----------
+    fg : (H, W) bool ndarray
+        Foreground map (:func:`foreground`).
+    min_area : int
+        Smallest component kept, in pixels; smaller ones are noise.
+
+    Returns
+    -------
+    list of (H, W) bool ndarray
+        One mask per component, in OpenCV's label order.
+    """
     n, lab, stats, _ = cv2.connectedComponentsWithStats(fg.astype(np.uint8), connectivity=8)
     return [lab == k for k in range(1, n) if stats[k, cv2.CC_STAT_AREA] >= min_area]
 
 
 def instance_masks(image, threshold: float, min_area: int = 150) -> list[tuple[np.ndarray, np.ndarray]]:
-    """The instances of a view (step 2) as ``(component, mask)`` pairs: the :func:`components` of
-    the :func:`foreground`, and each narrowed to its pixels beyond :data:`MASK_FACTOR` times the
-    threshold (and its depth holes), closed 3 x 3, as the instance's output mask.
+    """The instances of a view (step 2): each component of the foreground and its output mask.
 
-    Hysteresis: the low threshold keeps an instrument in one piece, but its halo (blur, shadow,
-    the 7 x 7 closing that bridges the gap between tweezers' arms) makes the component wider than
-    the instrument. On the real validation images the narrowed masks have median IoU 0.77 with the
-    annotations instead of 0.74, 94 instead of 64 of the 154 reach IoU 0.75, and 149 instead of
-    147 reach 0.5 (1.5 and 2 times the threshold gave 149 and 144 at 0.5). The classifier reads
-    the component: trained and tested on the narrowed masks, it named fewer right (mask AP50
-    71.9 instead of 78.4)."""
+    The output mask is the component narrowed to its pixels beyond :data:`MASK_FACTOR` times
+    ``threshold`` (and its depth holes), closed 3 x 3 (hysteresis): the low threshold keeps an
+    instrument in one piece, the high one drops the halo (blur, shadow, the 7 x 7 closing of
+    :func:`foreground`) that makes the component wider than the instrument. The classifier reads the
+    component, on which it names more instruments right (``docs/design/classical-detector.md``).
+
+    Parameters
+    ----------
+    image : (H, W, 3) uint8 ndarray
+        RGB view.
+    threshold : float
+        Foreground threshold (:func:`fit_threshold`).
+    min_area : int
+        Smallest instance, in pixels. A component whose narrowed mask is smaller keeps itself as mask.
+
+    Returns
+    -------
+    list of tuple of two (H, W) bool ndarray
+        ``(component, mask)`` per instance, in the order of :func:`components`; ``mask`` lies within
+        ``component``.
+    """
     d = cloth_distance(image)
     strong = (d > MASK_FACTOR * threshold) | is_black(image)
     out = []
@@ -198,14 +259,28 @@ def _variants(crop, mcrop):
 
 
 def instance_features(image, mask) -> np.ndarray:
-    """Feature vectors ``(4, A, D)`` of one instance: per symmetric version of its crop and per
-    alignment of :data:`ALIGNMENTS` (step 3).
+    """Feature vectors of one instance (step 3), per symmetric version of its crop and per alignment.
 
-    Computed on the mask's bounding box plus 4 pixels: every feature reads only masked pixels and
-    their 3 x 3 neighbourhoods (blur, bilinear warp), so the result is that of the whole image up
-    to OpenCV's fixed-point warp coordinates (1/32 px, which depend on the offset and can move a
-    boundary pixel of the nearest-neighbour mask warp), at a fraction of the cost: the
-    whole-image colour conversion per instance was most of the prediction time."""
+    The versions are the crop as is, turned 180 degrees, mirrored top-bottom and mirrored left-right;
+    the alignments those of :data:`ALIGNMENTS`. Computed on the mask's bounding box plus 4 pixels: every
+    feature reads only masked pixels and their 3 x 3 neighbourhoods (blur, bilinear warp), so the result
+    is that of the whole image up to OpenCV's fixed-point warp coordinates (1/32 px, which depend on the
+    offset and can move a boundary pixel of the nearest-neighbour mask warp), at a fraction of the cost.
+
+    Parameters
+    ----------
+    image : (H, W, 3) uint8 ndarray
+        RGB view.
+    mask : (H, W) bool ndarray
+        The instance: a component of :func:`instance_masks`, or an annotated mask in training.
+
+    Returns
+    -------
+    (4, A, D) float64 ndarray
+        ``A = len(ALIGNMENTS)``; ``D`` features: FHOG of the masked crop, the mask reduced to 12 x 40,
+        log length, log width, log area, area over that of the aligned rectangle, holes (at most 4) and
+        the Lab mean and standard deviation of the masked pixels (divided by 255).
+    """
     m8 = np.asarray(mask).astype(np.uint8)
     x, y, w, h = cv2.boundingRect(m8)
     H, W = m8.shape
@@ -234,16 +309,51 @@ def _instance_features(image, mask, align) -> np.ndarray:
 
 
 def touches_border(mask, margin: int = EDGE) -> bool:
-    """Whether an instance reaches the image frame (it is then classified by the border head)."""
+    """Whether an instance reaches the image frame; it is then classified by the border head (step 5).
+
+    Parameters
+    ----------
+    mask : (H, W) bool ndarray
+        The instance.
+    margin : int
+        Width, in pixels, of the band along the frame that counts as reaching it.
+
+    Returns
+    -------
+    bool
+        True where a pixel of ``mask`` lies within ``margin`` pixels of the frame.
+    """
     m = np.asarray(mask, bool)
     return bool(m[:margin].any() or m[-margin:].any() or m[:, :margin].any() or m[:, -margin:].any())
 
 
 def truncations(image, mask, rng, n: int = TRUNCATIONS, min_area: int = 150, keep=(0.25, 0.9)):
-    """Versions of an instance cut by the frame of a smaller view (step 5): ``n`` times, one side
-    of the image is moved in across the instance so that a fraction ``keep`` of its extent along
-    that axis stays in view. Returns ``(image, mask)`` crops (views of the inputs); those left
-    smaller than ``min_area`` pixels are dropped."""
+    """Versions of an instance cut by the frame of a smaller view, to train the border heads (step 5).
+
+    ``n`` times, one side of the image, drawn at random, is moved in across the instance so that a
+    fraction drawn uniformly from ``keep`` of its extent along that axis stays in view.
+
+    Parameters
+    ----------
+    image : (H, W, 3) ndarray
+        RGB view.
+    mask : (H, W) bool ndarray
+        The instance.
+    rng : numpy.random.Generator
+        Draws the sides and fractions.
+    n : int
+        Number of cuts.
+    min_area : int
+        Cuts that leave fewer pixels of the instance are dropped.
+    keep : tuple of float
+        ``(low, high)`` range of the fraction of the instance's extent that stays in view.
+
+    Returns
+    -------
+    list of tuple of ndarray
+        ``(image, mask)`` crops, ``(h, w, 3)`` and ``(h, w)`` bool: views of the inputs, not copies. At
+        most ``n``.
+    """
     m = np.asarray(mask, bool)
     ys, xs = np.nonzero(m)
     out = []
@@ -307,7 +417,10 @@ class _FeatureCache:
 
 
 class ClassicalDetector:
-    """Cloth model + components + logistic regression; see the module docstring.
+    """Cloth model, connected components and logistic-regression heads (module docstring, steps 1-7).
+
+    The CPU-trainable counterpart of the MVVS paper's per-view Mask R-CNN (sec. 2.1). Untrained until
+    :meth:`fit`, :meth:`fit_samples` or :func:`load_classical`.
 
     Parameters
     ----------
@@ -317,7 +430,28 @@ class ClassicalDetector:
         Smallest instance, in pixels.
     border_members : int
         Border heads, each trained on its own draw of frame cuts (module docstring, step 7).
+
+    Attributes
+    ----------
+    threshold : float or None
+        Foreground threshold of the cloth model (:func:`fit_threshold`).
+    mean, scale : (A, H, D) float ndarray or None
+        Feature standardisation per alignment (``A = len(ALIGNMENTS)``) and head
+        (``H = 1 + border_members``: the interior head, then the border members).
+    coef : (A, H, n + 1, D) float ndarray or None
+        Logistic-regression coefficients; class 0 is the background.
+    intercept : (A, H, n + 1) float ndarray or None
+        Intercepts; -1000 for classes a head never saw in training, so they never win.
+    stats : dict
+        Training counts and time (set by training or loading).
+
+    Raises
+    ------
+    InputError
+        ``border_members`` below 1.
     """
+
+    backend = "classical"
 
     def __init__(self, class_names, min_area: int = 150, border_members: int = BORDER_MEMBERS):
         self.class_names = list(class_names)
@@ -332,8 +466,33 @@ class ClassicalDetector:
 
     # -- learning ---------------------------------------------------------------------------
     def fit(self, views, backgrounds, C: float = 0.05, seed: int = 0, show_progress: bool | None = None, cache=None):
-        """Learn from single-instrument views (:func:`surgvision.detection.datasets.list_singles`):
-        each photo is a sample with one instrument (:meth:`fit_samples`)."""
+        """Learn from single-instrument photos: each photo is a sample with one instrument.
+
+        Parameters
+        ----------
+        views : list of SingleView
+            Photos, masks and class ids (:func:`surgvision.detection.datasets.list_singles`).
+        backgrounds : list of str or Path
+            Empty-table images.
+        C : float
+            Inverse regularisation strength of the logistic regressions.
+        seed : int
+            Seeds the frame cuts and the solver: the same seed gives the same model.
+        show_progress : bool, optional
+            Progress bar on stderr: None (default) when stderr is a terminal, True always, False never.
+        cache : str or Path, optional
+            Feature cache folder; see :meth:`fit_samples`.
+
+        Returns
+        -------
+        ClassicalDetector
+            This detector, trained.
+
+        Raises
+        ------
+        InputError
+            A photo whose mask is empty, or no background images.
+        """
         def load(v):
             im = read_rgb(v.image)
             gt = read_mask(v.mask, im.shape).astype(bool)
@@ -348,17 +507,41 @@ class ClassicalDetector:
                     cache=None):
         """Learn from annotated images and empty tables.
 
-        Every sample is segmented like a test view; the component that overlaps an annotated
-        instrument best (IoU >= 0.5) is a positive of its class (an instrument no component finds
-        teaches its class from its annotated mask), components with IoU < 0.1 with every
-        instrument and every component of the empty tables are background. Each positive is also
-        cut by the frame :data:`TRUNCATIONS` times per border member (:func:`truncations`; member
-        ``m`` draws with seed ``seed * border_members + m`` and the sample's name). The interior
-        head learns from the positives that do not touch the frame, each border member from all
-        of them and its own cuts; all heads from all background (module docstring, steps 5, 7).
+        Every sample is segmented like a test view; the component that overlaps an annotated instrument
+        best (IoU >= 0.5) is a positive of its class (an instrument no component finds teaches its class
+        from its annotated mask), components with IoU < 0.1 with every instrument and every component of the
+        empty tables are background. Each positive is also cut by the frame :data:`TRUNCATIONS` times per
+        border member (:func:`truncations`; member ``m`` draws with seed ``seed * border_members + m`` and
+        the sample's name). The interior head learns from the positives that do not touch the frame, each
+        border member from all of them and its own cuts; all heads from all background (module docstring,
+        steps 5, 7).
 
-        ``cache``: a folder for each sample's features, so that an interrupted training resumes
-        where it stopped (the features are most of the time); removed by the caller when done."""
+        Parameters
+        ----------
+        samples : list of TrainingSample
+            Annotated images (:func:`surgvision.detection.datasets.labelled_samples`).
+        backgrounds : list of str or Path
+            Empty-table images: the cloth model's threshold and background examples.
+        C : float
+            Inverse regularisation strength of the logistic regressions.
+        seed : int
+            Seeds the frame cuts and the solver: the same seed gives the same model.
+        show_progress : bool, optional
+            Progress bar on stderr: None (default) when stderr is a terminal, True always, False never.
+        cache : str or Path, optional
+            A folder for each sample's features, so that an interrupted training resumes where it stopped
+            (the features are most of the time); removed by the caller when done.
+
+        Returns
+        -------
+        ClassicalDetector
+            This detector, trained; its ``stats`` count views, examples and seconds.
+
+        Raises
+        ------
+        InputError
+            No background images, or an unreadable image.
+        """
         t0 = time.perf_counter()
         bg_images = [read_rgb(p) for p in backgrounds]
         self.threshold = fit_threshold(bg_images)
@@ -406,22 +589,30 @@ class ClassicalDetector:
     def _fit_head(self, X, y, C, seed, start=None):
         """One head's standardisation and multinomial logistic regression (steps 4, 5 and 7).
 
-        Fitted in float32 by Newton-CG: on a border head of the real singles 8.6 s, against 36 s
-        for L-BFGS in float32 (0.6 times its float64 time), coefficients within 0.011 of it
-        (their largest is about 1). ``start``: a fitted head on the same classes to start from
-        (the border members, step 7: 11 instead of 17 Newton iterations for one of them)."""
+        Fitted in float32 by Newton-CG, several times faster than L-BFGS for the same coefficients
+        (``docs/design/classical-detector.md``). ``start``: a fitted head on the same classes to start from
+        (the border members, step 7). Returns ``(mean, scale, coef, intercept)`` over all classes.
+        """
         mean = X.mean(axis=0, dtype=np.float64)
         scale = X.std(axis=0, dtype=np.float64) + 1e-6
+        coef = np.zeros((len(self.class_names) + 1, X.shape[1]))
+        icpt = np.full(len(self.class_names) + 1, -1e3)  # classes never seen in training never win
+        if len(np.unique(y)) == 1:  # one class and no background seen: every instance is that class
+            icpt[int(y[0])] = 0.0
+            return mean, scale, coef, icpt
         clf = LogisticRegression(C=C, solver="newton-cg", max_iter=3000, random_state=seed)
-        if start is not None and np.array_equal(np.flatnonzero(start[3] > -1e3), np.unique(y)):
+        binary = len(np.unique(y)) == 2  # scikit-learn then fits one logit, not one per class
+        if start is not None and not binary and np.array_equal(np.flatnonzero(start[3] > -1e3), np.unique(y)):
             known = start[3] > -1e3
             clf.set_params(warm_start=True)
             clf.coef_, clf.intercept_ = start[2][known].astype(np.float32), start[3][known].astype(np.float32)
         clf.fit(((X - mean) / scale).astype(np.float32), y)
-        coef = np.zeros((len(self.class_names) + 1, X.shape[1]))
-        icpt = np.full(len(self.class_names) + 1, -1e3)  # classes never seen in training never win
-        coef[clf.classes_] = clf.coef_
-        icpt[clf.classes_] = clf.intercept_
+        if binary:  # sigmoid(z) is the softmax of the logits (-z / 2, z / 2)
+            coef[clf.classes_] = np.stack([-clf.coef_[0], clf.coef_[0]]) / 2
+            icpt[clf.classes_] = np.array([-clf.intercept_[0], clf.intercept_[0]]) / 2
+        else:
+            coef[clf.classes_] = clf.coef_
+            icpt[clf.classes_] = clf.intercept_
         return mean, scale, coef, icpt
 
     def _sample_features(self, im, instruments, rngs):
@@ -463,8 +654,22 @@ class ClassicalDetector:
 
     # -- prediction -------------------------------------------------------------------------
     def head_probabilities(self, feats, head: int, align: int = 0) -> np.ndarray:
-        """Mean over the symmetric versions of one head's softmax probabilities, ``(n_classes + 1,)``,
-        from the ``(4, A, D)`` features of :func:`instance_features`."""
+        """One head's softmax probabilities, averaged over the four symmetric versions.
+
+        Parameters
+        ----------
+        feats : (4, A, D) ndarray
+            Features of one instance (:func:`instance_features`).
+        head : int
+            0 for the interior head, 1..K for border member 1..K.
+        align : int
+            Index into :data:`ALIGNMENTS`.
+
+        Returns
+        -------
+        (n_classes + 1,) float64 ndarray
+            Class probabilities; index 0 is the background.
+        """
         a, h = align, head
         z = ((feats[:, a] - self.mean[a, h]) / self.scale[a, h]) @ self.coef[a, h].T + self.intercept[a, h]
         z -= z.max(axis=1, keepdims=True)
@@ -473,14 +678,25 @@ class ClassicalDetector:
         return p.mean(axis=0)
 
     def class_probabilities(self, feats, border: bool = False) -> np.ndarray:
-        """Class probabilities ``(n_classes + 1,)`` of an instance (step 5): by the border head for
-        one cut by the frame; for a whole one, the normalised geometric mean of both heads (both
-        learnt whole instruments; the product of the two was right on 87 % of the inner
-        validation instruments, the interior head alone on 82 %, the border head alone on 65 %).
-        Then the normalised geometric mean over the two alignments (step 6): together they named
-        75 % of the validation instruments right, each alone 71 and 69 % (65, 58 and 59 % of
-        those cut by the frame). The border head's probabilities are the mean of its members'
-        (step 7)."""
+        """Class probabilities of an instance from all heads and both alignments (steps 5-7).
+
+        Per alignment, the border head's probabilities are the mean of its members'. An instance cut by the
+        frame takes the border head's; a whole one the geometric mean of the border head and the interior
+        head (both learnt whole instruments). The result is the normalised geometric mean of these over the
+        alignments.
+
+        Parameters
+        ----------
+        feats : (4, A, D) ndarray
+            Features of one instance (:func:`instance_features`).
+        border : bool
+            Whether the instance touches the image frame (:func:`touches_border`).
+
+        Returns
+        -------
+        (n_classes + 1,) float64 ndarray
+            Probabilities summing to 1; index 0 is the background.
+        """
         logp = 0.0
         for a in range(len(ALIGNMENTS)):
             cut = np.mean([self.head_probabilities(feats, h, a) for h in range(1, self.coef.shape[1])], axis=0)
@@ -490,14 +706,34 @@ class ClassicalDetector:
         return p / p.sum()
 
     def predict(self, image, top: int = 3, min_score: float = 0.02, unique: bool = True) -> Instances:
-        """Instances of one RGB view: each component gives its ``top`` likeliest instrument classes
-        as separate predictions (COCO evaluation rewards ranked further guesses at lower scores;
-        on the real validation images, with one alignment, mask AP50 was 65.3, 71.6, 73.3 with
-        1, 2, 3 guesses).
+        """Instances of one RGB view, as the MVVS voting reads per-view Mask R-CNN output (sec. 2.1).
 
-        ``unique``: a scrub-nurse set holds each instrument once, so the view's components and
-        classes are matched one to one (:func:`unique_scores`) and every other guess is scored
-        lower (mask AP50 73.1 -> 74.7 on the validation images, 3 guesses, one alignment)."""
+        Each component gives its ``top`` likeliest instrument classes as separate predictions with the
+        component's output mask: COCO evaluation rewards ranked further guesses at lower scores.
+
+        Parameters
+        ----------
+        image : (H, W, 3) uint8 ndarray
+            RGB view.
+        top : int
+            Guesses per component, at most.
+        min_score : float
+            Guesses whose class probability is below this are dropped.
+        unique : bool
+            A scrub-nurse set holds each instrument once, so the view's components and classes are matched
+            one to one (:func:`unique_scores`) and every other guess is scored lower.
+
+        Returns
+        -------
+        Instances
+            One instance per guess; scores are class probabilities (demoted by :func:`unique_scores` off
+            the matching).
+
+        Raises
+        ------
+        InputError
+            The detector is not trained, or ``image`` is not an ``H x W x 3`` uint8 array.
+        """
         if self.coef is None:
             raise InputError("the detector is not trained", field="model")
         im = np.asarray(image)
@@ -519,7 +755,18 @@ class ClassicalDetector:
 
     # -- files ------------------------------------------------------------------------------
     def save(self, path) -> tuple[Path, Path]:
-        """``path.npz`` (arrays) and ``path.json`` (versioned metadata), both written atomically."""
+        """Write the model: ``path.npz`` (arrays) and ``path.json`` (versioned metadata), both atomically.
+
+        Parameters
+        ----------
+        path : str or Path
+            Base path; a suffix is replaced. Missing folders are made.
+
+        Returns
+        -------
+        tuple of Path
+            ``(npz, json)`` paths written.
+        """
         base = Path(path).with_suffix("")
         base.parent.mkdir(parents=True, exist_ok=True)
         with atomic_path(base.with_suffix(".npz")) as tmp:
@@ -528,18 +775,32 @@ class ClassicalDetector:
         write_json(base.with_suffix(".json"), {"format": FORMAT, "version": VERSION, "backend": "classical",
                                                "class_names": self.class_names, "min_area": self.min_area,
                                                "threshold": self.threshold, "border_members": self.border_members,
-                                               "crop": list(CROP), "training": getattr(self, "stats", {})})
+                                               "crop": list(CROP),
+                                               "training": {k: v for k, v in getattr(self, "stats", {}).items()
+                                                            if k != "seconds"}})
         return base.with_suffix(".npz"), base.with_suffix(".json")
 
 
 def unique_scores(P, demote: float = 0.5) -> np.ndarray:
     """Scores of one view's instances when each class appears at most once.
 
-    ``P`` (instances x classes) are instrument probabilities. Instances and classes are matched one
-    to one by the most likely joint labelling (the assignment maximising the sum of log
-    probabilities, scipy's Hungarian solver); a matched pair keeps its probability and every other
-    pair is multiplied by ``demote``, so it stays a ranked guess but below the matched ones.
-    Instances beyond the number of classes are left unmatched."""
+    Instances and classes are matched one to one by the most likely joint labelling (the assignment
+    maximising the sum of log probabilities, scipy's Hungarian solver); a matched pair keeps its
+    probability and every other pair is multiplied by ``demote``, so it stays a ranked guess but below
+    the matched ones. Instances beyond the number of classes are left unmatched.
+
+    Parameters
+    ----------
+    P : (N, K) array_like
+        Instrument probabilities of N instances over K classes.
+    demote : float
+        Factor applied to every pair off the matching.
+
+    Returns
+    -------
+    (N, K) float64 ndarray
+        The scores.
+    """
     P = np.asarray(P, np.float64)
     S = P * demote
     if P.size:
@@ -549,7 +810,25 @@ def unique_scores(P, demote: float = 0.5) -> np.ndarray:
 
 
 def load_classical(path) -> ClassicalDetector:
-    """Read and validate a model written by :meth:`ClassicalDetector.save`."""
+    """Read and validate a model written by :meth:`ClassicalDetector.save`.
+
+    Parameters
+    ----------
+    path : str or Path
+        Base path of the model (a suffix is replaced): ``path.json`` and ``path.npz`` are read.
+
+    Returns
+    -------
+    ClassicalDetector
+        The trained detector.
+
+    Raises
+    ------
+    InputError
+        A missing or unreadable file, another format or version, a field out of range, a crop size
+        other than :data:`CROP`, a missing or non-finite array, or arrays whose shapes do not fit the
+        class names, alignments and border members.
+    """
     base = Path(path).with_suffix("")
     jpath, npath = base.with_suffix(".json"), base.with_suffix(".npz")
     meta = read_meta(jpath, FORMAT, VERSION, "detector")

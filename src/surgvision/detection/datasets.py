@@ -7,9 +7,8 @@ Layouts (those of the MVVS authors' ``rsn-instruments-2022`` release, described 
   the one instrument), and ``DIR/BG/*.png`` empty-table images. Class id of ``inst_XX`` is
   ``XX + 1`` (0 is the background). Where a photo's own name says another instrument
   (``inst_00/inst_04_3.png``), the name wins and a warning names the folder: in the published
-  release ``inst_00/`` holds ``inst_04_*`` photos and ``inst_04/`` holds ``inst_00_*``, and the
-  annotated validation images agree with the file names (a classifier trained by folder
-  confuses the two: 55.8 % of the 154 validation instruments right, 61.7 % by file name).
+  release ``inst_00/`` and ``inst_04/`` hold each other's photos, and the annotated validation
+  images agree with the file names (``docs/design/classical-detector.md``).
 * label images: ``DIR/im_N.png`` with ``DIR/masks/im_N.png``, pixel value = class id (1..n), 0 =
   background, at most one instance per class per image.
 """
@@ -34,7 +33,17 @@ _PHOTO = re.compile(r"^inst_(\d+)_\d+\.png$", re.IGNORECASE)
 
 @dataclass
 class SingleView:
-    """One photo of one instrument alone on the cloth."""
+    """One photo of one instrument alone on the cloth.
+
+    Attributes
+    ----------
+    image : Path
+        The RGB photo.
+    mask : Path
+        Its binary mask of the instrument.
+    class_id : int
+        Class id, 1-based (0 is the background), from the photo's file name.
+    """
 
     image: Path
     mask: Path
@@ -42,10 +51,32 @@ class SingleView:
 
 
 def list_singles(folder) -> tuple[list[SingleView], list[Path], list[str]]:
-    """Single-instrument views, background images and class names (index = class id - 1).
+    """Single-instrument views, background images and class names of a singles folder.
 
-    Every view needs its mask; a class folder without views or a ``BG`` folder without images is
-    refused, naming the folder."""
+    Every view needs its mask; a photo is labelled by its own file name where that names another
+    instrument than its folder (module docstring).
+
+    Parameters
+    ----------
+    folder : str or Path
+        The singles folder: ``inst_XX/`` class folders and ``BG/``.
+
+    Returns
+    -------
+    views : list of SingleView
+        Every photo with its mask and class id.
+    backgrounds : list of Path
+        The empty-table images of ``BG/``.
+    names : list of str
+        Class names, ``inst_XX``; index = class id - 1.
+
+    Raises
+    ------
+    InputError
+        The folder is missing or has no ``inst_XX`` folders; class folders with gaps in their
+        numbers; a class folder without images; a photo without its mask; a photo named after a class
+        that has no folder; a ``BG`` folder missing or without images.
+    """
     root = Path(folder)
     if not root.is_dir():
         raise InputError("singles folder not found", source=root)
@@ -89,7 +120,27 @@ def list_singles(folder) -> tuple[list[SingleView], list[Path], list[str]]:
 def label_images_to_coco(folder, n_classes: int | None = None) -> tuple[dict, list[Path]]:
     """COCO instances of a label-image folder (one instance per class present in an image).
 
-    Returns the COCO dict (image ids 1.., file names relative to ``folder``) and the image paths."""
+    Parameters
+    ----------
+    folder : str or Path
+        ``im_N.png`` with ``masks/im_N.png`` label images.
+    n_classes : int, optional
+        Number of classes the model knows; a larger id is refused. Default: the largest id found.
+
+    Returns
+    -------
+    coco : dict
+        COCO ``images``, ``annotations`` (RLE masks, boxes, areas) and ``categories`` ``inst_XX``;
+        image ids 1.. in natural order of the file names, which are relative to ``folder``.
+    paths : list of Path
+        The images, in the order of their ids.
+
+    Raises
+    ------
+    InputError
+        The folder is missing or has no ``.png`` images, an image has no label image, or a class id
+        exceeds ``n_classes``.
+    """
     root = Path(folder)
     if not root.is_dir():
         raise InputError("folder not found", source=root)
@@ -124,8 +175,18 @@ def label_images_to_coco(folder, n_classes: int | None = None) -> tuple[dict, li
 
 @dataclass
 class TrainingSample:
-    """An annotated training image: ``name`` for messages, ``files`` whose size and time key the
-    feature cache, ``load()`` -> ``(rgb, [(mask, class id), ...])``."""
+    """An annotated training image, loaded on demand.
+
+    Attributes
+    ----------
+    name : object
+        The image's path, for messages and the seeds of the frame cuts.
+    files : tuple of Path
+        Files whose size and time key the feature cache.
+    load : callable
+        ``load()`` -> ``(rgb, [(mask, class id), ...])``: the ``(H, W, 3)`` uint8 image and its
+        instruments as ``(H, W)`` bool masks with 1-based class ids.
+    """
 
     name: object
     files: tuple
@@ -133,11 +194,36 @@ class TrainingSample:
 
 
 def labelled_samples(folder, require_empty: bool = True):
-    """Training samples of a label-image folder: ``(samples, empty-table images, class names)``.
+    """Training samples of a label-image folder.
 
-    Class names come from ``compose.json`` or ``annotations.json`` when present, else
-    ``inst_XX`` for ids 1..max."""
+    Parameters
+    ----------
+    folder : str or Path
+        ``im_N.png`` with ``masks/im_N.png`` label images; ``compose.json`` or ``annotations.json``
+        may name the classes.
+    require_empty : bool
+        Refuse a folder without images that show no instrument (the classical detector's cloth model
+        needs empty tables).
+
+    Returns
+    -------
+    samples : list of TrainingSample
+        The images that show instruments.
+    empty : list of Path
+        The images without instruments (the empty tables).
+    names : list of str
+        Class names from ``compose.json`` (``class_names``) or ``annotations.json`` (``categories``)
+        when present, else ``inst_XX`` for ids 1..max.
+
+    Raises
+    ------
+    InputError
+        No ``.png`` images, an image without its label image, no empty table where required, or
+        class names that are not strings covering every id found.
+    """
     root = Path(folder)
+    if not root.is_dir():
+        raise InputError("folder not found", source=root)
     images = sorted((q for q in root.iterdir() if q.suffix.lower() == ".png"),
                     key=lambda q: [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", q.name)])
     if not images:

@@ -41,10 +41,34 @@ class Detector(Protocol):
     backend: str
 
     def predict(self, image: np.ndarray, top: int = 1) -> Instances:
-        """Instances of one ``(H, W, 3)`` uint8 RGB view; ``top`` classes per instance at most."""
+        """Instances of one view: masks, classes and scores, as the MVVS voting reads them (sec. 2.1).
+
+        Parameters
+        ----------
+        image : (H, W, 3) uint8 ndarray
+            RGB view.
+        top : int
+            Classes per instance, at most.
+
+        Returns
+        -------
+        Instances
+            The predictions of the view.
+        """
 
     def save(self, path) -> tuple[Path, Path]:
-        """Write the model (arrays + versioned JSON) at ``path``."""
+        """Write the model (arrays + versioned JSON) at ``path``.
+
+        Parameters
+        ----------
+        path : str or Path
+            The model's base path.
+
+        Returns
+        -------
+        tuple of Path
+            The arrays file and the JSON file written.
+        """
 
 
 def train_detector(data, backend: str = "classical", out=None, seed: int = 0, show_progress: bool | None = None,

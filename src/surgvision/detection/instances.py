@@ -82,12 +82,33 @@ class Instances:
 
     @classmethod
     def empty(cls, height: int, width: int) -> Instances:
-        """No instances in an ``height x width`` view."""
+        """No instances in an ``height x width`` view.
+
+        Parameters
+        ----------
+        height, width : int
+            The view's size in pixels.
+
+        Returns
+        -------
+        Instances
+            With masks of shape ``(0, height, width)``.
+        """
         return cls(np.zeros((0, height, width), bool), np.zeros(0, np.int64), np.zeros(0))
 
     @classmethod
     def merge(cls, parts: Iterable[Instances]) -> Instances:
         """Concatenate the instances of several results of one view (same image size).
+
+        Parameters
+        ----------
+        parts : iterable of Instances
+            Results of one view, in the order their instances are wanted.
+
+        Returns
+        -------
+        Instances
+            All instances of ``parts``.
 
         Raises
         ------
@@ -104,7 +125,13 @@ class Instances:
                    np.concatenate([p.scores for p in parts]))
 
     def boxes(self) -> np.ndarray:
-        """COCO boxes ``(N, 4)``: ``x, y, width, height`` in pixels of each mask's extent."""
+        """COCO boxes of the instances: the extent of each mask.
+
+        Returns
+        -------
+        (N, 4) float64 ndarray
+            ``x, y, width, height`` in pixels; all 0 for an empty mask.
+        """
         out = np.zeros((len(self), 4))
         for k, m in enumerate(self.masks):
             ys, xs = np.nonzero(m)

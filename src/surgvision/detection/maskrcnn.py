@@ -51,7 +51,18 @@ EXTRA = "the maskrcnn backend needs PyTorch: pip install 'surgvision[maskrcnn]'"
 
 
 def require_torch():
-    """``(torch, torchvision)``, or :class:`InputError` naming the optional extra."""
+    """The optional PyTorch extra, imported on demand.
+
+    Returns
+    -------
+    tuple of module
+        ``(torch, torchvision)``.
+
+    Raises
+    ------
+    InputError
+        PyTorch or torchvision is not installed; the message names the extra to install.
+    """
     try:
         import torch
         import torchvision
@@ -62,7 +73,36 @@ def require_torch():
 
 @dataclass
 class MaskRCNNConfig:
-    """Architecture and schedule of a Mask R-CNN run (``config.json``)."""
+    """Architecture and schedule of a Mask R-CNN run (``config.json``).
+
+    Attributes
+    ----------
+    backbone : {"mobilenet_v3", "resnet50"}
+        MobileNetV3-Large-FPN or ResNet-50-FPN.
+    min_size, max_size : int
+        Images are scaled so that the short side is ``min_size`` pixels and the long side at most
+        ``max_size`` (480 and 640: the views are 640 x 480 already).
+    epochs : int
+        Passes over the training images.
+    batch_size : int
+        Images per step.
+    lr, momentum, weight_decay : float
+        SGD's peak learning rate (see the warm-up and steps of ``_lr_at``), momentum and weight decay.
+    warmup_steps : int
+        Steps of linear learning-rate warm-up.
+    save_every : int
+        Steps between checkpoints (``last.pt``).
+    score_threshold : float
+        Detections scoring below this are dropped.
+    detections_per_img : int
+        Most detections per view (a table view holds at most 18-25 instruments).
+    seed : int
+        Seeds the initial weights, the epoch order and flips, and torch's generator at each step.
+    device : str
+        ``"auto"`` (CUDA when present), ``"cpu"``, ``"cuda"`` or ``"cuda:N"``.
+    init : str or None
+        A local checkpoint file to initialise the weights from; None: from scratch.
+    """
 
     backbone: str = "mobilenet_v3"
     min_size: int = 480
@@ -81,6 +121,24 @@ class MaskRCNNConfig:
     init: str | None = None
 
     def validate(self, source=None) -> MaskRCNNConfig:
+        """Check every field's type and range.
+
+        Parameters
+        ----------
+        source : str or Path, optional
+            The file named in error messages.
+
+        Returns
+        -------
+        MaskRCNNConfig
+            This configuration.
+
+        Raises
+        ------
+        InputError
+            An unknown backbone or device, a size, count or number of steps that is not a positive integer
+            (``warmup_steps`` may be 0), or a rate that is not a finite non-negative number.
+        """
         if self.backbone not in BACKBONES:
             raise InputError(f"unknown backbone {self.backbone!r}; one of {', '.join(BACKBONES)}", source, "backbone")
         for name in ("min_size", "max_size", "epochs", "batch_size", "save_every", "warmup_steps", "detections_per_img"):
@@ -97,6 +155,25 @@ class MaskRCNNConfig:
 
     @classmethod
     def from_dict(cls, d, source=None) -> MaskRCNNConfig:
+        """A validated configuration from its JSON object.
+
+        Parameters
+        ----------
+        d : dict
+            Fields by name; missing ones take their defaults.
+        source : str or Path, optional
+            The file named in error messages.
+
+        Returns
+        -------
+        MaskRCNNConfig
+            The configuration, validated.
+
+        Raises
+        ------
+        InputError
+            ``d`` is not an object, names an unknown field, or a field fails :meth:`validate`.
+        """
         if not isinstance(d, dict):
             raise InputError("expected an object", source, "config")
         known = {f.name for f in fields(cls)}
@@ -106,12 +183,38 @@ class MaskRCNNConfig:
         return cls(**d).validate(source)
 
     def architecture(self, n_classes: int) -> dict:
-        """What must agree between a checkpoint and the model it is loaded into."""
+        """What must agree between a checkpoint and the model it is loaded into.
+
+        Parameters
+        ----------
+        n_classes : int
+            Instrument classes (without the background).
+
+        Returns
+        -------
+        dict
+            ``backbone``, ``n_classes`` and ``aspect_ratios`` of the anchors.
+        """
         return {"backbone": self.backbone, "n_classes": int(n_classes), "aspect_ratios": list(ASPECT_RATIOS)}
 
 
 def pick_device(name: str = "auto"):
-    """CUDA when present (``auto``), else the CPU; asking for CUDA without it is an error."""
+    """The torch device to run on: CUDA when present (``auto``), else the CPU.
+
+    Parameters
+    ----------
+    name : str
+        ``"auto"``, ``"cpu"``, ``"cuda"`` or ``"cuda:N"``.
+
+    Returns
+    -------
+    torch.device
+
+    Raises
+    ------
+    InputError
+        CUDA was asked for but torch sees no CUDA device, or PyTorch is not installed.
+    """
     torch, _ = require_torch()
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -121,7 +224,23 @@ def pick_device(name: str = "auto"):
 
 
 def build_model(n_classes: int, cfg: MaskRCNNConfig):
-    """torchvision Mask R-CNN for ``n_classes`` instrument classes (+ background), random weights."""
+    """torchvision Mask R-CNN, the per-view detector of the MVVS paper (sec. 2.1), with random weights.
+
+    Anchors of aspect ratios 1:4 to 4:1 (:data:`ASPECT_RATIOS`, instruments are long and thin); the
+    backbone's batch norms are trained (module docstring).
+
+    Parameters
+    ----------
+    n_classes : int
+        Instrument classes; the model has ``n_classes + 1`` outputs (0 is the background).
+    cfg : MaskRCNNConfig
+        Backbone, image sizes, score threshold, detections per image and ``seed`` (the initial weights).
+
+    Returns
+    -------
+    torchvision.models.detection.MaskRCNN
+        The untrained model.
+    """
     torch, _ = require_torch()
     from torchvision.models.detection import MaskRCNN
     from torchvision.models.detection.anchor_utils import AnchorGenerator
@@ -156,8 +275,27 @@ def build_model(n_classes: int, cfg: MaskRCNNConfig):
 class LabelledImages:
     """A label-image folder (``im_N.png`` + ``masks/``) as Mask R-CNN training targets.
 
-    Images without instruments are left out (torchvision's Mask R-CNN learns the background from
-    the proposals of every image). ``flip`` mirrors an item left-right when its seeded coin says so.
+    Images without instruments are left out (torchvision's Mask R-CNN learns the background from the
+    proposals of every image).
+
+    Parameters
+    ----------
+    folder : str or Path
+        The label-image folder (:func:`~surgvision.detection.datasets.labelled_samples`).
+    n_classes : int, optional
+        The number of classes the model has; the folder's must agree.
+
+    Attributes
+    ----------
+    samples : list of TrainingSample
+        The images with instruments.
+    class_names : list of str
+        Names of classes 1..n.
+
+    Raises
+    ------
+    InputError
+        No image with instruments, or another number of classes than ``n_classes``.
     """
 
     def __init__(self, folder, n_classes: int | None = None):
@@ -172,6 +310,23 @@ class LabelledImages:
         return len(self.samples)
 
     def item(self, i: int, flip: bool = False):
+        """One training image and its targets, as torchvision's Mask R-CNN takes them.
+
+        Parameters
+        ----------
+        i : int
+            Index of the image.
+        flip : bool
+            Mirror the image and its masks left-right (the epoch's seeded coin, ``_epoch_order``).
+
+        Returns
+        -------
+        image : (3, H, W) float32 torch.Tensor
+            RGB in [0, 1].
+        target : dict
+            ``boxes`` ``(K, 4)`` float32 (``x0, y0, x1, y1``, exclusive ends), ``labels`` ``(K,)`` int64
+            class ids and ``masks`` ``(K, H, W)`` uint8.
+        """
         torch, _ = require_torch()
         im, inst = self.samples[i].load()
         masks = np.stack([m for m, _ in inst]).astype(np.uint8)
@@ -191,7 +346,27 @@ class LabelledImages:
 # ------------------------------------------------------------------ the detector
 
 class MaskRCNNDetector:
-    """A trained Mask R-CNN behind the per-view interface."""
+    """A trained Mask R-CNN behind the per-view interface (MVVS sec. 2.1).
+
+    Parameters
+    ----------
+    class_names : list of str
+        Names of classes 1..n.
+    cfg : MaskRCNNConfig
+        The run's configuration.
+    model : torch.nn.Module, optional
+        The network; default :func:`build_model` (random weights).
+    device : torch.device, optional
+        Where the model runs; default :func:`pick_device` of ``cfg.device``.
+
+    Attributes
+    ----------
+    backend : str
+        ``"maskrcnn"``.
+    stats : dict
+        Training steps, epochs, time, device and best validation mask AP50 (set by training or
+        loading).
+    """
 
     backend = "maskrcnn"
 
@@ -204,8 +379,27 @@ class MaskRCNNDetector:
         self.stats: dict = {}
 
     def predict(self, image, top: int = 1, min_score: float | None = None):
-        """Instances of one RGB view: masks (soft masks > 0.5), classes and scores. ``top`` is
-        accepted for the interface; Mask R-CNN scores each class of a box separately already."""
+        """Instances of one RGB view: masks (soft masks > 0.5), classes and scores.
+
+        Parameters
+        ----------
+        image : (H, W, 3) uint8 ndarray
+            RGB view.
+        top : int
+            Accepted for the interface; Mask R-CNN scores each class of a box separately already.
+        min_score : float, optional
+            Detections scoring below this are dropped; default ``cfg.score_threshold``.
+
+        Returns
+        -------
+        Instances
+            The detections whose mask is not empty.
+
+        Raises
+        ------
+        InputError
+            ``image`` is not an ``H x W x 3`` uint8 array, or PyTorch is not installed.
+        """
         torch, _ = require_torch()
         im = np.asarray(image)
         if im.ndim != 3 or im.shape[2] != 3 or im.dtype != np.uint8:
@@ -222,7 +416,18 @@ class MaskRCNNDetector:
                          out["scores"][keep].cpu().numpy()[nonempty].astype(np.float64))
 
     def save(self, path) -> tuple[Path, Path]:
-        """``path.pt`` (the state dict) and ``path.json`` (versioned metadata), atomically."""
+        """Write the model: ``path.pt`` (the state dict) and ``path.json`` (versioned metadata), atomically.
+
+        Parameters
+        ----------
+        path : str or Path
+            Base path; a suffix is replaced. Missing folders are made.
+
+        Returns
+        -------
+        tuple of Path
+            ``(pt, json)`` paths written.
+        """
         torch, _ = require_torch()
         base = Path(path).with_suffix("")
         base.parent.mkdir(parents=True, exist_ok=True)
@@ -231,7 +436,7 @@ class MaskRCNNDetector:
         write_json(base.with_suffix(".json"), {
             "format": FORMAT, "version": VERSION, "backend": "maskrcnn", "class_names": self.class_names,
             "architecture": self.cfg.architecture(len(self.class_names)), "config": asdict(self.cfg),
-            "training": self.stats})
+            "training": {k: v for k, v in self.stats.items() if k != "seconds_this_call"}})
         return base.with_suffix(".pt"), base.with_suffix(".json")
 
 
@@ -253,15 +458,34 @@ def _load_state(model, state, source) -> None:
     try:
         missing, unexpected = model.load_state_dict(state, strict=False)
     except RuntimeError as e:  # same names, other shapes
-        raise InputError("checkpoint is for another architecture: " + str(e).splitlines()[1][:160].strip(),
-                         source=source) from None
+        detail = (str(e).splitlines()[1:2] or [str(e)])[0]  # torch's first line only says "Error(s) in loading"
+        raise InputError("checkpoint is for another architecture: " + detail[:160].strip(), source=source) from None
     if missing or unexpected:
         raise InputError(f"checkpoint is for another architecture ({len(missing)} weights missing, e.g. "
                          f"{(missing or unexpected)[0]!r}; {len(unexpected)} unknown)", source=source)
 
 
 def load_maskrcnn(path, device: str | None = None) -> MaskRCNNDetector:
-    """Read and validate a model written by :meth:`MaskRCNNDetector.save`."""
+    """Read and validate a model written by :meth:`MaskRCNNDetector.save`.
+
+    Parameters
+    ----------
+    path : str or Path
+        Base path of the model (a suffix is replaced): ``path.json`` and ``path.pt`` are read.
+    device : str, optional
+        Run on this device instead of the configured one.
+
+    Returns
+    -------
+    MaskRCNNDetector
+        The trained detector.
+
+    Raises
+    ------
+    InputError
+        A missing, unreadable or truncated file, another format or version, a configuration that
+        fails :meth:`MaskRCNNConfig.from_dict`, or weights of another architecture.
+    """
     base = Path(path).with_suffix("")
     jpath, ppath = base.with_suffix(".json"), base.with_suffix(".pt")
     meta = read_meta(jpath, FORMAT, VERSION, "detector")
@@ -291,6 +515,11 @@ def _epoch_order(n: int, seed: int, epoch: int) -> tuple[np.ndarray, np.ndarray]
     sees the batches the interrupted one would have seen."""
     rng = np.random.default_rng([seed, epoch])
     return rng.permutation(n), rng.uniform(size=n) < 0.5
+
+
+def _step_seed(seed: int, step: int) -> int:
+    """The seed of torch's generator at one training step: a function of (seed, step) only."""
+    return int(np.random.default_rng([seed, step, 7]).integers(2**31))
 
 
 def _lr_at(step: int, cfg: MaskRCNNConfig, total: int) -> float:
@@ -325,10 +554,38 @@ def _read_checkpoint(path, arch: dict) -> dict:
 
 def train_maskrcnn(data, out, cfg: MaskRCNNConfig | None = None, val=None, show_progress: bool | None = None,
                    max_steps: int | None = None) -> MaskRCNNDetector:
-    """Train on a label-image folder (``table compose``) into the run folder ``out``; resumes
-    from ``out/last.pt`` when it exists. ``val``: a label-image folder validated after every epoch
-    (COCO box and mask AP; ``best.pt`` keeps the best mask AP50). ``max_steps`` stops early (tests,
-    a time budget); the next call continues from there."""
+    """Train a Mask R-CNN on a label-image folder into a run folder; resumes from ``out/last.pt``.
+
+    On resuming, the run's own ``config.json`` wins over ``cfg`` except for the number of epochs.
+
+    Parameters
+    ----------
+    data : str or Path
+        A label-image folder (``im_N.png`` + ``masks/``, e.g. from ``table compose``).
+    out : str or Path
+        The run folder (module docstring, Files).
+    cfg : MaskRCNNConfig, optional
+        Architecture and schedule; default :class:`MaskRCNNConfig`.
+    val : str or Path, optional
+        A label-image folder validated after every epoch (COCO box and mask AP); ``best.pt`` keeps the
+        best mask AP50.
+    show_progress : bool, optional
+        Progress bars on stderr: None (default) when stderr is a terminal, True always, False never.
+    max_steps : int, optional
+        Stop after this many steps in all (tests, a time budget); the next call continues from there.
+
+    Returns
+    -------
+    MaskRCNNDetector
+        The model, also exported as ``out/model.json`` + ``out/model.pt``: the ``best.pt`` weights
+        when ``val`` is given and the run finished, else the last ones.
+
+    Raises
+    ------
+    InputError
+        A folder without images with instruments, an invalid configuration, a checkpoint of another
+        architecture or version, or a loss that is not finite (lower the learning rate).
+    """
     torch, _ = require_torch()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -381,6 +638,9 @@ def train_maskrcnn(data, out, cfg: MaskRCNNConfig | None = None, val=None, show_
             targets = [{k: v.to(device) for k, v in t.items()} for t in targets]
             for g in opt.param_groups:
                 g["lr"] = _lr_at(step, cfg, total)
+            # the proposal samplers draw from torch's generator: seeded by the step, a resumed run
+            # draws what the uninterrupted one would have drawn
+            torch.manual_seed(_step_seed(cfg.seed, step))
             with torch.autocast(device.type, enabled=amp):
                 losses = model(imgs, targets)
                 loss = sum(losses.values())
@@ -429,7 +689,16 @@ def train_maskrcnn(data, out, cfg: MaskRCNNConfig | None = None, val=None, show_
 
 
 def plot_history(history, path) -> None:
-    """Training losses per step (and validation mask AP50 per epoch), one PNG written atomically."""
+    """Training losses per step and validation mask AP50 per epoch, one PNG written atomically.
+
+    Parameters
+    ----------
+    history : list of dict
+        ``history.json`` of a run: step records with ``loss`` and its parts, epoch records with
+        ``val_mask_AP50``.
+    path : str or Path
+        The PNG file.
+    """
     plt = pyplot()
     steps = [h for h in history if "loss" in h]
     vals = [h for h in history if "val_mask_AP50" in h]

@@ -17,10 +17,26 @@ from surgvision.log import progress as bar
 
 
 def coco_ap(gt: dict, results: list[dict]) -> dict:
-    """AP (IoU 0.5:0.95), AP50 and per-class AP for ``bbox`` and ``segm``, in percent.
+    """COCO box and mask AP of per-view predictions (pycocotools), in percent.
 
-    Per-class AP is COCOeval's precision averaged over recall and IoU thresholds for that class
-    (all areas, 100 detections); classes without ground truth are left out."""
+    Per-class AP is COCOeval's precision averaged over recall and IoU thresholds for that class (all
+    areas, 100 detections); classes without ground truth are left out.
+
+    Parameters
+    ----------
+    gt : dict
+        COCO ground truth: ``images``, ``annotations``, ``categories``
+        (:func:`~surgvision.detection.datasets.label_images_to_coco`).
+    results : list of dict
+        COCO results (:meth:`~surgvision.detection.instances.Instances.to_coco`).
+
+    Returns
+    -------
+    dict
+        Per kind, ``"bbox"`` and ``"segm"``: ``AP`` (IoU 0.5:0.95), ``AP50``, ``per_class_AP`` by class
+        name, and ``pr50`` and ``pr75``, the precision at the 101 recall points at IoU 0.5 and 0.75,
+        averaged over the classes (absent, and every AP 0, where there are no results).
+    """
     quiet = io.StringIO()
     with contextlib.redirect_stdout(quiet):
         cg = COCO()
@@ -61,7 +77,32 @@ def _pr_curve(prec, t: int) -> list:
 
 
 def validate_detector(det, data, show_progress: bool | None = None) -> tuple[dict, dict, list[dict]]:
-    """COCO box and mask AP of ``det`` on a label-image folder; returns (report, gt, results)."""
+    """COCO box and mask AP of a detector on a label-image folder.
+
+    Parameters
+    ----------
+    det : Detector
+        A trained detector; its ``predict`` is called with its defaults.
+    data : str or Path
+        A label-image folder (``im_N.png`` + ``masks/``).
+    show_progress : bool, optional
+        Progress bar on stderr: None (default) when stderr is a terminal, True always, False never.
+
+    Returns
+    -------
+    report : dict
+        :func:`coco_ap` plus ``images``, ``instances``, ``median_predict_s`` and ``confusion``
+        (:func:`confusion`).
+    gt : dict
+        The COCO ground truth, categories named by ``det.class_names``.
+    results : list of dict
+        The COCO results of every view.
+
+    Raises
+    ------
+    InputError
+        A folder of the wrong layout, or a class id the detector does not know.
+    """
     gt, paths = label_images_to_coco(data, len(det.class_names))
     gt["categories"] = [{"id": c + 1, "name": n} for c, n in enumerate(det.class_names)]
     results, times = [], []
@@ -80,8 +121,28 @@ def validate_detector(det, data, show_progress: bool | None = None) -> tuple[dic
 
 
 def confusion(gt: dict, results: list[dict], n_classes: int, iou: float = 0.5) -> list[list[int]]:
-    """Rows: true class 1..n; columns: predicted class 1..n, then "missed". Each annotated instance
-    takes the class of the highest-scoring prediction whose mask overlaps it with IoU >= ``iou``."""
+    """Confusion matrix of annotated instances against predicted classes.
+
+    Each annotated instance takes the class of the highest-scoring prediction of its image whose mask
+    overlaps it with IoU >= ``iou``, or "missed".
+
+    Parameters
+    ----------
+    gt : dict
+        COCO ground truth with RLE segmentations.
+    results : list of dict
+        COCO results with RLE segmentations.
+    n_classes : int
+        Number of classes (category ids 1..n).
+    iou : float
+        Smallest mask IoU of a prediction that counts for an instance.
+
+    Returns
+    -------
+    list of list of int
+        ``(n_classes, n_classes + 1)``: rows the true class 1..n, columns the predicted class 1..n,
+        then "missed".
+    """
     C = np.zeros((n_classes, n_classes + 1), int)
     by_image: dict = {}
     for r in results:

@@ -8,8 +8,19 @@ from surgvision.io.figures import pyplot, save_figure
 
 
 def plot_validation(report: dict, class_names, path) -> None:
-    """Confusion matrix, per-class mask/box AP and precision-recall curves at IoU 0.5 and 0.75,
-    one PNG (written atomically)."""
+    """Pictures of a validation: confusion matrix, per-class mask and box AP, precision-recall curves.
+
+    One PNG, written atomically: the curves at IoU 0.5 and 0.75.
+
+    Parameters
+    ----------
+    report : dict
+        A report of :func:`~surgvision.detection.metrics.validate_detector`.
+    class_names : list of str
+        Names of classes 1..n.
+    path : str or Path
+        The PNG file.
+    """
     plt = pyplot()
     C = np.array(report["confusion"])
     fig, (a, b, pr) = plt.subplots(1, 3, figsize=(20, 6), gridspec_kw={"width_ratios": [1.2, 1.2, 0.8]})

@@ -38,6 +38,30 @@ class Board:
 
     @classmethod
     def from_dict(cls, d, source=None, field="board") -> "Board":
+        """Build a board from its JSON description, validating each field.
+
+        Parameters
+        ----------
+        d : dict
+            ``{"type": "chessboard" | "charuco", "cols", "rows", "square_mm"}``, for ChArUco also
+            ``"marker_mm"`` and optionally ``"dictionary"`` (default ``DICT_5X5_100``). ``"kind"`` is
+            accepted in place of ``"type"``.
+        source : str or Path, optional
+            The file ``d`` came from, named in errors.
+        field : str
+            The field of ``source`` holding ``d``, named in errors.
+
+        Returns
+        -------
+        Board
+
+        Raises
+        ------
+        InputError
+            ``d`` is not an object, the type is unknown, a field is missing or not a number,
+            ``cols`` or ``rows`` is below 2, ``square_mm`` is not positive, or (ChArUco) ``marker_mm``
+            is not in ``(0, square_mm)`` or the dictionary is not one of ``CHARUCO_DICTIONARIES``.
+        """
         if not isinstance(d, dict):
             raise InputError("expected a board object", source, field)
         kind = d.get("type", d.get("kind"))
@@ -63,36 +87,84 @@ class Board:
         return cls(kind, cols, rows, sq, marker, dictionary)
 
     def to_dict(self) -> dict:
+        """The JSON description read by :meth:`from_dict`.
+
+        Returns
+        -------
+        dict
+            ``type``, ``cols``, ``rows``, ``square_mm``, and for ChArUco ``marker_mm`` and
+            ``dictionary``.
+        """
         d = {"type": self.kind, "cols": self.cols, "rows": self.rows, "square_mm": self.square_mm}
         if self.kind == "charuco":
             d.update(marker_mm=self.marker_mm, dictionary=self.dictionary)
         return d
 
     def object_points(self) -> np.ndarray:
-        """``(N, 3)`` corner positions in the board frame (mm, z = 0), in detection order."""
+        """Corner positions in the board frame (mm, z = 0), in detection order.
+
+        Returns
+        -------
+        (N, 3) float ndarray
+            Chessboard: the ``cols x rows`` inner corners row by row, the first at the origin.
+            ChArUco: the ``(cols - 1) x (rows - 1)`` inner corners indexed by ChArUco corner id, the
+            first at ``(square_mm, square_mm)``.
+        """
         if self.kind == "chessboard":
             gx, gy = np.meshgrid(np.arange(self.cols), np.arange(self.rows))
             return np.stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)], axis=1) * [self.square_mm, self.square_mm, 1]
         return np.asarray(self.cv_charuco().getChessboardCorners(), dtype=float).reshape(-1, 3)
 
     def size_mm(self) -> tuple[float, float]:
-        """Printed extent (width, height) of the whole board in mm."""
+        """Printed extent (width, height) of the whole board in mm.
+
+        Returns
+        -------
+        width, height : float
+            Chessboard: ``(cols + 1, rows + 1)`` squares. ChArUco: ``(cols, rows)`` squares.
+        """
         if self.kind == "chessboard":
             return (self.cols + 1) * self.square_mm, (self.rows + 1) * self.square_mm
         return self.cols * self.square_mm, self.rows * self.square_mm
 
     def origin_offset_mm(self) -> np.ndarray:
-        """Position of the board frame's origin (first corner) from the board image's top-left."""
+        """Position of the board frame's origin from the board image's top-left, in mm.
+
+        Returns
+        -------
+        (2,) float ndarray
+            ``(square_mm, square_mm)`` for a chessboard, whose origin is its first inner corner;
+            ``(0, 0)`` for ChArUco, whose origin is the board's own top-left corner.
+        """
         if self.kind == "chessboard":
             return np.array([self.square_mm, self.square_mm])
         return np.zeros(2)
 
     def cv_charuco(self):
+        """The OpenCV ChArUco board of this description (ChArUco boards only).
+
+        Returns
+        -------
+        cv2.aruco.CharucoBoard
+            ``cols x rows`` squares of ``square_mm``, markers of ``marker_mm`` from ``dictionary``.
+        """
         dic = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
         return cv2.aruco.CharucoBoard((self.cols, self.rows), self.square_mm, self.marker_mm, dic)
 
     def render(self, px_per_mm: float) -> np.ndarray:
-        """A grey image of the printed board, ``px_per_mm`` pixels per mm (white margin excluded)."""
+        """A grey image of the printed board, ``px_per_mm`` pixels per mm (white margin excluded).
+
+        Parameters
+        ----------
+        px_per_mm : float
+            Resolution of the image.
+
+        Returns
+        -------
+        (H, W) uint8 ndarray
+            ``(H, W)`` is :meth:`size_mm` times ``px_per_mm``, rounded; black squares are 0 and
+            white ones 255, the top-left square black.
+        """
         w_mm, h_mm = self.size_mm()
         W, H = int(round(w_mm * px_per_mm)), int(round(h_mm * px_per_mm))
         if self.kind == "charuco":
@@ -109,6 +181,15 @@ class Board:
 
 def detect_board(image, board: Board, source=None):
     """Detect board corners in one image.
+
+    Parameters
+    ----------
+    image : (H, W, 3) uint8 ndarray or (H, W) uint8 ndarray
+        RGB or grey image.
+    board : Board
+        The board to look for. A ChArUco board needs at least 6 corners to count as found.
+    source : str or Path, optional
+        Not used.
 
     Returns
     -------
@@ -140,7 +221,22 @@ def detect_board(image, board: Board, source=None):
 
 
 def board_pose(image_points, object_points, K) -> np.ndarray:
-    """``board2cam`` (4x4) from corner correspondences by ``cv2.solvePnP`` (iterative, no distortion)."""
+    """``board2cam`` (4x4) from corner correspondences by ``cv2.solvePnP`` (iterative, no distortion).
+
+    Parameters
+    ----------
+    image_points : (N, 2) array_like
+        Pixel ``(x, y)`` of the corners, e.g. from :func:`detect_board`.
+    object_points : (N, 3) array_like
+        The matching board-frame points (mm).
+    K : (3, 3) array_like
+        Camera intrinsic matrix (:attr:`PinholeCamera.K <surgvision.geometry.camera.PinholeCamera.K>`).
+
+    Returns
+    -------
+    (4, 4) ndarray or None
+        The board-to-camera transform (mm), None when ``cv2.solvePnP`` fails.
+    """
     ok, rvec, tvec = cv2.solvePnP(np.asarray(object_points, np.float64), np.asarray(image_points, np.float64),
                                   np.asarray(K, np.float64), None, flags=cv2.SOLVEPNP_ITERATIVE)
     if not ok:

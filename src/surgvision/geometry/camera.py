@@ -23,6 +23,11 @@ class PinholeCamera:
         Focal lengths and principal point in pixels.
     width, height : int
         Image size in pixels.
+
+    Raises
+    ------
+    InputError
+        A focal length is not positive, an intrinsic is not finite, or the image size is not positive.
     """
 
     fx: float
@@ -47,7 +52,27 @@ class PinholeCamera:
 
     @classmethod
     def from_dict(cls, d: dict, source=None, field: str = "intrinsics") -> "PinholeCamera":
-        """Build from ``{"fx", "fy", "cx", "cy", "width", "height"}``, validating each field."""
+        """Build from ``{"fx", "fy", "cx", "cy", "width", "height"}``, validating each field.
+
+        Parameters
+        ----------
+        d : dict
+            Focal lengths and principal point in pixels; ``width`` and ``height`` whole numbers.
+        source : str or Path, optional
+            The file ``d`` came from, named in errors.
+        field : str
+            The field of ``source`` holding ``d``, named in errors.
+
+        Returns
+        -------
+        PinholeCamera
+
+        Raises
+        ------
+        InputError
+            ``d`` is not an object, a key is missing, a value is not a finite number, ``width`` or
+            ``height`` is not a positive integer, or ``fx`` or ``fy`` is not positive.
+        """
         if not isinstance(d, dict):
             raise InputError("expected an object with fx, fy, cx, cy, width, height", source, field)
         vals = {}
@@ -68,23 +93,72 @@ class PinholeCamera:
         return cls(**vals)
 
     def to_dict(self) -> dict:
+        """The JSON description read by :meth:`from_dict`.
+
+        Returns
+        -------
+        dict
+            ``{"fx", "fy", "cx", "cy", "width", "height"}``.
+        """
         return {"fx": self.fx, "fy": self.fy, "cx": self.cx, "cy": self.cy,
                 "width": self.width, "height": self.height}
 
     def project(self, points_cam) -> np.ndarray:
-        """Project ``(..., 3)`` camera-frame points to ``(..., 2)`` pixels (z must be > 0)."""
+        """Project ``(..., 3)`` camera-frame points to ``(..., 2)`` pixels (z must be > 0).
+
+        Parameters
+        ----------
+        points_cam : (..., 3) array_like
+            Points in the camera frame (mm). ``z`` is not checked: ``z = 0`` gives inf or NaN and
+            ``z < 0`` a mirrored pixel.
+
+        Returns
+        -------
+        (..., 2) float ndarray
+            Pixel ``(x, y)``: ``x = fx X / Z + cx``, ``y = fy Y / Z + cy``.
+        """
         p = np.asarray(points_cam, dtype=float)
         z = p[..., 2]
         return np.stack([self.fx * p[..., 0] / z + self.cx, self.fy * p[..., 1] / z + self.cy], axis=-1)
 
     def rays(self, pixels) -> np.ndarray:
-        """Unit-depth rays ``(x', y', 1)`` through ``(..., 2)`` pixels, camera frame."""
+        """Unit-depth rays ``(x', y', 1)`` through ``(..., 2)`` pixels, camera frame.
+
+        Parameters
+        ----------
+        pixels : (..., 2) array_like
+            Pixel ``(x, y)``.
+
+        Returns
+        -------
+        (..., 3) float ndarray
+            ``((x - cx) / fx, (y - cy) / fy, 1)``: the camera-frame point at depth 1 mm on each
+            pixel's ray (not unit length); the inverse of :meth:`project`.
+        """
         px = np.asarray(pixels, dtype=float)
         return np.stack([(px[..., 0] - self.cx) / self.fx, (px[..., 1] - self.cy) / self.fy,
                          np.ones(px.shape[:-1])], axis=-1)
 
     def cloud_from_depth(self, depth_mm) -> np.ndarray:
-        """Organized ``H x W x 3`` cloud (camera frame, mm) from a depth image; 0 stays invalid (NaN)."""
+        """Organized ``H x W x 3`` cloud (camera frame, mm) from a depth image; 0 stays invalid (NaN).
+
+        Parameters
+        ----------
+        depth_mm : (H, W) array_like
+            Depth along the optical axis (z) in mm, already scaled by the capture's
+            ``depth_scale_mm``; ``(H, W)`` must be the camera's image size.
+
+        Returns
+        -------
+        (H, W, 3) float32 ndarray
+            Camera-frame point of every pixel; all three coordinates are NaN where the depth is not
+            positive (0, negative or NaN).
+
+        Raises
+        ------
+        InputError
+            The depth image's shape differs from the camera's image size.
+        """
         d = np.asarray(depth_mm, dtype=np.float32)
         if d.shape != (self.height, self.width):
             raise InputError(f"depth shape {d.shape} differs from the image {self.height}x{self.width}",
@@ -98,7 +172,28 @@ def check_cloud(cloud, camera: PinholeCamera, source=None, field: str = "xyz") -
     """Validate an organized point cloud ``H x W x 3`` of the camera's image size.
 
     NaN, inf and points at z <= 0 are allowed (they are invalid depth and are looked around, see
-    :func:`lookup_point`); a shape that differs from the image is an error.
+    :func:`lookup_points`); a shape that differs from the image is an error.
+
+    Parameters
+    ----------
+    cloud : (H, W, 3) array_like
+        Camera-frame points (mm), one per pixel.
+    camera : PinholeCamera
+        The camera whose image the cloud belongs to.
+    source : str or Path, optional
+        The file the cloud came from, named in errors.
+    field : str
+        The field or array name of the cloud in ``source``, named in errors.
+
+    Returns
+    -------
+    (H, W, 3) float ndarray
+        ``cloud`` itself when it is floating point, else a float32 copy.
+
+    Raises
+    ------
+    InputError
+        ``cloud`` is not ``H x W x 3`` or its ``(H, W)`` differs from the camera's image size.
     """
     c = np.asarray(cloud)
     if c.ndim != 3 or c.shape[2] != 3:
@@ -112,7 +207,18 @@ def check_cloud(cloud, camera: PinholeCamera, source=None, field: str = "xyz") -
 
 
 def valid_depth(cloud) -> np.ndarray:
-    """Boolean ``H x W`` mask of usable points: all finite and z > 0."""
+    """Boolean ``H x W`` mask of usable points: all finite and z > 0.
+
+    Parameters
+    ----------
+    cloud : (H, W, 3) array_like
+        Organized camera-frame cloud (mm).
+
+    Returns
+    -------
+    (H, W) bool ndarray
+        True where all three coordinates are finite and ``z > 0``.
+    """
     c = np.asarray(cloud)
     return np.all(np.isfinite(c), axis=2) & (c[..., 2] > 0)
 
@@ -127,11 +233,13 @@ def lookup_points(cloud, valid, pixels, radius: int = 4):
     Parameters
     ----------
     cloud : (H, W, 3) ndarray
+        Organized camera-frame cloud (mm).
     valid : (H, W) bool ndarray
         From :func:`valid_depth`.
     pixels : (N, 2) array_like
-        ``(x, y)`` pixel coordinates.
+        ``(x, y)`` pixel coordinates; they are rounded to the nearest pixel.
     radius : int
+        Half-width in pixels of the square searched for a valid neighbour.
 
     Returns
     -------

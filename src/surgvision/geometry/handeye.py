@@ -29,9 +29,12 @@ class HandEyeResult:
     Attributes
     ----------
     cam2ee : (4, 4) ndarray
-        Camera to end-effector (OpenCV's output; the paper's X^-1).
+        Camera to end-effector (OpenCV's output; the paper's X^-1, so that Eq. 1 reads
+        ``p_base = ee2base @ cam2ee @ p_cam``), mm.
     method : str
+        The solver used, one of ``METHODS`` (``PARK`` is the paper's Park & Martin).
     n_views : int
+        Number of robot/board pose pairs it was solved from.
     residual_mm : float
         RMS distance of the per-view board positions in the base frame from their mean
         (``ee2base_i @ cam2ee @ board2cam_i`` should be one constant transform).
@@ -51,6 +54,14 @@ class HandEyeResult:
         return invert(self.cam2ee)
 
     def to_dict(self) -> dict:
+        """The calibration file's JSON, with both ``cam2ee`` and ``ee2cam`` (the paper's X).
+
+        Returns
+        -------
+        dict
+            ``format`` ``surgvision.handeye``, ``version`` 1, ``cam2ee`` and ``ee2cam`` as nested
+            lists, ``method``, ``n_views``, ``residual_mm`` and ``residual_deg``.
+        """
         return {"format": "surgvision.handeye", "version": 1, "cam2ee": self.cam2ee.tolist(),
                 "ee2cam": self.ee2cam.tolist(), "method": self.method, "n_views": self.n_views,
                 "residual_mm": self.residual_mm, "residual_deg": self.residual_deg}
@@ -58,6 +69,10 @@ class HandEyeResult:
 
 def calibrate_hand_eye(ee2base, board2cam, method: str = "PARK") -> HandEyeResult:
     """Solve AX = XB for an eye-in-hand camera.
+
+    The MVVS paper calibrates its X (``ee2cam``) with Park & Martin's method [1]_ to lift camera
+    points into the base frame by Eq. 1; ``cv2.calibrateHandEye`` is used and returns ``cam2ee``
+    (= X^-1) directly.
 
     Parameters
     ----------
@@ -71,6 +86,16 @@ def calibrate_hand_eye(ee2base, board2cam, method: str = "PARK") -> HandEyeResul
     Returns
     -------
     HandEyeResult
+        ``cam2ee`` with the residual spread of the board poses in the base frame
+        (:func:`hand_eye_residual`).
+
+    Raises
+    ------
+    InputError
+        ``method`` is unknown, the two sequences differ in length, or a pose is not a rigid
+        transform (:class:`~surgvision.errors.GeometryError`).
+    CalibrationError
+        Fewer than 3 views, or the solver returns non-finite values (degenerate motions).
 
     References
     ----------
@@ -99,7 +124,27 @@ def calibrate_hand_eye(ee2base, board2cam, method: str = "PARK") -> HandEyeResul
 
 
 def hand_eye_residual(ee2base, board2cam, cam2ee) -> tuple[float, float]:
-    """RMS spread (mm, deg) of ``board2base_i = ee2base_i @ cam2ee @ board2cam_i`` over the views."""
+    """RMS spread (mm, deg) of ``board2base_i = ee2base_i @ cam2ee @ board2cam_i`` over the views.
+
+    The board is fixed in the base frame, so with a correct ``cam2ee`` every view gives the same
+    ``board2base``; the spread measures the calibration's error.
+
+    Parameters
+    ----------
+    ee2base : sequence of (4, 4) array_like
+        Robot poses (end effector in base).
+    board2cam : sequence of (4, 4) array_like
+        Board poses in the camera, in the order of ``ee2base``.
+    cam2ee : (4, 4) ndarray
+        The hand-eye transform to test (the paper's X^-1).
+
+    Returns
+    -------
+    rms_mm : float
+        RMS distance of the per-view board origins from their mean, mm.
+    rms_deg : float
+        RMS angle of the per-view board orientations from their chordal mean rotation, degrees.
+    """
     W = [np.asarray(a) @ cam2ee @ np.asarray(b) for a, b in zip(ee2base, board2cam)]
     t = np.array([w[:3, 3] for w in W])
     rms_mm = float(np.sqrt(np.mean(np.sum((t - t.mean(axis=0)) ** 2, axis=1))))
@@ -111,7 +156,25 @@ def hand_eye_residual(ee2base, board2cam, cam2ee) -> tuple[float, float]:
 
 def read_poses(path) -> list:
     """Robot poses for calibration: ``{"poses": [[X, Y, Z, A, B, C], ...]}``, a view plan of
-    :func:`surgvision.geometry.viewpoints.plan_to_dict`, or an ``N x 6`` ``.npy`` (the A0 layout)."""
+    :func:`surgvision.geometry.viewpoints.plan_to_dict`, or an ``N x 6`` ``.npy`` (the A0 layout).
+
+    Parameters
+    ----------
+    path : str or Path
+        A ``.npy`` of XYZABC rows, or a JSON file: a view plan (each view's ``ee2base`` is used) or
+        ``{"poses": [...]}`` of XYZABC poses (mm, rad, ``xyzabc_zyx_mm_rad``).
+
+    Returns
+    -------
+    list of (4, 4) ndarray
+        ``ee2base`` of each pose, in file order.
+
+    Raises
+    ------
+    InputError
+        The file is missing or corrupt, has neither layout, or a pose is invalid (not 6 finite
+        values, or a matrix that is not a rigid transform: :class:`~surgvision.errors.GeometryError`).
+    """
     path = Path(path)
     if path.suffix == ".npy":
         return [matrix_from_xyzabc(p, path, f"row {i}") for i, p in enumerate(read_pose_array(path))]
@@ -132,6 +195,34 @@ def calibrate_from_images(images, ee2base, board, camera, method: str = "PARK") 
     """Detect the board in each image, solve PnP, and calibrate (:func:`calibrate_hand_eye`).
 
     Returns the result and, per image, ``None`` if used or the reason it was skipped.
+
+    Parameters
+    ----------
+    images : sequence of str or Path
+        Image files, one per robot pose.
+    ee2base : sequence of (4, 4) array_like
+        Robot pose at each image, e.g. from :func:`read_poses`.
+    board : Board
+        The calibration board in view.
+    camera : PinholeCamera
+        Intrinsics; every image must have its size.
+    method : str
+        Hand-eye solver, see :func:`calibrate_hand_eye`.
+
+    Returns
+    -------
+    result : HandEyeResult
+        Calibrated from the images where the board was found and PnP succeeded.
+    skipped : list of (str or None)
+        Per image, None when used, else ``"board not found"`` or ``"solvePnP failed"``.
+
+    Raises
+    ------
+    InputError
+        The numbers of images and poses differ, an image is unreadable or of the wrong size, or a
+        pose is not a rigid transform.
+    CalibrationError
+        Fewer than 3 images are usable, or the solver fails (:func:`calibrate_hand_eye`).
     """
     if len(images) != len(ee2base):
         raise InputError(f"{len(images)} images but {len(ee2base)} poses", field="images, poses")

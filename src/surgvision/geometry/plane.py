@@ -16,7 +16,33 @@ from surgvision.errors import InputError
 
 @dataclass(frozen=True)
 class Plane:
-    """A plane ``n . p = d`` in the robot base frame (mm), with a unit normal pointing up (+z)."""
+    """A plane ``n . p = d`` in the robot base frame (mm), with a unit normal pointing up (+z).
+
+    The normal given is normalised and, if it points down, flipped together with the offset, so
+    equal planes compare equal. The table plane is what the MVVS location maps are drawn in (the
+    paper's "common plane", Sect. "Projection onto a common plane").
+
+    Parameters
+    ----------
+    normal : (3,) sequence of float
+        Plane normal in the base frame, of any non-zero length; the plane must not be vertical
+        (``|nz|`` at least 1e-3 of the normal's length).
+    offset : float
+        ``d`` in ``n . p = d``, mm, for the normal as given.
+
+    Attributes
+    ----------
+    normal : tuple of 3 float
+        Unit normal with ``nz > 0``.
+    offset : float
+        Signed distance of the plane from the base origin along ``normal``, mm.
+
+    Raises
+    ------
+    InputError
+        The normal is not 3 finite values or has zero length, the offset is not finite, or the
+        plane is vertical in the base frame.
+    """
 
     normal: tuple[float, float, float]
     offset: float
@@ -36,11 +62,44 @@ class Plane:
 
     @classmethod
     def horizontal(cls, z: float) -> "Plane":
-        """The plane ``z = const`` of the base frame."""
+        """The plane ``z = const`` of the base frame.
+
+        Parameters
+        ----------
+        z : float
+            Height of the table in the base frame, mm.
+
+        Returns
+        -------
+        Plane
+            Normal ``(0, 0, 1)``, offset ``z``.
+        """
         return cls((0.0, 0.0, 1.0), float(z))
 
     @classmethod
     def from_dict(cls, d, source=None, field="table_plane") -> "Plane":
+        """Build a plane from ``{"normal": [nx, ny, nz], "offset": d}`` (``n . p = d``, mm).
+
+        Parameters
+        ----------
+        d : dict
+            The JSON description, e.g. a capture's or location map's ``table_plane``.
+        source : str or Path, optional
+            The file ``d`` came from, named in errors.
+        field : str
+            The field of ``source`` holding ``d``, named in errors.
+
+        Returns
+        -------
+        Plane
+            Normalised, normal pointing up.
+
+        Raises
+        ------
+        InputError
+            A key is missing, a value is not a number, the normal does not have 3 values, or the
+            plane is invalid (see :class:`Plane`).
+        """
         if not isinstance(d, dict) or "normal" not in d or "offset" not in d:
             raise InputError("expected {\"normal\": [nx, ny, nz], \"offset\": d} (n . p = d, mm)", source, field)
         try:
@@ -56,6 +115,13 @@ class Plane:
             raise InputError(e.reason, source, field) from None
 
     def to_dict(self) -> dict:
+        """The JSON description read by :meth:`from_dict`.
+
+        Returns
+        -------
+        dict
+            ``{"normal": [nx, ny, nz], "offset": d}`` with the unit, upward normal.
+        """
         return {"normal": list(self.normal), "offset": self.offset}
 
     @property
@@ -75,21 +141,72 @@ class Plane:
         return np.asarray(self.normal) * self.offset
 
     def to_2d(self, points) -> np.ndarray:
-        """Orthogonal projection of ``(..., 3)`` base-frame points into plane coordinates ``(..., 2)``."""
+        """Orthogonal projection of ``(..., 3)`` base-frame points into plane coordinates ``(..., 2)``.
+
+        Parameters
+        ----------
+        points : (..., 3) array_like
+            Base-frame points, mm.
+
+        Returns
+        -------
+        (..., 2) float ndarray
+            Coordinates along the in-plane axes e1, e2 (:attr:`basis`) from :attr:`origin`, mm; for a
+            horizontal table these are base ``(x, y)``.
+        """
         b = self.basis
         return (np.asarray(points, dtype=float) - self.origin) @ b[:2].T
 
     def to_3d(self, uv) -> np.ndarray:
-        """Plane coordinates ``(..., 2)`` back to base-frame points on the plane."""
+        """Plane coordinates ``(..., 2)`` back to base-frame points on the plane.
+
+        Parameters
+        ----------
+        uv : (..., 2) array_like
+            Plane coordinates, mm (as from :meth:`to_2d`).
+
+        Returns
+        -------
+        (..., 3) float ndarray
+            Base-frame points on the plane, mm.
+        """
         b = self.basis
         return self.origin + np.asarray(uv, dtype=float) @ b[:2]
 
     def distance(self, points) -> np.ndarray:
-        """Signed distance of base-frame points from the plane (positive above)."""
+        """Signed distance of base-frame points from the plane (positive above).
+
+        Parameters
+        ----------
+        points : (..., 3) array_like
+            Base-frame points, mm.
+
+        Returns
+        -------
+        (...) float ndarray
+            ``n . p - d``, mm.
+        """
         return np.asarray(points, dtype=float) @ np.asarray(self.normal) - self.offset
 
     def intersect_rays(self, origin, directions) -> np.ndarray:
-        """Intersect rays ``origin + t d`` (base frame) with the plane; NaN where t <= 0 or parallel."""
+        """Intersect rays ``origin + t d`` (base frame) with the plane; NaN where t <= 0 or parallel.
+
+        Used to lift a pixel without valid depth onto the table: the ray through the pixel, taken
+        to the base frame by Eq. 1 of the MVVS paper, meets the table plane.
+
+        Parameters
+        ----------
+        origin : (3,) or (..., 3) array_like
+            Ray origin(s) in the base frame, mm (e.g. the camera centre).
+        directions : (..., 3) array_like
+            Ray directions in the base frame; need not be unit length.
+
+        Returns
+        -------
+        (..., 3) float ndarray
+            Intersection points, mm; rows are NaN where the ray is parallel to the plane or meets
+            it behind the origin (``t <= 0``).
+        """
         n = np.asarray(self.normal)
         d = np.asarray(directions, dtype=float)
         o = np.asarray(origin, dtype=float)
@@ -122,7 +239,15 @@ def fit_plane_ransac(points, threshold: float = 3.0, iterations: int = 200, seed
     Returns
     -------
     plane : Plane
+        The least-squares plane of the best hypothesis' inliers, normal pointing up.
     inliers : (N,) bool ndarray
+        Points within ``threshold`` of ``plane`` (False for non-finite rows).
+
+    Raises
+    ------
+    InputError
+        Fewer than ``min_inliers`` finite points, no non-degenerate hypothesis, fewer than
+        ``min_inliers`` inliers, or a fitted plane that is vertical in the base frame.
 
     References
     ----------

@@ -24,6 +24,21 @@ def _area(px, py, n):
 
 @njit(cache=True)
 def _clip_area(P, Q):
+    """Area of the intersection of two convex counter-clockwise polygons (Sutherland-Hodgman).
+
+    Public as :data:`clip_area` (oriented-box NMS uses it).
+
+    Parameters
+    ----------
+    P, Q : (K, 2) float ndarray
+        Convex polygons, counter-clockwise; the clipped polygon may have up to ``len(P) + len(Q)``
+        vertices, which must not exceed ``MAXV`` (16), so ``K <= 8``.
+
+    Returns
+    -------
+    float
+        ``area(P ∩ Q)``; 0 when they do not overlap.
+    """
     # P, Q: (4, 2) convex, counter-clockwise. Returns area(P ∩ Q).
     ax = np.empty(MAXV)
     ay = np.empty(MAXV)
@@ -99,7 +114,19 @@ clip_area = _clip_area
 
 
 def orient_ccw(corners) -> np.ndarray:
-    """Return ``(N, K, 2)`` polygons with counter-clockwise vertex order."""
+    """Return ``(N, K, 2)`` polygons with counter-clockwise vertex order.
+
+    Parameters
+    ----------
+    corners : (N, K, 2) array_like
+        Polygons, ``(x, y)`` vertices in either order.
+
+    Returns
+    -------
+    (N, K, 2) float64 ndarray
+        A copy in which clockwise polygons (negative signed area, y up) have their vertex order
+        reversed; the others are unchanged.
+    """
     c = np.ascontiguousarray(corners, dtype=np.float64)
     x, y = c[..., 0], c[..., 1]
     signed = 0.5 * np.sum(x * np.roll(y, -1, axis=-1) - np.roll(x, -1, axis=-1) * y, axis=-1)
@@ -109,13 +136,35 @@ def orient_ccw(corners) -> np.ndarray:
 
 
 def areas(corners) -> np.ndarray:
-    """Shoelace areas of ``(N, K, 2)`` polygons (absolute)."""
+    """Shoelace areas of ``(N, K, 2)`` polygons (absolute).
+
+    Parameters
+    ----------
+    corners : (N, K, 2) ndarray
+        Simple polygons, either vertex order.
+
+    Returns
+    -------
+    (N,) float ndarray
+        Areas in squared units of the coordinates (mm² on the table plane).
+    """
     x, y = corners[..., 0], corners[..., 1]
     return np.abs(0.5 * np.sum(x * np.roll(y, -1, axis=-1) - np.roll(x, -1, axis=-1) * y, axis=-1))
 
 
 def bboxes(corners) -> np.ndarray:
-    """``(N, 4)`` boxes ``xmin, ymin, xmax, ymax``."""
+    """``(N, 4)`` boxes ``xmin, ymin, xmax, ymax``.
+
+    Parameters
+    ----------
+    corners : (N, K, 2) ndarray
+        Polygons.
+
+    Returns
+    -------
+    (N, 4) ndarray
+        Axis-aligned bounding box of each polygon, ``xmin, ymin, xmax, ymax``.
+    """
     return np.concatenate([corners.min(axis=1), corners.max(axis=1)], axis=1)
 
 
@@ -129,13 +178,20 @@ def pairwise_iou(A, B=None, A_area=None, B_area=None, A_box=None, B_box=None):
     B : (M, K, 2) ndarray, optional
         Second set; when omitted, pairs ``i < j`` within ``A`` are returned.
     A_area, B_area, A_box, B_box : ndarray, optional
-        Precomputed areas and boxes.
+        Precomputed areas ``(N,)``, ``(M,)`` and boxes ``(N, 4)``, ``(M, 4)`` (:func:`quad_stats`).
 
     Returns
     -------
     i, j : (P,) int ndarray
         Indices into A and B of the pairs with positive intersection.
     iou : (P,) float ndarray
+        Intersection over union of each pair, the overlap measure of the MVVS paper's polygon
+        matching (Sect. "Polygon matching").
+
+    Notes
+    -----
+    Pairs whose bounding boxes do not overlap are skipped before clipping; the output buffers grow
+    fourfold until every pair fits.
     """
     same = B is None
     A = np.ascontiguousarray(A, dtype=np.float64)
@@ -157,7 +213,20 @@ def pairwise_iou(A, B=None, A_area=None, B_area=None, A_box=None, B_box=None):
 
 @njit(cache=True)
 def quad_stats(P):
-    """Areas ``(N,)`` and boxes ``(N, 4)`` of ``(N, K, 2)`` polygons in one pass."""
+    """Areas ``(N,)`` and boxes ``(N, 4)`` of ``(N, K, 2)`` polygons in one pass.
+
+    Parameters
+    ----------
+    P : (N, K, 2) float ndarray
+        Polygons.
+
+    Returns
+    -------
+    area : (N,) float ndarray
+        Absolute shoelace areas, as :func:`areas`.
+    box : (N, 4) float ndarray
+        ``xmin, ymin, xmax, ymax``, as :func:`bboxes`.
+    """
     n, k = P.shape[0], P.shape[1]
     area = np.empty(n)
     box = np.empty((n, 4))

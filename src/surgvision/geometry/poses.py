@@ -32,6 +32,22 @@ def _rx(c_: float) -> np.ndarray:
 def check_rotation(R, source=None, field="rotation", tol: float = ROTATION_TOL) -> np.ndarray:
     """Validate a 3x3 rotation matrix and return it as float64.
 
+    Parameters
+    ----------
+    R : (3, 3) array_like
+        The matrix to check.
+    source : str or Path, optional
+        The file ``R`` came from, named in errors.
+    field : str
+        The field of ``source`` holding ``R``, named in errors.
+    tol : float
+        Tolerance of both tests (``ROTATION_TOL``, 1e-6, the conventions' bound).
+
+    Returns
+    -------
+    (3, 3) float64 ndarray
+        ``R``, unchanged (not re-orthonormalised).
+
     Raises
     ------
     GeometryError
@@ -57,6 +73,28 @@ def check_transform(T, source=None, field="transform", tol: float = ROTATION_TOL
 
     The last row must be ``[0, 0, 0, 1]`` and the upper-left block a rotation
     (:func:`check_rotation`).
+
+    Parameters
+    ----------
+    T : (4, 4) array_like
+        The matrix to check, e.g. an ``ee2base`` or ``cam2ee`` read from a file.
+    source : str or Path, optional
+        The file ``T`` came from, named in errors.
+    field : str
+        The field of ``source`` holding ``T``, named in errors.
+    tol : float
+        Tolerance of the last row and of the rotation tests.
+
+    Returns
+    -------
+    (4, 4) float64 ndarray
+        ``T``, unchanged.
+
+    Raises
+    ------
+    GeometryError
+        If ``T`` is not 4x4, not finite, its last row is not ``[0, 0, 0, 1]`` within ``tol``, or its
+        rotation block fails :func:`check_rotation`.
     """
     T = np.asarray(T, dtype=float)
     if T.shape != (4, 4):
@@ -72,7 +110,27 @@ def check_transform(T, source=None, field="transform", tol: float = ROTATION_TOL
 def matrix_from_xyzabc(pose, source=None, field="pose") -> np.ndarray:
     """Return the 4x4 transform of a pose ``(X, Y, Z, A, B, C)``.
 
-    ``R = Rz(A) Ry(B) Rx(C)``, translation ``(X, Y, Z)`` in mm; see the module docstring.
+    ``R = Rz(A) Ry(B) Rx(C)``, translation ``(X, Y, Z)`` in mm; see the module docstring. For a
+    robot pose this is ``ee2base``, the first factor of the MVVS paper's Eq. 1.
+
+    Parameters
+    ----------
+    pose : (6,) array_like
+        ``(X, Y, Z, A, B, C)``: mm and radians (``xyzabc_zyx_mm_rad``); any shape with 6 values.
+    source : str or Path, optional
+        The file the pose came from, named in errors.
+    field : str
+        The field of ``source`` holding the pose, named in errors.
+
+    Returns
+    -------
+    (4, 4) float ndarray
+        The homogeneous transform.
+
+    Raises
+    ------
+    GeometryError
+        ``pose`` does not have 6 values or they are not all finite.
 
     Examples
     --------
@@ -97,6 +155,25 @@ def xyzabc_from_matrix(T, source=None, field="transform") -> np.ndarray:
 
     Angles are in ``(-pi, pi]`` with ``B`` in ``[-pi/2, pi/2]``; at gimbal lock (``|B| = pi/2``)
     ``C`` is set to 0 and the whole yaw goes to ``A``.
+
+    Parameters
+    ----------
+    T : (4, 4) array_like
+        A rigid transform (validated by :func:`check_transform`).
+    source : str or Path, optional
+        The file ``T`` came from, named in errors.
+    field : str
+        The field of ``source`` holding ``T``, named in errors.
+
+    Returns
+    -------
+    (6,) float ndarray
+        ``(X, Y, Z, A, B, C)`` in mm and radians.
+
+    Raises
+    ------
+    GeometryError
+        ``T`` is not a rigid transform.
     """
     T = check_transform(T, source, field)
     R = T[:3, :3]
@@ -112,7 +189,20 @@ def xyzabc_from_matrix(T, source=None, field="transform") -> np.ndarray:
 
 
 def invert(T) -> np.ndarray:
-    """Inverse of a rigid transform, ``[R^T, -R^T t]``."""
+    """Inverse of a rigid transform, ``[R^T, -R^T t]``.
+
+    Exact and cheaper than a general inverse, e.g. ``ee2cam = invert(cam2ee)``.
+
+    Parameters
+    ----------
+    T : (4, 4) array_like
+        A rigid transform; it is not validated (see :func:`check_transform`).
+
+    Returns
+    -------
+    (4, 4) float ndarray
+        The inverse transform (``target2source`` of a ``source2target``).
+    """
     T = np.asarray(T, dtype=float)
     out = np.eye(4)
     out[:3, :3] = T[:3, :3].T
@@ -121,20 +211,58 @@ def invert(T) -> np.ndarray:
 
 
 def transform_points(T, points) -> np.ndarray:
-    """Apply a 4x4 transform to ``(..., 3)`` points."""
+    """Apply a 4x4 transform to ``(..., 3)`` points.
+
+    With ``T = ee2base @ cam2ee`` this is the MVVS paper's Eq. 1, ``p_base = ee2base X^-1 p_cam``.
+
+    Parameters
+    ----------
+    T : (4, 4) array_like
+        An affine (normally rigid) transform; its last row is ignored.
+    points : (..., 3) array_like
+        Points in ``T``'s source frame.
+
+    Returns
+    -------
+    (..., 3) float ndarray
+        ``R p + t`` in ``T``'s target frame; NaN points stay NaN.
+    """
     T = np.asarray(T, dtype=float)
     pts = np.asarray(points, dtype=float)
     return pts @ T[:3, :3].T + T[:3, 3]
 
 
 def wrap_angle(a):
-    """Wrap angles into ``(-pi, pi]``; poses near +-pi must be wrapped before averaging."""
+    """Wrap angles into ``(-pi, pi]``; poses near +-pi must be wrapped before averaging.
+
+    Parameters
+    ----------
+    a : float or array_like
+        Angles in radians.
+
+    Returns
+    -------
+    float ndarray or numpy.float64
+        ``a`` shifted by multiples of ``2 pi`` into ``(-pi, pi]``, same shape (a numpy float for a
+        scalar).
+    """
     a = np.asarray(a, dtype=float)
     return np.pi - np.mod(np.pi - a, 2 * np.pi)
 
 
 def rotation_angle(R) -> float:
-    """Angle (rad) of a rotation matrix, robust near 0 and pi."""
+    """Angle (rad) of a rotation matrix, robust near 0 and pi.
+
+    Parameters
+    ----------
+    R : (3, 3) array_like
+        A rotation matrix.
+
+    Returns
+    -------
+    float
+        The rotation angle in ``[0, pi]``, ``atan2(|axis term|, (trace R - 1) / 2)``.
+    """
     R = np.asarray(R, dtype=float)
     c = (np.trace(R) - 1.0) / 2.0
     s = np.linalg.norm([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / 2.0
@@ -142,7 +270,24 @@ def rotation_angle(R) -> float:
 
 
 def read_pose_array(path) -> np.ndarray:
-    """Read an ``N x 6`` ``.npy`` of XYZABC poses (the A0 layout's ``pose.npy``), validated."""
+    """Read an ``N x 6`` ``.npy`` of XYZABC poses (the A0 layout's ``pose.npy``), validated.
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``.npy`` file (no pickles).
+
+    Returns
+    -------
+    (N, 6) float ndarray
+        One ``(X, Y, Z, A, B, C)`` row per view, mm and radians. Only the shape is checked here;
+        :func:`matrix_from_xyzabc` refuses non-finite rows.
+
+    Raises
+    ------
+    InputError
+        The file is missing, unreadable or corrupt, or the array is not ``N x 6``.
+    """
     try:
         arr = np.load(path, allow_pickle=False)
     except FileNotFoundError:

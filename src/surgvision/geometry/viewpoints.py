@@ -22,7 +22,22 @@ from surgvision.geometry.poses import matrix_from_xyzabc, wrap_angle
 
 @dataclass(frozen=True)
 class PoseSampler:
-    """Eq. 3 of the paper, with its constants as defaults (mm, rad)."""
+    """Eq. 3 of the paper, with its constants as defaults (mm, rad).
+
+    ``X = X0 + Ta u, Y = Y0 + 3 Ta u, Z = Z0 + 2 Ta u, A = A0 + 2 Oa u, B = B0 + Oa u,
+    C = C0 + Oa u`` (Eq. 3a, 3b), ``u ~ U(-1, 1)`` drawn independently per coordinate.
+
+    Parameters
+    ----------
+    x0, y0, z0 : float
+        Home position ``X0, Y0, Z0``, mm (paper: 500, 0, 650).
+    a0, b0, c0 : float
+        Home orientation ``A0, B0, C0``, rad (paper: -pi, 0, pi; the tool axis points down).
+    ta : float
+        Translation amplitude ``Ta``, mm (paper: 100).
+    oa : float
+        Orientation amplitude ``Oa``, rad (paper: pi/8).
+    """
 
     x0: float = 500.0
     y0: float = 0.0
@@ -39,7 +54,20 @@ class PoseSampler:
         return np.array([self.x0, self.y0, self.z0, self.a0, self.b0, self.c0])
 
     def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
-        """``(n, 6)`` random poses by Eq. 3, angles wrapped into (-pi, pi]."""
+        """``(n, 6)`` random poses by Eq. 3, angles wrapped into (-pi, pi].
+
+        Parameters
+        ----------
+        n : int
+            Number of poses.
+        rng : numpy.random.Generator
+            Source of the six independent ``u ~ U(-1, 1)`` per pose.
+
+        Returns
+        -------
+        (n, 6) float ndarray
+            ``(X, Y, Z, A, B, C)`` rows, mm and radians.
+        """
         u = rng.uniform(-1.0, 1.0, size=(n, 6))
         scale = np.array([self.ta, 3 * self.ta, 2 * self.ta, 2 * self.oa, self.oa, self.oa])
         p = self.home + u * scale
@@ -47,7 +75,24 @@ class PoseSampler:
         return p
 
     def plan(self, n_views: int, seed: int) -> np.ndarray:
-        """Home pose followed by ``n_views - 1`` Eq. 3 poses."""
+        """Home pose followed by ``n_views - 1`` Eq. 3 poses.
+
+        The paper's capture routine: the home pose, from which all instruments are visible, then
+        random poses facing the table (Sect. "Preparation and generation of the data").
+
+        Parameters
+        ----------
+        n_views : int
+            Total number of poses, at least 1 (the paper takes 15).
+        seed : int
+            Seed of :func:`numpy.random.default_rng`; a seed gives the same plan every time.
+
+        Returns
+        -------
+        (n_views, 6) float ndarray
+            ``(X, Y, Z, A, B, C)`` rows, mm and radians wrapped into ``(-pi, pi]``; row 0 is the home
+            pose.
+        """
         rng = np.random.default_rng(seed)
         home = self.home.copy()
         home[3:] = wrap_angle(home[3:])
@@ -55,7 +100,25 @@ class PoseSampler:
 
 
 def plan_to_dict(poses: np.ndarray, sampler: PoseSampler, seed: int) -> dict:
-    """JSON for a robot controller: each pose in mm/rad, in degrees, and as a 4x4 ``ee2base``."""
+    """JSON for a robot controller: each pose in mm/rad, in degrees, and as a 4x4 ``ee2base``.
+
+    Parameters
+    ----------
+    poses : (N, 6) ndarray
+        ``(X, Y, Z, A, B, C)`` rows, e.g. from :meth:`PoseSampler.plan`; row 0 is marked as home.
+    sampler : PoseSampler
+        The sampler's constants are recorded so the plan can be reproduced.
+    seed : int
+        The seed the plan was drawn with, recorded.
+
+    Returns
+    -------
+    dict
+        ``format`` ``surgvision.view_plan``, ``version`` 1, ``pose_convention``
+        ``xyzabc_zyx_mm_rad``, ``seed``, ``sampler`` and ``views`` (each with ``index``, ``home``,
+        ``xyz_mm``, ``abc_rad``, ``abc_deg`` and ``ee2base``), readable by
+        :func:`~surgvision.geometry.handeye.read_poses`.
+    """
     views = []
     for i, p in enumerate(poses):
         views.append({"index": i, "home": i == 0, "xyz_mm": [round(float(v), 6) for v in p[:3]],

@@ -19,8 +19,22 @@ from surgvision.errors import InputError
 def atomic_path(path: str | Path, suffix: str | None = None) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; rename it onto ``path`` if the block succeeds.
 
-    ``suffix`` defaults to the target's suffix so that libraries that choose a format by the file
-    name (matplotlib, OpenCV) still do so.
+    The temporary file is created in ``path``'s folder (so the final :func:`os.replace` is a rename
+    on one file system), fsynced, then renamed; if the block raises it is removed and ``path`` keeps
+    its previous contents.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file to write; missing parent folders are created.
+    suffix : str, optional
+        Suffix of the temporary file. Defaults to the target's suffix so that libraries that choose a
+        format by the file name (matplotlib, OpenCV) still do so.
+
+    Yields
+    ------
+    Path
+        The temporary file (already created, empty) to write to.
 
     Raises
     ------
@@ -49,16 +63,62 @@ def atomic_path(path: str | Path, suffix: str | None = None) -> Iterator[Path]:
 
 
 def write_bytes(path: str | Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically."""
+    """Write ``data`` to ``path`` atomically (:func:`atomic_path`).
+
+    Parameters
+    ----------
+    path : str or Path
+        The file to write; missing parent folders are created.
+    data : bytes
+        The complete new contents.
+
+    Raises
+    ------
+    InputError
+        ``path`` is a folder, or one of its parents is a file.
+    """
     with atomic_path(path) as tmp:
         tmp.write_bytes(data)
 
 
 def write_text(path: str | Path, text: str) -> None:
-    """Write ``text`` (UTF-8) to ``path`` atomically."""
+    """Write ``text`` (UTF-8) to ``path`` atomically.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file to write; missing parent folders are created.
+    text : str
+        The complete new contents, encoded as UTF-8.
+
+    Raises
+    ------
+    InputError
+        ``path`` is a folder, or one of its parents is a file.
+    """
     write_bytes(path, text.encode("utf-8"))
 
 
 def write_json(path: str | Path, obj: Any, indent: int | None = 1) -> None:
-    """Write ``obj`` as JSON atomically; keys keep their order so outputs are byte-stable."""
+    """Write ``obj`` as JSON atomically; keys keep their order so outputs are byte-stable.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file to write; missing parent folders are created.
+    obj : object
+        Anything :func:`json.dumps` serialises; NaN and infinities are refused (``allow_nan=False``)
+        because they are not JSON.
+    indent : int or None
+        Indentation of nested levels; None writes one compact line. A newline ends the file.
+
+    Raises
+    ------
+    InputError
+        ``path`` is a folder, or one of its parents is a file.
+    ValueError
+        ``obj`` contains NaN or an infinity.
+    TypeError
+        ``obj`` contains a value JSON cannot represent (e.g. a numpy array).
+    """
     write_text(path, json.dumps(obj, indent=indent, allow_nan=False) + "\n")

@@ -17,13 +17,47 @@ from surgvision.io.jsonfile import read_json
 
 
 def encode_mask(mask) -> dict:
-    """Compressed RLE of a binary ``(H, W)`` mask, ``counts`` as str (JSON-ready)."""
+    """Compressed RLE of a binary ``(H, W)`` mask, ``counts`` as str (JSON-ready).
+
+    Parameters
+    ----------
+    mask : (H, W) array_like
+        Binary mask; it is cast to uint8, so pass 0/1 (or bool) values.
+
+    Returns
+    -------
+    dict
+        ``{"size": [H, W], "counts": str}``, the segmentation of a COCO result record.
+    """
     rle = mask_utils.encode(np.asfortranarray(np.asarray(mask, dtype=np.uint8)))
     return {"size": [int(rle["size"][0]), int(rle["size"][1])], "counts": rle["counts"].decode("ascii")}
 
 
 def decode_mask(rle: dict, source=None, field="segmentation") -> np.ndarray:
-    """Decode a COCO RLE (compressed or uncompressed) into a ``(H, W)`` uint8 mask."""
+    """Decode a COCO RLE (compressed or uncompressed) into a ``(H, W)`` uint8 mask.
+
+    Parameters
+    ----------
+    rle : dict
+        ``{"size": [H, W], "counts": ...}`` with ``counts`` a compressed RLE string or an
+        uncompressed list of run lengths that add up to ``H * W``. Polygons are refused: predictions
+        must be RLE.
+    source : str or Path, optional
+        The file the RLE came from, named in errors.
+    field : str
+        The field of ``source`` holding the RLE, named in errors.
+
+    Returns
+    -------
+    (H, W) uint8 ndarray
+        The mask, 0/1.
+
+    Raises
+    ------
+    InputError
+        ``rle`` is not an RLE object, ``size`` is not two positive integers, or ``counts`` is corrupt
+        or does not decode to ``size``.
+    """
     if not isinstance(rle, dict) or "size" not in rle or "counts" not in rle:
         raise InputError("expected an RLE object with size and counts (polygons are not accepted "
                          "for predictions)", source, field)
@@ -59,15 +93,24 @@ def read_results(path: str | Path, category_ids, image_ids=None) -> list[dict]:
     Parameters
     ----------
     path : str or Path
+        The results JSON, a list of ``{"image_id", "category_id", "segmentation", "score"}``.
     category_ids : collection of int
-        Accepted category ids.
+        Accepted category ids (1-based, ``category_id = class_id + 1``).
     image_ids : collection of int, optional
-        Accepted image ids (the capture's view ids).
+        Accepted image ids (the capture's view ids); any integer when omitted.
 
     Returns
     -------
     list of dict
-        The records as read, each with an added ``"_index"`` (position in the file).
+        The records as read, each with an added ``"_index"`` (position in the file). Only the shape
+        of ``segmentation`` (an RLE object with ``size`` and ``counts``) is checked here; it is
+        decoded later by :func:`decode_mask`.
+
+    Raises
+    ------
+    InputError
+        The file is missing or corrupt, is not a list, or a record lacks a key, has a non-integer or
+        unknown view id or category id, or a non-finite score.
     """
     data = read_json(path, "predictions")
     if not isinstance(data, list):
@@ -101,7 +144,25 @@ def read_results(path: str | Path, category_ids, image_ids=None) -> list[dict]:
 
 
 def read_instances(path: str | Path) -> dict:
-    """Read and validate a COCO instances annotation file (images, annotations, categories)."""
+    """Read and validate a COCO instances annotation file (images, annotations, categories).
+
+    Parameters
+    ----------
+    path : str or Path
+        A COCO instances JSON file.
+
+    Returns
+    -------
+    dict
+        The parsed file. Every category has an integer ``id`` and a ``name``, every image an integer
+        ``id`` and positive ``width`` and ``height``, and every annotation refers to a known image and
+        category and has a ``segmentation`` (decoded later by :func:`annotation_mask`).
+
+    Raises
+    ------
+    InputError
+        The file is missing or corrupt, or one of the checks above fails (the field is named).
+    """
     data = read_json(path, "COCO annotations")
     if not isinstance(data, dict):
         raise InputError("expected a COCO object with images, annotations, categories", source=path)
@@ -135,7 +196,30 @@ def read_instances(path: str | Path) -> dict:
 
 
 def annotation_mask(ann: dict, height: int, width: int, source=None, field="segmentation") -> np.ndarray:
-    """Decode an annotation's segmentation (polygons or RLE) to a ``(H, W)`` mask."""
+    """Decode an annotation's segmentation (polygons or RLE) to a ``(H, W)`` mask.
+
+    Parameters
+    ----------
+    ann : dict
+        A COCO annotation with a ``segmentation``: a list of polygons ``[x1, y1, x2, y2, ...]`` in
+        pixels, or an RLE object (see :func:`decode_mask`).
+    height, width : int
+        Size of the annotated image.
+    source : str or Path, optional
+        The annotation file, named in errors.
+    field : str
+        The field of ``source`` holding the segmentation, named in errors.
+
+    Returns
+    -------
+    (H, W) uint8 ndarray
+        The mask, 0/1; several polygons are merged into one mask.
+
+    Raises
+    ------
+    InputError
+        The polygons are malformed, the RLE is corrupt, or the RLE's size differs from the image.
+    """
     seg = ann["segmentation"]
     if isinstance(seg, list):
         try:

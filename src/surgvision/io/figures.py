@@ -36,9 +36,11 @@ def save_figure(fig, path: str | Path, dpi: int = 100, close: bool = True) -> Pa
     Parameters
     ----------
     fig : matplotlib.figure.Figure
+        The figure to write.
     path : str or Path
         Its parent folders are created.
     dpi : int
+        Resolution of the PNG in dots per inch.
     close : bool
         Close the figure afterwards (figures are otherwise kept alive by pyplot).
 

@@ -30,7 +30,33 @@ def _ring(poly) -> list:
 
 
 def location_map_geojson(final_map, classes, plane=None, rejected=(), view_ids_of=None, meta=None) -> dict:
-    """Build the GeoJSON object of a :class:`~surgvision.mapping.voting.FinalMap`."""
+    """Build the GeoJSON object of a :class:`~surgvision.mapping.voting.FinalMap`.
+
+    One feature per candidate: an ``instrument`` (assigned a class) or ``unassigned`` feature whose
+    geometry is the candidate's final polygon (the MVVS paper's Eq. 2), with its votes, member count
+    and views; then one geometry-free ``rejected`` feature per instance that could not be lifted.
+
+    Parameters
+    ----------
+    final_map : FinalMap
+        The final location map (candidates, polygon corners in table-plane mm, view ids, conflicts).
+    classes : sequence of str
+        Class names indexed by 0-based class id.
+    plane : Plane, optional
+        The table plane, stored in the collection's ``properties`` so the map can be lifted back to 3D.
+    rejected : iterable of dict
+        Rejected instances, each with ``view_id``, ``det_index``, ``class_id``, ``score`` and ``reason``.
+    view_ids_of : optional
+        Not used.
+    meta : dict, optional
+        Extra collection properties (e.g. capture name, matching IoU), added last.
+
+    Returns
+    -------
+    dict
+        A GeoJSON ``FeatureCollection`` (``format`` ``surgvision.location_map``, ``version`` 1), ready
+        for :func:`write_geojson`. Rings repeat their first vertex; coordinates are rounded to 0.001 mm.
+    """
     feats = []
     for cid, c in enumerate(final_map.candidates):
         views = sorted({int(v) for v in final_map.view_ids[c.members]})
@@ -62,6 +88,25 @@ def location_map_geojson(final_map, classes, plane=None, rejected=(), view_ids_o
 
 
 def ground_truth_geojson(gt_classes, gt_polys, classes, plane=None) -> dict:
+    """Build the GeoJSON object of a ground-truth instrument layout.
+
+    Parameters
+    ----------
+    gt_classes : sequence of int
+        0-based class id of each instrument.
+    gt_polys : sequence of (K, 2) array_like
+        Each instrument's polygon in table-plane coordinates (mm), in the order of ``gt_classes``.
+    classes : sequence of str
+        Class names indexed by class id.
+    plane : Plane, optional
+        The table plane, stored in the collection's ``properties``.
+
+    Returns
+    -------
+    dict
+        A GeoJSON ``FeatureCollection`` of ``ground_truth`` features, readable by
+        :func:`read_instruments`.
+    """
     feats = [{"type": "Feature", "properties": {"kind": "ground_truth", "class": classes[k], "class_id": int(k)},
               "geometry": {"type": "Polygon", "coordinates": _ring(p)}} for k, p in zip(gt_classes, gt_polys)]
     props = {"format": FORMAT, "version": VERSION, "frame": "robot base, table-plane coordinates", "units": "mm"}
@@ -71,6 +116,20 @@ def ground_truth_geojson(gt_classes, gt_polys, classes, plane=None) -> dict:
 
 
 def write_geojson(path, obj) -> None:
+    """Write a GeoJSON object atomically as one compact line of JSON.
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``.geojson`` file; missing parent folders are created.
+    obj : dict
+        E.g. from :func:`location_map_geojson` or :func:`ground_truth_geojson`.
+
+    Raises
+    ------
+    InputError
+        ``path`` is a folder, or one of its parents is a file.
+    """
     write_json(path, obj, indent=None)
 
 
@@ -79,6 +138,28 @@ def read_instruments(path: str | Path, classes) -> tuple[list, list]:
 
     Features of kind ``instrument`` or ``ground_truth`` (or with no kind) with a Polygon geometry are
     read; ``unassigned`` and ``rejected`` ones are skipped. Class names must be in ``classes``.
+
+    Parameters
+    ----------
+    path : str or Path
+        A GeoJSON ``FeatureCollection`` (e.g. written by :func:`location_map_geojson` or
+        :func:`ground_truth_geojson`).
+    classes : sequence of str
+        Class names indexed by 0-based class id.
+
+    Returns
+    -------
+    class_ids : list of int
+        0-based class id of each instrument.
+    polygons : list of (K, 2) float ndarray
+        The exterior ring of each instrument in table-plane coordinates (mm), without the repeated
+        closing vertex; the vertex order is kept as stored.
+
+    Raises
+    ------
+    InputError
+        The file is missing, corrupt or not a FeatureCollection, or an instrument feature has an
+        unknown class, no Polygon geometry, or fewer than 3 finite vertices.
     """
     d = read_json(path, "location map")
     if not isinstance(d, dict) or d.get("type") != "FeatureCollection" or not isinstance(d.get("features"), list):

@@ -62,6 +62,7 @@ def read_mask(path: str | Path, shape: tuple | None = None, binary: bool = True)
     Returns
     -------
     (H, W) uint8 ndarray
+        0/1 when ``binary``, else the stored values (class ids).
 
     Raises
     ------
@@ -79,7 +80,23 @@ def read_mask(path: str | Path, shape: tuple | None = None, binary: bool = True)
 
 
 def read_image_size(path: str | Path) -> tuple[int, int]:
-    """Height and width of an image file, ``(H, W)``; a corrupt file raises :class:`InputError`."""
+    """Height and width of an image file, ``(H, W)``; a corrupt file raises :class:`InputError`.
+
+    Parameters
+    ----------
+    path : str or Path
+        Any image OpenCV decodes (colour, grey, 16-bit depth).
+
+    Returns
+    -------
+    H, W : int
+        Rows and columns of the image.
+
+    Raises
+    ------
+    InputError
+        The file is missing, unreadable or corrupt.
+    """
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise InputError("unreadable or corrupt image", source=path)
@@ -125,17 +142,19 @@ def is_black(image: np.ndarray, level: int = BLACK) -> np.ndarray:
     Parameters
     ----------
     image : (H, W, 3) ndarray
+        RGB (or any three-channel) image.
     level : int
         By default :data:`BLACK`.
 
     Returns
     -------
     (H, W) bool ndarray
+        True where all three channels are below ``level``.
 
     Notes
     -----
-    Channel by channel: numpy's ``max(axis=2)`` over a uint8 image took 7 ms per 640 x 480 view,
-    this 0.6 ms.
+    Computed channel by channel with ``np.maximum``, which is about ten times faster than numpy's
+    ``max(axis=2)`` over a uint8 image (0.6 ms instead of 7 ms per 640 x 480 view).
 
     Examples
     --------

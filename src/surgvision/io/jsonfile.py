@@ -10,7 +10,25 @@ from surgvision.errors import InputError
 
 
 def read_json(path: str | Path, what: str = "JSON") -> Any:
-    """Parse a JSON file; a missing, truncated or corrupt file raises :class:`InputError`."""
+    """Parse a JSON file; a missing, truncated or corrupt file raises :class:`InputError`.
+
+    Parameters
+    ----------
+    path : str or Path
+        A UTF-8 JSON file.
+    what : str
+        What the file holds (e.g. ``"predictions"``), named in error messages.
+
+    Returns
+    -------
+    object
+        The parsed value (dict, list, str, number, bool or None).
+
+    Raises
+    ------
+    InputError
+        The file is missing, unreadable, not UTF-8, or not valid JSON (line and column named).
+    """
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")

@@ -13,7 +13,23 @@ from surgvision.io.jsonfile import read_json
 
 def write_npz(path, arrays: dict) -> None:
     """``np.savez_compressed`` with fixed zip timestamps, so equal arrays give equal bytes (training
-    is deterministic down to the file)."""
+    is deterministic down to the file).
+
+    Members are written in sorted name order, each as ``NAME.npy`` without pickles. The write itself
+    is not atomic: callers pass the temporary path of :func:`~surgvision.io.atomic.atomic_path`.
+
+    Parameters
+    ----------
+    path : str or Path or file-like
+        The ``.npz`` to write; its folder must exist.
+    arrays : dict of str to array_like
+        Member name (without ``.npy``) to array; object arrays are refused.
+
+    Raises
+    ------
+    ValueError
+        An array has dtype object (it would need pickling).
+    """
     with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as zf:
         for name in sorted(arrays):
             buf = io.BytesIO()
@@ -25,7 +41,25 @@ def write_npz(path, arrays: dict) -> None:
 
 def read_npz(path, what: str = "model") -> dict:
     """All arrays of an ``.npz`` (no pickles); a missing, corrupt or truncated file raises
-    :class:`InputError` naming it."""
+    :class:`InputError` naming it.
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``.npz`` file.
+    what : str
+        What the arrays belong to (e.g. ``"model"``, ``"detector"``), named in error messages.
+
+    Returns
+    -------
+    dict of str to ndarray
+        Every member, loaded into memory (the file is closed on return).
+
+    Raises
+    ------
+    InputError
+        The file is missing, corrupt, truncated, or holds pickled objects.
+    """
     try:
         with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:  # our handle: closed even on error
             return {k: z[k] for k in z.files}
@@ -36,7 +70,29 @@ def read_npz(path, what: str = "model") -> dict:
 
 
 def read_meta(path, fmt: str, version: int, what: str = "model") -> dict:
-    """The metadata JSON of a model file, refused unless its ``format`` and ``version`` match."""
+    """The metadata JSON of a model file, refused unless its ``format`` and ``version`` match.
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``NAME.json`` beside the model's ``NAME.npz``.
+    fmt : str
+        The expected ``format``, e.g. ``surgvision.rpmm``.
+    version : int
+        The one ``version`` this surgvision reads.
+    what : str
+        What the file describes (e.g. ``"model"``, ``"detector"``), named in error messages.
+
+    Returns
+    -------
+    dict
+        The parsed metadata.
+
+    Raises
+    ------
+    InputError
+        The file is missing or corrupt, is not an object, or its ``format`` or ``version`` differ.
+    """
     meta = read_json(path, f"{what} metadata")
     if not isinstance(meta, dict) or meta.get("format") != fmt:
         raise InputError(f"not a {fmt} {what} file", path, "format")
@@ -47,7 +103,25 @@ def read_meta(path, fmt: str, version: int, what: str = "model") -> dict:
 
 
 def read_class_names(meta: dict, source) -> list:
-    """The ``class_names`` of a detector's metadata: a non-empty list of strings."""
+    """The ``class_names`` of a detector's metadata: a non-empty list of strings.
+
+    Parameters
+    ----------
+    meta : dict
+        Metadata from :func:`read_meta`.
+    source : str or Path
+        The metadata file, named in errors.
+
+    Returns
+    -------
+    list of str
+        Class names indexed by 0-based class id.
+
+    Raises
+    ------
+    InputError
+        ``class_names`` is missing, empty, or holds a non-string.
+    """
     names = meta.get("class_names")
     if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
         raise InputError("expected a non-empty list of names", source, "class_names")

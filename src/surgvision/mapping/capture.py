@@ -40,7 +40,24 @@ POSE_CONVENTION = "xyzabc_zyx_mm_rad"
 
 @dataclass
 class View:
-    """One viewpoint: robot pose and where its files are."""
+    """One viewpoint: robot pose and where its files are.
+
+    Attributes
+    ----------
+    id : int
+        View id; the ``image_id`` of its predictions.
+    pose : (6,) ndarray
+        End-effector pose ``(X, Y, Z, A, B, C)``, mm and radians, ``R = Rz(A) Ry(B) Rx(C)``.
+    ee2base : (4, 4) ndarray
+        The robot pose as a transform (the paper's ``0T_EE`` of Eq. 1): from ``pose``, or the
+        view's own ``ee2base`` entry when given.
+    image : Path, optional
+        RGB image.
+    xyz : Path, optional
+        Organized point cloud ``.npy`` (camera frame, mm).
+    depth : Path, optional
+        16-bit depth PNG (``depth_scale_mm`` per unit); a view has ``xyz`` or ``depth``, not both.
+    """
 
     id: int
     pose: np.ndarray
@@ -52,7 +69,36 @@ class View:
 
 @dataclass
 class Capture:
-    """A multi-view capture of one instrument arrangement."""
+    """A multi-view capture of one instrument arrangement.
+
+    Section "Preparation and generation of the data": views from a home pose and random poses
+    around it (Eq. 3), each with an image and a point cloud.
+
+    Attributes
+    ----------
+    root : Path
+        Capture folder; relative paths of ``capture.json`` are resolved against it.
+    camera : PinholeCamera
+        Intrinsics.
+    cam2ee : (4, 4) ndarray
+        Hand-eye transform, the paper's ``X^-1`` (Eq. 1).
+    classes : list of str
+        Class names: class id ``k`` (0-based) is ``classes[k]``, COCO category id ``k + 1``.
+    views : list of View
+        Views in capture order; the first is the home view.
+    table_plane : Plane, optional
+        The table plane (base frame); None until given or fitted by :meth:`plane`.
+    predictions : Path, optional
+        COCO results file of the views' predictions (``image_id`` = view id).
+    ground_truth : dict
+        ``{"location_map": Path}`` and/or ``{"coco": Path}``; empty without ground truth.
+    depth_scale_mm : float
+        Millimetres per unit of the depth PNGs.
+    source : Path, optional
+        The file the capture was read from, named in error messages.
+    name : str
+        Capture name (``name`` in ``capture.json``, else the folder name).
+    """
 
     root: Path
     camera: PinholeCamera
@@ -69,19 +115,44 @@ class Capture:
 
     @property
     def view_ids(self) -> list:
+        """The view ids, in capture order."""
         return [v.id for v in self.views]
 
     @property
     def home(self) -> View:
+        """The home view (the first): ESV and the ground truth are taken there."""
         return self.views[0]
 
     def category_ids(self) -> list:
+        """COCO category ids of the classes.
+
+        Returns
+        -------
+        list of int
+            ``1 .. len(classes)`` (1-based, ``category_id = class_id + 1``).
+        """
         return list(range(1, len(self.classes) + 1))
 
     def load_cloud(self, view: View) -> np.ndarray | None:
         """The view's organized cloud (camera frame, mm), or None when the capture has none.
 
         Clouds are read once and kept: the plane fit and the lifting both need them.
+
+        Parameters
+        ----------
+        view : View
+            One of the capture's views.
+
+        Returns
+        -------
+        (H, W, 3) float ndarray or None
+            From the view's ``.npy`` or its depth PNG (scaled by ``depth_scale_mm``); None when the
+            view has neither.
+
+        Raises
+        ------
+        InputError
+            A missing or corrupt file, or a cloud or depth image of another size than the camera's.
         """
         if view.id not in self._clouds:
             self._clouds[view.id] = self._read_cloud(view)
@@ -105,7 +176,29 @@ class Capture:
         return None
 
     def plane(self, max_points_per_view: int = 4000, seed: int = 0) -> Plane:
-        """The table plane: given in the capture, else fitted by RANSAC on all views' clouds."""
+        """The table plane: given in the capture, else fitted by RANSAC on all views' clouds.
+
+        The common plane of section "Projection onto a common plane". A fitted plane is kept in
+        ``table_plane``, so later calls return it whatever their arguments.
+
+        Parameters
+        ----------
+        max_points_per_view : int
+            Valid points drawn at random from each view's cloud (lifted with Eq. 1) for the fit.
+        seed : int
+            Seed of the sampling and of RANSAC.
+
+        Returns
+        -------
+        Plane
+            ``n . p = d`` in the base frame, normal up.
+
+        Raises
+        ------
+        InputError
+            No table plane and no point clouds, a cloud that cannot be read, or too few points on a
+            plane.
+        """
         if self.table_plane is not None:
             return self.table_plane
         rng = np.random.default_rng(seed)
@@ -138,7 +231,27 @@ def _rel(root: Path, value, source, fld) -> Path | None:
 
 
 def hand_eye_from_dict(d: dict, source, prefix: str = "") -> np.ndarray:
-    """``cam2ee`` from ``{"cam2ee": 4x4}`` or ``{"ee2cam": 4x4}`` (the paper's X), validated."""
+    """``cam2ee`` from ``{"cam2ee": 4x4}`` or ``{"ee2cam": 4x4}`` (the paper's X), validated.
+
+    Parameters
+    ----------
+    d : dict
+        Holds ``cam2ee`` (preferred when both are given) or ``ee2cam``, a 4x4 nested list.
+    source : str or Path
+        The file ``d`` came from, for error messages.
+    prefix : str
+        Prefix of the field names in error messages.
+
+    Returns
+    -------
+    (4, 4) ndarray
+        ``cam2ee``, the paper's ``X^-1`` (Eq. 1).
+
+    Raises
+    ------
+    InputError
+        Neither key, or a matrix that is not a rigid transform.
+    """
     if "cam2ee" in d:
         return check_transform(d["cam2ee"], source, f"{prefix}cam2ee")
     if "ee2cam" in d:
@@ -159,7 +272,25 @@ def _check_pose(p, source, fld) -> np.ndarray:
 
 
 def read_capture(path: str | Path) -> Capture:
-    """Read and validate a capture folder (or its ``capture.json``)."""
+    """Read and validate a capture folder (or its ``capture.json``).
+
+    Parameters
+    ----------
+    path : str or Path
+        The capture folder or its ``capture.json`` (format in the module docstring).
+
+    Returns
+    -------
+    Capture
+        Clouds are not read yet (:meth:`Capture.load_cloud`).
+
+    Raises
+    ------
+    InputError
+        An unreadable file, another format, version or pose convention, or an invalid or missing
+        field (intrinsics, hand-eye, classes, table plane, depth scale, views, poses, paths,
+        ground truth); the message names the field.
+    """
     path = Path(path)
     src = path / "capture.json" if path.is_dir() else path
     root = src.parent
@@ -219,7 +350,20 @@ def read_capture(path: str | Path) -> Capture:
 
 
 def capture_to_dict(cap: Capture) -> dict:
-    """The JSON object of :func:`read_capture` (paths relative to the capture folder)."""
+    """The JSON object of :func:`read_capture` (paths relative to the capture folder).
+
+    Parameters
+    ----------
+    cap : Capture
+        The capture; its paths must lie inside ``cap.root``.
+
+    Returns
+    -------
+    dict
+        The ``capture.json`` object: format, version, name, pose convention, intrinsics,
+        ``cam2ee``, classes, the table plane when known, depth scale, views (id, pose and paths),
+        predictions and ground truth.
+    """
     def rel(p):
         return None if p is None else Path(p).relative_to(cap.root).as_posix()
 
@@ -244,7 +388,18 @@ def capture_to_dict(cap: Capture) -> dict:
 
 
 def is_a0_layout(path: str | Path) -> bool:
-    """Whether ``path`` is in the MVVS authors' A0 layout (``rgb/view_K.png``, ``pose/pose.npy``)."""
+    """Whether ``path`` is in the MVVS authors' A0 layout (``rgb/view_K.png``, ``pose/pose.npy``).
+
+    Parameters
+    ----------
+    path : str or Path
+        A folder.
+
+    Returns
+    -------
+    bool
+        It has ``pose/pose.npy`` and an ``rgb`` folder.
+    """
     path = Path(path)
     return (path / "pose" / "pose.npy").is_file() and (path / "rgb").is_dir()
 
@@ -354,7 +509,24 @@ def open_capture(path: str | Path, settings: dict | None = None, sources: dict |
 
 
 def predictions_by_view(cap: Capture) -> dict:
-    """Read the capture's predictions (COCO results) grouped by view id, validated."""
+    """Read the capture's predictions (COCO results) grouped by view id, validated.
+
+    Parameters
+    ----------
+    cap : Capture
+        The capture; ``cap.predictions`` names the file.
+
+    Returns
+    -------
+    dict[int, list of dict]
+        View id -> its records (every view present, possibly with none), each with ``_index``, its
+        position in the file.
+
+    Raises
+    ------
+    InputError
+        No predictions file, or an unreadable file or record (unknown category or view id, ...).
+    """
     if cap.predictions is None:
         raise InputError("capture has no predictions: run a detector on its views or give a COCO results file",
                          source=cap.source, field="predictions")
@@ -366,7 +538,23 @@ def predictions_by_view(cap: Capture) -> dict:
 
 
 def find_captures(path: str | Path) -> list[Path]:
-    """A capture folder itself, or every sub-folder holding a ``capture.json`` (sorted by name)."""
+    """A capture folder itself, or every sub-folder holding a ``capture.json`` (sorted by name).
+
+    Parameters
+    ----------
+    path : str or Path
+        A capture folder, a ``.json`` file, or a dataset folder with one capture per sub-folder.
+
+    Returns
+    -------
+    list of Path
+        ``[path]`` for a capture folder or a ``.json`` path, else the capture sub-folders.
+
+    Raises
+    ------
+    InputError
+        No such folder, or no ``capture.json`` in it or its sub-folders.
+    """
     path = Path(path)
     if (path / "capture.json").is_file() or path.suffix == ".json":
         return [path]

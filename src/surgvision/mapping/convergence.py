@@ -18,14 +18,33 @@ from surgvision.errors import InputError
 
 
 def same_classes(before: dict, after: dict) -> bool:
-    """True when ``after`` keeps every class of ``before`` at the same location, and no other."""
+    """True when ``after`` keeps every class of ``before`` at the same location, and no other.
+
+    No *class change* in the sense of the module docstring.
+
+    Parameters
+    ----------
+    before, after : dict[int, frozenset of int]
+        Class layouts (:meth:`~surgvision.mapping.voting.FinalMap.class_layout`) after n and after
+        m > n views.
+
+    Returns
+    -------
+    bool
+        The same set of assigned classes, and each class's candidate in ``after`` contains its
+        candidate in ``before``.
+    """
     if before.keys() != after.keys():
         return False
     return all(before[k] <= after[k] for k in before)
 
 
 def mnvc(layouts, min_extra: int = 3) -> int | None:
-    """Minimum number of viewpoints for convergence.
+    """Minimum number of viewpoints for convergence (MNVC, Table 1).
+
+    The reading of section "Evaluation of the proposed multi-view voting scheme" in the module
+    docstring: the smallest n after which no later view changes the classes, with at least
+    ``min_extra`` later views.
 
     Parameters
     ----------

@@ -1,10 +1,11 @@
 """Run a per-view detector over captures: COCO results per capture, named in its ``capture.json``.
 
-This is the seam between pixels and the voting (MVVS sec. 2.1 → 2.2): the mapping reads only the
-COCO results, so a capture filled by any detector (classical, Mask R-CNN, an outside model) maps the
-same way. ``predictions.json`` is written first and ``capture.json`` rewritten after it (both
-atomically), so an interrupted run leaves each capture either as it was or complete; a capture whose
-``capture.json`` already names predictions of the same model file is skipped (resume).
+This is the seam between pixels and the voting (MVVS paper, Fig. 3b → 3c: the detector's predictions
+per view feed the location maps): the mapping reads only the COCO results, so a capture filled by
+any detector (classical, Mask R-CNN, an outside model) maps the same way. ``predictions.json`` is
+written first and ``capture.json`` rewritten after it (both atomically), so an interrupted run
+leaves each capture either as it was or complete; a capture whose ``capture.json`` already names
+predictions of the same model file is skipped (resume).
 """
 
 from __future__ import annotations
@@ -28,7 +29,37 @@ def detect_capture(cap_path, det, stamp: str, out_name: str = "predictions.json"
 
     ``top`` = 1 keeps one class per instance: the voting counts each prediction as a detection, so
     the ranked second guesses that COCO AP rewards (``table val``) would be redundant detections
-    here (the paper's "redundant" error)."""
+    here (the paper's "redundant" error).
+
+    Parameters
+    ----------
+    cap_path : str or Path
+        The capture folder or its ``capture.json``.
+    det : Detector
+        A loaded detector (:func:`~surgvision.detection.load_detector`) with the capture's classes,
+        in the same order.
+    stamp : str
+        Model stamp (:func:`~surgvision.detection.model_stamp`); recorded with ``/topN`` appended
+        as ``predicted_by`` in ``capture.json``.
+    out_name : str
+        File name of the COCO results, in the capture folder.
+    force : bool
+        Predict even when ``capture.json`` already names predictions of the same stamp.
+    top : int
+        Classes kept per instance.
+
+    Returns
+    -------
+    dict
+        ``capture`` (name) and either ``skipped: True`` or ``views``, ``predictions`` (count) and
+        ``median_ms_per_view``.
+
+    Raises
+    ------
+    InputError
+        An invalid capture, classes other than the model's, a view without an image, or an image
+        of another size than the intrinsics.
+    """
     cap = read_capture(cap_path)
     raw = read_json(cap.source, "capture")
     stamp = f"{stamp}/top{top}"
@@ -58,7 +89,31 @@ def detect_capture(cap_path, det, stamp: str, out_name: str = "predictions.json"
 
 
 def detect_dataset(path, model_path, force: bool = False, top: int = 1, show_progress: bool | None = None) -> list[dict]:
-    """:func:`detect_capture` for a capture folder or every capture below ``path``."""
+    """:func:`detect_capture` for a capture folder or every capture below ``path``.
+
+    Parameters
+    ----------
+    path : str or Path
+        A capture folder, or a folder of captures (:func:`~surgvision.mapping.capture.find_captures`).
+    model_path : str or Path
+        The detector model (:func:`~surgvision.detection.load_detector`).
+    force : bool
+        Predict even captures already predicted by this model.
+    top : int
+        Classes kept per instance.
+    show_progress : bool, optional
+        Progress bar on stderr; None: on when stderr is a terminal.
+
+    Returns
+    -------
+    list of dict
+        The summary of :func:`detect_capture` per capture.
+
+    Raises
+    ------
+    InputError
+        No captures, an unreadable model, or a capture with bad input.
+    """
     det = load_detector(model_path)
     stamp = model_stamp(model_path)
     caps = find_captures(path)

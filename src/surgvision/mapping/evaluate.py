@@ -31,7 +31,23 @@ from surgvision.mapping.convergence import mnvc as compute_mnvc
 
 @dataclass
 class ErrorReport:
-    """Outcome of comparing predicted polygons with ground truth."""
+    """Outcome of comparing predicted polygons with ground truth (the error taxonomy of Fig. 1, Fig. 5).
+
+    Indices refer to the ground-truth and prediction lists given to :func:`match_errors`.
+
+    Attributes
+    ----------
+    correct : list of tuple
+        ``(gt, pred, iou)`` of each correctly identified instrument.
+    misclassified : list of tuple
+        ``(gt, pred, iou)`` of each instrument found with another class.
+    omitted : list of int
+        Ground-truth instruments without any overlapping prediction.
+    redundant : list of tuple
+        ``(pred, gt)``: a further prediction on an instrument already taken, and that instrument.
+    false : list of int
+        Predictions overlapping no instrument (false detections).
+    """
 
     correct: list = field(default_factory=list)         # (gt, pred, iou)
     misclassified: list = field(default_factory=list)   # (gt, pred, iou)
@@ -41,24 +57,48 @@ class ErrorReport:
 
     @property
     def n_errors(self) -> int:
+        """Number of errors: misclassifications, omissions, redundancies and false detections."""
         return len(self.misclassified) + len(self.omitted) + len(self.redundant) + len(self.false)
 
     @property
     def n_correct(self) -> int:
+        """Number of correctly identified instruments."""
         return len(self.correct)
 
     @property
     def ious(self) -> list:
+        """IoU of each correctly identified instrument (the terms of mIoU)."""
         return [iou for _, _, iou in self.correct]
 
     def counts(self) -> dict:
+        """The counts of each kind, for JSON.
+
+        Returns
+        -------
+        dict[str, int]
+            ``correct``, ``misclassification``, ``omission``, ``redundancy``, ``false_detection``
+            and their error total ``errors``.
+        """
         return {"correct": len(self.correct), "misclassification": len(self.misclassified),
                 "omission": len(self.omitted), "redundancy": len(self.redundant),
                 "false_detection": len(self.false), "errors": self.n_errors}
 
 
 def iou_matrix(polys_a, polys_b) -> np.ndarray:
-    """Dense IoU between two lists of polygons (``(K, 2)`` arrays), by shapely."""
+    """Dense IoU between two lists of polygons (``(K, 2)`` arrays), by shapely.
+
+    Parameters
+    ----------
+    polys_a : sequence of (K, 2) array_like
+        Polygons (table plane, mm); invalid ones are repaired with ``shapely.make_valid``.
+    polys_b : sequence of (K, 2) array_like
+        Second list, likewise.
+
+    Returns
+    -------
+    (len(polys_a), len(polys_b)) ndarray
+        IoU of every pair; 0 where the union has no area.
+    """
     A = [shapely.make_valid(shapely.Polygon(p)) for p in polys_a]
     B = [shapely.make_valid(shapely.Polygon(p)) for p in polys_b]
     if not A or not B:
@@ -90,13 +130,22 @@ def _greedy(M, ok):
 def match_errors(pred_classes, pred_polys, gt_classes, gt_polys, iou_threshold: float = 0.3) -> ErrorReport:
     """Classify predictions and ground truth into the paper's error taxonomy (module docstring).
 
+    Section "Determination of suitable IoU thresholds": an instrument is correct when the classes
+    match and the IoU reaches the evaluation threshold.
+
     Parameters
     ----------
     pred_classes, gt_classes : sequence of int
+        Class ids (0-based) of the predictions and the ground-truth instruments.
     pred_polys, gt_polys : sequence of (K, 2) array_like
-        Polygons on the table plane (mm).
+        Polygons on the table plane (mm), one per class id.
     iou_threshold : float
         Evaluation threshold (paper: 0.3); a match needs IoU >= this.
+
+    Returns
+    -------
+    ErrorReport
+        Indices into the ground-truth and prediction sequences as given.
     """
     pc = np.asarray(pred_classes, dtype=np.int64).reshape(-1)
     gc = np.asarray(gt_classes, dtype=np.int64).reshape(-1)
@@ -128,7 +177,32 @@ def match_errors(pred_classes, pred_polys, gt_classes, gt_polys, iou_threshold: 
 
 @dataclass
 class ArrangementResult:
-    """Table-1 figures of one capture."""
+    """Table-1 figures of one capture (one arrangement).
+
+    Attributes
+    ----------
+    id : str
+        Capture name (Table 1's ``Arr``).
+    esv : int
+        Errors with a single viewpoint: the home view's predictions alone.
+    emv : int
+        Errors with multiple viewpoints: the final map at MNVC views, or after the last view when
+        not converged.
+    mnvc : int or None
+        Minimum number of viewpoints for convergence; None when not converged (Table 1's "-").
+    miou : float or None
+        Mean IoU of the correct instruments of the EMV map; None when there are none.
+    single : ErrorReport
+        The errors behind ``esv``.
+    multi : ErrorReport
+        The errors behind ``emv``.
+    correct_per_view : list of int
+        Correctly identified instruments of the final map after 1, 2, ... views (Fig. 6).
+    errors_per_view : list of int
+        Errors of the final map after 1, 2, ... views.
+    n_views : int
+        Number of views of the capture.
+    """
 
     id: str
     esv: int
@@ -142,6 +216,15 @@ class ArrangementResult:
     n_views: int
 
     def to_dict(self) -> dict:
+        """The figures as a JSON-ready dict (one entry of ``evaluation.json``'s ``arrangements``).
+
+        Returns
+        -------
+        dict
+            ``id``, ``esv``, ``emv``, ``mnvc``, ``miou`` (rounded to 6 digits), ``n_views``, the error
+            counts ``single_view_errors`` and ``multi_view_errors`` (:meth:`ErrorReport.counts`),
+            ``correct_per_view`` and ``errors_per_view``.
+        """
         return {"id": self.id, "esv": self.esv, "emv": self.emv, "mnvc": self.mnvc,
                 "miou": None if self.miou is None else round(self.miou, 6), "n_views": self.n_views,
                 "single_view_errors": self.single.counts(), "multi_view_errors": self.multi.counts(),
@@ -150,7 +233,38 @@ class ArrangementResult:
 
 def evaluate_run(name: str, view_maps, maps, gt_classes, gt_polys, iou_threshold: float = 0.3,
                  min_extra: int = 3) -> ArrangementResult:
-    """ESV, EMV, MNVC and mIoU of one capture from its per-view maps and incremental final maps."""
+    """ESV, EMV, MNVC and mIoU of one capture from its per-view maps and incremental final maps.
+
+    Section "Evaluation of the proposed multi-view voting scheme" and Table 1, read as in the module
+    docstring.
+
+    Parameters
+    ----------
+    name : str
+        Capture name, kept as :attr:`ArrangementResult.id`.
+    view_maps : sequence of ViewMap
+        Per-view location maps, home view first; ESV is taken from ``view_maps[0]``.
+    maps : sequence of FinalMap
+        The final map after 1, 2, ..., N views (:func:`~surgvision.mapping.pipeline.vote_incrementally`).
+    gt_classes : sequence of int
+        Ground-truth class ids (0-based).
+    gt_polys : sequence of (K, 2) array_like
+        Ground-truth polygons on the table plane (mm).
+    iou_threshold : float
+        Evaluation threshold (paper: 0.3).
+    min_extra : int
+        Confirming views required for convergence (paper: 3), see
+        :func:`~surgvision.mapping.convergence.mnvc`.
+
+    Returns
+    -------
+    ArrangementResult
+
+    Raises
+    ------
+    InputError
+        ``min_extra`` is not a whole number >= 0.
+    """
     home = view_maps[0]
     single = match_errors(home.class_ids, list(home.corners), gt_classes, gt_polys, iou_threshold)
     reports = []
@@ -166,7 +280,23 @@ def evaluate_run(name: str, view_maps, maps, gt_classes, gt_polys, iou_threshold
 
 
 def summarize(results: list) -> dict:
-    """Sums, means and the error reduction ``(sum ESV - sum EMV) / sum ESV`` over arrangements."""
+    """Sums, means and the error reduction ``(sum ESV - sum EMV) / sum ESV`` over arrangements.
+
+    The ``Sum`` and ``Ave`` columns of Table 1 and the error reduction of its discussion (M1: 95.9 %).
+
+    Parameters
+    ----------
+    results : list of ArrangementResult
+
+    Returns
+    -------
+    dict
+        ``sum`` (``esv``, ``emv``, ``mnvc``) and ``mean`` (``esv``, ``emv``, ``mnvc``, ``miou``);
+        MNVC sums and means are over the converged arrangements only (as in Table 1), mIoU over all
+        correct instruments of all arrangements; ``not_converged`` (count) and ``error_reduction``
+        (None when the ESV sum is 0). Without arrangements the means are None and the ESV and EMV
+        sums 0; without converged ones the MNVC sum and mean are None.
+    """
     esv = [r.esv for r in results]
     emv = [r.emv for r in results]
     mn = [r.mnvc for r in results if r.mnvc is not None]

@@ -16,7 +16,35 @@ def ground_truth(cap: Capture, path=None, kind: str | None = None):
     """``(class_ids, polygons)`` of the capture's ground truth.
 
     ``path`` overrides the capture's ``ground_truth`` entry; ``kind`` is ``"location_map"`` or
-    ``"coco"`` (guessed from the file's ``.geojson`` suffix otherwise).
+    ``"coco"`` (guessed from the file's ``.geojson`` suffix otherwise). COCO annotations of the
+    home view (the paper annotates the home-view images, section "Preparation and generation of
+    the data", Fig. 5a) are lifted like predictions (:func:`~surgvision.mapping.locmap.view_map`,
+    Eq. 1 and the projection onto the table plane); their categories are matched to the capture's
+    classes by name.
+
+    Parameters
+    ----------
+    cap : Capture
+        The capture.
+    path : str or Path, optional
+        Ground-truth file: a GeoJSON location map or COCO instances of the home view.
+    kind : {"location_map", "coco"}, optional
+        Kind of ``path``. Without ``path`` the capture's own entry decides (a location map when it
+        has one, else COCO) and ``kind`` is not used.
+
+    Returns
+    -------
+    class_ids : list of int
+        0-based class ids of the instruments.
+    polygons : list of (4, 2) ndarray
+        Their polygons on the table plane (plane 2D frame, mm).
+
+    Raises
+    ------
+    InputError
+        No ground truth, an unreadable or invalid file, a COCO category that is not a class of the
+        capture, no annotated home view, a home image of another size than the camera's, an empty
+        annotation mask, or an annotation that cannot be lifted.
     """
     if path is None:
         if not cap.ground_truth:

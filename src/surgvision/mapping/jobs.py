@@ -21,7 +21,42 @@ from surgvision.mapping.plot import plot_location_map
 
 def map_job(capture, out: Path, match_iou: float = 0.3, radius: int = 4, plot: bool = True,
             gt_path=None, eval_iou: float = 0.3, assign_first: bool = True) -> dict:
-    """Map one capture; write ``location_map.geojson``, ``views.json``, ``config.json`` and a plot."""
+    """Map one capture; write ``location_map.geojson``, ``views.json``, ``config.json`` and a plot.
+
+    The ``table map`` verb: :func:`~surgvision.mapping.pipeline.map_capture` over all views, and,
+    where there is ground truth, the errors of the final map after all views and its MNVC.
+
+    Parameters
+    ----------
+    capture : Capture or str or Path
+        The capture, or its folder or ``capture.json``.
+    out : Path
+        Output folder (created where needed).
+    match_iou : float
+        Matching threshold (paper: 0.3).
+    radius : int
+        Neighbourhood (pixels) searched for a valid point where the depth is invalid.
+    plot : bool
+        Also write ``location_map.png`` (:func:`~surgvision.mapping.plot.plot_location_map`).
+    gt_path : str or Path, optional
+        Ground-truth file overriding the capture's own (:func:`~surgvision.mapping.groundtruth.ground_truth`).
+    eval_iou : float
+        Evaluation threshold (paper: 0.3).
+    assign_first : bool
+        Tie order of :func:`~surgvision.mapping.voting.assign_classes`.
+
+    Returns
+    -------
+    dict
+        Summary: ``capture``, ``views``, ``instruments``, ``unassigned``, ``rejected``,
+        ``conflicts`` (class names), and with ground truth ``errors``
+        (:meth:`~surgvision.mapping.evaluate.ErrorReport.counts`) and ``mnvc``.
+
+    Raises
+    ------
+    InputError
+        An invalid capture, predictions, point cloud, table plane or ground truth.
+    """
     cap = capture if not isinstance(capture, (str, Path)) else read_capture(capture)
     run = map_capture(cap, match_iou, radius, assign_first)
     final = run.final
@@ -83,6 +118,48 @@ def evaluate_dataset(dataset, match_iou: float = 0.3, eval_iou: float = 0.3, rad
 
     With ``keep_going`` a capture with bad input is listed in ``doc["failures"]`` (file and reason)
     and the others are still evaluated; otherwise the first bad capture raises.
+
+    Parameters
+    ----------
+    dataset : str or Path
+        A capture folder, or a folder of captures (:func:`~surgvision.mapping.capture.find_captures`).
+    match_iou : float
+        Matching threshold (paper: 0.3).
+    eval_iou : float
+        Evaluation threshold (paper: 0.3).
+    radius : int
+        Neighbourhood (pixels) searched for a valid point where the depth is invalid.
+    out : Path, optional
+        Folder for ``evaluation.json`` (and the plots); nothing is written without it.
+    plots : bool
+        With ``out``, also write each capture's final map at MNVC views (or its last view) as
+        ``NAME_map.png`` and ``NAME_map.geojson``.
+    gt_kind : {"location_map", "coco"}, optional
+        Which ground-truth entry of each capture to use; by default the capture's own choice
+        (:func:`~surgvision.mapping.groundtruth.ground_truth`).
+    show_progress : bool, optional
+        Progress bar on stderr; None: on when stderr is a terminal.
+    assign_first : bool
+        Tie order of :func:`~surgvision.mapping.voting.assign_classes`.
+    keep_going : bool
+        Skip captures with bad input instead of raising.
+    executor : optional
+        Where the captures run (``surgvision.batch``, e.g. ``InProcess`` or ``DaskExecutor``);
+        in this process by default.
+
+    Returns
+    -------
+    results : list of ArrangementResult
+        One per evaluated capture, in :func:`~surgvision.mapping.capture.find_captures` order.
+    doc : dict
+        ``arrangements`` (:meth:`~surgvision.mapping.evaluate.ArrangementResult.to_dict` each), the
+        keys of :func:`~surgvision.mapping.evaluate.summarize`, ``failures`` and ``config``: the
+        content of ``evaluation.json``.
+
+    Raises
+    ------
+    InputError
+        No captures at ``dataset``, or, without ``keep_going``, a capture with bad input.
     """
     settings = {"match_iou": match_iou, "eval_iou": eval_iou, "radius": radius, "gt_kind": gt_kind,
                 "assign_first": assign_first, "plots_to": str(out) if (out is not None and plots) else None}
@@ -108,7 +185,22 @@ def evaluate_dataset(dataset, match_iou: float = 0.3, eval_iou: float = 0.3, rad
 
 
 def format_table(results, doc) -> str:
-    """A Table-1-style text table: ESV, EMV, MNVC per arrangement, sums and means, mIoU."""
+    """A Table-1-style text table: ESV, EMV, MNVC per arrangement, sums and means, mIoU.
+
+    Parameters
+    ----------
+    results : list of ArrangementResult
+        The arrangements, one column each.
+    doc : dict
+        The evaluation document of :func:`evaluate_dataset` (its ``sum``, ``mean``,
+        ``error_reduction`` and ``not_converged``).
+
+    Returns
+    -------
+    str
+        Rows ``Arr``, ``ESV``, ``EMV``, ``MNVC`` (``-`` where not converged) with ``Sum`` and ``Ave``
+        columns, then a line with mIoU, the error reduction and the number not converged.
+    """
     ids = [r.id for r in results]
     w = max(4, *(len(i) for i in ids)) if ids else 4
 
@@ -145,7 +237,42 @@ def _sweep_capture(path, st) -> tuple[str, dict]:
 
 def sweep_dataset(dataset, thresholds, eval_iou: float = 0.3, radius: int = 4, show_progress=None,
                   assign_first: bool = True, executor=None) -> dict:
-    """Fig. 6: correct instruments after each view, per matching threshold, per arrangement."""
+    """Fig. 6: correct instruments after each view, per matching threshold, per arrangement.
+
+    Section "Determination of suitable IoU thresholds": each capture is lifted once and voted
+    incrementally once per threshold; an instrument counts as correct as in
+    :func:`~surgvision.mapping.evaluate.match_errors`.
+
+    Parameters
+    ----------
+    dataset : str or Path
+        A capture folder, or a folder of captures; each needs ground truth.
+    thresholds : sequence of float
+        Matching thresholds to compare (Fig. 6 studies four, among them 0.3 and 0.5).
+    eval_iou : float
+        Evaluation threshold (paper: 0.3).
+    radius : int
+        Neighbourhood (pixels) searched for a valid point where the depth is invalid.
+    show_progress : bool, optional
+        Progress bar on stderr; None: on when stderr is a terminal.
+    assign_first : bool
+        Tie order of :func:`~surgvision.mapping.voting.assign_classes`.
+    executor : optional
+        Where the captures run (``surgvision.batch``); in this process by default.
+
+    Returns
+    -------
+    dict
+        ``thresholds``, ``arrangements`` (capture names), ``correct`` and ``mean`` keyed by the
+        threshold formatted with ``:g`` (per arrangement the counts after 1 .. V views, and their
+        mean over arrangements), and ``_raw`` (``correct`` keyed by the float threshold, as
+        :func:`~surgvision.mapping.plot.plot_sweep` takes it).
+
+    Raises
+    ------
+    InputError
+        No captures, or a capture with bad input or without ground truth.
+    """
     st = {"thresholds": list(thresholds), "eval_iou": eval_iou, "radius": radius, "assign_first": assign_first}
     correct = {t: [] for t in thresholds}
     names = []

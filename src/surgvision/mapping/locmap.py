@@ -28,20 +28,31 @@ from surgvision.geometry.poses import transform_points
 class ViewMap:
     """The location map of one view: convex polygons on the table plane (plane 2D frame, mm).
 
+    Section "Projection onto a common plane": the projected minimal bounding boxes ("polygons")
+    of one view with the class of each (Fig. 3c).
+
     Attributes
     ----------
     view_id : int
+        The view's id (its ``image_id`` in the COCO results).
     corners : (N, 4, 2) ndarray
-        Counter-clockwise polygons.
+        Counter-clockwise polygons; any ``(N*4*2)``-sized array_like is reshaped and reoriented.
     class_ids : (N,) int ndarray
         0-based class index.
     scores : (N,) ndarray
+        Detection score of each polygon.
     det_index : (N,) int ndarray
-        Index of the prediction in the view's prediction list (for traceability).
+        Index of the prediction in the view's prediction list (for traceability); defaults to
+        ``0 .. N-1``.
     rejected : list of dict
         Instances that could not be mapped, with ``det_index``, ``class_id`` and ``reason``.
     lifted_by : list of list of str
         Per polygon, how each corner was lifted (``cloud``, ``neighbour``, ``plane``).
+
+    Raises
+    ------
+    InputError
+        ``corners``, ``class_ids``, ``scores`` and ``det_index`` differ in length.
     """
 
     view_id: int
@@ -67,8 +78,25 @@ class ViewMap:
 def mask_rectangle(mask) -> np.ndarray:
     """Corners ``(4, 2)`` (x, y pixels) of the minimal-area rectangle enclosing a binary mask.
 
-    Pixel centres of the mask are enclosed, widened by half a pixel on each side so that a one-pixel
-    wide mask still has an area.
+    Step (2) of section "Projection onto a common plane": the minimal bounding box of a predicted
+    segmentation mask. Pixel centres of the mask are enclosed, widened by half a pixel on each side
+    so that a one-pixel wide mask still has an area.
+
+    Parameters
+    ----------
+    mask : (H, W) array_like
+        Binary instance mask; nonzero is inside.
+
+    Returns
+    -------
+    (4, 2) ndarray
+        Rectangle corners ``(x, y)`` in pixels, in ``cv2.boxPoints`` order; they may lie outside
+        the image.
+
+    Raises
+    ------
+    InputError
+        The mask is empty.
     """
     pts = cv2.findNonZero(np.ascontiguousarray(mask, dtype=np.uint8))
     if pts is None:
@@ -80,6 +108,29 @@ def mask_rectangle(mask) -> np.ndarray:
 def lift_pixels(pixels, camera: PinholeCamera, ee2base, cam2ee, plane: Plane,
                 cloud=None, valid=None, radius: int = 4):
     """Lift pixels to base-frame points (Eq. 1), with the fallbacks of the module docstring.
+
+    ``p_base = ee2base @ cam2ee @ p_cam``, where the paper's ``X^-1`` is ``cam2ee``.
+
+    Parameters
+    ----------
+    pixels : (N, 2) array_like
+        ``(x, y)`` pixel coordinates.
+    camera : PinholeCamera
+        Intrinsics, for the rays of the plane fallback.
+    ee2base : (4, 4) array_like
+        Robot pose of the view (the paper's ``0T_EE``).
+    cam2ee : (4, 4) array_like
+        Hand-eye transform, the paper's ``X^-1``.
+    plane : Plane
+        The table plane (base frame), hit by the pixel rays where the cloud has no valid point.
+    cloud : (H, W, 3) ndarray, optional
+        Organized point cloud in the camera frame (mm); without one every pixel takes the plane
+        fallback.
+    valid : (H, W) bool ndarray, optional
+        Valid-depth mask of ``cloud`` (:func:`~surgvision.geometry.camera.valid_depth`), computed
+        when omitted.
+    radius : int
+        Neighbourhood (pixels) searched for a valid point where the depth is invalid.
 
     Returns
     -------
@@ -111,14 +162,20 @@ def view_map(view_id: int, masks, class_ids, scores, camera: PinholeCamera, ee2b
              plane: Plane, cloud=None, radius: int = 4, min_area_mm2: float = 1.0) -> ViewMap:
     """Build the location map of one view from its predicted masks.
 
+    The three steps of section "Projection onto a common plane" (Fig. 3c): minimal rectangle of
+    each mask (:func:`mask_rectangle`), its corners lifted with Eq. 1 (:func:`lift_pixels`), then
+    projected orthogonally onto the table plane.
+
     Parameters
     ----------
     view_id : int
+        The view's id, kept in the map.
     masks : sequence of (H, W) ndarray
         Binary instance masks.
     class_ids, scores : sequence
         Per mask, 0-based class index and detection score.
     camera : PinholeCamera
+        Intrinsics of the view's camera.
     ee2base, cam2ee : (4, 4) ndarray
         Robot pose of the view and hand-eye (``X^-1``).
     plane : Plane
@@ -130,6 +187,17 @@ def view_map(view_id: int, masks, class_ids, scores, camera: PinholeCamera, ee2b
         Neighbourhood searched for a valid point where the depth is invalid.
     min_area_mm2 : float
         Polygons smaller than this on the table are rejected as degenerate.
+
+    Returns
+    -------
+    ViewMap
+        The polygons that could be mapped, and in ``rejected`` every instance that could not, with
+        its reason; ``det_index`` is the mask's position in ``masks``.
+
+    Raises
+    ------
+    InputError
+        A mask is empty.
     """
     valid = valid_depth(cloud) if cloud is not None else None
     corners, keep_cls, keep_sc, keep_idx, rejected, lifted = [], [], [], [], [], []

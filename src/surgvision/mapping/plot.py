@@ -20,7 +20,26 @@ def _closed(p):
 
 def plot_location_map(path, final_map, classes, gt_classes=None, gt_polys=None, report=None, title: str = ""):
     """Two panels: every view's polygons coloured by class (Fig. 4a) and the final map (Fig. 4b/5c)
-    with labels, ground truth (dashed) and each error marked."""
+    with labels, ground truth (dashed) and each error marked.
+
+    Parameters
+    ----------
+    path : str or Path
+        PNG file to write.
+    final_map : FinalMap
+        The final location map to draw.
+    classes : sequence of str
+        Class names, indexed by 0-based class id.
+    gt_classes : sequence of int, optional
+        Ground-truth class ids; not used (the drawing needs only ``gt_polys`` and ``report``).
+    gt_polys : list of (K, 2) array_like, optional
+        Ground-truth polygons on the table plane (mm), drawn dashed on both panels.
+    report : ErrorReport, optional
+        :func:`~surgvision.mapping.evaluate.match_errors` of ``final_map.instruments()`` against
+        the ground truth; its errors are marked (needs ``gt_polys``).
+    title : str
+        Figure title.
+    """
     plt = pyplot()
     focus = [final_map.corners[c.final] for c in final_map.assigned] + list(gt_polys or [])
     if not focus:
@@ -90,6 +109,21 @@ def plot_sweep(path, thresholds, correct, n_instruments: int = 18, title: str = 
     """Fig. 6: correct instruments against the number of views, one line per matching threshold.
 
     ``correct[t]`` is an ``(A, V)`` array: arrangements x views.
+
+    Parameters
+    ----------
+    path : str or Path
+        PNG file to write.
+    thresholds : sequence of float
+        Matching thresholds, one line each.
+    correct : mapping of float to (A, V) array_like
+        Per threshold, correctly identified instruments per arrangement after 1 .. V views (the
+        ``_raw`` entry of :func:`~surgvision.mapping.jobs.sweep_dataset`); the line is the mean over
+        arrangements, the band min to max.
+    n_instruments : int
+        Number of instruments, drawn as a dashed line (paper: 18).
+    title : str
+        Figure title; a default one when empty.
     """
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 4.5))

@@ -22,7 +22,8 @@ Three steps over the polygons of all views:
    holder of class B takes B, and A goes to the other candidate). ``assign_first=False`` withholds
    every tied class first. A candidate whose top count ties between two classes takes the class
    with the higher summed score of its votes, then the lower class id. The loop ends when all
-   classes are matched, no eligible candidate is left, or no votes for unmatched classes remain. Candidates that get no class stay in the output as unassigned, with their votes.
+   classes are matched, no eligible candidate is left, or no votes for unmatched classes remain.
+   Candidates that get no class stay in the output as unassigned, with their votes.
 
 :class:`MultiViewMap` adds views one at a time (home view first) and gives the final location map
 after each view; union-find makes matching incremental because candidates only ever merge.
@@ -42,18 +43,22 @@ from surgvision.mapping.voting_kernels import assign_core, candidate_tables, uni
 
 @dataclass
 class Candidate:
-    """One candidate of the final location map.
+    """One candidate of the final location map: a group of matched polygons and its votes.
+
+    The paper's candidate (section "Multi-view voting scheme", "Polygon matching"): a connected
+    component of the IoU graph over the polygons of all views added so far.
 
     Attributes
     ----------
     members : (M,) int ndarray
-        Indices of its polygons in the map (``MultiViewMap.polygons``).
+        Indices of its polygons in the map (``MultiViewMap.corners``, ``FinalMap.corners``), ascending.
     final : int
-        Index of the final polygon (Eq. 2).
+        Index of the final polygon (Eq. 2) in the map, one of ``members``.
     votes : dict[int, int]
-        Class id -> number of member polygons of that class.
+        Class id (0-based) -> number of member polygons of that class; only classes with votes.
     class_id : int or None
-        The assigned class, None when unassigned.
+        The assigned class (0-based, steps 1-4 of section "Determination of the final instrument
+        classes"), None when unassigned.
     status : str
         ``"assigned"``, ``"unassigned"`` (lost every class), or ``"conflict"`` (its best class
         was withheld by the conflict rule and it got no other).
@@ -68,7 +73,27 @@ class Candidate:
 
 @dataclass
 class FinalMap:
-    """The final location map after some number of views."""
+    """The final location map after some number of views (Fig. 4b).
+
+    Attributes
+    ----------
+    n_views : int
+        Number of views added so far (views without polygons included).
+    candidates : list of Candidate
+        Every candidate, ordered by its smallest member polygon index; unassigned ones included.
+    corners : (N, 4, 2) ndarray
+        All polygons of all views added so far (table-plane 2D frame, mm, counter-clockwise): the
+        combined location map of Fig. 4a. ``Candidate.members`` and ``Candidate.final`` index it.
+    view_ids : (N,) int ndarray
+        View id of each polygon.
+    class_ids : (N,) int ndarray
+        Predicted class (0-based) of each polygon: its vote.
+    scores : (N,) ndarray
+        Detection score of each polygon.
+    conflicts : list of int
+        Classes withheld by the conflict rule (section "Determination of the final instrument
+        classes"), ascending.
+    """
 
     n_views: int
     candidates: list
@@ -80,14 +105,29 @@ class FinalMap:
 
     @property
     def assigned(self) -> list:
+        """The candidates that hold a class, in candidate order."""
         return [c for c in self.candidates if c.class_id is not None]
 
     def class_layout(self) -> dict:
-        """Class id -> frozenset of member polygon indices of the candidate holding it."""
+        """Where each assigned class is: the input of :func:`~surgvision.mapping.convergence.mnvc`.
+
+        Returns
+        -------
+        dict[int, frozenset of int]
+            Class id -> frozenset of the member polygon indices of the candidate holding it.
+        """
         return {c.class_id: frozenset(c.members.tolist()) for c in self.assigned}
 
     def instruments(self):
-        """``(class_ids, polygons)`` of the assigned candidates: what the robot acts on."""
+        """``(class_ids, polygons)`` of the assigned candidates: what the robot acts on.
+
+        Returns
+        -------
+        class_ids : list of int
+            Assigned class (0-based) per assigned candidate, in candidate order.
+        polygons : list of (4, 2) ndarray
+            The final polygon (Eq. 2) of each, table-plane 2D frame (mm).
+        """
         a = self.assigned
         return [c.class_id for c in a], [self.corners[c.final] for c in a]
 
@@ -95,10 +135,13 @@ class FinalMap:
 def assign_classes(votes: np.ndarray, score_sums: np.ndarray | None = None, assign_first: bool = True):
     """The paper's class-assignment steps 1-4 with its conflict rule.
 
+    Section "Determination of the final instrument classes"; the tie order the paper leaves open is
+    read as in the module docstring (point 3).
+
     Parameters
     ----------
     votes : (C, K) int ndarray
-        Votes of each candidate for each class.
+        Votes of each candidate for each class (class ids 0-based).
     score_sums : (C, K) float ndarray, optional
         Summed detection scores of those votes, used only to break a tie between two classes of
         one candidate.
@@ -112,7 +155,12 @@ def assign_classes(votes: np.ndarray, score_sums: np.ndarray | None = None, assi
     assignment : (C,) int ndarray
         Class id per candidate, -1 where none.
     conflicts : list of int
-        Classes withheld by the conflict rule.
+        Classes withheld by the conflict rule, ascending.
+
+    Raises
+    ------
+    InputError
+        ``votes`` is not two-dimensional, or ``score_sums`` has another shape.
 
     Examples
     --------
@@ -135,14 +183,35 @@ def assign_classes(votes: np.ndarray, score_sums: np.ndarray | None = None, assi
 class MultiViewMap:
     """Incremental multi-view voting over per-view location maps.
 
+    The three steps of section "Multi-view voting scheme" (matching by IoU, the final polygon of
+    Eq. 2, the class steps 1-4), recomputed by :meth:`result` after any number of added views: the
+    incremental protocol behind MNVC and Fig. 6.
+
     Parameters
     ----------
     n_classes : int
         Number of instrument classes (class ids ``0 .. n_classes-1``).
     match_iou : float
-        Matching threshold; polygons with IoU strictly greater are joined (paper: 0.3).
+        Matching threshold in ``[0, 1)``; polygons with IoU strictly greater are joined (paper: 0.3,
+        section "Determination of suitable IoU thresholds").
     assign_first : bool
         Tie order of :func:`assign_classes`.
+
+    Attributes
+    ----------
+    corners : (N, 4, 2) ndarray
+        All polygons added so far (table-plane 2D frame, mm), in the order added.
+    view_ids, class_ids, det_index : (N,) int ndarray
+        Per polygon: its view id, its class (0-based) and its index in its view's prediction list.
+    scores : (N,) ndarray
+        Per polygon, its detection score.
+    n_views : int
+        Number of views added so far.
+
+    Raises
+    ------
+    InputError
+        ``match_iou`` is outside ``[0, 1)``.
 
     Examples
     --------
@@ -176,7 +245,20 @@ class MultiViewMap:
         self.n_views = 0
 
     def add_view(self, view: ViewMap) -> None:
-        """Add the polygons of one view: IoU against every polygon so far, then merge candidates."""
+        """Add the polygons of one view: IoU against every polygon so far, then merge candidates.
+
+        Pairs within the view are matched too (a double detection joins its instrument's candidate).
+
+        Parameters
+        ----------
+        view : ViewMap
+            The view's location map; a view without polygons still counts as a view.
+
+        Raises
+        ------
+        InputError
+            A class id of the view is outside ``0 .. n_classes-1``.
+        """
         P = view.corners
         n0 = len(self.corners)
         n = len(P)
@@ -215,7 +297,15 @@ class MultiViewMap:
             union_edges(self._parent, ei, ej, ev, self.match_iou)
 
     def edges(self):
-        """All polygon pairs with positive overlap: ``(i, j, iou)``."""
+        """All polygon pairs with positive overlap, each pair once (not only those above the threshold).
+
+        Returns
+        -------
+        i, j : (P,) int ndarray
+            Polygon indices into :attr:`corners` of each pair.
+        iou : (P,) ndarray
+            Their IoU.
+        """
         if not self._ei:
             e = np.zeros(0, np.int64)
             return e, e, np.zeros(0)
@@ -226,7 +316,14 @@ class MultiViewMap:
         return self._ei[0], self._ej[0], self._ev[0]
 
     def result(self) -> FinalMap:
-        """Candidates, final polygons (Eq. 2) and classes (steps 1-4) for the views added so far."""
+        """Candidates, final polygons (Eq. 2) and classes (steps 1-4) for the views added so far.
+
+        Returns
+        -------
+        FinalMap
+            The final location map after :attr:`n_views` views; later :meth:`add_view` calls do not
+            change it.
+        """
         N = len(self.corners)
         if N == 0:
             return FinalMap(self.n_views, [], self.corners, self.view_ids, self.class_ids, self.scores)
@@ -256,7 +353,29 @@ class MultiViewMap:
 
 
 def fuse(views, n_classes: int, match_iou: float = 0.3, assign_first: bool = True) -> FinalMap:
-    """Fuse all views at once: the final location map of :class:`MultiViewMap`."""
+    """Fuse all views at once: the final location map of :class:`MultiViewMap`.
+
+    Parameters
+    ----------
+    views : iterable of ViewMap
+        Per-view location maps, home view first.
+    n_classes : int
+        Number of instrument classes.
+    match_iou : float
+        Matching threshold (paper: 0.3).
+    assign_first : bool
+        Tie order of :func:`assign_classes`.
+
+    Returns
+    -------
+    FinalMap
+        The final location map after all views.
+
+    Raises
+    ------
+    InputError
+        ``match_iou`` outside ``[0, 1)`` or a class id outside ``0 .. n_classes-1``.
+    """
     m = MultiViewMap(n_classes, match_iou, assign_first)
     for v in views:
         m.add_view(v)

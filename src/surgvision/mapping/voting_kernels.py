@@ -21,7 +21,22 @@ def _find(parent, a):
 
 @njit(cache=True)
 def union_edges(parent, ei, ej, iou, threshold):
-    """Union-find merge of every edge with ``iou > threshold``; the smaller index becomes the root."""
+    """Union-find merge of every edge with ``iou > threshold``; the smaller index becomes the root.
+
+    The matching step (section "Polygon matching"): polygons with IoU strictly greater than the
+    threshold are joined, transitively. Roots stay the smallest member of their component.
+
+    Parameters
+    ----------
+    parent : (N,) int64 ndarray
+        Union-find parent array, modified in place.
+    ei, ej : (E,) int64 ndarray
+        Polygon indices of each edge.
+    iou : (E,) float64 ndarray
+        IoU of each edge.
+    threshold : float
+        Matching threshold (paper: 0.3).
+    """
     for e in range(ei.shape[0]):
         if iou[e] > threshold:
             ra = _find(parent, ei[e])
@@ -34,7 +49,20 @@ def union_edges(parent, ei, ej, iou, threshold):
 
 @njit(cache=True)
 def roots(parent, n):
-    """Root of each of the first ``n`` elements."""
+    """Root of each of the first ``n`` elements.
+
+    Parameters
+    ----------
+    parent : (M,) int64 ndarray
+        Union-find parent array, ``M >= n``; paths are compressed in place.
+    n : int
+        Number of elements.
+
+    Returns
+    -------
+    (n,) int64 ndarray
+        The root (smallest member of its component) of each element.
+    """
     out = np.empty(n, np.int64)
     for i in range(n):
         out[i] = _find(parent, i)
@@ -45,9 +73,34 @@ def roots(parent, n):
 def candidate_tables(parent, n, ei, ej, ev, scores, class_ids, n_classes):
     """Components, Eq. 2 final polygons and vote tables in one pass.
 
-    Returns ``comp`` (component label per polygon, ordered by smallest member), ``final`` (polygon
-    index per component: max summed IoU with the other members, then max score, then lowest
-    index), ``V`` (votes, components x classes) and ``S`` (summed scores of those votes).
+    Parameters
+    ----------
+    parent : (M,) int64 ndarray
+        Union-find parent array after :func:`union_edges`, ``M >= n``.
+    n : int
+        Number of polygons.
+    ei, ej : (E,) int64 ndarray
+        Polygon indices of every pair with positive overlap (each pair once).
+    ev : (E,) float64 ndarray
+        IoU of each pair; Eq. 2 sums it over the pairs inside one component.
+    scores : (n,) float64 ndarray
+        Detection score per polygon.
+    class_ids : (n,) int64 ndarray
+        Class (0-based) per polygon, in ``0 .. n_classes-1``.
+    n_classes : int
+        Number of classes.
+
+    Returns
+    -------
+    comp : (n,) int64 ndarray
+        Component (candidate) label per polygon, labels ordered by smallest member.
+    final : (C,) int64 ndarray
+        Polygon index per component (Eq. 2): max summed IoU with the other members, then max
+        score, then lowest index.
+    V : (C, n_classes) int64 ndarray
+        Votes: number of member polygons of each class.
+    S : (C, n_classes) float64 ndarray
+        Summed detection scores of those votes.
     """
     root = roots(parent, n)
     label = np.full(n, -1, np.int64)
@@ -80,7 +133,28 @@ def candidate_tables(parent, n, ei, ej, ev, scores, class_ids, n_classes):
 
 @njit(cache=True)
 def assign_core(V, S, assign_first):
-    """The class-assignment loop of :func:`surgvision.mapping.voting.assign_classes`."""
+    """The class-assignment loop of :func:`surgvision.mapping.voting.assign_classes`.
+
+    Steps 1-4 and the conflict rule of section "Determination of the final instrument classes",
+    with the tie order of the :mod:`surgvision.mapping.voting` module docstring.
+
+    Parameters
+    ----------
+    V : (C, K) float64 ndarray
+        Votes of each candidate for each class, C-contiguous.
+    S : (C, K) float64 ndarray
+        Summed detection scores of those votes, C-contiguous.
+    assign_first : bool
+        True: at one vote count, assign classes held there by one candidate alone before declaring
+        a conflict; False: withhold every tied class first.
+
+    Returns
+    -------
+    assignment : (C,) int64 ndarray
+        Class per candidate, -1 where none.
+    conflict : (K,) bool ndarray
+        True for the classes withheld by the conflict rule.
+    """
     C, K = V.shape
     assignment = np.full(C, -1, np.int64)
     conflict = np.zeros(K, np.bool_)

@@ -27,7 +27,33 @@ EE_NAMES = ("left_tip", "right_tip", "head")
 
 @dataclass
 class ToolAnnotation:
-    """One annotated tool in one frame, in pixels ``(x, y)``."""
+    """One annotated tool in one frame, in pixels ``(x, y)`` (paper sec. 5.2 "Positive examples").
+
+    Attributes
+    ----------
+    image : Path
+        The frame's image file.
+    image_id : int
+        COCO image id.
+    ann_id : int
+        COCO annotation id (the annotation's index where it has none).
+    center : (2,) float ndarray
+        The tool centre ``(x, y)``, where the jaws meet the shaft (the shaft ending ``l_A``).
+    angle : float
+        Shaft direction in radians, image axes (x right, y down): from the centre towards where the
+        shaft enters the image, ``atan2(dy, dx)``.
+    radius : float
+        The window radius ``d`` of the paper in pixels, before the IIR smoothing: the longest
+        distance of a labelled tip or head to the centre, else the annotation's ``scale``.
+    points : dict of str to (2,) float ndarray
+        The labelled end-effector keypoints (``left_tip``, ``right_tip``, ``head``) by name.
+    shaft_begin : (2,) float ndarray or None
+        The labelled entry point of the shaft, if any.
+    sequence : str
+        The image's ``sequence`` field ("" when it has none).
+    track : int
+        ``track_id`` of the annotation, else the tool's rank within its frame.
+    """
 
     image: Path
     image_id: int
@@ -48,8 +74,29 @@ def _num(v):
 def read_training_annotations(coco_path, images_dir) -> list[ToolAnnotation]:
     """Validated :class:`ToolAnnotation` list, ordered by sequence, track and image id.
 
-    Raises :class:`InputError` naming the file and field for an annotation whose image is missing,
-    whose keypoints are non-finite or outside the image, or which has no centre or shaft direction.
+    Parameters
+    ----------
+    coco_path : str or Path
+        COCO keypoints file; keypoint names are read from its first category (any order, ``center``
+        required), so the tools need not use :data:`surgvision.pose.model.KEYPOINTS` order.
+    images_dir : str or Path
+        Folder that holds the files named by the images' ``file_name``.
+
+    Returns
+    -------
+    list of ToolAnnotation
+        One per annotation, sorted by ``(sequence, track, image_id)`` so that the IIR filter
+        (:func:`surgvision.pose.labels.iir_smooth`) runs along each track.
+
+    Raises
+    ------
+    InputError
+        Naming the file and field, for a file that is not a COCO object with images and
+        annotations, a category without ``center``, an annotation whose image is missing, whose
+        keypoints are not ``3 K`` finite numbers or lie outside the image, which has no labelled
+        centre, no shaft direction (neither ``shaft_angle`` nor a labelled ``shaft_begin``) or
+        nothing to size its window (no tip, head or positive ``scale``), or for a file without
+        annotated tools.
     """
     coco_path, images_dir = Path(coco_path), Path(images_dir)
     doc = read_json(coco_path, "COCO keypoints")

@@ -31,7 +31,44 @@ MODES = ("full", "end_effector", "shaft")
 
 @dataclass
 class ToolDetection:
-    """One detected tool, in original-image pixels ``(x, y)``."""
+    """One detected tool, in original-image pixels ``(x, y)``: the end-effector component's keypoints
+    and skeleton transferred to its window, and the shaft backtracked through Eq. 5 (sec. 4.1).
+
+    Attributes
+    ----------
+    score : float
+        ``S(I, l_ES, i)`` of Eq. 4 (``mode="full"``), the end-effector response alone
+        (``"end_effector"``) or the best pooled shaft score (``"shaft"``).
+    level : int
+        Pyramid level of the detection.
+    scale : float
+        That level's scale (1 = the original image).
+    component : int
+        End-effector component ``i`` (-1 in ``"shaft"`` mode).
+    keypoints : (K, 2) float ndarray
+        ``(x, y)`` of each model keypoint (``model.keypoint_names`` order); NaN where the component has
+        none. ``shaft_begin`` is the shaft's entry point when a shaft was found.
+    shaft_end : (2,) float ndarray or None
+        The shaft ending: the centre of the anchored sub-part window.
+    shaft_begin : (2,) float ndarray or None
+        Where the shaft's ray from ``shaft_end`` crosses the frame's edge (or the field of view's
+        box), as annotations mark the entry point.
+    angle : float or None
+        Shaft orientation in radians, from the ending towards the entry point, ``atan2(dy, dx)`` in
+        image axes.
+    box : (4, 2) float ndarray
+        Corners ``(x, y)`` of the smallest oriented box around the end-effector window and the shaft's
+        two ends, at least one cell wide (the box NMS compares).
+    skeleton : list of (P, 2) float ndarray
+        The component's skeleton polylines ``(x, y)``, transferred like the keypoints.
+    cell : tuple of int or None
+        ``(y, x)`` of the window's top-left cell in the padded level (hard-negative mining cuts the
+        window there).
+    shaft_cells : tuple or None
+        ``((y, x) ending, (y, x) entry)`` of the shaft in the level's shaft table.
+    shaft_type : int
+        Shaft component ``j`` (-1 without a shaft).
+    """
 
     score: float
     level: int
@@ -70,10 +107,9 @@ _CONTROLLER = None
 
 
 def _one_blas_thread():
-    """A context with BLAS limited to one thread. OpenBLAS's idle threads spin after each matrix
-    product and take the cores from the numba kernels that follow (pooling, DP, FHOG). Measured in
-    one process, in blocks of three frames on 2 cores: REMI-size 0.668 -> 0.410 s, LAPA-size
-    0.268 -> 0.221 s per frame; ``surgvision bench pose`` prints both."""
+    """A context with BLAS limited to one thread: OpenBLAS's idle threads spin after each matrix
+    product and take the cores from the numba kernels that follow (pooling, DP, FHOG). Measurements in
+    ``docs/design/pose-learning.md``; ``surgvision bench pose`` prints the time with BLAS threads free."""
     global _CONTROLLER
     if _CONTROLLER is None:
         _CONTROLLER = ThreadpoolController()
@@ -84,14 +120,22 @@ def detect(model, image, threshold: float = -np.inf, overlap: float = 0.1, mode:
            max_per_level: int = 30, fov_mask=None, pooling: dict | None = None, pyramid=None):
     """Detect tools in one image (BLAS on one thread meanwhile, see :func:`_one_blas_thread`).
 
+    On every pyramid level: Step 1 (end-effector and shaft responses), Step 2 (shaft pooling,
+    Algorithm 1, :func:`surgvision.pose.pooling.pool_shafts`) and Step 3 (the composition of Eq. 4-5,
+    :func:`surgvision.pose.dp.compose`) of sec. 4.1; the local maxima of each level's score map are
+    the candidates, suppressed by oriented-box NMS (:func:`surgvision.pose.nms.nms_oriented`).
+
     Parameters
     ----------
     model : RPMModel
+        The model; its ``sbin``, ``n_levels``, ``pad``, ``pooling`` and ``stripe["width"]`` are used.
     image : (H, W[, 3]) array_like
+        A frame, RGB or grey.
     threshold : float
         Candidates scoring below are dropped before NMS.
     overlap : float
-        NMS IoU threshold (paper: 0.1).
+        NMS IoU threshold (paper: 0.1; the LAPA benchmark uses 0.2, see
+        ``docs/design/pose-learning.md``).
     mode : {"full", "end_effector", "shaft"}
         The full model, the end-effector-only baseline (0 sub-parts), or the shaft-only detector
         (sec. 5.4.2 scenario ii).
@@ -111,6 +155,13 @@ def detect(model, image, threshold: float = -np.inf, overlap: float = 0.1, mode:
         Best first.
     timings : dict
         Seconds spent in features, convolution, pooling, DP and NMS.
+
+    Raises
+    ------
+    InputError
+        For an unknown ``mode``, a model without shaft components in a mode that needs them, a
+        ``pyramid`` built with other ``sbin``, levels or padding than the model's, or bad pooling
+        settings.
     """
     with _one_blas_thread():
         return _detect(model, image, threshold, overlap, mode, max_per_level, fov_mask, pooling, pyramid)

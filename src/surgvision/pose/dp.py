@@ -25,10 +25,20 @@ from surgvision.errors import InputError
 
 @dataclass
 class DPResult:
-    """Best composition per end-effector location on one pyramid level.
+    """Best composition per end-effector location on one pyramid level (Eq. 5), with what gave it.
 
-    ``score`` is ``(H, W)``; ``component``, ``anchor`` and ``shaft`` are ``(H, W)`` int arrays
-    (-1 where the score is ``-inf``).
+    Attributes
+    ----------
+    score : (H, W) float ndarray
+        ``max_i S(l, i)`` at each window location ``l`` (top-left cell); ``-inf`` where no option
+        exists.
+    component : (H, W) int ndarray
+        The best end-effector component ``i`` (-1 where the score is ``-inf``).
+    anchor : (H, W) int ndarray
+        Index of the anchor in ``A_i`` that gave the score (-1 likewise).
+    shaft : (H, W) int ndarray
+        The linked shaft component ``j`` that gave the score (-1 likewise); with the anchor it
+        backtracks the detection to its shaft segment.
     """
 
     score: np.ndarray
@@ -68,8 +78,29 @@ def _compose(E, valid_h, valid_w, Y, anchors, n_anchors, bias, links, n_links, b
 
 def links_table(anchors, bias):
     """The model-constant inputs of :func:`compose`: padded anchors, their counts, the biases and
-    the linked shaft components of each end-effector component. A detector computes them once
-    per image instead of once per level (7 ms of a 640 x 480 frame with 111 components)."""
+    the linked shaft components of each end-effector component. A detector computes them once per
+    image, not once per level (``docs/design/pose-learning.md``).
+
+    Parameters
+    ----------
+    anchors : list of (A_i, 2) int array_like
+        Offsets ``(dy, dx)`` of each end-effector component's anchors.
+    bias : (n_E, n_S) array_like
+        Co-occurrence biases ``b_ES^ij`` (Eq. 2); ``-inf`` marks pairs that are not linked.
+
+    Returns
+    -------
+    A : (n_E, A_max, 2) int64 ndarray
+        The anchors, zero-padded to the longest set (at least one row).
+    n_a : (n_E,) int64 ndarray
+        Number of anchors of each component.
+    B : (n_E, n_S) float64 ndarray
+        The biases.
+    links : (n_E, L_max) int64 ndarray
+        The shaft components linked to each end-effector component (finite bias), zero-padded.
+    n_l : (n_E,) int64 ndarray
+        Number of linked shaft components of each component.
+    """
     n_e = len(anchors)
     a_max = max((len(np.reshape(a, (-1, 2))) for a in anchors), default=0)
     A = np.zeros((n_e, max(a_max, 1), 2), np.int64)
@@ -104,6 +135,17 @@ def compose(ee_responses, pooled, anchors, bias, table=None) -> DPResult:
         Co-occurrence biases ``b_ij``; ``-inf`` marks pairs that are not linked.
     table : tuple, optional
         :func:`links_table` of ``anchors`` and ``bias``, when already computed.
+
+    Returns
+    -------
+    DPResult
+        The best score ``S(l, i)`` per window location with the component, anchor and shaft
+        component that gave it.
+
+    Raises
+    ------
+    InputError
+        When the numbers of responses, anchor sets and bias rows and columns do not agree.
     """
     n_e = len(ee_responses)
     if len(anchors) != n_e or np.shape(bias) != (n_e, len(pooled)):

@@ -49,7 +49,35 @@ def _keypoints(rec, names, source, field):
 
 
 def load(gt_path, pred_path):
-    """Ground truth tools and detections per image id, validated."""
+    """Ground truth tools and detections per image id, validated.
+
+    Parameters
+    ----------
+    gt_path : str or Path
+        COCO keypoints file; keypoint names come from its first category (default
+        :data:`surgvision.pose.model.KEYPOINTS`).
+    pred_path : str or Path
+        COCO keypoint results: a list of records, or ``{"images", "results"}`` as ``pose detect``
+        writes without ``--gt``; the records' image ids must be the ground truth's.
+
+    Returns
+    -------
+    names : tuple of str
+        The keypoint names.
+    tools : dict of int to list of dict
+        Per image id, the annotated tools: ``"xy"`` ``(K, 2)`` (NaN where unlabelled), ``"angle"``
+        (``shaft_angle`` or None) and ``"scale"``.
+    dets : dict of int to list of dict
+        Per image id, the detections: ``"xy"`` ``(K, 2)`` (NaN at visibility 0), ``"score"``,
+        ``"angle"`` (``shaft_angle`` or None) and ``"end"`` (``shaft_end`` or None).
+
+    Raises
+    ------
+    InputError
+        For an unreadable file, a ground truth that is not a COCO object with images and
+        annotations, an annotation or result of an unknown image id, keypoints that are not ``3 K``
+        finite numbers, results that are not a list, or a score that is not a finite number.
+    """
     gt = read_json(gt_path, "COCO keypoints")
     if not isinstance(gt, dict) or not isinstance(gt.get("images"), list) or not isinstance(gt.get("annotations"), list):
         raise InputError("expected a COCO object with images and annotations", source=gt_path)
@@ -91,7 +119,32 @@ def _size(tool, names):
 
 
 def evaluate(gt_path, pred_path) -> dict:
-    """All metrics; see the module docstring. Returns a JSON-ready dict."""
+    """All metrics of sec. 5.3 over one set of results; correspondence as the module docstring says.
+
+    Parameters
+    ----------
+    gt_path : str or Path
+        COCO keypoints file (see :func:`load`).
+    pred_path : str or Path
+        COCO keypoint results (see :func:`load`).
+
+    Returns
+    -------
+    dict
+        JSON-ready: ``n_tools``, ``n_detections``; ``keypoints``, per labelled keypoint: ``labelled``
+        (count), ``kt`` (recall of Eq. 10 at T = 5, 10, ..., 50 px), ``kbb`` (Eq. 12 at alpha = 0.05,
+        ..., 0.5), ``apk`` (AP at alpha = 0.1, 0.2, 0.3) and ``pr_0.2`` (its precision-recall curve);
+        ``strict_pcp`` (Eq. 11 of the jaw sticks at alpha = 0.1, ..., 1.0); ``k_plus`` (Eq. 13 of the
+        shaft, D = 25 px, D_phi = 3 degrees, alpha = 1.0, ..., 3.5, sec. 5.4.2) and
+        ``shaft_angle_error_deg`` (median, n); ``summary`` (centre KT@20 px, tips KBB@0.2, shaft
+        K+@2.0); ``center_kt20_by_tool`` (by the tool's rank within its frame) and ``tables``
+        (the rows of the paper's Tables 2 and 3). Metrics without data are left out.
+
+    Raises
+    ------
+    InputError
+        As :func:`load`.
+    """
     names, tools, dets = load(gt_path, pred_path)
     ci = names.index("center")
     pairs = []  # (tool, detection or None)
@@ -192,7 +245,28 @@ METRICS = ("kt", "kbb", "apk", "pcp", "kplus")
 
 
 def select_metrics(doc: dict, wanted) -> dict:
-    """``doc`` with only the metrics named in ``wanted`` (a list or a comma-separated string)."""
+    """``doc`` with only the metrics named in ``wanted``.
+
+    Parameters
+    ----------
+    doc : dict
+        The document of :func:`evaluate`.
+    wanted : str or list of str
+        Metric names from :data:`METRICS` (``kt``, ``kbb``, ``apk``, ``pcp``, ``kplus``), as a list or a
+        comma-separated string.
+
+    Returns
+    -------
+    dict
+        A shallow copy of ``doc`` whose per-keypoint entries keep ``labelled`` and the wanted metrics;
+        ``strict_pcp`` and ``k_plus`` with ``shaft_angle_error_deg`` go unless wanted. The summary
+        and tables stay.
+
+    Raises
+    ------
+    InputError
+        For an empty selection or an unknown metric name.
+    """
     names = [w.strip() for w in wanted.split(",")] if isinstance(wanted, str) else list(wanted)
     bad = [w for w in names if w not in METRICS]
     if bad or not names:
@@ -214,7 +288,18 @@ def select_metrics(doc: dict, wanted) -> dict:
 
 
 def plot_curves(doc, path) -> None:
-    """Recall against threshold per keypoint (KT and KBB), in the style of the paper's Fig. 5-7."""
+    """Recall against threshold per keypoint (KT and KBB), in the style of the paper's Fig. 5-7.
+
+    Four panels: KT recall against T (Eq. 10), KBB recall against alpha (Eq. 12), shaft K+ recall
+    against alpha (Eq. 13) and the APK precision-recall curves at alpha = 0.2.
+
+    Parameters
+    ----------
+    doc : dict
+        The document of :func:`evaluate` (or of :func:`select_metrics`).
+    path : str or Path
+        PNG file, written atomically (:func:`surgvision.io.figures.save_figure`).
+    """
     plt = pyplot()
     fig, axes = plt.subplots(1, 4, figsize=(17, 3.8))
     for name, e in doc["keypoints"].items():

@@ -38,8 +38,19 @@ KP_NAMES = ("center", "left_tip", "right_tip", "head", "shaft_begin")
 
 @dataclass
 class Canonical:
-    """The canonical window: ``cells`` per side, ``sbin``, the canonical radius in pixels, the
-    sub-part size ``shaft_cells``."""
+    """The canonical window every positive example is warped to (sec. 5.2 "Positive examples").
+
+    Attributes
+    ----------
+    cells : int
+        ``T``, cells per side of the square end-effector window.
+    sbin : int
+        FHOG cell size in pixels.
+    radius : float
+        The canonical radius ``r_c`` in pixels.
+    shaft_cells : int
+        ``w_s``, cells per side of the square shaft sub-part window.
+    """
 
     cells: int
     sbin: int
@@ -48,8 +59,24 @@ class Canonical:
 
 
 def canonical_window(radii, sbin: int = 8, cells: int | None = None, shaft_cells: int = 3) -> Canonical:
-    """The canonical radius ``(min d + max d) / 2`` and, unless given, a window side of
-    ``2 r_c / sbin`` cells (at least 4)."""
+    """The canonical radius ``(min d + max d) / 2`` ("the mean of both extreme window radii", sec. 5.2)
+    and, unless given, a window side of ``2 r_c / sbin`` cells (at least 4).
+
+    Parameters
+    ----------
+    radii : (n,) array_like
+        The smoothed window radii ``d`` in pixels (:func:`surgvision.pose.labels.iir_smooth`).
+    sbin : int
+        FHOG cell size in pixels.
+    cells : int, optional
+        Window side ``T`` in cells; None (or 0) derives it from ``r_c``.
+    shaft_cells : int
+        Side of the shaft sub-part window in cells.
+
+    Returns
+    -------
+    Canonical
+    """
     r = np.asarray(radii, float)
     rc = float((r.min() + r.max()) / 2)
     t = int(cells) if cells else max(4, int(round(2 * rc / sbin)))
@@ -57,13 +84,39 @@ def canonical_window(radii, sbin: int = 8, cells: int | None = None, shaft_cells
 
 
 def rotation(theta: float) -> np.ndarray:
-    """2 x 2 rotation in image axes (``phi -> phi + theta``)."""
+    """2 x 2 rotation in image axes (``phi -> phi + theta``; positive ``theta`` turns clockwise on
+    screen, since y points down).
+
+    Parameters
+    ----------
+    theta : float
+        Angle in radians.
+
+    Returns
+    -------
+    (2, 2) float ndarray
+        ``[[cos, -sin], [sin, cos]]``, acting on column vectors ``(x, y)``.
+    """
     c, s = np.cos(theta), np.sin(theta)
     return np.array([[c, -s], [s, c]])
 
 
 def flip_annotation(t: ToolAnnotation, width: int) -> ToolAnnotation:
-    """The annotation of the horizontally mirrored frame (left and right tips swap)."""
+    """The annotation of the horizontally mirrored frame (left and right tips swap).
+
+    Parameters
+    ----------
+    t : ToolAnnotation
+        An annotation of a frame ``width`` pixels wide.
+    width : int
+        Frame width in pixels.
+
+    Returns
+    -------
+    ToolAnnotation
+        Every point at ``x -> width - 1 - x``, the shaft direction ``angle -> pi - angle``, the tips'
+        names swapped; radius, ids, sequence and track unchanged.
+    """
     def fx(p):
         return None if p is None else np.array([width - 1 - p[0], p[1]])
 
@@ -75,7 +128,20 @@ def flip_annotation(t: ToolAnnotation, width: int) -> ToolAnnotation:
 
 
 def scaled_frame(image: np.ndarray, s: float) -> np.ndarray:
-    """The frame down-scaled by ``s`` with area interpolation (``s >= 1`` returns it unchanged)."""
+    """The frame down-scaled by ``s`` with area interpolation, like the detector's pyramid.
+
+    Parameters
+    ----------
+    image : (H, W[, C]) ndarray
+        The frame.
+    s : float
+        Scale factor; ``s >= 1`` returns the frame unchanged (never enlarged).
+
+    Returns
+    -------
+    (round(s H), round(s W)[, C]) ndarray
+        The scaled frame (at least 1 x 1), or ``image`` itself.
+    """
     if s >= 1.0:
         return image
     H, W = image.shape[:2]
@@ -84,7 +150,27 @@ def scaled_frame(image: np.ndarray, s: float) -> np.ndarray:
 
 def warp_patch(scaled: np.ndarray, s: float, centre, theta: float, side: int) -> np.ndarray:
     """The ``side x side`` crop of a frame (already scaled by ``s``) rotated by ``theta`` about
-    ``centre`` (original pixels), centred on it; reflected beyond the frame."""
+    ``centre`` (original pixels), centred on it; reflected beyond the frame.
+
+    Parameters
+    ----------
+    scaled : (h, w[, C]) ndarray
+        The frame as :func:`scaled_frame` returns it for ``s``.
+    s : float
+        The scale of ``scaled``; only used to place ``centre`` in it, as ``min(s, 1)`` (the scale
+        :func:`scaled_frame` applies). The crop itself is not scaled.
+    centre : (2,) array_like
+        ``(x, y)`` in original pixels.
+    theta : float
+        Rotation in radians (image axes, ``phi -> phi + theta``).
+    side : int
+        Crop side in pixels.
+
+    Returns
+    -------
+    (side, side[, C]) ndarray
+        Bilinear interpolation; the centre lands on the crop's centre ``(side - 1) / 2``.
+    """
     c = (np.asarray(centre, float) + 0.5) * min(s, 1.0) - 0.5  # pixel centres under cv2.resize
     R = rotation(theta)
     m = np.zeros((2, 3))
@@ -94,24 +180,77 @@ def warp_patch(scaled: np.ndarray, s: float, centre, theta: float, side: int) ->
 
 
 def to_canonical(p, centre, theta: float, s: float, side: int) -> np.ndarray:
-    """Original pixel ``p`` -> crop pixel of :func:`warp_patch` (same transform)."""
+    """Original pixel ``p`` -> crop pixel: rotated by ``theta`` about ``centre``, scaled by ``s`` and
+    centred in the ``side x side`` crop.
+
+    For ``s <= 1`` this is the transform of :func:`warp_patch`; for ``s > 1`` it scales while
+    :func:`warp_patch` (whose frame :func:`scaled_frame` never enlarges) does not, so the two differ.
+
+    Parameters
+    ----------
+    p : (2,) array_like
+        ``(x, y)`` in original pixels.
+    centre : (2,) array_like
+        The rotation centre ``(x, y)``, original pixels.
+    theta : float
+        Rotation in radians (image axes).
+    s : float
+        Scale factor.
+    side : int
+        Crop side in pixels.
+
+    Returns
+    -------
+    (2,) float ndarray
+        ``(x, y)`` in crop pixels.
+    """
     return s * (rotation(theta) @ (np.asarray(p, float) - np.asarray(centre, float))) + (side - 1) / 2.0
 
 
 def entry_distance(t: ToolAnnotation, shape) -> float:
     """Pixels from the tool centre to where the shaft enters: the labelled ``shaft_begin``, else the
-    border of the frame along the shaft ray."""
+    border of the frame along the shaft ray.
+
+    Parameters
+    ----------
+    t : ToolAnnotation
+        The annotation (after any flip).
+    shape : tuple of int
+        ``(H, W[, C])`` of the frame.
+
+    Returns
+    -------
+    float
+        The distance in original pixels.
+    """
     if t.shaft_begin is not None:
         return float(np.hypot(*(np.asarray(t.shaft_begin) - t.center)))
     return float(np.hypot(*(ray_exit(t.center, t.angle, frame_box(shape)) - t.center)))
 
 
 def example_mask(can: Canonical, kp_cells: dict, angle: float, radius_px: float) -> np.ndarray:
-    """The dilated exemplar skeleton in the window's cells (``T x T`` bool).
+    """The dilated exemplar skeleton in the window's cells, one term of the regularisation mask's
+    binary sum (Eq. 9, Fig. 4; :func:`surgvision.pose.regularise.type_masks`).
 
     Skeleton: centre -> each labelled tip and head, and the shaft from the centre to the window's
     edge, drawn one cell thick. Without tips (LAPA) the annotated tool region instead: a disc of
     half the radius over the jaws (ahead of the centre, away from the shaft) and the shaft band.
+
+    Parameters
+    ----------
+    can : Canonical
+        The canonical window.
+    kp_cells : dict of str to (2,) array_like
+        Keypoints ``(x, y)`` in cells from the window's top-left corner; ``center`` required.
+    angle : float
+        Shaft direction after augmentation, radians (image axes, centre -> entry point).
+    radius_px : float
+        The example's window radius in canonical pixels (``d s``).
+
+    Returns
+    -------
+    (T, T) bool ndarray
+        The cells the drawing touches.
     """
     sb = can.sbin
     side = can.cells * sb
@@ -142,7 +281,28 @@ def _f32(im):
 
 @dataclass
 class Positives:
-    """Positive examples before labelling (row ``n`` is one augmented annotation)."""
+    """Positive examples before labelling (row ``n`` is one augmented annotation).
+
+    Attributes
+    ----------
+    xe : (n, T, T, c) float32 ndarray
+        Reduced FHOG of the end-effector windows (sec. 5.2: 9 orientations + 1 truncation channel).
+    xs : (n, w_s, w_s, c) float32 ndarray
+        Reduced FHOG of each example's shaft sub-part.
+    keys : list of tuple
+        End-effector articulation keys (:func:`surgvision.pose.labels.end_effector_key`).
+    resolution : (n,) int ndarray
+        Resolution type: 1 for a multiresolution example cut at its own scale (``d < r_c``), else 0.
+    angle : (n,) float ndarray
+        Shaft direction after augmentation, radians in ``(-pi, pi]``.
+    keypoints : (n, 5, 2) float ndarray
+        ``(x, y)`` in cells from the window's top-left corner, in :data:`KP_NAMES` order; NaN where
+        absent.
+    masks : (n, T, T) bool ndarray
+        Exemplar masks (:func:`example_mask`).
+    source : (n,) int ndarray
+        Index of the annotation each row comes from.
+    """
 
     xe: np.ndarray          # (n, T, T, c) float32
     xs: np.ndarray          # (n, ws, ws, c) float32
@@ -158,7 +318,37 @@ def extract_positives(anns, radii, can: Canonical, rotations=(0.0,), flips=(Fals
                       forceps_deg: float = 10.0, head_deg: float = 45.0, seed: int = 0, progress_bar=None) -> Positives:
     """Cut every annotation under every rotation (radians) and flip (paper sec. 5.2).
 
-    ``radii`` are the smoothed radii (:func:`surgvision.pose.labels.iir_smooth`), one per annotation.
+    Parameters
+    ----------
+    anns : list of ToolAnnotation
+        The annotations (:func:`surgvision.pose.annotations.read_training_annotations`).
+    radii : (n,) array_like
+        The smoothed radii (:func:`surgvision.pose.labels.iir_smooth`), one per annotation.
+    can : Canonical
+        The canonical window (:func:`canonical_window`).
+    rotations : sequence of float
+        Rotations ``theta`` in radians (image axes, ``phi -> phi + theta``).
+    flips : sequence of bool
+        ``(False,)``, or ``(False, True)`` to add the mirrored frames.
+    multiresolution : bool
+        Cut examples with ``d < r_c`` at their own scale as resolution type 1 instead of scaling them
+        by ``r_c / d``.
+    forceps_deg, head_deg : float
+        Polar-bin widths of the articulation keys for the tips and the head (paper: 10 and 45 degrees).
+    seed : int
+        Seeds the position of each example's shaft sub-part along the shaft.
+    progress_bar : optional
+        An object whose ``update(1)`` is called after each frame.
+
+    Returns
+    -------
+    Positives
+        ``len(anns) * len(flips) * len(rotations)`` rows, grouped by frame.
+
+    Raises
+    ------
+    InputError
+        For a frame that cannot be read.
     """
     rng = np.random.default_rng(seed)
     T, sb, ws = can.cells, can.sbin, can.shaft_cells

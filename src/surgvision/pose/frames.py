@@ -19,6 +19,22 @@ def list_inputs(paths) -> list[tuple[Path, int | None]]:
     """Expand paths into ``(file, frame_index or None)`` items; folders give their sorted images.
 
     Video files are expanded frame by frame later (:func:`iter_frames`), here they stay one item.
+
+    Parameters
+    ----------
+    paths : iterable of str or Path
+        Image files, video files and folders of images (not searched recursively).
+
+    Returns
+    -------
+    list of (Path, None)
+        One item per image file and per video file, in the order given (folders sorted by name).
+
+    Raises
+    ------
+    InputError
+        For a path that does not exist, a file that is neither an image nor a video (by suffix), or
+        a folder without images.
     """
     items = []
     for p in map(Path, paths):
@@ -37,7 +53,26 @@ def list_inputs(paths) -> list[tuple[Path, int | None]]:
 
 
 def iter_frames(paths) -> Iterator[tuple[str, np.ndarray]]:
-    """Yield ``(name, RGB frame)``: images by file name, video frames as ``file#index``."""
+    """Yield ``(name, RGB frame)``: images by file name, video frames as ``file#index``.
+
+    Parameters
+    ----------
+    paths : iterable of str or Path
+        As :func:`list_inputs`.
+
+    Yields
+    ------
+    name : str
+        The image's file name, or ``NAME#k`` for frame ``k`` (0-based) of video ``NAME``.
+    frame : (H, W, 3) uint8 ndarray
+        The frame, RGB.
+
+    Raises
+    ------
+    InputError
+        As :func:`list_inputs`, and for an unreadable image or a video that cannot be opened or has
+        no readable frames.
+    """
     for path, _ in list_inputs(paths):
         if path.suffix.lower() in VIDEO_SUFFIXES:
             cap = cv2.VideoCapture(str(path))

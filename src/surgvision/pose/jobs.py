@@ -23,7 +23,24 @@ from surgvision.pose.model import RPMModel
 
 def result_record(det, image_id: int, names) -> dict:
     """One COCO keypoint result; keypoints the component lacks get visibility 0, extra fields keep
-    the shaft and the box."""
+    the shaft and the box.
+
+    Parameters
+    ----------
+    det : ToolDetection
+        The detection.
+    image_id : int
+        The record's ``image_id``.
+    names : sequence of str
+        The model's keypoint names (unused: the keypoints are written in the detection's order).
+
+    Returns
+    -------
+    dict
+        ``image_id``, ``category_id`` (1), ``keypoints`` (``[x, y, v] * K``, v = 2 or 0), ``score``,
+        ``scale``, ``level``, ``component``, ``box`` (4 corners ``(x, y)``) and, with a shaft,
+        ``shaft_end``, ``shaft_begin`` and ``shaft_angle`` (rad, ending -> entry point).
+    """
     kps = []
     for x, y in det.keypoints:
         kps += [0.0, 0.0, 0] if not np.isfinite(x) else [round(float(x), 2), round(float(y), 2), 2]
@@ -38,7 +55,24 @@ def result_record(det, image_id: int, names) -> dict:
 
 
 def image_ids_from_gt(gt_path) -> dict:
-    """File name -> image id of a COCO keypoints file."""
+    """File name -> image id of a COCO keypoints file.
+
+    Parameters
+    ----------
+    gt_path : str or Path
+        COCO keypoints (or any COCO) file.
+
+    Returns
+    -------
+    dict of str to int
+        The base name of each image's ``file_name`` and its id.
+
+    Raises
+    ------
+    InputError
+        For an unreadable file, one without an ``images`` list, or an image without an integer id
+        and a ``file_name``.
+    """
     d = read_json(gt_path, "COCO annotations")
     if not isinstance(d, dict) or not isinstance(d.get("images"), list):
         raise InputError("expected a COCO object with images", source=gt_path, field="images")
@@ -51,7 +85,19 @@ def image_ids_from_gt(gt_path) -> dict:
 
 
 def draw(image, dets, names, path) -> None:
-    """Overlay like the paper's figures: box, shaft from entry to ending, keypoints."""
+    """Overlay like the paper's figures: box, shaft from entry to ending, keypoints.
+
+    Parameters
+    ----------
+    image : (H, W, 3) array_like
+        The frame, RGB.
+    dets : list of ToolDetection
+        Detections to draw, with their scores.
+    names : sequence of str
+        Keypoint names, in the detections' keypoint order (they pick the colours).
+    path : str or Path
+        Image file to write (atomically; format from the suffix).
+    """
     img = cv2.cvtColor(np.asarray(image), cv2.COLOR_RGB2BGR)
     colours = {"shaft_begin": (255, 255, 0), "center": (0, 0, 255), "left_tip": (0, 255, 0),
                "right_tip": (255, 0, 255), "head": (0, 255, 255)}
@@ -76,7 +122,15 @@ CHUNK = 16  # image frames per task: large enough to amortise a task, small enou
 
 @dataclass
 class DetectTask:
-    """One task: a chunk of image files, or one whole video (read in order on the worker)."""
+    """One task: a chunk of image files, or one whole video (read in order on the worker).
+
+    Attributes
+    ----------
+    index : int
+        The task's position in the job (names its part file ``task_NNNNN.json``).
+    paths : list of Path
+        Image files, or one video file.
+    """
 
     index: int
     paths: list
@@ -86,7 +140,25 @@ class DetectTask:
 
 
 def detect_tasks(inputs, chunk: int | None = None) -> list[DetectTask]:
-    """Image files in chunks of ``chunk`` (default :data:`CHUNK`), each video file on its own."""
+    """Image files in chunks of ``chunk`` (default :data:`CHUNK`), each video file on its own.
+
+    Parameters
+    ----------
+    inputs : iterable of str or Path
+        As :func:`surgvision.pose.frames.list_inputs`.
+    chunk : int, optional
+        Image files per task.
+
+    Returns
+    -------
+    list of DetectTask
+        In input order; a video ends the current chunk of images.
+
+    Raises
+    ------
+    InputError
+        As :func:`surgvision.pose.frames.list_inputs`.
+    """
     chunk = chunk or CHUNK
     tasks, pending = [], []
     for path, _ in list_inputs(inputs):
@@ -151,6 +223,43 @@ def detect_job(model: RPMModel, inputs, out, gt=None, plot_dir=None, threshold=-
     :mod:`surgvision.batch`). Each finished task is kept in ``out``'s ``.parts`` folder (atomic
     files); a rerun of the same job skips them, so an interrupted job resumes. Corrupt frames are
     listed in the returned ``failures`` and the rest is done.
+
+    Parameters
+    ----------
+    model : RPMModel
+        The model.
+    inputs : iterable of str or Path
+        Image files, folders of frames and video files (:func:`surgvision.pose.frames.list_inputs`).
+    out : str or Path
+        Results file (JSON, written atomically).
+    gt : str or Path, optional
+        COCO keypoints whose image ids the results use (matched by file name).
+    plot_dir : str or Path, optional
+        Folder for overlays (:func:`draw`), one PNG per frame.
+    threshold : float
+        Detection threshold (:func:`surgvision.pose.detect.detect`).
+    top : int
+        Best detections kept per frame; 0 keeps all.
+    mode : {"full", "end_effector", "shaft"}
+        Detection mode (:func:`surgvision.pose.detect.detect`).
+    show_progress : bool, optional
+        Progress bar; None decides from the terminal (:func:`surgvision.log.progress`).
+    overlap : float
+        NMS IoU threshold (paper: 0.1).
+    executor : optional
+        A :mod:`surgvision.batch` executor.
+
+    Returns
+    -------
+    dict
+        ``frames`` (number of frames done), ``detections`` (records written) and ``failures``
+        (messages of the frames or tasks that failed).
+
+    Raises
+    ------
+    InputError
+        For bad inputs (:func:`detect_tasks`), an unreadable ``gt``, or a frame whose file name is
+        not among ``gt``'s images.
     """
     ids = image_ids_from_gt(gt) if gt is not None else None
     tasks = detect_tasks(inputs)

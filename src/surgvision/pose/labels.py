@@ -21,11 +21,29 @@ from surgvision.log import logger
 
 
 def iir_smooth(values, groups=None, alpha: float = 0.1) -> np.ndarray:
-    """The paper's IIR filter ``d(t) = alpha d(t) + (1 - alpha) d(t-1)`` along each sequence.
+    """The paper's IIR filter ``d(t) = alpha d(t) + (1 - alpha) d(t-1)`` along each sequence (sec. 5.2
+    "Positive examples"; paper: ``alpha = 0.1``).
 
     ``d(t-1)`` is the filtered previous value; the first value of a group passes unchanged.
     ``groups`` (same length) restarts the filter where the group changes (a new track).
 
+    Parameters
+    ----------
+    values : (n,) array_like
+        Window radii ``d`` in sequence order.
+    groups : (n,) sequence of hashable, optional
+        Group of each value, e.g. ``(sequence, track)``; consecutive equal groups are one run. None:
+        one run.
+    alpha : float
+        Weight of the new value.
+
+    Returns
+    -------
+    (n,) float ndarray
+        The filtered values.
+
+    Examples
+    --------
     >>> iir_smooth([10.0, 20.0, 20.0]).round(2).tolist()
     [10.0, 11.0, 11.9]
     """
@@ -39,22 +57,66 @@ def iir_smooth(values, groups=None, alpha: float = 0.1) -> np.ndarray:
 
 
 def angle_bin(angle, width_deg: float) -> np.ndarray:
-    """Index of the ``width_deg`` interval of ``[0, 360)`` that holds each angle (radians)."""
+    """Index of the ``width_deg`` interval of ``[0, 360)`` that holds each angle (radians).
+
+    Parameters
+    ----------
+    angle : float or array_like
+        Angles in radians, any range (taken modulo 360 degrees).
+    width_deg : float
+        Bin width in degrees.
+
+    Returns
+    -------
+    int ndarray
+        Bin indices ``0 .. round(360 / width_deg) - 1``, the shape of ``angle``.
+    """
     a = np.mod(np.degrees(np.asarray(angle, float)), 360.0)
     n = int(round(360.0 / width_deg))
     return np.minimum((a // width_deg).astype(int), n - 1)
 
 
 def shaft_keys(angles, width_deg: float = 20.0) -> np.ndarray:
-    """Shaft-type bin of each shaft direction."""
+    """Shaft-type bin of each shaft direction: the image plane sliced into angular intervals (sec. 4.2
+    "Mixture labels"; paper: 20 degrees).
+
+    Parameters
+    ----------
+    angles : array_like
+        Shaft directions in radians (image axes, centre -> entry point).
+    width_deg : float
+        Interval width in degrees.
+
+    Returns
+    -------
+    int ndarray
+        Bin index of each direction (:func:`angle_bin`).
+    """
     return angle_bin(angles, width_deg)
 
 
 def end_effector_key(center, angle, points: dict, forceps_deg: float = 10.0, head_deg: float = 45.0) -> tuple:
-    """The polar-grid articulation key of one (augmented) example.
+    """The polar-grid articulation key of one (augmented) example (sec. 4.2 "Mixture labels", Fig. 3).
 
     Tips are binned by their direction from the centre at ``forceps_deg``, the head at
     ``head_deg``; without tips, the jaw direction (``angle + pi``) at ``forceps_deg``.
+
+    Parameters
+    ----------
+    center : (2,) array_like
+        The tool centre ``(x, y)``.
+    angle : float
+        Shaft direction in radians (image axes, centre -> entry point), after augmentation.
+    points : dict of str to (2,) array_like
+        Labelled ``left_tip``, ``right_tip`` and ``head`` in the same frame as ``center``.
+    forceps_deg, head_deg : float
+        Polar-bin widths in degrees (paper: 10 and 45).
+
+    Returns
+    -------
+    tuple of (str, int)
+        ``("t", bin)`` per labelled tip (left first), or ``("j", bin)`` of the jaw direction when
+        there is none, then ``("h", bin)`` when the head is labelled.
     """
     c = np.asarray(center, float)
     key = []
@@ -87,8 +149,13 @@ def assign_types(keys, resolutions, min_examples: int = 5, n_bins=None, what: st
     resolutions : list of int
         Resolution type per example; types never mix resolutions.
     min_examples : int
+        Types with fewer examples are merged into their nearest type of the same resolution and key
+        layout (smallest first, circular bin distance), or dropped when there is none; both are
+        logged as warnings.
     n_bins : dict, optional
         Bins per key element kind (for circular distances), e.g. ``{"t": 36, "j": 36, "h": 8}``.
+    what : str
+        The part named in the warnings.
 
     Returns
     -------

@@ -10,7 +10,8 @@ COCO output: keypoints in :data:`surgvision.pose.model.KEYPOINTS` order; ``cente
 (v = 2), ``shaft_begin`` derived (v = 1, and ``"shaft_begin_derived": true``) where the shaft ray
 leaves the field of view (the frame minus its black border), the tips and head unlabelled (v = 0).
 The shaft direction and the scale are kept as ``shaft_angle`` and ``scale``; the box is the
-``scale``-sided square around the centre.
+``scale``-sided square around the centre. How learning and evaluation use this reading:
+``docs/design/pose-learning.md``.
 """
 
 from __future__ import annotations
@@ -29,7 +30,29 @@ from surgvision.pose.model import KEYPOINTS
 
 
 def read_lapa_xml(path) -> list[tuple[int, list]]:
-    """``[(position_index, [(row, col, scale, angle), ...]), ...]`` from a LAPA XML file."""
+    """``[(position_index, [(row, col, scale, angle), ...]), ...]`` from a LAPA XML file.
+
+    The published files need two repairs, both logged as warnings: an empty ``<frame>`` opened
+    directly before another (``train.xml`` has two that are never closed) is dropped, and of a frame
+    annotated twice (``test.xml``: 7 of 307, ``train.xml``: 2 of 402) the first annotation is kept.
+
+    Parameters
+    ----------
+    path : str or Path
+        The XML file.
+
+    Returns
+    -------
+    list of (int, list of (float, float, float, float))
+        Per frame, in file order: its ``PositionIndex`` and its tools as **row, column, scale, angle**
+        (row first; see the module docstring).
+
+    Raises
+    ------
+    InputError
+        For a missing, corrupt or truncated file, a ``PositionIndex`` that is not an integer, a tool
+        that is not four finite numbers, or a file without frames.
+    """
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8", errors="replace")
@@ -83,7 +106,17 @@ def field_of_view(image) -> tuple[int, int, int, int]:
     The border of the LAPA frames is not black but dark grey (about 27 of 255 after compression):
     rows and columns count as inside when their mean lies above the midpoint between the border's
     level (the outermost three rows and columns) and the centre's level. A frame without a darker
-    border keeps its whole extent.
+    border (centre not more than 10 grey levels above the rim) keeps its whole extent.
+
+    Parameters
+    ----------
+    image : (H, W[, C]) array_like
+        The frame; colour channels are averaged.
+
+    Returns
+    -------
+    tuple of int
+        ``(x0, y0, x1, y1)``, inclusive pixel bounds; ``(0, 0, W - 1, H - 1)`` without a border.
     """
     g = np.asarray(image, float).mean(axis=2) if np.ndim(image) == 3 else np.asarray(image, float)
     H, W = g.shape
@@ -101,7 +134,27 @@ def field_of_view(image) -> tuple[int, int, int, int]:
 
 
 def lapa_to_coco(xml_path, images_dir) -> dict:
-    """COCO keypoints of a LAPA annotation file and its frames (see the module docstring)."""
+    """COCO keypoints of a LAPA annotation file and its frames (see the module docstring).
+
+    Parameters
+    ----------
+    xml_path : str or Path
+        The LAPA XML file (:func:`read_lapa_xml`).
+    images_dir : str or Path
+        Folder of the frames ``NNNNNN.png`` (the ``PositionIndex``, six digits).
+
+    Returns
+    -------
+    dict
+        COCO keypoints: ``images`` (id = position index, with ``width``, ``height`` and ``fov``, the
+        :func:`field_of_view` box), ``annotations`` (one per tool, with ``shaft_angle``, ``scale`` and
+        ``shaft_begin_derived``), ``categories`` (one ``tool`` with :data:`KEYPOINTS`) and ``info``.
+
+    Raises
+    ------
+    InputError
+        As :func:`read_lapa_xml`, and for a frame without its image or an unreadable image.
+    """
     images_dir = Path(images_dir)
     images, anns = [], []
     K = len(KEYPOINTS)

@@ -39,13 +39,55 @@ def _masked(ok, gt):
 
 
 def kt(pred, gt, T) -> np.ndarray:
-    """Eq. 10: ``||k - k_hat|| < T`` (pixels). Shapes ``(..., 2)``."""
+    """KT, Eq. 10: ``||k - k_hat|| < T`` (pixels) (module reference [1]).
+
+    Parameters
+    ----------
+    pred : (..., 2) array_like
+        Detected keypoints ``(x, y)``; NaN = missed.
+    gt : (..., 2) array_like
+        Ground-truth keypoints ``(x, y)``; NaN = not evaluated.
+    T : float
+        Threshold in pixels.
+
+    Returns
+    -------
+    (...) float ndarray
+        1.0 where correct, 0.0 where not, NaN where the ground truth is missing.
+
+    Raises
+    ------
+    InputError
+        When the keypoints are not ``(..., 2)`` arrays.
+    """
     d = _dist(pred, gt)
     return _masked(np.nan_to_num(d, nan=np.inf) < T, gt)
 
 
 def strict_pcp(pred1, pred2, gt1, gt2, alpha) -> np.ndarray:
-    """Eq. 11: both endpoints of a stick within ``alpha * D``, ``D = ||gt1 - gt2||``."""
+    """strictPCP, Eq. 11: both endpoints of a stick within ``alpha * D``, ``D = ||gt1 - gt2||``
+    (module reference [2]).
+
+    Parameters
+    ----------
+    pred1, pred2 : (..., 2) array_like
+        Detected endpoints ``(x, y)`` of the stick; NaN = missed.
+    gt1, gt2 : (..., 2) array_like
+        Ground-truth endpoints; NaN in either = not evaluated.
+    alpha : float
+        Threshold relative to the stick's length.
+
+    Returns
+    -------
+    (...) float ndarray
+        1.0 where both endpoints are correct, 0.0 where not, NaN where an endpoint's ground truth is
+        missing.
+
+    Raises
+    ------
+    InputError
+        When the keypoints are not ``(..., 2)`` arrays.
+    """
     D = _dist(gt1, gt2)
     ok = (np.nan_to_num(_dist(pred1, gt1), nan=np.inf) < alpha * D) & \
          (np.nan_to_num(_dist(pred2, gt2), nan=np.inf) < alpha * D)
@@ -53,7 +95,18 @@ def strict_pcp(pred1, pred2, gt1, gt2, alpha) -> np.ndarray:
 
 
 def ee_box_size(gt_keypoints) -> float:
-    """``D = max(w, h)`` of the axis-aligned box of the end-effector's ground-truth keypoints (Eq. 12)."""
+    """``D = max(w, h)`` of the axis-aligned box of the end-effector's ground-truth keypoints (Eq. 12).
+
+    Parameters
+    ----------
+    gt_keypoints : (K, 2) array_like
+        Ground-truth end-effector keypoints ``(x, y)``; NaN rows are ignored.
+
+    Returns
+    -------
+    float
+        ``D`` in pixels; NaN without a labelled keypoint (0 with one).
+    """
     k = np.asarray(gt_keypoints, float).reshape(-1, 2)
     k = k[~np.isnan(k).any(axis=1)]
     if len(k) == 0:
@@ -63,27 +116,102 @@ def ee_box_size(gt_keypoints) -> float:
 
 
 def kbb(pred, gt, D, alpha) -> np.ndarray:
-    """Eq. 12: ``||k - k_hat|| / D < alpha`` with ``D`` from :func:`ee_box_size`."""
+    """KBB, Eq. 12: ``||k - k_hat|| / D < alpha`` with ``D`` from :func:`ee_box_size` (module reference [3]).
+
+    Parameters
+    ----------
+    pred : (..., 2) array_like
+        Detected keypoints ``(x, y)``; NaN = missed.
+    gt : (..., 2) array_like
+        Ground-truth keypoints; NaN = not evaluated.
+    D : float or (...) array_like
+        End-effector size per tool in pixels.
+    alpha : float
+        Threshold relative to ``D``.
+
+    Returns
+    -------
+    (...) float ndarray
+        1.0 where correct, 0.0 where not, NaN where the ground truth is missing.
+
+    Raises
+    ------
+    InputError
+        When the keypoints are not ``(..., 2)`` arrays.
+    """
     d = _dist(pred, gt) / D
     return _masked(np.nan_to_num(d, nan=np.inf) < alpha, gt)
 
 
 def angle_difference(a, b) -> np.ndarray:
-    """Absolute difference of two directions in ``[0, pi]`` (wraps around 2 pi)."""
+    """Absolute difference of two directions in ``[0, pi]`` (wraps around 2 pi).
+
+    Parameters
+    ----------
+    a, b : float or array_like
+        Directions in radians (broadcast together).
+
+    Returns
+    -------
+    float ndarray
+        ``|a - b|`` modulo 2 pi, folded into ``[0, pi]``.
+    """
     d = np.mod(np.asarray(a, float) - np.asarray(b, float), 2 * np.pi)
     return np.minimum(d, 2 * np.pi - d)
 
 
 def k_plus(pred_end, pred_angle, gt_end, gt_angle, D, D_phi, alpha) -> np.ndarray:
-    """Eq. 13: ``||k - k_hat|| / D + |phi - phi_hat| / D_phi < alpha`` for the shaft ending and
-    orientation (``D`` the KBB size or a fixed value, ``D_phi`` an angular step in rad)."""
+    """K+, Eq. 13 (sec. 5.3): ``||k - k_hat|| / D + |phi - phi_hat| / D_phi < alpha`` for the shaft
+    ending and orientation (``D`` the KBB size or a fixed value, ``D_phi`` an angular step in rad).
+
+    Parameters
+    ----------
+    pred_end : (..., 2) array_like
+        Detected shaft endings ``(x, y)``; NaN = missed.
+    pred_angle : float or (...) array_like
+        Detected shaft orientations in radians (ending -> entry point).
+    gt_end : (..., 2) array_like
+        Ground-truth shaft endings; NaN = not evaluated.
+    gt_angle : float or (...) array_like
+        Ground-truth orientations in radians.
+    D : float or (...) array_like
+        Distance normaliser in pixels (sec. 5.4.2: 25 px).
+    D_phi : float
+        Angular normaliser in radians (sec. 5.4.2: 3 degrees).
+    alpha : float
+        Threshold (sec. 5.4.2: 1.0 to 3.5).
+
+    Returns
+    -------
+    (...) float ndarray
+        1.0 where correct, 0.0 where not, NaN where the ground-truth ending is missing.
+
+    Raises
+    ------
+    InputError
+        When the endings are not ``(..., 2)`` arrays.
+    """
     v = _dist(pred_end, gt_end) / D + angle_difference(pred_angle, gt_angle) / D_phi
     return _masked(np.nan_to_num(v, nan=np.inf) < alpha, gt_end)
 
 
 @dataclass
 class APKResult:
-    """Average precision of one keypoint over a set of images."""
+    """Average precision of one keypoint over a set of images (APK, module references [4], [5]).
+
+    Attributes
+    ----------
+    ap : float
+        The average precision (0 without ground truths or candidates).
+    precision : (n,) float ndarray
+        Precision after each candidate, candidates by descending score.
+    recall : (n,) float ndarray
+        Recall after each candidate (zeros without ground truths).
+    n_gt : int
+        Labelled ground-truth keypoints.
+    n_tp, n_fp : int
+        True and false positives among the candidates.
+    """
 
     ap: float
     precision: np.ndarray
@@ -101,7 +229,25 @@ def match_image(cand_xy, cand_score, gt_xy, gt_D, alpha):
     positive and the others are false positives, closer ones included; candidates inside no circle
     are false positives; ground truths without a true positive are false negatives.
 
-    Returns ``tp`` (bool per candidate) and the number of ground truths.
+    Parameters
+    ----------
+    cand_xy : (M, 2) array_like
+        Candidate keypoints ``(x, y)``; NaN candidates lie in no circle.
+    cand_score : (M,) array_like
+        Their scores.
+    gt_xy : (J, 2) array_like
+        Ground-truth keypoints; NaN rows are not evaluated (and not counted).
+    gt_D : (J,) array_like
+        End-effector size ``D_j`` of each ground truth (Eq. 12).
+    alpha : float
+        Circle radius relative to ``D_j``.
+
+    Returns
+    -------
+    tp : (M,) bool ndarray
+        True positives.
+    n_gt : int
+        The number of labelled ground truths.
     """
     c = np.asarray(cand_xy, float).reshape(-1, 2)
     s = np.asarray(cand_score, float).reshape(-1)
@@ -127,10 +273,22 @@ def match_image(cand_xy, cand_score, gt_xy, gt_D, alpha):
 
 
 def apk(images, alpha) -> APKResult:
-    """APK over images: ``images`` is a list of ``(cand_xy, cand_score, gt_xy, gt_D)``.
+    """APK over images (sec. 5.3): every candidate matched with :func:`match_image`, then AP of all
+    candidates ranked by score.
 
     AP is the area under the precision-recall curve with precision made monotone (all-points
     interpolation, VOC 2010 onwards).
+
+    Parameters
+    ----------
+    images : list of tuple
+        One ``(cand_xy, cand_score, gt_xy, gt_D)`` per image, as :func:`match_image` takes them.
+    alpha : float
+        Circle radius relative to ``D_j``.
+
+    Returns
+    -------
+    APKResult
     """
     scores, tps, n_gt = [], [], 0
     for cand_xy, cand_score, gt_xy, gt_D in images:

@@ -26,7 +26,7 @@ KEYPOINTS = ("shaft_begin", "center", "left_tip", "right_tip", "head")
 
 @dataclass
 class EndEffector:
-    """One end-effector mixture component.
+    """One end-effector mixture component: the node ``{w_E^i, l_A^i}`` of Eq. 1.
 
     Attributes
     ----------
@@ -53,8 +53,17 @@ class EndEffector:
 
 @dataclass
 class Shaft:
-    """One shaft mixture component: a canonical sub-part template and its orientation (rad, from the
-    shaft ending towards where it enters the image, image axes)."""
+    """One shaft mixture component: the node ``w_S^j`` of Eq. 1, one canonical sub-part template that
+    Eq. 3 replicates for the shaft's ``N`` sub-parts.
+
+    Attributes
+    ----------
+    template : (h, w, c) float32 ndarray
+        Sub-part template ``w_S^j``.
+    angle : float
+        Orientation in radians, from the shaft ending towards where it enters the image
+        (``atan2(dy, dx)``, image axes); a segment takes the component of nearest orientation.
+    """
 
     template: np.ndarray
     angle: float
@@ -63,7 +72,39 @@ class Shaft:
 @dataclass
 class RPMModel:
     """End-effector and shaft mixtures, their co-occurrence biases ``b_ES^ij`` (``-inf`` = not
-    linked) and the detection settings."""
+    linked) and the detection settings: the bipartite graph ``M = {V, E}`` of Eq. 1-2.
+
+    Construction validates the fields (:meth:`validate`) and the pooling settings.
+
+    Attributes
+    ----------
+    end_effectors : list of EndEffector
+        The ``n_E`` end-effector components; every template has the same channels.
+    shafts : list of Shaft
+        The ``n_S`` shaft components (may be empty: an end-effector-only model).
+    bias : (n_E, n_S) float ndarray
+        Co-occurrence biases ``b_ES^ij`` (Eq. 2); ``-inf`` marks pairs that are not linked. With
+        shafts, every end-effector component links to at least one.
+    keypoint_names : tuple of str
+        Names of the keypoint rows of every component (default :data:`KEYPOINTS`).
+    sbin : int
+        FHOG cell size in pixels (paper: 8).
+    n_levels : int
+        Pyramid levels searched, down to half size (paper: 13).
+    pad : (int, int)
+        Cells of padding ``(pad_y, pad_x)`` around each pyramid level.
+    pooling : dict
+        ``{"rule", "n_best", "n_star"[, "max_angle_deg"]}``
+        (:func:`surgvision.pose.pooling.check_pooling`; paper: partNbest, N = 6, N* = 3).
+    stripe : dict
+        Border stripe ``{"kind", "width"}`` (:func:`surgvision.pose.pooling.border_stripe`); the
+        detector uses ``width`` (cells).
+
+    Raises
+    ------
+    InputError
+        When a field is invalid (see :meth:`validate`) or the pooling settings are.
+    """
 
     end_effectors: list
     shafts: list
@@ -80,7 +121,23 @@ class RPMModel:
         check_pooling(self.pooling)
 
     def validate(self, source=None) -> None:
-        """Check shapes, finiteness and links; raise :class:`InputError` naming the field."""
+        """Check shapes, finiteness and links; raise :class:`InputError` naming the field.
+
+        Parameters
+        ----------
+        source : str or Path, optional
+            The file(s) named in the error.
+
+        Raises
+        ------
+        InputError
+            Without end-effector components; for a template that is not a finite ``(h, w, c)`` array
+            or whose channels differ from the others'; anchors that are not ``(A, 2)`` (or none while
+            there are shafts); keypoints that are not ``(K, 2)`` or hold an infinity; a shaft
+            template that is not a finite ``(h, w, c)`` array or a non-finite angle; a bias that is
+            not ``(n_E, n_S)``, holds NaN or ``+inf``, or leaves an end-effector component without a
+            linked shaft component.
+        """
         if not self.end_effectors:
             raise InputError("a model needs at least one end-effector component", source, "end_effectors")
         c = None
@@ -138,7 +195,24 @@ class RPMModel:
         return detect_tools(self, image, **options)[0]
 
     def save(self, path) -> tuple[Path, Path]:
-        """Write ``path.npz`` and ``path.json`` atomically; returns both paths."""
+        """Write ``path.npz`` and ``path.json`` atomically (the npz with fixed zip timestamps, so the
+        same model gives the same bytes).
+
+        Parameters
+        ----------
+        path : str or Path
+            Model path; its last suffix, if any, is dropped (``m.npz`` and ``m`` both write ``m.*``).
+
+        Returns
+        -------
+        npz : Path
+            The arrays: ``bias`` and per component ``ee{i}_template``, ``ee{i}_anchors``,
+            ``ee{i}_keypoints``, ``ee{i}_skeleton{p}``, ``shaft{j}_template``.
+        json : Path
+            The metadata: ``format`` ``surgvision.rpmm``, ``version`` 1, keypoint names, ``sbin``,
+            ``n_levels``, ``pad``, ``pooling``, ``stripe``, per component its resolution and number of
+            skeleton polylines, per shaft its angle.
+        """
         base = Path(path).with_suffix("")
         arrays = {"bias": np.asarray(self.bias, float)}
         for i, e in enumerate(self.end_effectors):
@@ -171,7 +245,24 @@ def _get(meta, key, kind, src):
 
 
 def load_model(path) -> RPMModel:
-    """Read and validate ``path.json`` + ``path.npz`` (see :meth:`RPMModel.save`)."""
+    """Read and validate ``path.json`` + ``path.npz`` (see :meth:`RPMModel.save`).
+
+    Parameters
+    ----------
+    path : str or Path
+        Model path; its last suffix, if any, is dropped, as in :meth:`RPMModel.save`.
+
+    Returns
+    -------
+    RPMModel
+
+    Raises
+    ------
+    InputError
+        Naming the file and field, for a missing or corrupt file, another format or version, a missing
+        or mistyped field or array, or a model that fails :meth:`RPMModel.validate` or
+        :func:`surgvision.pose.pooling.check_pooling`.
+    """
 
     base = Path(path).with_suffix("")
     jpath, npath = base.with_suffix(".json"), base.with_suffix(".npz")

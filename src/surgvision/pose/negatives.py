@@ -29,7 +29,18 @@ IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pg
 
 
 def default_negative_folder() -> Path:
-    """scikit-image's bundled sample images (astronaut, coffee, rocket, ...)."""
+    """scikit-image's bundled sample images (astronaut, coffee, rocket, ...).
+
+    Returns
+    -------
+    Path
+        The ``data`` folder of the installed scikit-image.
+
+    Raises
+    ------
+    InputError
+        When scikit-image is not installed.
+    """
     try:
         import skimage
     except ImportError:  # pragma: no cover - a declared dependency
@@ -43,6 +54,24 @@ def negative_images(folder=None, max_side: int = 640) -> list[tuple[str, np.ndar
 
     An empty folder or one without readable images is an :class:`InputError`; unreadable files in
     an otherwise good folder are skipped and said.
+
+    Parameters
+    ----------
+    folder : str or Path, optional
+        Folder of tool-free images (png, jpg, bmp, tif, ppm, pgm; not searched recursively). None:
+        :func:`default_negative_folder`, of which only the png and jpg files are read.
+    max_side : int
+        Images whose longer side exceeds this many pixels are shrunk to it (area interpolation).
+
+    Returns
+    -------
+    list of (str, (H, W, 3) uint8 ndarray)
+        Each image by file name, followed by its mirror image named ``NAME#mirrored``.
+
+    Raises
+    ------
+    InputError
+        When the folder does not exist or holds no readable image.
     """
     default = folder is None
     folder = default_negative_folder() if default else Path(folder)
@@ -72,10 +101,47 @@ def negative_images(folder=None, max_side: int = 640) -> list[tuple[str, np.ndar
 
 def random_negatives(images, n_total: int, cells: int, shaft_cells: int, pairs, sbin: int, n_levels: int,
                      seed: int = 0):
-    """``n_total`` random windows spread over the images.
+    """``n_total`` random windows spread over the images: the negatives of mining round 0.
 
-    Returns ``(xe (n, T*T*c), xs (n, ws*ws*c), comp (n,), shaft (n,))`` (unscaled features).
-    ``pairs`` is the ``(P, 2)`` array of linked ``(i, j)`` types to draw from.
+    Each window is a random linked pair ``(i, j)``, a random pyramid level (of those that hold the
+    window), a random end-effector window and an independent random sub-part window on that level.
+
+    Parameters
+    ----------
+    images : list of (str, ndarray)
+        Tool-free images (:func:`negative_images`).
+    n_total : int
+        Windows in all, spread evenly over the images.
+    cells : int
+        End-effector window side ``T`` in cells.
+    shaft_cells : int
+        Sub-part window side ``w_s`` in cells.
+    pairs : (P, 2) int ndarray
+        The linked ``(i, j)`` types to draw from.
+    sbin : int
+        FHOG cell size.
+    n_levels : int
+        Pyramid levels (unpadded, down to half size).
+    seed : int
+        Seeds the draws.
+
+    Returns
+    -------
+    xe : (n, T*T*c) float32 ndarray
+        End-effector windows (unscaled features).
+    xs : (n, w_s*w_s*c) float32 ndarray
+        Sub-part windows (unscaled).
+    comp : (n,) int ndarray
+        End-effector type ``i`` of each window.
+    shaft : (n,) int ndarray
+        Shaft type ``j``.
+
+    ``n`` is below ``n_total`` when some images are smaller than the window at every level.
+
+    Raises
+    ------
+    InputError
+        When every image is smaller than the window.
     """
     rng = np.random.default_rng(seed)
     per = np.full(len(images), n_total // len(images))
@@ -105,11 +171,35 @@ def random_negatives(images, n_total: int, cells: int, shaft_cells: int, pairs, 
 
 def hard_negatives(model, image, shaft_weights, cells: int, shaft_cells: int, max_per_level: int = 20,
                    overlap: float = 0.5, margin: float = -1.0):
-    """Candidates of ``model`` on a tool-free image that score above ``margin`` (paper: -1).
+    """Candidates of ``model`` on a tool-free image that score above ``margin`` (paper: -1): the hard
+    negatives of one mining round (sec. 4.2).
 
-    ``shaft_weights`` are the unscaled shaft templates ``(nS, ws*ws*c)`` used to pick the best
-    sub-part on each detected segment. Returns ``(xe, xs, comp, shaft)`` like
-    :func:`random_negatives` (possibly empty).
+    Parameters
+    ----------
+    model : RPMModel
+        The current model (:func:`surgvision.pose.train.assemble_model`).
+    image : (H, W, 3) ndarray
+        A tool-free image.
+    shaft_weights : (n_S, w_s*w_s*c) ndarray
+        The shaft templates as the detector applies them, used to pick the best sub-part on each
+        detected segment.
+    cells : int
+        End-effector window side ``T`` in cells.
+    shaft_cells : int
+        Sub-part window side ``w_s`` in cells.
+    max_per_level : int
+        Candidates kept per pyramid level before NMS.
+    overlap : float
+        NMS IoU threshold among the candidates.
+    margin : float
+        Candidates scoring at least this are kept (the SVM margin ``<beta, x> = -1``).
+
+    Returns
+    -------
+    tuple or None
+        ``(xe, xs, comp, shaft)`` like :func:`random_negatives`: the detected window (cut from the
+        detector's own pyramid) and the best-scoring sub-part on its shaft segment; None when no
+        candidate has a full window and a shaft.
     """
     pyr = feature_pyramid(image, model.sbin, model.n_levels, pad=tuple(model.pad))
     dets, _ = detect(model, image, threshold=margin, overlap=overlap, max_per_level=max_per_level, pyramid=pyr)

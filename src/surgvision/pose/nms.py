@@ -37,15 +37,31 @@ def _greedy(P, area, box, overlap):
 
 
 def nms_oriented(boxes, scores, overlap: float = 0.1) -> np.ndarray:
-    """Indices of the boxes kept, best first.
+    """Indices of the boxes kept, best first: greedy NMS (sec. 4.1 "Non-maximum suppression").
+
+    Boxes are visited by descending score (ties in input order); a box is kept unless its IoU with a
+    box kept so far exceeds ``overlap``.
 
     Parameters
     ----------
     boxes : (n, 4, 2) array_like
         Corners ``(x, y)`` of oriented boxes, in either winding order.
     scores : (n,) array_like
+        Their scores.
     overlap : float
-        A box whose IoU with an already kept box exceeds this is suppressed (paper: 0.1).
+        A box whose IoU with an already kept box exceeds this is suppressed (paper: 0.1; see
+        ``docs/design/pose-learning.md`` for the LAPA benchmark's 0.2).
+
+    Returns
+    -------
+    (k,) int64 ndarray
+        Indices into ``boxes`` of the kept boxes, by descending score.
+
+    Raises
+    ------
+    InputError
+        For boxes that are not ``(n, 4, 2)``, a number of scores other than ``n``, non-finite boxes or
+        scores, or ``overlap`` outside ``[0, 1)``.
 
     Examples
     --------

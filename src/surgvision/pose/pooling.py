@@ -28,7 +28,8 @@ is the case of one subsegment that never loses a cell.
 
 The shaft type of a segment is the component whose orientation is nearest to the segment's angle,
 measured from the shaft ending towards the entry point (``atan2(dy, dx)``, image axes, y down: the
-LAPA convention).
+LAPA convention); with ``max_angle_deg`` set (learned models) a segment farther than that from every
+component is not pooled. Why, and what made pooling fast: ``docs/design/pose-learning.md``.
 """
 
 from __future__ import annotations
@@ -46,7 +47,26 @@ N_CHUNKS = 8
 
 def check_pooling(cfg, source=None) -> dict:
     """Validate pooling settings ``{"rule", "n_best", "n_star"[, "max_angle_deg"]}`` (paper:
-    partNbest, 6, 3; see :func:`pool_shafts` for ``max_angle_deg``)."""
+    partNbest, 6, 3; see :func:`pool_shafts` for ``max_angle_deg``).
+
+    Parameters
+    ----------
+    cfg : dict
+        ``rule`` one of :data:`RULES`; ``n_best`` (``N``) and ``n_star`` (``N*``) positive integers, ``N``
+        a multiple of ``N*`` for partNbest; ``max_angle_deg`` optional, None or degrees in ``(0, 180]``.
+    source : str or Path, optional
+        The file named in the error.
+
+    Returns
+    -------
+    dict
+        ``cfg`` itself.
+
+    Raises
+    ------
+    InputError
+        For a setting that breaks these rules.
+    """
     if not isinstance(cfg, dict):
         raise InputError("expected {rule, n_best, n_star}", source, "pooling")
     rule, n, ns = cfg.get("rule"), cfg.get("n_best"), cfg.get("n_star")
@@ -70,6 +90,7 @@ def border_stripe(shape, width: int = 1, kind: str = "rect", fov=None) -> np.nda
     Parameters
     ----------
     shape : (int, int)
+        ``(H, W)`` of the table.
     width : int
         Stripe width in cells.
     kind : {"rect", "circle"}
@@ -78,6 +99,16 @@ def border_stripe(shape, width: int = 1, kind: str = "rect", fov=None) -> np.nda
     fov : (H, W) bool ndarray, optional
         The actual field of view (e.g. inside a black laparoscope frame): the stripe is the inner
         rim of this mask, ``width`` cells wide. Overrides ``kind``.
+
+    Returns
+    -------
+    (K, 2) int64 ndarray
+        The stripe cells ``L_b`` in row-major order.
+
+    Raises
+    ------
+    InputError
+        For ``width < 1``, an unknown ``kind`` or a ``fov`` mask of another shape.
     """
     H, W = int(shape[0]), int(shape[1])
     if width < 1:
@@ -101,7 +132,20 @@ def border_stripe(shape, width: int = 1, kind: str = "rect", fov=None) -> np.nda
 
 @njit(cache=True)
 def raster_line(y0, x0, y1, x1):
-    """Cells of the Bresenham line from ``(y0, x0)`` to ``(y1, x1)``, both included, in order."""
+    """Cells of the Bresenham line from ``(y0, x0)`` to ``(y1, x1)``, both included, in order.
+
+    Parameters
+    ----------
+    y0, x0 : int
+        The first cell.
+    y1, x1 : int
+        The last cell.
+
+    Returns
+    -------
+    (max(|dy|, |dx|) + 1, 2) int64 ndarray
+        Cells ``(y, x)``, the ones the pooling kernels visit.
+    """
     out = np.empty((max(abs(x1 - x0), abs(y1 - y0)) + 1, 2), np.int64)
     _raster_into(y0, x0, y1, x1, out)
     return out
@@ -173,7 +217,8 @@ def _range_63(tables, stripe, seg_type, a0, a1, Y, E):
     whose suffix sums of the 1, 2, 3 best (``f1..f3``) were computed when the back last became the
     front. The best 3 of front and back is the best split ``max(f3, f2 + c0, f1 + c0 + c1,
     c0 + c1 + c2)``. Each cell is inserted at most three times per segment; nothing is rescanned.
-    Kept apart from :func:`_range_topk` because scalars stay in registers (4x faster here)."""
+    Kept apart from :func:`_range_topk` because its scalars stay in registers (the paper's setting is
+    the common case; timings in ``docs/design/pose-learning.md``)."""
     K = stripe.shape[0]
     _, H, W = tables.shape
     max_len = max(H, W) + 1
@@ -414,10 +459,27 @@ _TYPES_CACHE_SIZE = 64  # a video's frames share their levels' stripes: a few do
 def segment_types(stripe, angles, max_angle: float | None = None) -> np.ndarray:
     """Shaft type of every ordered pair ``(b1, b2)``, ``b1 != b2``, in :func:`pool_shafts` order:
     the component whose angle is nearest (circularly) to that of ``b1 - b2`` (ending -> entry);
-    ``-1`` (not pooled) where even the nearest is more than ``max_angle`` (rad) away.
+    ``-1`` (not pooled) where even the nearest is more than ``max_angle`` (rad) away (Algorithm 1,
+    line 2).
 
-    Cached by stripe, angles and limit (read-only result): consecutive frames of one video have the
-    same level shapes, and recomputing the types cost 7 % of a 640 x 480 frame."""
+    Cached by stripe, angles and limit (read-only result, the last 64 kept): consecutive frames of
+    one video have the same level shapes, so the types are computed once per level shape.
+
+    Parameters
+    ----------
+    stripe : (K, 2) array_like
+        Border-stripe cells ``(y, x)``.
+    angles : (n_S,) array_like
+        Orientation (rad) of each shaft component, ending -> entry point.
+    max_angle : float, optional
+        Angular limit in radians; None: every pair takes its nearest type.
+
+    Returns
+    -------
+    (K (K - 1),) int64 ndarray
+        Read-only; entry ``a (K - 1) + (b if b < a else b - 1)`` is the type of the segment entering
+        at stripe cell ``a`` and ending at ``b``.
+    """
     st = np.ascontiguousarray(stripe, dtype=np.float64).reshape(-1, 2)
     ang = np.ascontiguousarray(angles, dtype=np.float64).reshape(-1)
     lim = np.inf if max_angle is None else float(max_angle)
@@ -461,6 +523,13 @@ def pool_shafts(tables, stripe, angles, n_best: int = 6, n_star: int = 3, rule: 
         Best pooled score of a shaft of type j ending at each cell (``-inf`` where none ends).
     X : (n_S, H, W, 2) int64 ndarray
         Entry point ``(y, x)`` of that shaft (-1 where none).
+
+    Raises
+    ------
+    InputError
+        For tables that are not 3-D, an unknown rule, ``N < 1``, ``N* < 1`` or (partNbest) ``N`` not a
+        multiple of ``N*``, stripe cells outside the tables, or a number of angles other than
+        ``n_S``.
     """
     T = np.ascontiguousarray(tables, dtype=np.float64)
     if T.ndim != 3:

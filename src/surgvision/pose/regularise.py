@@ -14,6 +14,8 @@ rescaled features: minimising ``1/2 |beta~|^2`` on features ``r * x`` gives the 
 Masks: the binary sum of the dilated exemplar skeletons of a type (or of its annotated tool
 regions), thresholded at ``share`` of the type's examples so that one stray exemplar does not
 open a cell; shaft types: a band along the type's orientation through the sub-part.
+
+What the readings do on LAPA: ``docs/design/pose-learning.md``.
 """
 
 from __future__ import annotations
@@ -27,7 +29,25 @@ READINGS = ("intent", "printed", "none")
 
 
 def type_masks(masks: np.ndarray, labels: np.ndarray, n_types: int, share: float = 0.1) -> np.ndarray:
-    """``(n_types, T, T)`` bool: cells covered by at least ``share`` of each type's exemplar masks."""
+    """``(n_types, T, T)`` bool: cells covered by at least ``share`` of each type's exemplar masks
+    (the binary sum of dilated exemplar skeletons of Fig. 4).
+
+    Parameters
+    ----------
+    masks : (n, T, T) bool ndarray
+        Exemplar masks (:func:`surgvision.pose.examples.example_mask`).
+    labels : (n,) int ndarray
+        End-effector type of each example.
+    n_types : int
+        Number of types.
+    share : float
+        A cell is on when at least ``max(1, share * n_i)`` of the type's ``n_i`` exemplars cover it.
+
+    Returns
+    -------
+    (n_types, T, T) bool ndarray
+        The regularisation masks (all off for a type without examples).
+    """
     out = np.zeros((n_types,) + masks.shape[1:], bool)
     for i in range(n_types):
         m = masks[labels == i]
@@ -37,7 +57,22 @@ def type_masks(masks: np.ndarray, labels: np.ndarray, n_types: int, share: float
 
 
 def shaft_masks(angles, cells: int, sbin: int) -> np.ndarray:
-    """``(nS, ws, ws)`` bool: the cells a shaft of half the sub-part's width crosses at each angle."""
+    """``(nS, ws, ws)`` bool: the cells a shaft of half the sub-part's width crosses at each angle.
+
+    Parameters
+    ----------
+    angles : (n_S,) array_like
+        Orientation (rad) of each shaft type.
+    cells : int
+        Sub-part side ``w_s`` in cells.
+    sbin : int
+        FHOG cell size in pixels.
+
+    Returns
+    -------
+    (n_S, w_s, w_s) bool ndarray
+        Cells at least a quarter covered by a band of half the sub-part's width through its centre.
+    """
     side = cells * sbin
     out = []
     for a in angles:
@@ -51,9 +86,33 @@ def shaft_masks(angles, cells: int, sbin: int) -> np.ndarray:
 
 
 def scale_vectors(masks: np.ndarray, channels: int, reading: str = "intent", tau: float = 0.1) -> np.ndarray:
-    """Per-type feature scales ``r`` (flattened ``(n, h*w*c)``) for a regularisation reading."""
+    """Per-type feature scales ``r`` (flattened ``(n, h*w*c)``) for a regularisation reading of Eq. 9
+    (see the module docstring).
+
+    Parameters
+    ----------
+    masks : (n, h, w) bool ndarray
+        Regularisation masks per type.
+    channels : int
+        Feature channels ``c``.
+    reading : {"intent", "printed", "none"}
+        ``r`` off the mask: ``tau``, ``1 / tau`` or 1; on the mask always 1.
+    tau : float
+        The paper's ``tau`` (0.1), in ``(0, 1]``.
+
+    Returns
+    -------
+    (n, h*w*c) float32 ndarray
+        Scales in the features' ``(y, x, channel)`` order; an example's features are multiplied by
+        its type's row, and the learned template is ``r * beta~``.
+
+    Raises
+    ------
+    InputError
+        For an unknown reading or ``tau`` outside ``(0, 1]``.
+    """
     if reading not in READINGS:
-        raise InputError(f"regularization must be one of {READINGS}, got {reading!r}", field="regularization")
+        raise InputError(f"must be one of {READINGS}, got {reading!r}", field="regularisation")
     if not 0 < tau <= 1:
         raise InputError(f"tau must be in (0, 1], got {tau!r}", field="tau")
     off = {"intent": tau, "printed": 1.0 / tau, "none": 1.0}[reading]

@@ -15,10 +15,9 @@ Two solvers: :func:`train_dcd`, dual coordinate descent (Hsieh et al. 2008; the 
 Ramanan use, which the paper names) in numba over the blocks, and :func:`train_liblinear`,
 scikit-learn's ``LinearSVC`` (liblinear, L1 loss, dual) with per-sample weights on the
 equivalent sparse matrix. Both minimise the same objective (:func:`objective`) and stop on the same
-rule (projected-gradient spread). Measured on the LAPA problem (14,117 positives, 3,846 random
-negatives, 41 + 11 types of 17 x 17 and 3 x 3 cells, 2 cores): at tolerance 0.01 liblinear took
-12.6 s (objective 16.963), this DCD 25.4 s (16.955), so liblinear, which shrinks its active set,
-is the default; DCD stays for warm starts and as the independent second method of the tests.
+rule (projected-gradient spread). liblinear, which shrinks its active set, is the default: on the
+LAPA problem it reaches the same objective in about half the time; DCD stays for warm starts and as
+the independent second method of the tests (measurements in ``docs/design/pose-learning.md``).
 """
 
 from __future__ import annotations
@@ -33,7 +32,7 @@ from sklearn.svm import LinearSVC
 
 @dataclass
 class Examples:
-    """Block-sparse SVM examples.
+    """Block-sparse SVM examples: the ``x_n`` of Eq. 8 and their labels.
 
     Attributes
     ----------
@@ -59,12 +58,34 @@ class Examples:
         return len(self.y)
 
     def costs(self, c_pos: float, c_neg: float) -> np.ndarray:
+        """Per-example cost ``C_n`` of Eq. 9.
+
+        Parameters
+        ----------
+        c_pos, c_neg : float
+            ``C+`` and ``C-`` (paper: 2.0 and 0.2, for ``m+ << m-``).
+
+        Returns
+        -------
+        (n,) float64 ndarray
+            ``C+`` for positives, ``C-`` for negatives.
+        """
         return np.where(self.y > 0, c_pos, c_neg).astype(np.float64)
 
 
 @dataclass
 class Weights:
-    """``beta`` of Eq. 6 by block: biases ``(nE, nS)``, end-effector ``(nE, dE)``, shaft ``(nS, dS)``."""
+    """``beta`` of Eq. 6 by block: biases ``(nE, nS)``, end-effector ``(nE, dE)``, shaft ``(nS, dS)``.
+
+    Attributes
+    ----------
+    b : (n_E, n_S) float ndarray
+        Weights of the co-occurrence indicators; the bias is ``b_ES^ij = bias_feature * b[i, j]``.
+    we : (n_E, d_E) float ndarray
+        End-effector weights ``beta~`` per type, on the scaled features.
+    ws : (n_S, d_S) float ndarray
+        Shaft sub-part weights per type, on the scaled features.
+    """
 
     b: np.ndarray
     we: np.ndarray
@@ -72,6 +93,19 @@ class Weights:
 
     @classmethod
     def zeros(cls, n_e, n_s, d_e, d_s):
+        """All-zero weights.
+
+        Parameters
+        ----------
+        n_e, n_s : int
+            Numbers of end-effector and shaft types.
+        d_e, d_s : int
+            Feature lengths of an end-effector window and of a sub-part.
+
+        Returns
+        -------
+        Weights
+        """
         return cls(np.zeros((n_e, n_s)), np.zeros((n_e, d_e)), np.zeros((n_s, d_s)))
 
 
@@ -95,12 +129,43 @@ def _scores(xe, xs, comp, shaft, b, we, ws, bias_feature):
 
 
 def scores(ex: Examples, w: Weights, bias_feature: float) -> np.ndarray:
-    """``<beta, x_n>`` of every example."""
+    """``<beta, x_n>`` of every example (Eq. 7), over its three blocks.
+
+    Parameters
+    ----------
+    ex : Examples
+        The examples.
+    w : Weights
+        The weights.
+    bias_feature : float
+        Value of the co-occurrence indicator.
+
+    Returns
+    -------
+    (n,) float64 ndarray
+    """
     return _scores(ex.xe, ex.xs, ex.comp, ex.shaft, w.b, w.we, w.ws, float(bias_feature))
 
 
 def objective(ex: Examples, w: Weights, c: np.ndarray, bias_feature: float) -> float:
-    """The primal objective of Eq. 9 (regularisation folded into the features)."""
+    """The primal objective of Eq. 9 (regularisation folded into the features):
+    ``1/2 |beta|^2 + sum_n C_n max(0, 1 - y_n <beta, x_n>)``.
+
+    Parameters
+    ----------
+    ex : Examples
+        The examples.
+    w : Weights
+        The weights.
+    c : (n,) ndarray
+        Per-example costs (:meth:`Examples.costs`).
+    bias_feature : float
+        Value of the co-occurrence indicator.
+
+    Returns
+    -------
+    float
+    """
     reg = 0.5 * (np.sum(w.b ** 2) + np.sum(w.we ** 2) + np.sum(w.ws ** 2))
     loss = np.maximum(0.0, 1.0 - ex.y * scores(ex, w, bias_feature))
     return float(reg + np.sum(c * loss))
@@ -170,6 +235,7 @@ def train_dcd(ex: Examples, n_e: int, n_s: int, c: np.ndarray, bias_feature: flo
     Parameters
     ----------
     ex : Examples
+        The examples (features already scaled by the regularisation).
     n_e, n_s : int
         Numbers of end-effector and shaft types.
     c : (n,) ndarray
@@ -186,8 +252,11 @@ def train_dcd(ex: Examples, n_e: int, n_s: int, c: np.ndarray, bias_feature: flo
     Returns
     -------
     w : Weights
+        The primal weights ``beta``.
     alpha : (n,) ndarray
+        The dual variables, in ``[0, C_n]``.
     epochs : int
+        Epochs run (at most ``max_epochs``).
     """
     n = len(ex)
     alpha = np.zeros(n) if alpha0 is None else np.clip(np.asarray(alpha0, float), 0, c).copy()
@@ -208,7 +277,25 @@ def train_dcd(ex: Examples, n_e: int, n_s: int, c: np.ndarray, bias_feature: flo
 
 
 def block_matrix(ex: Examples, n_e: int, n_s: int, bias_feature: float = 10.0):
-    """The equivalent sparse matrix (columns: biases, end-effector blocks, shaft blocks)."""
+    """The equivalent sparse matrix (columns: biases, end-effector blocks, shaft blocks): the ``x_n``
+    of Eq. 8 as rows.
+
+    Parameters
+    ----------
+    ex : Examples
+        The examples.
+    n_e, n_s : int
+        Numbers of end-effector and shaft types.
+    bias_feature : float
+        Value of the co-occurrence indicator.
+
+    Returns
+    -------
+    scipy.sparse.csr_matrix
+        ``(n, n_E n_S + n_E d_E + n_S d_S)``; row ``n`` holds ``bias_feature`` in column
+        ``i n_S + j``, the end-effector features in block ``i`` and the sub-part features in block
+        ``j``.
+    """
     n, de, ds = len(ex), ex.xe.shape[1], ex.xs.shape[1]
     nb = n_e * n_s
     cols = np.concatenate([(ex.comp * n_s + ex.shaft)[:, None], nb + ex.comp[:, None] * de + np.arange(de),
@@ -221,7 +308,30 @@ def block_matrix(ex: Examples, n_e: int, n_s: int, bias_feature: float = 10.0):
 def train_liblinear(ex: Examples, n_e: int, n_s: int, c: np.ndarray, bias_feature: float = 10.0,
                     seed: int = 0, max_iter: int = 5000, tol: float = 1e-4) -> Weights:
     """Eq. 9 by scikit-learn's ``LinearSVC`` (liblinear dual, hinge loss, no intercept: the
-    biases are the indicator columns), ``C = 1`` and the costs as sample weights."""
+    biases are the indicator columns), ``C = 1`` and the costs as sample weights.
+
+    Parameters
+    ----------
+    ex : Examples
+        The examples (features already scaled by the regularisation); both classes must occur.
+    n_e, n_s : int
+        Numbers of end-effector and shaft types.
+    c : (n,) ndarray
+        Per-example cost ``C+`` or ``C-``.
+    bias_feature : float
+        Value of the co-occurrence indicator.
+    seed : int
+        liblinear's random state (its coordinate order).
+    max_iter : int
+        Iteration limit.
+    tol : float
+        Stop when the projected gradient's spread falls under ``tol``.
+
+    Returns
+    -------
+    Weights
+        The primal weights ``beta`` by block.
+    """
     X = block_matrix(ex, n_e, n_s, bias_feature)
     clf = LinearSVC(C=1.0, loss="hinge", dual=True, fit_intercept=False, tol=tol, max_iter=max_iter,
                     random_state=seed)

@@ -6,6 +6,7 @@ masks, keypoints, anchors, links), negatives (tool-free images, random windows),
 rounds: train the joint SVM (Eq. 9), mine hard negatives with the detector, repeat. The run folder
 keeps the configuration used, per-type counts, training curves, pictures of the learned templates
 (like Fig. 4) and the state after every completed round, from which an interrupted run resumes.
+Why the learner is as it is, and the experiments behind it: ``docs/design/pose-learning.md``.
 """
 
 from __future__ import annotations
@@ -46,6 +47,61 @@ class TrainConfig:
     ``rotation_range_deg`` is inclusive, stepped by ``rotation_step_deg`` (paper: every 5 degrees;
     LAPA 270-360); a rotation turns the frame about the tool centre so that a shaft direction
     ``phi`` becomes ``phi + theta`` (image axes).
+
+    Attributes
+    ----------
+    sbin : int
+        FHOG cell size in pixels (paper: 8).
+    template_cells : int or None
+        End-effector window side ``T`` in cells; None: ``2 r_c / sbin`` from the data.
+    shaft_cells : int
+        Shaft sub-part side ``w_s`` in cells.
+    forceps_bin_deg, head_bin_deg, shaft_bin_deg : float
+        Angular bins of the mixture labels for the tips (and the jaw direction), the head and the
+        shaft (paper: 10, 45, 20 degrees). ``shaft_bin_deg`` is also the model's angular limit on
+        pooled segments (``pooling.max_angle_deg``).
+    iir_alpha : float
+        Weight of the IIR filter on the window radii (paper: 0.1), in ``(0, 1]``.
+    multiresolution : bool
+        Examples with radii below the canonical radius become resolution-1 types (paper: on).
+    rotation_range_deg : (float, float)
+        Inclusive ``[start, stop]`` of the rotations in degrees; a stop below the start gives the
+        start alone, so a range across 0 is written past 360 (Table 1's 270-90 is ``[270, 450]``).
+    rotation_step_deg : float
+        Step of the rotations (paper: 5 degrees).
+    flip : bool
+        Add mirrored frames (paper: PHDV only).
+    regularisation : {"intent", "printed", "none"}
+        Reading of Eq. 9 (:mod:`surgvision.pose.regularise`). Files may still spell the key
+        ``regularization``, the name before 0.2.
+    tau : float
+        Attenuation off the masks (paper: 0.1), in ``(0, 1]``.
+    mask_share : float
+        Share of a type's exemplars that must cover a mask cell.
+    c_pos, c_neg : float
+        SVM costs ``C+`` and ``C-`` (paper: 2.0 and 0.2).
+    bias_feature : float
+        Value of the co-occurrence indicator in the features (voc-dpm: 10).
+    solver : {"liblinear", "dcd"}
+        SVM solver (:mod:`surgvision.pose.svm`).
+    svm_tol : float
+        Projected-gradient spread at which both solvers stop.
+    min_examples : int
+        Smaller types are merged into their nearest type, or dropped.
+    random_negatives : int
+        Random negative windows of round 0.
+    mining_rounds : int
+        Hard-negative mining rounds after round 0 (each followed by training).
+    max_negatives : int
+        Size of the negative cache (the highest-scoring are kept).
+    mine_per_level : int
+        Candidates per pyramid level and image in mining.
+    max_negative_side : int
+        Negative images are shrunk to this longer side in pixels.
+    n_levels : int
+        Pyramid levels of the model (paper: 13).
+    seed : int
+        Seeds the shaft sub-parts, the random negatives and the solvers.
     """
 
     sbin: int = 8
@@ -59,7 +115,7 @@ class TrainConfig:
     rotation_range_deg: tuple = (0.0, 0.0)
     rotation_step_deg: float = 5.0
     flip: bool = False
-    regularization: str = "intent"
+    regularisation: str = "intent"
     tau: float = 0.1
     mask_share: float = 0.1
     c_pos: float = 2.0
@@ -78,12 +134,36 @@ class TrainConfig:
 
     @classmethod
     def from_mapping(cls, d, source=None) -> "TrainConfig":
-        """Validate a mapping (from YAML or JSON) field by field."""
+        """Validate a mapping (from YAML or JSON) field by field.
+
+        Parameters
+        ----------
+        d : dict or None
+            Settings by name (None: all defaults).
+        source : str or Path, optional
+            The file named in errors.
+
+        Returns
+        -------
+        TrainConfig
+
+        Raises
+        ------
+        InputError
+            For a mapping that is not one, an unknown key, a value of the wrong type, or settings
+            that fail :meth:`check`.
+        """
         if d is None:
             d = {}
         if not isinstance(d, dict):
             raise InputError("the configuration must be a mapping of settings", source)
         known = {f.name: f for f in fields(cls)}
+        if "regularization" in d:  # the key's spelling before 0.2
+            if "regularisation" in d:
+                raise InputError("give regularisation once (regularization is its old spelling)", source,
+                                 "regularization")
+            logger.warning("%s: 'regularization' is now spelt 'regularisation'", source or "configuration")
+            d = {("regularisation" if k == "regularization" else k): v for k, v in d.items()}
         for k in d:
             if k not in known:
                 raise InputError(f"unknown setting (known: {', '.join(known)})", source, str(k))
@@ -115,8 +195,22 @@ class TrainConfig:
         return cfg
 
     def check(self, source=None) -> None:
-        if self.regularization not in READINGS:
-            raise InputError(f"must be one of {READINGS}", source, "regularization")
+        """Check the settings' ranges.
+
+        Parameters
+        ----------
+        source : str or Path, optional
+            The file named in errors.
+
+        Raises
+        ------
+        InputError
+            For an unknown regularisation reading or solver, a non-positive size, cost, tolerance or
+            bin width, ``tau`` or ``iir_alpha`` outside ``(0, 1]``, negative ``mining_rounds`` or no
+            random or cached negatives.
+        """
+        if self.regularisation not in READINGS:
+            raise InputError(f"must be one of {READINGS}", source, "regularisation")
         if self.solver not in SOLVERS:
             raise InputError(f"must be one of {SOLVERS}", source, "solver")
         for k in ("sbin", "shaft_cells", "min_examples", "n_levels"):
@@ -134,11 +228,26 @@ class TrainConfig:
             raise InputError("mining_rounds >= 0, random_negatives and max_negatives >= 1", source, "mining_rounds")
 
     def rotations(self) -> np.ndarray:
+        """The augmentation rotations.
+
+        Returns
+        -------
+        (n,) float ndarray
+            ``start, start + step, ...`` up to ``stop`` inclusive, in radians (only ``start`` when
+            ``stop < start``).
+        """
         a, b = self.rotation_range_deg
         n = int(np.floor((b - a) / self.rotation_step_deg + 1e-9)) + 1 if b >= a else 1
         return np.radians(a + self.rotation_step_deg * np.arange(max(n, 1)))
 
     def to_dict(self) -> dict:
+        """The settings as a JSON-ready mapping.
+
+        Returns
+        -------
+        dict
+            Every field by name (``rotation_range_deg`` as a list); :meth:`from_mapping` reads it back.
+        """
         d = asdict(self)
         d["rotation_range_deg"] = list(self.rotation_range_deg)
         return d
@@ -149,7 +258,23 @@ def _num(v):
 
 
 def read_config(path) -> TrainConfig:
-    """A YAML (or JSON, a subset of YAML) configuration file, validated (``yaml.safe_load``)."""
+    """A YAML (or JSON, a subset of YAML) configuration file, validated (``yaml.safe_load``).
+
+    Parameters
+    ----------
+    path : str or Path
+        The file; an empty file gives the defaults.
+
+    Returns
+    -------
+    TrainConfig
+
+    Raises
+    ------
+    InputError
+        For a missing, unreadable or corrupt file (with the line and column) or bad settings
+        (:meth:`TrainConfig.from_mapping`).
+    """
     path = Path(path)
     try:
         d = yaml.safe_load(path.read_text(encoding="utf-8"))
@@ -166,7 +291,31 @@ def read_config(path) -> TrainConfig:
 
 @dataclass
 class Labelled:
-    """Positive examples with their types, and everything per type the model needs."""
+    """Positive examples with their types, and everything per type the model needs.
+
+    Attributes
+    ----------
+    pos : Positives
+        The examples kept (those whose end-effector and shaft types survived).
+    comp : (n,) int ndarray
+        End-effector type ``i`` of each example.
+    shaft : (n,) int ndarray
+        Shaft type ``j`` of each example.
+    ee_types : list of (key, resolution)
+        The end-effector types in index order.
+    shaft_types : list of (key, resolution)
+        The shaft types in index order.
+    ee_masks : (n_E, T, T) bool ndarray
+        Regularisation masks of the end-effector types.
+    sh_masks : (n_S, w_s, w_s) bool ndarray
+        Regularisation masks of the shaft types.
+    shaft_angles : (n_S,) float ndarray
+        Circular mean of each shaft type's example directions, radians.
+    links : (n_E, n_S) bool ndarray
+        Pairs ``(i, j)`` that occur together in some example (the edges of Eq. 2 that get a bias).
+    can : Canonical
+        The canonical window.
+    """
 
     pos: object                # examples.Positives (rows kept)
     comp: np.ndarray
@@ -181,7 +330,27 @@ class Labelled:
 
 
 def label_examples(pos, can, cfg: TrainConfig) -> Labelled:
-    """Mixture labels (sec. 4.2), masks (Eq. 9) and links of the positive examples."""
+    """Mixture labels (sec. 4.2), masks (Eq. 9) and links of the positive examples.
+
+    Parameters
+    ----------
+    pos : Positives
+        The examples (:func:`surgvision.pose.examples.extract_positives`).
+    can : Canonical
+        The canonical window.
+    cfg : TrainConfig
+        Bin widths, ``min_examples`` and ``mask_share`` are used.
+
+    Returns
+    -------
+    Labelled
+        Examples whose types were dropped are removed, and types left without examples renumbered.
+
+    Raises
+    ------
+    InputError
+        When no end-effector or shaft type reaches ``min_examples``.
+    """
     nb = {"t": int(round(360 / cfg.forceps_bin_deg)), "j": int(round(360 / cfg.forceps_bin_deg)),
           "h": int(round(360 / cfg.head_bin_deg)), "s": int(round(360 / cfg.shaft_bin_deg))}
     comp, ee_types = assign_types(pos.keys, list(pos.resolution), cfg.min_examples, nb, "end-effector")
@@ -208,7 +377,29 @@ def label_examples(pos, can, cfg: TrainConfig) -> Labelled:
 
 
 def assemble_model(w: svm.Weights, lab: Labelled, re: np.ndarray, rs: np.ndarray, cfg: TrainConfig):
-    """The :class:`RPMModel` of the learned weights (templates = scale * beta~)."""
+    """The :class:`RPMModel` of the learned weights (templates = scale * beta~).
+
+    Each end-effector component gets the mean keypoints of its examples (pose transfer, sec. 4.1),
+    one anchor (the sub-part window centred on the mean tool centre), the tip-centre-tip polyline as
+    its skeleton when both tips are known, and its resolution; biases are ``bias_feature * b`` on the
+    links and ``-inf`` elsewhere; padding is ``max(6, T // 2)`` cells; pooling is partNbest with
+    ``N = 6``, ``N* = 3`` and ``max_angle_deg = shaft_bin_deg``.
+
+    Parameters
+    ----------
+    w : Weights
+        The learned weights ``beta~`` (on scaled features).
+    lab : Labelled
+        The labelled examples.
+    re, rs : ndarray
+        Feature scales of the end-effector and shaft types (:func:`surgvision.pose.regularise.scale_vectors`).
+    cfg : TrainConfig
+        ``sbin``, ``n_levels``, ``bias_feature`` and ``shaft_bin_deg`` are used.
+
+    Returns
+    -------
+    RPMModel
+    """
     T, ws, c = lab.can.cells, lab.can.shaft_cells, lab.pos.xe.shape[-1]
     ees = []
     for i, (_, res) in enumerate(lab.ee_types):
@@ -318,10 +509,28 @@ def train(coco_path, images_dir, out, negatives=None, config: TrainConfig | None
     negatives : path, optional
         Folder of images without tools (default: scikit-image's bundled images).
     config : TrainConfig, optional
+        Settings (default :class:`TrainConfig`).
     run_dir : path, optional
         Default ``out`` with the suffix ``.run``; holds the resumable state.
+    show_progress : bool, optional
+        Progress bars; None decides from the terminal.
+    plots : bool
+        Write ``templates.png`` (like Fig. 4) and ``curves.png`` into the run folder.
     executor : optional
         Runs the mining over the negative images (:mod:`surgvision.batch`; default in-process).
+
+    Returns
+    -------
+    dict
+        The report, also written as ``curves.json``: the configuration, seconds per stage, numbers of
+        positives, types and links, the canonical radius and window, one entry per round (objective,
+        negatives, epochs, shares outside the margin, mined), the run folder and the model file.
+
+    Raises
+    ------
+    InputError
+        For bad annotations, images, negatives or settings, too few examples, or a failed mining
+        task.
     """
     cfg = config or TrainConfig()
     cfg.check()
@@ -350,8 +559,8 @@ def train(coco_path, images_dir, out, negatives=None, config: TrainConfig | None
     lab = label_examples(pos, can, cfg)
     n_e, n_s = len(lab.ee_types), len(lab.shaft_types)
     ch = lab.pos.xe.shape[-1]
-    re = scale_vectors(lab.ee_masks, ch, cfg.regularization, cfg.tau)
-    rs = scale_vectors(lab.sh_masks, ch, cfg.regularization, cfg.tau)
+    re = scale_vectors(lab.ee_masks, ch, cfg.regularisation, cfg.tau)
+    rs = scale_vectors(lab.sh_masks, ch, cfg.regularisation, cfg.tau)
     pxe = lab.pos.xe.reshape(len(lab.comp), -1) * re[lab.comp]
     pxs = lab.pos.xs.reshape(len(lab.comp), -1) * rs[lab.shaft]
     times["labels"] = time.perf_counter() - t0

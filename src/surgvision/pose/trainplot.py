@@ -11,7 +11,22 @@ from surgvision.io.figures import pyplot, save_figure
 def hog_picture(template: np.ndarray, cell_px: int = 12, sign: int = 1) -> np.ndarray:
     """Oriented-bar picture of the positive (``sign=1``) or negative (``-1``) weights of a reduced
     FHOG template (voc-dpm's ``visualizeHOG``): each of the 9 contrast-insensitive orientation
-    channels draws a bar perpendicular to its gradient direction, as bright as its weight."""
+    channels draws a bar perpendicular to its gradient direction, as bright as its weight.
+
+    Parameters
+    ----------
+    template : (h, w, c) ndarray
+        A reduced FHOG template (the first 9 channels are the orientations, sec. 5.2).
+    cell_px : int
+        Pixels per cell side in the picture.
+    sign : {1, -1}
+        Draw the positive or the negative weights.
+
+    Returns
+    -------
+    (h * cell_px, w * cell_px) float32 ndarray
+        Brightness in ``[0, 1]``, scaled so that the 99th percentile of the drawn pixels is 1.
+    """
     h, w = template.shape[:2]
     wt = np.maximum(sign * template[..., :9], 0)
     out = np.zeros((h * cell_px, w * cell_px), np.float32)
@@ -30,7 +45,19 @@ def hog_picture(template: np.ndarray, cell_px: int = 12, sign: int = 1) -> np.nd
 
 def plot_templates(model, counts, path, max_types: int = 24) -> None:
     """Examples per end-effector type, the bias matrix, and the positive/negative weights of the
-    most populated end-effector types and of every shaft type (paper Fig. 4)."""
+    most populated end-effector types and of every shaft type (paper Fig. 4).
+
+    Parameters
+    ----------
+    model : RPMModel
+        The learned model.
+    counts : (n_E,) array_like
+        Examples per end-effector type.
+    path : str or Path
+        PNG file, written atomically.
+    max_types : int
+        End-effector types shown, most populated first.
+    """
     plt = pyplot()
     order = np.argsort(-np.asarray(counts), kind="stable")[:max_types]
     n_cols = 8
@@ -68,7 +95,17 @@ def plot_templates(model, counts, path, max_types: int = 24) -> None:
 
 
 def plot_curves(curves, path) -> None:
-    """Objective, negatives in the cache and margins per mining round."""
+    """Objective, negatives in the cache and margins per mining round.
+
+    Parameters
+    ----------
+    curves : list of dict
+        One entry per round as :func:`surgvision.pose.train.train` reports them (``round``,
+        ``objective``, ``negatives``, ``positives_above_margin``, ``negatives_below_margin``,
+        optionally ``mined``).
+    path : str or Path
+        PNG file, written atomically.
+    """
     plt = pyplot()
     r = [c["round"] for c in curves]
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.2))

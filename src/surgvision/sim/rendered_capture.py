@@ -147,7 +147,8 @@ def _write_preview(out: Path, shown, anns) -> None:
 def _render_one(item, st) -> str:
     a, child = item
     folder = Path(st["out"]) / f"arr_{a:02d}"
-    render_capture(folder, cutout_set(st["singles"]), st["n_views"], np.random.default_rng(child),
+    cutset = st["cutset"] if st["cutset"] is not None else cutout_set(st["singles"])
+    render_capture(folder, cutset, st["n_views"], np.random.default_rng(child),
                    n_instruments=st["n_instruments"], name=f"arr_{a:02d}")
     return str(folder)
 
@@ -157,13 +158,17 @@ def render_dataset(out, n_arrangements: int, n_views: int, seed: int, singles=No
     """Render ``n_arrangements`` captures into ``out/arr_NN``; finished ones are kept (resume).
 
     Each arrangement draws from its own child of ``SeedSequence(seed)`` (order- and
-    machine-independent, like :func:`surgvision.sim.table_capture.simulate_dataset`)."""
-    cutout_set(singles)  # validate the folder before any task starts
+    machine-independent, like :func:`surgvision.sim.table_capture.simulate_dataset`). ``singles``:
+    a singles folder, a :class:`~surgvision.sim.cutouts.CutoutSet`, or None for the procedural
+    instruments."""
+    given = singles if isinstance(singles, CutoutSet) else None
+    if given is None:
+        cutout_set(singles)  # validate the folder before any task starts
     out = Path(out)
     children = np.random.SeedSequence(seed).spawn(n_arrangements)
     todo = [(a, children[a]) for a in range(n_arrangements) if not (out / f"arr_{a:02d}" / "capture.json").is_file()]
-    st = {"out": str(out), "singles": str(singles) if singles else None, "n_views": n_views,
-          "n_instruments": n_instruments}
+    st = {"out": str(out), "singles": str(singles) if singles and given is None else None, "cutset": given,
+          "n_views": n_views, "n_instruments": n_instruments}
     for r in (executor or InProcess()).map(_render_one, todo, shared=st, desc="render", show_progress=show_progress):
         if isinstance(r, TaskFailure):
             raise InputError(r.error)
