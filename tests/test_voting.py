@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from surgvision.bench.table import fuse_shapely_allpairs, synthetic_views
+from surgvision.bench.table import _fuse_shapely_allpairs, synthetic_views
 from surgvision.mapping.locmap import ViewMap
 from surgvision.mapping.voting import MultiViewMap, assign_classes, fuse
 
@@ -90,7 +90,7 @@ def test_conflict_status_names_the_candidates_whose_best_class_was_withheld():
 def test_agrees_with_plain_all_pairs_shapely(n_views, seed):
     views = synthetic_views(n_views, seed=seed)
     fm = fuse(views, 25)
-    cands, finals, assignment = fuse_shapely_allpairs(views, 25)
+    cands, finals, assignment = _fuse_shapely_allpairs(views, 25)
     assert [c.members.tolist() for c in fm.candidates] == [m.tolist() for m in cands]
     assert [c.final for c in fm.candidates] == finals
     assert [(-1 if c.class_id is None else c.class_id) for c in fm.candidates] == assignment.tolist()
@@ -130,5 +130,5 @@ def test_tie_order_within_one_vote_count():
 def test_both_tie_orders_agree_with_the_reference(assign_first):
     views = synthetic_views(15, seed=4)
     fm = fuse(views, 25, assign_first=assign_first)
-    _, _, assignment = fuse_shapely_allpairs(views, 25, assign_first=assign_first)
+    _, _, assignment = _fuse_shapely_allpairs(views, 25, assign_first=assign_first)
     assert [(-1 if c.class_id is None else c.class_id) for c in fm.candidates] == assignment.tolist()

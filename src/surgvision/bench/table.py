@@ -52,7 +52,7 @@ def _rect(c, length, width, a):
     return np.array([c - h * d - w * n, c + h * d - w * n, c + h * d + w * n, c - h * d + w * n])
 
 
-def fuse_shapely_allpairs(views, n_classes: int, match_iou: float = 0.3, assign_first: bool = True):
+def _fuse_shapely_allpairs(views, n_classes: int, match_iou: float = 0.3, assign_first: bool = True):
     """The plain reference: shapely IoU of all N^2 pairs, connected components, Eq. 2, steps 1-4.
 
     Returns ``(candidates, finals, assignment)``: member index arrays, the final polygon of each and
@@ -121,7 +121,7 @@ def run_table_bench(repeats: int = 30, quick: bool = False) -> dict:
     cases = []
 
     t_ours = _median(lambda: _fuse(views15, n_classes), repeats)
-    t_base = _median(lambda: fuse_shapely_allpairs(views15, n_classes), base_repeats)
+    t_base = _median(lambda: _fuse_shapely_allpairs(views15, n_classes), base_repeats)
     cases.append(_case("fuse_15_views_25_polygons", t_ours, "shapely_all_pairs", t_base, 0.005, 375))
 
     def setup():
@@ -135,13 +135,13 @@ def run_table_bench(repeats: int = 30, quick: bool = False) -> dict:
         m.result()
 
     t_add = _median(add, repeats, setup)
-    t_add_base = _median(lambda: fuse_shapely_allpairs(views15, n_classes), base_repeats)
+    t_add_base = _median(lambda: _fuse_shapely_allpairs(views15, n_classes), base_repeats)
     cases.append(_case("add_15th_view_with_result", t_add, "shapely_all_pairs_refuse", t_add_base, 0.001, 25))
 
     for n in ([5, 15, 30] if quick else [5, 10, 15, 30, 45, 60]):
         vs = synthetic_views(n, seed=n)
         t = _median(lambda: _fuse(vs, n_classes), max(3, repeats // 3))
-        tb = _median(lambda: fuse_shapely_allpairs(vs, n_classes), 1 if n > 15 else base_repeats)
+        tb = _median(lambda: _fuse_shapely_allpairs(vs, n_classes), 1 if n > 15 else base_repeats)
         cases.append(_case(f"fuse_{n}_views_25_polygons", t, "shapely_all_pairs", tb, None, 25 * n))
     return {"cases": cases}
 

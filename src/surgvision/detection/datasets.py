@@ -117,6 +117,18 @@ def list_singles(folder) -> tuple[list[SingleView], list[Path], list[str]]:
     return views, backgrounds, names
 
 
+def _label_images(folder) -> tuple[Path, list[Path]]:
+    """The folder and its ``.png`` images in natural order (``im_2`` before ``im_10``)."""
+    root = Path(folder)
+    if not root.is_dir():
+        raise InputError("folder not found", source=root)
+    images = sorted((q for q in root.iterdir() if q.suffix.lower() == ".png"),
+                    key=lambda q: [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", q.name)])
+    if not images:
+        raise InputError("no .png images", source=root)
+    return root, images
+
+
 def label_images_to_coco(folder, n_classes: int | None = None) -> tuple[dict, list[Path]]:
     """COCO instances of a label-image folder (one instance per class present in an image).
 
@@ -141,13 +153,7 @@ def label_images_to_coco(folder, n_classes: int | None = None) -> tuple[dict, li
         The folder is missing or has no ``.png`` images, an image has no label image, or a class id
         exceeds ``n_classes``.
     """
-    root = Path(folder)
-    if not root.is_dir():
-        raise InputError("folder not found", source=root)
-    images = sorted((q for q in root.iterdir() if q.suffix.lower() == ".png"),
-                    key=lambda q: [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", q.name)])
-    if not images:
-        raise InputError("no .png images", source=root)
+    root, images = _label_images(folder)
     out_images, anns = [], []
     max_id = 0
     for k, q in enumerate(images, start=1):
@@ -221,13 +227,7 @@ def labelled_samples(folder, require_empty: bool = True):
         No ``.png`` images, an image without its label image, no empty table where required, or
         class names that are not strings covering every id found.
     """
-    root = Path(folder)
-    if not root.is_dir():
-        raise InputError("folder not found", source=root)
-    images = sorted((q for q in root.iterdir() if q.suffix.lower() == ".png"),
-                    key=lambda q: [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", q.name)])
-    if not images:
-        raise InputError("no .png images", source=root)
+    root, images = _label_images(folder)
     samples, empty, max_id = [], [], 0  # empty: images without instruments (the empty tables)
     for q in images:
         m = root / "masks" / q.name

@@ -23,6 +23,14 @@ SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
 BLACK = 25
 
 
+def _imread(path, flags: int, what: str) -> np.ndarray:
+    """OpenCV's ``imread``, with a missing or undecodable file as :class:`InputError`."""
+    img = cv2.imread(str(path), flags)
+    if img is None:
+        raise InputError(f"unreadable or corrupt {what}", source=path)
+    return img
+
+
 def read_rgb(path: str | Path) -> np.ndarray:
     """Read an image file as RGB.
 
@@ -41,10 +49,7 @@ def read_rgb(path: str | Path) -> np.ndarray:
     InputError
         The file is missing, unreadable or corrupt.
     """
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise InputError("unreadable or corrupt image", source=path)
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    return cv2.cvtColor(_imread(path, cv2.IMREAD_COLOR, "image"), cv2.COLOR_BGR2RGB)
 
 
 def read_mask(path: str | Path, shape: tuple | None = None, binary: bool = True) -> np.ndarray:
@@ -69,9 +74,7 @@ def read_mask(path: str | Path, shape: tuple | None = None, binary: bool = True)
     InputError
         The file is unreadable, or its size differs from ``shape``.
     """
-    m = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if m is None:
-        raise InputError("unreadable or corrupt mask", source=path)
+    m = _imread(path, cv2.IMREAD_UNCHANGED, "mask")
     if m.ndim == 3:
         m = m[..., 0]
     if shape is not None and m.shape != tuple(shape[:2]):
@@ -97,9 +100,7 @@ def read_image_size(path: str | Path) -> tuple[int, int]:
     InputError
         The file is missing, unreadable or corrupt.
     """
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise InputError("unreadable or corrupt image", source=path)
+    img = _imread(path, cv2.IMREAD_UNCHANGED, "image")
     return int(img.shape[0]), int(img.shape[1])
 
 
@@ -125,9 +126,7 @@ def read_depth(path: str | Path, shape: tuple[int, int] | None = None, field: st
     InputError
         The file is unreadable, has several channels or the wrong size.
     """
-    d = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if d is None:
-        raise InputError("unreadable or corrupt depth image", source=path)
+    d = _imread(path, cv2.IMREAD_UNCHANGED, "depth image")
     if d.ndim != 2:
         raise InputError(f"depth image must have one channel, got shape {d.shape}", source=path)
     if shape is not None and d.shape != tuple(shape):
