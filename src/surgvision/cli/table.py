@@ -196,13 +196,13 @@ def cmd_train(args) -> int:
 
 def cmd_val(args) -> int:
     from surgvision.detection import load_detector, plot_validation, validate_detector
-    from surgvision.io.atomic import write_json
+    from surgvision.io.atomic import ensure_dir, write_json
 
     det = load_detector(args.model)
     report, _, results = validate_detector(det, args.data)
     if args.out:
         out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
+        ensure_dir(out)
         write_json(out / "report.json", report)
         write_json(out / "predictions.json", results)
         plot_validation(report, det.class_names, out / "validation.png")

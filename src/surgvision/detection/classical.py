@@ -56,7 +56,7 @@ from surgvision.detection.datasets import TrainingSample
 from surgvision.detection.instances import Instances
 from surgvision.errors import InputError
 from surgvision.features.fhog import fhog
-from surgvision.io.atomic import atomic_path, write_json
+from surgvision.io.atomic import atomic_path, ensure_dir, write_json
 from surgvision.io.images import is_black, read_mask, read_rgb
 from surgvision.io.modelfile import read_class_names, read_meta, read_npz, write_npz
 from surgvision.log import logger
@@ -390,7 +390,7 @@ class _FeatureCache:
 
     def __init__(self, folder, threshold: float, min_area: int, seed: int = 0, members: int = BORDER_MEMBERS):
         self.folder = Path(folder)
-        self.folder.mkdir(parents=True, exist_ok=True)
+        ensure_dir(self.folder)
         self.key = f"{VERSION}|{seed}|{members}|{CROP}|{min_area}|{threshold!r}|{TRUNCATIONS}|{EDGE}|{ALIGNMENTS}"
 
     def _path(self, smp) -> Path:
@@ -768,7 +768,7 @@ class ClassicalDetector:
             ``(npz, json)`` paths written.
         """
         base = Path(path).with_suffix("")
-        base.parent.mkdir(parents=True, exist_ok=True)
+        ensure_dir(base.parent)
         with atomic_path(base.with_suffix(".npz")) as tmp:
             write_npz(tmp, {"mean": self.mean, "scale": self.scale,
                             "coef": self.coef, "intercept": self.intercept})

@@ -35,7 +35,7 @@ from surgvision.detection.datasets import labelled_samples
 from surgvision.detection.instances import Instances
 from surgvision.detection.metrics import validate_detector
 from surgvision.errors import InputError
-from surgvision.io.atomic import atomic_path, write_json
+from surgvision.io.atomic import atomic_path, ensure_dir, write_json
 from surgvision.io.figures import pyplot, save_figure
 from surgvision.io.jsonfile import read_json
 from surgvision.io.modelfile import read_class_names, read_meta
@@ -430,7 +430,7 @@ class MaskRCNNDetector:
         """
         torch, _ = require_torch()
         base = Path(path).with_suffix("")
-        base.parent.mkdir(parents=True, exist_ok=True)
+        ensure_dir(base.parent)
         with atomic_path(base.with_suffix(".pt")) as tmp:
             torch.save({k: v.detach().cpu() for k, v in self.model.state_dict().items()}, tmp)
         write_json(base.with_suffix(".json"), {
@@ -588,7 +588,7 @@ def train_maskrcnn(data, out, cfg: MaskRCNNConfig | None = None, val=None, show_
     """
     torch, _ = require_torch()
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    ensure_dir(out)
     ds = LabelledImages(data)
     cfg_path = out / "config.json"
     if cfg_path.is_file():  # resume: the run's own configuration wins, except the number of epochs

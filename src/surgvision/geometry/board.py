@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 
 from surgvision.errors import InputError
+from surgvision.io.fields import check_keys, integer, mapping, number, string
 
 CHARUCO_DICTIONARIES = ("DICT_4X4_50", "DICT_4X4_100", "DICT_5X5_100", "DICT_5X5_250", "DICT_6X6_250")
 
@@ -58,26 +59,25 @@ class Board:
         Raises
         ------
         InputError
-            ``d`` is not an object, the type is unknown, a field is missing or not a number,
-            ``cols`` or ``rows`` is below 2, ``square_mm`` is not positive, or (ChArUco) ``marker_mm``
-            is not in ``(0, square_mm)`` or the dictionary is not one of ``CHARUCO_DICTIONARIES``.
+            ``d`` is not an object, the type is unknown, a field is missing or of another type
+            (``cols: 7.9`` and ``rows: true`` are refused, not truncated), ``cols`` or ``rows`` is
+            not an integer in ``[2, 1000]``, ``square_mm`` is not in ``(0, 10000]``, or (ChArUco)
+            ``marker_mm`` is not in ``(0, square_mm)`` or the dictionary is not one of
+            ``CHARUCO_DICTIONARIES``.
         """
-        if not isinstance(d, dict):
-            raise InputError("expected a board object", source, field)
+        mapping(d, source, field, "a board object")
+        check_keys(d, ("type", "kind", "cols", "rows", "square_mm", "marker_mm", "dictionary"), source, field)
         kind = d.get("type", d.get("kind"))
         if kind not in ("chessboard", "charuco"):
             raise InputError(f"type must be 'chessboard' or 'charuco', got {kind!r}", source, f"{field}.type")
-        try:
-            cols, rows = int(d["cols"]), int(d["rows"])
-            sq = float(d["square_mm"])
-            marker = float(d.get("marker_mm", 0.0))
-        except KeyError as e:
-            raise InputError("missing", source, f"{field}.{e.args[0]}") from None
-        except (TypeError, ValueError):
-            raise InputError("cols, rows must be integers and square_mm a number", source, field) from None
-        if cols < 2 or rows < 2 or not sq > 0:
-            raise InputError("need cols, rows >= 2 and square_mm > 0", source, field)
-        dictionary = str(d.get("dictionary", "DICT_5X5_100"))
+        for key in ("cols", "rows", "square_mm"):
+            if key not in d:
+                raise InputError("missing", source, f"{field}.{key}")
+        cols = integer(d["cols"], source, f"{field}.cols", 2, 1000)
+        rows = integer(d["rows"], source, f"{field}.rows", 2, 1000)
+        sq = number(d["square_mm"], source, f"{field}.square_mm", 0.0, 10_000.0, lo_open=True)
+        marker = number(d.get("marker_mm", 0.0), source, f"{field}.marker_mm", 0.0, 10_000.0)
+        dictionary = string(d.get("dictionary", "DICT_5X5_100"), source, f"{field}.dictionary")
         if kind == "charuco":
             if not 0 < marker < sq:
                 raise InputError("marker_mm must be in (0, square_mm)", source, f"{field}.marker_mm")

@@ -11,6 +11,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from surgvision.errors import InputError
+from surgvision.io.fields import check_keys, integer, mapping, number
+
+#: points further than this from the camera (mm, 100 m) are not depth a real rig measures: invalid
+MAX_RANGE_MM = 1e5
+#: plausible focal lengths in pixels (a phone camera to a long telephoto on a large sensor)
+FOCAL_RANGE_PX = (10.0, 100_000.0)
+#: the largest image side accepted, pixels
+MAX_SIDE_PX = 100_000
+INTRINSICS_KEYS = ("fx", "fy", "cx", "cy", "width", "height")
 
 
 @dataclass(frozen=True)
@@ -70,26 +79,24 @@ class PinholeCamera:
         Raises
         ------
         InputError
-            ``d`` is not an object, a key is missing, a value is not a finite number, ``width`` or
-            ``height`` is not a positive integer, or ``fx`` or ``fy`` is not positive.
+            ``d`` is not an object, a key is missing, a value is not a number (booleans and strings
+            are refused), ``width`` or ``height`` is not an integer in ``[1, 100000]``, ``fx`` or
+            ``fy`` is outside ``[10, 100000]`` px, ``cx`` outside ``[-width, 2 width]`` or ``cy``
+            outside ``[-height, 2 height]``. An unknown key is warned about (refused under
+            ``--strict``).
         """
-        if not isinstance(d, dict):
-            raise InputError("expected an object with fx, fy, cx, cy, width, height", source, field)
-        vals = {}
-        for key in ("fx", "fy", "cx", "cy", "width", "height"):
+        mapping(d, source, field, "an object with fx, fy, cx, cy, width, height")
+        check_keys(d, INTRINSICS_KEYS, source, field)
+        for key in INTRINSICS_KEYS:
             if key not in d:
                 raise InputError("missing", source, f"{field}.{key}")
-            v = d[key]
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
-                raise InputError(f"expected a finite number, got {v!r}", source, f"{field}.{key}")
-            vals[key] = v
-        for key in ("width", "height"):
-            if vals[key] != int(vals[key]) or vals[key] <= 0:
-                raise InputError(f"expected a positive integer, got {vals[key]!r}", source, f"{field}.{key}")
-            vals[key] = int(vals[key])
+        vals = {k: integer(d[k], source, f"{field}.{k}", 1, MAX_SIDE_PX, integral_float=True)
+                for k in ("width", "height")}
         for key in ("fx", "fy"):
-            if vals[key] <= 0:
-                raise InputError(f"must be positive, got {vals[key]!r}", source, f"{field}.{key}")
+            vals[key] = number(d[key], source, f"{field}.{key}", *FOCAL_RANGE_PX)
+        # the principal point lies on the image or near it (within one image size of its edges)
+        vals["cx"] = number(d["cx"], source, f"{field}.cx", -vals["width"], 2 * vals["width"])
+        vals["cy"] = number(d["cy"], source, f"{field}.cy", -vals["height"], 2 * vals["height"])
         return cls(**vals)
 
     def to_dict(self) -> dict:
@@ -193,9 +200,12 @@ def check_cloud(cloud, camera: PinholeCamera, source=None, field: str = "xyz") -
     Raises
     ------
     InputError
-        ``cloud`` is not ``H x W x 3`` or its ``(H, W)`` differs from the camera's image size.
+        ``cloud`` is not an array of numbers, is not ``H x W x 3``, or its ``(H, W)`` differs from
+        the camera's image size.
     """
     c = np.asarray(cloud)
+    if c.dtype.kind not in "iuf":  # strings, objects, booleans, complex numbers: not coordinates
+        raise InputError(f"expected a point cloud of numbers, got an array of dtype {c.dtype}", source, field)
     if c.ndim != 3 or c.shape[2] != 3:
         raise InputError(f"expected an organized H x W x 3 point cloud, got shape {c.shape}", source, field)
     if c.shape[:2] != (camera.height, camera.width):
@@ -207,7 +217,7 @@ def check_cloud(cloud, camera: PinholeCamera, source=None, field: str = "xyz") -
 
 
 def valid_depth(cloud) -> np.ndarray:
-    """Boolean ``H x W`` mask of usable points: all finite and z > 0.
+    """Boolean ``H x W`` mask of usable points: all finite, z > 0 and within :data:`MAX_RANGE_MM`.
 
     Parameters
     ----------
@@ -217,10 +227,12 @@ def valid_depth(cloud) -> np.ndarray:
     Returns
     -------
     (H, W) bool ndarray
-        True where all three coordinates are finite and ``z > 0``.
+        True where all three coordinates are finite, ``z > 0`` and no coordinate exceeds 100 m in
+        magnitude (such points are not depth a real rig measures, and lifting them would overflow).
     """
     c = np.asarray(cloud)
-    return np.all(np.isfinite(c), axis=2) & (c[..., 2] > 0)
+    with np.errstate(invalid="ignore"):  # NaN compares False: invalid, as meant
+        return np.all(np.abs(c) <= MAX_RANGE_MM, axis=2) & (c[..., 2] > 0)
 
 
 def lookup_points(cloud, valid, pixels, radius: int = 4):
@@ -237,7 +249,8 @@ def lookup_points(cloud, valid, pixels, radius: int = 4):
     valid : (H, W) bool ndarray
         From :func:`valid_depth`.
     pixels : (N, 2) array_like
-        ``(x, y)`` pixel coordinates; they are rounded to the nearest pixel.
+        ``(x, y)`` pixel coordinates; they are rounded to the nearest pixel. NaN or infinite
+        pixels count as outside the image.
     radius : int
         Half-width in pixels of the square searched for a valid neighbour.
 
@@ -249,7 +262,9 @@ def lookup_points(cloud, valid, pixels, radius: int = 4):
         ``"cloud"``, ``"neighbour"`` or ``"none"``.
     """
     H, W = valid.shape
-    px = np.rint(np.asarray(pixels, dtype=float)).astype(int)
+    px = np.asarray(pixels, dtype=float).reshape(-1, 2)
+    # a NaN or far-away pixel is outside the image: cast it to a sentinel before the integer cast
+    px = np.where(np.all(np.abs(px) < 1e9, axis=1, keepdims=True), np.rint(px), -1.0).astype(int)
     out = np.full((len(px), 3), np.nan)
     how = np.full(len(px), "none", dtype=object)
     offs = [(dx, dy) for dy in range(-radius, radius + 1) for dx in range(-radius, radius + 1)]

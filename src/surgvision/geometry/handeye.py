@@ -17,6 +17,7 @@ import numpy as np
 from surgvision.errors import CalibrationError, InputError
 from surgvision.geometry.board import board_pose, detect_board
 from surgvision.geometry.poses import check_transform, invert, matrix_from_xyzabc, read_pose_array, rotation_angle
+from surgvision.io.fields import array
 from surgvision.io.jsonfile import read_json
 
 METHODS = ("PARK", "TSAI", "HORAUD", "ANDREFF", "DANIILIDIS")
@@ -184,10 +185,12 @@ def read_poses(path) -> list:
         for i, v in enumerate(d["views"]):
             if not isinstance(v, dict) or "ee2base" not in v:
                 raise InputError("each view needs ee2base", path, f"views[{i}]")
-            out.append(check_transform(v["ee2base"], path, f"views[{i}].ee2base"))
+            out.append(check_transform(array(v["ee2base"], (4, 4), path, f"views[{i}].ee2base", -1e5, 1e5), path,
+                                       f"views[{i}].ee2base"))
         return out
     if isinstance(d, dict) and isinstance(d.get("poses"), list):
-        return [matrix_from_xyzabc(p, path, f"poses[{i}]") for i, p in enumerate(d["poses"])]
+        return [matrix_from_xyzabc(array(p, (6,), path, f"poses[{i}]", -1e5, 1e5), path, f"poses[{i}]")
+                for i, p in enumerate(d["poses"])]
     raise InputError("expected {\"poses\": [[X, Y, Z, A, B, C], ...]} or a view plan", source=path)
 
 

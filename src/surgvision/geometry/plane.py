@@ -12,6 +12,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from surgvision.errors import InputError
+from surgvision.io.fields import check_keys, mapping, number, numbers
+
+#: the farthest a table may be from the robot base, mm (100 m): larger offsets are mistakes
+MAX_OFFSET_MM = 1e5
 
 
 @dataclass(frozen=True)
@@ -97,18 +101,18 @@ class Plane:
         Raises
         ------
         InputError
-            A key is missing, a value is not a number, the normal does not have 3 values, or the
-            plane is invalid (see :class:`Plane`).
+            A key is missing, a value is not a number (strings such as ``"350"`` and booleans are
+            refused, not converted), the normal is not 3 numbers within ``±1e6``, the offset is
+            outside ``±1e5`` mm (100 m), or the plane is invalid (see :class:`Plane`). An unknown
+            key is warned about (refused under ``--strict``).
         """
-        if not isinstance(d, dict) or "normal" not in d or "offset" not in d:
-            raise InputError("expected {\"normal\": [nx, ny, nz], \"offset\": d} (n . p = d, mm)", source, field)
-        try:
-            n = [float(v) for v in d["normal"]]
-            off = float(d["offset"])
-        except (TypeError, ValueError):
-            raise InputError("normal must be 3 numbers and offset a number", source, field) from None
-        if len(n) != 3:
-            raise InputError("normal must have 3 values", source, f"{field}.normal")
+        mapping(d, source, field, "an object {\"normal\": [nx, ny, nz], \"offset\": d} (n . p = d, mm)")
+        check_keys(d, ("normal", "offset"), source, field)
+        for key in ("normal", "offset"):
+            if key not in d:
+                raise InputError("missing", source, f"{field}.{key}")
+        n = numbers(d["normal"], 3, source, f"{field}.normal", -1e6, 1e6)
+        off = number(d["offset"], source, f"{field}.offset", -MAX_OFFSET_MM, MAX_OFFSET_MM)
         try:
             return cls(tuple(n), off)
         except InputError as e:

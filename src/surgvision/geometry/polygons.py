@@ -31,24 +31,27 @@ def _clip_area(P, Q):
     Parameters
     ----------
     P, Q : (K, 2) float ndarray
-        Convex polygons, counter-clockwise; the clipped polygon may have up to ``len(P) + len(Q)``
-        vertices, which must not exceed ``MAXV`` (16), so ``K <= 8``.
+        Convex polygons, counter-clockwise, of any number of vertices (the work buffers are sized
+        for ``2 (len(P) + len(Q))`` points and grow where a pass needs more).
 
     Returns
     -------
     float
         ``area(P ∩ Q)``; 0 when they do not overlap.
     """
-    # P, Q: (4, 2) convex, counter-clockwise. Returns area(P ∩ Q).
-    ax = np.empty(MAXV)
-    ay = np.empty(MAXV)
-    bx = np.empty(MAXV)
-    by = np.empty(MAXV)
+    # Clipping a convex polygon of n vertices by a half-plane gives at most n + 1 vertices, but each
+    # input vertex can emit two points (e.g. for a non-convex input), so a pass writes at most 2 n:
+    # the buffers are sized, and grown, for that bound rather than for a fixed count.
     n = P.shape[0]
+    m = Q.shape[0]
+    cap = max(MAXV, 2 * (n + m))
+    ax = np.empty(cap)
+    ay = np.empty(cap)
+    bx = np.empty(cap)
+    by = np.empty(cap)
     for k in range(n):
         ax[k] = P[k, 0]
         ay[k] = P[k, 1]
-    m = Q.shape[0]
     for e in range(m):
         if n == 0:
             return 0.0
@@ -60,6 +63,17 @@ def _clip_area(P, Q):
         ey = y2 - y1
         if ex == 0.0 and ey == 0.0:
             continue
+        if 2 * n > cap:
+            cap = 2 * cap if 2 * cap >= 2 * n else 2 * n
+            nax = np.empty(cap)
+            nay = np.empty(cap)
+            for k in range(n):
+                nax[k] = ax[k]
+                nay[k] = ay[k]
+            ax = nax
+            ay = nay
+            bx = np.empty(cap)
+            by = np.empty(cap)
         cnt = 0
         for k in range(n):
             cx = ax[k]

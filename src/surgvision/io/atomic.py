@@ -1,6 +1,9 @@
 """Atomic file writes: a temporary file in the same folder, fsync, then rename.
 
 A reader never sees a half-written file and an interrupted job leaves the previous version intact.
+The file gets the mode a plain ``open()`` would give it (``0666`` less the umask; a replaced file
+keeps its own mode), not the ``0600`` of :func:`tempfile.mkstemp`: a colleague on the same
+workstation can read a map.
 """
 
 from __future__ import annotations
@@ -15,13 +18,57 @@ from typing import Any, Iterator
 from surgvision.errors import InputError
 
 
+def _umask() -> int:
+    """The process's umask, read without changing it where Linux tells it (``/proc/self/status``)."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o022)  # elsewhere: set and restore at once
+    os.umask(mask)
+    return mask
+
+
+def ensure_dir(path: str | Path) -> Path:
+    """Create the output folder ``path`` (and its parents) unless it exists.
+
+    Parameters
+    ----------
+    path : str or Path
+        The folder.
+
+    Returns
+    -------
+    Path
+        ``path``.
+
+    Raises
+    ------
+    InputError
+        ``path`` or one of its parents is a file, or the folder cannot be created (permissions, a
+        read-only file system, a name too long).
+    """
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):
+        raise InputError("cannot create this folder: it, or one of its parents, is a file", source=path) from None
+    except OSError as e:
+        raise InputError(f"cannot create this folder: {e.strerror or e}", source=path) from None
+    return path
+
+
 @contextmanager
 def atomic_path(path: str | Path, suffix: str | None = None) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; rename it onto ``path`` if the block succeeds.
 
     The temporary file is created in ``path``'s folder (so the final :func:`os.replace` is a rename
-    on one file system), fsynced, then renamed; if the block raises it is removed and ``path`` keeps
-    its previous contents.
+    on one file system), fsynced, given the mode of a newly created file (``0666`` less the umask,
+    or the mode of the file it replaces), then renamed; if the block raises it is removed and
+    ``path`` keeps its previous contents.
 
     Parameters
     ----------
@@ -39,24 +86,32 @@ def atomic_path(path: str | Path, suffix: str | None = None) -> Iterator[Path]:
     Raises
     ------
     InputError
-        ``path`` is a folder, or one of its parents is a file.
+        ``path`` is a folder, one of its parents is a file, or the folder cannot be written to.
     """
     path = Path(path)
     if path.is_dir():
         raise InputError("is a folder; a file was expected here", source=path)
+    ensure_dir(path.parent)
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-    except (FileExistsError, NotADirectoryError):
-        raise InputError("cannot write here: a parent is a file, not a folder", source=path) from None
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix or path.suffix or ".tmp",
-                               dir=path.parent)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix or path.suffix or ".tmp",
+                                   dir=path.parent)
+    except OSError as e:
+        raise InputError(f"cannot write here: {e.strerror or e}", source=path) from None
     os.close(fd)
     tmp_path = Path(tmp)
     try:
         yield tmp_path
         with open(tmp_path, "rb+") as fh:
             os.fsync(fh.fileno())
-        os.replace(tmp_path, path)
+        try:
+            mode = path.stat().st_mode & 0o7777
+        except OSError:
+            mode = 0o666 & ~_umask()
+        os.chmod(tmp_path, mode)
+        try:
+            os.replace(tmp_path, path)
+        except OSError as e:  # e.g. the target became a folder meanwhile
+            raise InputError(f"cannot write here: {e.strerror or e}", source=path) from None
     finally:
         if tmp_path.exists():
             tmp_path.unlink()
@@ -75,7 +130,7 @@ def write_bytes(path: str | Path, data: bytes) -> None:
     Raises
     ------
     InputError
-        ``path`` is a folder, or one of its parents is a file.
+        ``path`` is a folder, one of its parents is a file, or the folder cannot be written to.
     """
     with atomic_path(path) as tmp:
         tmp.write_bytes(data)

@@ -13,7 +13,11 @@ import numpy as np
 from pycocotools import mask as mask_utils
 
 from surgvision.errors import InputError
+from surgvision.io.fields import integer, mapping, string
 from surgvision.io.jsonfile import read_json
+
+#: the largest image side a mask may have, px (as the capture's intrinsics)
+MAX_SIDE_PX = 100_000
 
 
 def encode_mask(mask) -> dict:
@@ -63,12 +67,13 @@ def decode_mask(rle: dict, source=None, field="segmentation") -> np.ndarray:
                          "for predictions)", source, field)
     size = rle["size"]
     if (not isinstance(size, list) or len(size) != 2
-            or not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in size)):
+            or not all(isinstance(v, int) and not isinstance(v, bool) and 0 < v <= MAX_SIDE_PX for v in size)):
         raise InputError(f"size must be [height, width] positive integers, got {size!r}", source, f"{field}.size")
     counts = rle["counts"]
     try:
         if isinstance(counts, list):
-            if not all(isinstance(v, int) and v >= 0 for v in counts) or sum(counts) != size[0] * size[1]:
+            if (not all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in counts)
+                    or sum(counts) != size[0] * size[1]):
                 raise ValueError("uncompressed counts do not add up to height*width")
             obj = mask_utils.frPyObjects({"size": size, "counts": counts}, size[0], size[1])
         elif isinstance(counts, str):
@@ -116,6 +121,7 @@ def read_results(path: str | Path, category_ids, image_ids=None) -> list[dict]:
     if not isinstance(data, list):
         raise InputError("expected a COCO results list of predictions", source=path)
     cats = set(int(c) for c in category_ids)
+    known = f"known: {min(cats)}..{max(cats)}" if cats else "no categories are known"
     imgs = None if image_ids is None else set(int(i) for i in image_ids)
     out = []
     for i, rec in enumerate(data):
@@ -131,7 +137,7 @@ def read_results(path: str | Path, category_ids, image_ids=None) -> list[dict]:
         if imgs is not None and iid not in imgs:
             raise InputError(f"view id {iid} is not in the capture (views: {sorted(imgs)})", path, f"{f}.image_id")
         if not isinstance(cid, int) or isinstance(cid, bool) or cid not in cats:
-            raise InputError(f"unknown category id {cid!r} (known: {min(cats)}..{max(cats)})", path, f"{f}.category_id")
+            raise InputError(f"unknown category id {cid!r} ({known})", path, f"{f}.category_id")
         if not _num(sc):
             raise InputError(f"score must be a finite number, got {sc!r}", path, f"{f}.score")
         seg = rec["segmentation"]
@@ -154,9 +160,10 @@ def read_instances(path: str | Path) -> dict:
     Returns
     -------
     dict
-        The parsed file. Every category has an integer ``id`` and a ``name``, every image an integer
-        ``id`` and positive ``width`` and ``height``, and every annotation refers to a known image and
-        category and has a ``segmentation`` (decoded later by :func:`annotation_mask`).
+        The parsed file. Every category has a unique integer ``id`` (not a boolean) and a string
+        ``name``, every image a unique integer ``id`` and ``width`` and ``height`` in
+        ``[1, 100000]``, and every annotation refers to a known image and category and has a
+        ``segmentation`` (decoded later by :func:`annotation_mask`).
 
     Raises
     ------
@@ -171,25 +178,35 @@ def read_instances(path: str | Path) -> dict:
             raise InputError("missing or not a list", path, key)
     cat_ids = set()
     for i, c in enumerate(data["categories"]):
-        if not isinstance(c, dict) or not isinstance(c.get("id"), int) or not isinstance(c.get("name"), str):
-            raise InputError("each category needs an integer id and a name", path, f"categories[{i}]")
-        cat_ids.add(c["id"])
+        f = f"categories[{i}]"
+        mapping(c, path, f)
+        if "id" not in c or "name" not in c:
+            raise InputError("each category needs an integer id and a name", path, f)
+        cid = integer(c["id"], path, f"{f}.id")
+        string(c["name"], path, f"{f}.name")
+        if cid in cat_ids:
+            raise InputError(f"duplicate category id {cid}", path, f"{f}.id")
+        cat_ids.add(cid)
     img_ids = set()
     for i, im in enumerate(data["images"]):
-        if not isinstance(im, dict) or not isinstance(im.get("id"), int):
-            raise InputError("each image needs an integer id", path, f"images[{i}]")
+        f = f"images[{i}]"
+        mapping(im, path, f)
+        if "id" not in im:
+            raise InputError("each image needs an integer id", path, f)
+        iid = integer(im["id"], path, f"{f}.id")
         for k in ("width", "height"):
-            if not isinstance(im.get(k), int) or im[k] <= 0:
-                raise InputError("must be a positive integer", path, f"images[{i}].{k}")
-        img_ids.add(im["id"])
+            integer(im.get(k), path, f"{f}.{k}", 1, MAX_SIDE_PX)
+        if iid in img_ids:
+            raise InputError(f"duplicate image id {iid}", path, f"{f}.id")
+        img_ids.add(iid)
     for i, a in enumerate(data["annotations"]):
         f = f"annotations[{i}]"
-        if not isinstance(a, dict):
-            raise InputError("expected an object", path, f)
-        if a.get("image_id") not in img_ids:
-            raise InputError(f"image_id {a.get('image_id')!r} is not in images", path, f"{f}.image_id")
-        if a.get("category_id") not in cat_ids:
-            raise InputError(f"unknown category id {a.get('category_id')!r}", path, f"{f}.category_id")
+        mapping(a, path, f)
+        iid, cid = a.get("image_id"), a.get("category_id")
+        if isinstance(iid, bool) or iid not in img_ids:
+            raise InputError(f"image_id {iid!r} is not in images", path, f"{f}.image_id")
+        if isinstance(cid, bool) or cid not in cat_ids:
+            raise InputError(f"unknown category id {cid!r}", path, f"{f}.category_id")
         if "segmentation" not in a:
             raise InputError("missing", path, f"{f}.segmentation")
     return data
@@ -222,6 +239,11 @@ def annotation_mask(ann: dict, height: int, width: int, source=None, field="segm
     """
     seg = ann["segmentation"]
     if isinstance(seg, list):
+        for k, poly in enumerate(seg):
+            if (not isinstance(poly, list) or len(poly) < 6 or len(poly) % 2
+                    or not all(_num(v) and abs(v) <= 4 * MAX_SIDE_PX for v in poly)):
+                raise InputError("a polygon is a list of at least 3 (x, y) pairs of finite pixel "
+                                 "coordinates", source, f"{field}[{k}]")
         try:
             rles = mask_utils.frPyObjects(seg, height, width)
             return mask_utils.decode(mask_utils.merge(rles))

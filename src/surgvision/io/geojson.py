@@ -22,6 +22,8 @@ from surgvision.io.jsonfile import read_json
 
 FORMAT = "surgvision.location_map"
 VERSION = 1
+#: table-plane coordinates beyond 100 m are mistakes, mm
+MAX_COORD_MM = 1e5
 
 
 def _ring(poly) -> list:
@@ -158,8 +160,9 @@ def read_instruments(path: str | Path, classes) -> tuple[list, list]:
     Raises
     ------
     InputError
-        The file is missing, corrupt or not a FeatureCollection, or an instrument feature has an
-        unknown class, no Polygon geometry, or fewer than 3 finite vertices.
+        The file is missing, corrupt or not a FeatureCollection, or an instrument feature has
+        properties that are not an object, an unknown class, no Polygon geometry, fewer than 3 finite
+        vertices, or a vertex beyond 100 m.
     """
     d = read_json(path, "location map")
     if not isinstance(d, dict) or d.get("type") != "FeatureCollection" or not isinstance(d.get("features"), list):
@@ -170,11 +173,15 @@ def read_instruments(path: str | Path, classes) -> tuple[list, list]:
         fld = f"features[{i}]"
         if not isinstance(f, dict):
             raise InputError("expected a Feature", path, fld)
-        props = f.get("properties") or {}
+        props = f.get("properties")
+        if props is None:
+            props = {}
+        if not isinstance(props, dict):
+            raise InputError(f"expected an object, got {type(props).__name__}", path, f"{fld}.properties")
         if props.get("kind", "instrument") not in ("instrument", "ground_truth"):
             continue
         name = props.get("class")
-        if name not in index:
+        if not isinstance(name, str) or name not in index:
             raise InputError(f"unknown class {name!r}", path, f"{fld}.properties.class")
         g = f.get("geometry")
         if not isinstance(g, dict) or g.get("type") != "Polygon":
@@ -185,6 +192,8 @@ def read_instruments(path: str | Path, classes) -> tuple[list, list]:
             raise InputError("bad polygon coordinates", path, f"{fld}.geometry.coordinates") from None
         if ring.ndim != 2 or ring.shape[1] != 2 or len(ring) < 4 or not np.all(np.isfinite(ring)):
             raise InputError("a polygon needs >= 3 finite (x, y) vertices", path, f"{fld}.geometry.coordinates")
+        if np.abs(ring).max() > MAX_COORD_MM:
+            raise InputError("a vertex lies beyond 100 m from the base", path, f"{fld}.geometry.coordinates")
         if np.allclose(ring[0], ring[-1]):
             ring = ring[:-1]
         cls.append(index[name])

@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 
 from surgvision.errors import InputError
+from surgvision.io.native import native_stderr
 
 #: suffixes of the image files a folder is searched for
 SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
@@ -24,10 +25,19 @@ BLACK = 25
 
 
 def _imread(path, flags: int, what: str) -> np.ndarray:
-    """OpenCV's ``imread``, with a missing or undecodable file as :class:`InputError`."""
-    img = cv2.imread(str(path), flags)
+    """OpenCV's ``imread``, with a missing or undecodable file as :class:`InputError`.
+
+    What libpng or OpenCV print while decoding is captured (:func:`~surgvision.io.native.native_stderr`)
+    and, when the file cannot be read, becomes part of the message: the user sees one line.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"{what} not found" if not p.exists() else f"{what}: not a file", source=path)
+    with native_stderr() as native:
+        img = cv2.imread(str(p), flags)
     if img is None:
-        raise InputError(f"unreadable or corrupt {what}", source=path)
+        why = native.first_line()
+        raise InputError(f"unreadable or corrupt {what}" + (f" ({why})" if why else ""), source=path)
     return img
 
 
@@ -72,14 +82,21 @@ def read_mask(path: str | Path, shape: tuple | None = None, binary: bool = True)
     Raises
     ------
     InputError
-        The file is unreadable, or its size differs from ``shape``.
+        The file is unreadable, its size differs from ``shape``, or (``binary=False``) a 16-bit
+        label image holds a value above 255, which 8 bits cannot keep.
     """
     m = _imread(path, cv2.IMREAD_UNCHANGED, "mask")
     if m.ndim == 3:
         m = m[..., 0]
     if shape is not None and m.shape != tuple(shape[:2]):
         raise InputError(f"mask is {m.shape[1]}x{m.shape[0]}, its image is {shape[1]}x{shape[0]}", source=path)
-    return (m > 0).astype(np.uint8) if binary else m.astype(np.uint8)
+    if binary:
+        return (m > 0).astype(np.uint8)
+    if m.dtype != np.uint8:  # a 16-bit (or float) label image: its values must fit 8 bits, not wrap
+        if m.dtype.kind not in "ui" or m.min() < 0 or m.max() > 255:
+            raise InputError(f"label image of dtype {m.dtype} with values up to {m.max()}: class ids must be "
+                             "whole numbers 0..255 (an 8-bit image)", source=path)
+    return m.astype(np.uint8)
 
 
 def read_image_size(path: str | Path) -> tuple[int, int]:
@@ -110,7 +127,7 @@ def read_depth(path: str | Path, shape: tuple[int, int] | None = None, field: st
     Parameters
     ----------
     path : str or Path
-        The depth image.
+        The depth image: 16-bit unsigned (PNG) or 32-bit float (TIFF); 8-bit is refused.
     shape : (H, W), optional
         The colour image's size, which the depth image must have.
     field : str
@@ -124,11 +141,16 @@ def read_depth(path: str | Path, shape: tuple[int, int] | None = None, field: st
     Raises
     ------
     InputError
-        The file is unreadable, has several channels or the wrong size.
+        The file is unreadable, has several channels, is not 16-bit unsigned or 32-bit float, or has
+        the wrong size.
     """
     d = _imread(path, cv2.IMREAD_UNCHANGED, "depth image")
     if d.ndim != 2:
         raise InputError(f"depth image must have one channel, got shape {d.shape}", source=path)
+    if d.dtype not in (np.uint16, np.float32):
+        # 8 bits hold 256 depths: a depth PNG saved as 8-bit has lost its depth, every corner would be wrong
+        raise InputError(f"depth image is {d.dtype} ({8 * d.dtype.itemsize}-bit); expected 16-bit unsigned "
+                         "(or 32-bit float) depth", source=path, field=field)
     if shape is not None and d.shape != tuple(shape):
         raise InputError(f"depth image is {d.shape[1]}x{d.shape[0]} but the image is "
                          f"{shape[1]}x{shape[0]}", source=path, field=field)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import zipfile
+import zlib
 
 import numpy as np
 
@@ -58,14 +59,25 @@ def read_npz(path, what: str = "model") -> dict:
     Raises
     ------
     InputError
-        The file is missing, corrupt, truncated, or holds pickled objects.
+        The file is missing, is not a zip file (a lone ``.npy`` included), is corrupt or truncated,
+        holds a member that is not an ``.npy`` array, or holds pickled objects.
     """
     try:
-        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:  # our handle: closed even on error
-            return {k: z[k] for k in z.files}
+        with open(path, "rb") as fh:  # our handle: closed even on error
+            if not zipfile.is_zipfile(fh):  # e.g. a lone .npy, which np.load returns as an array
+                raise InputError(f"corrupt or truncated {what} arrays: not an .npz (zip) file", source=path)
+            fh.seek(0)
+            with np.load(fh, allow_pickle=False) as z:
+                out = {}
+                for k in z.files:
+                    a = z[k]
+                    if not isinstance(a, np.ndarray):  # a member that is not an .npy array
+                        raise InputError(f"corrupt {what} arrays: member {k!r} is not an array", source=path)
+                    out[k] = a
+                return out
     except FileNotFoundError:
         raise InputError(f"{what} arrays not found", source=path) from None
-    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as e:
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile, zlib.error, KeyError) as e:
         raise InputError(f"corrupt or truncated {what} arrays: {e}", source=path) from None
 
 

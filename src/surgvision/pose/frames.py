@@ -10,6 +10,7 @@ import numpy as np
 
 from surgvision.errors import InputError
 from surgvision.io.images import read_rgb
+from surgvision.io.native import native_stderr
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".mpg", ".mpeg", ".m4v")
@@ -75,13 +76,17 @@ def iter_frames(paths) -> Iterator[tuple[str, np.ndarray]]:
     """
     for path, _ in list_inputs(paths):
         if path.suffix.lower() in VIDEO_SUFFIXES:
-            cap = cv2.VideoCapture(str(path))
+            # ffmpeg prints its complaints about a corrupt file itself: they go into our message instead
+            with native_stderr() as native:
+                cap = cv2.VideoCapture(str(path))
             if not cap.isOpened():
-                raise InputError("cannot open video", source=path)
+                why = native.first_line()
+                raise InputError("cannot open video" + (f" ({why})" if why else ""), source=path)
             k = 0
             try:
                 while True:
-                    ok, frame = cap.read()
+                    with native_stderr() as native:
+                        ok, frame = cap.read()
                     if not ok:
                         break
                     yield f"{path.name}#{k}", cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
@@ -89,6 +94,8 @@ def iter_frames(paths) -> Iterator[tuple[str, np.ndarray]]:
             finally:
                 cap.release()
             if k == 0:
-                raise InputError("video has no readable frames (corrupt or unsupported codec)", source=path)
+                why = native.first_line()
+                raise InputError("video has no readable frames (corrupt or unsupported codec"
+                                 + (f": {why})" if why else ")"), source=path)
         else:
             yield path.name, read_rgb(path)

@@ -15,7 +15,7 @@ import numpy as np
 from surgvision.geometry.board import Board
 from surgvision.geometry.poses import invert, matrix_from_xyzabc, xyzabc_from_matrix
 from surgvision.geometry.viewpoints import PoseSampler
-from surgvision.io.atomic import atomic_path, write_json
+from surgvision.io.atomic import atomic_path, ensure_dir, write_json
 from surgvision.sim.scene import Rig
 
 PX_PER_MM = 4.0
@@ -102,7 +102,7 @@ def simulate_calibration(out, board: Board, n_views: int = 15, seed: int = 0, ri
     for i, p in enumerate(poses):
         img = render_board_view(board, b2b, matrix_from_xyzabc(p), rig, rng)
         name = f"images/view_{i + 1:02d}.png"
-        (out / "images").mkdir(parents=True, exist_ok=True)
+        ensure_dir(out / "images")
         with atomic_path(out / name) as tmp:
             cv2.imwrite(str(tmp), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
         names.append(name)

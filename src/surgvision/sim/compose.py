@@ -26,7 +26,7 @@ import numpy as np
 from surgvision.errors import InputError
 from surgvision.geometry.poses import matrix_from_xyzabc
 from surgvision.geometry.viewpoints import PoseSampler
-from surgvision.io.atomic import atomic_path, write_json
+from surgvision.io.atomic import atomic_path, ensure_dir, write_json
 from surgvision.io.coco import encode_mask
 from surgvision.log import progress as bar
 from surgvision.sim.cutouts import CutoutSet
@@ -68,7 +68,7 @@ def compose_dataset(singles, n: int, out, seed: int = 0, n_min: int = 2, n_max: 
     cutset = singles if isinstance(singles, CutoutSet) else cutout_set(singles)
     rig = Rig.default()
     out = Path(out)
-    (out / "masks").mkdir(parents=True, exist_ok=True)
+    ensure_dir(out / "masks")
     children = np.random.SeedSequence(seed).spawn(n)
     for i in bar(range(n), "compose", enabled=show_progress):
         img_path, lab_path = out / f"im_{i + 1}.png", out / "masks" / f"im_{i + 1}.png"

@@ -22,7 +22,7 @@ import numpy as np
 
 from surgvision.errors import InputError
 from surgvision.geometry.rays import frame_box, ray_exit
-from surgvision.io.atomic import atomic_path, write_json
+from surgvision.io.atomic import atomic_path, ensure_dir, write_json
 from surgvision.log import progress
 from surgvision.pose.model import KEYPOINTS
 from surgvision.sim.tool import tissue
@@ -137,7 +137,7 @@ def simulate_video(out_dir, frames: int = 120, seed: int = 0, tools: int = 1, sh
     if tools not in (1, 2):
         raise InputError(f"must be 1 or 2, got {tools!r}", field="tools")
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    ensure_dir(out)
     rng = np.random.default_rng(seed)
     bg = tissue(shape, rng)
     paths = [tool_path(rng, frames, shape, side) for side in range(tools)]
