@@ -27,8 +27,17 @@ import numpy as np
 from surgvision.errors import InputError
 from surgvision.geometry.camera import PinholeCamera, check_cloud, valid_depth
 from surgvision.geometry.plane import Plane, fit_plane_ransac
-from surgvision.geometry.poses import check_transform, invert, matrix_from_xyzabc, read_pose_array, transform_points
+from surgvision.geometry.poses import (
+    check_transform,
+    invert,
+    matrix_from_xyzabc,
+    read_pose_array,
+    rotation_angle,
+    transform_points,
+    xyzabc_from_matrix,
+)
 from surgvision.io.coco import read_results
+from surgvision.io.fields import array, check_keys, integer, mapping, number, numbers, path_inside, string
 from surgvision.io.images import read_depth
 from surgvision.io.jsonfile import read_json
 from surgvision.log import logger
@@ -36,6 +45,22 @@ from surgvision.log import logger
 FORMAT = "surgvision.capture"
 VERSION = 1
 POSE_CONVENTION = "xyzabc_zyx_mm_rad"
+
+#: positions (robot poses, hand-eye translations) beyond 100 m from the base are mistakes, mm
+MAX_POSITION_MM = 1e5
+#: pose angles beyond a turn and a bit are mistakes (degrees given as radians), rad
+MAX_ANGLE_RAD = 7.0
+#: depth scales accepted, mm per unit: (0, 100]
+MAX_DEPTH_SCALE_MM = 100.0
+#: two descriptions of one transform (pose and ee2base, cam2ee and ee2cam) must agree this well
+AGREE_MM, AGREE_RAD = 0.01, 1e-4
+#: the largest view id (COCO image ids are 32-bit in most tools)
+MAX_VIEW_ID = 2**31 - 1
+
+CAPTURE_KEYS = ("format", "version", "name", "pose_convention", "intrinsics", "cam2ee", "ee2cam", "classes",
+                "table_plane", "depth_scale_mm", "views", "predictions", "ground_truth", "predicted_by")
+VIEW_KEYS = ("id", "pose", "ee2base", "image", "xyz", "depth")
+A0_CONFIG_KEYS = ("intrinsics", "cam2ee", "ee2cam", "table_plane", "classes", "predictions")
 
 
 @dataclass
@@ -155,7 +180,15 @@ class Capture:
             A missing or corrupt file, or a cloud or depth image of another size than the camera's.
         """
         if view.id not in self._clouds:
-            self._clouds[view.id] = self._read_cloud(view)
+            try:
+                self._clouds[view.id] = self._read_cloud(view)
+            except InputError as e:
+                if e.field is not None and e.field.startswith("views["):
+                    raise
+                # the file is named by the error; name the capture's field that points at it too
+                k = self.views.index(view)
+                key = "xyz" if view.xyz is not None else "depth"
+                raise InputError(e.reason, e.source, f"views[{k}].{key}") from None
         return self._clouds[view.id]
 
     def _read_cloud(self, view: View) -> np.ndarray | None:
@@ -207,8 +240,7 @@ class Capture:
             cloud = self.load_cloud(v)
             if cloud is None:
                 continue
-            P = cloud.reshape(-1, 3)
-            P = P[np.all(np.isfinite(P), axis=1) & (P[:, 2] > 0)]
+            P = cloud.reshape(-1, 3)[valid_depth(cloud).reshape(-1)]
             if len(P) > max_points_per_view:
                 P = P[rng.choice(len(P), max_points_per_view, replace=False)]
             pts.append(transform_points(v.ee2base @ self.cam2ee, P))
@@ -223,11 +255,42 @@ class Capture:
 
 
 def _rel(root: Path, value, source, fld) -> Path | None:
-    if value is None:
-        return None
-    if not isinstance(value, str) or not value:
-        raise InputError(f"expected a relative path, got {value!r}", source, fld)
-    return (root / value)
+    return None if value is None else path_inside(root, value, source, fld)
+
+
+def check_rigid(T, source, fld) -> np.ndarray:
+    """A rigid transform read from a file (:func:`~surgvision.geometry.poses.check_transform`) whose
+    translation is within :data:`MAX_POSITION_MM` (100 m).
+
+    Parameters
+    ----------
+    T : object
+        The value read: a 4x4 nested list of numbers.
+    source : str or Path
+        The file, named in errors.
+    fld : str
+        The field, named in errors.
+
+    Returns
+    -------
+    (4, 4) float ndarray
+
+    Raises
+    ------
+    InputError
+        Not a 4x4 array of numbers (strings and booleans are refused), not rigid, or a translation
+        beyond 100 m.
+    """
+    M = check_transform(array(T, (4, 4), source, fld), source, fld)
+    if np.abs(M[:3, 3]).max() > MAX_POSITION_MM:
+        raise InputError(f"translation {M[:3, 3].tolist()} mm is beyond 100 m", source, fld)
+    return M
+
+
+def _disagreement(A, B) -> tuple[float, float]:
+    """Translation (mm) and rotation (rad) between two transforms meant to be equal."""
+    D = invert(A) @ B
+    return float(np.linalg.norm(D[:3, 3])), rotation_angle(D[:3, :3])
 
 
 def hand_eye_from_dict(d: dict, source, prefix: str = "") -> np.ndarray:
@@ -236,7 +299,8 @@ def hand_eye_from_dict(d: dict, source, prefix: str = "") -> np.ndarray:
     Parameters
     ----------
     d : dict
-        Holds ``cam2ee`` (preferred when both are given) or ``ee2cam``, a 4x4 nested list.
+        Holds ``cam2ee`` or ``ee2cam``, a 4x4 nested list; when both are given they must be each
+        other's inverse (within 0.01 mm and 1e-4 rad).
     source : str or Path
         The file ``d`` came from, for error messages.
     prefix : str
@@ -250,25 +314,87 @@ def hand_eye_from_dict(d: dict, source, prefix: str = "") -> np.ndarray:
     Raises
     ------
     InputError
-        Neither key, or a matrix that is not a rigid transform.
+        Neither key, a matrix that is not a rigid transform (or moves more than 100 m), or two that
+        disagree.
     """
-    if "cam2ee" in d:
-        return check_transform(d["cam2ee"], source, f"{prefix}cam2ee")
+    if "cam2ee" not in d and "ee2cam" not in d:
+        raise InputError("missing hand-eye: give cam2ee (camera to end effector, OpenCV's "
+                         "calibrateHandEye output) or ee2cam (the paper's X)", source, f"{prefix}cam2ee")
+    cam2ee = check_rigid(d["cam2ee"], source, f"{prefix}cam2ee") if "cam2ee" in d else None
     if "ee2cam" in d:
-        return invert(check_transform(d["ee2cam"], source, f"{prefix}ee2cam"))
-    raise InputError("missing hand-eye: give cam2ee (camera to end effector, OpenCV's "
-                     "calibrateHandEye output) or ee2cam (the paper's X)", source, f"{prefix}cam2ee")
+        from_x = invert(check_rigid(d["ee2cam"], source, f"{prefix}ee2cam"))
+        if cam2ee is None:
+            return from_x
+        dt, da = _disagreement(cam2ee, from_x)
+        if dt > AGREE_MM or da > AGREE_RAD:
+            raise InputError(f"cam2ee and ee2cam are both given but are not each other's inverse "
+                             f"({dt:.3g} mm, {np.degrees(da):.3g} deg apart); give one of them", source,
+                             f"{prefix}cam2ee, {prefix}ee2cam")
+    return cam2ee
 
 
 def _check_pose(p, source, fld) -> np.ndarray:
     if not isinstance(p, list) or len(p) != 6:
         raise InputError("expected 6 numbers X, Y, Z (mm), A, B, C (rad)", source, fld)
-    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in p):
-        raise InputError("expected 6 numbers X, Y, Z (mm), A, B, C (rad)", source, fld)
-    arr = np.asarray(p, dtype=float)
-    if not np.all(np.isfinite(arr)):
-        raise InputError("pose has NaN or inf", source, fld)
-    return arr
+    xyz = numbers(p[:3], 3, source, fld, -MAX_POSITION_MM, MAX_POSITION_MM)
+    abc = numbers(p[3:], 3, source, fld, -MAX_ANGLE_RAD, MAX_ANGLE_RAD)
+    return np.asarray(xyz + abc, dtype=float)
+
+
+def _view_pose(v: dict, src, f) -> tuple[np.ndarray, np.ndarray]:
+    """``(pose, ee2base)`` of a view given as ``pose``, ``ee2base`` or both (which must agree)."""
+    if "pose" not in v and "ee2base" not in v:
+        raise InputError("missing: give pose [X, Y, Z, A, B, C] (mm, rad) or ee2base (4x4)", src, f"{f}.pose")
+    T = check_rigid(v["ee2base"], src, f"{f}.ee2base") if "ee2base" in v else None
+    if "pose" not in v:
+        return xyzabc_from_matrix(T, src, f"{f}.ee2base"), T
+    pose = _check_pose(v["pose"], src, f"{f}.pose")
+    from_pose = matrix_from_xyzabc(pose, src, f"{f}.pose")
+    if T is None:
+        return pose, from_pose
+    dt, da = _disagreement(T, from_pose)
+    if dt > AGREE_MM or da > AGREE_RAD:
+        raise InputError(f"pose and ee2base are both given but differ by {dt:.3g} mm and "
+                         f"{np.degrees(da):.3g} deg; give one of them", src, f"{f}.pose, {f}.ee2base")
+    return pose, T
+
+
+def check_classes(classes, source, fld: str = "classes") -> list:
+    """Class names: a non-empty list of unique, non-empty strings.
+
+    Parameters
+    ----------
+    classes : object
+        The value read.
+    source : str or Path or None
+        The file, named in errors.
+    fld : str
+        The field, named in errors.
+
+    Returns
+    -------
+    list of str
+
+    Raises
+    ------
+    InputError
+        Not a non-empty list, a name that is not a non-empty string, or a repeated name.
+    """
+    if not isinstance(classes, list) or not classes:
+        raise InputError("expected a non-empty list of class names", source, fld)
+    for k, c in enumerate(classes):
+        string(c, source, f"{fld}[{k}]")
+    if len(set(classes)) != len(classes):
+        raise InputError("class names must be unique", source, fld)
+    return list(classes)
+
+
+def _check_name(name, source) -> str:
+    """A capture name: it names output files (``NAME_map.png``), so it must not be a path."""
+    string(name, source, "name")
+    if any(c in name for c in "/\\\x00") or name in (".", ".."):
+        raise InputError(f"a capture name must not hold a path separator, got {name!r}", source, "name")
+    return name
 
 
 def read_capture(path: str | Path) -> Capture:
@@ -289,53 +415,47 @@ def read_capture(path: str | Path) -> Capture:
     InputError
         An unreadable file, another format, version or pose convention, or an invalid or missing
         field (intrinsics, hand-eye, classes, table plane, depth scale, views, poses, paths,
-        ground truth); the message names the field.
+        ground truth); the message names the field. Every field is checked for its type and a
+        plausible range (``docs/formats.md``), and every path must lead inside the capture folder.
+        An unknown key is warned about with the nearest known one (refused under ``--strict``).
     """
     path = Path(path)
     src = path / "capture.json" if path.is_dir() else path
     root = src.parent
-    d = read_json(src, "capture")
-    if not isinstance(d, dict):
-        raise InputError("expected a capture object", source=src)
+    d = mapping(read_json(src, "capture"), src, None, "a capture object")
     if d.get("format") != FORMAT:
         raise InputError(f"format must be {FORMAT!r}, got {d.get('format')!r}", src, "format")
-    if d.get("version") != VERSION:
+    if d.get("version") != VERSION or isinstance(d.get("version"), bool):
         raise InputError(f"unsupported version {d.get('version')!r} (this surgvision reads {VERSION})", src, "version")
+    check_keys(d, CAPTURE_KEYS, src)
     conv = d.get("pose_convention", POSE_CONVENTION)
     if conv != POSE_CONVENTION:
         raise InputError(f"unsupported pose convention {conv!r}; expected {POSE_CONVENTION!r}", src, "pose_convention")
+    name = _check_name(d["name"], src) if "name" in d else root.name
     if "intrinsics" not in d:
         raise InputError("missing camera intrinsics", src, "intrinsics")
     camera = PinholeCamera.from_dict(d["intrinsics"], src)
     cam2ee = hand_eye_from_dict(d, src)
-    classes = d.get("classes")
-    if not isinstance(classes, list) or not classes or not all(isinstance(c, str) for c in classes):
-        raise InputError("expected a non-empty list of class names", src, "classes")
-    if len(set(classes)) != len(classes):
-        raise InputError("class names must be unique", src, "classes")
+    classes = check_classes(d.get("classes"), src)
     plane = Plane.from_dict(d["table_plane"], src) if d.get("table_plane") is not None else None
-    scale = d.get("depth_scale_mm", 1.0)
-    if not isinstance(scale, (int, float)) or not scale > 0:
-        raise InputError(f"must be a positive number, got {scale!r}", src, "depth_scale_mm")
+    scale = number(d.get("depth_scale_mm", 1.0), src, "depth_scale_mm", 0.0, MAX_DEPTH_SCALE_MM, lo_open=True)
+    if "predicted_by" in d:
+        string(d["predicted_by"], src, "predicted_by")
     vs = d.get("views")
     if not isinstance(vs, list) or not vs:
         raise InputError("expected a non-empty list of views", src, "views")
     views, seen = [], set()
     for i, v in enumerate(vs):
         f = f"views[{i}]"
-        if not isinstance(v, dict):
-            raise InputError("expected an object", src, f)
-        vid = v.get("id")
-        if not isinstance(vid, int) or isinstance(vid, bool):
-            raise InputError(f"expected an integer view id, got {vid!r}", src, f"{f}.id")
+        mapping(v, src, f)
+        check_keys(v, VIEW_KEYS, src, f)
+        if "id" not in v:
+            raise InputError("missing", src, f"{f}.id")
+        vid = integer(v["id"], src, f"{f}.id", 0, MAX_VIEW_ID)
         if vid in seen:
             raise InputError(f"duplicate view id {vid}", src, f"{f}.id")
         seen.add(vid)
-        pose = _check_pose(v.get("pose"), src, f"{f}.pose")
-        if "ee2base" in v:
-            T = check_transform(v["ee2base"], src, f"{f}.ee2base")
-        else:
-            T = matrix_from_xyzabc(pose, src, f"{f}.pose")
+        pose, T = _view_pose(v, src, f)
         if v.get("xyz") is not None and v.get("depth") is not None:
             raise InputError("give xyz or depth, not both", src, f)
         views.append(View(vid, pose, T, _rel(root, v.get("image"), src, f"{f}.image"),
@@ -345,8 +465,7 @@ def read_capture(path: str | Path) -> Capture:
     if not isinstance(gt, dict) or not set(gt) <= {"location_map", "coco"}:
         raise InputError("expected {\"location_map\": path} or {\"coco\": path}", src, "ground_truth")
     gt = {k: _rel(root, p, src, f"ground_truth.{k}") for k, p in gt.items()}
-    return Capture(root, camera, cam2ee, classes, views, plane, preds, gt, float(scale), src,
-                   d.get("name", root.name))
+    return Capture(root, camera, cam2ee, classes, views, plane, preds, gt, scale, src, name)
 
 
 def capture_to_dict(cap: Capture) -> dict:
@@ -427,11 +546,14 @@ def read_a0(path: str | Path, config: dict | None = None, sources: dict | None =
     Raises
     ------
     InputError
-        No views, a view without a pose row, or a missing or invalid setting.
+        No views, a view without a pose row, or a missing or invalid setting (``classes`` as in
+        ``capture.json``: unique non-empty strings).
     """
     path = Path(path)
     config = config or {}
     sources = sources or {}
+    for src in set(sources.get(k) for k in config):
+        check_keys({k: v for k, v in config.items() if sources.get(k) == src}, A0_CONFIG_KEYS, src)
     pose_file = path / "pose" / "pose.npy"
     poses = read_pose_array(pose_file)
     ks = sorted(int(p.stem.split("_")[1]) for p in (path / "rgb").glob("view_*.png")
@@ -454,11 +576,14 @@ def read_a0(path: str | Path, config: dict | None = None, sources: dict | None =
     for k in ks:
         if k >= len(poses):
             raise InputError(f"view {k} has no pose row (pose.npy has {len(poses)} rows)", source=pose_file)
-        T = matrix_from_xyzabc(poses[k], pose_file, f"row {k}")
+        T = matrix_from_xyzabc(_check_pose(poses[k].tolist(), pose_file, f"row {k}"), pose_file, f"row {k}")
         views.append(View(k, poses[k].copy(), T, path / "rgb" / f"view_{k}.png"))
-    classes = config.get("classes") or [f"C{i:02d}" for i in range(18)]
+    classes = (check_classes(config["classes"], sources.get("classes")) if config.get("classes") is not None
+               else [f"C{i:02d}" for i in range(18)])
     preds = config.get("predictions")
-    return Capture(path, camera, cam2ee, list(classes), views, plane,
+    if preds is not None:
+        string(preds, sources.get("predictions"), "predictions")
+    return Capture(path, camera, cam2ee, classes, views, plane,
                    Path(preds) if preds else None, {}, 1.0, path, path.name)
 
 

@@ -5,7 +5,7 @@ per view feed the location maps): the mapping reads only the COCO results, so a 
 any detector (classical, Mask R-CNN, an outside model) maps the same way. ``predictions.json`` is
 written first and ``capture.json`` rewritten after it (both atomically), so an interrupted run
 leaves each capture either as it was or complete; a capture whose ``capture.json`` already names
-predictions of the same model file is skipped (resume).
+this file as predictions of the same model file, ``--top`` and image contents is skipped (resume).
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ import numpy as np
 from surgvision.detection import load_detector, model_stamp
 from surgvision.errors import InputError
 from surgvision.io.atomic import write_json
+from surgvision.io.digest import files_digest
 from surgvision.io.images import read_rgb
 from surgvision.io.jsonfile import read_json
 from surgvision.log import progress as bar
@@ -39,12 +40,14 @@ def detect_capture(cap_path, det, stamp: str, out_name: str = "predictions.json"
         A loaded detector (:func:`~surgvision.detection.load_detector`) with the capture's classes,
         in the same order.
     stamp : str
-        Model stamp (:func:`~surgvision.detection.model_stamp`); recorded with ``/topN`` appended
-        as ``predicted_by`` in ``capture.json``.
+        Model stamp (:func:`~surgvision.detection.model_stamp`); recorded with ``/topN/IMAGES``
+        appended as ``predicted_by`` in ``capture.json``, ``IMAGES`` the first 16 hex digits of
+        a SHA-256 over the views' image files (names, sizes and contents).
     out_name : str
         File name of the COCO results, in the capture folder.
     force : bool
-        Predict even when ``capture.json`` already names predictions of the same stamp.
+        Predict even when ``capture.json`` already names ``out_name`` as predictions of the same
+        stamp, top and images.
     top : int
         Classes kept per instance.
 
@@ -62,16 +65,20 @@ def detect_capture(cap_path, det, stamp: str, out_name: str = "predictions.json"
     """
     cap = read_capture(cap_path)
     raw = read_json(cap.source, "capture")
-    stamp = f"{stamp}/top{top}"
-    if not force and raw.get("predicted_by") == stamp and cap.predictions is not None and cap.predictions.is_file():
+    for i, v in enumerate(cap.views):
+        if v.image is None:
+            raise InputError("view has no image to detect on", cap.source, f"views[{i}].image")
+    # the model, the setting and the images' content: new images under the same names are predicted again
+    stamp = f"{stamp}/top{top}/{files_digest([v.image for v in cap.views], mtime=False)[:16]}"
+    out_path = cap.root / out_name
+    if (not force and raw.get("predicted_by") == stamp and cap.predictions is not None
+            and cap.predictions.resolve() == out_path.resolve() and out_path.is_file()):
         return {"capture": cap.name, "skipped": True}
     if list(cap.classes) != list(det.class_names):
         raise InputError(f"the capture's classes {cap.classes[:3]}... are not the model's "
                          f"{det.class_names[:3]}... (same names, same order)", cap.source, "classes")
     results, times = [], []
     for v in cap.views:
-        if v.image is None:
-            raise InputError("view has no image to detect on", cap.source, f"views[id={v.id}].image")
         img = read_rgb(v.image)
         if img.shape[:2] != (cap.camera.height, cap.camera.width):
             raise InputError(f"image is {img.shape[1]}x{img.shape[0]} but the intrinsics say "
@@ -80,7 +87,7 @@ def detect_capture(cap_path, det, stamp: str, out_name: str = "predictions.json"
         inst = det.predict(img, top=top)
         times.append(time.perf_counter() - t0)
         results += inst.to_coco(v.id)
-    write_json(cap.root / out_name, results, indent=None)
+    write_json(out_path, results, indent=None)
     raw["predictions"] = out_name
     raw["predicted_by"] = stamp
     write_json(cap.source, raw)

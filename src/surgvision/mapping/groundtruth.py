@@ -29,8 +29,9 @@ def ground_truth(cap: Capture, path=None, kind: str | None = None):
     path : str or Path, optional
         Ground-truth file: a GeoJSON location map or COCO instances of the home view.
     kind : {"location_map", "coco"}, optional
-        Kind of ``path``. Without ``path`` the capture's own entry decides (a location map when it
-        has one, else COCO) and ``kind`` is not used.
+        Kind of ``path`` (guessed from its suffix when omitted). Without ``path``, the capture's
+        entry of this kind; a capture without one is refused, never evaluated against its other
+        kind. Without either, the capture's own choice: a location map when it has one, else COCO.
 
     Returns
     -------
@@ -42,14 +43,19 @@ def ground_truth(cap: Capture, path=None, kind: str | None = None):
     Raises
     ------
     InputError
-        No ground truth, an unreadable or invalid file, a COCO category that is not a class of the
+        No ground truth (of the kind asked for), an unreadable or invalid file, a COCO category that is not a class of the
         capture, no annotated home view, a home image of another size than the camera's, an empty
         annotation mask, or an annotation that cannot be lifted.
     """
+    if kind not in (None, "location_map", "coco"):
+        raise InputError(f"unknown ground-truth kind {kind!r}; location_map or coco", field="ground_truth")
     if path is None:
         if not cap.ground_truth:
             raise InputError("capture has no ground truth: give a ground-truth file", source=cap.source, field="ground_truth")
-        kind = "location_map" if "location_map" in cap.ground_truth else "coco"
+        if kind is not None and kind not in cap.ground_truth:  # never evaluate against another kind than asked
+            raise InputError(f"capture has no {kind} ground truth (it has {', '.join(sorted(cap.ground_truth))})",
+                             source=cap.source, field=f"ground_truth.{kind}")
+        kind = kind or ("location_map" if "location_map" in cap.ground_truth else "coco")
         path = cap.ground_truth[kind]
     elif kind is None:
         kind = "location_map" if str(path).endswith((".geojson", ".geo.json")) else "coco"

@@ -94,8 +94,7 @@ def map_job(capture, out: Path, match_iou: float = 0.3, radius: int = 4, plot: b
 def _evaluate_capture(path, st):
     """One capture's evaluation (a batch task; bad input raises and becomes the task's failure)."""
     cap = read_capture(path)
-    gt_path = cap.ground_truth.get(st["gt_kind"]) if st["gt_kind"] else None
-    gcls, gpolys = ground_truth(cap, gt_path, st["gt_kind"])
+    gcls, gpolys = ground_truth(cap, None, st["gt_kind"])
     vms = lift_capture(cap, st["radius"])
     maps = vote_incrementally(vms, len(cap.classes), st["match_iou"], st["assign_first"])
     res = evaluate_run(cap.name, vms, maps, gcls, gpolys, st["eval_iou"])
@@ -265,8 +264,9 @@ def sweep_dataset(dataset, thresholds, eval_iou: float = 0.3, radius: int = 4, s
     dict
         ``thresholds``, ``arrangements`` (capture names), ``correct`` and ``mean`` keyed by the
         threshold formatted with ``:g`` (per arrangement the counts after 1 .. V views, and their
-        mean over arrangements), and ``_raw`` (``correct`` keyed by the float threshold, as
-        :func:`~surgvision.mapping.plot.plot_sweep` takes it).
+        mean over arrangements; captures of fewer views than the longest keep their final count
+        in the mean), and ``_raw`` (those ``(A, V)`` arrays keyed by the float threshold, as
+        :func:`~surgvision.mapping.plot.plot_sweep` takes them).
 
     Raises
     ------
@@ -283,7 +283,15 @@ def sweep_dataset(dataset, thresholds, eval_iou: float = 0.3, radius: int = 4, s
         names.append(r[0])
         for t in thresholds:
             correct[t].append(r[1][t])
+    full = {t: _carried(correct[t]) for t in thresholds}
     return {"thresholds": list(thresholds), "arrangements": names,
             "correct": {f"{t:g}": correct[t] for t in thresholds},
-            "mean": {f"{t:g}": np.mean(np.asarray(correct[t], float), axis=0).round(4).tolist() for t in thresholds},
-            "_raw": correct}
+            "mean": {f"{t:g}": (full[t].mean(axis=0).round(4).tolist() if len(full[t]) else []) for t in thresholds},
+            "_raw": full}
+
+
+def _carried(rows) -> np.ndarray:
+    """``(A, V)`` counts after 1 .. V views, V the most views of any arrangement; one with fewer
+    views keeps its final count (its map does not change after its last view)."""
+    n = max((len(r) for r in rows), default=0)
+    return np.array([list(r) + [r[-1] if r else 0] * (n - len(r)) for r in rows], float).reshape(len(rows), n)

@@ -24,14 +24,14 @@ from surgvision.batch import InProcess, TaskFailure
 from surgvision.errors import InputError
 from surgvision.geometry.poses import matrix_from_xyzabc
 from surgvision.geometry.viewpoints import PoseSampler
-from surgvision.io.atomic import atomic_path, write_json
+from surgvision.io.atomic import atomic_path, ensure_dir, write_json
 from surgvision.io.coco import decode_mask, encode_mask
 from surgvision.io.geojson import ground_truth_geojson, write_geojson
 from surgvision.mapping.capture import Capture, View, capture_to_dict
 from surgvision.sim.cutouts import CutoutSet, procedural_cutouts, singles_cutouts
 from surgvision.sim.render import compose_table, photometric, render_geometry
 from surgvision.sim.scene import Rig
-from surgvision.sim.table_capture import DEPTH_SCALE_MM, depth_image, pixel_grid
+from surgvision.sim.table_capture import DEPTH_SCALE_MM, claim_dataset, depth_image, pixel_grid
 
 _CUTSETS: dict = {}
 
@@ -75,7 +75,7 @@ def render_capture(out, cutset: CutoutSet, n_views: int, rng: np.random.Generato
     sampler = sampler or PoseSampler()
     out = Path(out)
     for d in ("rgb", "depth"):
-        (out / d).mkdir(parents=True, exist_ok=True)
+        ensure_dir(out / d)
     poses = sampler.plan(n_views, int(rng.integers(2**31)))
     T = [matrix_from_xyzabc(p) for p in poses]
     n_cls = len(cutset.names)
@@ -165,6 +165,9 @@ def render_dataset(out, n_arrangements: int, n_views: int, seed: int, singles=No
     if given is None:
         cutout_set(singles)  # validate the folder before any task starts
     out = Path(out)
+    claim_dataset(out, {"kind": "rendered", "seed": int(seed), "views": int(n_views),
+                        "singles": str(singles) if singles and given is None else None,
+                        "instruments": n_instruments})
     children = np.random.SeedSequence(seed).spawn(n_arrangements)
     todo = [(a, children[a]) for a in range(n_arrangements) if not (out / f"arr_{a:02d}" / "capture.json").is_file()]
     st = {"out": str(out), "singles": str(singles) if singles and given is None else None, "cutset": given,

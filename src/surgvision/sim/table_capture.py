@@ -20,15 +20,56 @@ from surgvision.batch import InProcess, TaskFailure
 from surgvision.errors import InputError
 from surgvision.geometry.poses import matrix_from_xyzabc
 from surgvision.geometry.viewpoints import PoseSampler
-from surgvision.io.atomic import atomic_path, write_json
+from surgvision.io.atomic import atomic_path, ensure_dir, write_json
 from surgvision.io.coco import encode_mask
 from surgvision.io.geojson import ground_truth_geojson, write_geojson
+from surgvision.io.jsonfile import read_json
 from surgvision.mapping.capture import Capture, View, capture_to_dict
 from surgvision.sim.detector import DetectorProfile, draw_arrangement_errors, rate
 from surgvision.sim.scene import CLASSES, Rig, random_arrangement
 
 DEPTH_SCALE_MM = 0.1
 THICKNESS_MM = 3.0
+DATASET_FORMAT = "surgvision.simulated_dataset"
+
+
+def claim_dataset(out: Path, settings: dict) -> None:
+    """Record the settings of a simulated dataset in ``out/simulate.json``, or check them on resume.
+
+    A rerun with the same settings resumes (finished captures are kept, more arrangements are
+    added); captures made with other settings are never passed off as this run's: the run is
+    refused, saying what differs and how to start afresh.
+
+    Parameters
+    ----------
+    out : Path
+        The dataset folder.
+    settings : dict
+        Everything a capture depends on except the number of arrangements (JSON-ready).
+
+    Raises
+    ------
+    InputError
+        ``out`` holds captures made with other settings, or captures of unknown settings (no
+        ``simulate.json``), or cannot be written.
+    """
+    meta = out / "simulate.json"
+    doc = {"format": DATASET_FORMAT, "version": 1, "settings": settings}
+    if meta.is_file():
+        old = read_json(meta, "simulation settings")
+        prev = old.get("settings") if isinstance(old, dict) else None
+        if prev != settings:
+            prev = prev if isinstance(prev, dict) else {}
+            diff = [k for k in sorted(set(settings) | set(prev)) if prev.get(k) != settings.get(k)]
+            what = "; ".join(f"{k}: {prev.get(k)!r} there, {settings.get(k)!r} asked" for k in diff)
+            raise InputError(f"the captures here were made with other settings ({what}); remove {out} or give "
+                             "another folder to start afresh, or rerun with the same settings to resume",
+                             source=meta, field=", ".join(diff) or "settings")
+        return
+    if out.is_dir() and any(out.glob("arr_*/capture.json")):
+        raise InputError("holds captures of unknown settings (no simulate.json); remove them or give another "
+                         "folder to start afresh", source=out)
+    write_json(meta, doc)
 
 
 def _rasterize(px, shape, rng=None, jitter=0.0, morph=0):
@@ -181,7 +222,7 @@ def simulate_capture(out: Path, profile: DetectorProfile, n_views: int, rng: np.
     rig = rig or Rig.default()
     sampler = sampler or PoseSampler()
     out = Path(out)
-    (out / "depth").mkdir(parents=True, exist_ok=True)
+    ensure_dir(out / "depth")
     poses = sampler.plan(n_views, int(rng.integers(2**31)))
     T = [matrix_from_xyzabc(p) for p in poses]
     arr = random_arrangement(rig, T[0], rng)
@@ -259,8 +300,12 @@ def simulate_dataset(out, n_arrangements: int, n_views: int, profile: DetectorPr
     """Simulate ``n_arrangements`` captures into ``out/arr_NN``; finished ones are kept (resume).
 
     Each arrangement draws from its own child of ``SeedSequence(seed)``, so the captures do not
-    depend on the order or the machine they are made on (``executor``, :mod:`surgvision.batch`)."""
+    depend on the order or the machine they are made on (``executor``, :mod:`surgvision.batch`).
+    The settings are kept in ``out/simulate.json``; a rerun with other settings is refused
+    (:func:`claim_dataset`)."""
     out = Path(out)
+    claim_dataset(out, {"kind": "predictions", "seed": int(seed), "views": int(n_views),
+                        "profile": profile.to_dict()})
     children = np.random.SeedSequence(seed).spawn(n_arrangements)
     todo = [(a, children[a]) for a in range(n_arrangements) if not (out / f"arr_{a:02d}" / "capture.json").is_file()]
     st = {"out": str(out), "profile": profile, "n_views": n_views}
