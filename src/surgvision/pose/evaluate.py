@@ -16,6 +16,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from surgvision.errors import InputError
+from surgvision.io.fields import array, integer, mapping, number
 from surgvision.io.figures import pyplot, save_figure
 from surgvision.io.jsonfile import read_json
 from surgvision.pose.metrics import apk, ee_box_size, k_plus, kbb, kt, strict_pcp
@@ -36,13 +37,18 @@ def _pr(res, max_points: int = 200) -> dict:
             "precision": [round(float(v), 4) for v in res.precision[::k]]}
 
 
+def _optional_number(rec, key, source, field, lo, hi):
+    """``rec[key]`` as a float in ``[lo, hi]``, or None where absent or null."""
+    v = rec.get(key)
+    return None if v is None else number(v, source, f"{field}.{key}", lo, hi)
+
+
 def _keypoints(rec, names, source, field):
     k = rec.get("keypoints")
     if not isinstance(k, list) or len(k) != 3 * len(names):
         raise InputError(f"expected {3 * len(names)} keypoint numbers ({len(names)} keypoints)", source, field)
-    a = np.asarray(k, float).reshape(-1, 3)
-    if not np.all(np.isfinite(a)):
-        raise InputError("keypoints must be finite", source, field)
+    # pixel coordinates within a million pixels of the image: larger ones are mistakes (and overflow)
+    a = array(k, (len(k),), source, field, -1e6, 1e6).reshape(-1, 3)
     xy = a[:, :2].copy()
     xy[a[:, 2] <= 0] = np.nan
     return xy
@@ -75,22 +81,54 @@ def load(gt_path, pred_path):
     ------
     InputError
         For an unreadable file, a ground truth that is not a COCO object with images and
-        annotations, an annotation or result of an unknown image id, keypoints that are not ``3 K``
-        finite numbers, results that are not a list, or a score that is not a finite number.
+        annotations, a category, image, annotation or result that is not an object, keypoint names
+        without ``center``, two images with one id, an annotation or result of an unknown image id
+        or (where the categories have ids) category id, keypoints that are not ``3 K`` finite
+        numbers within a million pixels, results that are not a list, a score that is not a finite
+        number, or a ``shaft_angle`` (rad, within ±7), ``scale`` (px, in ``[0, 1e5]``) or
+        ``shaft_end`` that is not a number.
     """
     gt = read_json(gt_path, "COCO keypoints")
     if not isinstance(gt, dict) or not isinstance(gt.get("images"), list) or not isinstance(gt.get("annotations"), list):
         raise InputError("expected a COCO object with images and annotations", source=gt_path)
-    cats = gt.get("categories") or [{}]
-    names = tuple(cats[0].get("keypoints", KEYPOINTS))
-    ids = {im["id"] for im in gt["images"] if isinstance(im, dict) and isinstance(im.get("id"), int)}
+    cats = gt.get("categories")
+    if cats is None:
+        cats = []
+    if not isinstance(cats, list):
+        raise InputError("expected a list of categories", gt_path, "categories")
+    cat_ids = set()
+    for n, c in enumerate(cats):
+        mapping(c, gt_path, f"categories[{n}]")
+        if "id" in c:
+            cat_ids.add(integer(c["id"], gt_path, f"categories[{n}].id"))
+    names = KEYPOINTS
+    if cats and "keypoints" in cats[0]:
+        kn = cats[0]["keypoints"]
+        if not isinstance(kn, list) or not all(isinstance(k, str) for k in kn) or len(set(kn)) != len(kn):
+            raise InputError("expected a list of unique keypoint names", gt_path, "categories[0].keypoints")
+        names = tuple(kn)
+    if "center" not in names:
+        raise InputError("the keypoint names must include 'center' (the tool centre the detections are matched "
+                         "by)", gt_path, "categories[0].keypoints")
+    ids = set()
+    for n, im in enumerate(gt["images"]):
+        mapping(im, gt_path, f"images[{n}]")
+        iid = integer(im.get("id"), gt_path, f"images[{n}].id")
+        if iid in ids:  # two images with one id: the detections of one would be scored against both
+            raise InputError(f"duplicate image id {iid}", gt_path, f"images[{n}].id")
+        ids.add(iid)
     tools = {i: [] for i in ids}
     for n, a in enumerate(gt["annotations"]):
         f = f"annotations[{n}]"
-        if a.get("image_id") not in ids:
+        mapping(a, gt_path, f)
+        if isinstance(a.get("image_id"), bool) or a.get("image_id") not in ids:
             raise InputError(f"image_id {a.get('image_id')!r} is not in images", gt_path, f"{f}.image_id")
+        if cat_ids and "category_id" in a and (isinstance(a["category_id"], bool) or a["category_id"] not in cat_ids):
+            raise InputError(f"unknown category id {a['category_id']!r} (categories: {sorted(cat_ids)})", gt_path,
+                             f"{f}.category_id")
         tools[a["image_id"]].append({"xy": _keypoints(a, names, gt_path, f"{f}.keypoints"),
-                                     "angle": a.get("shaft_angle"), "scale": a.get("scale")})
+                                     "angle": _optional_number(a, "shaft_angle", gt_path, f, -7.0, 7.0),
+                                     "scale": _optional_number(a, "scale", gt_path, f, 0.0, 1e5)})
     pred = read_json(pred_path, "results")
     recs = pred["results"] if isinstance(pred, dict) and "results" in pred else pred
     if not isinstance(recs, list):
@@ -98,15 +136,17 @@ def load(gt_path, pred_path):
     dets = {i: [] for i in ids}
     for n, r in enumerate(recs):
         f = f"[{n}]"
-        if not isinstance(r, dict) or r.get("image_id") not in ids:
-            raise InputError(f"unknown image id {r.get('image_id') if isinstance(r, dict) else r!r}", pred_path,
-                             f"{f}.image_id")
-        s = r.get("score")
-        if not isinstance(s, (int, float)) or isinstance(s, bool) or not np.isfinite(s):
-            raise InputError(f"score must be a finite number, got {s!r}", pred_path, f"{f}.score")
-        dets[r["image_id"]].append({"xy": _keypoints(r, names, pred_path, f"{f}.keypoints"), "score": float(s),
-                                    "angle": r.get("shaft_angle"),
-                                    "end": np.asarray(r["shaft_end"], float) if "shaft_end" in r else None})
+        mapping(r, pred_path, f)
+        if isinstance(r.get("image_id"), bool) or r.get("image_id") not in ids:
+            raise InputError(f"unknown image id {r.get('image_id')!r}", pred_path, f"{f}.image_id")
+        if cat_ids and "category_id" in r and (isinstance(r["category_id"], bool) or r["category_id"] not in cat_ids):
+            raise InputError(f"unknown category id {r['category_id']!r} (the ground truth's: {sorted(cat_ids)})",
+                             pred_path, f"{f}.category_id")
+        s = number(r.get("score"), pred_path, f"{f}.score")
+        end = array(r["shaft_end"], (2,), pred_path, f"{f}.shaft_end", -1e6, 1e6) if "shaft_end" in r else None
+        dets[r["image_id"]].append({"xy": _keypoints(r, names, pred_path, f"{f}.keypoints"), "score": s,
+                                    "angle": _optional_number(r, "shaft_angle", pred_path, f, -7.0, 7.0),
+                                    "end": end})
     return names, tools, dets
 
 
@@ -168,7 +208,8 @@ def evaluate(gt_path, pred_path) -> dict:
             continue
         entry = {"labelled": int(lab.sum()),
                  "kt": {str(int(T)): float(np.nanmean(kt(pr, gt, T))) for T in KT_THRESHOLDS}}
-        okD = lab & np.isfinite(D)
+        with np.errstate(invalid="ignore"):
+            okD = lab & (D > 0)  # a tool without a positive size is not scored by KBB
         if okD.any():
             entry["kbb"] = {str(a): float(np.nanmean(kbb(pr[okD], gt[okD], D[okD], a))) for a in ALPHAS}
             images = []

@@ -13,9 +13,10 @@ import numpy as np
 
 from surgvision.batch import InProcess
 from surgvision.errors import InputError
-from surgvision.io.atomic import atomic_path, write_json
+from surgvision.io.atomic import atomic_path, ensure_dir, write_json
+from surgvision.io.digest import files_digest
 from surgvision.io.jsonfile import read_json
-from surgvision.log import progress
+from surgvision.log import logger, progress
 from surgvision.pose.detect import detect
 from surgvision.pose.frames import VIDEO_SUFFIXES, iter_frames, list_inputs
 from surgvision.pose.model import RPMModel
@@ -197,11 +198,9 @@ def _detect_task(task: DetectTask, shared) -> dict:
     return {"frames": frames, "failures": failures}
 
 
-def _job_digest(model, tasks, settings) -> str:
-    """What identifies a detection job (resume only the same job): settings, inputs, model arrays."""
+def _job_digest(model, settings) -> str:
+    """What identifies a detection job apart from its inputs: the settings and the model's arrays."""
     h = hashlib.sha256(json.dumps({k: str(v) for k, v in settings.items()}, sort_keys=True).encode())
-    for t in tasks:
-        h.update(("|".join(str(p) for p in t.paths) + "\n").encode())
     m = model
     h.update(json.dumps([m.pooling, m.stripe, list(m.pad), m.sbin, m.n_levels], sort_keys=True, default=str).encode())
     arrays = [np.asarray(m.bias)] + [s.template for s in m.shafts]
@@ -210,6 +209,45 @@ def _job_digest(model, tasks, settings) -> str:
     for a in arrays:
         h.update(np.ascontiguousarray(a).tobytes())
     return h.hexdigest()
+
+
+def _task_digest(job: str, task: DetectTask) -> str:
+    """A task's inputs as they are now (names, sizes, modification times, contents) under the job's
+    digest: a part is reused only for the same frames, not for new frames under the same names."""
+    return hashlib.sha256(f"{job}\n{files_digest(task.paths)}".encode()).hexdigest()
+
+
+def _reusable_parts(parts: Path, job: str, tasks, task_digests: dict) -> dict:
+    """The finished tasks of an interrupted run of this job whose inputs have not changed since."""
+    meta = parts / "job.json"
+    done, changed = {}, 0
+    if not meta.is_file():
+        return done
+    try:
+        state = read_json(meta, "job state")
+    except InputError:
+        return done
+    if not isinstance(state, dict) or state.get("digest") != job:
+        logger.warning("%s: the saved results belong to another model or settings; starting afresh", parts)
+        return done
+    for t in tasks:
+        f = parts / f"task_{t.index:05d}.json"
+        if not f.is_file():
+            continue
+        try:
+            r = read_json(f, "task result")
+        except InputError:
+            continue
+        if not isinstance(r, dict) or not isinstance(r.get("frames"), list) or not isinstance(r.get("failures"), list):
+            continue
+        if r.get("digest") != task_digests[t.index]:
+            changed += 1
+            continue
+        done[t.index] = r
+    if changed:
+        logger.warning("%s: %d finished task(s) had inputs that changed since (other size, time or content); "
+                       "detecting them again", parts, changed)
+    return done
 
 
 def detect_job(model: RPMModel, inputs, out, gt=None, plot_dir=None, threshold=-np.inf, top: int = 1,
@@ -221,8 +259,10 @@ def detect_job(model: RPMModel, inputs, out, gt=None, plot_dir=None, threshold=-
 
     Work runs as tasks (:func:`detect_tasks`) on ``executor`` (default in-process,
     :mod:`surgvision.batch`). Each finished task is kept in ``out``'s ``.parts`` folder (atomic
-    files); a rerun of the same job skips them, so an interrupted job resumes. Corrupt frames are
-    listed in the returned ``failures`` and the rest is done.
+    files) with a digest of the model, the settings and its input files' sizes, modification
+    times and contents; a rerun of the same job skips the tasks whose inputs are unchanged, so an
+    interrupted job resumes and frames replaced under the same names are detected again. Corrupt
+    frames are listed in the returned ``failures`` and the rest is done.
 
     Parameters
     ----------
@@ -266,25 +306,14 @@ def detect_job(model: RPMModel, inputs, out, gt=None, plot_dir=None, threshold=-
     settings = {"threshold": threshold, "top": top, "mode": mode, "overlap": overlap,
                 "plot_dir": None if plot_dir is None else str(plot_dir)}
     out = Path(out)
+    if out.is_dir():
+        raise InputError("is a folder; the results file goes here", source=out)
     parts = out.with_name(out.name + ".parts")
-    digest = _job_digest(model, tasks, settings)
-    done = {}
-    meta = parts / "job.json"
-    if meta.is_file():
-        try:
-            same = read_json(meta, "job state").get("digest") == digest
-        except (InputError, AttributeError):
-            same = False
-        if same:
-            for t in tasks:
-                f = parts / f"task_{t.index:05d}.json"
-                if f.is_file():
-                    try:
-                        done[t.index] = read_json(f, "task result")
-                    except InputError:
-                        pass
-    parts.mkdir(parents=True, exist_ok=True)
-    write_json(meta, {"digest": digest, "tasks": len(tasks)})
+    digest = _job_digest(model, settings)
+    task_digests = {t.index: _task_digest(digest, t) for t in tasks}  # the inputs as they are before detection
+    done = _reusable_parts(parts, digest, tasks, task_digests)
+    ensure_dir(parts)
+    write_json(parts / "job.json", {"digest": digest, "tasks": len(tasks)})
     todo = [t for t in tasks if t.index not in done]
     ex = executor or InProcess()
     # one round of the executor per batch of tasks, so that finished tasks are saved as they come
@@ -296,6 +325,7 @@ def detect_job(model: RPMModel, inputs, out, gt=None, plot_dir=None, threshold=-
                                       show_progress=False)):
             if not isinstance(r, dict):  # a whole task failed (e.g. a video that cannot be opened)
                 r = {"frames": [], "failures": [r.error]}
+            r = dict(r, digest=task_digests[t.index])
             write_json(parts / f"task_{t.index:05d}.json", r, indent=None)
             done[t.index] = r
     images, results, failures = [], [], []

@@ -132,15 +132,19 @@ def kbb(pred, gt, D, alpha) -> np.ndarray:
     Returns
     -------
     (...) float ndarray
-        1.0 where correct, 0.0 where not, NaN where the ground truth is missing.
+        1.0 where correct, 0.0 where not, NaN where the ground truth is missing or ``D`` is not
+        positive (a tool without a size is not evaluated, rather than divided by zero).
 
     Raises
     ------
     InputError
         When the keypoints are not ``(..., 2)`` arrays.
     """
-    d = _dist(pred, gt) / D
-    return _masked(np.nan_to_num(d, nan=np.inf) < alpha, gt)
+    D = np.asarray(D, float)
+    bad = ~(D > 0)  # 0 (one labelled keypoint, or two at one pixel), negative or NaN: no size to judge by
+    with np.errstate(divide="ignore", invalid="ignore"):
+        d = _dist(pred, gt) / np.where(bad, 1.0, D)
+    return np.where(bad, np.nan, _masked(np.nan_to_num(d, nan=np.inf) < alpha, gt))
 
 
 def angle_difference(a, b) -> np.ndarray:
@@ -184,15 +188,21 @@ def k_plus(pred_end, pred_angle, gt_end, gt_angle, D, D_phi, alpha) -> np.ndarra
     Returns
     -------
     (...) float ndarray
-        1.0 where correct, 0.0 where not, NaN where the ground-truth ending is missing.
+        1.0 where correct, 0.0 where not, NaN where the ground-truth ending is missing or ``D`` is
+        not positive.
 
     Raises
     ------
     InputError
-        When the endings are not ``(..., 2)`` arrays.
+        When the endings are not ``(..., 2)`` arrays, or ``D_phi`` is not a positive angle.
     """
-    v = _dist(pred_end, gt_end) / D + angle_difference(pred_angle, gt_angle) / D_phi
-    return _masked(np.nan_to_num(v, nan=np.inf) < alpha, gt_end)
+    if not (np.isfinite(D_phi) and D_phi > 0):
+        raise InputError(f"D_phi must be a positive angle, got {D_phi!r}", field="D_phi")
+    D = np.asarray(D, float)
+    bad = ~(D > 0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        v = _dist(pred_end, gt_end) / np.where(bad, 1.0, D) + angle_difference(pred_angle, gt_angle) / D_phi
+    return np.where(bad, np.nan, _masked(np.nan_to_num(v, nan=np.inf) < alpha, gt_end))
 
 
 @dataclass

@@ -15,6 +15,7 @@ import numpy as np
 
 from surgvision.errors import InputError
 from surgvision.io.atomic import atomic_path, write_json
+from surgvision.io.fields import check_keys, integer, mapping, number, string
 from surgvision.io.modelfile import read_meta, read_npz, write_npz
 from surgvision.pose.detect import detect as detect_tools
 from surgvision.pose.pooling import check_pooling
@@ -22,6 +23,35 @@ from surgvision.pose.pooling import check_pooling
 FORMAT = "surgvision.rpmm"
 VERSION = 1
 KEYPOINTS = ("shaft_begin", "center", "left_tip", "right_tip", "head")
+META_KEYS = ("format", "version", "keypoint_names", "sbin", "n_levels", "pad", "pooling", "stripe", "end_effectors",
+             "shafts")
+#: resolution types of the end-effector components: 0 the base resolution, 1 the lower (sec. 4.2)
+RESOLUTIONS = (0, 1)
+
+
+def model_files(path) -> tuple[Path, Path]:
+    """``(NAME.npz, NAME.json)`` of a model path given as ``NAME``, ``NAME.npz`` or ``NAME.json``.
+
+    Only those two suffixes are dropped, so a model named ``m.v2`` is ``m.v2.npz`` + ``m.v2.json``.
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    npz, json : Path
+
+    Examples
+    --------
+    >>> [p.name for p in model_files("runs/m.v2")]
+    ['m.v2.npz', 'm.v2.json']
+    >>> [p.name for p in model_files("m.json")]
+    ['m.npz', 'm.json']
+    """
+    p = Path(path)
+    base = p.with_suffix("") if p.suffix in (".npz", ".json") else p
+    return base.with_name(base.name + ".npz"), base.with_name(base.name + ".json")
 
 
 @dataclass
@@ -201,7 +231,8 @@ class RPMModel:
         Parameters
         ----------
         path : str or Path
-            Model path; its last suffix, if any, is dropped (``m.npz`` and ``m`` both write ``m.*``).
+            Model path; a ``.npz`` or ``.json`` suffix is dropped (``m.npz`` and ``m`` both write
+            ``m.npz`` + ``m.json``; ``m.v2`` writes ``m.v2.npz`` + ``m.v2.json``).
 
         Returns
         -------
@@ -213,7 +244,7 @@ class RPMModel:
             ``n_levels``, ``pad``, ``pooling``, ``stripe``, per component its resolution and number of
             skeleton polylines, per shaft its angle.
         """
-        base = Path(path).with_suffix("")
+        npz, jsn = model_files(path)
         arrays = {"bias": np.asarray(self.bias, float)}
         for i, e in enumerate(self.end_effectors):
             arrays[f"ee{i}_template"] = np.asarray(e.template, np.float32)
@@ -223,7 +254,7 @@ class RPMModel:
                 arrays[f"ee{i}_skeleton{p}"] = np.asarray(poly, float)
         for j, s in enumerate(self.shafts):
             arrays[f"shaft{j}_template"] = np.asarray(s.template, np.float32)
-        with atomic_path(base.with_suffix(".npz")) as tmp:
+        with atomic_path(npz) as tmp:
             write_npz(tmp, arrays)
         meta = {"format": FORMAT, "version": VERSION, "keypoint_names": list(self.keypoint_names),
                 "sbin": self.sbin, "n_levels": self.n_levels, "pad": list(self.pad), "pooling": dict(self.pooling),
@@ -231,8 +262,8 @@ class RPMModel:
                 "end_effectors": [{"resolution": int(e.resolution), "skeleton_polylines": len(e.skeleton)}
                                   for e in self.end_effectors],
                 "shafts": [{"angle": float(s.angle)} for s in self.shafts]}
-        write_json(base.with_suffix(".json"), meta)
-        return base.with_suffix(".npz"), base.with_suffix(".json")
+        write_json(jsn, meta)
+        return npz, jsn
 
 
 def _get(meta, key, kind, src):
@@ -250,7 +281,7 @@ def load_model(path) -> RPMModel:
     Parameters
     ----------
     path : str or Path
-        Model path; its last suffix, if any, is dropped, as in :meth:`RPMModel.save`.
+        Model path; a ``.npz`` or ``.json`` suffix is dropped, as in :meth:`RPMModel.save`.
 
     Returns
     -------
@@ -260,42 +291,64 @@ def load_model(path) -> RPMModel:
     ------
     InputError
         Naming the file and field, for a missing or corrupt file, another format or version, a missing
-        or mistyped field or array, or a model that fails :meth:`RPMModel.validate` or
-        :func:`surgvision.pose.pooling.check_pooling`.
+        or mistyped field or array, a field out of its range (``docs/formats.md``: ``sbin`` 2..64,
+        ``n_levels`` 1..100, ``pad`` 0..1000, ``resolution`` 0 or 1, ``skeleton_polylines``
+        0..100, ``stripe.width`` 1..100, shaft angles within ±7 rad), or a model that fails
+        :meth:`RPMModel.validate` or :func:`surgvision.pose.pooling.check_pooling`. An unknown key
+        is warned about (refused under ``--strict``).
     """
 
-    base = Path(path).with_suffix("")
-    jpath, npath = base.with_suffix(".json"), base.with_suffix(".npz")
+    npath, jpath = model_files(path)
     meta = read_meta(jpath, FORMAT, VERSION, "model")
-    names = tuple(_get(meta, "keypoint_names", list, jpath))
+    check_keys(meta, META_KEYS, jpath)
+    names = _get(meta, "keypoint_names", list, jpath)
+    for k, n in enumerate(names):
+        string(n, jpath, f"keypoint_names[{k}]")
+    if not names or len(set(names)) != len(names):
+        raise InputError("expected a non-empty list of unique names", jpath, "keypoint_names")
     ees = _get(meta, "end_effectors", list, jpath)
     shafts = _get(meta, "shafts", list, jpath)
+    sbin = integer(_get(meta, "sbin", int, jpath), jpath, "sbin", 2, 64)
+    n_levels = integer(_get(meta, "n_levels", int, jpath), jpath, "n_levels", 1, 100)
+    pad = _get(meta, "pad", list, jpath)
+    if len(pad) != 2:
+        raise InputError(f"expected [pad_y, pad_x], got {pad!r}", jpath, "pad")
+    pad = tuple(integer(p, jpath, f"pad[{k}]", 0, 1000) for k, p in enumerate(pad))
+    stripe = _get(meta, "stripe", dict, jpath)
+    check_keys(stripe, ("kind", "width"), jpath, "stripe")
+    string(stripe.get("kind", "rect"), jpath, "stripe.kind", ("rect", "circle"))
+    integer(stripe.get("width", 1), jpath, "stripe.width", 1, 100)
     arrays = read_npz(npath, "model")
 
     def arr(key):
         if key not in arrays:
             raise InputError("missing array", npath, key)
-        return arrays[key]
+        a = arrays[key]
+        if a.dtype.kind not in "iuf":
+            raise InputError(f"expected numbers, got dtype {a.dtype}", npath, key)
+        return a
 
     end_effectors = []
     for i, e in enumerate(ees):
-        if not isinstance(e, dict):
-            raise InputError("expected an object", jpath, f"end_effectors[{i}]")
-        n_sk = e.get("skeleton_polylines", 0)
+        f = f"end_effectors[{i}]"
+        mapping(e, jpath, f)
+        check_keys(e, ("resolution", "skeleton_polylines"), jpath, f)
+        n_sk = integer(e.get("skeleton_polylines", 0), jpath, f"{f}.skeleton_polylines", 0, 100)
+        res = integer(e.get("resolution", 0), jpath, f"{f}.resolution", min(RESOLUTIONS), max(RESOLUTIONS))
         end_effectors.append(EndEffector(arr(f"ee{i}_template").astype(np.float32), arr(f"ee{i}_anchors"),
                                          arr(f"ee{i}_keypoints"), [arr(f"ee{i}_skeleton{p}") for p in range(n_sk)],
-                                         int(e.get("resolution", 0))))
+                                         res))
     sh = []
     for j, s in enumerate(shafts):
-        if not isinstance(s, dict) or not isinstance(s.get("angle"), (int, float)):
-            raise InputError("expected {\"angle\": radians}", jpath, f"shafts[{j}]")
-        sh.append(Shaft(arr(f"shaft{j}_template").astype(np.float32), float(s["angle"])))
-    pad = _get(meta, "pad", list, jpath)
+        f = f"shafts[{j}]"
+        mapping(s, jpath, f, "{\"angle\": radians}")
+        check_keys(s, ("angle",), jpath, f)
+        sh.append(Shaft(arr(f"shaft{j}_template").astype(np.float32), number(s.get("angle"), jpath, f"{f}.angle",
+                                                                          -7.0, 7.0)))
     model = RPMModel.__new__(RPMModel)
-    model.__dict__.update(end_effectors=end_effectors, shafts=sh, bias=arr("bias"), keypoint_names=names,
-                          sbin=int(_get(meta, "sbin", int, jpath)), n_levels=int(_get(meta, "n_levels", int, jpath)),
-                          pad=tuple(int(p) for p in pad), pooling=_get(meta, "pooling", dict, jpath),
-                          stripe=_get(meta, "stripe", dict, jpath))
+    model.__dict__.update(end_effectors=end_effectors, shafts=sh, bias=arr("bias"), keypoint_names=tuple(names),
+                          sbin=sbin, n_levels=n_levels, pad=pad, pooling=_get(meta, "pooling", dict, jpath),
+                          stripe=stripe)
     model.validate(source=f"{jpath} / {npath.name}")
     check_pooling(model.pooling, jpath)
     return model

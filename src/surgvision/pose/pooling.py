@@ -39,6 +39,7 @@ import numpy as np
 from numba import njit, prange
 
 from surgvision.errors import InputError
+from surgvision.io.fields import check_keys
 
 RULES = ("partNbest", "Nbest", "mean", "Nmedian", "Nrandom")
 # entry-point ranges pooled in parallel; fixed, so results do not depend on the thread count
@@ -52,7 +53,7 @@ def check_pooling(cfg, source=None) -> dict:
     Parameters
     ----------
     cfg : dict
-        ``rule`` one of :data:`RULES`; ``n_best`` (``N``) and ``n_star`` (``N*``) positive integers, ``N``
+        ``rule`` one of :data:`RULES`; ``n_best`` (``N``) and ``n_star`` (``N*``) integers in 1..1000, ``N``
         a multiple of ``N*`` for partNbest; ``max_angle_deg`` optional, None or degrees in ``(0, 180]``.
     source : str or Path, optional
         The file named in the error.
@@ -69,12 +70,13 @@ def check_pooling(cfg, source=None) -> dict:
     """
     if not isinstance(cfg, dict):
         raise InputError("expected {rule, n_best, n_star}", source, "pooling")
+    check_keys(cfg, ("rule", "n_best", "n_star", "max_angle_deg"), source, "pooling")
     rule, n, ns = cfg.get("rule"), cfg.get("n_best"), cfg.get("n_star")
     if rule not in RULES:
         raise InputError(f"unknown pooling rule {rule!r}; one of {', '.join(RULES)}", source, "pooling.rule")
     for key, v in (("n_best", n), ("n_star", ns)):
-        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-            raise InputError(f"must be a positive integer, got {v!r}", source, f"pooling.{key}")
+        if not isinstance(v, int) or isinstance(v, bool) or not 1 <= v <= 1000:
+            raise InputError(f"must be an integer in [1, 1000], got {v!r}", source, f"pooling.{key}")
     if rule == "partNbest" and n % ns:
         raise InputError(f"n_best ({n}) must be a multiple of n_star ({ns})", source, "pooling")
     m = cfg.get("max_angle_deg")

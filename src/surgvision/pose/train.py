@@ -11,6 +11,7 @@ Why the learner is as it is, and the experiments behind it: ``docs/design/pose-l
 
 from __future__ import annotations
 
+import difflib
 import hashlib
 import json
 import time
@@ -22,7 +23,8 @@ import yaml
 
 from surgvision.batch import InProcess, TaskFailure
 from surgvision.errors import InputError
-from surgvision.io.atomic import atomic_path, write_json
+from surgvision.io.atomic import atomic_path, ensure_dir, write_json
+from surgvision.io.fields import boolean, integer, number
 from surgvision.io.jsonfile import read_json
 from surgvision.io.modelfile import write_npz
 from surgvision.log import logger, progress
@@ -31,13 +33,15 @@ from surgvision.pose import svm
 from surgvision.pose.annotations import read_training_annotations
 from surgvision.pose.examples import KP_NAMES, Positives, canonical_window, extract_positives
 from surgvision.pose.labels import assign_types, iir_smooth, shaft_keys
-from surgvision.pose.model import KEYPOINTS, EndEffector, RPMModel, Shaft
+from surgvision.pose.model import KEYPOINTS, EndEffector, RPMModel, Shaft, model_files
 from surgvision.pose.negatives import negative_images, random_negatives
 from surgvision.pose.regularise import READINGS, scale_vectors, shaft_masks, type_masks
 from surgvision.pose.trainplot import plot_curves, plot_templates
 
 STATE_VERSION = 1
 SOLVERS = ("dcd", "liblinear")
+#: augmentation rotations at most (every 0.1 degree of a full turn)
+MAX_ROTATIONS = 3600
 
 
 @dataclass
@@ -166,7 +170,9 @@ class TrainConfig:
             d = {("regularisation" if k == "regularization" else k): v for k, v in d.items()}
         for k in d:
             if k not in known:
-                raise InputError(f"unknown setting (known: {', '.join(known)})", source, str(k))
+                near = difflib.get_close_matches(str(k), list(known), n=1, cutoff=0.6)
+                hint = f"did you mean {near[0]!r}?" if near else f"known: {', '.join(known)}"
+                raise InputError(f"unknown setting ({hint})", source, str(k))
         cfg = cls()
         for k, v in d.items():
             default = getattr(cfg, k)
@@ -205,27 +211,36 @@ class TrainConfig:
         Raises
         ------
         InputError
-            For an unknown regularisation reading or solver, a non-positive size, cost, tolerance or
-            bin width, ``tau`` or ``iir_alpha`` outside ``(0, 1]``, negative ``mining_rounds`` or no
-            random or cached negatives.
+            Naming the field, for an unknown regularisation reading or solver, or a setting outside
+            its range (``docs/formats.md``): sizes and counts, costs and tolerances in
+            ``(0, 1e6]``, bin widths in ``(0, 360]``, ``tau``, ``iir_alpha`` and ``mask_share`` in
+            ``(0, 1]``, ``rotation_range_deg`` within ±720, ``rotation_step_deg`` in
+            ``[0.01, 360]`` and at most 3600 rotations.
         """
         if self.regularisation not in READINGS:
             raise InputError(f"must be one of {READINGS}", source, "regularisation")
         if self.solver not in SOLVERS:
             raise InputError(f"must be one of {SOLVERS}", source, "solver")
-        for k in ("sbin", "shaft_cells", "min_examples", "n_levels"):
-            if getattr(self, k) < 1 or (k == "sbin" and self.sbin < 2):
-                raise InputError("must be positive", source, k)
-        for k in ("c_pos", "c_neg", "bias_feature", "svm_tol", "rotation_step_deg", "forceps_bin_deg", "head_bin_deg",
-                  "shaft_bin_deg"):
-            if not getattr(self, k) > 0:
-                raise InputError("must be positive", source, k)
-        if not 0 < self.tau <= 1:
-            raise InputError("must be in (0, 1]", source, "tau")
-        if not 0 < self.iir_alpha <= 1:
-            raise InputError("must be in (0, 1]", source, "iir_alpha")
-        if self.mining_rounds < 0 or self.random_negatives < 1 or self.max_negatives < 1:
-            raise InputError("mining_rounds >= 0, random_negatives and max_negatives >= 1", source, "mining_rounds")
+        ints = {"sbin": (2, 64), "shaft_cells": (1, 64), "min_examples": (1, 10**6), "n_levels": (1, 100),
+                "random_negatives": (1, 10**7), "mining_rounds": (0, 1000), "max_negatives": (1, 10**7),
+                "mine_per_level": (1, 10**5), "max_negative_side": (16, 100_000), "seed": (0, 2**31 - 1)}
+        for k, (lo, hi) in ints.items():
+            integer(getattr(self, k), source, k, lo, hi)
+        if self.template_cells is not None:
+            integer(self.template_cells, source, "template_cells", 2, 256)
+        for k in ("c_pos", "c_neg", "bias_feature", "svm_tol"):
+            number(getattr(self, k), source, k, 0.0, 1e6, lo_open=True)
+        for k in ("forceps_bin_deg", "head_bin_deg", "shaft_bin_deg"):
+            number(getattr(self, k), source, k, 0.0, 360.0, lo_open=True)
+        for k in ("tau", "iir_alpha", "mask_share"):
+            number(getattr(self, k), source, k, 0.0, 1.0, lo_open=True)
+        for k in ("multiresolution", "flip"):
+            boolean(getattr(self, k), source, k)
+        a, b = (number(v, source, "rotation_range_deg", -720.0, 720.0) for v in self.rotation_range_deg)
+        step = number(self.rotation_step_deg, source, "rotation_step_deg", 0.01, 360.0)
+        if b >= a and (b - a) / step + 1 > MAX_ROTATIONS:
+            raise InputError(f"{int((b - a) / step) + 1} rotations from {a:g} to {b:g} degrees; at most "
+                             f"{MAX_ROTATIONS} (a larger rotation_step_deg)", source, "rotation_step_deg")
 
     def rotations(self) -> np.ndarray:
         """The augmentation rotations.
@@ -535,9 +550,10 @@ def train(coco_path, images_dir, out, negatives=None, config: TrainConfig | None
     cfg = config or TrainConfig()
     cfg.check()
     ex = executor or InProcess()
-    out = Path(out).with_suffix("")
-    run = Path(run_dir) if run_dir is not None else out.with_suffix(".run")
-    run.mkdir(parents=True, exist_ok=True)
+    npz_path, _ = model_files(out)
+    out = npz_path.with_suffix("")
+    run = Path(run_dir) if run_dir is not None else out.with_name(out.name + ".run")
+    ensure_dir(run)
     times = {}
     t0 = time.perf_counter()
     anns = read_training_annotations(coco_path, images_dir)
@@ -642,7 +658,7 @@ def train(coco_path, images_dir, out, negatives=None, config: TrainConfig | None
     report = {"config": cfg_doc, "times_s": times, "positives": int(len(lab.comp)), "end_effector_types": n_e,
               "shaft_types": n_s, "links": int(lab.links.sum()), "canonical_radius_px": can.radius,
               "template_cells": can.cells, "rounds": curves, "run_dir": str(run),
-              "model": str(out.with_suffix(".npz"))}
+              "model": str(npz_path)}
     write_json(run / "curves.json", report)
     if plots:
         plot_templates(model, counts, run / "templates.png")
