@@ -109,6 +109,39 @@ def test_a_killed_worker_does_not_stop_the_job(frames, model, tmp_path, monkeypa
     assert (tmp_path / "out.json").read_bytes() == (tmp_path / "ref.json").read_bytes()
 
 
+def test_the_only_worker_killed_the_model_is_scattered_again(frames, model, tmp_path, monkeypatch):
+    # one worker: the scattered model dies with it and its tasks are cancelled (FutureCancelledError)
+    import surgvision.pose.jobs as jobs
+    from surgvision.batch import DaskExecutor
+
+    monkeypatch.setattr(jobs, "CHUNK", 2)
+    root, ann = frames
+    jobs.detect_job(model, [root], tmp_path / "ref.json", gt=ann)
+    with DaskExecutor(workers=1) as ex:
+        done = {}
+
+        def run():
+            try:
+                done["s"] = jobs.detect_job(model, [root], tmp_path / "out.json", gt=ann, executor=ex)
+            except BaseException as e:  # noqa: BLE001 - reported below
+                done["error"] = e
+
+        th = threading.Thread(target=run)
+        th.start()
+        parts = tmp_path / "out.json.parts"
+        t0 = time.time()
+        while not list(parts.glob("task_*.json")) and time.time() - t0 < 60:
+            time.sleep(0.05)
+        try:
+            ex.client.run(os._exit, 1)
+        except Exception:  # the worker dies while answering: expected
+            pass
+        th.join(240)
+        assert not th.is_alive() and "error" not in done, done.get("error")
+        assert done["s"]["frames"] == 24
+    assert (tmp_path / "out.json").read_bytes() == (tmp_path / "ref.json").read_bytes()
+
+
 def test_interrupted_detection_resumes_without_duplicates(frames, model, tmp_path, monkeypatch):
     import surgvision.pose.jobs as jobs
 

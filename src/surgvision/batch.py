@@ -3,9 +3,11 @@
 Tasks are independent (chunks of frames, one capture, one negative image). An executor maps a
 module-level function over the items with an optional ``shared`` object (a model) that a cluster
 receives once (scattered to every worker), not with every task; results come back in input order.
-A task that fails on bad input (:class:`surgvision.errors.SurgvisionError`) returns a
-:class:`TaskFailure` naming its item and the job goes on; a worker that dies is retried by Dask
-(``retries``). One progress bar counts finished tasks either way.
+A task that fails on bad input (:class:`surgvision.errors.SurgvisionError`) or on a file system
+error returns a :class:`TaskFailure` naming its item and the job goes on; a worker that dies is
+retried by Dask (``retries``), and when the shared object was lost with it (a cluster of one
+worker) it is scattered again and the cancelled tasks resubmitted (``rescatters``). One progress
+bar counts finished tasks either way.
 
 Dask is an optional extra (``pip install "surgvision[dask]"``); asking for a cluster without it
 raises a clear :class:`InputError`.
@@ -35,6 +37,9 @@ def _run(fn, item, shared):
         return fn(item, shared)
     except SurgvisionError as e:
         return TaskFailure(str(item), str(e))
+    except OSError as e:  # the file system refused (a full disk, permissions): the task's failure, in one line
+        where = f"{e.filename}: " if e.filename else ""
+        return TaskFailure(str(item), f"{where}{e.strerror or e}")
 
 
 class InProcess:
@@ -60,13 +65,15 @@ class InProcess:
 class DaskExecutor(InProcess):
     """Tasks on a Dask cluster: a local one with ``workers`` processes, or the one at ``scheduler``."""
 
-    def __init__(self, workers: int | None = None, scheduler: str | None = None, retries: int = 2):
+    def __init__(self, workers: int | None = None, scheduler: str | None = None, retries: int = 2,
+                 rescatters: int = 3):
         try:
             from dask.distributed import Client, LocalCluster
         except ImportError:
             raise InputError('a Dask cluster needs the optional extra: pip install "surgvision[dask]"',
                              field="workers, scheduler") from None
         self.retries = retries
+        self.rescatters = rescatters
         self._cluster = None
         if scheduler:
             try:
@@ -90,13 +97,31 @@ class DaskExecutor(InProcess):
         items = list(items)
         if not items:
             return []
-        shared_f = self._scatter(shared) if shared is not None else None
-        futures = [self.client.submit(_run, fn, it, shared_f, retries=self.retries, pure=False) for it in items]
-        index = {f.key: k for k, f in enumerate(futures)}
         out = [None] * len(items)
-        bar = progress(as_completed(futures), desc, total=len(items), enabled=show_progress)
-        for f in bar:
-            out[index[f.key]] = f.result()
+        pending = list(range(len(items)))
+        with progress(None, desc, total=len(items), enabled=show_progress) as bar:
+            for attempt in range(self.rescatters + 1):
+                # the shared object lives on the workers only: when the last one holding it dies, the
+                # tasks that need it are cancelled, so it is scattered again and those tasks resubmitted
+                shared_f = self._scatter(shared) if shared is not None else None
+                futures = {self.client.submit(_run, fn, items[k], shared_f, retries=self.retries, pure=False): k
+                           for k in pending}
+                lost = []
+                for f in as_completed(list(futures)):
+                    k = futures[f]
+                    try:
+                        out[k] = f.result()
+                    except _cancelled_errors():
+                        lost.append(k)
+                        continue
+                    bar.update(1)
+                if not lost:
+                    return out
+                if attempt == self.rescatters:
+                    raise InputError(f"{len(lost)} task(s) were lost {self.rescatters + 1} times with the workers "
+                                     "that ran them; run again to resume", field="workers")
+                self.client.wait_for_workers(1, timeout=120)
+                pending = sorted(lost)
         return out
 
     def _scatter(self, shared):
@@ -117,6 +142,20 @@ class DaskExecutor(InProcess):
         self.client.close()
         if self._cluster is not None:
             self._cluster.close()
+
+
+def _cancelled_errors() -> tuple:
+    """The exceptions of a future whose inputs were lost with a worker (Dask cancels it)."""
+    import asyncio
+    import concurrent.futures
+
+    errors = [asyncio.CancelledError, concurrent.futures.CancelledError]
+    try:
+        from distributed.client import FutureCancelledError
+        errors.append(FutureCancelledError)
+    except ImportError:  # older distributed raise CancelledError itself
+        pass
+    return tuple(errors)
 
 
 def get_executor(workers: int | None = None, scheduler: str | None = None):

@@ -18,6 +18,8 @@ from surgvision.cli._common import with_flags
 from surgvision.errors import InputError, SurgvisionError
 from surgvision.log import setup_logging
 
+STRICT_ENV = "SURGVISION_STRICT"  # surgvision.io.fields.STRICT_ENV (not imported: --help stays fast)
+
 # fields of library errors about arguments (no file) -> the flags that set them
 FLAGS = {"workers": "--workers", "scheduler": "--scheduler", "instruments": "--instruments",
          "per_image": "--per-image", "profile": "--profile", "images": "--images", "poses": "--poses",
@@ -29,6 +31,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="surgvision", description="Surgical instrument detection and pose.")
     p.add_argument("--version", action="version", version=f"surgvision {__version__}")
     p.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
+    p.add_argument("--strict", action="store_true",
+                   help="refuse unknown (e.g. misspelt) keys in input files instead of warning about them")
     sub = p.add_subparsers(dest="task", metavar="TASK")
     demo.register(sub)
     table.register(sub)
@@ -46,6 +50,12 @@ def main(argv=None) -> int:
         sub = {"table": "table", "bench": "bench", "pose": "pose"}.get(getattr(args, "task", None))
         parser.parse_args(([sub] if sub else []) + ["--help"])
         return 2
+    # native libraries (OpenCV, libpng, ffmpeg) print warnings of their own: ours are the one line
+    os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
+    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
+    saved_strict = os.environ.get(STRICT_ENV)
+    if args.strict:  # an environment variable, so that Dask workers started by the verb see it too
+        os.environ[STRICT_ENV] = "1"
     try:
         return args.func(args)
     except SurgvisionError as e:
@@ -59,7 +69,16 @@ def main(argv=None) -> int:
     except BrokenPipeError:  # output piped into `head` and the like: stop quietly, as Unix tools do
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
-
+    except OSError as e:  # the file system said no (full disk, permissions): one line, not a traceback
+        where = f"{e.filename}: " if e.filename else ""
+        print(f"surgvision: error: {where}{e.strerror or e}", file=sys.stderr)
+        return 2
+    finally:
+        if args.strict:
+            if saved_strict is None:
+                os.environ.pop(STRICT_ENV, None)
+            else:
+                os.environ[STRICT_ENV] = saved_strict
 
 if __name__ == "__main__":
     sys.exit(main())
