@@ -298,3 +298,22 @@ def test_the_shipped_lapa_config_is_the_benchmark_s():
 
     shipped = read_config(Path(__file__).parents[1] / "configs" / "sznitman2012.yaml")
     assert shipped.to_dict() == TrainConfig.from_mapping(LAPA_CONFIG).to_dict()
+
+
+@pytest.mark.parametrize("ann_kw,image_name,field", [
+    ({}, "../f.png", "images[0].file_name"),  # outside --images, though the file exists
+    ({"id": "seven"}, "f.png", "annotations[0].id"),
+    ({"track_id": True}, "f.png", "annotations[0].track_id"),
+    ({"scale": 1e300, "shaft_angle": 0.5}, "f.png", "annotations[0].scale"),
+    ({"shaft_angle": "0.5"}, "f.png", "annotations[0].shaft_angle"),
+])
+def test_mistyped_or_escaping_annotation_fields_are_named(tmp_path, ann_kw, image_name, field):
+    from surgvision.pose.annotations import read_training_annotations
+
+    sub = tmp_path / "frames"
+    sub.mkdir()
+    _coco(tmp_path)  # f.png beside the frames folder: reachable only by climbing out of it
+    _coco(sub, ann_kw, image_name=image_name)
+    with pytest.raises(InputError) as e:
+        read_training_annotations(sub / "a.json", sub)
+    assert e.value.field == field

@@ -57,14 +57,17 @@ from surgvision.detection.instances import Instances
 from surgvision.errors import InputError
 from surgvision.features.fhog import fhog
 from surgvision.io.atomic import atomic_path, ensure_dir, write_json
+from surgvision.io.fields import check_keys, integer, number
 from surgvision.io.images import is_black, read_mask, read_rgb
-from surgvision.io.modelfile import read_class_names, read_meta, read_npz, write_npz
+from surgvision.io.modelfile import model_paths, read_class_names, read_meta, read_npz, write_npz
 from surgvision.log import logger
 from surgvision.log import progress as progress_
 
 FORMAT = "surgvision-classical-detector"
 VERSION = 3  # 2: a second head for instances cut by the image frame, two alignments; 3: border ensemble
 CROP = (48, 160)
+META_KEYS = ("format", "version", "backend", "class_names", "min_area", "threshold", "border_members", "crop",
+             "training")
 MEDIAN_KERNEL = 31  # cells of the 4x-reduced image: ~120 px
 # step 5: a head for instances inside the view and one for instances cut by its frame; step 7: the
 # border head is an ensemble. A model's head axis is [interior, border member 1, ..., member K].
@@ -767,18 +770,18 @@ class ClassicalDetector:
         tuple of Path
             ``(npz, json)`` paths written.
         """
-        base = Path(path).with_suffix("")
-        ensure_dir(base.parent)
-        with atomic_path(base.with_suffix(".npz")) as tmp:
+        npz, jsn = model_paths(path, ".npz", ".json")
+        ensure_dir(npz.parent)
+        with atomic_path(npz) as tmp:
             write_npz(tmp, {"mean": self.mean, "scale": self.scale,
                             "coef": self.coef, "intercept": self.intercept})
-        write_json(base.with_suffix(".json"), {"format": FORMAT, "version": VERSION, "backend": "classical",
+        write_json(jsn, {"format": FORMAT, "version": VERSION, "backend": "classical",
                                                "class_names": self.class_names, "min_area": self.min_area,
                                                "threshold": self.threshold, "border_members": self.border_members,
                                                "crop": list(CROP),
                                                "training": {k: v for k, v in getattr(self, "stats", {}).items()
                                                             if k != "seconds"}})
-        return base.with_suffix(".npz"), base.with_suffix(".json")
+        return npz, jsn
 
 
 def unique_scores(P, demote: float = 0.5) -> np.ndarray:
@@ -829,27 +832,23 @@ def load_classical(path) -> ClassicalDetector:
         other than :data:`CROP`, a missing or non-finite array, or arrays whose shapes do not fit the
         class names, alignments and border members.
     """
-    base = Path(path).with_suffix("")
-    jpath, npath = base.with_suffix(".json"), base.with_suffix(".npz")
+    jpath, npath = model_paths(path, ".json", ".npz")
     meta = read_meta(jpath, FORMAT, VERSION, "detector")
+    check_keys(meta, META_KEYS, jpath)
     names = read_class_names(meta, jpath)
-    area = meta.get("min_area")
-    if not isinstance(area, int) or isinstance(area, bool) or area < 1:
-        raise InputError(f"must be a positive integer, got {area!r}", jpath, "min_area")
+    area = integer(meta.get("min_area"), jpath, "min_area", 1, 10**7)
     if meta.get("crop") != list(CROP):
         raise InputError(f"crop {meta.get('crop')!r}; this surgvision uses {list(CROP)}", jpath, "crop")
     arrays = read_npz(npath, "detector")
-    thr = meta.get("threshold")
-    if not isinstance(thr, (int, float)) or isinstance(thr, bool) or not np.isfinite(thr) or thr <= 0:
-        raise InputError(f"must be a positive number, got {thr!r}", jpath, "threshold")
+    thr = number(meta.get("threshold"), jpath, "threshold", 0.0, 1000.0, lo_open=True)
     for key in ("mean", "scale", "coef", "intercept"):
         if key not in arrays:
             raise InputError("missing array", npath, key)
+        if arrays[key].dtype.kind not in "iuf":
+            raise InputError(f"expected numbers, got dtype {arrays[key].dtype}", npath, key)
         if not np.all(np.isfinite(arrays[key])):
             raise InputError("non-finite values", npath, key)
-    members = meta.get("border_members")
-    if not isinstance(members, int) or isinstance(members, bool) or members < 1:
-        raise InputError(f"must be a positive integer, got {members!r}", jpath, "border_members")
+    members = integer(meta.get("border_members"), jpath, "border_members", 1, 100)
     n, a, k = len(names) + 1, len(ALIGNMENTS), 1 + members
     d = arrays["mean"].shape
     if (len(d) != 3 or d[:2] != (a, k) or arrays["scale"].shape != d or arrays["coef"].shape != (a, k, n, d[2])

@@ -21,6 +21,7 @@ from surgvision.detection.datasets import labelled_samples, list_singles
 from surgvision.detection.instances import Instances
 from surgvision.errors import InputError
 from surgvision.io.jsonfile import read_json
+from surgvision.io.modelfile import model_paths
 
 BACKENDS = ("classical", "maskrcnn")
 
@@ -120,7 +121,7 @@ def train_detector(data, backend: str = "classical", out=None, seed: int = 0, sh
         return maskrcnn.train_maskrcnn(root, out, cfg, val=val, show_progress=show_progress, max_steps=max_steps)
     if options:
         raise InputError(f"{', '.join(sorted(options))}: only for the maskrcnn backend", field="backend")
-    cache = None if out is None else Path(out).with_suffix(".cache")
+    cache = None if out is None else model_paths(out, ".cache")[0]
     if (root / "masks").is_dir() and not (root / "inst_00").is_dir():
         samples, backgrounds, names = labelled_samples(root)
         det = ClassicalDetector(names).fit_samples(samples, backgrounds, seed=seed, show_progress=show_progress, cache=cache)
@@ -150,7 +151,7 @@ def resolve_model(path) -> Path:
     p = Path(path)
     if p.is_dir() and (p / "model.json").is_file():
         return p / "model"
-    return p.with_suffix("") if p.suffix in (".json", ".npz", ".pt") else p
+    return model_paths(p)[0]
 
 
 def load_detector(path) -> Detector:

@@ -38,7 +38,7 @@ from surgvision.errors import InputError
 from surgvision.io.atomic import atomic_path, ensure_dir, write_json
 from surgvision.io.figures import pyplot, save_figure
 from surgvision.io.jsonfile import read_json
-from surgvision.io.modelfile import read_class_names, read_meta
+from surgvision.io.modelfile import model_paths, read_class_names, read_meta
 from surgvision.log import logger
 from surgvision.log import progress as bar
 
@@ -429,15 +429,15 @@ class MaskRCNNDetector:
             ``(pt, json)`` paths written.
         """
         torch, _ = require_torch()
-        base = Path(path).with_suffix("")
-        ensure_dir(base.parent)
-        with atomic_path(base.with_suffix(".pt")) as tmp:
+        ppath, jpath = model_paths(path, ".pt", ".json")
+        ensure_dir(ppath.parent)
+        with atomic_path(ppath) as tmp:
             torch.save({k: v.detach().cpu() for k, v in self.model.state_dict().items()}, tmp)
-        write_json(base.with_suffix(".json"), {
+        write_json(jpath, {
             "format": FORMAT, "version": VERSION, "backend": "maskrcnn", "class_names": self.class_names,
             "architecture": self.cfg.architecture(len(self.class_names)), "config": asdict(self.cfg),
             "training": {k: v for k, v in self.stats.items() if k != "seconds_this_call"}})
-        return base.with_suffix(".pt"), base.with_suffix(".json")
+        return ppath, jpath
 
 
 def _torch_load(path, what: str):
@@ -486,8 +486,7 @@ def load_maskrcnn(path, device: str | None = None) -> MaskRCNNDetector:
         A missing, unreadable or truncated file, another format or version, a configuration that
         fails :meth:`MaskRCNNConfig.from_dict`, or weights of another architecture.
     """
-    base = Path(path).with_suffix("")
-    jpath, ppath = base.with_suffix(".json"), base.with_suffix(".pt")
+    jpath, ppath = model_paths(path, ".json", ".pt")
     meta = read_meta(jpath, FORMAT, VERSION, "detector")
     names = read_class_names(meta, jpath)
     cfg = MaskRCNNConfig.from_dict(meta.get("config"), jpath)

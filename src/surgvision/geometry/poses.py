@@ -286,7 +286,8 @@ def read_pose_array(path) -> np.ndarray:
     Raises
     ------
     InputError
-        The file is missing, unreadable or corrupt, or the array is not ``N x 6``.
+        The file is missing, unreadable or corrupt (an ``.npz`` included), or the array is not an
+        ``N x 6`` array of numbers.
     """
     try:
         arr = np.load(path, allow_pickle=False)
@@ -294,6 +295,9 @@ def read_pose_array(path) -> np.ndarray:
         raise InputError("pose file not found", source=path) from None
     except (ValueError, OSError, EOFError) as e:
         raise InputError(f"cannot read poses: {e}", source=path) from None
+    if not isinstance(arr, np.ndarray) or arr.dtype.kind not in "iuf":  # strings, objects: not poses
+        raise InputError(f"expected an N x 6 array of numbers, got dtype {getattr(arr, 'dtype', type(arr))}",
+                         source=path)
     if arr.ndim != 2 or arr.shape[1] != 6:
         raise InputError(f"expected N x 6 poses, got shape {arr.shape}", source=path)
     return arr.astype(float)

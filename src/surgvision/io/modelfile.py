@@ -5,11 +5,45 @@ from __future__ import annotations
 import io
 import zipfile
 import zlib
+from pathlib import Path
 
 import numpy as np
 
 from surgvision.errors import InputError
 from surgvision.io.jsonfile import read_json
+
+#: the suffixes of model files, dropped from a model path given with one of them
+MODEL_SUFFIXES = (".json", ".npz", ".pt")
+
+
+def model_paths(path, *suffixes: str) -> list:
+    """The files of a model path given as ``NAME`` or ``NAME`` + one of :data:`MODEL_SUFFIXES`.
+
+    Only those suffixes are dropped, so a model named ``m.v2`` is ``m.v2.json`` + ``m.v2.npz``
+    (``Path.with_suffix("")`` would make it ``m.*``).
+
+    Parameters
+    ----------
+    path : str or Path
+        The model path.
+    *suffixes : str
+        The suffixes wanted, e.g. ``".npz", ".json"``; none gives the bare name.
+
+    Returns
+    -------
+    list of Path
+        ``NAME + suffix`` for each suffix, or ``[NAME]``.
+
+    Examples
+    --------
+    >>> [p.name for p in model_paths("runs/m.v2", ".npz", ".json")]
+    ['m.v2.npz', 'm.v2.json']
+    >>> [p.name for p in model_paths("m.json")]
+    ['m']
+    """
+    p = Path(path)
+    base = p.with_suffix("") if p.suffix in MODEL_SUFFIXES else p
+    return [base.with_name(base.name + s) for s in suffixes] if suffixes else [base]
 
 
 def write_npz(path, arrays: dict) -> None:

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from surgvision.errors import InputError
+from surgvision.io.fields import array, integer, mapping, number, path_inside, string
 from surgvision.io.jsonfile import read_json
 
 EE_NAMES = ("left_tip", "right_tip", "head")
@@ -96,7 +97,10 @@ def read_training_annotations(coco_path, images_dir) -> list[ToolAnnotation]:
         keypoints are not ``3 K`` finite numbers or lie outside the image, which has no labelled
         centre, no shaft direction (neither ``shaft_angle`` nor a labelled ``shaft_begin``) or
         nothing to size its window (no tip, head or positive ``scale``), or for a file without
-        annotated tools.
+        annotated tools; for a mistyped or out-of-range field (ids, ``width``, ``height``,
+        ``track_id``, keypoints within ±1e6 px, ``shaft_angle`` within ±7 rad, ``scale`` in
+        ``[0, 1e5]`` px), two images with one id, or a ``file_name`` that leads outside
+        ``images_dir``.
     """
     coco_path, images_dir = Path(coco_path), Path(images_dir)
     doc = read_json(coco_path, "COCO keypoints")
@@ -112,24 +116,35 @@ def read_training_annotations(coco_path, images_dir) -> list[ToolAnnotation]:
     for n, im in enumerate(doc["images"]):
         if not isinstance(im, dict) or not isinstance(im.get("id"), int) or not isinstance(im.get("file_name"), str):
             raise InputError("expected {id: int, file_name: str, width, height}", coco_path, f"images[{n}]")
-        images[im["id"]] = im
+        iid = integer(im["id"], coco_path, f"images[{n}].id")
+        if iid in images:
+            raise InputError(f"duplicate image id {iid}", coco_path, f"images[{n}].id")
+        for key in ("width", "height"):
+            if im.get(key) is not None:
+                integer(im[key], coco_path, f"images[{n}].{key}", 1, 100_000)
+        if im.get("sequence") is not None:
+            string(im["sequence"], coco_path, f"images[{n}].sequence", empty=True)
+        # the frames must lie below --images: an annotation file must not make us read elsewhere
+        im = dict(im, _path=path_inside(images_dir, im["file_name"], coco_path, f"images[{n}].file_name"))
+        images[iid] = im
     out, rank = [], {}
     for n, a in enumerate(doc["annotations"]):
         f = f"annotations[{n}]"
-        if not isinstance(a, dict) or a.get("image_id") not in images:
-            raise InputError(f"image_id {a.get('image_id') if isinstance(a, dict) else a!r} is not in images",
-                             coco_path, f"{f}.image_id")
+        mapping(a, coco_path, f)
+        if isinstance(a.get("image_id"), bool) or a.get("image_id") not in images:
+            raise InputError(f"image_id {a.get('image_id')!r} is not in images", coco_path, f"{f}.image_id")
+        ann_id = integer(a["id"], coco_path, f"{f}.id") if "id" in a else n
+        if a.get("track_id") is not None:
+            integer(a["track_id"], coco_path, f"{f}.track_id", 0)
         im = images[a["image_id"]]
-        path = images_dir / im["file_name"]
+        path = im["_path"]
         if not path.is_file():
             raise InputError(f"annotation {a.get('id', n)} refers to a missing image {im['file_name']!r}",
                              coco_path, f"{f}.image_id")
         k = a.get("keypoints")
         if not isinstance(k, list) or len(k) != 3 * len(names) or not all(_num(v) for v in k):
             raise InputError(f"expected {3 * len(names)} keypoint numbers", coco_path, f"{f}.keypoints")
-        kp = np.asarray(k, float).reshape(-1, 3)
-        if not np.all(np.isfinite(kp)):
-            raise InputError("keypoints must be finite", coco_path, f"{f}.keypoints")
+        kp = array(k, (len(k),), coco_path, f"{f}.keypoints", -1e6, 1e6).reshape(-1, 3)
         W, H = im.get("width"), im.get("height")
         lab = {nm: kp[i, :2] for i, nm in enumerate(names) if kp[i, 2] > 0}
         if _num(W) and _num(H):
@@ -140,8 +155,8 @@ def read_training_annotations(coco_path, images_dir) -> list[ToolAnnotation]:
         if "center" not in lab:
             raise InputError("the tool centre is not labelled", coco_path, f"{f}.keypoints")
         c = lab["center"]
-        if _num(a.get("shaft_angle")) and np.isfinite(a["shaft_angle"]):
-            angle = float(a["shaft_angle"])
+        if a.get("shaft_angle") is not None:
+            angle = number(a["shaft_angle"], coco_path, f"{f}.shaft_angle", -7.0, 7.0)
         elif "shaft_begin" in lab and np.hypot(*(lab["shaft_begin"] - c)) > 0:
             d = lab["shaft_begin"] - c
             angle = float(np.arctan2(d[1], d[0]))
@@ -150,7 +165,7 @@ def read_training_annotations(coco_path, images_dir) -> list[ToolAnnotation]:
         pts = {nm: lab[nm] for nm in EE_NAMES if nm in lab}
         if pts:
             radius = max(float(np.hypot(*(p - c))) for p in pts.values())
-        elif _num(a.get("scale")) and np.isfinite(a["scale"]) and a["scale"] > 0:
+        elif a.get("scale") is not None and number(a["scale"], coco_path, f"{f}.scale", 0.0, 1e5) > 0:
             radius = float(a["scale"])
         else:
             raise InputError("no tip, head or scale to size the end-effector window", coco_path, f)
@@ -158,9 +173,9 @@ def read_training_annotations(coco_path, images_dir) -> list[ToolAnnotation]:
             raise InputError("the end-effector keypoints coincide with the centre", coco_path, f"{f}.keypoints")
         r = rank.get(a["image_id"], 0)
         rank[a["image_id"]] = r + 1
-        track = a["track_id"] if isinstance(a.get("track_id"), int) else r
+        track = a["track_id"] if a.get("track_id") is not None else r
         seq = im.get("sequence", "")
-        out.append(ToolAnnotation(path, a["image_id"], int(a.get("id", n)), c.copy(), angle, radius, pts,
+        out.append(ToolAnnotation(path, a["image_id"], ann_id, c.copy(), angle, radius, pts,
                                   lab.get("shaft_begin"), str(seq), int(track)))
     if not out:
         raise InputError("no annotated tools", source=coco_path)

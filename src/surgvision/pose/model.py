@@ -16,7 +16,7 @@ import numpy as np
 from surgvision.errors import InputError
 from surgvision.io.atomic import atomic_path, write_json
 from surgvision.io.fields import check_keys, integer, mapping, number, string
-from surgvision.io.modelfile import read_meta, read_npz, write_npz
+from surgvision.io.modelfile import model_paths, read_meta, read_npz, write_npz
 from surgvision.pose.detect import detect as detect_tools
 from surgvision.pose.pooling import check_pooling
 
@@ -30,9 +30,9 @@ RESOLUTIONS = (0, 1)
 
 
 def model_files(path) -> tuple[Path, Path]:
-    """``(NAME.npz, NAME.json)`` of a model path given as ``NAME``, ``NAME.npz`` or ``NAME.json``.
-
-    Only those two suffixes are dropped, so a model named ``m.v2`` is ``m.v2.npz`` + ``m.v2.json``.
+    """``(NAME.npz, NAME.json)`` of a model path given as ``NAME``, ``NAME.npz`` or ``NAME.json``
+    (:func:`surgvision.io.modelfile.model_paths`: a model named ``m.v2`` is ``m.v2.npz`` +
+    ``m.v2.json``).
 
     Parameters
     ----------
@@ -41,17 +41,9 @@ def model_files(path) -> tuple[Path, Path]:
     Returns
     -------
     npz, json : Path
-
-    Examples
-    --------
-    >>> [p.name for p in model_files("runs/m.v2")]
-    ['m.v2.npz', 'm.v2.json']
-    >>> [p.name for p in model_files("m.json")]
-    ['m.npz', 'm.json']
     """
-    p = Path(path)
-    base = p.with_suffix("") if p.suffix in (".npz", ".json") else p
-    return base.with_name(base.name + ".npz"), base.with_name(base.name + ".json")
+    npz, jsn = model_paths(path, ".npz", ".json")
+    return npz, jsn
 
 
 @dataclass
