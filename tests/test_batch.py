@@ -80,33 +80,41 @@ def test_corrupt_frame_is_reported_and_the_rest_done(frames, model, cluster, tmp
     assert [im["file_name"] for im in doc["images"]] == [f"frame_00000{k}.png" for k in (0, 1, 3, 4)]
 
 
+def _detect_and_kill_a_worker(jobs, model, root, ann, tmp_path, ex, only_worker: bool):
+    """Run a detection job on ``ex`` and kill a worker once the first task is saved; the job must
+    finish and give the bytes of an in-process run."""
+    jobs.detect_job(model, [root], tmp_path / "ref.json", gt=ann)
+    done = {}
+
+    def run():
+        try:
+            done["s"] = jobs.detect_job(model, [root], tmp_path / "out.json", gt=ann, executor=ex)
+        except BaseException as e:  # noqa: BLE001 - reported below
+            done["error"] = e
+
+    th = threading.Thread(target=run)
+    th.start()
+    parts = tmp_path / "out.json.parts"
+    t0 = time.time()
+    while not list(parts.glob("task_*.json")) and time.time() - t0 < 60:
+        time.sleep(0.05)
+    victims = None if only_worker else [sorted(ex.client.scheduler_info()["workers"])[0]]
+    try:
+        ex.client.run(os._exit, 1, workers=victims)
+    except Exception:  # the worker dies while answering: expected
+        pass
+    th.join(240)
+    assert not th.is_alive() and "error" not in done, done.get("error")
+    assert done["s"]["frames"] == 24
+    assert (tmp_path / "out.json").read_bytes() == (tmp_path / "ref.json").read_bytes()
+
+
 def test_a_killed_worker_does_not_stop_the_job(frames, model, tmp_path, monkeypatch, cluster):
+    # the nanny restarts the killed worker; Dask reruns its lost tasks elsewhere
     import surgvision.pose.jobs as jobs
 
     monkeypatch.setattr(jobs, "CHUNK", 2)
-    root, ann = frames
-    jobs.detect_job(model, [root], tmp_path / "ref.json", gt=ann)
-    ex = cluster
-    if True:  # the nanny restarts the killed worker; Dask reruns its lost tasks elsewhere
-        done = {}
-
-        def run():
-            done["s"] = jobs.detect_job(model, [root], tmp_path / "out.json", gt=ann, executor=ex)
-
-        th = threading.Thread(target=run)
-        th.start()
-        parts = tmp_path / "out.json.parts"
-        t0 = time.time()
-        while not list(parts.glob("task_*.json")) and time.time() - t0 < 60:
-            time.sleep(0.05)
-        victim = sorted(ex.client.scheduler_info()["workers"])[0]
-        try:
-            ex.client.run(os._exit, 1, workers=[victim])
-        except Exception:  # the worker dies while answering: expected
-            pass
-        th.join(180)
-        assert not th.is_alive() and done["s"]["frames"] == 24
-    assert (tmp_path / "out.json").read_bytes() == (tmp_path / "ref.json").read_bytes()
+    _detect_and_kill_a_worker(jobs, model, *frames, tmp_path, cluster, only_worker=False)
 
 
 def test_the_only_worker_killed_the_model_is_scattered_again(frames, model, tmp_path, monkeypatch):
@@ -115,31 +123,8 @@ def test_the_only_worker_killed_the_model_is_scattered_again(frames, model, tmp_
     from surgvision.batch import DaskExecutor
 
     monkeypatch.setattr(jobs, "CHUNK", 2)
-    root, ann = frames
-    jobs.detect_job(model, [root], tmp_path / "ref.json", gt=ann)
     with DaskExecutor(workers=1) as ex:
-        done = {}
-
-        def run():
-            try:
-                done["s"] = jobs.detect_job(model, [root], tmp_path / "out.json", gt=ann, executor=ex)
-            except BaseException as e:  # noqa: BLE001 - reported below
-                done["error"] = e
-
-        th = threading.Thread(target=run)
-        th.start()
-        parts = tmp_path / "out.json.parts"
-        t0 = time.time()
-        while not list(parts.glob("task_*.json")) and time.time() - t0 < 60:
-            time.sleep(0.05)
-        try:
-            ex.client.run(os._exit, 1)
-        except Exception:  # the worker dies while answering: expected
-            pass
-        th.join(240)
-        assert not th.is_alive() and "error" not in done, done.get("error")
-        assert done["s"]["frames"] == 24
-    assert (tmp_path / "out.json").read_bytes() == (tmp_path / "ref.json").read_bytes()
+        _detect_and_kill_a_worker(jobs, model, *frames, tmp_path, ex, only_worker=True)
 
 
 def test_interrupted_detection_resumes_without_duplicates(frames, model, tmp_path, monkeypatch):
