@@ -66,13 +66,19 @@ def make_capture(root: Path) -> Path:
         feats.append({"type": "Feature", "properties": {"kind": "ground_truth", "class": CLASSES[c]},
                       "geometry": {"type": "Polygon", "coordinates": [ring]}})
     (root / "gt.geojson").write_text(json.dumps({"type": "FeatureCollection", "features": feats}))
+    anns = [dict(r, id=k + 1, iscrowd=0, area=1) for k, r in enumerate(preds) if r["image_id"] == 1]
+    for a in anns:
+        del a["score"]
+    (root / "gt_coco.json").write_text(json.dumps({
+        "images": [{"id": 1, "width": W, "height": H, "file_name": "rgb/view_1.png"}], "annotations": anns,
+        "categories": [{"id": k + 1, "name": c} for k, c in enumerate(CLASSES)]}))
     doc = {"format": "surgvision.capture", "version": 1, "name": "tiny", "pose_convention": "xyzabc_zyx_mm_rad",
            "intrinsics": {"fx": 60.0, "fy": 60.0, "cx": 32.0, "cy": 24.0, "width": W, "height": H},
            "cam2ee": np.eye(4).tolist(), "classes": CLASSES,
            "table_plane": {"normal": [0.0, 0.0, 1.0], "offset": 0.0}, "depth_scale_mm": 0.1,
            "views": [{"id": 1, "pose": [0.0, 0.0, 500.0, 0.0, 3.141592654, 0.0], "xyz": "xyz/view_1.npy"},
                      {"id": 2, "pose": [0.0, 0.0, 500.0, 0.0, 3.141592654, 0.0], "depth": "depth/view_2.png"}],
-           "predictions": "predictions.json", "ground_truth": {"location_map": "gt.geojson"}}
+           "predictions": "predictions.json", "ground_truth": {"location_map": "gt.geojson", "coco": "gt_coco.json"}}
     (root / "capture.json").write_text(json.dumps(doc, indent=1))
     return root
 
@@ -234,7 +240,24 @@ def test_mutated_capture_json(base, tmp_path, capfd, data):
         assert all(ln.startswith("WARNING: ") for ln in err.splitlines() if ln.strip()), err
 
 
-FILES = ["capture.json", "predictions.json", "gt.geojson", "xyz/view_1.npy", "depth/view_2.png"]
+@SETTINGS
+@given(data=st.data(), name=st.sampled_from(["predictions.json", "gt.geojson", "gt_coco.json"]))
+def test_mutated_predictions_and_ground_truth(base, tmp_path, capfd, data, name):
+    cap, out, snapshot = _fresh(base, tmp_path)
+    doc = json.loads((cap / name).read_text())
+    (cap / name).write_text(json.dumps(apply(doc, data.draw(mutations(doc), label="edits"))))
+    capfd.readouterr()
+    kind = "coco" if name == "gt_coco.json" else "location_map"
+    rc = main(["--strict", "table", "evaluate", str(cap), "--out", str(out / "eval"), "--gt", kind])
+    err = capfd.readouterr().err
+    hypothesis.event(f"{name}: exit {rc}")
+    shutil.rmtree(out / "eval", ignore_errors=True)
+    check_run(rc, err, cap, out, snapshot)
+    if rc == 2:
+        assert name in err, err
+
+
+FILES = ["capture.json", "predictions.json", "gt.geojson", "gt_coco.json", "xyz/view_1.npy", "depth/view_2.png"]
 
 
 @SETTINGS
@@ -245,7 +268,8 @@ def test_truncated_capture_files(base, tmp_path, capfd, name, cut):
     b = f.read_bytes()
     f.write_bytes(b[:int(cut * len(b))])
     capfd.readouterr()
-    rc = main(["--strict", "table", "evaluate", str(cap), "--out", str(out / "eval")])
+    kind = "coco" if name == "gt_coco.json" else "location_map"
+    rc = main(["--strict", "table", "evaluate", str(cap), "--out", str(out / "eval"), "--gt", kind])
     err = capfd.readouterr().err
     hypothesis.event(f"{name}: exit {rc}")
     snapshot = dict(snapshot)
@@ -274,6 +298,108 @@ def pose_files(tmp_path_factory):
 
 
 POSE_FILES = ["m.json", "m.npz", "annotations.json", "pred.json", "train.yaml"]
+
+
+@SETTINGS
+@given(data=st.data(), name=st.sampled_from(["m.json", "annotations.json", "pred.json"]))
+def test_mutated_pose_files(pose_files, tmp_path, capfd, data, name):
+    root, ann = pose_files
+    work = tmp_path / "w"
+    if work.exists():
+        shutil.rmtree(work)
+    shutil.copytree(root, work)
+    src = work / "v" / "annotations.json" if name == "annotations.json" else work / name
+    doc = json.loads(src.read_text())
+    src.write_text(json.dumps(apply(doc, data.draw(mutations(doc), label="edits"))))
+    frame = sorted((work / "v").glob("*.png"))[0]
+    capfd.readouterr()
+    if name == "m.json":
+        rc = main(["--strict", "pose", "detect", str(work / "m"), str(frame), "--out", str(tmp_path / "r.json")])
+    else:
+        rc = main(["--strict", "pose", "evaluate", "--gt", str(work / "v" / "annotations.json"), "--pred",
+                   str(work / "pred.json"), "--json"])
+    err = capfd.readouterr().err
+    hypothesis.event(f"{name}: exit {rc}")
+    assert "Traceback" not in err and rc in (0, 2), err
+    if rc == 2:
+        lines = [ln for ln in err.splitlines() if ln.strip()]
+        assert len(lines) == 1 and ERROR.match(lines[0]) and name in lines[0], err
+
+
+@pytest.fixture(scope="module")
+def settings_files(tmp_path_factory):
+    """The small JSON files of calibration and mapping settings, and a classical detector's files."""
+    from surgvision.detection.classical import ALIGNMENTS, ClassicalDetector
+    from surgvision.geometry.viewpoints import PoseSampler, plan_to_dict
+
+    root = tmp_path_factory.mktemp("settings")
+    (root / "board.json").write_text(json.dumps({"type": "charuco", "cols": 8, "rows": 6, "square_mm": 30.0,
+                                                 "marker_mm": 22.0, "dictionary": "DICT_5X5_100"}))
+    (root / "intrinsics.json").write_text(json.dumps({"fx": 614.0, "fy": 614.0, "cx": 317.0, "cy": 249.0,
+                                                      "width": 640, "height": 480}))
+    (root / "handeye.json").write_text(json.dumps({"cam2ee": np.eye(4).tolist()}))
+    sampler = PoseSampler()
+    (root / "plan.json").write_text(json.dumps(plan_to_dict(sampler.plan(3, 0), sampler, 0)))
+    (root / "plane.json").write_text(json.dumps({"normal": [0, 0, 1], "offset": 350.0}))
+    det = ClassicalDetector(["a", "b"], 150, 2)
+    a, k, n, d = len(ALIGNMENTS), 3, 3, 4
+    det.threshold = 20.0
+    det.mean, det.scale = np.zeros((a, k, d)), np.ones((a, k, d))
+    det.coef, det.intercept = np.zeros((a, k, n, d)), np.zeros((a, k, n))
+    det.stats = {}
+    det.save(root / "det")
+    return root
+
+
+def _read_settings(path: Path):
+    from surgvision.detection import load_detector
+    from surgvision.geometry.board import Board
+    from surgvision.geometry.camera import PinholeCamera
+    from surgvision.geometry.handeye import read_poses
+    from surgvision.geometry.plane import Plane
+    from surgvision.io.jsonfile import read_json
+    from surgvision.mapping.capture import hand_eye_from_dict
+
+    if path.name.startswith("det."):
+        return load_detector(path.with_name("det"))
+    if path.name == "plan.json":
+        return read_poses(path)
+    d = read_json(path)
+    reader = {"board.json": Board.from_dict, "intrinsics.json": PinholeCamera.from_dict,
+              "handeye.json": hand_eye_from_dict, "plane.json": Plane.from_dict}[path.name]
+    return reader(d, path)
+
+
+SETTINGS_FILES = ["board.json", "intrinsics.json", "handeye.json", "plan.json", "plane.json", "det.json", "det.npz"]
+
+
+@SETTINGS
+@given(name=st.sampled_from(SETTINGS_FILES), cut=st.floats(0.0, 1.0, exclude_max=True), data=st.data())
+def test_truncated_or_mutated_settings_and_detector_files(settings_files, tmp_path, name, cut, data):
+    from surgvision.errors import InputError
+
+    work = tmp_path / "w"
+    if work.exists():
+        shutil.rmtree(work)
+    shutil.copytree(settings_files, work)
+    f = work / name
+    if name.endswith(".json") and data.draw(st.booleans(), label="mutate"):
+        doc = json.loads(f.read_text())
+        f.write_text(json.dumps(apply(doc, data.draw(mutations(doc), label="edits"))))
+        how = "mutated"
+    else:
+        b = f.read_bytes()
+        f.write_bytes(b[:int(cut * len(b))])
+        how = "truncated"
+    os.environ["SURGVISION_STRICT"] = "1"
+    try:
+        _read_settings(f)
+        hypothesis.event(f"{name} {how}: read")
+    except InputError as e:  # the library's error: it names the file, and is one line
+        hypothesis.event(f"{name} {how}: refused")
+        assert e.source is not None and Path(e.source).name == name and "\n" not in str(e), str(e)
+    finally:
+        del os.environ["SURGVISION_STRICT"]
 
 
 @SETTINGS

@@ -850,6 +850,10 @@ def load_classical(path) -> ClassicalDetector:
             raise InputError("non-finite values", npath, key)
     members = integer(meta.get("border_members"), jpath, "border_members", 1, 100)
     n, a, k = len(names) + 1, len(ALIGNMENTS), 1 + members
+    co, ic = arrays["coef"].shape, arrays["intercept"].shape
+    if len(co) == 4 and len(ic) == 3 and co[2] == ic[2] != n:  # the metadata and the arrays disagree
+        raise InputError(f"{len(names)} class names, but the arrays ({npath.name}) hold {co[2] - 1} classes", jpath,
+                         "class_names")
     d = arrays["mean"].shape
     if (len(d) != 3 or d[:2] != (a, k) or arrays["scale"].shape != d or arrays["coef"].shape != (a, k, n, d[2])
             or arrays["intercept"].shape != (a, k, n) or (arrays["scale"] <= 0).any()):

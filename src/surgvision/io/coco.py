@@ -13,7 +13,7 @@ import numpy as np
 from pycocotools import mask as mask_utils
 
 from surgvision.errors import InputError
-from surgvision.io.fields import integer, mapping, string
+from surgvision.io.fields import document, integer, is_id, mapping, string
 from surgvision.io.jsonfile import read_json
 
 #: the largest image side a mask may have, px (as the capture's intrinsics)
@@ -170,12 +170,7 @@ def read_instances(path: str | Path) -> dict:
     InputError
         The file is missing or corrupt, or one of the checks above fails (the field is named).
     """
-    data = read_json(path, "COCO annotations")
-    if not isinstance(data, dict):
-        raise InputError("expected a COCO object with images, annotations, categories", source=path)
-    for key in ("images", "annotations", "categories"):
-        if not isinstance(data.get(key), list):
-            raise InputError("missing or not a list", path, key)
+    data = document(read_json(path, "COCO annotations"), ("images", "annotations", "categories"), path, "COCO")
     cat_ids = set()
     for i, c in enumerate(data["categories"]):
         f = f"categories[{i}]"
@@ -203,9 +198,9 @@ def read_instances(path: str | Path) -> dict:
         f = f"annotations[{i}]"
         mapping(a, path, f)
         iid, cid = a.get("image_id"), a.get("category_id")
-        if isinstance(iid, bool) or iid not in img_ids:
+        if not is_id(iid, img_ids):
             raise InputError(f"image_id {iid!r} is not in images", path, f"{f}.image_id")
-        if isinstance(cid, bool) or cid not in cat_ids:
+        if not is_id(cid, cat_ids):
             raise InputError(f"unknown category id {cid!r}", path, f"{f}.category_id")
         if "segmentation" not in a:
             raise InputError("missing", path, f"{f}.segmentation")

@@ -65,6 +65,27 @@ def is_number(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
+def is_id(v, known) -> bool:
+    """Whether ``v`` is an integer id (not a boolean) among ``known`` (safe for lists and objects,
+    which ``v in known`` would refuse with a TypeError).
+
+    Parameters
+    ----------
+    v : object
+    known : collection of int
+
+    Returns
+    -------
+    bool
+
+    Examples
+    --------
+    >>> is_id(3, {1, 3}), is_id(True, {1}), is_id([1], {1})
+    (True, False, False)
+    """
+    return isinstance(v, int) and not isinstance(v, bool) and v in known
+
+
 def number(v, source, field, lo=None, hi=None, *, lo_open: bool = False, hi_open: bool = False) -> float:
     """A finite number (not a boolean, not a string) within ``[lo, hi]``.
 
@@ -410,3 +431,34 @@ def array(v, shape: tuple, source, field, lo=None, hi=None):
     if (lo is not None and (a < lo).any()) or (hi is not None and (a > hi).any()):
         raise InputError(f"every value must be in {_range_text(lo, hi, False, False)}", source, field)
     return a
+
+
+def document(d, keys, source, what: str) -> dict:
+    """A file's top level: an object whose ``keys`` are lists (``images``, ``annotations``).
+
+    Parameters
+    ----------
+    d : object
+        The parsed file.
+    keys : sequence of str
+        The keys that must hold lists.
+    source : str or Path
+        The file, named in errors.
+    what : str
+        What the file is (e.g. ``"COCO keypoints"``), for the message.
+
+    Returns
+    -------
+    dict
+
+    Raises
+    ------
+    InputError
+        ``d`` is not an object (no field named), or a key is missing or not a list (that key named).
+    """
+    if not isinstance(d, dict):
+        raise InputError(f"expected a {what} object with {', '.join(keys)}", source=source)
+    for key in keys:
+        if not isinstance(d.get(key), list):
+            raise InputError("missing or not a list", source, key)
+    return d

@@ -165,8 +165,12 @@ def read_instruments(path: str | Path, classes) -> tuple[list, list]:
         vertices, or a vertex beyond 100 m.
     """
     d = read_json(path, "location map")
-    if not isinstance(d, dict) or d.get("type") != "FeatureCollection" or not isinstance(d.get("features"), list):
+    if not isinstance(d, dict):
         raise InputError("expected a GeoJSON FeatureCollection", source=path)
+    if d.get("type") != "FeatureCollection":
+        raise InputError(f"expected \"FeatureCollection\", got {d.get('type')!r}", path, "type")
+    if not isinstance(d.get("features"), list):
+        raise InputError("expected a list of features", path, "features")
     index = {c: i for i, c in enumerate(classes)}
     cls, polys = [], []
     for i, f in enumerate(d["features"]):

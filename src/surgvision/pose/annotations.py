@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from surgvision.errors import InputError
-from surgvision.io.fields import array, integer, mapping, number, path_inside, string
+from surgvision.io.fields import array, document, integer, is_id, mapping, number, path_inside, string
 from surgvision.io.jsonfile import read_json
 
 EE_NAMES = ("left_tip", "right_tip", "head")
@@ -104,9 +104,7 @@ def read_training_annotations(coco_path, images_dir) -> list[ToolAnnotation]:
     """
     coco_path, images_dir = Path(coco_path), Path(images_dir)
     doc = read_json(coco_path, "COCO keypoints")
-    if not isinstance(doc, dict) or not isinstance(doc.get("images"), list) \
-            or not isinstance(doc.get("annotations"), list):
-        raise InputError("expected a COCO object with images and annotations", source=coco_path)
+    document(doc, ("images", "annotations"), coco_path, "COCO keypoints")
     cats = doc.get("categories") or [{}]
     names = cats[0].get("keypoints") if isinstance(cats[0], dict) else None
     if not isinstance(names, list) or "center" not in names:
@@ -131,7 +129,7 @@ def read_training_annotations(coco_path, images_dir) -> list[ToolAnnotation]:
     for n, a in enumerate(doc["annotations"]):
         f = f"annotations[{n}]"
         mapping(a, coco_path, f)
-        if isinstance(a.get("image_id"), bool) or a.get("image_id") not in images:
+        if not is_id(a.get("image_id"), images):
             raise InputError(f"image_id {a.get('image_id')!r} is not in images", coco_path, f"{f}.image_id")
         ann_id = integer(a["id"], coco_path, f"{f}.id") if "id" in a else n
         if a.get("track_id") is not None:

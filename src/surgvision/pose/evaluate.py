@@ -16,7 +16,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from surgvision.errors import InputError
-from surgvision.io.fields import array, integer, mapping, number
+from surgvision.io.fields import array, document, integer, is_id, mapping, number
 from surgvision.io.figures import pyplot, save_figure
 from surgvision.io.jsonfile import read_json
 from surgvision.pose.metrics import apk, ee_box_size, k_plus, kbb, kt, strict_pcp
@@ -89,8 +89,7 @@ def load(gt_path, pred_path):
         ``shaft_end`` that is not a number.
     """
     gt = read_json(gt_path, "COCO keypoints")
-    if not isinstance(gt, dict) or not isinstance(gt.get("images"), list) or not isinstance(gt.get("annotations"), list):
-        raise InputError("expected a COCO object with images and annotations", source=gt_path)
+    document(gt, ("images", "annotations"), gt_path, "COCO keypoints")
     cats = gt.get("categories")
     if cats is None:
         cats = []
@@ -121,9 +120,9 @@ def load(gt_path, pred_path):
     for n, a in enumerate(gt["annotations"]):
         f = f"annotations[{n}]"
         mapping(a, gt_path, f)
-        if isinstance(a.get("image_id"), bool) or a.get("image_id") not in ids:
+        if not is_id(a.get("image_id"), ids):
             raise InputError(f"image_id {a.get('image_id')!r} is not in images", gt_path, f"{f}.image_id")
-        if cat_ids and "category_id" in a and (isinstance(a["category_id"], bool) or a["category_id"] not in cat_ids):
+        if cat_ids and "category_id" in a and not is_id(a["category_id"], cat_ids):
             raise InputError(f"unknown category id {a['category_id']!r} (categories: {sorted(cat_ids)})", gt_path,
                              f"{f}.category_id")
         tools[a["image_id"]].append({"xy": _keypoints(a, names, gt_path, f"{f}.keypoints"),
@@ -132,14 +131,15 @@ def load(gt_path, pred_path):
     pred = read_json(pred_path, "results")
     recs = pred["results"] if isinstance(pred, dict) and "results" in pred else pred
     if not isinstance(recs, list):
-        raise InputError("expected a COCO results list (or {images, results})", source=pred_path)
+        raise InputError("expected a COCO results list (or {images, results})", pred_path,
+                         "results" if isinstance(pred, dict) else None)
     dets = {i: [] for i in ids}
     for n, r in enumerate(recs):
         f = f"[{n}]"
         mapping(r, pred_path, f)
-        if isinstance(r.get("image_id"), bool) or r.get("image_id") not in ids:
+        if not is_id(r.get("image_id"), ids):
             raise InputError(f"unknown image id {r.get('image_id')!r}", pred_path, f"{f}.image_id")
-        if cat_ids and "category_id" in r and (isinstance(r["category_id"], bool) or r["category_id"] not in cat_ids):
+        if cat_ids and "category_id" in r and not is_id(r["category_id"], cat_ids):
             raise InputError(f"unknown category id {r['category_id']!r} (the ground truth's: {sorted(cat_ids)})",
                              pred_path, f"{f}.category_id")
         s = number(r.get("score"), pred_path, f"{f}.score")

@@ -15,6 +15,7 @@ from surgvision.batch import InProcess
 from surgvision.errors import InputError
 from surgvision.io.atomic import atomic_path, ensure_dir, write_json
 from surgvision.io.digest import files_digest
+from surgvision.io.fields import document, integer
 from surgvision.io.jsonfile import read_json
 from surgvision.log import logger, progress
 from surgvision.pose.detect import detect
@@ -71,17 +72,20 @@ def image_ids_from_gt(gt_path) -> dict:
     Raises
     ------
     InputError
-        For an unreadable file, one without an ``images`` list, or an image without an integer id
-        and a ``file_name``.
+        For an unreadable file, one without an ``images`` list, an image without an integer id
+        (not a boolean) and a ``file_name``, or two images with one id or one file name.
     """
-    d = read_json(gt_path, "COCO annotations")
-    if not isinstance(d, dict) or not isinstance(d.get("images"), list):
-        raise InputError("expected a COCO object with images", source=gt_path, field="images")
-    out = {}
+    d = document(read_json(gt_path, "COCO annotations"), ("images",), gt_path, "COCO")
+    out, ids = {}, set()
     for i, im in enumerate(d["images"]):
-        if not isinstance(im, dict) or not isinstance(im.get("id"), int) or not isinstance(im.get("file_name"), str):
+        if not isinstance(im, dict) or "id" not in im or not isinstance(im.get("file_name"), str):
             raise InputError("each image needs an integer id and a file_name", gt_path, f"images[{i}]")
-        out[Path(im["file_name"]).name] = im["id"]
+        iid = integer(im["id"], gt_path, f"images[{i}].id")
+        name = Path(im["file_name"]).name
+        if iid in ids or name in out:  # a frame's results would be given to two images, or two frames to one
+            raise InputError(f"duplicate image id {iid} or file name {name!r}", gt_path, f"images[{i}]")
+        ids.add(iid)
+        out[name] = iid
     return out
 
 

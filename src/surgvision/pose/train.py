@@ -24,6 +24,7 @@ import yaml
 from surgvision.batch import InProcess, TaskFailure
 from surgvision.errors import InputError
 from surgvision.io.atomic import atomic_path, ensure_dir, write_json
+from surgvision.io.digest import files_digest
 from surgvision.io.fields import boolean, integer, number
 from surgvision.io.jsonfile import read_json
 from surgvision.io.modelfile import write_npz
@@ -445,10 +446,14 @@ def assemble_model(w: svm.Weights, lab: Labelled, re: np.ndarray, rs: np.ndarray
     return RPMModel(ees, shafts, bias, sbin=cfg.sbin, n_levels=cfg.n_levels, pad=(pad, pad), pooling=pooling)
 
 
-def _digest(cfg: TrainConfig, coco_path, neg_names) -> str:
+def _digest(cfg: TrainConfig, coco_path, frames, negs) -> str:
+    """What a saved training state was made from: the configuration, the annotations, the frames'
+    contents (new frames under the same names start afresh) and the negative images' pixels."""
     h = hashlib.sha256(json.dumps(cfg.to_dict(), sort_keys=True).encode())
     h.update(Path(coco_path).read_bytes())
-    h.update("\n".join(neg_names).encode())
+    h.update(files_digest(sorted(set(frames)), mtime=False).encode())
+    for name, img in negs:
+        h.update(name.encode() + b"\0" + hashlib.sha256(np.ascontiguousarray(img).tobytes()).digest())
     return h.hexdigest()
 
 
@@ -584,7 +589,7 @@ def train(coco_path, images_dir, out, negatives=None, config: TrainConfig | None
     logger.info("%d positives, %d end-effector types, %d shaft types, %d links", len(lab.comp), n_e, n_s,
                 int(lab.links.sum()))
 
-    digest = _digest(cfg, coco_path, [n for n, _ in negs])
+    digest = _digest(cfg, coco_path, [a.image for a in anns], negs)
     state = _load_state(run, digest)
     pairs = np.argwhere(lab.links)
     t0 = time.perf_counter()
