@@ -300,15 +300,20 @@ def pose_files(tmp_path_factory):
 POSE_FILES = ["m.json", "m.npz", "annotations.json", "pred.json", "train.yaml"]
 
 
-@SETTINGS
-@given(data=st.data(), name=st.sampled_from(["m.json", "annotations.json", "pred.json"]))
-def test_mutated_pose_files(pose_files, tmp_path, capfd, data, name):
-    root, ann = pose_files
+def _work_copy(root: Path, tmp_path: Path, name: str):
+    """A fresh copy of ``root`` for one example, and the path of its file ``name``."""
     work = tmp_path / "w"
     if work.exists():
         shutil.rmtree(work)
     shutil.copytree(root, work)
-    src = work / "v" / "annotations.json" if name == "annotations.json" else work / name
+    return work, (work / "v" / "annotations.json" if name == "annotations.json" else work / name)
+
+
+@SETTINGS
+@given(data=st.data(), name=st.sampled_from(["m.json", "annotations.json", "pred.json"]))
+def test_mutated_pose_files(pose_files, tmp_path, capfd, data, name):
+    root, ann = pose_files
+    work, src = _work_copy(root, tmp_path, name)
     doc = json.loads(src.read_text())
     src.write_text(json.dumps(apply(doc, data.draw(mutations(doc), label="edits"))))
     frame = sorted((work / "v").glob("*.png"))[0]
@@ -378,11 +383,7 @@ SETTINGS_FILES = ["board.json", "intrinsics.json", "handeye.json", "plan.json", 
 def test_truncated_or_mutated_settings_and_detector_files(settings_files, tmp_path, name, cut, data):
     from surgvision.errors import InputError
 
-    work = tmp_path / "w"
-    if work.exists():
-        shutil.rmtree(work)
-    shutil.copytree(settings_files, work)
-    f = work / name
+    work, f = _work_copy(settings_files, tmp_path, name)
     if name.endswith(".json") and data.draw(st.booleans(), label="mutate"):
         doc = json.loads(f.read_text())
         f.write_text(json.dumps(apply(doc, data.draw(mutations(doc), label="edits"))))
@@ -409,11 +410,7 @@ def test_truncated_pose_files(pose_files, tmp_path, capfd, name, cut):
     from surgvision.pose.train import read_config
 
     root, ann = pose_files
-    work = tmp_path / "w"
-    if work.exists():
-        shutil.rmtree(work)
-    shutil.copytree(root, work)
-    src = work / "v" / "annotations.json" if name == "annotations.json" else work / name
+    work, src = _work_copy(root, tmp_path, name)
     b = src.read_bytes()
     src.write_bytes(b[:int(cut * len(b))])
     frame = sorted((work / "v").glob("*.png"))[0]
