@@ -38,7 +38,8 @@ T0_NS = 1_700_000_000 * 10**9
 def _rosbags():
     try:
         from rosbags.rosbag1 import Writer as Writer1
-        from rosbags.rosbag2 import StoragePlugin, Writer as Writer2
+        from rosbags.rosbag2 import StoragePlugin
+        from rosbags.rosbag2 import Writer as Writer2
         from rosbags.typesys import Stores, get_types_from_msg, get_typestore
     except ImportError:
         raise InputError("writing ROS bags needs the optional extra: pip install 'surgvision[ros]'",
@@ -46,8 +47,16 @@ def _rosbags():
     return Writer1, Writer2, StoragePlugin, Stores, get_typestore, get_types_from_msg
 
 
-class _Bag:
-    """One bag being written: its typestore, writer and connections, for either ROS version."""
+class BagWriter:
+    """One bag being written: its typestore, writer and connections, for either ROS version.
+
+    Parameters
+    ----------
+    path : Path
+        A ``.bag`` file (``ros1``) or a ROS 2 bag folder, not yet existing.
+    kind : str
+        ``ros1``, ``ros2-sqlite3`` or ``ros2-mcap``.
+    """
 
     def __init__(self, path: Path, kind: str):
         if kind not in KINDS:
@@ -128,8 +137,42 @@ class _Bag:
         return self.t("tf2_msgs/msg/TFMessage")(transforms=ts)
 
 
+def motion(ee2base: list, dwell_s: float, move_s: float, t0_ns: int = T0_NS):
+    """The arm's pose as a function of time: standing ``dwell_s`` at each pose, moving ``move_s``
+    between two (translation linear in time, rotation by scipy's SLERP).
+
+    Parameters
+    ----------
+    ee2base : list of (4, 4) ndarray
+        The poses of the stops, in order.
+    dwell_s, move_s : float
+        Seconds standing at each stop and moving between two.
+    t0_ns : int
+        Stamp of the start of the first stop.
+
+    Returns
+    -------
+    callable
+        ``pose(t_ns) -> (stop index, (4, 4) ee2base)``: the last stop reached and the pose.
+    """
+    period = dwell_s + move_s
+    rots = Rotation.from_matrix(np.array([T[:3, :3] for T in ee2base]))
+
+    def pose(t: int):
+        k = min(int((t - t0_ns) / 1e9 // period), len(ee2base) - 1)
+        f = ((t - t0_ns) / 1e9 - k * period - dwell_s) / move_s
+        if f <= 0 or k + 1 >= len(ee2base):
+            return k, ee2base[k]
+        T = np.eye(4)
+        T[:3, 3] = (1 - f) * ee2base[k][:3, 3] + f * ee2base[k + 1][:3, 3]
+        T[:3, :3] = Slerp([0.0, 1.0], rots[[k, k + 1]])([f]).as_matrix()[0]
+        return k, T
+
+    return pose
+
+
 def timeline(ee2base: list, fps: float, dwell_s: float, move_s: float, tf_hz: float, t0_ns: int = T0_NS):
-    """Stamps of a recording that stops ``dwell_s`` at each pose and moves ``move_s`` between them.
+    """Stamps of a recording of :func:`motion`.
 
     Parameters
     ----------
@@ -138,7 +181,7 @@ def timeline(ee2base: list, fps: float, dwell_s: float, move_s: float, tf_hz: fl
     fps, tf_hz : float
         Camera and tf rates.
     dwell_s, move_s : float
-        Seconds standing at each stop and moving between two.
+        As :func:`motion`.
     t0_ns : int
         Stamp of the first tf sample.
 
@@ -154,20 +197,9 @@ def timeline(ee2base: list, fps: float, dwell_s: float, move_s: float, tf_hz: fl
     """
     period = dwell_s + move_s
     end = t0_ns + int(round((len(ee2base) * period - move_s) * 1e9))
-    rots = Rotation.from_matrix(np.array([T[:3, :3] for T in ee2base]))
     stops = [(t0_ns + int(round(k * period * 1e9)), t0_ns + int(round((k * period + dwell_s) * 1e9)))
              for k in range(len(ee2base))]
-
-    def pose(t: int):
-        k = min(int((t - t0_ns) / 1e9 // period), len(ee2base) - 1)
-        f = ((t - t0_ns) / 1e9 - k * period - dwell_s) / move_s
-        if f <= 0 or k + 1 >= len(ee2base):
-            return k, ee2base[k]
-        T = np.eye(4)
-        T[:3, 3] = (1 - f) * ee2base[k][:3, 3] + f * ee2base[k + 1][:3, 3]
-        T[:3, :3] = Slerp([0.0, 1.0], rots[[k, k + 1]])([f]).as_matrix()[0]
-        return k, T
-
+    pose = motion(ee2base, dwell_s, move_s, t0_ns)
     tf = [(int(t), pose(int(t))[1]) for t in np.arange(t0_ns, end + 1, int(1e9 / tf_hz))]
     offset = int(1e9 / tf_hz / 3)
     images = [(int(t), pose(int(t))[0]) for t in np.arange(t0_ns + offset, end, int(1e9 / fps))]
@@ -190,7 +222,7 @@ def _colour(cap: Capture, v) -> np.ndarray:
 
 def write_capture_bag(cap: Capture, path, kind: str = "ros1", *, fps: float = 4.0, dwell_s: float = 1.5,
                       move_s: float = 1.0, tf_hz: float = 20.0, colour: str = "png", depth: str | None = "32FC1",
-                      hand_eye_in_tf: bool = True, camera: bool = True, t0_ns: int = T0_NS) -> dict:
+                      hand_eye_in_tf: bool = True, camera: bool = True, extra_static=(), t0_ns: int = T0_NS) -> dict:
     """Write ``cap`` as a robot recording (see the module docstring); returns its stamps.
 
     Parameters
@@ -211,6 +243,8 @@ def write_capture_bag(cap: Capture, path, kind: str = "ros1", *, fps: float = 4.
         Publish the hand-eye on ``/tf_static``.
     camera : bool
         Write the camera topics; False: tf only (a robot's bag beside a camera recording).
+    extra_static : sequence of (parent, child, (4, 4) ndarray)
+        More static transforms (mm).
     t0_ns : int
         First stamp.
 
@@ -225,8 +259,8 @@ def write_capture_bag(cap: Capture, path, kind: str = "ros1", *, fps: float = 4.
     tf, images, stops = timeline(T, fps, dwell_s, move_s, tf_hz, t0_ns)
     colour_topic = COLOUR_TOPIC + ("/compressed" if colour == "png" else "")
     link2ee = cap.cam2ee @ invert(OPTICAL2LINK)
-    with _Bag(path, kind) as bag:
-        static = [("world", "base_link", np.eye(4))]
+    with BagWriter(path, kind) as bag:
+        static = [("world", "base_link", np.eye(4))] + list(extra_static)
         if hand_eye_in_tf:
             static += [("tool0", "camera_link", link2ee), ("camera_link", OPTICAL_FRAME, OPTICAL2LINK)]
         bag.write("/tf_static", bag.tf(static, t0_ns), t0_ns)
@@ -320,12 +354,11 @@ def write_realsense_bag(cap: Capture, path, depth_camera: PinholeCamera, depth2c
     colour_topic = "/device_0/sensor_1/Color_0/image/data"
     depth_topic = "/device_0/sensor_0/Depth_0/image/data"
     cols = [_colour(cap, v) for v in cap.views]
-    color2depth = invert(depth2color)
     deps = []
-    for v in cap.views:
-        z = plane_depth(depth_camera, v.ee2base @ cap.cam2ee @ color2depth, plane.normal, plane.offset)
+    for v in cap.views:  # depth2base = ee2base @ cam2ee @ depth2color
+        z = plane_depth(depth_camera, v.ee2base @ cap.cam2ee @ depth2color, plane.normal, plane.offset)
         deps.append(np.where(np.isfinite(z), np.rint(z / (depth_units_m * 1000.0)), 0).astype(np.uint16))
-    with _Bag(path, "ros1") as bag:
+    with BagWriter(path, "ros1") as bag:
         UInt32, Float32 = bag.t("std_msgs/msg/UInt32"), bag.t("std_msgs/msg/Float32")
         bag.write("/file_version", UInt32(data=3), 0)
         bag.write("/device_0/sensor_0/option/Depth Units/value", Float32(data=depth_units_m), 0)
