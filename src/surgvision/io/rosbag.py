@@ -252,8 +252,10 @@ class Recording:
         r = self._readers[bag]
         cons = [c for c in r.connections if c.topic == topic]
         try:
-            for con, t, raw in r.messages(connections=cons, start=log_ns, stop=log_ns + 1):
-                return r.deserialize(raw, con.msgtype)
+            for window in ((log_ns, log_ns + 1), (None, None)):  # older rosbags miss some windows in mcap
+                for con, t, raw in r.messages(connections=cons, start=window[0], stop=window[1]):
+                    if t == log_ns:
+                        return r.deserialize(raw, con.msgtype)
         except self._error as e:
             raise InputError(f"cannot decode a message: {e}", source=self.paths[bag]) from None
         raise InputError(f"no message of {topic} recorded at {format_stamp(log_ns)}", source=self.paths[bag])
