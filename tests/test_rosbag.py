@@ -1,4 +1,4 @@
-"""ROS messages at the edge (surgvision.io.rosbag) and the resampling of recorded streams
+"""ROS messages and the tf tree at the edge (surgvision.io.ros_messages, tf_tree, rosbag) and the resampling of recorded streams
 (surgvision.geometry.registration): hand-worked cases, scipy as a second implementation, and
 OpenCV's forward distortion model."""
 
@@ -13,17 +13,9 @@ from scipy.spatial.transform import Rotation, Slerp
 from surgvision.errors import InputError
 from surgvision.geometry.camera import PinholeCamera
 from surgvision.geometry.registration import align_depth, remap, undistort_maps
-from surgvision.io.rosbag import (
-    TfBuffer,
-    camera_info_topic_for,
-    decode_depth,
-    decode_image,
-    decode_transform,
-    format_stamp,
-    matrices_from_quaternions,
-    parse_stamp,
-    slerp,
-)
+from surgvision.io.ros_messages import decode_depth, decode_image, decode_transform
+from surgvision.io.rosbag import camera_info_topic_for, format_stamp, parse_stamp
+from surgvision.io.tf_tree import TfBuffer, matrices_from_quaternions, slerp
 from surgvision.sim.bags import plane_depth
 
 S = 1_000_000_000

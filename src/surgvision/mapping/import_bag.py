@@ -4,7 +4,7 @@ A scrub-nurse robot records its eye-in-hand camera and its arm as ROS topics: co
 aligned depth image, the camera info and the ``tf`` tree. :func:`import_bag` picks the views (at
 given stamps, or wherever the arm stood still long enough, as it does at each viewpoint of the MVVS
 paper's Eq. 3 plan), takes each view's robot pose ``ee2base`` from tf at the image's stamp
-(interpolated, :class:`~surgvision.io.rosbag.TfBuffer`) and the hand-eye ``cam2ee`` from a static
+(interpolated, :class:`~surgvision.io.tf_tree.TfBuffer`) and the hand-eye ``cam2ee`` from a static
 transform in the bag or from the caller, and writes the capture folder that ``table detect`` and
 ``table map`` read: ``rgb/view_K.png``, ``depth/view_K.png`` (16-bit), ``bag_import.json`` (where each
 view came from) and ``capture.json`` last, each atomically, so a folder without ``capture.json`` is
@@ -27,25 +27,21 @@ from surgvision.geometry.camera import PinholeCamera
 from surgvision.geometry.poses import check_transform, invert, rotation_angle, xyzabc_from_matrix
 from surgvision.geometry.registration import align_depth, has_distortion, remap, undistort_maps
 from surgvision.io.atomic import atomic_path, write_json
+from surgvision.io.ros_messages import decode_camera_info, decode_depth, decode_image, decode_transform
 from surgvision.io.rosbag import (
     CAMERA_INFO_TYPE,
     IMAGE_TYPES,
     TF_TYPE,
     Recording,
-    TfBuffer,
     camera_info_topic_for,
-    decode_camera_info,
-    decode_depth,
-    decode_image,
-    decode_transform,
     format_stamp,
     is_realsense_layout,
-    matrices_from_quaternions,
     realsense_depth_units_topic,
     realsense_extrinsics_topics,
     stamp_ns,
     topics_of_type,
 )
+from surgvision.io.tf_tree import TfBuffer, matrices_from_quaternions
 from surgvision.log import logger
 from surgvision.mapping.capture import Capture, View, capture_to_dict
 
