@@ -145,7 +145,7 @@ def _tiny_bag(path, encoding="rgb8", depth_size=None, hand_eye=True):
     ("chain", {"base_frame": "odom"}, "from 'tool0' to 'odom' does not connect", "tf"),
     ("frame", {"ee_frame": "flange"}, "frame 'flange' is not in tf", "tf"),
     ("still", {"still_s": 30.0, "at": None}, "never stood still for 30 s", "still"),
-    ("at", {"at": [1]}, "no image within 0.1 s of stamp 0.000000001", "at[0]"),
+    ("at", {"at": [1]}, "no image within 0.1 s of stamp 0.000000001", "at"),
 ])
 def test_bad_recordings_give_one_line_errors(ros1_bag, tmp_path, case, kw, match, field):
     bag, _ = ros1_bag

@@ -49,8 +49,7 @@ def decode_image(msg, source=None, field: str = "image") -> np.ndarray:
     msg : Image or CompressedImage
         A decoded message. Image encodings: ``rgb8, bgr8, rgba8, bgra8, mono8 (8UC1)``,
         ``yuv422`` (``uyvy``, ROS's name for UYVY) and ``yuv422_yuy2`` (``yuyv``, the RealSense SDK's
-        ``YUYV``). Compressed:
-        whatever OpenCV decodes (JPEG, PNG).
+        ``YUYV``). Compressed: whatever OpenCV decodes (JPEG, PNG).
     source : str or Path, optional
         The bag, named in errors.
     field : str

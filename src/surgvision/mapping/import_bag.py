@@ -147,9 +147,9 @@ def _select_at(sc: _Scan, at_ns: list, base: str, ee: str, tol_s: float, source)
         gap = abs(sc.colour[i].stamp - s) / 1e9
         if gap > tol_s:
             raise InputError(f"no image within {tol_s:g} s of stamp {format_stamp(s)} (the nearest is "
-                             f"{format_stamp(sc.colour[i].stamp)})", source, f"at[{k}]")
+                             f"{format_stamp(sc.colour[i].stamp)})", source, "at")
         if i in picks:
-            raise InputError(f"stamp {format_stamp(s)} picks the same image as an earlier one", source, f"at[{k}]")
+            raise InputError(f"stamp {format_stamp(s)} picks the same image as an earlier one", source, "at")
         picks.append(i)
     stamps = [sc.colour[i].stamp for i in picks]
     return list(zip(picks, sc.tf.lookup(base, ee, stamps)))
@@ -325,6 +325,34 @@ def _quantise(mm: np.ndarray, scale: float) -> np.ndarray:
     return q.astype(np.uint16)
 
 
+def _write_view(rec, sc: _Scan, vid: int, f: _Frame, ee2base, out: Path, image_topic, depth_topic, cam, maps, geom,
+                sync_tol_s: float, src):
+    """Write one view's colour and depth images; returns its View, its record and the depth scale."""
+    rgb = decode_image(rec.message_at(image_topic, f.bag, f.log_ns), src, image_topic)
+    if rgb.shape[:2] != (cam.height, cam.width):
+        raise InputError(f"image at {format_stamp(f.stamp)} is {rgb.shape[1]}x{rgb.shape[0]} but the camera "
+                         f"info says {cam.width}x{cam.height}", src, "image_topic")
+    if maps is not None:
+        rgb = remap(rgb, maps)
+    record = {"id": vid, "stamp": format_stamp(f.stamp)}
+    img_path, depth_path, scale = out / "rgb" / f"view_{vid}.png", None, 1.0
+    with atomic_path(img_path) as tmp:
+        cv2.imwrite(str(tmp), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    if depth_topic:
+        j = _nearest(sc.depth, f.stamp)
+        gap = abs(sc.depth[j].stamp - f.stamp) / 1e9
+        if gap > sync_tol_s:
+            raise InputError(f"no depth image within {sync_tol_s:g} s of the image at {format_stamp(f.stamp)} "
+                             f"(nearest {gap:.3f} s away)", src, "depth_topic")
+        mm, scale = _depth_mm(rec, sc, sc.depth[j], depth_topic, geom, cam, maps, src)
+        depth_path = out / "depth" / f"view_{vid}.png"
+        with atomic_path(depth_path) as tmp:
+            cv2.imwrite(str(tmp), _quantise(mm, scale))
+        record["depth_stamp"] = format_stamp(sc.depth[j].stamp)
+    pose = xyzabc_from_matrix(ee2base, src, "tf")
+    return View(vid, pose, ee2base, image=img_path, depth=depth_path), record, scale
+
+
 def import_bag(bags, out, image_topic: str, *, depth_topic: str | None = None, camera_info_topic: str | None = None,
                base_frame: str = "base_link", ee_frame: str = "tool0", at=None, still_s: float | None = None,
                cam2ee=None, classes=None, name: str | None = None, still_tol_mm: float = STILL_TOL_MM,
@@ -416,31 +444,10 @@ def import_bag(bags, out, image_topic: str, *, depth_topic: str | None = None, c
                            else (None, "none"))
         views, records, scale = [], [], 1.0
         for vid, (i, ee2base) in enumerate(picks, start=1):
-            f = sc.colour[i]
-            rgb = decode_image(rec.message_at(image_topic, f.bag, f.log_ns), src, image_topic)
-            if rgb.shape[:2] != (cam.height, cam.width):
-                raise InputError(f"image at {format_stamp(f.stamp)} is {rgb.shape[1]}x{rgb.shape[0]} but the camera "
-                                 f"info says {cam.width}x{cam.height}", src, "image_topic")
-            if maps is not None:
-                rgb = remap(rgb, maps)
-            rec_v = {"id": vid, "stamp": format_stamp(f.stamp)}
-            img_path, depth_path = out / "rgb" / f"view_{vid}.png", None
-            with atomic_path(img_path) as tmp:
-                cv2.imwrite(str(tmp), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-            if depth_topic:
-                j = _nearest(sc.depth, f.stamp)
-                gap = abs(sc.depth[j].stamp - f.stamp) / 1e9
-                if gap > sync_tol_s:
-                    raise InputError(f"no depth image within {sync_tol_s:g} s of the image at {format_stamp(f.stamp)} "
-                                     f"(nearest {gap:.3f} s away)", src, "depth_topic")
-                mm, scale = _depth_mm(rec, sc, sc.depth[j], depth_topic, geom, cam, maps, src)
-                depth_path = out / "depth" / f"view_{vid}.png"
-                with atomic_path(depth_path) as tmp:
-                    cv2.imwrite(str(tmp), _quantise(mm, scale))
-                rec_v["depth_stamp"] = format_stamp(sc.depth[j].stamp)
-            pose = xyzabc_from_matrix(ee2base, src, f"tf {ee_frame} -> {base_frame}")
-            views.append(View(vid, pose, ee2base, image=img_path, depth=depth_path))
-            records.append(rec_v)
+            view, record, scale = _write_view(rec, sc, vid, sc.colour[i], ee2base, out, image_topic, depth_topic, cam,
+                                              maps, geom, sync_tol_s, src)
+            views.append(view)
+            records.append(record)
     cap = Capture(out, cam, hand_eye, classes, views, depth_scale_mm=float(scale), name=name or out.name)
     write_json(out / "bag_import.json", {
         "format": IMPORT_FORMAT, "version": 1, "bags": [str(p) for p in rec.paths],
