@@ -197,3 +197,36 @@ def test_cli_imports_then_maps(original, ros1_bag, tmp_path, capsys):
                  str(tmp_path / "c2")]) == 2
     err = capsys.readouterr().err
     assert err.startswith(f"surgvision: error: {bag}: --image-topic: no topic /x") and err.count("\n") == 1
+
+
+def test_depth_in_its_own_frame_is_reprojected_through_tf(tmp_path):
+    """A driver's unaligned depth (``/camera/depth/image_rect_raw``, its own camera info and optical
+    frame, a static tf to the colour frame): reprojected, it is the table seen from the colour camera."""
+    colour = PinholeCamera(60.0, 60.0, 31.5, 23.5, 64, 48)
+    depth = PinholeCamera(25.0, 25.0, 15.5, 11.5, 32, 24)
+    d2c = np.eye(4)
+    d2c[:3, 3] = [15.0, 0.0, 0.0]
+    ee2base = np.diag([-1.0, 1.0, -1.0, 1.0])  # looking straight down from 700 mm above the table
+    ee2base[:3, 3] = [500.0, 0.0, 700.0]
+    normal, offset = np.array([0.0, 0.0, 1.0]), 0.0
+    z = plane_depth(depth, ee2base @ d2c, normal, offset)
+    bag = tmp_path / "rec"
+    with BagWriter(bag, "ros2-mcap") as w:
+        w.write("/tf_static", w.tf([("tool0", "cam", np.eye(4)), ("cam", "depth", d2c)], 0), 1)
+        for k in range(3):
+            t = 10**9 * (k + 1)
+            w.write("/tf", w.tf([("base_link", "tool0", ee2base)], t), t)
+            w.write("/camera/color/image_raw", w.image(t, "cam", np.zeros((48, 64, 3), np.uint8), "rgb8"), t)
+            w.write("/camera/color/camera_info", w.camera_info(t, "cam", colour), t)
+            w.write("/camera/depth/image_rect_raw", w.image(t, "depth", np.rint(z).astype(np.uint16), "16UC1"), t)
+            w.write("/camera/depth/camera_info", w.camera_info(t, "depth", depth), t)
+    s = import_bag([bag], tmp_path / "cap", "/camera/color/image_raw", depth_topic="/camera/depth/image_rect_raw",
+                   at=[2 * 10**9])
+    assert s["depth"] == "reprojected into colour (tf depth -> cam)" and s["hand_eye"] == "tf cam -> tool0"
+    cap = read_capture(tmp_path / "cap")
+    got = cv2.imread(str(cap.views[0].depth), -1).astype(float)
+    truth = plane_depth(colour, ee2base, normal, offset)
+    ok = got > 0
+    assert ok[:, 10:].mean() > 0.95  # the depth camera, 15 mm to the side, misses a strip on the left
+    assert np.abs(got - truth)[ok].max() <= 1.0  # whole millimetres (16UC1)
+    np.testing.assert_allclose(cap.views[0].ee2base, ee2base, atol=1e-9)
