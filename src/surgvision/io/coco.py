@@ -10,6 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 from pycocotools import mask as mask_utils
 
 from surgvision.errors import InputError
@@ -81,6 +82,116 @@ def decode_mask(rle: dict, source=None, field="segmentation") -> np.ndarray:
     if m.shape != (size[0], size[1]):
         raise InputError(f"corrupt RLE: decoded to {m.shape}, expected {tuple(size)}", source, f"{field}.counts")
     return m
+
+
+@njit(cache=True)
+def _counts_from_string(s):
+    """Run lengths of a compressed COCO RLE string (pycocotools' ``rleFrString``); -1 marks it corrupt."""
+    out = np.empty(len(s), np.int64)
+    m, p = 0, 0
+    while p < len(s):
+        x, k, more = 0, 0, True
+        while more:
+            if p >= len(s):
+                return out[:0], -1
+            c = np.int64(s[p]) - 48
+            if c < 0 or c > 63:
+                return out[:0], -1
+            x |= (c & 0x1F) << (5 * k)
+            more = (c & 0x20) != 0
+            p += 1
+            k += 1
+            if not more and (c & 0x10) != 0:
+                x |= np.int64(-1) << (5 * k)
+        if m > 2:
+            x += out[m - 2]
+        out[m] = x
+        m += 1
+    return out[:m], 0
+
+
+@njit(cache=True)
+def _column_extents(counts, h, w, ymin, ymax):
+    """Fill the first and last row of each column covered by the runs; 0 ok, -1 bad counts."""
+    pos, val = 0, 0
+    for x in counts:
+        if x < 0:
+            return -1
+        if val == 1 and x > 0:
+            end = pos + x - 1
+            if end >= h * w:
+                return -1
+            x0, y0, x1, y1 = pos // h, pos % h, end // h, end % h
+            for col in range(x0, x1 + 1):
+                lo = y0 if col == x0 else 0
+                hi = y1 if col == x1 else h - 1
+                if ymin[col] < 0 or lo < ymin[col]:
+                    ymin[col] = lo
+                if hi > ymax[col]:
+                    ymax[col] = hi
+        pos += x
+        val ^= 1
+    return 0 if pos == h * w else -1
+
+
+def rle_column_extents(rle: dict, source=None, field="segmentation"):
+    """First and last row of every column of an RLE mask, without decoding the mask.
+
+    The extreme pixels of each column span the mask's convex hull, which is all that its
+    minimal-area rectangle needs (MVVS paper, section "Projection onto a common plane"); reading
+    them off the runs costs time in the runs, not in the pixels.
+
+    Parameters
+    ----------
+    rle : dict
+        ``{"size": [H, W], "counts": ...}``, compressed (str) or uncompressed (list) counts, as for
+        :func:`decode_mask`.
+    source : str or Path, optional
+        The file (or request) the RLE came from, named in errors.
+    field : str
+        The field of ``source`` holding the RLE, named in errors.
+
+    Returns
+    -------
+    ymin, ymax : (W,) int64 ndarray
+        Per column, its first and last row inside the mask; -1 for columns without mask pixels.
+
+    Raises
+    ------
+    InputError
+        As :func:`decode_mask`: not an RLE object, a bad ``size``, or corrupt ``counts``.
+
+    Examples
+    --------
+    >>> m = np.zeros((4, 3), np.uint8); m[1:3, 1] = 1; m[0, 2] = 1
+    >>> lo, hi = rle_column_extents(encode_mask(m))
+    >>> lo.tolist(), hi.tolist()
+    ([-1, 1, 0], [-1, 2, 0])
+    """
+    if not isinstance(rle, dict) or "size" not in rle or "counts" not in rle:
+        raise InputError("expected an RLE object with size and counts (polygons are not accepted "
+                         "for predictions)", source, field)
+    size = rle["size"]
+    if (not isinstance(size, list) or len(size) != 2
+            or not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in size)):
+        raise InputError(f"size must be [height, width] positive integers, got {size!r}", source, f"{field}.size")
+    h, w = size
+    counts = rle["counts"]
+    if isinstance(counts, str):
+        try:
+            raw = np.frombuffer(counts.encode("ascii"), np.uint8)
+        except UnicodeEncodeError:
+            raise InputError("corrupt RLE: counts are not ASCII", source, f"{field}.counts") from None
+        runs, status = _counts_from_string(raw)
+    elif isinstance(counts, list) and all(isinstance(v, int) and not isinstance(v, bool) for v in counts):
+        runs, status = np.asarray(counts, np.int64), 0
+    else:
+        raise InputError("corrupt RLE: counts must be a string or a list of integers", source, f"{field}.counts")
+    ymin = np.full(w, -1, np.int64)
+    ymax = np.full(w, -1, np.int64)
+    if status != 0 or _column_extents(runs, h, w, ymin, ymax) != 0:
+        raise InputError(f"corrupt RLE: counts do not decode to {h}x{w}", source, f"{field}.counts")
+    return ymin, ymax
 
 
 def _num(x):

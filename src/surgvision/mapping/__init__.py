@@ -38,7 +38,14 @@ from surgvision.mapping.evaluate import (
 )
 from surgvision.mapping.groundtruth import ground_truth
 from surgvision.mapping.jobs import evaluate_dataset, format_table, map_job, sweep_dataset
-from surgvision.mapping.locmap import ViewMap, lift_pixels, mask_rectangle, view_map
+from surgvision.mapping.locmap import (
+                                        ViewMap,
+                                        extents_rectangle,
+                                        lift_pixels,
+                                        mask_rectangle,
+                                        rectangles_view_map,
+                                        view_map,
+)
 from surgvision.mapping.pipeline import (
                                         MappingRun,
                                         decode_view_predictions,
@@ -51,8 +58,8 @@ from surgvision.mapping.voting import Candidate, FinalMap, MultiViewMap, assign_
 
 __all__ = ["ArrangementResult", "Candidate", "Capture", "ErrorReport", "FinalMap", "MappingRun", "MultiViewMap",
            "View", "ViewMap", "assign_classes", "capture_to_dict", "decode_view_predictions", "detect_capture",
-           "detect_dataset", "evaluate_dataset", "evaluate_run", "find_captures", "format_table", "fuse",
-           "ground_truth", "hand_eye_from_dict", "iou_matrix", "is_a0_layout", "lift_capture", "lift_pixels",
+           "detect_dataset", "evaluate_dataset", "evaluate_run", "extents_rectangle", "find_captures", "format_table",
+           "fuse", "ground_truth", "hand_eye_from_dict", "iou_matrix", "is_a0_layout", "lift_capture", "lift_pixels",
            "map_capture", "map_job", "mask_rectangle", "match_errors", "mnvc", "open_capture", "plot_location_map",
-           "plot_sweep", "predictions_by_view", "read_a0", "read_capture", "same_classes", "summarize", "sweep_dataset",
-           "view_map", "vote_incrementally"]
+           "plot_sweep", "predictions_by_view", "read_a0", "read_capture", "rectangles_view_map", "same_classes",
+           "summarize", "sweep_dataset", "view_map", "vote_incrementally"]

@@ -80,7 +80,9 @@ def mask_rectangle(mask) -> np.ndarray:
 
     Step (2) of section "Projection onto a common plane": the minimal bounding box of a predicted
     segmentation mask. Pixel centres of the mask are enclosed, widened by half a pixel on each side
-    so that a one-pixel wide mask still has an area.
+    so that a one-pixel wide mask still has an area. Only the first and last pixel of each column
+    are handed to ``cv2.minAreaRect``: they span the same convex hull as all the pixels, so the
+    rectangle is the same, found in time of the columns rather than of the pixels.
 
     Parameters
     ----------
@@ -98,9 +100,46 @@ def mask_rectangle(mask) -> np.ndarray:
     InputError
         The mask is empty.
     """
-    pts = cv2.findNonZero(np.ascontiguousarray(mask, dtype=np.uint8))
-    if pts is None:
-        raise InputError("empty mask", field="mask")
+    m = np.asarray(mask) != 0
+    if m.ndim != 2:
+        raise InputError(f"expected an (H, W) mask, got shape {m.shape}", field="mask")
+    cols = np.flatnonzero(m.any(axis=0))
+    ymin = np.full(m.shape[1], -1, np.int64)
+    ymax = np.full(m.shape[1], -1, np.int64)
+    ymin[cols] = np.argmax(m[:, cols], axis=0)
+    ymax[cols] = m.shape[0] - 1 - np.argmax(m[::-1, cols], axis=0)
+    return extents_rectangle(ymin, ymax)
+
+
+def extents_rectangle(ymin, ymax, field: str = "mask") -> np.ndarray:
+    """The minimal-area rectangle of a mask given by the first and last row of each column.
+
+    What :func:`mask_rectangle` computes, from the column extents of a mask (e.g. read off its RLE
+    by :func:`~surgvision.io.coco.rle_column_extents` without decoding it).
+
+    Parameters
+    ----------
+    ymin, ymax : (W,) int array_like
+        Per column, its first and last row inside the mask; -1 where the column is empty.
+    field : str
+        Named in the error of an empty mask.
+
+    Returns
+    -------
+    (4, 2) ndarray
+        Rectangle corners ``(x, y)`` in pixels, in ``cv2.boxPoints`` order.
+
+    Raises
+    ------
+    InputError
+        No column holds a mask pixel.
+    """
+    ymin = np.asarray(ymin)
+    ymax = np.asarray(ymax)
+    cols = np.flatnonzero(ymin >= 0)
+    if not len(cols):
+        raise InputError("empty mask", field=field)
+    pts = np.concatenate([np.stack([cols, ymin[cols]], 1), np.stack([cols, ymax[cols]], 1)]).astype(np.int32)
     (cx, cy), (w, h), ang = cv2.minAreaRect(pts)
     return cv2.boxPoints(((cx, cy), (w + 1.0, h + 1.0), ang)).astype(float)
 
@@ -164,7 +203,7 @@ def view_map(view_id: int, masks, class_ids, scores, camera: PinholeCamera, ee2b
 
     The three steps of section "Projection onto a common plane" (Fig. 3c): minimal rectangle of
     each mask (:func:`mask_rectangle`), its corners lifted with Eq. 1 (:func:`lift_pixels`), then
-    projected orthogonally onto the table plane.
+    projected orthogonally onto the table plane (:func:`rectangles_view_map`).
 
     Parameters
     ----------
@@ -199,11 +238,41 @@ def view_map(view_id: int, masks, class_ids, scores, camera: PinholeCamera, ee2b
     InputError
         A mask is empty.
     """
+    rects = [mask_rectangle(m) for m in masks]
+    return rectangles_view_map(view_id, rects, class_ids, scores, camera, ee2base, cam2ee, plane, cloud, radius,
+                               min_area_mm2)
+
+
+def rectangles_view_map(view_id: int, rects, class_ids, scores, camera: PinholeCamera, ee2base, cam2ee,
+                        plane: Plane, cloud=None, radius: int = 4, min_area_mm2: float = 1.0) -> ViewMap:
+    """The location map of one view from the minimal rectangles of its masks (steps 3-4 of Fig. 3c).
+
+    The corners of all rectangles are lifted with Eq. 1 (:func:`lift_pixels`) in one call and
+    projected orthogonally onto the table plane; an instance with a corner that cannot be lifted,
+    or whose polygon is degenerate, is rejected with its reason.
+
+    Parameters
+    ----------
+    view_id : int
+        The view's id, kept in the map.
+    rects : sequence of (4, 2) array_like
+        Per instance, its rectangle's corners ``(x, y)`` in pixels (:func:`mask_rectangle`).
+    class_ids, scores : sequence
+        Per instance, 0-based class index and detection score.
+    camera, ee2base, cam2ee, plane, cloud, radius, min_area_mm2
+        As for :func:`view_map`.
+
+    Returns
+    -------
+    ViewMap
+        As for :func:`view_map`; ``det_index`` is the instance's position in ``rects``.
+    """
     valid = valid_depth(cloud) if cloud is not None else None
     corners, keep_cls, keep_sc, keep_idx, rejected, lifted = [], [], [], [], [], []
-    for idx, (mask, k, s) in enumerate(zip(masks, class_ids, scores)):
-        rect = mask_rectangle(mask)
-        p_base, how = lift_pixels(rect, camera, ee2base, cam2ee, plane, cloud, valid, radius)
+    px = np.asarray(rects, dtype=float).reshape(-1, 2)
+    p_all, how_all = lift_pixels(px, camera, ee2base, cam2ee, plane, cloud, valid, radius) if len(px) else (None, None)
+    for idx, (k, s) in enumerate(zip(class_ids, scores)):
+        p_base, how = p_all[4 * idx:4 * idx + 4], how_all[4 * idx:4 * idx + 4]
         if np.any(how == "none"):
             rejected.append({"det_index": idx, "class_id": int(k), "score": float(s),
                              "reason": "corner not liftable: no valid depth nearby and its ray misses the table plane"})
