@@ -1,6 +1,6 @@
 """The ``surgvision`` command: ``TASK MODE`` verbs (``surgvision table map``, ``surgvision pose train``).
 
-One module per verb group (:mod:`.table`, :mod:`.pose`, :mod:`.bench`, :mod:`.demo`), each with its
+One module per verb group (:mod:`.table`, :mod:`.pose`, :mod:`.bench`, :mod:`.demo`, :mod:`.serve`), each with its
 parser and thin commands; the work is in the library. Errors from bad input print one line
 (``surgvision: error: <file>: <field>: <what>``) and exit 2; the verbs import the library only
 when they run, so that ``surgvision --help`` is instant.
@@ -13,7 +13,7 @@ import os
 import sys
 
 from surgvision import __version__
-from surgvision.cli import bench, demo, pose, table
+from surgvision.cli import bench, demo, pose, serve, table
 from surgvision.cli._common import with_flags
 from surgvision.errors import InputError, SurgvisionError
 from surgvision.log import setup_logging
@@ -34,6 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     table.register(sub)
     pose.register(sub)
     bench.register(sub)
+    serve.register(sub)
     return p
 
 

@@ -17,6 +17,7 @@ from surgvision.cli._common import (
     unit,
     with_flags,
 )
+from surgvision.cli.serve import register_stream
 from surgvision.errors import InputError
 
 # fields of the library's errors -> the flags that set them
@@ -385,3 +386,4 @@ def register(sub) -> None:
     c.add_argument("--method", default="PARK", help="PARK (default), TSAI, HORAUD, ANDREFF, DANIILIDIS")
     c.add_argument("--out", default="handeye.json")
     c.set_defaults(func=cmd_calibrate)
+    register_stream(ts)

@@ -1,0 +1,118 @@
+"""Start the map service: its data folder, token, detector and uvicorn on a loopback socket.
+
+Secure by default: it binds 127.0.0.1, and the bearer token comes from a file (never from the
+command line, where ``ps`` shows it): the file given, or ``DATA/token``, created with a random
+token (mode 0600) on the first start.
+"""
+
+from __future__ import annotations
+
+import secrets
+import socket
+import sys
+from pathlib import Path
+
+import uvicorn
+
+from surgvision.client import read_token
+from surgvision.detection import load_detector
+from surgvision.errors import InputError
+from surgvision.io.atomic import write_text
+from surgvision.serve.app import MAX_BODY, create_app
+from surgvision.serve.service import MapService
+
+
+def ensure_token(data) -> Path:
+    """``DATA/token``, written with a random token (0600) when it does not exist yet.
+
+    Parameters
+    ----------
+    data : str or Path
+        The data folder.
+
+    Returns
+    -------
+    Path
+        The token file.
+    """
+    path = Path(data) / "token"
+    if not path.exists():
+        write_text(path, secrets.token_urlsafe(32) + "\n")  # atomic_path's temp file is created 0600
+    return path
+
+
+def bind(host: str, port: int) -> socket.socket:
+    """A listening TCP socket on ``host:port`` (``port`` 0: a free port the system picks).
+
+    Parameters
+    ----------
+    host : str
+        IPv4 or IPv6 address.
+    port : int
+
+    Returns
+    -------
+    socket.socket
+
+    Raises
+    ------
+    InputError
+        The address cannot be bound (in use, not local).
+    """
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind((host, port))
+    except OSError as e:
+        sock.close()
+        raise InputError(f"cannot listen on {host}:{port}: {e.strerror}", field="port") from None
+    sock.listen(128)
+    sock.set_inheritable(True)
+    return sock
+
+
+def serve(data, host: str = "127.0.0.1", port: int = 8765, token_file=None, model=None,
+          max_body: int = MAX_BODY) -> None:
+    """Rebuild the sessions from ``DATA``'s log and serve them until interrupted.
+
+    Prints one line on stdout once it listens: ``surgvision serve: http://HOST:PORT/ (...)``.
+
+    Parameters
+    ----------
+    data : str or Path
+        Data folder: ``surgvision.sqlite`` (the log) and, without ``token_file``, ``token``.
+    host : str
+        Address to bind (default loopback only).
+    port : int
+        TCP port; 0 picks a free one (printed).
+    token_file : str or Path, optional
+        File holding the bearer token of write requests; default ``DATA/token``.
+    model : str or Path, optional
+        Per-view detector model (``table train``) for views sent as images.
+    max_body : int
+        Largest accepted request body, bytes.
+
+    Raises
+    ------
+    InputError
+        A bad token file, log, model or address.
+    """
+    data = Path(data)
+    token_path = Path(token_file) if token_file else ensure_token(data)
+    token = read_token(token_path)
+    detector = load_detector(model) if model else None
+    service = MapService.open(data, detector)
+    app = create_app(service, token, max_body)
+    sock = bind(host, port)
+    shown = f"[{host}]" if ":" in host else host
+    n = sum(s.n_views for s in service.sessions.values())
+    print(f"surgvision serve: http://{shown}:{sock.getsockname()[1]}/ (data {data}, {len(service.sessions)} sessions "
+          f"with {n} views rebuilt, token file {token_path})", flush=True)
+    config = uvicorn.Config(app.state.asgi, log_level="warning", access_log=False, timeout_graceful_shutdown=2,
+                            lifespan="off")
+    try:
+        uvicorn.Server(config).run(sockets=[sock])
+    finally:
+        service.store.close()
+        sys.stdout.flush()

@@ -1,0 +1,258 @@
+"""The map service without HTTP: sessions, idempotent views and events, committed before applied.
+
+Every write goes the same way: validate (nothing changes on bad input), then under the session's
+lock check the client id (a retry with the same content gets the first reply again and is counted
+once; with other content it is refused), commit the record to the log, and only then apply it to
+the in-memory map. A crash between commit and reply loses no acknowledged request, and the retry
+the client then sends is recognised by its client id. :meth:`MapService.open` replays the log.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import secrets
+import threading
+from pathlib import Path
+
+from surgvision.errors import InputError, SurgvisionError
+from surgvision.log import logger
+from surgvision.serve.ingest import view_from_request
+from surgvision.serve.schema import EventCreate, SessionCreate
+from surgvision.serve.session import RETURNED, WITH_SURGEON, Conflict, MapSession, SessionConfig
+from surgvision.serve.store import FILENAME, Store, viewmap_from_dict, viewmap_to_dict
+
+
+class NotFound(SurgvisionError):
+    """No session of that id (HTTP 404)."""
+
+
+def digest(req) -> str:
+    """SHA-256 of a validated request body (the content a retry must repeat).
+
+    Parameters
+    ----------
+    req : pydantic.BaseModel
+        A request model of :mod:`surgvision.serve.schema`.
+
+    Returns
+    -------
+    str
+        64 hex digits.
+    """
+    return hashlib.sha256(req.model_dump_json(by_alias=True).encode()).hexdigest()
+
+
+def _retry(acks: dict, client_id: str, dig: str, what: str):
+    """The first reply to ``client_id`` when this is a retry of it, else None."""
+    if client_id not in acks:
+        return None
+    first, ack = acks[client_id]
+    if first != dig:
+        raise Conflict(f"client id {client_id!r} was already used for a {what} with other content")
+    return ack
+
+
+class MapService:
+    """Sessions over one log; the HTTP app (:mod:`surgvision.serve.app`) and the benchmark use it.
+
+    Parameters
+    ----------
+    store : Store
+        The log; the sessions in it are rebuilt (:meth:`open` does this from a data folder).
+    detector : surgvision.detection.Detector, optional
+        Per-view detector for views sent as images.
+
+    Raises
+    ------
+    InputError
+        A log row that does not validate (the field names the row).
+    """
+
+    def __init__(self, store: Store, detector=None):
+        self.store = store
+        self.detector = detector
+        self.sessions: dict[str, MapSession] = {}
+        self._session_acks: dict = {}
+        self._create = threading.Lock()
+        self._replay()
+
+    @classmethod
+    def open(cls, data, detector=None) -> MapService:
+        """The service over ``DATA/surgvision.sqlite``, its sessions rebuilt from the log.
+
+        Parameters
+        ----------
+        data : str or Path
+            The data folder (created when missing).
+        detector : surgvision.detection.Detector, optional
+
+        Returns
+        -------
+        MapService
+        """
+        return cls(Store(Path(data) / FILENAME), detector)
+
+    def get(self, sid: str) -> MapSession:
+        """The session ``sid``; :class:`NotFound` when there is none."""
+        s = self.sessions.get(sid)
+        if s is None:
+            raise NotFound(f"no session {sid!r}")
+        return s
+
+    def create_session(self, req: SessionCreate):
+        """Create a session (``POST /sessions``).
+
+        Parameters
+        ----------
+        req : SessionCreate
+
+        Returns
+        -------
+        ack : dict
+            ``{"id": ..., "client_id": ...}``.
+        created : bool
+            False for a retry of an earlier request with the same ``client_id``.
+
+        Raises
+        ------
+        InputError
+            A hand-eye matrix that is not a rigid transform, or a bad plane.
+        Conflict
+            ``client_id`` reused with other content.
+        """
+        cfg = SessionConfig.from_request(req)
+        dig = digest(req)
+        with self._create:
+            if req.client_id is not None:
+                ack = _retry(self._session_acks, req.client_id, dig, "session")
+                if ack is not None:
+                    return ack, False
+            sid = secrets.token_hex(8)
+            ack = {"id": sid, "client_id": req.client_id}
+            self.store.add_session(sid, req.client_id, dig, req.model_dump(mode="json", by_alias=True))
+            self.sessions[sid] = MapSession(sid, cfg)
+            if req.client_id is not None:
+                self._session_acks[req.client_id] = (dig, ack)
+        return ack, True
+
+    def add_view(self, sid: str, req):
+        """Accept a view (``POST /sessions/{id}/views``): lift, commit, vote.
+
+        Parameters
+        ----------
+        sid : str
+        req : surgvision.serve.schema.ViewCreate
+
+        Returns
+        -------
+        ack : dict
+            ``session``, ``client_id``, ``view_id``, ``n_views`` (views after it), ``polygons``,
+            ``rejected``.
+        created : bool
+            False for a retry, which changes nothing.
+
+        Raises
+        ------
+        NotFound, InputError, Conflict
+            Unknown session; bad content (see :func:`~surgvision.serve.ingest.view_from_request`);
+            a view id already in the session, or a client id reused with other content.
+        """
+        s = self.get(sid)
+        dig = digest(req)
+        with s.lock:
+            ack = _retry(s.acks, req.client_id, dig, "view")
+        if ack is not None:
+            return ack, False
+        vm, preds, ee2base = view_from_request(req, s.config, self.detector)
+        with s.lock:
+            ack = _retry(s.acks, req.client_id, dig, "view")
+            if ack is not None:
+                return ack, False
+            if req.view_id in s.view_ids:
+                raise Conflict(f"view id {req.view_id} is already in session {sid}")
+            ack = {"session": sid, "client_id": req.client_id, "view_id": req.view_id, "n_views": s.n_views + 1,
+                   "polygons": int(len(vm.corners)), "rejected": len(vm.rejected)}
+            body = {"view_id": req.view_id, "ee2base": ee2base.tolist(), "predictions": preds,
+                    "source": "predictions" if req.predictions is not None else "detector",
+                    "viewmap": viewmap_to_dict(vm)}
+            self.store.add_record(sid, "view", req.client_id, dig, body, ack)
+            s.apply_view(vm)
+            s.acks[req.client_id] = (dig, ack)
+        return ack, True
+
+    def add_event(self, sid: str, req: EventCreate):
+        """Accept a hand-over or return (``POST /sessions/{id}/events``).
+
+        Parameters
+        ----------
+        sid : str
+        req : EventCreate
+
+        Returns
+        -------
+        ack : dict
+            ``session``, ``client_id``, ``kind``, ``class``, ``status`` (the class's status after it),
+            ``retired`` (polygons that left the voting).
+        created : bool
+            False for a retry.
+
+        Raises
+        ------
+        NotFound, InputError, Conflict
+            Unknown session or class; an event the state does not allow (see
+            :meth:`~surgvision.serve.session.MapSession.plan_event`), or a reused client id.
+        """
+        s = self.get(sid)
+        dig = digest(req)
+        with s.lock:
+            ack = _retry(s.acks, req.client_id, dig, "event")
+            if ack is not None:
+                return ack, False
+            body = s.plan_event(req.kind, req.class_name)
+            ack = {"session": sid, "client_id": req.client_id, "kind": req.kind, "class": req.class_name,
+                   "status": WITH_SURGEON if req.kind == "handover" else RETURNED,
+                   "retired": len(body.get("retired", []))}
+            self.store.add_record(sid, "event", req.client_id, dig, body, ack)
+            s.apply_event(body)
+            s.acks[req.client_id] = (dig, ack)
+        return ack, True
+
+    def _replay(self) -> None:
+        sessions, records = self.store.read()
+        src = self.store.path
+        for sid, cid, dig, cfg in sessions:
+            try:
+                req = SessionCreate.model_validate(cfg)
+            except ValueError as e:
+                raise InputError(f"invalid session config: {e.errors()[0]['msg']}", src, f"sessions[id={sid}]") from None
+            self.sessions[sid] = MapSession(sid, SessionConfig.from_request(req, src))
+            if cid is not None:
+                self._session_acks[cid] = (dig, {"id": sid, "client_id": cid})
+        # class layouts are needed only after the last four views that follow each session's last event
+        tracked, seen = set(), {}
+        for seq, sid, kind, *_ in reversed(records):
+            if seen.get(sid, 0) < 4 and kind == "view":
+                tracked.add(seq)
+                seen[sid] = seen.get(sid, 0) + 1
+            elif kind == "event":
+                seen[sid] = 4
+        for seq, sid, kind, cid, dig, body, ack in records:
+            s = self.sessions.get(sid)
+            fld = f"records[seq={seq}]"
+            if s is None:
+                raise InputError(f"record of an unknown session {sid!r}", src, fld)
+            if kind == "view":
+                vm = viewmap_from_dict(body.get("viewmap"), len(s.config.classes), src, f"{fld}.body.viewmap")
+                s.apply_view(vm, track=seq in tracked)
+            else:
+                retired = body.get("retired", [])
+                if (body.get("kind") not in ("handover", "return") or body.get("class") not in s.config.classes
+                        or not isinstance(retired, list)
+                        or not all(isinstance(r, list) and len(r) == 2 and all(type(v) is int for v in r)
+                                   for r in retired)):
+                    raise InputError("expected an event: kind handover or return, a class of the set, retired "
+                                     "[view_id, det_index] pairs", src, f"{fld}.body")
+                s.apply_event(body)
+            s.acks[cid] = (dig, ack)
+        if records:
+            logger.info("rebuilt %d sessions from %d records of %s", len(sessions), len(records), src)

@@ -1,0 +1,228 @@
+"""The service's log: SQLite in WAL mode, one row per accepted session, view and event.
+
+Every accepted request is committed (``synchronous=FULL``: the commit is on disk) before the
+service replies, and the service rebuilds every session from the log when it starts, so a crash
+loses nothing that was acknowledged. The log stores what the voting consumed (each view's
+location map, each hand-over's retired polygons) beside what the client sent (pose, predictions,
+digests), so that a replay gives the map the service had, exactly. Schema (format
+``surgvision.serve_log``, version 1)::
+
+    meta(key TEXT PRIMARY KEY, value TEXT)                 -- format, version
+    sessions(seq INTEGER PRIMARY KEY, id TEXT UNIQUE, client_id TEXT UNIQUE,
+             digest TEXT, config TEXT)                     -- config: the POST /sessions body
+    records(seq INTEGER PRIMARY KEY, session TEXT, kind TEXT ('view' | 'event'),
+            client_id TEXT, digest TEXT, body TEXT, ack TEXT, UNIQUE(session, client_id))
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import threading
+from pathlib import Path
+
+import numpy as np
+
+from surgvision.errors import InputError
+from surgvision.mapping.locmap import ViewMap
+
+FORMAT = "surgvision.serve_log"
+VERSION = 1
+FILENAME = "surgvision.sqlite"
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS sessions (
+    seq INTEGER PRIMARY KEY AUTOINCREMENT, id TEXT NOT NULL UNIQUE, client_id TEXT UNIQUE,
+    digest TEXT NOT NULL, config TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS records (
+    seq INTEGER PRIMARY KEY AUTOINCREMENT, session TEXT NOT NULL REFERENCES sessions(id),
+    kind TEXT NOT NULL CHECK (kind IN ('view', 'event')), client_id TEXT NOT NULL, digest TEXT NOT NULL,
+    body TEXT NOT NULL, ack TEXT NOT NULL, UNIQUE (session, client_id));
+"""
+
+
+def viewmap_to_dict(vm: ViewMap) -> dict:
+    """A view's location map as JSON (floats keep every bit: JSON writes their shortest repr).
+
+    Parameters
+    ----------
+    vm : ViewMap
+
+    Returns
+    -------
+    dict
+        ``view_id``, ``corners`` (N x 4 x 2, mm), ``class_ids``, ``scores``, ``det_index``,
+        ``rejected``.
+    """
+    return {"view_id": int(vm.view_id), "corners": vm.corners.tolist(), "class_ids": vm.class_ids.tolist(),
+            "scores": vm.scores.tolist(), "det_index": vm.det_index.tolist(), "rejected": vm.rejected}
+
+
+def viewmap_from_dict(d, n_classes: int, source=None, field: str = "viewmap") -> ViewMap:
+    """Read back :func:`viewmap_to_dict`, every field checked.
+
+    Parameters
+    ----------
+    d : dict
+    n_classes : int
+        Size of the session's class set.
+    source : str or Path, optional
+        The log file, named in errors.
+    field : str
+        Where ``d`` is in the log, named in errors.
+
+    Returns
+    -------
+    ViewMap
+
+    Raises
+    ------
+    InputError
+        A missing key, a wrong shape, a non-finite coordinate, or a class id outside the set.
+    """
+    try:
+        corners = np.asarray(d["corners"], dtype=float).reshape(-1, 4, 2)
+        cls = np.asarray(d["class_ids"], dtype=np.int64).reshape(-1)
+        scores = np.asarray(d["scores"], dtype=float).reshape(-1)
+        det = np.asarray(d["det_index"], dtype=np.int64).reshape(-1)
+        vid, rejected = int(d["view_id"]), list(d["rejected"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise InputError(f"unreadable view map: {e}", source, field) from None
+    if not (len(corners) == len(cls) == len(scores) == len(det)) or not np.all(np.isfinite(corners)):
+        raise InputError("view map arrays disagree in length or hold non-finite corners", source, field)
+    if len(cls) and (cls.min() < 0 or cls.max() >= n_classes):
+        raise InputError(f"class id outside 0..{n_classes - 1}", source, f"{field}.class_ids")
+    for i, r in enumerate(rejected):
+        if not isinstance(r, dict) or not {"det_index", "class_id", "score", "reason"} <= set(r):
+            raise InputError("expected det_index, class_id, score and reason", source, f"{field}.rejected[{i}]")
+        if not isinstance(r["class_id"], int) or not 0 <= r["class_id"] < n_classes:
+            raise InputError("class id outside the set", source, f"{field}.rejected[{i}].class_id")
+    return ViewMap(vid, corners, cls, scores, det, rejected)
+
+
+class Store:
+    """The SQLite log of one service (``DATA/surgvision.sqlite``).
+
+    Parameters
+    ----------
+    path : str or Path
+        The database file; created with its folder when missing.
+
+    Raises
+    ------
+    InputError
+        The file is not an SQLite database, or a log of another format or version.
+    """
+
+    def __init__(self, path):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._lock = threading.Lock()
+        try:
+            self._db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
+            mode = self._db.execute("PRAGMA journal_mode=WAL").fetchone()[0]
+            self._db.execute("PRAGMA synchronous=FULL")
+            self._db.execute("PRAGMA foreign_keys=ON")
+            self._db.executescript(_SCHEMA)
+            meta = dict(self._db.execute("SELECT key, value FROM meta").fetchall())
+        except sqlite3.DatabaseError as e:
+            raise InputError(f"not a surgvision log: {e}", source=self.path) from None
+        if mode != "wal":
+            raise InputError(f"cannot switch the log to WAL mode (journal_mode is {mode!r})", source=self.path)
+        if not meta:
+            with self._lock:
+                self._db.execute("BEGIN IMMEDIATE")
+                self._db.executemany("INSERT INTO meta VALUES (?, ?)", [("format", FORMAT), ("version", str(VERSION))])
+                self._db.execute("COMMIT")
+        elif meta.get("format") != FORMAT or meta.get("version") != str(VERSION):
+            raise InputError(f"expected format {FORMAT} version {VERSION}, got {meta.get('format')!r} "
+                             f"version {meta.get('version')!r}", self.path, "meta")
+
+    def _commit(self, sql: str, args: tuple) -> None:
+        with self._lock:
+            self._db.execute("BEGIN IMMEDIATE")
+            try:
+                self._db.execute(sql, args)
+            except BaseException:
+                self._db.execute("ROLLBACK")
+                raise
+            self._db.execute("COMMIT")
+
+    def add_session(self, sid: str, client_id: str | None, digest: str, config: dict) -> None:
+        """Commit a new session (returns once it is on disk).
+
+        Parameters
+        ----------
+        sid : str
+            Session id.
+        client_id : str or None
+            Its idempotency key.
+        digest : str
+            SHA-256 of the request body.
+        config : dict
+            The ``POST /sessions`` body as validated.
+        """
+        self._commit("INSERT INTO sessions (id, client_id, digest, config) VALUES (?, ?, ?, ?)",
+                     (sid, client_id, digest, json.dumps(config, allow_nan=False)))
+
+    def add_record(self, sid: str, kind: str, client_id: str, digest: str, body: dict, ack: dict) -> None:
+        """Commit an accepted view or event (returns once it is on disk).
+
+        Parameters
+        ----------
+        sid : str
+            Session id.
+        kind : {"view", "event"}
+        client_id : str
+            The request's idempotency key.
+        digest : str
+            SHA-256 of the request body.
+        body : dict
+            What the replay applies (see the module docstring).
+        ack : dict
+            The reply, given again to a retry.
+        """
+        self._commit("INSERT INTO records (session, kind, client_id, digest, body, ack) VALUES (?, ?, ?, ?, ?, ?)",
+                     (sid, kind, client_id, digest, json.dumps(body, allow_nan=False), json.dumps(ack)))
+
+    def read(self):
+        """Every session and record, in the order committed.
+
+        Returns
+        -------
+        sessions : list of tuple
+            ``(id, client_id, digest, config dict)``.
+        records : list of tuple
+            ``(seq, session id, kind, client_id, digest, body dict, ack dict)``.
+
+        Raises
+        ------
+        InputError
+            A row whose JSON does not parse (the field names the row).
+        """
+        with self._lock:
+            srows = self._db.execute("SELECT id, client_id, digest, config FROM sessions ORDER BY seq").fetchall()
+            rrows = self._db.execute("SELECT seq, session, kind, client_id, digest, body, ack FROM records "
+                                     "ORDER BY seq").fetchall()
+        sessions, records = [], []
+        for sid, cid, dig, cfg in srows:
+            sessions.append((sid, cid, dig, self._json(cfg, f"sessions[id={sid}].config")))
+        for seq, sid, kind, cid, dig, body, ack in rrows:
+            records.append((seq, sid, kind, cid, dig, self._json(body, f"records[seq={seq}].body"),
+                            self._json(ack, f"records[seq={seq}].ack")))
+        return sessions, records
+
+    def _json(self, text, field):
+        try:
+            d = json.loads(text)
+        except (TypeError, ValueError) as e:
+            raise InputError(f"corrupt JSON: {e}", self.path, field) from None
+        if not isinstance(d, dict):
+            raise InputError("expected a JSON object", self.path, field)
+        return d
+
+    def close(self) -> None:
+        """Close the database (a checkpoint folds the WAL back into the file)."""
+        with self._lock:
+            self._db.close()
