@@ -1,0 +1,382 @@
+"""The map service for real: uvicorn in a subprocess on a loopback port, SQLite on disk, httpx.
+
+Maps are checked against the library's own path (``table map`` / ``fuse`` over the lifted views,
+no HTTP, no log), which the service must reproduce exactly.
+"""
+
+import json
+import re
+import shutil
+import threading
+
+import numpy as np
+import pytest
+
+pytest.importorskip("fastapi", reason="the serve extra is not installed: pip install 'surgvision[serve]'")
+httpx = pytest.importorskip("httpx", reason="the serve extra is not installed: pip install 'surgvision[serve]'")
+
+from serving import TOKEN, Server, wait_until, write_token  # noqa: E402
+
+from surgvision.cli import main  # noqa: E402
+from surgvision.client import Client, ServiceError, session_body, stream_capture, view_bodies  # noqa: E402
+from surgvision.io.geojson import location_map_geojson  # noqa: E402
+from surgvision.mapping import MultiViewMap, ViewMap, lift_capture, map_job, read_capture  # noqa: E402
+
+
+def strip(geo):
+    """The features as ``table map`` writes them (the service adds each instrument's status)."""
+    out = []
+    for f in geo["features"]:
+        f = json.loads(json.dumps(f))
+        f["properties"].pop("instrument_status", None)
+        out.append(f)
+    return out
+
+
+def library_map(cap_path, n=None, retired=()):
+    """The map of the first ``n`` views by the library alone, without the polygons ``retired``."""
+    cap = read_capture(cap_path)
+    vms = lift_capture(cap)[:n]
+    m = MultiViewMap(len(cap.classes))
+    for vm in vms:
+        keep = np.array([(vm.view_id, int(d)) not in set(retired) for d in vm.det_index], bool)
+        m.add_view(ViewMap(vm.view_id, vm.corners[keep], vm.class_ids[keep], vm.scores[keep], vm.det_index[keep]))
+    rejected = [dict(r, view_id=vm.view_id) for vm in vms for r in vm.rejected]
+    return location_map_geojson(m.result(), cap.classes, cap.plane(), rejected), m
+
+
+def canonical(geo):
+    """Features without their candidate index, sorted: what does not depend on the order of the views."""
+    out = []
+    for f in strip(geo):
+        f["properties"].pop("candidate")
+        out.append(json.dumps(f, sort_keys=True))
+    return sorted(out)
+
+
+@pytest.fixture(scope="module")
+def token(tmp_path_factory):
+    return write_token(tmp_path_factory.mktemp("token") / "token")
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory, token):
+    s = Server(tmp_path_factory.mktemp("serve") / "data", token, "--max-body-mb", "1")
+    yield s
+    s.stop()
+
+
+@pytest.fixture
+def client(server):
+    with Client(server.url, TOKEN, retries=0) as c:
+        yield c
+
+
+def test_table_stream_gives_the_map_table_map_writes(server, token, sim_dataset, tmp_path, capsys):
+    cap = sim_dataset / "arr_00"
+    assert main(["table", "stream", str(cap), "--server", server.url, "--rate", "0", "--token-file", str(token)]) == 0
+    sid = capsys.readouterr().out.strip().splitlines()[-1]
+    with Client(server.url) as c:
+        geo, checklist = c.map(sid), c.checklist(sid)
+    summary = map_job(cap, tmp_path / "run", plot=False)
+    assert strip(geo) == json.loads((tmp_path / "run" / "location_map.geojson").read_text())["features"]
+    # converged over the last four views <=> MNVC over every view exists (candidates only merge)
+    assert geo["properties"]["converged"] == (summary["mnvc"] is not None)
+    assert geo["properties"]["n_views"] == 8 and checklist["n_views"] == 8
+    mapped = {f["properties"]["class"] for f in geo["features"] if f["properties"]["kind"] == "instrument"}
+    assert set(checklist["on table"]) | set(checklist["on table, unverified"]) == mapped
+    assert set(checklist["missing"]) == set(read_capture(cap).classes) - mapped
+    for item in checklist["instruments"]:
+        assert (item["status"] == "on table") == (item["views"] >= 2)
+
+
+def test_handover_retires_the_instrument_and_return_waits_for_views(client, sim_dataset):
+    cap = sim_dataset / "arr_01"
+    sid, _ = stream_capture(client, cap, rate=0)
+    before = client.map(sid)
+    ref, m = library_map(cap)
+    assert strip(before) == strip(ref)
+    res = m.result()
+    holder = max(res.assigned, key=lambda c: len(c.members))
+    name = read_capture(cap).classes[holder.class_id]
+    retired = {(int(m.view_ids[i]), int(m.det_index[i])) for i in holder.members}
+
+    ack = client.event(sid, "handover", name, client_id="h1")
+    assert ack["status"] == "with surgeon" and ack["retired"] == len(retired)
+    after = client.map(sid)
+    assert strip(after) == strip(library_map(cap, retired=retired)[0])
+    assert name in client.checklist(sid)["with surgeon"]
+    assert not after["properties"]["converged"]  # an event starts the count of unchanged views again
+    with pytest.raises(ServiceError) as e:
+        client.event(sid, "handover", name)
+    assert e.value.status == 409
+
+    assert client.event(sid, "return", name, client_id="r1")["status"] == "returned, unverified"
+    assert name in client.checklist(sid)["returned, unverified"]
+    # the robot looks again: the same views, taken after the return (new view and client ids)
+    again = view_bodies(read_capture(cap))
+    seen = 0
+    for body in again:
+        body = dict(body, view_id=body["view_id"] + 100, client_id=body["client_id"] + "-again")
+        client.add_view(sid, body)
+        st = {x["class"]: x for x in client.checklist(sid)["instruments"]}[name]
+        seen = st["views"]
+        assert st["status"] == ("on table" if seen >= 2 else "returned, unverified")
+    assert seen >= 2
+    events = client.events(sid)
+    assert [(e["kind"], e["class"], e["at_view"]) for e in events] == [("handover", name, 8), ("return", name, 8)]
+
+
+def test_retries_are_acknowledged_once_and_counted_once(client, server, sim_dataset):
+    cap = read_capture(sim_dataset / "arr_02")
+    sid = client.create_session(dict(session_body(cap), client_id="table-7"))
+    assert client.create_session(dict(session_body(cap), client_id="table-7")) == sid
+    bodies = view_bodies(cap, depth=False)
+    first = client.add_view(sid, bodies[0])
+    r = httpx.post(f"{server.url}/sessions/{sid}/views", json=bodies[0], headers={"Authorization": f"Bearer {TOKEN}"})
+    assert r.status_code == 200 and r.json() == first  # the retry: same reply, not counted again
+    assert client.session(sid)["n_views"] == 1
+    client.event(sid, "handover", cap.classes[0], client_id="e1")
+    client.event(sid, "handover", cap.classes[0], client_id="e1")
+    assert len(client.events(sid)) == 1
+
+
+def bad_requests(sid, body, accepted, cap):
+    """(what, method, path, kwargs, status): at least 30 malformed requests, each of another kind."""
+    auth = {"Authorization": f"Bearer {TOKEN}"}
+    views = f"/sessions/{sid}/views"
+    events = f"/sessions/{sid}/events"
+
+    def view(**change):
+        d = json.loads(json.dumps(body))
+        d.update(change)
+        return {"json": {k: v for k, v in d.items() if v is not None}, "headers": auth}
+
+    def pred(**change):
+        p = json.loads(json.dumps(body["predictions"][0]))
+        p.update(change)
+        return view(predictions=[p] + body["predictions"][1:])
+
+    def raw(text):
+        return {"content": text, "headers": dict(auth, **{"Content-Type": "application/json"})}
+
+    T = np.array(body["ee2base"])
+    session = session_body(cap)
+
+    def sess(**change):
+        d = json.loads(json.dumps(session))
+        d.update(change)
+        return {"json": {k: v for k, v in d.items() if v is not None}, "headers": auth}
+
+    big = "A" * (1024 * 1024 + 10)
+    return [
+        ("no token", "POST", views, {"json": body}, 401),
+        ("wrong token", "POST", views, {"json": body, "headers": {"Authorization": "Bearer wrong-token-123456789"}}, 401),
+        ("basic auth", "POST", views, {"json": body, "headers": {"Authorization": "Basic dXNlcjpwYXNz"}}, 401),
+        ("no token, session", "POST", "/sessions", {"json": session}, 401),
+        ("no token, event", "POST", events, {"json": {"client_id": "x", "kind": "handover", "class": "C00"}}, 401),
+        ("oversized body", "POST", views, view(depth=big), 413),
+        ("oversized chunked body", "POST", views,
+         {"content": iter([b'{"client_id": "', big.encode(), b'"}']), "headers": auth}, 413),
+        ("bad JSON", "POST", views, raw('{"client_id": "x", "view_id": '), 400),
+        ("JSON not an object", "POST", views, raw("[1, 2, 3]"), 422),
+        ("empty body", "POST", views, raw(""), 422),
+        ("unknown session, view", "POST", "/sessions/nosuchsession/views", view(), 404),
+        ("unknown session, event", "POST", "/sessions/nosuchsession/events",
+         {"json": {"client_id": "x", "kind": "handover", "class": "C00"}, "headers": auth}, 404),
+        ("unknown session, map", "GET", "/sessions/nosuchsession/map", {}, 404),
+        ("NaN pose", "POST", views, raw(json.dumps(dict(view(ee2base=None, pose=[500, 0, 650, 0, 0, 0])["json"]))
+                                        .replace("650", "NaN")), 422),
+        ("infinite pose", "POST", views, raw(json.dumps(view(ee2base=None, pose=[500, 0, 650, 0, 0, 0])["json"])
+                                             .replace("650", "Infinity")), 422),
+        ("pose of 5 numbers", "POST", views, view(ee2base=None, pose=[1, 2, 3, 4, 5]), 422),
+        ("pose as strings", "POST", views, view(ee2base=None, pose=["1", "2", "3", "4", "5", "6"]), 422),
+        ("non-rotation", "POST", views, view(ee2base=(T @ np.diag([1.1, 1, 1, 1])).tolist()), 422),
+        ("reflection", "POST", views, view(ee2base=(T @ np.diag([-1.0, 1, 1, 1])).tolist()), 422),
+        ("pose and ee2base", "POST", views, view(pose=[500, 0, 650, 0, 0, 0]), 422),
+        ("no predictions, no image", "POST", views, view(predictions=None), 422),
+        ("predictions of another image size", "POST", views,
+         pred(segmentation={"size": [240, 320], "counts": "0" + "1" * 10}), 422),
+        ("unknown class", "POST", views, pred(category_id=len(cap.classes) + 1), 422),
+        ("category id 0", "POST", views, pred(category_id=0), 422),
+        ("score above 1", "POST", views, pred(score=1.5), 422),
+        ("corrupt RLE", "POST", views, pred(segmentation={"size": [480, 640], "counts": "\x7f\x7f"}), 422),
+        ("RLE of the wrong total", "POST", views, pred(segmentation={"size": [480, 640], "counts": [100, 5]}), 422),
+        ("zero-area mask", "POST", views, pred(segmentation={"size": [480, 640], "counts": [480 * 640]}), 422),
+        ("image_id of another view", "POST", views, pred(image_id=body["view_id"] + 1), 422),
+        ("duplicate view id with other content", "POST", views, view(view_id=accepted["view_id"]), 409),
+        ("client id reused with other content", "POST", views, view(client_id=accepted["client_id"]), 409),
+        ("unknown field", "POST", views, view(colour="red"), 422),
+        ("bad client id", "POST", views, view(client_id="spaces are not allowed"), 422),
+        ("negative view id", "POST", views, view(client_id="neg", view_id=-1), 422),
+        ("boolean view id", "POST", views, view(client_id="bool", view_id=True), 422),
+        ("image without a detector", "POST", views, view(client_id="img", view_id=77, predictions=None,
+                                                         image="iVBORw0KGgo="), 422),
+        ("depth not base64", "POST", views, view(client_id="d1", view_id=78, depth="@@@@"), 422),
+        ("depth not a PNG", "POST", views, view(client_id="d2", view_id=79, depth="AAAAAAAAAAAA"), 422),
+        ("event of an unknown class", "POST", events,
+         {"json": {"client_id": "e1", "kind": "handover", "class": "scalpel-9"}, "headers": auth}, 422),
+        ("event of an unknown kind", "POST", events,
+         {"json": {"client_id": "e2", "kind": "drop", "class": cap.classes[0]}, "headers": auth}, 422),
+        ("return without a hand-over", "POST", events,
+         {"json": {"client_id": "e3", "kind": "return", "class": cap.classes[0]}, "headers": auth}, 409),
+        ("session: cam2ee not a rotation", "POST", "/sessions", sess(cam2ee=np.diag([2.0, 1, 1, 1]).tolist()), 422),
+        ("session: both cam2ee and ee2cam", "POST", "/sessions", sess(ee2cam=np.eye(4).tolist()), 422),
+        ("session: duplicate class names", "POST", "/sessions", sess(classes=["a", "a"]), 422),
+        ("session: vertical table", "POST", "/sessions", sess(table_plane={"normal": [1, 0, 0], "offset": 3}), 422),
+        ("session: negative focal length", "POST", "/sessions",
+         sess(intrinsics=dict(session["intrinsics"], fx=-1.0)), 422),
+        ("wrong method", "DELETE", f"/sessions/{sid}", {"headers": auth}, 405),
+    ]
+
+
+def test_malformed_requests_get_a_4xx_and_change_nothing(server, client, sim_dataset, tmp_path, token):
+    cap = read_capture(sim_dataset / "arr_00")
+    sid = client.create_session(session_body(cap))
+    bodies = view_bodies(cap)
+    for b in bodies[:3]:
+        client.add_view(sid, b)
+
+    def state():
+        return (client.map(sid), client.checklist(sid), client.events(sid), client.session(sid),
+                [s["id"] for s in client.sessions()])
+
+    before = state()
+    cases = bad_requests(sid, bodies[3], bodies[2], cap)
+    assert len(cases) >= 30 and len({c[0] for c in cases}) == len(cases)
+    with httpx.Client(base_url=server.url, timeout=30) as http:
+        for what, method, path, kw, status in cases:
+            r = http.request(method, path, **kw)
+            assert r.status_code == status, (what, r.status_code, r.text)
+            assert r.text.count("\n") == 0 and set(r.json()) == {"error"} and r.json()["error"], (what, r.text)
+            assert client.healthz()["status"] == "ok", what
+    assert state() == before
+    # nothing reached the log either: the service over a copy of its data rebuilds the same state
+    shutil.copytree(server.data, tmp_path / "copy")
+    s2 = Server(tmp_path / "copy", token)
+    try:
+        with Client(s2.url, TOKEN) as c2:
+            assert c2.map(sid) == before[0] and c2.checklist(sid) == before[1] and c2.events(sid) == before[2]
+    finally:
+        s2.stop()
+
+
+def test_kill_9_while_streaming_loses_nothing_acknowledged_and_counts_nothing_twice(tmp_path, token, sim_dataset):
+    cap_a, cap_b = sim_dataset / "arr_01", sim_dataset / "arr_02"
+    data = tmp_path / "data"
+    srv = Server(data, token)
+    with Client(srv.url, TOKEN, retries=0) as c:
+        done_sid, _ = stream_capture(c, cap_a, rate=0)
+        name = read_capture(cap_a).classes[3]
+        c.event(done_sid, "handover", name)
+        c.event(done_sid, "return", name)
+        done = (c.map(done_sid), c.checklist(done_sid), c.events(done_sid))
+        cap = read_capture(cap_b)
+        sid = c.create_session(session_body(cap))
+    bodies = view_bodies(cap)
+    acked, failed = [], []
+
+    def robot():
+        with Client(srv.url, TOKEN, retries=0) as rc:
+            for b in bodies:
+                try:
+                    acked.append(rc.add_view(sid, b))
+                except ServiceError as e:
+                    failed.append((b["view_id"], e))
+                    return
+
+    t = threading.Thread(target=robot)
+    t.start()
+    wait_until(lambda: len(acked) >= 3)
+    srv.kill()
+    t.join(30)
+    assert failed and len(acked) < len(bodies)  # the stream was cut
+    srv = Server(data, token)
+    try:
+        with Client(srv.url, TOKEN, retries=0) as c:
+            n = c.session(sid)["n_views"]
+            # every acknowledged view is there; the one in flight may or may not have been committed
+            assert len(acked) <= n <= len(acked) + 1
+            assert strip(c.map(sid)) == strip(library_map(cap_b, n)[0])
+            assert (c.map(done_sid), c.checklist(done_sid), c.events(done_sid)) == done
+            # the robot resends everything with the same client ids: acknowledged ones again, counted once
+            acks = [c.add_view(sid, b) for b in bodies]
+            assert acks[:len(acked)] == acked
+            assert [a["n_views"] for a in acks] == list(range(1, len(bodies) + 1))
+            final = c.map(sid)
+            assert c.session(sid)["n_views"] == len(bodies)
+            assert strip(final) == strip(library_map(cap_b)[0])
+    finally:
+        srv.stop()
+
+
+def test_four_clients_into_two_sessions_give_the_sequential_maps(server, sim_dataset):
+    caps = [read_capture(sim_dataset / "arr_00"), read_capture(sim_dataset / "arr_02")]
+    with Client(server.url, TOKEN) as c:
+        seq = []
+        for cap in caps:
+            sid = c.create_session(session_body(cap))
+            for b in view_bodies(cap):
+                c.add_view(sid, b)
+            seq.append(c.map(sid))
+        sids = [c.create_session(session_body(cap)) for cap in caps]
+    jobs = [(sids[i], view_bodies(caps[i])[j::2]) for i in range(2) for j in range(2)]
+    errors = []
+    go = threading.Barrier(len(jobs))
+
+    def worker(sid, bodies):
+        try:
+            with Client(server.url, TOKEN, retries=0) as wc:
+                go.wait()
+                for b in bodies:
+                    wc.add_view(sid, b)
+        except Exception as e:  # noqa: BLE001 - reported below
+            errors.append(e)
+
+    threads = [threading.Thread(target=worker, args=j) for j in jobs]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(120)
+    assert not errors
+    with Client(server.url) as c:
+        for sid, ref, cap in zip(sids, seq, caps):
+            got = c.map(sid)
+            assert got["properties"]["n_views"] == len(cap.views)
+            assert canonical(got) == canonical(ref)
+
+
+def test_client_errors_are_one_line(tmp_path, sim_dataset, capsys, server):
+    rc = main(["table", "stream", str(sim_dataset / "arr_00"), "--server", "http://127.0.0.1:9", "--rate", "0"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and err[0].startswith("surgvision: error: ") and "no answer" in err[0]
+    rc = main(["table", "stream", str(sim_dataset / "arr_00"), "--server", server.url, "--rate", "0"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "401" in err[0] and "bearer token" in err[0]
+    bad = tmp_path / "short"
+    bad.write_text("abc")
+    rc = main(["serve", "--data", str(tmp_path / "d"), "--token-file", str(bad)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "short" in err[0] and "16" in err[0]
+
+
+def test_default_token_file_is_private(tmp_path):
+    from surgvision.serve import ensure_token
+
+    path = ensure_token(tmp_path / "d")
+    assert path.stat().st_mode & 0o077 == 0 and len(path.read_text().strip()) >= 32
+    assert ensure_token(tmp_path / "d").read_text() == path.read_text()
+
+
+def test_pages_load_nothing_from_outside(server):
+    for path in ("/", "/docs", "/static/app.js", "/static/docs.js", "/static/app.css"):
+        r = httpx.get(server.url + path)
+        assert r.status_code == 200 and "default-src 'self'" in r.headers["content-security-policy"]
+        refs = re.findall(r'(?:src|href)="([^"]+)"', r.text) + re.findall(r"fetch\(\s*[\"'`]([^\"'`]+)", r.text)
+        assert all(u.startswith("/") for u in refs), (path, refs)
+        text = r.text.replace("http://www.w3.org/2000/svg", "")  # the SVG namespace is a name, not a fetch
+        assert "http://" not in text and "https://" not in text, path
+    spec = httpx.get(server.url + "/openapi.json").json()
+    for path in ("/healthz", "/sessions", "/sessions/{sid}/views", "/sessions/{sid}/map", "/sessions/{sid}/events",
+                 "/sessions/{sid}/checklist"):
+        assert path in spec["paths"], path
