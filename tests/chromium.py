@@ -8,10 +8,12 @@ server, and read the same page again without a reload.
 from __future__ import annotations
 
 import base64
+import fcntl
 import json
 import os
 import shutil
 import subprocess
+import sys
 import tempfile
 import threading
 import time
@@ -40,12 +42,15 @@ class Browser:
         self.profile = tempfile.mkdtemp(prefix="surgvision-chromium-")
         cmd_r, self._cmd_w = os.pipe()
         self._out_r, out_w = os.pipe()
-        # the shell puts the two pipe ends on fds 3 and 4, where Chromium looks for them
-        script = f'exec "$0" "$@" 3<&{cmd_r} 4>&{out_w}'
-        self.proc = subprocess.Popen(["/bin/sh", "-c", script, exe, *FLAGS, f"--user-data-dir={self.profile}",
+        # above fd 9: putting one end on fd 3 or 4 cannot then overwrite the other
+        cmd_r, out_w = (self._high(fd) for fd in (cmd_r, out_w))
+        # a small trampoline puts the two pipe ends on fds 3 and 4, where Chromium looks for them
+        tramp = f"import os, sys; os.dup2({cmd_r}, 3); os.dup2({out_w}, 4); os.execv(sys.argv[1], sys.argv[1:])"
+        self.log = open(self.profile + ".log", "wb")
+        self.proc = subprocess.Popen([sys.executable, "-c", tramp, exe, *FLAGS, f"--user-data-dir={self.profile}",
                                       f"--window-size={width},{height}", "about:blank"],
                                      pass_fds=(cmd_r, out_w), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                     stderr=subprocess.DEVNULL)
+                                     stderr=self.log)
         os.close(cmd_r)
         os.close(out_w)
         self.size = (width, height)
@@ -54,6 +59,12 @@ class Browser:
         self._cv = threading.Condition()
         self._closed = False
         threading.Thread(target=self._read, daemon=True).start()
+
+    @staticmethod
+    def _high(fd: int) -> int:
+        high = fcntl.fcntl(fd, fcntl.F_DUPFD, 10)
+        os.close(fd)
+        return high
 
     def _read(self):
         buf = b""
@@ -116,7 +127,9 @@ class Browser:
             self.proc.kill()
             self.proc.wait()
         os.close(self._cmd_w)
+        self.log.close()
         shutil.rmtree(self.profile, ignore_errors=True)
+        os.unlink(self.log.name)
 
 
 class Page:

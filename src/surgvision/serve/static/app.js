@@ -89,7 +89,8 @@
     document.title = `surgvision · ${s.name || s.id}`;
     document.body.dataset.session = s.id;
     document.body.dataset.version = s.version;
-    $("views").textContent = `${s.n_views} views, ${s.n_events} events`;
+    const plural = (n, word) => `${n} ${word}${n === 1 ? "" : "s"}`;
+    $("views").textContent = `${plural(s.n_views, "view")}, ${plural(s.n_events, "event")}`;
     $("converged").dataset.converged = String(s.converged);
     $("converged").textContent = s.converged ? "converged" : "not converged";
     drawMap(doc.map);
