@@ -15,6 +15,7 @@ Example::
 from __future__ import annotations
 
 import base64
+import socket
 import time
 import uuid
 from pathlib import Path
@@ -93,7 +94,9 @@ class Client:
         self.retries = int(retries)
         self.backoff = float(backoff)
         headers = {"Authorization": f"Bearer {token}"} if token else {}
-        self._http = httpx.Client(base_url=self.url, headers=headers, timeout=timeout)
+        # no Nagle: a request's headers and body leave at once instead of waiting for a delayed ACK (40 ms)
+        transport = httpx.HTTPTransport(socket_options=[(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)])
+        self._http = httpx.Client(base_url=self.url, headers=headers, timeout=timeout, transport=transport)
 
     def close(self) -> None:
         """Close the connection pool."""

@@ -51,7 +51,7 @@ def cmd_serve(args) -> int:
                        "(writes still need the token)", args.host)
     if not 0 < args.max_body_mb <= 1024:
         raise InputError(f"expected 0 < MB <= 1024, got {args.max_body_mb}", field="--max-body-mb")
-    serve(args.data, args.host, args.port, args.token_file, args.model, int(args.max_body_mb * 1024 * 1024))
+    serve(args.data, args.host, args.port, args.token_file, args.model, int(args.max_body_mb * 1024 * 1024), args.sync)
     return 0
 
 
@@ -79,6 +79,9 @@ def register(sub) -> None:
                                         "created with a random token on the first start)")
     s.add_argument("--model", help="per-view detector model ('table train') for views sent as images")
     s.add_argument("--max-body-mb", type=_nonneg_float, default=8.0, help="largest request body in MiB (default 8)")
+    s.add_argument("--sync", choices=["full", "normal"], default="full",
+                   help="full (default): fsync every commit, an acknowledged view survives a power cut; normal: it "
+                        "survives a crash of the service, not of the machine (no fsync per view)")
     s.set_defaults(func=cmd_serve)
 
 

@@ -270,15 +270,16 @@ def rectangles_view_map(view_id: int, rects, class_ids, scores, camera: PinholeC
     valid = valid_depth(cloud) if cloud is not None else None
     corners, keep_cls, keep_sc, keep_idx, rejected, lifted = [], [], [], [], [], []
     px = np.asarray(rects, dtype=float).reshape(-1, 2)
-    p_all, how_all = lift_pixels(px, camera, ee2base, cam2ee, plane, cloud, valid, radius) if len(px) else (None, None)
+    if len(px):
+        p_all, how_all = lift_pixels(px, camera, ee2base, cam2ee, plane, cloud, valid, radius)
+        uv_all = plane.to_2d(p_all)
+        liftable = ~(how_all == "none").reshape(-1, 4).any(axis=1)
     for idx, (k, s) in enumerate(zip(class_ids, scores)):
-        p_base, how = p_all[4 * idx:4 * idx + 4], how_all[4 * idx:4 * idx + 4]
-        if np.any(how == "none"):
+        if not liftable[idx]:
             rejected.append({"det_index": idx, "class_id": int(k), "score": float(s),
                              "reason": "corner not liftable: no valid depth nearby and its ray misses the table plane"})
             continue
-        uv = plane.to_2d(p_base)
-        poly = _convex_quad(uv)
+        poly = _convex_quad(uv_all[4 * idx:4 * idx + 4])
         if poly is None or _area(poly) < min_area_mm2:
             rejected.append({"det_index": idx, "class_id": int(k), "score": float(s),
                              "reason": "degenerate polygon on the table plane"})
@@ -287,30 +288,33 @@ def rectangles_view_map(view_id: int, rects, class_ids, scores, camera: PinholeC
         keep_cls.append(int(k))
         keep_sc.append(float(s))
         keep_idx.append(idx)
-        lifted.append([str(h) for h in how])
+        lifted.append([str(h) for h in how_all[4 * idx:4 * idx + 4]])
+    # ViewMap orients every polygon counter-clockwise
     return ViewMap(view_id, np.array(corners).reshape(-1, 4, 2), np.array(keep_cls, np.int64),
                    np.array(keep_sc), np.array(keep_idx, np.int64), rejected, lifted)
 
 
 def _area(poly) -> float:
-    x, y = poly[:, 0], poly[:, 1]
-    return float(abs(0.5 * np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y)))
+    x, y = np.asarray(poly, dtype=float).T.tolist()
+    n = len(x)
+    return abs(0.5 * sum(x[i] * y[(i + 1) % n] - x[(i + 1) % n] * y[i] for i in range(n)))
 
 
 def _convex_quad(uv) -> np.ndarray | None:
-    """The four lifted corners as a convex CCW quadrilateral.
+    """The four lifted corners as a convex quadrilateral (either orientation).
 
     Depth noise can make the lifted quadrilateral non-convex or self-intersecting; then its convex
     hull is used (a triangle repeats a vertex), which keeps matching exact for convex polygons.
     """
-    hull = cv2.convexHull(np.asarray(uv, np.float32)).reshape(-1, 2).astype(float)
+    uv = np.asarray(uv, float)
+    hull = cv2.convexHull(uv.astype(np.float32)).reshape(-1, 2).astype(float)
     if len(hull) < 3:
         return None
     if len(hull) == 4 and _area(hull) > 0:
         # keep the original (more precise float64) vertices in hull order
-        order = [int(np.argmin(np.sum((uv - h) ** 2, axis=1))) for h in hull]
-        if len(set(order)) == 4:
-            hull = np.asarray(uv, float)[order]
+        order = np.argmin(((uv[None, :, :] - hull[:, None, :]) ** 2).sum(axis=2), axis=1)
+        if len(set(order.tolist())) == 4:
+            hull = uv[order]
     if len(hull) == 3:
         hull = np.vstack([hull, hull[-1:]])
-    return orient_ccw(hull[None])[0]
+    return hull

@@ -60,7 +60,9 @@ def bind(host: str, port: int) -> socket.socket:
         The address cannot be bound (in use, not local).
     """
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
-    sock = socket.socket(family, socket.SOCK_STREAM)
+    # IPPROTO_TCP named: asyncio sets TCP_NODELAY on accepted connections only then (else a response
+    # written in two parts waits for the client's delayed ACK, 40 ms)
+    sock = socket.socket(family, socket.SOCK_STREAM, socket.IPPROTO_TCP)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
     try:
         sock.bind((host, port))
@@ -73,7 +75,7 @@ def bind(host: str, port: int) -> socket.socket:
 
 
 def serve(data, host: str = "127.0.0.1", port: int = 8765, token_file=None, model=None,
-          max_body: int = MAX_BODY) -> None:
+          max_body: int = MAX_BODY, sync: str = "full") -> None:
     """Rebuild the sessions from ``DATA``'s log and serve them until interrupted.
 
     Prints one line on stdout once it listens: ``surgvision serve: http://HOST:PORT/ (...)``.
@@ -92,6 +94,8 @@ def serve(data, host: str = "127.0.0.1", port: int = 8765, token_file=None, mode
         Per-view detector model (``table train``) for views sent as images.
     max_body : int
         Largest accepted request body, bytes.
+    sync : {"full", "normal"}
+        Durability of each commit (:class:`~surgvision.serve.store.Store`).
 
     Raises
     ------
@@ -102,13 +106,13 @@ def serve(data, host: str = "127.0.0.1", port: int = 8765, token_file=None, mode
     token_path = Path(token_file) if token_file else ensure_token(data)
     token = read_token(token_path)
     detector = load_detector(model) if model else None
-    service = MapService.open(data, detector)
+    service = MapService.open(data, detector, sync)
     app = create_app(service, token, max_body)
     sock = bind(host, port)
     shown = f"[{host}]" if ":" in host else host
     n = sum(s.n_views for s in service.sessions.values())
     print(f"surgvision serve: http://{shown}:{sock.getsockname()[1]}/ (data {data}, {len(service.sessions)} sessions "
-          f"with {n} views rebuilt, token file {token_path})", flush=True)
+          f"with {n} views rebuilt, sync {sync}, token file {token_path})", flush=True)
     config = uvicorn.Config(app.state.asgi, log_level="warning", access_log=False, timeout_graceful_shutdown=2,
                             lifespan="off")
     try:

@@ -77,7 +77,7 @@ class MapService:
         self._replay()
 
     @classmethod
-    def open(cls, data, detector=None) -> MapService:
+    def open(cls, data, detector=None, sync: str = "full") -> MapService:
         """The service over ``DATA/surgvision.sqlite``, its sessions rebuilt from the log.
 
         Parameters
@@ -85,12 +85,14 @@ class MapService:
         data : str or Path
             The data folder (created when missing).
         detector : surgvision.detection.Detector, optional
+        sync : {"full", "normal"}
+            Durability of each commit (:class:`~surgvision.serve.store.Store`).
 
         Returns
         -------
         MapService
         """
-        return cls(Store(Path(data) / FILENAME), detector)
+        return cls(Store(Path(data) / FILENAME, sync), detector)
 
     def get(self, sid: str) -> MapSession:
         """The session ``sid``; :class:`NotFound` when there is none."""

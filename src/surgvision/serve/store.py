@@ -1,8 +1,9 @@
 """The service's log: SQLite in WAL mode, one row per accepted session, view and event.
 
-Every accepted request is committed (``synchronous=FULL``: the commit is on disk) before the
-service replies, and the service rebuilds every session from the log when it starts, so a crash
-loses nothing that was acknowledged. The log stores what the voting consumed (each view's
+Every accepted request is committed before the service replies (``synchronous=FULL`` by default:
+the commit is on disk and survives a power cut; with ``normal`` it survives a crash of the
+service, not of the machine, and costs no fsync), and the service rebuilds every session from the
+log when it starts, so a crash loses nothing that was acknowledged. The log stores what the voting consumed (each view's
 location map, each hand-over's retired polygons) beside what the client sent (pose, predictions,
 digests), so that a replay gives the map the service had, exactly. Schema (format
 ``surgvision.serve_log``, version 1)::
@@ -29,6 +30,7 @@ from surgvision.mapping.locmap import ViewMap
 FORMAT = "surgvision.serve_log"
 VERSION = 1
 FILENAME = "surgvision.sqlite"
+SYNC = ("full", "normal")
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -108,6 +110,10 @@ class Store:
     ----------
     path : str or Path
         The database file; created with its folder when missing.
+    sync : {"full", "normal"}
+        SQLite's ``synchronous`` in WAL mode: ``full`` fsyncs every commit (an acknowledged request
+        survives a power cut); ``normal`` leaves the WAL to the operating system (it survives a
+        crash or kill of the service, not of the machine).
 
     Raises
     ------
@@ -115,14 +121,17 @@ class Store:
         The file is not an SQLite database, or a log of another format or version.
     """
 
-    def __init__(self, path):
+    def __init__(self, path, sync: str = "full"):
+        if sync not in SYNC:
+            raise InputError(f"expected one of {', '.join(SYNC)}, got {sync!r}", field="sync")
         self.path = Path(path)
+        self.sync = sync
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._lock = threading.Lock()
         try:
             self._db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
             mode = self._db.execute("PRAGMA journal_mode=WAL").fetchone()[0]
-            self._db.execute("PRAGMA synchronous=FULL")
+            self._db.execute(f"PRAGMA synchronous={sync.upper()}")
             self._db.execute("PRAGMA foreign_keys=ON")
             self._db.executescript(_SCHEMA)
             meta = dict(self._db.execute("SELECT key, value FROM meta").fetchall())

@@ -1,0 +1,193 @@
+"""``surgvision bench serve``: views per second and latency of the map service on loopback.
+
+The service runs as it does in the OR: ``surgvision serve`` in its own process (uvicorn, SQLite
+log with ``synchronous=FULL``), clients sending simulated robot views over HTTP on 127.0.0.1, each
+view a new request on a kept-alive connection, the time of each from send to acknowledgement.
+Sessions are tables of 15 views (detector profile M1, about 18 predictions per view); the views
+of a few simulated captures are replayed into as many sessions as the count needs. Cases:
+
+- ``views_predictions_1_client_sync_S``: one robot, predictions given (no server-side detection),
+  no depth (every corner lifted by the table plane): the issue's target, p99 <= 20 ms and
+  >= 200 views/s.
+- ``views_predictions_4_clients_sync_S``: four robots at once into four sessions (throughput).
+- ``views_predictions_depth_1_client_sync_full``: as a robot would send them, with its depth PNG.
+
+``S`` is the log's durability (``serve --sync``): ``full`` fsyncs every commit, ``normal`` does not.
+
+Baseline: the same views through :class:`~surgvision.serve.service.MapService` in this process
+(validation, lifting, commit, voting; no HTTP), so the ratio is what HTTP and the process hop add.
+Bounded: at most ``--repeats`` x 150 views per case (``--quick``: 60) and 60 s per case.
+"""
+
+from __future__ import annotations
+
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from surgvision.client import Client, session_body, view_bodies
+from surgvision.mapping.capture import read_capture
+from surgvision.serve.schema import SessionCreate, ViewCreate
+from surgvision.serve.server import ensure_token
+from surgvision.serve.service import MapService
+from surgvision.sim.detector import get_profile
+from surgvision.sim.table_capture import simulate_dataset
+
+TIME_LIMIT_S = 60.0
+TARGET_P99_S = 0.020
+TARGET_VIEWS_PER_S = 200.0
+
+
+class _Service:
+    """``surgvision serve`` in a subprocess on a free loopback port."""
+
+    def __init__(self, data: Path, token_file: Path, sync: str):
+        env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
+        self.proc = subprocess.Popen([sys.executable, "-m", "surgvision.cli", "serve", "--data", str(data), "--port",
+                                      "0", "--token-file", str(token_file), "--sync", sync], stdout=subprocess.PIPE,
+                                     stderr=subprocess.DEVNULL, env=env, text=True)
+        line = self.proc.stdout.readline()
+        if "http://" not in line:
+            self.proc.kill()
+            raise RuntimeError(f"surgvision serve did not start: {line!r}")
+        self.url = line.split()[2].rstrip("/")
+
+    def peak_rss_mb(self) -> float | None:
+        try:
+            for row in Path(f"/proc/{self.proc.pid}/status").read_text().splitlines():
+                if row.startswith("VmHWM:"):
+                    return round(int(row.split()[1]) / 1024.0, 1)
+        except OSError:
+            return None
+        return None
+
+    def stop(self) -> None:
+        self.proc.terminate()
+        try:
+            self.proc.wait(20)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        self.proc.stdout.close()
+
+
+def _captures(root: Path, n: int) -> list:
+    folders = simulate_dataset(root / "captures", n, 15, get_profile("M1"), seed=0, show_progress=False)
+    return [read_capture(f) for f in folders]
+
+
+def _robot(url, token, caps, depth, n_views, deadline, out):
+    """Send ``n_views`` views (15 per new session), recording each one's latency into ``out``."""
+    bodies = [view_bodies(c, depth) for c in caps]
+    with Client(url, token, retries=0) as c:
+        k = 0
+        while len(out) < n_views and time.monotonic() < deadline:
+            cap = caps[k % len(caps)]
+            sid = c.create_session(session_body(cap))
+            for b in bodies[k % len(caps)]:
+                if len(out) >= n_views or time.monotonic() > deadline:
+                    break
+                t0 = time.perf_counter()
+                c.add_view(sid, b)
+                out.append(time.perf_counter() - t0)
+            k += 1
+
+
+def _http_case(url, token, caps, depth, n_views, clients):
+    lat = [[] for _ in range(clients)]
+    deadline = time.monotonic() + TIME_LIMIT_S
+    threads = [threading.Thread(target=_robot, args=(url, token, caps[i:] + caps[:i], depth, n_views // clients,
+                                                     deadline, lat[i])) for i in range(clients)]
+    t0 = time.perf_counter()
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    wall = time.perf_counter() - t0
+    all_lat = np.concatenate([np.asarray(x) for x in lat])
+    return all_lat, len(all_lat) / wall
+
+
+def _in_process(root: Path, caps, depth, n_views, sync) -> np.ndarray:
+    svc = MapService.open(Path(tempfile.mkdtemp(prefix="inprocess-", dir=root)), sync=sync)
+    out = []
+    k = 0
+    while len(out) < n_views:
+        cap = caps[k % len(caps)]
+        sid = svc.create_session(SessionCreate.model_validate(session_body(cap)))[0]["id"]
+        for b in view_bodies(cap, depth):
+            if len(out) >= n_views:
+                break
+            t0 = time.perf_counter()
+            svc.add_view(sid, ViewCreate.model_validate(b))
+            out.append(time.perf_counter() - t0)
+        k += 1
+    svc.store.close()
+    return np.asarray(out)
+
+
+def _case(name, lat, views_per_s, base, clients, depth, sync, rss) -> dict:
+    p50, p99 = float(np.percentile(lat, 50)), float(np.percentile(lat, 99))
+    return {"case": name, "median_s": p50, "p99_s": p99, "views_per_s": round(views_per_s, 1),
+            "baseline": "in_process_service_no_http", "baseline_median_s": float(np.median(base)),
+            "baseline_p99_s": float(np.percentile(base, 99)), "target_s": TARGET_P99_S,
+            "target_views_per_s": TARGET_VIEWS_PER_S, "paper_s": None, "peak_rss_mb": rss, "n_views": int(len(lat)),
+            "clients": clients, "depth": depth, "sync": sync,
+            "meets_target": bool(p99 <= TARGET_P99_S and views_per_s >= TARGET_VIEWS_PER_S)}
+
+
+def run_serve_bench(repeats: int = 3, quick: bool = False) -> dict:
+    """Run the cases of the module docstring; returns ``{"cases": [...]}`` as DESIGN.md specifies.
+
+    Parameters
+    ----------
+    repeats : int
+        Views per case, in units of 150 (``quick``: 60 views in all).
+    quick : bool
+        Two simulated captures and 60 views per case (smoke test).
+
+    Returns
+    -------
+    dict
+        ``cases``: ``median_s`` is the p50 latency of one view, ``p99_s`` its 99th percentile,
+        ``views_per_s`` the accepted views per second, ``meets_target`` both targets at once.
+    """
+    n_views = 60 if quick else 150 * repeats
+    with tempfile.TemporaryDirectory(prefix="surgvision-bench-serve-") as tmp:
+        root = Path(tmp)
+        caps = _captures(root, 2 if quick else 4)
+        token_file = ensure_token(root / "token")
+        token = token_file.read_text().strip()
+        cases = []
+        for sync, plan in (("full", ((1, False), (4, False), (1, True))), ("normal", ((1, False), (4, False)))):
+            svc = _Service(root / f"data-{sync}", token_file, sync)
+            try:
+                _http_case(svc.url, token, caps, False, 15, 1)  # compile the numba kernels, open the log
+                _in_process(root, caps[:1], False, 15, sync)
+                for clients, depth in plan:
+                    name = f"views_predictions{'_depth' if depth else ''}_{clients}_client{'s' if clients > 1 else ''}"
+                    base = _in_process(root, caps, depth, min(n_views, 150), sync)
+                    lat, rate = _http_case(svc.url, token, caps, depth, n_views, clients)
+                    cases.append(_case(f"{name}_sync_{sync}", lat, rate, base, clients, depth, sync,
+                                       svc.peak_rss_mb()))
+            finally:
+                svc.stop()
+    for c in cases:
+        c["client_peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1)
+    return {"cases": cases}
+
+
+def format_case(c: dict) -> str:
+    """One line of ``surgvision bench serve``."""
+    ok = "meets" if c["meets_target"] else "misses"
+    return (f"{c['case']:<34} p50 {1e3 * c['median_s']:6.2f} ms  p99 {1e3 * c['p99_s']:6.2f} ms  "
+            f"{c['views_per_s']:6.1f} views/s ({c['n_views']} views)  {ok} p99 <= {1e3 * c['target_s']:.0f} ms and "
+            f">= {c['target_views_per_s']:.0f} views/s; in-process p50 {1e3 * c['baseline_median_s']:.2f} ms, "
+            f"x{c['median_s'] / c['baseline_median_s']:.1f}")
