@@ -1,7 +1,9 @@
 import numpy as np
 import pytest
 
+from surgvision.detection import train_detector
 from surgvision.sim.detector import get_profile
+from surgvision.sim.singles import write_singles
 from surgvision.sim.table_capture import simulate_dataset
 
 
@@ -11,6 +13,19 @@ def sim_dataset(tmp_path_factory):
     out = tmp_path_factory.mktemp("sim_m1")
     simulate_dataset(out, 3, 8, get_profile("M1"), seed=7, show_progress=False)
     return out
+
+
+@pytest.fixture(scope="session")
+def singles(tmp_path_factory):
+    """Single-instrument photos of 3 procedural classes (made by our own simulator)."""
+    return write_singles(tmp_path_factory.mktemp("singles"))
+
+
+@pytest.fixture(scope="session")
+def trained(singles, tmp_path_factory):
+    """The classical detector trained on ``singles``, and its model path (per-view and service tests)."""
+    out = tmp_path_factory.mktemp("model") / "det"
+    return train_detector(singles, out=out, show_progress=False), out
 
 
 @pytest.fixture

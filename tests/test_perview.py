@@ -16,17 +16,6 @@ from surgvision.io.coco import encode_mask
 from surgvision.sim.singles import write_labelled, write_singles
 
 
-@pytest.fixture(scope="module")
-def singles(tmp_path_factory):
-    return write_singles(tmp_path_factory.mktemp("singles"))
-
-
-@pytest.fixture(scope="module")
-def trained(singles, tmp_path_factory):
-    out = tmp_path_factory.mktemp("model") / "det"
-    return train_detector(singles, out=out, show_progress=False), out
-
-
 def test_finds_and_names_rendered_instruments(trained, tmp_path):
     det, _ = trained
     labelled = write_labelled(tmp_path / "val")

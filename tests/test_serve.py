@@ -380,3 +380,50 @@ def test_pages_load_nothing_from_outside(server):
     for path in ("/healthz", "/sessions", "/sessions/{sid}/views", "/sessions/{sid}/map", "/sessions/{sid}/events",
                  "/sessions/{sid}/checklist"):
         assert path in spec["paths"], path
+
+
+def test_views_sent_as_images_go_through_the_servers_detector(tmp_path, token, trained):
+    """``serve --model M``: the image's predictions, lifted and voted, equal the library's own."""
+    import base64
+
+    from surgvision.geometry.camera import PinholeCamera
+    from surgvision.geometry.plane import Plane
+    from surgvision.io.images import read_rgb
+    from surgvision.mapping import fuse, view_map
+    from surgvision.sim.singles import write_labelled
+
+    det, model = trained
+    images = write_labelled(tmp_path / "views")
+    H, W = read_rgb(images / "im_1.png").shape[:2]
+    cam = PinholeCamera(300.0, 300.0, W / 2, H / 2, W, H)
+    ee2base = np.diag([1.0, -1.0, -1.0, 1.0])  # looking straight down from 500 mm above the table
+    ee2base[2, 3] = 500.0
+    plane = Plane.horizontal(0.0)
+    session = {"intrinsics": cam.to_dict(), "cam2ee": np.eye(4).tolist(), "classes": det.class_names,
+               "table_plane": plane.to_dict()}
+    vms = []
+    for k in (1, 2):
+        img = read_rgb(images / f"im_{k}.png")
+        inst = det.predict(img, top=1)
+        vms.append(view_map(k, inst.masks, inst.class_ids - 1, inst.scores, cam, ee2base, np.eye(4), plane))
+    ref = location_map_geojson(fuse(vms, len(det.class_names)), det.class_names, plane)
+    srv = Server(tmp_path / "data", token, "--model", str(model))
+    try:
+        with Client(srv.url, TOKEN) as c:
+            sid = c.create_session(session)
+            for k in (1, 2):
+                png = base64.b64encode((images / f"im_{k}.png").read_bytes()).decode()
+                ack = c.add_view(sid, {"client_id": f"v{k}", "view_id": k, "ee2base": ee2base.tolist(), "image": png})
+                assert ack["polygons"] == len(vms[k - 1].corners) > 0
+            assert strip(c.map(sid)) == strip(ref)
+            with pytest.raises(ServiceError, match="image is"):
+                c.add_view(sid, {"client_id": "v9", "view_id": 9, "ee2base": ee2base.tolist(),
+                                 "image": base64.b64encode(cv2_png(np.zeros((H + 1, W, 3), np.uint8))).decode()})
+    finally:
+        srv.stop()
+
+
+def cv2_png(img):
+    import cv2
+
+    return cv2.imencode(".png", img)[1].tobytes()
