@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import os
 import signal
-import subprocess
-import sys
-import threading
 import time
+
+from surgvision.serve.server import spawn, stop
 
 TOKEN = "test-token-0123456789abcdef"
 
@@ -17,32 +16,11 @@ class Server:
 
     def __init__(self, data, token_file, *extra):
         self.data = data
-        env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
         self.log = open(os.path.join(str(data) + ".stderr"), "ab")
-        self.proc = subprocess.Popen([sys.executable, "-m", "surgvision.cli", "serve", "--data", str(data), "--port", "0",
-                                      "--token-file", str(token_file), *extra],
-                                     stdout=subprocess.PIPE, stderr=self.log, env=env, text=True)
-        line = []
-        reader = threading.Thread(target=lambda: line.append(self.proc.stdout.readline()), daemon=True)
-        reader.start()
-        reader.join(120)
-        if not line or "http://" not in line[0]:
-            self.proc.kill()
-            self.proc.wait()
-            self.proc.stdout.close()
-            raise RuntimeError(f"the service did not start: {line} (stderr in {self.log.name})")
-        self.banner = line[0].strip()
-        self.url = self.banner.split()[2].rstrip("/")
+        self.proc, self.url = spawn(data, token_file, *extra, stderr=self.log)
 
     def stop(self):
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-            try:
-                self.proc.wait(20)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        self.proc.stdout.close()
+        stop(self.proc)
         self.log.close()
 
     def kill(self):

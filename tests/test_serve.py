@@ -361,7 +361,7 @@ def test_client_errors_are_one_line(tmp_path, sim_dataset, capsys, server):
 
 
 def test_default_token_file_is_private(tmp_path):
-    from surgvision.serve import ensure_token
+    from surgvision.serve.server import ensure_token
 
     path = ensure_token(tmp_path / "d")
     assert path.stat().st_mode & 0o077 == 0 and len(path.read_text().strip()) >= 32

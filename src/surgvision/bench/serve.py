@@ -21,10 +21,8 @@ Bounded: at most ``--repeats`` x 150 views per case (``--quick``: 60) and 60 s p
 
 from __future__ import annotations
 
-import os
 import resource
 import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -35,7 +33,7 @@ import numpy as np
 from surgvision.client import Client, session_body, view_bodies
 from surgvision.mapping.capture import read_capture
 from surgvision.serve.schema import SessionCreate, ViewCreate
-from surgvision.serve.server import ensure_token
+from surgvision.serve.server import ensure_token, spawn, stop
 from surgvision.serve.service import MapService
 from surgvision.sim.detector import get_profile
 from surgvision.sim.table_capture import simulate_dataset
@@ -49,15 +47,7 @@ class _Service:
     """``surgvision serve`` in a subprocess on a free loopback port."""
 
     def __init__(self, data: Path, token_file: Path, sync: str):
-        env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
-        self.proc = subprocess.Popen([sys.executable, "-m", "surgvision.cli", "serve", "--data", str(data), "--port",
-                                      "0", "--token-file", str(token_file), "--sync", sync], stdout=subprocess.PIPE,
-                                     stderr=subprocess.DEVNULL, env=env, text=True)
-        line = self.proc.stdout.readline()
-        if "http://" not in line:
-            self.proc.kill()
-            raise RuntimeError(f"surgvision serve did not start: {line!r}")
-        self.url = line.split()[2].rstrip("/")
+        self.proc, self.url = spawn(data, token_file, "--sync", sync, stderr=subprocess.DEVNULL)
 
     def peak_rss_mb(self) -> float | None:
         try:
@@ -69,13 +59,7 @@ class _Service:
         return None
 
     def stop(self) -> None:
-        self.proc.terminate()
-        try:
-            self.proc.wait(20)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
-        self.proc.stdout.close()
+        stop(self.proc)
 
 
 def _captures(root: Path, n: int) -> list:

@@ -44,7 +44,7 @@ def _require_extra():
 def cmd_serve(args) -> int:
     _require_extra()
     from surgvision.log import logger
-    from surgvision.serve import serve
+    from surgvision.serve.server import serve
 
     if args.host not in LOOPBACK:
         logger.warning("listening on %s: the map and the page can be read by anyone who reaches it "

@@ -34,6 +34,18 @@ def encode_mask(mask) -> dict:
     return {"size": [int(rle["size"][0]), int(rle["size"][1])], "counts": rle["counts"].decode("ascii")}
 
 
+def _rle_size(rle, source, field) -> list:
+    """``[H, W]`` of an RLE object, checked."""
+    if not isinstance(rle, dict) or "size" not in rle or "counts" not in rle:
+        raise InputError("expected an RLE object with size and counts (polygons are not accepted "
+                         "for predictions)", source, field)
+    size = rle["size"]
+    if (not isinstance(size, list) or len(size) != 2
+            or not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in size)):
+        raise InputError(f"size must be [height, width] positive integers, got {size!r}", source, f"{field}.size")
+    return size
+
+
 def decode_mask(rle: dict, source=None, field="segmentation") -> np.ndarray:
     """Decode a COCO RLE (compressed or uncompressed) into a ``(H, W)`` uint8 mask.
 
@@ -59,13 +71,7 @@ def decode_mask(rle: dict, source=None, field="segmentation") -> np.ndarray:
         ``rle`` is not an RLE object, ``size`` is not two positive integers, or ``counts`` is corrupt
         or does not decode to ``size``.
     """
-    if not isinstance(rle, dict) or "size" not in rle or "counts" not in rle:
-        raise InputError("expected an RLE object with size and counts (polygons are not accepted "
-                         "for predictions)", source, field)
-    size = rle["size"]
-    if (not isinstance(size, list) or len(size) != 2
-            or not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in size)):
-        raise InputError(f"size must be [height, width] positive integers, got {size!r}", source, f"{field}.size")
+    size = _rle_size(rle, source, field)
     counts = rle["counts"]
     try:
         if isinstance(counts, list):
@@ -168,13 +174,7 @@ def rle_column_extents(rle: dict, source=None, field="segmentation"):
     >>> lo.tolist(), hi.tolist()
     ([-1, 1, 0], [-1, 2, 0])
     """
-    if not isinstance(rle, dict) or "size" not in rle or "counts" not in rle:
-        raise InputError("expected an RLE object with size and counts (polygons are not accepted "
-                         "for predictions)", source, field)
-    size = rle["size"]
-    if (not isinstance(size, list) or len(size) != 2
-            or not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in size)):
-        raise InputError(f"size must be [height, width] positive integers, got {size!r}", source, f"{field}.size")
+    size = _rle_size(rle, source, field)
     h, w = size
     counts = rle["counts"]
     if isinstance(counts, str):

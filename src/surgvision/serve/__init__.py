@@ -8,13 +8,8 @@ and event is committed to an SQLite log before the reply, and sessions are rebui
 start. Modules: :mod:`.schema` (request validation), :mod:`.session` (one table's live map),
 :mod:`.ingest` (a view request to its location map), :mod:`.store` (the log), :mod:`.service`
 (idempotent writes), :mod:`.app` (HTTP, the live page), :mod:`.server` (start it).
+Import what you need from the modules: ``surgvision.serve.server.serve`` starts it,
+``surgvision.serve.service.MapService`` is the service without HTTP.
 """
 
-from surgvision.serve.app import create_app
-from surgvision.serve.server import ensure_token, read_token, serve
-from surgvision.serve.service import MapService, NotFound
-from surgvision.serve.session import STATUSES, Conflict, MapSession, SessionConfig
-from surgvision.serve.store import Store
-
-__all__ = ["STATUSES", "Conflict", "MapService", "MapSession", "NotFound", "SessionConfig", "Store", "create_app",
-           "ensure_token", "read_token", "serve"]
+__all__ = ["app", "ingest", "schema", "server", "service", "session", "store"]

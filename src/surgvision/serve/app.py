@@ -30,7 +30,7 @@ from surgvision.errors import InputError, SurgvisionError
 from surgvision.log import logger
 from surgvision.serve.schema import EventCreate, SessionCreate, ViewCreate
 from surgvision.serve.service import MapService, NotFound
-from surgvision.serve.session import Conflict
+from surgvision.serve.session import Conflict, MapSession
 
 MAX_BODY = 8 * 1024 * 1024
 #: the page's assets, by URL
@@ -131,6 +131,11 @@ def _validation_message(exc: RequestValidationError) -> tuple[int, str]:
     return 422, f"{_where(e.get('loc', ()))}: {msg}{more}"
 
 
+def _answer(ack: dict, created: bool) -> JSONResponse:
+    """201 for a new resource, 200 for a retry that changed nothing."""
+    return JSONResponse(ack, 201 if created else 200)
+
+
 def _asset(name: str) -> bytes:
     return resources.files("surgvision.serve").joinpath("static", name).read_bytes()
 
@@ -193,8 +198,7 @@ def create_app(service: MapService, token: str, max_body: int = MAX_BODY, live_i
 
     @app.post("/sessions", status_code=201, summary="Create a session for one table")
     def create_session(body: SessionCreate):
-        ack, created = service.create_session(body)
-        return JSONResponse(ack, 201 if created else 200)
+        return _answer(*service.create_session(body))
 
     @app.get("/sessions", summary="Every session, oldest first")
     def list_sessions():
@@ -204,40 +208,35 @@ def create_app(service: MapService, token: str, max_body: int = MAX_BODY, live_i
                 out.append(s.summary())
         return out
 
-    @app.get("/sessions/{sid}", summary="One session's summary")
-    def get_session(sid: str):
+    def locked(sid: str, read):
         s = service.get(sid)
         with s.lock:
-            return s.summary()
+            return read(s)
+
+    @app.get("/sessions/{sid}", summary="One session's summary")
+    def get_session(sid: str):
+        return locked(sid, MapSession.summary)
 
     @app.post("/sessions/{sid}/views", status_code=201, summary="Add a view: robot pose + predictions or image")
     def add_view(sid: str, body: ViewCreate):
-        ack, created = service.add_view(sid, body)
-        return JSONResponse(ack, 201 if created else 200)
+        return _answer(*service.add_view(sid, body))
 
     @app.get("/sessions/{sid}/map", summary="The current location map (GeoJSON, robot base frame, mm)")
     def get_map(sid: str):
-        s = service.get(sid)
-        with s.lock:
-            text = json.dumps(s.geojson(), allow_nan=False)
+        text = locked(sid, lambda s: json.dumps(s.geojson(), allow_nan=False))
         return Response(text, media_type="application/geo+json")
 
     @app.post("/sessions/{sid}/events", status_code=201, summary="An instrument handed over or returned")
     def add_event(sid: str, body: EventCreate):
-        ack, created = service.add_event(sid, body)
-        return JSONResponse(ack, 201 if created else 200)
+        return _answer(*service.add_event(sid, body))
 
     @app.get("/sessions/{sid}/events", summary="The session's events, in order")
     def list_events(sid: str):
-        s = service.get(sid)
-        with s.lock:
-            return list(s.events)
+        return locked(sid, lambda s: list(s.events))
 
     @app.get("/sessions/{sid}/checklist", summary="The set checklist: on the table, with the surgeon, missing")
     def checklist(sid: str):
-        s = service.get(sid)
-        with s.lock:
-            return s.checklist()
+        return locked(sid, MapSession.checklist)
 
     def snapshot(s):
         with s.lock:

@@ -7,8 +7,10 @@ token (mode 0600) on the first start.
 
 from __future__ import annotations
 
+import os
 import secrets
 import socket
+import subprocess
 import sys
 from pathlib import Path
 
@@ -120,3 +122,65 @@ def serve(data, host: str = "127.0.0.1", port: int = 8765, token_file=None, mode
     finally:
         service.store.close()
         sys.stdout.flush()
+
+
+def spawn(data, token_file, *options, stderr=None):
+    """Start ``surgvision serve`` in a subprocess on a free loopback port and wait until it listens.
+
+    For benchmarks and tests, which must talk to the service as a robot does: over HTTP, to
+    another process.
+
+    Parameters
+    ----------
+    data : str or Path
+        Its data folder.
+    token_file : str or Path
+        Its token file.
+    *options : str
+        More command-line options (``--sync normal``, ``--model M``).
+    stderr : file or int, optional
+        Where its stderr goes (default: this process's).
+
+    Returns
+    -------
+    proc : subprocess.Popen
+        The service; its stdout is a pipe (close it after the process ends).
+    url : str
+        ``http://127.0.0.1:PORT``.
+
+    Raises
+    ------
+    RuntimeError
+        It exited before it listened (its stderr says why).
+    """
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
+    proc = subprocess.Popen([sys.executable, "-m", "surgvision.cli", "serve", "--data", str(data), "--port", "0",
+                             "--token-file", str(token_file), *options], stdout=subprocess.PIPE, env=env, text=True,
+                            stderr=stderr)
+    line = proc.stdout.readline()
+    if "http://" not in line:
+        proc.kill()
+        proc.wait()
+        proc.stdout.close()
+        raise RuntimeError(f"surgvision serve did not start: {line!r}")
+    return proc, line.split()[2].rstrip("/")
+
+
+def stop(proc, timeout: float = 20.0) -> None:
+    """Stop a service of :func:`spawn` (SIGTERM: uvicorn finishes its requests), killing it after ``timeout``.
+
+    Parameters
+    ----------
+    proc : subprocess.Popen
+    timeout : float
+        Seconds to wait.
+    """
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    proc.stdout.close()
+

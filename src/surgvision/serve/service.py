@@ -163,7 +163,7 @@ class MapService:
         dig = digest(req)
         with s.lock:
             ack = _retry(s.acks, req.client_id, dig, "view")
-        if ack is not None:
+        if ack is not None:  # a retry: no lifting
             return ack, False
         vm, preds, ee2base = view_from_request(req, s.config, self.detector)
         with s.lock:
