@@ -92,7 +92,10 @@ class Browser:
         msg = {"id": mid, "method": method, "params": params or {}}
         if session:
             msg["sessionId"] = session
-        os.write(self._cmd_w, json.dumps(msg).encode() + b"\0")
+        try:
+            os.write(self._cmd_w, json.dumps(msg).encode() + b"\0")
+        except OSError as e:
+            raise CDPError(f"{method}: the browser is gone ({e}; its log: {self.log.name})") from None
         deadline = time.monotonic() + timeout
         with self._cv:
             while mid not in self._replies:

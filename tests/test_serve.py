@@ -427,3 +427,17 @@ def cv2_png(img):
     import cv2
 
     return cv2.imencode(".png", img)[1].tobytes()
+
+
+def test_bench_serve_json_schema(capsys):
+    assert main(["bench", "serve", "--quick", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert [c["case"] for c in doc["cases"]] == [
+        "views_predictions_1_client_sync_full", "views_predictions_4_clients_sync_full",
+        "views_predictions_depth_1_client_sync_full", "views_predictions_1_client_sync_normal",
+        "views_predictions_4_clients_sync_normal"]
+    for c in doc["cases"]:
+        assert {"case", "median_s", "baseline", "baseline_median_s", "target_s", "paper_s", "peak_rss_mb"} <= set(c)
+        assert 0 < c["median_s"] <= c["p99_s"] and c["views_per_s"] > 0 and c["n_views"] == 32
+        assert c["meets_target"] == (c["p99_s"] <= 0.020 and c["views_per_s"] >= 200)
+

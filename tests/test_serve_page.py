@@ -29,10 +29,14 @@ pytestmark = pytest.mark.skipif(EXE is None, reason="headless Chromium not found
 def served(tmp_path_factory):
     root = tmp_path_factory.mktemp("page")
     srv = Server(root / "data", write_token(root / "token"))
-    browser = Browser(EXE)
-    yield srv, browser
-    browser.close()
-    srv.stop()
+    try:
+        browser = Browser(EXE)
+        try:
+            yield srv, browser
+        finally:
+            browser.close()
+    finally:
+        srv.stop()
 
 
 def keep(path):

@@ -16,7 +16,7 @@ of a few simulated captures are replayed into as many sessions as the count need
 
 Baseline: the same views through :class:`~surgvision.serve.service.MapService` in this process
 (validation, lifting, commit, voting; no HTTP), so the ratio is what HTTP and the process hop add.
-Bounded: at most ``--repeats`` x 150 views per case (``--quick``: 60) and 60 s per case.
+Bounded: at most ``--repeats`` x 150 views per case (``--quick``: 32) and 60 s per case.
 """
 
 from __future__ import annotations
@@ -133,9 +133,9 @@ def run_serve_bench(repeats: int = 3, quick: bool = False) -> dict:
     Parameters
     ----------
     repeats : int
-        Views per case, in units of 150 (``quick``: 60 views in all).
+        Views per case, in units of 150 (``quick``: 32 views in all).
     quick : bool
-        Two simulated captures and 60 views per case (smoke test).
+        Two simulated captures and 32 views per case (smoke test).
 
     Returns
     -------
@@ -143,7 +143,7 @@ def run_serve_bench(repeats: int = 3, quick: bool = False) -> dict:
         ``cases``: ``median_s`` is the p50 latency of one view, ``p99_s`` its 99th percentile,
         ``views_per_s`` the accepted views per second, ``meets_target`` both targets at once.
     """
-    n_views = 60 if quick else 150 * repeats
+    n_views = 32 if quick else 150 * repeats
     with tempfile.TemporaryDirectory(prefix="surgvision-bench-serve-") as tmp:
         root = Path(tmp)
         caps = _captures(root, 2 if quick else 4)

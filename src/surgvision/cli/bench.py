@@ -22,7 +22,7 @@ BENCHES = (
     ("perview", "per-view instrument detector: prediction per 640x480 view and training time", 3,
      "fewer views and photos, no real data (smoke test)", "perview", "run_perview_bench"),
     ("serve", "map service on loopback: views/s and p50/p99 latency per view (--repeats: units of 150 views)", 3,
-     "two captures, 60 views per case (smoke test)", "serve", "run_serve_bench"),
+     "two captures, 32 views per case (smoke test)", "serve", "run_serve_bench"),
 )
 
 
