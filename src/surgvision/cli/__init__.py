@@ -21,7 +21,7 @@ from surgvision.log import setup_logging
 # fields of library errors about arguments (no file) -> the flags that set them
 FLAGS = {"workers": "--workers", "scheduler": "--scheduler", "instruments": "--instruments",
          "per_image": "--per-image", "profile": "--profile", "images": "--images", "poses": "--poses",
-         "metrics": "--metrics", "negatives": "--negatives"}
+         "metrics": "--metrics", "negatives": "--negatives", "port": "--port", "sync": "--sync", "rate": "--rate"}
 
 
 def build_parser() -> argparse.ArgumentParser:
