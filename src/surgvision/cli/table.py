@@ -18,6 +18,7 @@ from surgvision.cli._common import (
     with_flags,
 )
 from surgvision.cli.bag import register_import_bag
+from surgvision.cli.serve import register_stream
 from surgvision.errors import InputError
 
 # fields of the library's errors -> the flags that set them
@@ -387,3 +388,4 @@ def register(sub) -> None:
     c.add_argument("--out", default="handeye.json")
     c.set_defaults(func=cmd_calibrate)
     register_import_bag(ts)
+    register_stream(ts)
