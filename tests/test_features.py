@@ -118,6 +118,17 @@ def test_pyramid_levels_and_scales(rng):
     assert pyr.levels[12].shape == (round(60 / 8) - 2 + 2, 10 - 2 + 4, 10)
 
 
+def test_pyramid_of_some_levels_equals_the_full_pyramid_there(rng):
+    img = rng.integers(0, 256, size=(70, 90, 3)).astype(np.uint8)
+    full = feature_pyramid(img, 8, 7, pad=(2, 3))
+    part = feature_pyramid(img, 8, 7, pad=(2, 3), only=[1, 4])
+    assert [lev is None for lev in part.levels] == [True, False, True, True, False, True, True]
+    assert np.array_equal(part.levels[1], full.levels[1]) and np.array_equal(part.levels[4], full.levels[4])
+    assert np.array_equal(part.scales, full.scales)
+    with pytest.raises(InputError, match="levels"):
+        feature_pyramid(img, 8, 7, only=[7])
+
+
 @pytest.mark.parametrize("shape", [(1, 1), (3, 2), (6, 6), (10, 10)])
 def test_convolution_equals_direct_loop(rng, shape):
     F = rng.normal(size=(23, 31, 10)).astype(np.float32)

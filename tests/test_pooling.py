@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from surgvision.errors import InputError
-from surgvision.pose.pooling import RULES, border_stripe, pool_shafts, raster_line, segment_types
+from surgvision.pose.pooling import RULES, border_stripe, pair_angles, pool_shafts, raster_line, segment_types
 
 
 def pooled_by_definition(s, rule, N, n_star):
@@ -83,6 +83,38 @@ def test_segments_beyond_max_angle_are_not_pooled(rng):
     np.testing.assert_allclose(Y, Yr, atol=1e-12)
     full, _ = pool_shafts(T, st, ANGLES, 6, 3, "partNbest")
     assert np.isfinite(full).sum() > np.isfinite(Y).sum()
+
+
+def test_a_restricted_search_pools_the_kept_segments_as_the_full_search(rng):
+    # a tracker's window search: some shaft types and orientations only; every segment it keeps is
+    # pooled exactly as in the full search, so the restricted tables are the full tables of a
+    # reference that skips the other segments, computed here from each segment's own angle
+    T = rng.normal(size=(5, 9, 11))
+    st = border_stripe((9, 11))
+    allowed = np.array([True, False, True, True, False])
+    centre, half = np.radians(-60.0), np.radians(50.0)
+    Y, X = pool_shafts(T, st, ANGLES, 6, 3, "partNbest", allowed=allowed, direction=(centre, half))
+    Yr = np.full(T.shape, -np.inf)
+    types = segment_types(st, ANGLES)
+    p = 0
+    for a in range(len(st)):
+        for b in range(len(st)):
+            if a == b:
+                continue
+            j = types[p]
+            p += 1
+            ang = np.arctan2(st[a][0] - st[b][0], st[a][1] - st[b][1])
+            if not allowed[j] or abs(np.angle(np.exp(1j * (ang - centre)))) > half:
+                continue
+            cells = raster_line(*st[a], *st[b])
+            s = T[j][cells[:, 0], cells[:, 1]]
+            for q in range(6, len(cells) + 1):
+                y, x = cells[q - 1]
+                Yr[j, y, x] = max(Yr[j, y, x], pooled_by_definition(s[:q], "partNbest", 6, 3))
+    np.testing.assert_allclose(Y, Yr, atol=1e-12)
+    assert np.isinf(Y[~allowed]).all() and np.isfinite(Y[allowed]).any()
+    # the pair angles are in the order of the types
+    assert len(pair_angles(st)) == len(types)
 
 
 def test_partitioned_prefix_by_hand():

@@ -17,8 +17,8 @@ class FeaturePyramid:
 
     Attributes
     ----------
-    levels : list of (h, w, c) float32 ndarray
-        Padded feature maps, finest first.
+    levels : list of (h, w, c) float32 ndarray or None
+        Padded feature maps, finest first; None for a level that was not asked for (``only``).
     scales : (K,) ndarray
         Image scale of each level (1 = original size).
     sbin : int
@@ -42,7 +42,7 @@ class FeaturePyramid:
 
 
 def feature_pyramid(image, sbin: int = 8, n_levels: int = 13, min_scale: float = 0.5,
-                    pad: tuple[int, int] = (0, 0), reduced: bool = True) -> FeaturePyramid:
+                    pad: tuple[int, int] = (0, 0), reduced: bool = True, only=None) -> FeaturePyramid:
     """Build a FHOG pyramid.
 
     Parameters
@@ -58,11 +58,20 @@ def feature_pyramid(image, sbin: int = 8, n_levels: int = 13, min_scale: float =
         Cells of truncation padding added on each side, ``(pad_y, pad_x)``.
     reduced : bool
         The paper's 10-channel features (True) or the full 32.
+    only : iterable of int, optional
+        Compute only these levels (a tracker searches the levels near a tool's scale); the others
+        are None. Each computed level equals the full pyramid's.
 
     Returns
     -------
     FeaturePyramid
         Level k has scale ``min_scale ** (k / (K - 1))``.
+
+    Raises
+    ------
+    InputError
+        For ``n_levels < 1``, ``min_scale`` outside ``(0, 1]``, a bad ``pad``, ``sbin`` or image, or a
+        level in ``only`` outside ``0 .. n_levels - 1``.
     """
     if not isinstance(n_levels, (int, np.integer)) or n_levels < 1:
         raise InputError(f"n_levels must be a positive integer, got {n_levels!r}", field="n_levels")
@@ -74,8 +83,14 @@ def feature_pyramid(image, sbin: int = 8, n_levels: int = 13, min_scale: float =
     im = check_image(image)
     H, W = im.shape[:2]
     scales = np.array([min_scale ** (k / (n_levels - 1)) if n_levels > 1 else 1.0 for k in range(n_levels)])
+    wanted = set(range(n_levels)) if only is None else {int(k) for k in only}
+    if any(not 0 <= k < n_levels for k in wanted):
+        raise InputError(f"levels must be in 0..{n_levels - 1}, got {sorted(wanted)}", field="only")
     levels = []
-    for s in scales:
+    for k, s in enumerate(scales):
+        if k not in wanted:
+            levels.append(None)
+            continue
         if s == 1.0:
             scaled = im
         else:

@@ -116,14 +116,43 @@ def _one_blas_thread():
     return _CONTROLLER.limit(limits=1, user_api="blas")
 
 
+@dataclass
+class Window:
+    """Where a windowed search looks (tracking by detection): the tool centre inside ``box``, on
+    the pyramid ``levels`` given, with the shaft types ``shaft_types`` and shaft orientations within
+    ``direction``. Everything inside is scored exactly as the full-frame search scores it.
+
+    Attributes
+    ----------
+    box : (float, float, float, float)
+        ``(x0, y0, x1, y1)`` in original pixels: the window of the tool centre keypoint. Window
+        positions of every component whose centre keypoint can fall inside are searched.
+    levels : tuple of int
+        Pyramid levels searched.
+    shaft_types : (n_S,) bool ndarray, optional
+        Shaft components pooled (None: all).
+    direction : (float, float), optional
+        ``(angle, half_width)`` in radians: shaft segments whose orientation (ending -> entry point)
+        is farther than ``half_width`` from ``angle`` are not pooled (None: all).
+    """
+
+    box: tuple
+    levels: tuple
+    shaft_types: np.ndarray | None = None
+    direction: tuple | None = None
+
+
 def detect(model, image, threshold: float = -np.inf, overlap: float = 0.1, mode: str = "full",
-           max_per_level: int = 30, fov_mask=None, pooling: dict | None = None, pyramid=None):
+           max_per_level: int = 30, fov_mask=None, pooling: dict | None = None, pyramid=None,
+           window: Window | None = None):
     """Detect tools in one image (BLAS on one thread meanwhile, see :func:`_one_blas_thread`).
 
     On every pyramid level: Step 1 (end-effector and shaft responses), Step 2 (shaft pooling,
     Algorithm 1, :func:`surgvision.pose.pooling.pool_shafts`) and Step 3 (the composition of Eq. 4-5,
     :func:`surgvision.pose.dp.compose`) of sec. 4.1; the local maxima of each level's score map are
     the candidates, suppressed by oriented-box NMS (:func:`surgvision.pose.nms.nms_oriented`).
+    With ``window`` the same steps run on part of the search space only (a tracker's window search,
+    paper sec. 6.2: "reducing the location search space based on ... tracking").
 
     Parameters
     ----------
@@ -147,7 +176,11 @@ def detect(model, image, threshold: float = -np.inf, overlap: float = 0.1, mode:
         Overrides the model's pooling rule settings.
     pyramid : FeaturePyramid, optional
         The image's features, already computed with the model's ``sbin``, ``n_levels`` and ``pad``
-        (hard-negative mining cuts its windows from the same pyramid).
+        (hard-negative mining cuts its windows from the same pyramid; a tracker computes only the
+        levels its windows search, ``feature_pyramid(..., only=levels)``).
+    window : Window, optional
+        Search only there (``mode="full"`` only); candidates are those of the full search whose
+        window position, level, shaft type and orientation the window admits.
 
     Returns
     -------
@@ -160,103 +193,43 @@ def detect(model, image, threshold: float = -np.inf, overlap: float = 0.1, mode:
     ------
     InputError
         For an unknown ``mode``, a model without shaft components in a mode that needs them, a
-        ``pyramid`` built with other ``sbin``, levels or padding than the model's, or bad pooling
+        ``pyramid`` built with other ``sbin``, levels or padding than the model's or lacking a level
+        searched, a ``window`` with another mode or a level outside the model's, or bad pooling
         settings.
     """
     with _one_blas_thread():
-        return _detect(model, image, threshold, overlap, mode, max_per_level, fov_mask, pooling, pyramid)
+        return _detect(model, image, threshold, overlap, mode, max_per_level, fov_mask, pooling, pyramid, window)
 
 
 def _detect(model, image, threshold: float = -np.inf, overlap: float = 0.1, mode: str = "full",
-            max_per_level: int = 30, fov_mask=None, pooling: dict | None = None, pyramid=None):
+            max_per_level: int = 30, fov_mask=None, pooling: dict | None = None, pyramid=None,
+            window: Window | None = None):
     """:func:`detect` without the BLAS thread limit (the benchmark's baseline)."""
     if mode not in MODES:
         raise InputError(f"mode must be one of {MODES}, got {mode!r}", field="mode")
     if mode != "end_effector" and not model.shafts:
         raise InputError("the model has no shaft components; use mode='end_effector'", field="mode")
-    pool = dict(model.pooling, **(pooling or {}))
+    if window is not None and mode != "full":
+        raise InputError(f"a window search needs mode='full', got {mode!r}", field="window")
     t = {"features": 0.0, "convolution": 0.0, "pooling": 0.0, "dp": 0.0, "nms": 0.0}
     t0 = time.perf_counter()
+    levels = range(model.n_levels) if window is None else sorted(set(int(k) for k in window.levels))
+    if any(not 0 <= k < model.n_levels for k in levels):
+        raise InputError(f"window levels must be in 0..{model.n_levels - 1}, got {list(levels)}", field="window")
     if pyramid is not None:
         if (pyramid.sbin, len(pyramid.levels), tuple(pyramid.pad)) != (model.sbin, model.n_levels, tuple(model.pad)):
             raise InputError("the pyramid was built with other sbin, levels or padding than the model's", field="pyramid")
+        if any(pyramid.levels[k] is None for k in levels):
+            raise InputError("the pyramid lacks a level searched", field="pyramid")
         pyr = pyramid
     else:
-        pyr = feature_pyramid(image, model.sbin, model.n_levels, pad=tuple(model.pad))
+        pyr = feature_pyramid(image, model.sbin, model.n_levels, pad=tuple(model.pad),
+                              only=None if window is None else levels)
     t["features"] += time.perf_counter() - t0
-    box = frame_box(pyr.image_shape)  # where shafts enter: the frame's edge, or the field of view's box
-    if fov_mask is not None and np.any(fov_mask):
-        ys, xs = np.nonzero(fov_mask)
-        box = (float(xs.min()), float(ys.min()), float(xs.max()), float(ys.max()))
-    ee_t = [e.template for e in model.end_effectors]
-    sh_t = [s.template for s in model.shafts]
-    one_size = len({t.shape for t in ee_t}) == 1
-    ee_stack = np.stack(ee_t) if one_size else None
-    angles = np.array([s.angle for s in model.shafts])
-    anchors = [e.anchors for e in model.end_effectors]
-    links = links_table(anchors, model.bias) if mode == "full" else None
+    ctx = _Context(model, pyr, mode, dict(model.pooling, **(pooling or {})), fov_mask)
     cands = []
-    for lev, F in enumerate(pyr.levels):
-        t0 = time.perf_counter()
-        if one_size:  # the common case: one matrix product, responses already stacked
-            E = convolve_same_size(F, ee_stack)
-            S = convolve(F, sh_t)
-        else:
-            resp = convolve(F, ee_t + sh_t)
-            E, S = resp[:len(ee_t)], resp[len(ee_t):]
-        t["convolution"] += time.perf_counter() - t0
-        if any(r.size == 0 for r in E if mode != "shaft"):
-            continue
-        Y = X = None
-        win = None
-        if mode != "end_effector":
-            hs = min(s.shape[0] for s in S)
-            ws = min(s.shape[1] for s in S)
-            if hs <= 0 or ws <= 0:
-                continue
-            tables = np.stack([s[:hs, :ws] for s in S])
-            win = sh_t[0].shape[:2]
-            t0 = time.perf_counter()
-            mask = _fov_cells(F.shape[:2], model.pad, win, fov_mask, pyr, lev)
-            stripe = border_stripe(mask.shape, int(model.stripe.get("width", 1)), fov=mask)
-            ma = pool.get("max_angle_deg")
-            Y, X = pool_shafts(tables, stripe, angles, pool["n_best"], pool["n_star"], pool["rule"],
-                               max_angle=np.radians(ma) if ma else None)
-            t["pooling"] += time.perf_counter() - t0
-        t0 = time.perf_counter()
-        if mode == "full":
-            res = compose(E, Y, anchors, model.bias, links)
-            score = res.score
-        elif mode == "end_effector":
-            H = max(r.shape[0] for r in E)
-            W = max(r.shape[1] for r in E)
-            score = np.full((H, W), -np.inf)
-            comp = np.full((H, W), -1)
-            for i, r in enumerate(E):
-                reg = score[:r.shape[0], :r.shape[1]]
-                better = r > reg
-                reg[better] = r[better]
-                comp[:r.shape[0], :r.shape[1]][better] = i
-            res = None
-        else:
-            score = Y.max(axis=0)
-            res = None
-        # candidates: local maxima of the level's score map (3 x 3 cells), best first
-        finite = np.isfinite(score)
-        peak = finite & (score >= threshold) & (score == maximum_filter(np.where(finite, score, -np.inf), size=3))
-        flat = np.flatnonzero(peak)
-        if flat.size:
-            top = flat[np.argsort(-score.ravel()[flat], kind="stable")[:max_per_level]]
-            for f in top:
-                y, x = np.unravel_index(f, score.shape)
-                if mode == "full":
-                    i, a, j = int(res.component[y, x]), int(res.anchor[y, x]), int(res.shaft[y, x])
-                elif mode == "end_effector":
-                    i, a, j = int(comp[y, x]), -1, -1
-                else:
-                    i, a, j = -1, -1, int(np.argmax(Y[:, y, x]))
-                cands.append(_candidate(model, pyr, lev, float(score[y, x]), y, x, i, a, j, X, win, box))
-        t["dp"] += time.perf_counter() - t0
+    for lev in levels:
+        cands += _level_candidates(ctx, lev, threshold, max_per_level, window, t)
     t0 = time.perf_counter()
     if not cands:
         t["nms"] += time.perf_counter() - t0
@@ -264,6 +237,126 @@ def _detect(model, image, threshold: float = -np.inf, overlap: float = 0.1, mode
     keep = nms_oriented(np.stack([c.box for c in cands]), [c.score for c in cands], overlap)
     t["nms"] += time.perf_counter() - t0
     return [cands[k] for k in keep], t
+
+
+class _Context:
+    """What every level of one image's search shares: the model's templates and link tables, the
+    pooling settings and where shafts enter (the frame's edge, or the field of view's box)."""
+
+    def __init__(self, model, pyr, mode, pool, fov_mask):
+        self.model, self.pyr, self.mode, self.pool, self.fov_mask = model, pyr, mode, pool, fov_mask
+        self.box = frame_box(pyr.image_shape)
+        if fov_mask is not None and np.any(fov_mask):
+            ys, xs = np.nonzero(fov_mask)
+            self.box = (float(xs.min()), float(ys.min()), float(xs.max()), float(ys.max()))
+        self.ee_t = [e.template for e in model.end_effectors]
+        self.sh_t = [s.template for s in model.shafts]
+        self.one_size = len({t.shape for t in self.ee_t}) == 1
+        self.ee_stack = np.stack(self.ee_t) if self.one_size else None
+        self.angles = np.array([s.angle for s in model.shafts])
+        self.anchors = [e.anchors for e in model.end_effectors]
+        self.links = links_table(self.anchors, model.bias) if mode == "full" else None
+
+
+def _ee_region(ctx, lev, box, shape):
+    """``(y0, y1, x0, x1)``: the window positions (top-left cells, ``y1``/``x1`` exclusive, within
+    the response grid ``shape``) whose component's centre keypoint can fall inside the pixel box."""
+    m, pyr = ctx.model, ctx.pyr
+    s = m.sbin / float(pyr.scales[lev])
+    oy, ox = 1 - pyr.pad[0], 1 - pyr.pad[1]
+    ci = list(m.keypoint_names).index("center") if "center" in m.keypoint_names else None
+    off = []
+    for e in m.end_effectors:
+        c = e.keypoints[ci] if ci is not None else np.array([np.nan, np.nan])
+        off.append(c if np.all(np.isfinite(c)) else np.array(e.template.shape[1::-1], float) / 2)
+    off = np.array(off)  # (n_E, 2) centre keypoint (x, y) in cells from the window's corner
+    x0, y0, x1, y1 = box
+    ry0 = int(np.floor(y0 / s - oy - off[:, 1].max()))
+    ry1 = int(np.ceil(y1 / s - oy - off[:, 1].min())) + 1
+    rx0 = int(np.floor(x0 / s - ox - off[:, 0].max()))
+    rx1 = int(np.ceil(x1 / s - ox - off[:, 0].min())) + 1
+    return max(ry0, 0), min(ry1, shape[0]), max(rx0, 0), min(rx1, shape[1])
+
+
+def _level_candidates(ctx, lev, threshold, max_per_level, window, t) -> list:
+    """Steps 1-3 on one level and its candidates: the one scoring function of the full-frame and the
+    windowed search (``window`` None: the whole level)."""
+    model, pyr, mode, pool = ctx.model, ctx.pyr, ctx.mode, ctx.pool
+    F = pyr.levels[lev]
+    ee_h = max(e.shape[0] for e in ctx.ee_t)
+    ee_w = max(e.shape[1] for e in ctx.ee_t)
+    y0 = x0 = 0
+    Fe = F
+    if window is not None:  # the end-effector only where its centre can lie
+        y0, y1, x0, x1 = _ee_region(ctx, lev, window.box, (F.shape[0] - ee_h + 1, F.shape[1] - ee_w + 1))
+        if y1 <= y0 or x1 <= x0:
+            return []
+        Fe = F[y0:y1 + ee_h - 1, x0:x1 + ee_w - 1]
+    allowed = None if window is None or window.shaft_types is None else np.asarray(window.shaft_types, bool)
+    t0 = time.perf_counter()
+    # every shaft table over the whole level (cheap: a few 3 x 3 templates), so that a window search
+    # pools bit for bit the scores the full search pools; only the end-effector is cut to the region
+    S = [] if mode == "end_effector" or not ctx.sh_t else convolve(F, ctx.sh_t)
+    E = convolve_same_size(Fe, ctx.ee_stack) if ctx.one_size else convolve(Fe, ctx.ee_t)
+    t["convolution"] += time.perf_counter() - t0
+    if any(r.size == 0 for r in E if mode != "shaft"):
+        return []
+    Y = X = None
+    win = None
+    if mode != "end_effector":
+        hs = min(r.shape[0] for r in S)
+        ws = min(r.shape[1] for r in S)
+        if hs <= 0 or ws <= 0:
+            return []
+        tables = np.stack([r[:hs, :ws] for r in S])
+        win = ctx.sh_t[0].shape[:2]
+        t0 = time.perf_counter()
+        mask = _fov_cells(F.shape[:2], model.pad, win, ctx.fov_mask, pyr, lev)
+        stripe = border_stripe(mask.shape, int(model.stripe.get("width", 1)), fov=mask)
+        ma = pool.get("max_angle_deg")
+        Y, X = pool_shafts(tables, stripe, ctx.angles, pool["n_best"], pool["n_star"], pool["rule"],
+                           max_angle=np.radians(ma) if ma else None, allowed=allowed,
+                           direction=None if window is None else window.direction)
+        t["pooling"] += time.perf_counter() - t0
+    t0 = time.perf_counter()
+    if mode == "full":
+        A, n_a, B, links, n_l = ctx.links
+        # anchors are offsets from the window position; a region's position (0, 0) is (y0, x0)
+        res = compose(E, Y, ctx.anchors, model.bias, (A + np.array([y0, x0]), n_a, B, links, n_l))
+        score = res.score
+    elif mode == "end_effector":
+        H = max(r.shape[0] for r in E)
+        W = max(r.shape[1] for r in E)
+        score = np.full((H, W), -np.inf)
+        comp = np.full((H, W), -1)
+        for i, r in enumerate(E):
+            reg = score[:r.shape[0], :r.shape[1]]
+            better = r > reg
+            reg[better] = r[better]
+            comp[:r.shape[0], :r.shape[1]][better] = i
+        res = None
+    else:
+        score = Y.max(axis=0)
+        res = None
+    # candidates: local maxima of the level's score map (3 x 3 cells), best first
+    cands = []
+    finite = np.isfinite(score)
+    peak = finite & (score >= threshold) & (score == maximum_filter(np.where(finite, score, -np.inf), size=3))
+    flat = np.flatnonzero(peak)
+    if flat.size:
+        top = flat[np.argsort(-score.ravel()[flat], kind="stable")[:max_per_level]]
+        for f in top:
+            y, x = np.unravel_index(f, score.shape)
+            if mode == "full":
+                i, a, j = int(res.component[y, x]), int(res.anchor[y, x]), int(res.shaft[y, x])
+            elif mode == "end_effector":
+                i, a, j = int(comp[y, x]), -1, -1
+            else:
+                i, a, j = -1, -1, int(np.argmax(Y[:, y, x]))
+            cands.append(_candidate(model, pyr, lev, float(score[y, x]), int(y) + y0, int(x) + x0, i, a, j, X, win,
+                                    ctx.box))
+    t["dp"] += time.perf_counter() - t0
+    return cands
 
 
 def _candidate(model, pyr, lev, score, y, x, i, a, j, X, win, box):

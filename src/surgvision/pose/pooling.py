@@ -494,8 +494,72 @@ def segment_types(stripe, angles, max_angle: float | None = None) -> np.ndarray:
     return out
 
 
+_ANGLES_CACHE: dict = {}
+
+
+def pair_angles(stripe) -> np.ndarray:
+    """Orientation (rad) of every ordered pair ``(b1, b2)`` of stripe cells, ``b1 - b2`` (ending ->
+    entry), in :func:`segment_types` order; cached like the types (read-only result).
+
+    Parameters
+    ----------
+    stripe : (K, 2) array_like
+        Border-stripe cells ``(y, x)``.
+
+    Returns
+    -------
+    (K (K - 1),) float64 ndarray
+        ``atan2(dy, dx)`` of each segment's direction.
+    """
+    st = np.ascontiguousarray(stripe, dtype=np.float64).reshape(-1, 2)
+    key = st.tobytes()
+    out = _ANGLES_CACHE.get(key)
+    if out is None:
+        d = st[:, None, :] - st[None, :, :]                  # (a, b): entry a minus far end b
+        full = np.arctan2(d[..., 0], d[..., 1])
+        out = full[~np.eye(len(st), dtype=bool)]             # row-major without the diagonal
+        out.flags.writeable = False
+        if len(_ANGLES_CACHE) >= _TYPES_CACHE_SIZE:
+            _ANGLES_CACHE.pop(next(iter(_ANGLES_CACHE)))
+        _ANGLES_CACHE[key] = out
+    return out
+
+
+def restrict_types(types, stripe, allowed=None, direction=None) -> np.ndarray:
+    """The segment types of :func:`segment_types` with the segments a windowed search skips set to
+    ``-1``: those of a shaft type not ``allowed``, and those whose orientation lies farther than
+    ``half_width`` from ``angle`` (``direction = (angle, half_width)``, rad, ending -> entry).
+
+    Parameters
+    ----------
+    types : (K (K - 1),) int ndarray
+        :func:`segment_types` of ``stripe``.
+    stripe : (K, 2) array_like
+        Border-stripe cells ``(y, x)``.
+    allowed : (n_S,) bool array_like, optional
+        Shaft types that may be pooled; None: all.
+    direction : (float, float), optional
+        ``(angle, half_width)`` in radians; None: every orientation.
+
+    Returns
+    -------
+    (K (K - 1),) int64 ndarray
+        A new array; the segments kept have their type unchanged, so a restricted search pools
+        exactly what the full search pools there.
+    """
+    out = np.array(types, dtype=np.int64)
+    if allowed is not None:
+        ok = np.append(np.asarray(allowed, bool), False)      # index -1 (not pooled) stays not pooled
+        out[~ok[out]] = -1
+    if direction is not None:
+        angle, half = direction
+        d = np.abs((pair_angles(stripe) - angle + np.pi) % (2 * np.pi) - np.pi)
+        out[d > half] = -1
+    return out
+
+
 def pool_shafts(tables, stripe, angles, n_best: int = 6, n_star: int = 3, rule: str = "partNbest",
-                seed: int = 0, max_angle: float | None = None):
+                seed: int = 0, max_angle: float | None = None, allowed=None, direction=None):
     """Algorithm 1: pooled shaft score tables ``Y`` and entry points ``X``.
 
     Parameters
@@ -516,6 +580,9 @@ def pool_shafts(tables, stripe, angles, n_best: int = 6, n_star: int = 3, rule: 
         Segments whose orientation is farther than this (rad) from every component's are not
         pooled: a shaft type is learned from an angular interval (paper: 20 degrees) and says
         nothing about orientations outside it. None: every segment takes its nearest type.
+    allowed, direction : optional
+        Restrict the segments pooled to some shaft types and orientations (a tracker's window
+        search, :func:`restrict_types`); a segment that is pooled is pooled as without them.
 
     Returns
     -------
@@ -548,6 +615,8 @@ def pool_shafts(tables, stripe, angles, n_best: int = 6, n_star: int = 3, rule: 
     E = np.full(T.shape, -1, np.int64)
     if len(st) >= 2:
         types = segment_types(st, ang, max_angle)
+        if allowed is not None or direction is not None:
+            types = restrict_types(types, st, allowed, direction)
         args = (T, st, types, int(n_best), int(n_star), RULES.index(rule))
         if rule == "Nrandom":
             _pool_sequential(*args, int(seed), Y, E)
