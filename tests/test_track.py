@@ -1,7 +1,9 @@
 """Tracking by detection (issue 20): the window search, the tracker, ``pose track`` and its inputs."""
 
 import numpy as np
+import pytest
 
+from surgvision.errors import InputError
 from surgvision.pose.detect import Window, detect
 from surgvision.sim.tool import ANGLE, hand_built_model, render_tool
 
@@ -31,3 +33,196 @@ def test_a_window_search_finds_the_full_frame_detection_inside_the_window():
     other, _ = detect(model, img, window=far)
     assert all(d.score < best.score for d in other)
     assert all(20 - 8 <= d.keypoints[1][0] <= 60 + 8 and 200 - 8 <= d.keypoints[1][1] <= 240 + 8 for d in other)
+
+
+def _frames(path, n=None, hidden=(), shape=(288, 384), scale=1.0):
+    """Frames of one tool (the hand-built model's orientation) on one tissue, its centre moving
+    along ``path`` (pixels per frame); the tool is not drawn in ``hidden`` frames."""
+    imgs, truth = [], []
+    bg, _ = render_tool(shape, (-500, -500), ANGLE, scale, rng=np.random.default_rng(0))  # tool off-frame
+    for k, c in enumerate(path):
+        if k in hidden:
+            imgs.append(bg)
+            truth.append(None)
+            continue
+        img, kp = render_tool(shape, c, ANGLE, scale, rng=np.random.default_rng(0))
+        imgs.append(img)
+        truth.append(np.asarray(kp["center"]))
+    return imgs, truth
+
+
+def test_a_tracked_tool_stays_within_the_kt_threshold_through_a_fast_motion():
+    from surgvision.pose.track import TrackConfig, Tracker
+
+    # 14 px per frame to the right, then as fast back: the prediction overshoots by 28 px at the turn
+    xs = [110 + 14 * k for k in range(10)] + [110 + 14 * (9 - k) for k in range(1, 10)]
+    imgs, truth = _frames([(x, 170 - 0.3 * (x - 110)) for x in xs])
+    model = hand_built_model()
+    tracker = Tracker(model, TrackConfig(full_every=100, max_tracks=1))  # window searches after frame 0
+    errs, ids = [], set()
+    for img, c in zip(imgs, truth):
+        [tool] = tracker.step(img)
+        ids.add(tool.track_id)
+        errs.append(np.linalg.norm(tool.detection.keypoints[1] - c))
+    assert max(errs) < 20, np.round(errs, 1)  # KT@20 in every frame, smoothed keypoints included
+    # window searches in every frame after the first; a full-frame search only where a score dropped
+    assert ids == {1} and tracker.stats["window"] == len(imgs) - 1 and tracker.stats["full"] <= 3
+    # the smoothing does not lag behind: the mean error is that of the raw detections' cell accuracy
+    assert np.mean(errs) < 8
+
+
+def test_track_ids_survive_a_short_occlusion():
+    from surgvision.pose.track import TrackConfig, Tracker
+
+    path = [(150 + 3 * k, 170) for k in range(20)]
+    imgs, truth = _frames(path, hidden=range(8, 12))
+    model = hand_built_model()
+    # a threshold between the tool's score and the best the empty tissue gives, measured here
+    tool_score = detect(model, imgs[0])[0][0].score
+    empty = detect(model, imgs[8])[0]
+    floor = empty[0].score if empty else tool_score - 2
+    assert floor < tool_score
+    tracker = Tracker(model, TrackConfig(full_every=3, max_tracks=1, threshold=(floor + tool_score) / 2))
+    seen = [[t.track_id for t in tracker.step(img)] for img in imgs]
+    assert all(s == [1] for s in seen[:8]), seen
+    assert all(s == [] for s in seen[8:12]), seen   # hidden: nothing reported ...
+    assert all(s == [1] for s in seen[13:]), seen   # ... and found again under its own id
+    assert tracker.stats["births"] == 1 and tracker.stats["refound"] == 1
+
+
+def _write(folder, imgs):
+    import cv2
+
+    folder.mkdir(parents=True, exist_ok=True)
+    for k, img in enumerate(imgs):
+        cv2.imwrite(str(folder / f"{k:06d}.png"), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+
+
+def test_pose_track_cli_writes_track_ids_and_an_overlay_video(tmp_path, capsys):
+    import json
+
+    import cv2
+
+    from surgvision.cli import main
+
+    hand_built_model().save(tmp_path / "tool")
+    imgs, truth = _frames([(140 + 4 * k, 170) for k in range(12)])
+    _write(tmp_path / "frames", imgs)
+    out, video = tmp_path / "res.json", tmp_path / "overlay.mp4"
+    assert main(["pose", "track", str(tmp_path / "tool"), str(tmp_path / "frames"), "--out", str(out),
+                 "--overlay", str(video), "--top", "1", "--full-every", "4"]) == 0
+    assert "12 frames" in capsys.readouterr().out
+    doc = json.loads(out.read_text())
+    assert len(doc["images"]) == 12 and doc["failures"] == []
+    assert {r["track_id"] for r in doc["results"]} == {1}
+    for r in doc["results"]:
+        c = np.array(r["keypoints"]).reshape(-1, 3)[1, :2]
+        assert np.linalg.norm(c - truth[r["image_id"] - 1]) < 20
+    cap = cv2.VideoCapture(str(video))
+    n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    ok, first = cap.read()
+    cap.release()
+    assert ok and n == 12 and first.shape == (288, 384, 3)
+    # the same frames as a video file: one input, frames named VIDEO#k
+    video_in = tmp_path / "in.avi"
+    w = cv2.VideoWriter(str(video_in), cv2.VideoWriter_fourcc(*"MJPG"), 25, (384, 288))
+    for img in imgs:
+        w.write(cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+    w.release()
+    assert main(["pose", "track", str(tmp_path / "tool"), str(video_in), "--out", str(tmp_path / "v.json"),
+                 "--top", "1"]) == 0
+    names = [im["file_name"] for im in json.loads((tmp_path / "v.json").read_text())["images"]]
+    assert names == [f"in.avi#{k}" for k in range(12)]
+
+
+def test_pose_track_bad_input(tmp_path, capsys):
+    import json
+
+    import cv2
+
+    from surgvision.cli import main
+
+    hand_built_model().save(tmp_path / "tool")
+    imgs, _ = _frames([(140 + 4 * k, 170) for k in range(8)])
+    # a corrupt frame in the middle: skipped, listed at the end (exit 2), the others tracked
+    _write(tmp_path / "a", imgs)
+    (tmp_path / "a" / "000004.png").write_bytes(b"\x89PNG not really")
+    out = tmp_path / "a.json"
+    assert main(["pose", "track", str(tmp_path / "tool"), str(tmp_path / "a"), "--out", str(out), "--top", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "000004.png" in err and "1 frame(s) skipped" in err
+    doc = json.loads(out.read_text())
+    assert [im["file_name"] for im in doc["images"]] == [f"{k:06d}.png" for k in range(8) if k != 4]
+    assert len(doc["failures"]) == 1
+    # a frame of another size: one line naming it, the frames before kept
+    _write(tmp_path / "b", imgs[:3] + [cv2.resize(imgs[3], (200, 150))] + imgs[4:])
+    out = tmp_path / "b.json"
+    assert main(["pose", "track", str(tmp_path / "tool"), str(tmp_path / "b"), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "000003.png" in err and "shape" in err and "3 frame(s) before" in err
+    assert len(json.loads(out.read_text())["images"]) == 3
+    # sources that cannot be opened
+    bad_video = tmp_path / "broken.mp4"
+    bad_video.write_bytes(b"not a video")
+    for source, what in ((str(tmp_path / "missing"), "no such file"), (str(bad_video), "video"),
+                         ("97", "camera")):
+        assert main(["pose", "track", str(tmp_path / "tool"), source, "--out", str(tmp_path / "c.json")]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("surgvision: error:") and err.count("\n") == 0 and what in err, err
+    # settings the library refuses are named by their flag
+    assert main(["pose", "track", str(tmp_path / "tool"), str(tmp_path / "a"), "--out", str(out),
+                 "--overlap", "1.5"]) == 2
+    assert "--overlap" in capsys.readouterr().err
+
+
+def test_an_interrupted_track_run_keeps_what_it_finished(tmp_path, monkeypatch):
+    import json
+
+    from surgvision.pose import track as track_mod
+    from surgvision.pose.trackjob import track_job
+
+    imgs, _ = _frames([(140 + 4 * k, 170) for k in range(8)])
+    _write(tmp_path / "f", imgs)
+    calls = {"n": 0}
+    real = track_mod.Tracker.step
+
+    def step(self, frame):
+        calls["n"] += 1
+        if calls["n"] == 6:
+            raise KeyboardInterrupt
+        return real(self, frame)
+
+    monkeypatch.setattr(track_mod.Tracker, "step", step)
+    out = tmp_path / "r.json"
+    with pytest.raises(KeyboardInterrupt):
+        track_job(hand_built_model(), [tmp_path / "f"], out, overlay_path=tmp_path / "o.mp4", show_progress=False)
+    doc = json.loads(out.read_text())
+    assert len(doc["images"]) == 5 and (tmp_path / "o.mp4").is_file()
+
+
+def test_identity_switches_by_hand(tmp_path):
+    import json
+
+    from surgvision.pose.evaluate import identity_switches
+
+    def kp(x, y):
+        return [0, 0, 0, x, y, 2, 0, 0, 0, 0, 0, 0, 0, 0, 0]
+
+    # two annotated tools crossing over four frames; the tracker swaps its ids at frame 3
+    gt = {"images": [{"id": k, "file_name": f"{k}.png"} for k in range(1, 5)],
+          "annotations": [], "categories": [{"id": 1, "keypoints": ["shaft_begin", "center", "left_tip",
+                                                                    "right_tip", "head"]}]}
+    res = []
+    for k, (a, b) in enumerate([(100, 200), (140, 160), (160, 140), (200, 100)], start=1):
+        gt["annotations"] += [{"image_id": k, "keypoints": kp(a, 50), "track_id": 0},
+                              {"image_id": k, "keypoints": kp(b, 52), "track_id": 1}]
+        ids = (7, 8) if k < 3 else (8, 7)
+        res += [{"image_id": k, "keypoints": kp(a + 2, 50), "score": 1.0, "track_id": ids[0]},
+                {"image_id": k, "keypoints": kp(b - 2, 52), "score": 1.0, "track_id": ids[1]}]
+    (tmp_path / "gt.json").write_text(json.dumps(gt))
+    (tmp_path / "res.json").write_text(json.dumps(res))
+    r = identity_switches(tmp_path / "gt.json", tmp_path / "res.json")
+    assert r["switches"] == 2 and r["matched"] == 8 and r["by_track"] == {"0": 1, "1": 1}
+    (tmp_path / "res.json").write_text(json.dumps([dict(x, track_id=None) for x in res]))
+    with pytest.raises(InputError, match="track_id"):
+        identity_switches(tmp_path / "gt.json", tmp_path / "res.json")

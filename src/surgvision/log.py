@@ -26,9 +26,10 @@ def setup_logging(verbosity: int = 0) -> None:
 
 
 def progress(items: Iterable[T], desc: str, total: int | None = None,
-             enabled: bool | None = None) -> Iterable[T]:
-    """Wrap ``items`` in a tqdm progress bar on stderr (off when stderr is no terminal)."""
+             enabled: bool | None = None, unit: str = "it") -> Iterable[T]:
+    """Wrap ``items`` in a tqdm progress bar on stderr (off when stderr is no terminal); it shows
+    the rate in ``unit``s per second (``frame``: frames per second)."""
     disable = (not sys.stderr.isatty()) if enabled is None else (not enabled)
     from tqdm.auto import tqdm  # deferred: the command line imports this module first; --help needs no bar
 
-    return tqdm(items, desc=desc, total=total, disable=disable, leave=False, file=sys.stderr)
+    return tqdm(items, desc=desc, total=total, disable=disable, leave=False, file=sys.stderr, unit=unit)

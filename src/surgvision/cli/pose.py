@@ -1,12 +1,12 @@
-"""``surgvision pose MODE``: tool pose in surgical video (RPMM): detect, evaluate, train, simulate,
-convert. Parsing and calls only."""
+"""``surgvision pose MODE``: tool pose in surgical video (RPMM): detect, track, evaluate, train,
+simulate, convert. Parsing and calls only."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
-from surgvision.cli._common import add_batch_args, executor, nonneg_int, positive_int
+from surgvision.cli._common import add_batch_args, executor, nonneg_int, positive_int, with_flags
 from surgvision.errors import InputError
 
 
@@ -21,6 +21,34 @@ def cmd_detect(args) -> int:
     print(f"{s['detections']} detections in {s['frames']} frames; wrote {args.out}")
     if s["failures"]:
         raise InputError(f"{len(s['failures'])} input(s) failed, the rest is in {args.out}: "
+                         + "; ".join(s["failures"]))
+    return 0
+
+
+TRACK_FLAGS = {"full_every": "--full-every", "max_tracks": "--top", "threshold": "--threshold",
+               "overlap": "--overlap", "window_px": "--window", "smoothing": "--smoothing"}
+
+
+def cmd_track(args) -> int:
+    from surgvision.pose.model import load_model
+    from surgvision.pose.track import TrackConfig
+    from surgvision.pose.trackjob import track_job
+
+    try:
+        cfg = TrackConfig(full_every=args.full_every, max_tracks=args.top, threshold=args.threshold,
+                          overlap=args.overlap, window_px=args.window, smoothing=args.smoothing)
+    except InputError as e:
+        raise with_flags(e, TRACK_FLAGS) from None
+    model = load_model(args.model)
+    s = track_job(model, args.source, Path(args.out), args.gt, Path(args.overlay) if args.overlay else None, cfg,
+                  fps=args.fps)
+    st = s["stats"]
+    print(f"{s['detections']} detections of {s['tracks']} track(s) in {s['frames']} frames "
+          f"({st['full']} full-frame searches, {st['window']} window searches); "
+          f"median {s['ms_per_frame'] or 0:.1f} ms per frame; wrote {args.out}"
+          + (f" and {args.overlay}" if args.overlay else ""))
+    if s["failures"]:
+        raise InputError(f"{len(s['failures'])} frame(s) skipped, the rest is in {args.out}: "
                          + "; ".join(s["failures"]))
     return 0
 
@@ -59,8 +87,8 @@ def cmd_train(args) -> int:
 def cmd_simulate(args) -> int:
     from surgvision.sim.video import simulate_video
 
-    ann = simulate_video(args.out, args.frames, args.seed, args.tools)
-    print(f"wrote {args.frames} frames with {args.tools} tool(s) and {ann}")
+    ann = simulate_video(args.out, args.frames, args.seed, args.tools, crossing=args.crossing)
+    print(f"wrote {args.frames} frames with {args.tools} tool(s){' crossing' if args.crossing else ''} and {ann}")
     return 0
 
 
@@ -93,6 +121,27 @@ def register(sub) -> None:
                     help="full model, end-effector only (0 sub-parts) or shaft only")
     pd.set_defaults(func=cmd_detect)
 
+    pk = ps.add_parser("track", help="track tools through a video (tracking by detection); COCO keypoint results "
+                       "with track ids")
+    pk.add_argument("model", help="model path without suffix (MODEL.npz + MODEL.json)")
+    pk.add_argument("source", nargs="+", help="a video file, folders or files of frames (in order), a camera "
+                    "index (0) or a stream URL")
+    pk.add_argument("--out", required=True, help="results JSON (COCO keypoint results with track_id)")
+    pk.add_argument("--gt", help="COCO keypoints file whose image ids the results use")
+    pk.add_argument("--overlay", help="video file (.mp4) with keypoints, shaft and track ids drawn")
+    pk.add_argument("--full-every", type=positive_int, default=10,
+                    help="a full-frame detection every N frames (and when a track's score drops)")
+    pk.add_argument("--top", type=positive_int, default=2, help="tools tracked and reported per frame at most")
+    pk.add_argument("--threshold", type=float, default=float("-inf"),
+                    help="a detection scoring below neither starts nor continues a track")
+    pk.add_argument("--overlap", type=float, default=0.2, help="NMS overlap threshold")
+    pk.add_argument("--window", type=float, default=24.0, help="half side of a track's search window in pixels "
+                    "(beyond its predicted motion)")
+    pk.add_argument("--smoothing", default="one_euro", choices=["one_euro", "kalman", "none"],
+                    help="how reported keypoints are smoothed over time")
+    pk.add_argument("--fps", type=float, default=25.0, help="frame rate of the overlay video")
+    pk.set_defaults(func=cmd_track)
+
     pe = ps.add_parser("evaluate", help="KT, KBB, APK and K+ of COCO keypoint results against annotations")
     pe.add_argument("--gt", required=True, help="COCO keypoints annotations")
     pe.add_argument("--pred", required=True, help="results of 'pose detect' (or any COCO keypoint results)")
@@ -117,6 +166,7 @@ def register(sub) -> None:
     pm.add_argument("--frames", type=positive_int, default=120)
     pm.add_argument("--seed", type=int, default=0)
     pm.add_argument("--tools", type=int, choices=[1, 2], default=1)
+    pm.add_argument("--crossing", action="store_true", help="two tools whose paths cross (needs --tools 2)")
     pm.set_defaults(func=cmd_simulate)
 
     pc = ps.add_parser("convert", help="dataset annotations to COCO keypoints")

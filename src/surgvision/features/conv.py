@@ -29,13 +29,15 @@ def check_templates(templates, channels: int | None = None) -> np.ndarray:
     return T
 
 
-def convolve_same_size(feat, templates, chunk_bytes: int = CHUNK_BYTES) -> np.ndarray:
+def convolve_same_size(feat, templates, chunk_bytes: int = CHUNK_BYTES, checked: bool = False) -> np.ndarray:
     """Responses ``(n, H - h + 1, W - w + 1)`` of ``n`` templates of one size ``(h, w, c)``.
 
-    A template larger than the map gives an empty ``(n, 0, ...)`` result.
+    A template larger than the map gives an empty ``(n, 0, ...)`` result. ``checked``: the templates
+    are already a contiguous float32 ``(n, h, w, c)`` array that :func:`check_templates` passed (a
+    detector calling this for many small windows checks them once).
     """
     F = np.ascontiguousarray(feat, dtype=np.float32)
-    T = check_templates(templates, F.shape[2])
+    T = templates if checked else check_templates(templates, F.shape[2])
     n, h, w, c = T.shape
     H, W = F.shape[:2]
     oh, ow = H - h + 1, W - w + 1

@@ -19,7 +19,7 @@ from scipy.ndimage import maximum_filter
 from threadpoolctl import ThreadpoolController
 
 from surgvision.errors import InputError
-from surgvision.features.conv import convolve, convolve_same_size
+from surgvision.features.conv import check_templates, convolve, convolve_same_size
 from surgvision.features.pyramid import feature_pyramid
 from surgvision.geometry.rays import frame_box, ray_exit
 from surgvision.pose.dp import compose, links_table
@@ -252,7 +252,7 @@ class _Context:
         self.ee_t = [e.template for e in model.end_effectors]
         self.sh_t = [s.template for s in model.shafts]
         self.one_size = len({t.shape for t in self.ee_t}) == 1
-        self.ee_stack = np.stack(self.ee_t) if self.one_size else None
+        self.ee_stack = check_templates(np.stack(self.ee_t)) if self.one_size else None
         self.angles = np.array([s.angle for s in model.shafts])
         self.anchors = [e.anchors for e in model.end_effectors]
         self.links = links_table(self.anchors, model.bias) if mode == "full" else None
@@ -297,7 +297,7 @@ def _level_candidates(ctx, lev, threshold, max_per_level, window, t) -> list:
     # every shaft table over the whole level (cheap: a few 3 x 3 templates), so that a window search
     # pools bit for bit the scores the full search pools; only the end-effector is cut to the region
     S = [] if mode == "end_effector" or not ctx.sh_t else convolve(F, ctx.sh_t)
-    E = convolve_same_size(Fe, ctx.ee_stack) if ctx.one_size else convolve(Fe, ctx.ee_t)
+    E = convolve_same_size(Fe, ctx.ee_stack, checked=True) if ctx.one_size else convolve(Fe, ctx.ee_t)
     t["convolution"] += time.perf_counter() - t0
     if any(r.size == 0 for r in E if mode != "shaft"):
         return []
@@ -316,13 +316,14 @@ def _level_candidates(ctx, lev, threshold, max_per_level, window, t) -> list:
         ma = pool.get("max_angle_deg")
         Y, X = pool_shafts(tables, stripe, ctx.angles, pool["n_best"], pool["n_star"], pool["rule"],
                            max_angle=np.radians(ma) if ma else None, allowed=allowed,
-                           direction=None if window is None else window.direction)
+                           direction=None if window is None else window.direction, parallel=window is None)
         t["pooling"] += time.perf_counter() - t0
     t0 = time.perf_counter()
     if mode == "full":
         A, n_a, B, links, n_l = ctx.links
         # anchors are offsets from the window position; a region's position (0, 0) is (y0, x0)
-        res = compose(E, Y, ctx.anchors, model.bias, (A + np.array([y0, x0]), n_a, B, links, n_l))
+        res = compose(E, Y, ctx.anchors, model.bias, (A + np.array([y0, x0]), n_a, B, links, n_l),
+                      parallel=window is None)
         score = res.score
     elif mode == "end_effector":
         H = max(r.shape[0] for r in E)

@@ -47,33 +47,46 @@ class DPResult:
     shaft: np.ndarray
 
 
+@njit(cache=True, inline="always")
+def _compose_row(y, E, valid_h, valid_w, Y, anchors, n_anchors, bias, links, n_links, best, comp, anc, sh):
+    # one row in the (i, a, j) order of the exhaustive search, x innermost so that E[i, y, :] and
+    # Y[j, y + dy, :] are read contiguously
+    n_e = E.shape[0]
+    hs, ws = Y.shape[1], Y.shape[2]
+    for i in range(n_e):
+        if y >= valid_h[i]:
+            continue
+        for a in range(n_anchors[i]):
+            yy = y + anchors[i, a, 0]
+            dx = anchors[i, a, 1]
+            if yy < 0 or yy >= hs:
+                continue
+            x0 = max(0, -dx)
+            x1 = min(valid_w[i], ws - dx)
+            for t in range(n_links[i]):  # only the shaft components linked to i
+                j = links[i, t]
+                b = bias[i, j]
+                for x in range(x0, x1):
+                    v = E[i, y, x] + Y[j, yy, x + dx] + b
+                    if v > best[y, x]:
+                        best[y, x] = v
+                        comp[y, x] = i
+                        anc[y, x] = a
+                        sh[y, x] = j
+
+
 @njit(cache=True, parallel=True)
 def _compose(E, valid_h, valid_w, Y, anchors, n_anchors, bias, links, n_links, best, comp, anc, sh):
-    # rows in parallel; per row the (i, a, j) order of the exhaustive search, x innermost so that
-    # E[i, y, :] and Y[j, y + dy, :] are read contiguously
-    n_e, H, W = E.shape
-    n_s, hs, ws = Y.shape
-    for y in prange(H):
-        for i in range(n_e):
-            if y >= valid_h[i]:
-                continue
-            for a in range(n_anchors[i]):
-                yy = y + anchors[i, a, 0]
-                dx = anchors[i, a, 1]
-                if yy < 0 or yy >= hs:
-                    continue
-                x0 = max(0, -dx)
-                x1 = min(valid_w[i], ws - dx)
-                for t in range(n_links[i]):  # only the shaft components linked to i
-                    j = links[i, t]
-                    b = bias[i, j]
-                    for x in range(x0, x1):
-                        v = E[i, y, x] + Y[j, yy, x + dx] + b
-                        if v > best[y, x]:
-                            best[y, x] = v
-                            comp[y, x] = i
-                            anc[y, x] = a
-                            sh[y, x] = j
+    for y in prange(E.shape[1]):  # rows in parallel
+        _compose_row(y, E, valid_h, valid_w, Y, anchors, n_anchors, bias, links, n_links, best, comp, anc, sh)
+
+
+@njit(cache=True)
+def _compose_serial(E, valid_h, valid_w, Y, anchors, n_anchors, bias, links, n_links, best, comp, anc, sh):
+    # the same rows on one thread, for small grids (a tracker's window): there starting the threads
+    # costs more than the work
+    for y in range(E.shape[1]):
+        _compose_row(y, E, valid_h, valid_w, Y, anchors, n_anchors, bias, links, n_links, best, comp, anc, sh)
 
 
 def links_table(anchors, bias):
@@ -119,7 +132,7 @@ def links_table(anchors, bias):
     return A, n_a, B, links, n_l
 
 
-def compose(ee_responses, pooled, anchors, bias, table=None) -> DPResult:
+def compose(ee_responses, pooled, anchors, bias, table=None, parallel: bool = True) -> DPResult:
     """Solve Eq. 5 at one level.
 
     Parameters
@@ -135,6 +148,8 @@ def compose(ee_responses, pooled, anchors, bias, table=None) -> DPResult:
         Co-occurrence biases ``b_ij``; ``-inf`` marks pairs that are not linked.
     table : tuple, optional
         :func:`links_table` of ``anchors`` and ``bias``, when already computed.
+    parallel : bool
+        Rows on all threads (a whole level), or on one (a small window; the same result).
 
     Returns
     -------
@@ -172,5 +187,5 @@ def compose(ee_responses, pooled, anchors, bias, table=None) -> DPResult:
     if Y.ndim != 3:
         Y = np.zeros((0, 1, 1))
     A, n_a, B, links, n_l = links_table(anchors, bias) if table is None else table
-    _compose(E, vh, vw, Y, A, n_a, B, links, n_l, best, comp, anc, sh)
+    (_compose if parallel else _compose_serial)(E, vh, vw, Y, A, n_a, B, links, n_l, best, comp, anc, sh)
     return DPResult(best, comp, anc, sh)

@@ -66,10 +66,11 @@ def load(gt_path, pred_path):
         The keypoint names.
     tools : dict of int to list of dict
         Per image id, the annotated tools: ``"xy"`` ``(K, 2)`` (NaN where unlabelled), ``"angle"``
-        (``shaft_angle`` or None) and ``"scale"``.
+        (``shaft_angle`` or None), ``"scale"`` and ``"track"`` (``track_id`` or None).
     dets : dict of int to list of dict
         Per image id, the detections: ``"xy"`` ``(K, 2)`` (NaN at visibility 0), ``"score"``,
-        ``"angle"`` (``shaft_angle`` or None) and ``"end"`` (``shaft_end`` or None).
+        ``"angle"`` (``shaft_angle`` or None), ``"track"`` (``track_id`` or None) and ``"end"``
+        (``shaft_end`` or None).
 
     Raises
     ------
@@ -90,7 +91,8 @@ def load(gt_path, pred_path):
         if a.get("image_id") not in ids:
             raise InputError(f"image_id {a.get('image_id')!r} is not in images", gt_path, f"{f}.image_id")
         tools[a["image_id"]].append({"xy": _keypoints(a, names, gt_path, f"{f}.keypoints"),
-                                     "angle": a.get("shaft_angle"), "scale": a.get("scale")})
+                                     "angle": a.get("shaft_angle"), "scale": a.get("scale"),
+                                     "track": a.get("track_id")})
     pred = read_json(pred_path, "results")
     recs = pred["results"] if isinstance(pred, dict) and "results" in pred else pred
     if not isinstance(recs, list):
@@ -105,7 +107,7 @@ def load(gt_path, pred_path):
         if not isinstance(s, (int, float)) or isinstance(s, bool) or not np.isfinite(s):
             raise InputError(f"score must be a finite number, got {s!r}", pred_path, f"{f}.score")
         dets[r["image_id"]].append({"xy": _keypoints(r, names, pred_path, f"{f}.keypoints"), "score": float(s),
-                                    "angle": r.get("shaft_angle"),
+                                    "angle": r.get("shaft_angle"), "track": r.get("track_id"),
                                     "end": np.asarray(r["shaft_end"], float) if "shaft_end" in r else None})
     return names, tools, dets
 
@@ -239,6 +241,60 @@ def evaluate(gt_path, pred_path) -> dict:
         "table3": {"shaft": out.get("k_plus", {}).get("2.0"),
                    **{n: kp.get(n, {}).get("kbb", {}).get("0.2") for n in ("center", "left_tip", "right_tip")}}}
     return out
+
+
+def identity_switches(gt_path, pred_path, T: float = 20.0) -> dict:
+    """Identity switches of tracked results (CLEAR MOT, Bernardin & Stiefelhagen, EURASIP JIVP 2008,
+    https://doi.org/10.1155/2008/246309): in every frame, annotated tools and results are matched
+    one-to-one (Hungarian on centre distance, only pairs closer than ``T`` px); a switch is an
+    annotated track matched to a result whose ``track_id`` differs from the one it was last matched
+    to.
+
+    Parameters
+    ----------
+    gt_path : str or Path
+        COCO keypoints; a tool's track is its ``track_id``, else its rank within the frame.
+    pred_path : str or Path
+        Results with ``track_id`` (``pose track``), as :func:`load` reads them.
+    T : float
+        Match radius in pixels (the KT threshold).
+
+    Returns
+    -------
+    dict
+        ``switches``; ``matched`` (tool-frames matched), ``tool_frames`` (annotated), ``gt_tracks``
+        and ``result_tracks`` (distinct ids) and ``by_track`` (switches per annotated track).
+
+    Raises
+    ------
+    InputError
+        As :func:`load`, and for a result without an integer ``track_id``.
+    """
+    names, tools, dets = load(gt_path, pred_path)
+    ci = names.index("center")
+    last, switches, matched, n_tools, seen = {}, {}, 0, 0, set()
+    for img in sorted(tools):
+        ts, ds = tools[img], dets[img]
+        for n, d in enumerate(ds):
+            if not isinstance(d["track"], int) or isinstance(d["track"], bool):
+                raise InputError(f"a tracked result needs an integer track_id, got {d['track']!r}", pred_path,
+                                 f"image {img} result {n}")
+            seen.add(d["track"])
+        n_tools += len(ts)
+        if not ts or not ds:
+            continue
+        C = np.array([[np.nan_to_num(np.linalg.norm(t["xy"][ci] - d["xy"][ci]), nan=1e9) for d in ds] for t in ts])
+        for r, c in zip(*linear_sum_assignment(C)):
+            if C[r, c] >= T:
+                continue
+            key = ts[r]["track"] if ts[r]["track"] is not None else r
+            matched += 1
+            if key in last and last[key] != ds[c]["track"]:
+                switches[key] = switches.get(key, 0) + 1
+            switches.setdefault(key, 0)
+            last[key] = ds[c]["track"]
+    return {"switches": int(sum(switches.values())), "matched": matched, "tool_frames": n_tools,
+            "gt_tracks": len(switches), "result_tracks": len(seen), "by_track": {str(k): v for k, v in switches.items()}}
 
 
 METRICS = ("kt", "kbb", "apk", "pcp", "kplus")

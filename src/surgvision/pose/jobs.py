@@ -84,8 +84,51 @@ def image_ids_from_gt(gt_path) -> dict:
     return out
 
 
+def overlay(image, dets, names, labels=None, colours=None) -> np.ndarray:
+    """The frame with the detections drawn like the paper's figures: box, shaft from entry to ending,
+    skeleton, keypoints and a label.
+
+    Parameters
+    ----------
+    image : (H, W, 3) array_like
+        The frame, RGB.
+    dets : list of ToolDetection
+        Detections to draw.
+    names : sequence of str
+        Keypoint names, in the detections' keypoint order (they pick the keypoints' colours).
+    labels : list of str, optional
+        One label per detection (default: its score).
+    colours : list of (int, int, int), optional
+        One BGR colour per detection for its box and label (a tracker's ids); default orange.
+
+    Returns
+    -------
+    (H, W, 3) uint8 ndarray
+        The drawing, **BGR** (OpenCV's order, for ``imwrite`` and ``VideoWriter``).
+    """
+    img = cv2.cvtColor(np.asarray(image), cv2.COLOR_RGB2BGR)
+    kp_colours = {"shaft_begin": (255, 255, 0), "center": (0, 0, 255), "left_tip": (0, 255, 0),
+                  "right_tip": (255, 0, 255), "head": (0, 255, 255)}
+    for n, d in enumerate(dets):
+        col = colours[n] if colours is not None else (0, 200, 255)
+        cv2.polylines(img, [np.rint(d.box).astype(np.int32)], True, col, 1, cv2.LINE_AA)
+        if d.shaft_end is not None:
+            cv2.line(img, tuple(np.rint(d.shaft_begin).astype(int)), tuple(np.rint(d.shaft_end).astype(int)),
+                     (255, 200, 0), 2, cv2.LINE_AA)
+        for poly in d.skeleton:
+            cv2.polylines(img, [np.rint(poly).astype(np.int32)], False, (255, 255, 255), 1, cv2.LINE_AA)
+        for name, (x, y) in zip(names, d.keypoints):
+            if np.isfinite(x):
+                cv2.circle(img, (int(round(x)), int(round(y))), 3, kp_colours.get(name, (255, 255, 255)), -1,
+                           cv2.LINE_AA)
+        text = labels[n] if labels is not None else f"{d.score:.2f}"
+        cv2.putText(img, text, tuple(np.rint(d.box[0]).astype(int)), cv2.FONT_HERSHEY_SIMPLEX, 0.4, col, 1,
+                    cv2.LINE_AA)
+    return img
+
+
 def draw(image, dets, names, path) -> None:
-    """Overlay like the paper's figures: box, shaft from entry to ending, keypoints.
+    """Write :func:`overlay` of one frame to an image file (atomically; format from the suffix).
 
     Parameters
     ----------
@@ -94,25 +137,11 @@ def draw(image, dets, names, path) -> None:
     dets : list of ToolDetection
         Detections to draw, with their scores.
     names : sequence of str
-        Keypoint names, in the detections' keypoint order (they pick the colours).
+        Keypoint names, in the detections' keypoint order.
     path : str or Path
-        Image file to write (atomically; format from the suffix).
+        Image file to write.
     """
-    img = cv2.cvtColor(np.asarray(image), cv2.COLOR_RGB2BGR)
-    colours = {"shaft_begin": (255, 255, 0), "center": (0, 0, 255), "left_tip": (0, 255, 0),
-               "right_tip": (255, 0, 255), "head": (0, 255, 255)}
-    for d in dets:
-        cv2.polylines(img, [np.rint(d.box).astype(np.int32)], True, (0, 200, 255), 1, cv2.LINE_AA)
-        if d.shaft_end is not None:
-            cv2.line(img, tuple(np.rint(d.shaft_begin).astype(int)), tuple(np.rint(d.shaft_end).astype(int)),
-                     (255, 200, 0), 2, cv2.LINE_AA)
-        for poly in d.skeleton:
-            cv2.polylines(img, [np.rint(poly).astype(np.int32)], False, (255, 255, 255), 1, cv2.LINE_AA)
-        for name, (x, y) in zip(names, d.keypoints):
-            if np.isfinite(x):
-                cv2.circle(img, (int(round(x)), int(round(y))), 3, colours.get(name, (255, 255, 255)), -1, cv2.LINE_AA)
-        cv2.putText(img, f"{d.score:.2f}", tuple(np.rint(d.box[0]).astype(int)), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
-                    (0, 200, 255), 1, cv2.LINE_AA)
+    img = overlay(image, dets, names)
     with atomic_path(path) as tmp:
         cv2.imwrite(str(tmp), img)
 

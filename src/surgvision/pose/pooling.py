@@ -559,7 +559,7 @@ def restrict_types(types, stripe, allowed=None, direction=None) -> np.ndarray:
 
 
 def pool_shafts(tables, stripe, angles, n_best: int = 6, n_star: int = 3, rule: str = "partNbest",
-                seed: int = 0, max_angle: float | None = None, allowed=None, direction=None):
+                seed: int = 0, max_angle: float | None = None, allowed=None, direction=None, parallel: bool = True):
     """Algorithm 1: pooled shaft score tables ``Y`` and entry points ``X``.
 
     Parameters
@@ -583,6 +583,8 @@ def pool_shafts(tables, stripe, angles, n_best: int = 6, n_star: int = 3, rule: 
     allowed, direction : optional
         Restrict the segments pooled to some shaft types and orientations (a tracker's window
         search, :func:`restrict_types`); a segment that is pooled is pooled as without them.
+    parallel : bool
+        Entry points on all threads, or on one (a restricted search; the same result).
 
     Returns
     -------
@@ -618,7 +620,7 @@ def pool_shafts(tables, stripe, angles, n_best: int = 6, n_star: int = 3, rule: 
         if allowed is not None or direction is not None:
             types = restrict_types(types, st, allowed, direction)
         args = (T, st, types, int(n_best), int(n_star), RULES.index(rule))
-        if rule == "Nrandom":
+        if rule == "Nrandom" or not parallel:
             _pool_sequential(*args, int(seed), Y, E)
         else:
             _pool_parallel(*args, N_CHUNKS, Y, E)

@@ -50,15 +50,21 @@ def _wave(rng, n, lo, hi, periods=(60, 140)):
     return lo + (hi - lo) * (v / 6 + 0.5)
 
 
-def tool_path(rng, n, shape, side: int = 0) -> ToolPath:
+def tool_path(rng, n, shape, side: int = 0, crossing: bool = False) -> ToolPath:
     """A trajectory: tool 0 enters from the right half (shaft towards the upper right), tool 1
-    from the left (shaft towards the upper left)."""
+    from the left (shaft towards the upper left). ``crossing``: the tools' centres sweep across the
+    frame towards each other's side instead (tool 0 from right to left, tool 1 from left to right,
+    meeting mid-video at nearly the same height), so that the tools cross."""
     H, W = shape
     if side == 0:
         cx, ang = _wave(rng, n, 0.45 * W, 0.7 * W), _wave(rng, n, np.radians(-80), np.radians(-10))
     else:
         cx, ang = _wave(rng, n, 0.25 * W, 0.5 * W), _wave(rng, n, np.radians(-170), np.radians(-100))
     cy = _wave(rng, n, 0.4 * H, 0.75 * H)
+    if crossing:
+        sweep = np.linspace(0.78, 0.22, n) if side == 0 else np.linspace(0.22, 0.78, n)
+        cx = W * sweep + _wave(rng, n, -0.03 * W, 0.03 * W)
+        cy = _wave(rng, n, 0.52 * H, 0.62 * H)
     return ToolPath(np.stack([cx, cy], axis=1), ang, _wave(rng, n, 0.8, 1.3), _wave(rng, n, 0.15, 0.9, (20, 50)),
                     _wave(rng, n, -1.0, 1.0, (40, 90)))
 
@@ -128,19 +134,24 @@ def render_frame(bg, paths, k, rng):
 
 
 def simulate_video(out_dir, frames: int = 120, seed: int = 0, tools: int = 1, shape=(288, 384),
-                   smoke_every: int = 90, show_progress=None) -> Path:
+                   smoke_every: int = 90, show_progress=None, crossing: bool = False, hidden=()) -> Path:
     """Write ``frame_NNNNNN.png`` and ``annotations.json`` (COCO keypoints) into ``out_dir``.
 
     Smoke: an episode of about 20 frames starts every ``smoke_every`` frames on average (0: none),
-    fading in and out to at most 60 % opacity.
+    fading in and out to at most 60 % opacity. ``crossing`` (two tools): the tools cross
+    (:func:`tool_path`). ``hidden``: frame numbers where the tools are not drawn (an occlusion;
+    those frames have no annotations).
     """
     if tools not in (1, 2):
         raise InputError(f"must be 1 or 2, got {tools!r}", field="tools")
+    if crossing and tools != 2:
+        raise InputError("crossing needs two tools", field="crossing")
+    hidden = {int(k) for k in hidden}
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
     bg = tissue(shape, rng)
-    paths = [tool_path(rng, frames, shape, side) for side in range(tools)]
+    paths = [tool_path(rng, frames, shape, side, crossing) for side in range(tools)]
     smoke = np.zeros(frames)
     if smoke_every:
         for start in np.flatnonzero(rng.random(frames) < 1.0 / smoke_every):
@@ -150,7 +161,7 @@ def simulate_video(out_dir, frames: int = 120, seed: int = 0, tools: int = 1, sh
     haze = _smoke(shape, rng)
     images, anns = [], []
     for k in progress(range(frames), "simulate", enabled=show_progress):
-        img, kps = render_frame(bg, paths, k, rng)
+        img, kps = render_frame(bg, [] if k in hidden else paths, k, rng)
         if smoke[k] > 0:
             img = img * (1 - smoke[k] * haze) + 225 * smoke[k] * haze
         name = f"frame_{k:06d}.png"
@@ -169,5 +180,6 @@ def simulate_video(out_dir, frames: int = 120, seed: int = 0, tools: int = 1, sh
         "images": images, "annotations": anns,
         "categories": [{"id": 1, "name": "tool", "supercategory": "instrument", "keypoints": list(KEYPOINTS),
                         "skeleton": [[1, 2], [2, 3], [2, 4]]}],
-        "info": {"description": f"surgvision synthetic tool video, seed {seed}, {tools} tool(s)"}}, indent=None)
+        "info": {"description": f"surgvision synthetic tool video, seed {seed}, {tools} tool(s)"
+                                + (", crossing" if crossing else "")}}, indent=None)
     return out / "annotations.json"
