@@ -48,6 +48,18 @@ def cmd_lapa(args) -> int:
     return 0
 
 
+def cmd_track(args) -> int:
+    from surgvision.bench.track import format_case, run_track_bench
+
+    doc = run_track_bench(Path(args.out), args.model, quick=args.quick, full_every=args.full_every)
+    if args.json:
+        print(json.dumps(doc))
+    else:
+        for c in doc["cases"]:
+            print(format_case(c))
+    return 0
+
+
 def register(sub) -> None:
     """Add ``bench`` and its modes to the top-level subparsers ``sub``."""
     b = sub.add_parser("bench", help="benchmarks (ratios against a baseline run in the same process)")
@@ -63,3 +75,11 @@ def register(sub) -> None:
     bl.add_argument("--model", help="evaluate this model instead of training one")
     bl.add_argument("--json", action="store_true")
     bl.set_defaults(func=cmd_lapa)
+    bt = bs.add_parser("track", help="per-frame detection and tracking on the same frames: ms per frame, "
+                       "speed-up, KT/K+, identity switches (LAPA test frames, synthetic crossing tools)")
+    bt.add_argument("--out", default="track-bench", help="folder for models, videos and results")
+    bt.add_argument("--model", help="the LAPA model (default: trained as bench lapa does, into OUT/lapa)")
+    bt.add_argument("--full-every", type=positive_int, help="the tracker's full-frame interval")
+    bt.add_argument("--quick", action="store_true", help="synthetic cases only, shorter videos (smoke test)")
+    bt.add_argument("--json", action="store_true")
+    bt.set_defaults(func=cmd_track)

@@ -38,21 +38,71 @@ _UU = np.cos(np.arange(9) * np.pi / 9)
 _VV = np.sin(np.arange(9) * np.pi / 9)
 
 
-@njit(cache=True, nogil=True, parallel=True)
-def _histograms(im, sbin, uu, vv, n_parts):
-    """Cell histograms ``(bh, bw, 18)`` of signed orientations, bilinear spatial voting.
-
-    Rows are split into ``n_parts`` bands voted into separate histograms in parallel, then summed,
-    so the result does not depend on the number of threads beyond float32 rounding of that sum.
-    """
+@njit(cache=True, nogil=True, inline="always")
+def _vote_band(im, sbin, uu, vv, n_parts, part, col_i, col_w, col_s, hist):
+    """Vote the pixel rows of band ``part`` of ``n_parts`` into ``hist`` (see :func:`_histograms`)."""
     H, W, C = im.shape
-    bh = int(np.floor(H / sbin + 0.5))
-    bw = int(np.floor(W / sbin + 0.5))
-    parts = np.zeros((n_parts, bh, bw, 18), np.float32)
-    vis_h = bh * sbin
-    vis_w = bw * sbin
-    rows = vis_h - 2
-    # per-column bilinear weights and clamped source columns, computed once
+    bh, bw = hist.shape[0], hist.shape[1]
+    vis_w = col_i.shape[0]
+    rows = bh * sbin - 2
+    # votes of one pixel row, by horizontal cell (shifted by one: column 0 is cell -1); the
+    # vertical weights are the same along a row, so a row is voted into two cell rows at once:
+    # half the scattered additions of voting every pixel into four cells
+    row = np.zeros((bw + 2, 18), np.float32)
+    y0 = 1 + (rows * part) // n_parts
+    y1 = 1 + (rows * (part + 1)) // n_parts
+    for y in range(y0, y1):
+        sy = min(y, H - 2)
+        yp = (y + 0.5) / sbin - 0.5
+        iyp = int(np.floor(yp))
+        vy0 = np.float32(yp - iyp)
+        vy1 = np.float32(1.0) - vy0
+        row[:] = 0.0
+        for x in range(1, vis_w - 1):
+            sx = col_s[x]
+            best_v = -1.0
+            dx = 0.0
+            dy = 0.0
+            # selects rather than branches: which channel and orientation win is noise-like,
+            # and mispredicted branches were most of this loop's time
+            for c in range(C):
+                ddx = im[sy, sx + 1, c] - im[sy, sx - 1, c]
+                ddy = im[sy + 1, sx, c] - im[sy - 1, sx, c]
+                v = ddx * ddx + ddy * ddy
+                take = v > best_v
+                best_v = v if take else best_v
+                dx = ddx if take else dx
+                dy = ddy if take else dy
+            v = np.sqrt(best_v)
+            # voc-dpm's snapping: the largest |<u_o, g>| over 9 directions, the sign picks o or o+9
+            best_dot = 0.0
+            best_o = 0
+            best_s = 0.0
+            for o in range(9):
+                dot = uu[o] * dx + vv[o] * dy
+                a = abs(dot)
+                take = a > best_dot
+                best_dot = a if take else best_dot
+                best_o = o if take else best_o
+                best_s = dot if take else best_s
+            best_o += 9 if best_s < 0.0 else 0
+            ixp = col_i[x]
+            vx0 = col_w[x]
+            row[ixp + 1, best_o] += (1.0 - vx0) * v
+            row[ixp + 2, best_o] += vx0 * v
+        if iyp >= 0:
+            for ix in range(bw):
+                for o in range(18):
+                    hist[iyp, ix, o] += vy1 * row[ix + 1, o]
+        if iyp + 1 < bh:
+            for ix in range(bw):
+                for o in range(18):
+                    hist[iyp + 1, ix, o] += vy0 * row[ix + 1, o]
+
+
+@njit(cache=True, nogil=True)
+def _columns(W, sbin, vis_w):
+    """Per-column bilinear cells and weights and clamped source columns, computed once per image."""
     col_i = np.empty(vis_w, np.int64)
     col_w = np.empty(vis_w, np.float32)
     col_s = np.empty(vis_w, np.int64)
@@ -62,61 +112,38 @@ def _histograms(im, sbin, uu, vv, n_parts):
         col_i[x] = ix
         col_w[x] = xp - ix
         col_s[x] = min(x, W - 2)
+    return col_i, col_w, col_s
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _histograms(im, sbin, uu, vv, n_parts):
+    """Cell histograms ``(bh, bw, 18)`` of signed orientations, bilinear spatial voting.
+
+    Rows are split into ``n_parts`` bands voted into separate histograms in parallel, then summed,
+    so the result does not depend on the number of threads beyond float32 rounding of that sum.
+    """
+    bh = int(np.floor(im.shape[0] / sbin + 0.5))
+    bw = int(np.floor(im.shape[1] / sbin + 0.5))
+    parts = np.zeros((n_parts, bh, bw, 18), np.float32)
+    col_i, col_w, col_s = _columns(im.shape[1], sbin, bw * sbin)
     for part in prange(n_parts):
-        hist = parts[part]
-        # votes of one pixel row, by horizontal cell (shifted by one: column 0 is cell -1); the
-        # vertical weights are the same along a row, so a row is voted into two cell rows at once:
-        # half the scattered additions of voting every pixel into four cells
-        row = np.zeros((bw + 2, 18), np.float32)
-        y0 = 1 + (rows * part) // n_parts
-        y1 = 1 + (rows * (part + 1)) // n_parts
-        for y in range(y0, y1):
-            sy = min(y, H - 2)
-            yp = (y + 0.5) / sbin - 0.5
-            iyp = int(np.floor(yp))
-            vy0 = np.float32(yp - iyp)
-            vy1 = np.float32(1.0) - vy0
-            row[:] = 0.0
-            for x in range(1, vis_w - 1):
-                sx = col_s[x]
-                best_v = -1.0
-                dx = 0.0
-                dy = 0.0
-                # selects rather than branches: which channel and orientation win is noise-like,
-                # and mispredicted branches were most of this loop's time
-                for c in range(C):
-                    ddx = im[sy, sx + 1, c] - im[sy, sx - 1, c]
-                    ddy = im[sy + 1, sx, c] - im[sy - 1, sx, c]
-                    v = ddx * ddx + ddy * ddy
-                    take = v > best_v
-                    best_v = v if take else best_v
-                    dx = ddx if take else dx
-                    dy = ddy if take else dy
-                v = np.sqrt(best_v)
-                # voc-dpm's snapping: the largest |<u_o, g>| over 9 directions, the sign picks o or o+9
-                best_dot = 0.0
-                best_o = 0
-                best_s = 0.0
-                for o in range(9):
-                    dot = uu[o] * dx + vv[o] * dy
-                    a = abs(dot)
-                    take = a > best_dot
-                    best_dot = a if take else best_dot
-                    best_o = o if take else best_o
-                    best_s = dot if take else best_s
-                best_o += 9 if best_s < 0.0 else 0
-                ixp = col_i[x]
-                vx0 = col_w[x]
-                row[ixp + 1, best_o] += (1.0 - vx0) * v
-                row[ixp + 2, best_o] += vx0 * v
-            if iyp >= 0:
-                for ix in range(bw):
-                    for o in range(18):
-                        hist[iyp, ix, o] += vy1 * row[ix + 1, o]
-            if iyp + 1 < bh:
-                for ix in range(bw):
-                    for o in range(18):
-                        hist[iyp + 1, ix, o] += vy0 * row[ix + 1, o]
+        _vote_band(im, sbin, uu, vv, n_parts, part, col_i, col_w, col_s, parts[part])
+    out = parts[0].copy()
+    for part in range(1, n_parts):
+        out += parts[part]
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _histograms_serial(im, sbin, uu, vv, n_parts):
+    """:func:`_histograms` with the bands voted one after the other on one thread: the same sums in the
+    same order, so the same result; for small images, where starting threads costs more."""
+    bh = int(np.floor(im.shape[0] / sbin + 0.5))
+    bw = int(np.floor(im.shape[1] / sbin + 0.5))
+    parts = np.zeros((n_parts, bh, bw, 18), np.float32)
+    col_i, col_w, col_s = _columns(im.shape[1], sbin, bw * sbin)
+    for part in range(n_parts):
+        _vote_band(im, sbin, uu, vv, n_parts, part, col_i, col_w, col_s, parts[part])
     out = parts[0].copy()
     for part in range(1, n_parts):
         out += parts[part]
@@ -231,12 +258,13 @@ def check_sbin(sbin) -> int:
     return int(sbin)
 
 
-def fhog_checked(im: np.ndarray, sbin: int, reduced: bool) -> np.ndarray:
-    """:func:`fhog` of an image already validated by :func:`check_image` (no copy, no checks)."""
+def fhog_checked(im: np.ndarray, sbin: int, reduced: bool, parallel: bool = True) -> np.ndarray:
+    """:func:`fhog` of an image already validated by :func:`check_image` (no copy, no checks);
+    ``parallel=False`` votes on one thread (the same result)."""
     if im.shape[0] < 3 or im.shape[1] < 3:
         bh, bw = int(np.floor(im.shape[0] / sbin + 0.5)), int(np.floor(im.shape[1] / sbin + 0.5))
         return np.zeros((max(bh - 2, 0), max(bw - 2, 0), N_REDUCED if reduced else N_FULL), np.float32)
-    hist = _histograms(im, sbin, _UU, _VV, N_PARTS)
+    hist = (_histograms if parallel else _histograms_serial)(im, sbin, _UU, _VV, N_PARTS)
     return _normalise(hist, reduced)
 
 

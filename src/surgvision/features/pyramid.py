@@ -42,7 +42,8 @@ class FeaturePyramid:
 
 
 def feature_pyramid(image, sbin: int = 8, n_levels: int = 13, min_scale: float = 0.5,
-                    pad: tuple[int, int] = (0, 0), reduced: bool = True, only=None) -> FeaturePyramid:
+                    pad: tuple[int, int] = (0, 0), reduced: bool = True, only=None,
+                    parallel: bool = True) -> FeaturePyramid:
     """Build a FHOG pyramid.
 
     Parameters
@@ -61,6 +62,8 @@ def feature_pyramid(image, sbin: int = 8, n_levels: int = 13, min_scale: float =
     only : iterable of int, optional
         Compute only these levels (a tracker searches the levels near a tool's scale); the others
         are None. Each computed level equals the full pyramid's.
+    parallel : bool
+        FHOG on all threads, or on one (the same features; a tracker's few levels).
 
     Returns
     -------
@@ -98,6 +101,6 @@ def feature_pyramid(image, sbin: int = 8, n_levels: int = 13, min_scale: float =
             scaled = cv2.resize(im, size, interpolation=cv2.INTER_AREA)
             if scaled.ndim == 2:
                 scaled = scaled[..., None]
-        levels.append(pad_features(fhog_checked(np.ascontiguousarray(scaled), int(sbin), bool(reduced)),
+        levels.append(pad_features(fhog_checked(np.ascontiguousarray(scaled), int(sbin), bool(reduced), parallel),
                                    int(pad[0]), int(pad[1])))
     return FeaturePyramid(levels, scales, int(sbin), (int(pad[0]), int(pad[1])), (H, W))

@@ -49,13 +49,14 @@ class ToolDetection:
         ``(x, y)`` of each model keypoint (``model.keypoint_names`` order); NaN where the component has
         none. ``shaft_begin`` is the shaft's entry point when a shaft was found.
     shaft_end : (2,) float ndarray or None
-        The shaft ending: the centre of the anchored sub-part window.
+        The shaft ending: the component's ``center`` keypoint (the shaft ends at the tool centre,
+        sec. 5.3), or without one the centre of the anchored sub-part window.
     shaft_begin : (2,) float ndarray or None
         Where the shaft's ray from ``shaft_end`` crosses the frame's edge (or the field of view's
         box), as annotations mark the entry point.
     angle : float or None
-        Shaft orientation in radians, from the ending towards the entry point, ``atan2(dy, dx)`` in
-        image axes.
+        Shaft orientation in radians, from the ending towards the centre of the entry sub-part's
+        window, ``atan2(dy, dx)`` in image axes.
     box : (4, 2) float ndarray
         Corners ``(x, y)`` of the smallest oriented box around the end-effector window and the shaft's
         two ends, at least one cell wide (the box NMS compares).
@@ -360,6 +361,17 @@ def _level_candidates(ctx, lev, threshold, max_per_level, window, t) -> list:
     return cands
 
 
+class _CentreIndex(dict):
+    """Keypoint names -> row of ``center`` (None without one), memoised: candidates are many."""
+
+    def __missing__(self, names):
+        self[names] = names.index("center") if "center" in names else None
+        return self[names]
+
+
+_CENTRE = _CentreIndex()
+
+
 def _candidate(model, pyr, lev, score, y, x, i, a, j, X, win, box):
     # pixel = (cell - pad + 1) * s, as FeaturePyramid.cell_to_pixel; written out with scalars
     # because a frame has hundreds of candidates (1/7 of a REMI-size frame went here)
@@ -391,6 +403,12 @@ def _candidate(model, pyr, lev, score, y, x, i, a, j, X, win, box):
         shaft_cells = ((int(ey), int(ex)), (by, bx))
         end = np.array([(ex + win[1] / 2.0 + ox) * s, (ey + win[0] / 2.0 + oy) * s])
         begin = np.array([(bx + win[1] / 2.0 + ox) * s, (by + win[0] / 2.0 + oy) * s])
+        ci = _CENTRE[tuple(model.keypoint_names)]
+        if i >= 0 and ci is not None and np.all(np.isfinite(kp[ci])):
+            # the shaft ends at the tool centre (sec. 5.3, K+); the anchor is that centre rounded to
+            # the shaft table's cells, up to half a cell off (always the same way for a window of
+            # even side), which turned every shaft by several degrees (docs/design/pose-learning.md)
+            end = kp[ci].copy()
         d = begin - end
         angle = float(np.arctan2(d[1], d[0]))
         # the entry sub-part's window centre lies up to half a window inside the frame: report where

@@ -78,7 +78,9 @@ class TrackConfig:
     min_cutoff : float
         One-Euro cut-off at rest, cycles per frame.
     beta : float
-        One-Euro cut-off increase per pixel per frame of speed.
+        One-Euro cut-off increase per pixel per frame of speed (keypoints).
+    beta_angle : float
+        The same per radian per frame (the shaft's orientation).
     process_px : float
         Kalman acceleration noise, pixels per frame squared.
     measurement_px : float
@@ -100,6 +102,7 @@ class TrackConfig:
     smoothing: str = "one_euro"
     min_cutoff: float = 0.2
     beta: float = 0.05
+    beta_angle: float = 5.0
     process_px: float = 2.0
     measurement_px: float = 4.0
 
@@ -131,7 +134,7 @@ class TrackConfig:
                 raise InputError(f"must be a positive number, got {v!r}", field=k)
         if self.score_memory > 1:
             raise InputError(f"must be in (0, 1], got {self.score_memory}", field="score_memory")
-        for k in ("drop", "beta"):
+        for k in ("drop", "beta", "beta_angle"):
             v = getattr(self, k)
             if not isinstance(v, (int, float)) or not np.isfinite(v) or v < 0:
                 raise InputError(f"must be a number >= 0, got {v!r}", field=k)
@@ -417,7 +420,9 @@ class Tracker:
         order = sorted(self.tracks, key=lambda t: (t.missed, -t.score))
         windows = {t.id: self._window(t) for t in order}
         levels = sorted({k for w in windows.values() for k in w.levels})
-        pyr = feature_pyramid(img, m.sbin, m.n_levels, pad=tuple(m.pad), only=levels)
+        # one thread: a few levels are too little work to start threads for (and on a loaded machine
+        # waiting for them costs several times the work; docs/design/pose-learning.md)
+        pyr = feature_pyramid(img, m.sbin, m.n_levels, pad=tuple(m.pad), only=levels, parallel=False)
         found, taken, trigger = {}, [], False
         for t in order:
             cands, _ = detect(m, img, threshold=cfg.threshold, overlap=cfg.overlap, max_per_level=WINDOW_CANDIDATES,
@@ -513,7 +518,7 @@ class Tracker:
             ang = d.angle
             if cfg.smoothing == "one_euro":
                 if t.angle_filter is None:
-                    t.angle_filter = OneEuro(cfg.min_cutoff, cfg.beta * 10)  # per radian, not pixel
+                    t.angle_filter = OneEuro(cfg.min_cutoff, cfg.beta_angle)
                 prev = t.angle_filter.x
                 a = ang if prev is None else float(prev[0]) + np.angle(np.exp(1j * (ang - float(prev[0]))))
                 ang = float(t.angle_filter(np.array([a]))[0])
