@@ -226,3 +226,27 @@ def test_identity_switches_by_hand(tmp_path):
     (tmp_path / "res.json").write_text(json.dumps([dict(x, track_id=None) for x in res]))
     with pytest.raises(InputError, match="track_id"):
         identity_switches(tmp_path / "gt.json", tmp_path / "res.json")
+
+
+def test_the_tracker_s_features_are_the_full_level_s_where_its_windows_read():
+    from surgvision.features.pyramid import feature_pyramid
+    from surgvision.pose.detect import search_region
+    from surgvision.pose.track import window_pyramid
+
+    model = hand_built_model()
+    img, _ = render_tool((288, 384), (180, 160), ANGLE, 1.0, rng=np.random.default_rng(3))
+    full = feature_pyramid(img, model.sbin, model.n_levels, pad=tuple(model.pad))
+    best = detect(model, img)[0][0]
+    c = best.keypoints[1]
+    w = Window((c[0] - 20, c[1] - 20, c[0] + 20, c[1] + 20), (0, 1, 3), None, (best.angle, np.radians(15)))
+    pyr = window_pyramid(model, img, [w])
+    for k in (0, 1, 3):
+        y0, y1, x0, x1 = search_region(model, img.shape, w, k)
+        assert 0 < (y1 - y0) * (x1 - x0) < full.levels[k].shape[0] * full.levels[k].shape[1]
+        # equal up to float32 rounding (FHOG sums the bands of a crop in another order)
+        np.testing.assert_allclose(pyr.levels[k][y0:y1, x0:x1], full.levels[k][y0:y1, x0:x1], atol=1e-6)
+    assert pyr.levels[2] is None
+    win, _ = detect(model, img, pyramid=pyr, window=w)
+    assert (win[0].level, win[0].component, win[0].shaft_type) == (best.level, best.component, best.shaft_type)
+    np.testing.assert_allclose(win[0].keypoints, best.keypoints)
+    assert abs(win[0].score - best.score) < 1e-5 and abs(win[0].angle - best.angle) < 1e-9

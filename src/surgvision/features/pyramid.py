@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 
 from surgvision.errors import InputError
-from surgvision.features.fhog import check_image, check_sbin, fhog_checked, pad_features
+from surgvision.features.fhog import N_FULL, N_REDUCED, check_image, check_sbin, fhog_checked, pad_features
 
 
 @dataclass
@@ -43,7 +43,7 @@ class FeaturePyramid:
 
 def feature_pyramid(image, sbin: int = 8, n_levels: int = 13, min_scale: float = 0.5,
                     pad: tuple[int, int] = (0, 0), reduced: bool = True, only=None,
-                    parallel: bool = True) -> FeaturePyramid:
+                    parallel: bool = True, regions: dict | None = None) -> FeaturePyramid:
     """Build a FHOG pyramid.
 
     Parameters
@@ -64,6 +64,11 @@ def feature_pyramid(image, sbin: int = 8, n_levels: int = 13, min_scale: float =
         are None. Each computed level equals the full pyramid's.
     parallel : bool
         FHOG on all threads, or on one (the same features; a tracker's few levels).
+    regions : dict of int to (int, int, int, int), optional
+        Per level, the cells ``(y0, y1, x0, x1)`` (padded coordinates, ends exclusive) that are
+        needed: FHOG runs on a cell-aligned crop of the scaled image around them, and those cells
+        equal the full level's; the level's other cells are 0 (a tracker's window, see
+        :func:`surgvision.pose.detect.search_region`).
 
     Returns
     -------
@@ -101,6 +106,34 @@ def feature_pyramid(image, sbin: int = 8, n_levels: int = 13, min_scale: float =
             scaled = cv2.resize(im, size, interpolation=cv2.INTER_AREA)
             if scaled.ndim == 2:
                 scaled = scaled[..., None]
-        levels.append(pad_features(fhog_checked(np.ascontiguousarray(scaled), int(sbin), bool(reduced), parallel),
-                                   int(pad[0]), int(pad[1])))
+        if regions is not None and k in regions:
+            feat = _fhog_cropped(scaled, int(sbin), bool(reduced), parallel, regions[k], pad)
+        else:
+            feat = fhog_checked(np.ascontiguousarray(scaled), int(sbin), bool(reduced), parallel)
+        levels.append(pad_features(feat, int(pad[0]), int(pad[1])))
     return FeaturePyramid(levels, scales, int(sbin), (int(pad[0]), int(pad[1])), (H, W))
+
+
+def _fhog_cropped(scaled, sbin, reduced, parallel, region, pad):
+    """FHOG of the whole scaled image, computed exactly only at the cells of ``region`` (padded
+    coordinates): a crop aligned to the cell grid has the same histograms except in its outermost
+    ring of cells where it lies inside the image, and a feature cell reads its histogram cell and
+    the eight around it, so the crop extends two cells beyond the feature cells on such sides."""
+    Hs, Ws = scaled.shape[:2]
+    bh, bw = int(np.floor(Hs / sbin + 0.5)), int(np.floor(Ws / sbin + 0.5))
+    oh, ow = max(bh - 2, 0), max(bw - 2, 0)
+    y0, y1, x0, x1 = region
+    # feature cells (unpadded) o <-> histogram cell o + 1 <-> pixels [(o + 1) sbin, (o + 2) sbin)
+    oy0, oy1 = max(int(y0) - pad[0], 0), min(int(y1) - pad[0], oh)
+    ox0, ox1 = max(int(x0) - pad[1], 0), min(int(x1) - pad[1], ow)
+    out = np.zeros((oh, ow, N_REDUCED if reduced else N_FULL), np.float32)
+    if oy1 <= oy0 or ox1 <= ox0:
+        return out
+    hy0, hx0 = max(oy0 - 1, 0), max(ox0 - 1, 0)          # histogram cells of the crop
+    hy1, hx1 = oy1 + 3, ox1 + 3
+    py1 = Hs if hy1 >= bh else hy1 * sbin                 # the image's own end where the crop reaches it
+    px1 = Ws if hx1 >= bw else hx1 * sbin
+    crop = np.ascontiguousarray(scaled[hy0 * sbin:py1, hx0 * sbin:px1])
+    f = fhog_checked(crop, sbin, reduced, parallel)      # its cell k is the level's cell hy0 + k
+    out[oy0:oy1, ox0:ox1] = f[oy0 - hy0:oy1 - hy0, ox0 - hx0:ox1 - hx0]
+    return out

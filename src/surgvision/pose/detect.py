@@ -10,7 +10,9 @@ sub-part window centre lies inside the image), or of a given field-of-view mask.
 
 from __future__ import annotations
 
+import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import cv2
@@ -105,16 +107,28 @@ def _fov_cells(level_shape, pad, win, fov_mask=None, pyr=None, level=0):
 
 
 _CONTROLLER = None
+_LIMITED = threading.local()  # how deep this thread is inside one_blas_thread()
 
 
-def _one_blas_thread():
+@contextmanager
+def one_blas_thread():
     """A context with BLAS limited to one thread: OpenBLAS's idle threads spin after each matrix
     product and take the cores from the numba kernels that follow (pooling, DP, FHOG). Measurements in
-    ``docs/design/pose-learning.md``; ``surgvision bench pose`` prints the time with BLAS threads free."""
+    ``docs/design/pose-learning.md``; ``surgvision bench pose`` prints the time with BLAS threads free.
+    Nested uses cost nothing (a tracker holds it around a frame's many small searches: setting the
+    limit costs more than a window search)."""
     global _CONTROLLER
+    if getattr(_LIMITED, "depth", 0):
+        yield
+        return
     if _CONTROLLER is None:
         _CONTROLLER = ThreadpoolController()
-    return _CONTROLLER.limit(limits=1, user_api="blas")
+    with _CONTROLLER.limit(limits=1, user_api="blas"):
+        _LIMITED.depth = 1
+        try:
+            yield
+        finally:
+            _LIMITED.depth = 0
 
 
 @dataclass
@@ -146,7 +160,7 @@ class Window:
 def detect(model, image, threshold: float = -np.inf, overlap: float = 0.1, mode: str = "full",
            max_per_level: int = 30, fov_mask=None, pooling: dict | None = None, pyramid=None,
            window: Window | None = None):
-    """Detect tools in one image (BLAS on one thread meanwhile, see :func:`_one_blas_thread`).
+    """Detect tools in one image (BLAS on one thread meanwhile, see :func:`one_blas_thread`).
 
     On every pyramid level: Step 1 (end-effector and shaft responses), Step 2 (shaft pooling,
     Algorithm 1, :func:`surgvision.pose.pooling.pool_shafts`) and Step 3 (the composition of Eq. 4-5,
@@ -198,7 +212,7 @@ def detect(model, image, threshold: float = -np.inf, overlap: float = 0.1, mode:
         searched, a ``window`` with another mode or a level outside the model's, or bad pooling
         settings.
     """
-    with _one_blas_thread():
+    with one_blas_thread():
         return _detect(model, image, threshold, overlap, mode, max_per_level, fov_mask, pooling, pyramid, window)
 
 
@@ -259,24 +273,123 @@ class _Context:
         self.links = links_table(self.anchors, model.bias) if mode == "full" else None
 
 
-def _ee_region(ctx, lev, box, shape):
+def _ee_region(model, px, box, shape):
     """``(y0, y1, x0, x1)``: the window positions (top-left cells, ``y1``/``x1`` exclusive, within
-    the response grid ``shape``) whose component's centre keypoint can fall inside the pixel box."""
-    m, pyr = ctx.model, ctx.pyr
-    s = m.sbin / float(pyr.scales[lev])
-    oy, ox = 1 - pyr.pad[0], 1 - pyr.pad[1]
-    ci = list(m.keypoint_names).index("center") if "center" in m.keypoint_names else None
+    the response grid ``shape``) whose component's centre keypoint can fall inside the pixel box, on
+    a level of ``px`` pixels per cell."""
+    oy, ox = 1 - model.pad[0], 1 - model.pad[1]
+    ci = _CENTRE[tuple(model.keypoint_names)]
     off = []
-    for e in m.end_effectors:
+    for e in model.end_effectors:
         c = e.keypoints[ci] if ci is not None else np.array([np.nan, np.nan])
         off.append(c if np.all(np.isfinite(c)) else np.array(e.template.shape[1::-1], float) / 2)
     off = np.array(off)  # (n_E, 2) centre keypoint (x, y) in cells from the window's corner
     x0, y0, x1, y1 = box
-    ry0 = int(np.floor(y0 / s - oy - off[:, 1].max()))
-    ry1 = int(np.ceil(y1 / s - oy - off[:, 1].min())) + 1
-    rx0 = int(np.floor(x0 / s - ox - off[:, 0].max()))
-    rx1 = int(np.ceil(x1 / s - ox - off[:, 0].min())) + 1
+    ry0 = int(np.floor(y0 / px - oy - off[:, 1].max()))
+    ry1 = int(np.ceil(y1 / px - oy - off[:, 1].min())) + 1
+    rx0 = int(np.floor(x0 / px - ox - off[:, 0].max()))
+    rx1 = int(np.ceil(x1 / px - ox - off[:, 0].min())) + 1
     return max(ry0, 0), min(ry1, shape[0]), max(rx0, 0), min(rx1, shape[1])
+
+
+def _level_scale(model, level: int) -> float:
+    """Image scale of a pyramid level (:func:`surgvision.features.pyramid.feature_pyramid`)."""
+    return 0.5 ** (level / (model.n_levels - 1)) if model.n_levels > 1 else 1.0
+
+
+def level_shape(model, image_shape, level: int) -> tuple[int, int]:
+    """``(rows, cols)`` of the padded feature map of one pyramid level of an image, without computing
+    it (:func:`surgvision.features.pyramid.feature_pyramid`'s sizes).
+
+    Parameters
+    ----------
+    model : RPMModel
+        Its ``sbin``, ``n_levels`` and ``pad``.
+    image_shape : (int, int)
+        ``(H, W)`` of the image.
+    level : int
+        The level.
+
+    Returns
+    -------
+    (int, int)
+    """
+    H, W = image_shape[:2]
+    s = _level_scale(model, level)
+    hs, ws = (H, W) if s == 1.0 else (max(1, int(round(H * s))), max(1, int(round(W * s))))
+    bh, bw = int(np.floor(hs / model.sbin + 0.5)), int(np.floor(ws / model.sbin + 0.5))
+    return max(bh - 2, 0) + 2 * model.pad[0], max(bw - 2, 0) + 2 * model.pad[1]
+
+
+def search_region(model, image_shape, window: Window, level: int):
+    """The feature cells ``(y0, y1, x0, x1)`` (padded coordinates, ends exclusive) a window search
+    reads on one level: the end-effector windows whose centre can lie in the window's box, and the
+    shaft sub-parts between those windows' shaft endings and the border in the window's shaft
+    directions (the cone of directions from the endings' box, to the edge of the shaft table). A
+    tracker computes features only there (``feature_pyramid(..., regions=...)``).
+
+    Parameters
+    ----------
+    model : RPMModel
+        The model.
+    image_shape : (int, int)
+        ``(H, W)`` of the image.
+    window : Window
+        The search.
+    level : int
+        One of the window's levels.
+
+    Returns
+    -------
+    (int, int, int, int) or None
+        None where the window holds no end-effector position on this level.
+    """
+    F = level_shape(model, image_shape, level)
+    ee_h = max(e.template.shape[0] for e in model.end_effectors)
+    ee_w = max(e.template.shape[1] for e in model.end_effectors)
+    px = model.sbin / _level_scale(model, level)
+    y0, y1, x0, x1 = _ee_region(model, px, window.box, (F[0] - ee_h + 1, F[1] - ee_w + 1))
+    if y1 <= y0 or x1 <= x0:
+        return None
+    ry0, ry1, rx0, rx1 = y0, y1 + ee_h - 1, x0, x1 + ee_w - 1
+    if model.shafts:
+        wh, ww = model.shafts[0].template.shape[:2]
+        hs, ws = F[0] - wh + 1, F[1] - ww + 1
+        A = np.concatenate([np.asarray(e.anchors).reshape(-1, 2) for e in model.end_effectors])
+        ey0, ey1 = y0 + A[:, 0].min(), y1 - 1 + A[:, 0].max()
+        ex0, ex1 = x0 + A[:, 1].min(), x1 - 1 + A[:, 1].max()
+        if window.direction is None:
+            ty0, ty1, tx0, tx1 = 0, hs - 1, 0, ws - 1
+        else:
+            th, half = window.direction
+            dirs = [th - half, th + half] + [a for a in np.arange(-2, 3) * np.pi / 2
+                                              if abs((a - th + np.pi) % (2 * np.pi) - np.pi) <= half]
+            pts = [(ex0, ey0), (ex1, ey0), (ex0, ey1), (ex1, ey1)]
+            tbox = (0.0, 0.0, ws - 1.0, hs - 1.0)
+            far = [ray_exit(np.clip(p, (0, 0), (ws - 1, hs - 1)), d, tbox) for p in pts for d in dirs]
+            xs = [p[0] for p in pts] + [f[0] for f in far]
+            ys = [p[1] for p in pts] + [f[1] for f in far]
+            tx0, tx1 = int(np.floor(min(xs))) - 1, int(np.ceil(max(xs))) + 1
+            ty0, ty1 = int(np.floor(min(ys))) - 1, int(np.ceil(max(ys))) + 1
+        ry0, ry1 = min(ry0, ty0), max(ry1, ty1 + wh)
+        rx0, rx1 = min(rx0, tx0), max(rx1, tx1 + ww)
+    return max(ry0, 0), min(ry1, F[0]), max(rx0, 0), min(rx1, F[1])
+
+
+def _shaft_tables(ctx, F, region):
+    """Shaft sub-part responses over the level, or (a window search) only over the ``region`` of
+    :func:`search_region`, 0 elsewhere: a window's shafts read no table outside it."""
+    if region is None:
+        return convolve(F, ctx.sh_t)
+    wh, ww = ctx.sh_t[0].shape[:2]
+    y0, y1, x0, x1 = region
+    part = convolve(F[y0:y1, x0:x1], ctx.sh_t)
+    out = []
+    for r in part:
+        full = np.zeros((F.shape[0] - wh + 1, F.shape[1] - ww + 1), np.float32)
+        full[y0:y0 + r.shape[0], x0:x0 + r.shape[1]] = r
+        out.append(full)
+    return out
 
 
 def _level_candidates(ctx, lev, threshold, max_per_level, window, t) -> list:
@@ -288,19 +401,20 @@ def _level_candidates(ctx, lev, threshold, max_per_level, window, t) -> list:
     ee_w = max(e.shape[1] for e in ctx.ee_t)
     y0 = x0 = 0
     Fe = F
+    region = None
     if window is not None:  # the end-effector only where its centre can lie
-        y0, y1, x0, x1 = _ee_region(ctx, lev, window.box, (F.shape[0] - ee_h + 1, F.shape[1] - ee_w + 1))
-        if y1 <= y0 or x1 <= x0:
+        y0, y1, x0, x1 = _ee_region(model, model.sbin / float(pyr.scales[lev]), window.box,
+                                    (F.shape[0] - ee_h + 1, F.shape[1] - ee_w + 1))
+        region = search_region(model, pyr.image_shape, window, lev)
+        if y1 <= y0 or x1 <= x0 or region is None:
             return []
         Fe = F[y0:y1 + ee_h - 1, x0:x1 + ee_w - 1]
     allowed = None if window is None or window.shaft_types is None else np.asarray(window.shaft_types, bool)
     t0 = time.perf_counter()
-    # every shaft table over the whole level (cheap: a few 3 x 3 templates), so that a window search
-    # pools bit for bit the scores the full search pools; only the end-effector is cut to the region
-    S = [] if mode == "end_effector" or not ctx.sh_t else convolve(F, ctx.sh_t)
+    S = [] if mode == "end_effector" or not ctx.sh_t else _shaft_tables(ctx, F, region)
     E = convolve_same_size(Fe, ctx.ee_stack, checked=True) if ctx.one_size else convolve(Fe, ctx.ee_t)
     t["convolution"] += time.perf_counter() - t0
-    if any(r.size == 0 for r in E if mode != "shaft"):
+    if mode != "shaft" and (E.size == 0 if isinstance(E, np.ndarray) else any(r.size == 0 for r in E)):
         return []
     Y = X = None
     win = None
@@ -315,9 +429,16 @@ def _level_candidates(ctx, lev, threshold, max_per_level, window, t) -> list:
         mask = _fov_cells(F.shape[:2], model.pad, win, ctx.fov_mask, pyr, lev)
         stripe = border_stripe(mask.shape, int(model.stripe.get("width", 1)), fov=mask)
         ma = pool.get("max_angle_deg")
+        entries = None
+        if region is not None:  # only the entry points whose shafts can reach the window
+            ry0, ry1, rx0, rx1 = region
+            inside = ((stripe[:, 0] >= ry0) & (stripe[:, 0] <= ry1 - win[0]) & (stripe[:, 1] >= rx0)
+                      & (stripe[:, 1] <= rx1 - win[1]))
+            entries = np.flatnonzero(inside)
         Y, X = pool_shafts(tables, stripe, ctx.angles, pool["n_best"], pool["n_star"], pool["rule"],
                            max_angle=np.radians(ma) if ma else None, allowed=allowed,
-                           direction=None if window is None else window.direction, parallel=window is None)
+                           direction=None if window is None else window.direction, parallel=window is None,
+                           entries=entries)
         t["pooling"] += time.perf_counter() - t0
     t0 = time.perf_counter()
     if mode == "full":

@@ -208,7 +208,7 @@ def _insert(buf, off, k, v):
 
 
 @njit(cache=True)
-def _range_63(tables, stripe, seg_type, a0, a1, Y, E):
+def _range_63(tables, stripe, seg_type, entries, a0, a1, Y, E):
     """partNbest with the paper's N = 6, N* = 3 (two subsegments), its state in scalars.
 
     Subsegment 0 of the prefix ``s[:q]`` is ``[0, q // 2)``: a growing prefix, top 3 in
@@ -226,7 +226,8 @@ def _range_63(tables, stripe, seg_type, a0, a1, Y, E):
     f1 = np.empty(max_len)
     f2 = np.empty(max_len)
     f3 = np.empty(max_len)
-    for a in range(a0, a1):
+    for ai in range(a0, a1):
+        a = entries[ai]
         y0, x0 = stripe[a, 0], stripe[a, 1]
         for b in range(K):
             j, L, dy, dx, sy, sx = _segment(stripe, seg_type, a, b)
@@ -278,7 +279,7 @@ def _range_63(tables, stripe, seg_type, a0, a1, Y, E):
 
 
 @njit(cache=True)
-def _range_topk(tables, stripe, seg_type, a0, a1, N, n_star, rule, Y, E):
+def _range_topk(tables, stripe, seg_type, entries, a0, a1, N, n_star, rule, Y, E):
     """partNbest (any N, N*), Nbest (M = 1, k = N) and mean: the scheme of :func:`_range_63`
     with M subsegments in arrays. Subsegment m is ``[floor(m q / M), floor((m + 1) q / M))``;
     as q grows each interior boundary moves right by 0 or 1 (its remainder ``m q mod M`` says
@@ -299,7 +300,8 @@ def _range_topk(tables, stripe, seg_type, a0, a1, N, n_star, rule, Y, E):
     mid = np.empty(M, np.int64)
     hi = np.empty(M, np.int64)
     rem = np.empty(M, np.int64)
-    for a in range(a0, a1):
+    for ai in range(a0, a1):
+        a = entries[ai]
         y0, x0 = stripe[a, 0], stripe[a, 1]
         for b in range(K):
             j, L, dy, dx, sy, sx = _segment(stripe, seg_type, a, b)
@@ -361,13 +363,14 @@ def _range_topk(tables, stripe, seg_type, a0, a1, N, n_star, rule, Y, E):
 
 
 @njit(cache=True)
-def _range_sorted(tables, stripe, seg_type, a0, a1, N, rule, Y, E):
+def _range_sorted(tables, stripe, seg_type, entries, a0, a1, N, rule, Y, E):
     """Nmedian and Nrandom, recomputed per prefix (diagnostic rules of sec. 5.4.2 only)."""
     K = stripe.shape[0]
     _, H, W = tables.shape
     cells = np.empty((max(H, W) + 1, 2), np.int64)
     sc = np.empty(max(H, W) + 1)
-    for a in range(a0, a1):
+    for ai in range(a0, a1):
+        a = entries[ai]
         for b in range(K):
             if a == b:
                 continue
@@ -395,34 +398,34 @@ def _range_sorted(tables, stripe, seg_type, a0, a1, N, rule, Y, E):
 
 
 @njit(cache=True)
-def _pool_range(tables, stripe, seg_type, a0, a1, N, n_star, rule, Y, E):
-    """Segments entering at stripe cells ``a0 .. a1 - 1``, in order; strict ``>`` keeps the first.
+def _pool_range(tables, stripe, seg_type, entries, a0, a1, N, n_star, rule, Y, E):
+    """Segments entering at stripe cells ``entries[a0:a1]``, in order; strict ``>`` keeps the first.
     ``E`` receives the index of the entry cell in the stripe."""
     if rule == 0 and N == 6 and n_star == 3:
-        _range_63(tables, stripe, seg_type, a0, a1, Y, E)
+        _range_63(tables, stripe, seg_type, entries, a0, a1, Y, E)
     elif rule <= 2:
-        _range_topk(tables, stripe, seg_type, a0, a1, N, n_star, rule, Y, E)
+        _range_topk(tables, stripe, seg_type, entries, a0, a1, N, n_star, rule, Y, E)
     else:
-        _range_sorted(tables, stripe, seg_type, a0, a1, N, rule, Y, E)
+        _range_sorted(tables, stripe, seg_type, entries, a0, a1, N, rule, Y, E)
 
 
 @njit(cache=True)
-def _pool_sequential(tables, stripe, seg_type, N, n_star, rule, seed, Y, E):
+def _pool_sequential(tables, stripe, seg_type, entries, N, n_star, rule, seed, Y, E):
     np.random.seed(seed)  # Nrandom: one stream, one thread, reproducible
-    _pool_range(tables, stripe, seg_type, 0, stripe.shape[0], N, n_star, rule, Y, E)
+    _pool_range(tables, stripe, seg_type, entries, 0, entries.shape[0], N, n_star, rule, Y, E)
 
 
 @njit(cache=True, parallel=True)
-def _pool_parallel(tables, stripe, seg_type, N, n_star, rule, n_chunks, Y, E):
+def _pool_parallel(tables, stripe, seg_type, entries, N, n_star, rule, n_chunks, Y, E):
     """Entry points split into ``n_chunks`` ranges pooled in parallel into private tables, then
     merged in range order with strict ``>``: the result equals the sequential one exactly."""
-    K = stripe.shape[0]
+    K = entries.shape[0]
     nS, H, W = tables.shape
     Yp = np.full((n_chunks, nS, H, W), -np.inf)
     Ep = np.full((n_chunks, nS, H, W), -1, np.int64)
     for c in prange(n_chunks):
-        _pool_range(tables, stripe, seg_type, (K * c) // n_chunks, (K * (c + 1)) // n_chunks, N, n_star, rule,
-                    Yp[c], Ep[c])
+        _pool_range(tables, stripe, seg_type, entries, (K * c) // n_chunks, (K * (c + 1)) // n_chunks, N, n_star,
+                    rule, Yp[c], Ep[c])
     for c in range(n_chunks):
         for j in range(nS):
             for y in range(H):
@@ -525,7 +528,24 @@ def pair_angles(stripe) -> np.ndarray:
     return out
 
 
-def restrict_types(types, stripe, allowed=None, direction=None) -> np.ndarray:
+@njit(cache=True)
+def _restrict(types, pair_ang, entries, ok_type, angle, half, n):
+    """:func:`restrict_types` on the rows of the entry cells (the others are never read); ``n``
+    stripe cells."""
+    out = types.copy()
+    for ai in range(entries.shape[0]):
+        a = entries[ai]
+        for p in range(a * (n - 1), (a + 1) * (n - 1)):
+            j = out[p]
+            if j < 0:
+                continue
+            d = abs((pair_ang[p] - angle + np.pi) % (2 * np.pi) - np.pi)
+            if not ok_type[j] or d > half:
+                out[p] = -1
+    return out
+
+
+def restrict_types(types, stripe, allowed=None, direction=None, entries=None) -> np.ndarray:
     """The segment types of :func:`segment_types` with the segments a windowed search skips set to
     ``-1``: those of a shaft type not ``allowed``, and those whose orientation lies farther than
     ``half_width`` from ``angle`` (``direction = (angle, half_width)``, rad, ending -> entry).
@@ -540,6 +560,9 @@ def restrict_types(types, stripe, allowed=None, direction=None) -> np.ndarray:
         Shaft types that may be pooled; None: all.
     direction : (float, float), optional
         ``(angle, half_width)`` in radians; None: every orientation.
+    entries : (k,) int array_like, optional
+        Only the segments entering at these stripe cells are restricted (the others are left as
+        they are: a search over these entries never reads them); None: all.
 
     Returns
     -------
@@ -547,19 +570,20 @@ def restrict_types(types, stripe, allowed=None, direction=None) -> np.ndarray:
         A new array; the segments kept have their type unchanged, so a restricted search pools
         exactly what the full search pools there.
     """
-    out = np.array(types, dtype=np.int64)
-    if allowed is not None:
-        ok = np.append(np.asarray(allowed, bool), False)      # index -1 (not pooled) stays not pooled
-        out[~ok[out]] = -1
-    if direction is not None:
-        angle, half = direction
-        d = np.abs((pair_angles(stripe) - angle + np.pi) % (2 * np.pi) - np.pi)
-        out[d > half] = -1
-    return out
+    st = np.ascontiguousarray(stripe, dtype=np.int64).reshape(-1, 2)
+    t = np.ascontiguousarray(types, dtype=np.int64)
+    n_types = int(t.max()) + 1 if t.size else 0
+    ok = np.ones(max(n_types, 1), np.bool_) if allowed is None else np.asarray(allowed, np.bool_)
+    if len(ok) < n_types:
+        raise InputError(f"{len(ok)} allowed flags for {n_types} shaft types", field="allowed")
+    angle, half = (0.0, 4.0) if direction is None else (float(direction[0]), float(direction[1]))
+    ent = np.arange(len(st), dtype=np.int64) if entries is None else np.asarray(entries, np.int64)
+    return _restrict(t, pair_angles(st), ent, ok, angle, half, len(st))
 
 
 def pool_shafts(tables, stripe, angles, n_best: int = 6, n_star: int = 3, rule: str = "partNbest",
-                seed: int = 0, max_angle: float | None = None, allowed=None, direction=None, parallel: bool = True):
+                seed: int = 0, max_angle: float | None = None, allowed=None, direction=None, parallel: bool = True,
+                entries=None):
     """Algorithm 1: pooled shaft score tables ``Y`` and entry points ``X``.
 
     Parameters
@@ -585,6 +609,9 @@ def pool_shafts(tables, stripe, angles, n_best: int = 6, n_star: int = 3, rule: 
         search, :func:`restrict_types`); a segment that is pooled is pooled as without them.
     parallel : bool
         Entry points on all threads, or on one (a restricted search; the same result).
+    entries : (k,) int array_like, optional
+        Only segments entering at these stripe cells (indices into ``stripe``, ascending) are
+        pooled; None: all.
 
     Returns
     -------
@@ -617,9 +644,12 @@ def pool_shafts(tables, stripe, angles, n_best: int = 6, n_star: int = 3, rule: 
     E = np.full(T.shape, -1, np.int64)
     if len(st) >= 2:
         types = segment_types(st, ang, max_angle)
+        ent = np.arange(len(st), dtype=np.int64) if entries is None else np.ascontiguousarray(entries, np.int64)
+        if len(ent) and (ent.min() < 0 or ent.max() >= len(st)):
+            raise InputError("entry cells outside the stripe", field="entries")
         if allowed is not None or direction is not None:
-            types = restrict_types(types, st, allowed, direction)
-        args = (T, st, types, int(n_best), int(n_star), RULES.index(rule))
+            types = restrict_types(types, st, allowed, direction, ent)
+        args = (T, st, types, ent, int(n_best), int(n_star), RULES.index(rule))
         if rule == "Nrandom" or not parallel:
             _pool_sequential(*args, int(seed), Y, E)
         else:

@@ -32,7 +32,7 @@ from scipy.optimize import linear_sum_assignment
 from surgvision.errors import InputError
 from surgvision.features.pyramid import feature_pyramid
 from surgvision.geometry.rays import frame_box, ray_exit
-from surgvision.pose.detect import ToolDetection, Window, detect
+from surgvision.pose.detect import ToolDetection, Window, detect, one_blas_thread, search_region
 from surgvision.pose.nms import nms_oriented
 
 SMOOTHING = ("one_euro", "kalman", "none")
@@ -369,6 +369,10 @@ class Tracker:
         elif img.shape[:2] != self.shape:
             raise InputError(f"frame is {img.shape[1]} x {img.shape[0]} px, the video's first "
                              f"{self.shape[1]} x {self.shape[0]}", field="shape")
+        with one_blas_thread():  # once for the frame's searches, not once per search
+            return self._step(img)
+
+    def _step(self, img) -> list[TrackedTool]:
         cfg = self.cfg
         for t in self.tracks:
             before = t.kalman.x[:2].copy()
@@ -419,10 +423,7 @@ class Tracker:
         cfg, m = self.cfg, self.model
         order = sorted(self.tracks, key=lambda t: (t.missed, -t.score))
         windows = {t.id: self._window(t) for t in order}
-        levels = sorted({k for w in windows.values() for k in w.levels})
-        # one thread: a few levels are too little work to start threads for (and on a loaded machine
-        # waiting for them costs several times the work; docs/design/pose-learning.md)
-        pyr = feature_pyramid(img, m.sbin, m.n_levels, pad=tuple(m.pad), only=levels, parallel=False)
+        pyr = window_pyramid(m, img, list(windows.values()))
         found, taken, trigger = {}, [], False
         for t in order:
             cands, _ = detect(m, img, threshold=cfg.threshold, overlap=cfg.overlap, max_per_level=WINDOW_CANDIDATES,
@@ -529,6 +530,41 @@ class Tracker:
                 out.keypoints = out.keypoints.copy()
                 out.keypoints[list(self.model.keypoint_names).index("shaft_begin")] = out.shaft_begin
         return out
+
+
+def window_pyramid(model, image, windows):
+    """The features the window searches read: their levels only, and on each level only the cells
+    :func:`surgvision.pose.detect.search_region` names (the union over the windows). FHOG runs on
+    one thread: a few small crops are too little work to start threads for, and on a loaded machine
+    waiting for them cost several times the work (``docs/design/pose-learning.md``).
+
+    Parameters
+    ----------
+    model : RPMModel
+        The model.
+    image : (H, W[, 3]) array_like
+        The frame.
+    windows : list of Window
+        The searches of this frame.
+
+    Returns
+    -------
+    FeaturePyramid
+        Levels not searched are None; the other cells of a searched level are 0.
+    """
+    img = np.asarray(image)
+    regions = {}
+    for w in windows:
+        for k in w.levels:
+            r = search_region(model, img.shape, w, k)
+            if r is None:
+                r = (0, 0, 0, 0)
+            if k in regions:
+                a = regions[k]
+                r = (min(a[0], r[0]), max(a[1], r[1]), min(a[2], r[2]), max(a[3], r[3])) if r[1] > r[0] else a
+            regions[k] = r
+    return feature_pyramid(img, model.sbin, model.n_levels, pad=tuple(model.pad), only=sorted(regions),
+                           parallel=False, regions=regions)
 
 
 def _overlaps(det, taken, overlap) -> bool:
