@@ -43,6 +43,12 @@ def _optional_number(rec, key, source, field, lo, hi):
     return None if v is None else number(v, source, f"{field}.{key}", lo, hi)
 
 
+def _optional_track(rec, source, field):
+    """``rec["track_id"]`` as an integer, or None where absent or null."""
+    v = rec.get("track_id")
+    return None if v is None else integer(v, source, f"{field}.track_id")
+
+
 def _keypoints(rec, names, source, field):
     k = rec.get("keypoints")
     if not isinstance(k, list) or len(k) != 3 * len(names):
@@ -72,10 +78,11 @@ def load(gt_path, pred_path):
         The keypoint names.
     tools : dict of int to list of dict
         Per image id, the annotated tools: ``"xy"`` ``(K, 2)`` (NaN where unlabelled), ``"angle"``
-        (``shaft_angle`` or None) and ``"scale"``.
+        (``shaft_angle`` or None), ``"scale"`` and ``"track"`` (``track_id`` or None).
     dets : dict of int to list of dict
         Per image id, the detections: ``"xy"`` ``(K, 2)`` (NaN at visibility 0), ``"score"``,
-        ``"angle"`` (``shaft_angle`` or None) and ``"end"`` (``shaft_end`` or None).
+        ``"angle"`` (``shaft_angle`` or None), ``"track"`` (``track_id`` or None) and ``"end"``
+        (``shaft_end`` or None).
 
     Raises
     ------
@@ -127,7 +134,8 @@ def load(gt_path, pred_path):
                              f"{f}.category_id")
         tools[a["image_id"]].append({"xy": _keypoints(a, names, gt_path, f"{f}.keypoints"),
                                      "angle": _optional_number(a, "shaft_angle", gt_path, f, -7.0, 7.0),
-                                     "scale": _optional_number(a, "scale", gt_path, f, 0.0, 1e5)})
+                                     "scale": _optional_number(a, "scale", gt_path, f, 0.0, 1e5),
+                                     "track": _optional_track(a, gt_path, f)})
     pred = read_json(pred_path, "results")
     recs = pred["results"] if isinstance(pred, dict) and "results" in pred else pred
     if not isinstance(recs, list):
@@ -146,7 +154,7 @@ def load(gt_path, pred_path):
         end = array(r["shaft_end"], (2,), pred_path, f"{f}.shaft_end", -1e6, 1e6) if "shaft_end" in r else None
         dets[r["image_id"]].append({"xy": _keypoints(r, names, pred_path, f"{f}.keypoints"), "score": s,
                                     "angle": _optional_number(r, "shaft_angle", pred_path, f, -7.0, 7.0),
-                                    "end": end})
+                                    "track": _optional_track(r, pred_path, f), "end": end})
     return names, tools, dets
 
 
@@ -280,6 +288,60 @@ def evaluate(gt_path, pred_path) -> dict:
         "table3": {"shaft": out.get("k_plus", {}).get("2.0"),
                    **{n: kp.get(n, {}).get("kbb", {}).get("0.2") for n in ("center", "left_tip", "right_tip")}}}
     return out
+
+
+def identity_switches(gt_path, pred_path, T: float = 20.0) -> dict:
+    """Identity switches of tracked results (CLEAR MOT, Bernardin & Stiefelhagen, EURASIP JIVP 2008,
+    https://doi.org/10.1155/2008/246309): in every frame, annotated tools and results are matched
+    one-to-one (Hungarian on centre distance, only pairs closer than ``T`` px); a switch is an
+    annotated track matched to a result whose ``track_id`` differs from the one it was last matched
+    to.
+
+    Parameters
+    ----------
+    gt_path : str or Path
+        COCO keypoints; a tool's track is its ``track_id``, else its rank within the frame.
+    pred_path : str or Path
+        Results with ``track_id`` (``pose track``), as :func:`load` reads them.
+    T : float
+        Match radius in pixels (the KT threshold).
+
+    Returns
+    -------
+    dict
+        ``switches``; ``matched`` (tool-frames matched), ``tool_frames`` (annotated), ``gt_tracks``
+        and ``result_tracks`` (distinct ids) and ``by_track`` (switches per annotated track).
+
+    Raises
+    ------
+    InputError
+        As :func:`load`, and for a result without an integer ``track_id``.
+    """
+    names, tools, dets = load(gt_path, pred_path)
+    ci = names.index("center")
+    last, switches, matched, n_tools, seen = {}, {}, 0, 0, set()
+    for img in sorted(tools):
+        ts, ds = tools[img], dets[img]
+        for n, d in enumerate(ds):
+            if not isinstance(d["track"], int) or isinstance(d["track"], bool):
+                raise InputError(f"a tracked result needs an integer track_id, got {d['track']!r}", pred_path,
+                                 f"image {img} result {n}")
+            seen.add(d["track"])
+        n_tools += len(ts)
+        if not ts or not ds:
+            continue
+        C = np.array([[np.nan_to_num(np.linalg.norm(t["xy"][ci] - d["xy"][ci]), nan=1e9) for d in ds] for t in ts])
+        for r, c in zip(*linear_sum_assignment(C)):
+            if C[r, c] >= T:
+                continue
+            key = ts[r]["track"] if ts[r]["track"] is not None else r
+            matched += 1
+            if key in last and last[key] != ds[c]["track"]:
+                switches[key] = switches.get(key, 0) + 1
+            switches.setdefault(key, 0)
+            last[key] = ds[c]["track"]
+    return {"switches": int(sum(switches.values())), "matched": matched, "tool_frames": n_tools,
+            "gt_tracks": len(switches), "result_tracks": len(seen), "by_track": {str(k): v for k, v in switches.items()}}
 
 
 METRICS = ("kt", "kbb", "apk", "pcp", "kplus")
