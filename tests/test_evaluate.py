@@ -23,7 +23,11 @@ def test_taxonomy_by_hand():
     assert rep.omitted == [2]
     assert rep.redundant == [(1, 0)]
     assert sorted(rep.false) == [3, 4]
-    assert rep.n_errors == 5
+    # per instrument (the paper's count): instruments 1 and 2 are not correctly identified;
+    # the redundancy and the false detections are reported but are no instrument's error
+    assert rep.n_errors == 2 and rep.n_detection_errors == 5
+    assert rep.counts() == {"correct": 1, "misclassification": 1, "omission": 1, "redundancy": 1,
+                            "false_detection": 2, "errors": 2, "detection_errors": 5}
     assert rep.ious == [1.0]
 
 

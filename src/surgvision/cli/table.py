@@ -25,6 +25,23 @@ CAPTURE_FLAGS = {"intrinsics": "--intrinsics", "cam2ee": "--hand-eye", "ee2cam":
 TRAIN_FLAGS = {"backend": "--backend", "out": "--out", "lr": "--lr", "device": "--device"}
 
 
+def voting_rules(args, allow_several: bool = False) -> dict:
+    """``--voting``, ``--min-evidence`` and ``--confusion`` as name -> SoftVoting (None: the paper's)."""
+    from surgvision.io.jsonfile import read_json
+    from surgvision.mapping.soft_voting import SoftVoting
+
+    names = [v.strip() for v in args.voting.split(",") if v.strip()]
+    if not names or len(set(names)) != len(names) or not set(names) <= {"paper", "soft"}:
+        raise InputError(f"expected paper, soft{' or paper,soft' if allow_several else ''}, got {args.voting!r}",
+                         field="--voting")
+    if len(names) > 1 and not allow_several:
+        raise InputError("one voting here ('table evaluate' compares several)", field="--voting")
+    soft = SoftVoting(args.min_evidence)
+    if args.confusion:  # checked against each capture's classes when it is voted
+        soft = SoftVoting.from_report(read_json(args.confusion, "confusion report"), args.confusion, args.min_evidence)
+    return {n: None if n == "paper" else soft for n in names}
+
+
 def load_capture(args):
     """The capture of ``table map``: a capture folder or the A0 layout with its settings from flags."""
     from surgvision.mapping.capture import open_capture
@@ -54,8 +71,9 @@ def cmd_map(args) -> int:
 
     cap = load_capture(args)
     out = Path(args.out) if args.out else Path("surgvision-runs") / "map" / cap.name
+    [soft] = voting_rules(args).values()
     summary = map_job(cap, out, args.match_iou, args.radius, not args.no_plot, args.gt, args.eval_iou,
-                      not args.conflict_first)
+                      not args.conflict_first, soft)
     if args.json:
         print(json.dumps(summary))
         return 0
@@ -71,17 +89,18 @@ def cmd_map(args) -> int:
 
 
 def cmd_evaluate(args) -> int:
-    from surgvision.mapping.jobs import evaluate_dataset, format_table
+    from surgvision.mapping.jobs import compare_votings, format_comparison, format_table
 
+    votings = voting_rules(args, allow_several=True)
     with executor(args) as ex:
-        results, doc = evaluate_dataset(args.dataset, args.match_iou, args.eval_iou, args.radius,
-                                        Path(args.out) if args.out else None, args.plots, args.gt,
-                                        assign_first=not args.conflict_first, keep_going=args.keep_going,
-                                        executor=ex)
+        docs = compare_votings(args.dataset, votings, args.match_iou, args.eval_iou, args.radius,
+                               Path(args.out) if args.out else None, args.plots, args.gt,
+                               assign_first=not args.conflict_first, keep_going=args.keep_going, executor=ex)
+    results, doc = next(iter(docs.values()))
     if args.json:
-        print(json.dumps(doc))
+        print(json.dumps(doc if len(docs) == 1 else {name: d for name, (_, d) in docs.items()}))
     elif results:
-        print(format_table(results, doc))
+        print(format_table(results, doc) if len(docs) == 1 else format_comparison(docs))
     for f in doc["failures"]:
         print(f"surgvision: error: {f['error']}", file=sys.stderr)
     return 2 if doc["failures"] else 0
@@ -95,9 +114,10 @@ def cmd_sweep(args) -> int:
     for t in args.iou:
         if not 0 <= t < 1:
             raise InputError(f"matching thresholds must be in [0, 1), got {t}", field="--iou")
+    [soft] = voting_rules(args).values()
     with executor(args) as ex:
         doc = sweep_dataset(args.dataset, args.iou, args.eval_iou, args.radius, assign_first=not args.conflict_first,
-                            executor=ex)
+                            executor=ex, soft=soft)
     raw = doc.pop("_raw")
     out = Path(args.out)
     write_json(out / "sweep.json", doc)
@@ -264,12 +284,22 @@ def register(sub) -> None:
     t = sub.add_parser("table", help="scrub-nurse table mapping (multi-view voting)")
     ts = t.add_subparsers(dest="mode", metavar="MODE")
 
-    def common_map(q):
+    def common_map(q, several: bool = False):
         q.add_argument("--match-iou", type=unit, default=0.3, help="polygon matching threshold (paper: 0.3)")
         q.add_argument("--eval-iou", type=unit, default=0.3, help="evaluation threshold (paper: 0.3)")
         q.add_argument("--radius", type=nonneg_int, default=4, help="pixels searched around invalid depth (default 4)")
         q.add_argument("--conflict-first", action="store_true",
                        help="withhold every tied class before assigning at a vote count (default: assign first)")
+        add_voting_args(q, several)
+
+    def add_voting_args(q, several: bool = False):
+        q.add_argument("--voting", default="paper",
+                       help="paper (the paper's class steps 1-4, default) or soft (class evidence summed, one global "
+                            "assignment)" + ("; paper,soft prints both side by side" if several else ""))
+        q.add_argument("--min-evidence", type=float, default=3.0,
+                       help="soft: evidence (summed log-likelihood ratio) a candidate needs for a class (default 3)")
+        q.add_argument("--confusion", help="soft: a 'table val' report.json; its confusion matrix turns each "
+                                           "predicted label into P(class | label) instead of the class_scores")
 
     m = ts.add_parser("map", help="fuse a capture's views into a location map (GeoJSON + PNG)")
     m.add_argument("capture", help="capture folder (capture.json) or the authors' A0 layout")
@@ -293,7 +323,7 @@ def register(sub) -> None:
     e.add_argument("--gt", choices=["location_map", "coco"], help="which ground truth of the capture to use")
     e.add_argument("--keep-going", action="store_true",
                    help="evaluate the other captures when one has bad input; list it and exit 2 at the end")
-    common_map(e)
+    common_map(e, several=True)
     add_batch_args(e)
     e.set_defaults(func=cmd_evaluate)
 
@@ -305,6 +335,7 @@ def register(sub) -> None:
     s.add_argument("--eval-iou", type=unit, default=0.3)
     s.add_argument("--radius", type=nonneg_int, default=4)
     s.add_argument("--conflict-first", action="store_true", help="tie order, see 'table evaluate --help'")
+    add_voting_args(s)
     add_batch_args(s)
     s.set_defaults(func=cmd_sweep)
 

@@ -727,7 +727,8 @@ class ClassicalDetector:
         -------
         Instances
             One instance per guess; scores are class probabilities (demoted by :func:`unique_scores` off
-            the matching).
+            the matching); ``class_scores`` the component's class distribution given that it is an
+            instrument (the probabilities of the instrument classes, normalised).
 
         Raises
         ------
@@ -743,15 +744,18 @@ class ClassicalDetector:
         P = np.array([self.class_probabilities(instance_features(im, c), touches_border(c))[1:]
                       for c, _ in found]).reshape(len(found), len(self.class_names))
         S = unique_scores(P) if unique else P
-        masks, cls, scores = [], [], []
+        masks, cls, scores, dists = [], [], [], []
         for (_, c), p, sc in zip(found, P, S):
+            dist = p / max(p.sum(), 1e-12)  # given that it is an instrument: the soft voting's evidence
             for k in np.argsort(-sc)[:top]:
                 if p[k] >= min_score:
                     masks.append(c)
                     cls.append(int(k) + 1)
                     scores.append(float(sc[k]))
+                    dists.append(dist)
         H, W = im.shape[:2]
-        return Instances(np.array(masks, bool).reshape(-1, H, W), np.array(cls, np.int64), np.array(scores))
+        return Instances(np.array(masks, bool).reshape(-1, H, W), np.array(cls, np.int64), np.array(scores),
+                         np.array(dists).reshape(-1, len(self.class_names)))
 
     # -- files ------------------------------------------------------------------------------
     def save(self, path) -> tuple[Path, Path]:

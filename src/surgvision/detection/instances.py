@@ -28,12 +28,15 @@ class Instances:
         Category ids, 1-based (0 is the background), as in COCO.
     scores : (N,) float ndarray
         Detection scores in [0, 1].
+    class_scores : (N, K) float ndarray, optional
+        The detector's probability of each of the K classes for each instance (rows sum to 1),
+        written to COCO results as the extension field ``class_scores`` for soft voting.
 
     Raises
     ------
     InputError
-        Arrays of disagreeing lengths, a mask stack that is not 3-D, a class id below 1 or a
-        score that is not finite.
+        Arrays of disagreeing lengths, a mask stack that is not 3-D, a class id below 1, a score
+        that is not finite, or class scores that are not probabilities.
 
     Examples
     --------
@@ -49,6 +52,7 @@ class Instances:
     masks: np.ndarray
     class_ids: np.ndarray
     scores: np.ndarray
+    class_scores: np.ndarray | None = None
 
     def __post_init__(self):
         self.masks = np.asarray(self.masks, dtype=bool)
@@ -65,6 +69,13 @@ class Instances:
                              field="class_ids")
         if not np.all(np.isfinite(self.scores)):
             raise InputError("scores must be finite", field="scores")
+        if self.class_scores is not None:
+            cs = np.asarray(self.class_scores, dtype=np.float64)
+            if cs.ndim != 2 or len(cs) != n:
+                raise InputError(f"class_scores must be (N, K) with N = {n}, got {cs.shape}", field="class_scores")
+            if n and (not np.all(np.isfinite(cs)) or (cs < 0).any() or np.abs(cs.sum(axis=1) - 1).max() > 1e-3):
+                raise InputError("each row of class_scores must be probabilities summing to 1", field="class_scores")
+            self.class_scores = cs
 
     def __len__(self) -> int:
         return len(self.masks)
@@ -73,7 +84,8 @@ class Instances:
         """The instances selected by a boolean mask, an index array or a slice."""
         if isinstance(index, (int, np.integer)):
             index = [int(index)]
-        return Instances(self.masks[index], self.class_ids[index], self.scores[index])
+        cs = None if self.class_scores is None else self.class_scores[index]
+        return Instances(self.masks[index], self.class_ids[index], self.scores[index], cs)
 
     @property
     def image_shape(self) -> tuple[int, int]:
@@ -121,8 +133,11 @@ class Instances:
         shapes = {p.image_shape for p in parts}
         if len(shapes) > 1:
             raise InputError(f"instances of different image sizes: {sorted(shapes)}", field="instances")
+        cs = None
+        if all(p.class_scores is not None for p in parts):
+            cs = np.concatenate([p.class_scores for p in parts])
         return cls(np.concatenate([p.masks for p in parts]), np.concatenate([p.class_ids for p in parts]),
-                   np.concatenate([p.scores for p in parts]))
+                   np.concatenate([p.scores for p in parts]), cs)
 
     def boxes(self) -> np.ndarray:
         """COCO boxes of the instances: the extent of each mask.
@@ -150,8 +165,13 @@ class Instances:
         Returns
         -------
         list of dict
-            One record per instance, in order, as ``pycocotools`` ``loadRes`` reads them.
+            One record per instance, in order, as ``pycocotools`` ``loadRes`` reads them, with
+            ``class_scores`` (rounded to 4 digits) where the detector gave them.
         """
-        return [{"image_id": int(image_id), "category_id": int(c), "score": float(s),
-                 "segmentation": encode_mask(m), "bbox": [float(v) for v in b]}
-                for m, c, s, b in zip(self.masks, self.class_ids, self.scores, self.boxes())]
+        out = [{"image_id": int(image_id), "category_id": int(c), "score": float(s),
+                "segmentation": encode_mask(m), "bbox": [float(v) for v in b]}
+               for m, c, s, b in zip(self.masks, self.class_ids, self.scores, self.boxes())]
+        if self.class_scores is not None:
+            for rec, row in zip(out, self.class_scores):
+                rec["class_scores"] = [round(float(v), 4) for v in row]
+        return out

@@ -91,8 +91,9 @@ def validate_detector(det, data, show_progress: bool | None = None) -> tuple[dic
     Returns
     -------
     report : dict
-        :func:`coco_ap` plus ``images``, ``instances``, ``median_predict_s`` and ``confusion``
-        (:func:`confusion`).
+        :func:`coco_ap` plus ``images``, ``instances``, ``median_predict_s``, ``confusion``
+        (:func:`confusion`) and ``class_names`` (its rows' and columns' classes; soft voting reads
+        the matrix as ``P(class | predicted label)``).
     gt : dict
         The COCO ground truth, categories named by ``det.class_names``.
     results : list of dict
@@ -117,6 +118,7 @@ def validate_detector(det, data, show_progress: bool | None = None) -> tuple[dic
     report["instances"] = len(gt["annotations"])
     report["median_predict_s"] = round(float(np.median(times)), 4)
     report["confusion"] = confusion(gt, results, len(det.class_names))
+    report["class_names"] = list(det.class_names)
     return report, gt, results
 
 

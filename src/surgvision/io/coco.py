@@ -87,6 +87,47 @@ def _num(x):
     return isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(x)
 
 
+#: how far from 1 a prediction's class_scores may sum (rounding in the writer)
+SUM_TOLERANCE = 0.01
+
+
+def check_class_scores(value, n_classes: int, source=None, field: str = "class_scores") -> list:
+    """Validate a prediction's ``class_scores``: ``n_classes`` finite probabilities summing to 1.
+
+    Parameters
+    ----------
+    value : object
+        The field as read from JSON.
+    n_classes : int
+        Number of categories of the capture (ids ``1 .. n_classes``).
+    source : str or Path, optional
+        The file named in errors.
+    field : str
+        The field named in errors.
+
+    Returns
+    -------
+    list of float
+        ``value``, unchanged.
+
+    Raises
+    ------
+    InputError
+        Not a list of ``n_classes`` numbers, a value that is negative, NaN or infinite, or a sum
+        further than :data:`SUM_TOLERANCE` from 1.
+    """
+    if not isinstance(value, list) or len(value) != n_classes:
+        got = f"{len(value)} values" if isinstance(value, list) else type(value).__name__
+        raise InputError(f"expected one probability per category ({n_classes}), got {got}", source, field)
+    if not all(_num(v) for v in value):
+        raise InputError("probabilities must be finite numbers", source, field)
+    if min(value) < 0:
+        raise InputError(f"probabilities must not be negative, got {min(value)!r}", source, field)
+    if abs(sum(value) - 1.0) > SUM_TOLERANCE:
+        raise InputError(f"probabilities must sum to 1, they sum to {sum(value):.4f}", source, field)
+    return value
+
+
 def read_results(path: str | Path, category_ids, image_ids=None) -> list[dict]:
     """Read and validate a COCO results file of instance predictions.
 
@@ -110,7 +151,8 @@ def read_results(path: str | Path, category_ids, image_ids=None) -> list[dict]:
     ------
     InputError
         The file is missing or corrupt, is not a list, or a record lacks a key, has a non-integer or
-        unknown view id or category id, or a non-finite score.
+        unknown view id or category id, a non-finite score, or ``class_scores`` that are not a
+        probability per category (:func:`check_class_scores`).
     """
     data = read_json(path, "predictions")
     if not isinstance(data, list):
@@ -137,6 +179,8 @@ def read_results(path: str | Path, category_ids, image_ids=None) -> list[dict]:
         seg = rec["segmentation"]
         if not isinstance(seg, dict) or "size" not in seg or "counts" not in seg:
             raise InputError("expected an RLE object with size and counts", path, f"{f}.segmentation")
+        if "class_scores" in rec:
+            check_class_scores(rec["class_scores"], len(cats), path, f"{f}.class_scores")
         r = dict(rec)
         r["_index"] = i
         out.append(r)

@@ -71,6 +71,8 @@ def location_map_geojson(final_map, classes, plane=None, rejected=(), view_ids_o
             "final_polygon_view": int(final_map.view_ids[c.final]),
             "status": c.status,
         }
+        if c.evidence is not None:  # soft voting: summed log-likelihood ratio per class
+            props["evidence"] = {classes[k]: v for k, v in sorted(c.evidence.items())}
         feats.append({"type": "Feature", "properties": props,
                       "geometry": {"type": "Polygon", "coordinates": _ring(final_map.corners[c.final])}})
     for r in rejected:

@@ -37,7 +37,14 @@ from surgvision.mapping.evaluate import (
                                         summarize,
 )
 from surgvision.mapping.groundtruth import ground_truth
-from surgvision.mapping.jobs import evaluate_dataset, format_table, map_job, sweep_dataset
+from surgvision.mapping.jobs import (
+                                        compare_votings,
+                                        evaluate_dataset,
+                                        format_comparison,
+                                        format_table,
+                                        map_job,
+                                        sweep_dataset,
+)
 from surgvision.mapping.locmap import ViewMap, lift_pixels, mask_rectangle, view_map
 from surgvision.mapping.pipeline import (
                                         MappingRun,
@@ -47,9 +54,10 @@ from surgvision.mapping.pipeline import (
                                         vote_incrementally,
 )
 from surgvision.mapping.plot import plot_location_map, plot_sweep
+from surgvision.mapping.soft_voting import SoftVoting, assign_by_evidence
 from surgvision.mapping.voting import Candidate, FinalMap, MultiViewMap, assign_classes, fuse
 
-__all__ = ["ArrangementResult", "Candidate", "Capture", "ErrorReport", "FinalMap", "MappingRun", "MultiViewMap",
+__all__ = ["ArrangementResult", "Candidate", "SoftVoting", "assign_by_evidence", "compare_votings", "format_comparison", "Capture", "ErrorReport", "FinalMap", "MappingRun", "MultiViewMap",
            "View", "ViewMap", "assign_classes", "capture_to_dict", "decode_view_predictions", "detect_capture",
            "detect_dataset", "evaluate_dataset", "evaluate_run", "find_captures", "format_table", "fuse",
            "ground_truth", "hand_eye_from_dict", "iou_matrix", "is_a0_layout", "lift_capture", "lift_pixels",

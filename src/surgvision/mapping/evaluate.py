@@ -12,9 +12,15 @@ Fig. 1, applied in this order with one-to-one greedy matching by decreasing IoU:
 4. redundancy: a remaining prediction overlapping (IoU >= threshold) an instrument already taken;
 5. false detection: a remaining prediction overlapping no instrument.
 
-The error count is the sum of the four kinds. ESV is the count for the home view's predictions
-alone (the detector without voting); EMV the count of the final map at convergence (MNVC views), or
-of the last view when not converged; mIoU is the mean IoU of the correct instruments of that map.
+The error count is per instrument, as the paper counts it ("356 instruments out of the 360 ...
+correctly identified" for M1, whose EMV sum is 4; Fig. 5: "15 out of 18 instruments are correctly
+identified ... three different errors"): an instrument is an error when it is not correctly
+identified, i.e. misclassified or omitted (no prediction of any class with IoU >= the threshold).
+Redundancies and false detections are reported beside it, as the taxonomy of Fig. 1, but an
+instrument's identification does not depend on them. ESV is the count for the home view's
+predictions alone (the detector without voting); EMV the count of the final map at convergence
+(MNVC views), or of the last view when not converged; mIoU is the mean IoU of the correct
+instruments of that map.
 
 IoU here is computed with shapely, independently of the compiled kernel used for matching.
 """
@@ -57,7 +63,12 @@ class ErrorReport:
 
     @property
     def n_errors(self) -> int:
-        """Number of errors: misclassifications, omissions, redundancies and false detections."""
+        """Instruments not correctly identified: misclassified or omitted (the paper's count)."""
+        return len(self.misclassified) + len(self.omitted)
+
+    @property
+    def n_detection_errors(self) -> int:
+        """All four kinds of Fig. 1: misclassifications, omissions, redundancies, false detections."""
         return len(self.misclassified) + len(self.omitted) + len(self.redundant) + len(self.false)
 
     @property
@@ -76,12 +87,14 @@ class ErrorReport:
         Returns
         -------
         dict[str, int]
-            ``correct``, ``misclassification``, ``omission``, ``redundancy``, ``false_detection``
-            and their error total ``errors``.
+            ``correct``, ``misclassification``, ``omission``, ``redundancy``, ``false_detection``,
+            ``errors`` (instruments not correctly identified, :attr:`n_errors`) and
+            ``detection_errors`` (all four kinds, :attr:`n_detection_errors`).
         """
         return {"correct": len(self.correct), "misclassification": len(self.misclassified),
                 "omission": len(self.omitted), "redundancy": len(self.redundant),
-                "false_detection": len(self.false), "errors": self.n_errors}
+                "false_detection": len(self.false), "errors": self.n_errors,
+                "detection_errors": self.n_detection_errors}
 
 
 def iou_matrix(polys_a, polys_b) -> np.ndarray:

@@ -17,10 +17,11 @@ from surgvision.mapping.evaluate import evaluate_run, match_errors, summarize
 from surgvision.mapping.groundtruth import ground_truth
 from surgvision.mapping.pipeline import lift_capture, map_capture, vote_incrementally
 from surgvision.mapping.plot import plot_location_map
+from surgvision.mapping.soft_voting import SoftVoting
 
 
 def map_job(capture, out: Path, match_iou: float = 0.3, radius: int = 4, plot: bool = True,
-            gt_path=None, eval_iou: float = 0.3, assign_first: bool = True) -> dict:
+            gt_path=None, eval_iou: float = 0.3, assign_first: bool = True, soft: SoftVoting | None = None) -> dict:
     """Map one capture; write ``location_map.geojson``, ``views.json``, ``config.json`` and a plot.
 
     The ``table map`` verb: :func:`~surgvision.mapping.pipeline.map_capture` over all views, and,
@@ -44,6 +45,8 @@ def map_job(capture, out: Path, match_iou: float = 0.3, radius: int = 4, plot: b
         Evaluation threshold (paper: 0.3).
     assign_first : bool
         Tie order of :func:`~surgvision.mapping.voting.assign_classes`.
+    soft : SoftVoting, optional
+        Soft voting instead of the paper's class steps (:mod:`surgvision.mapping.soft_voting`).
 
     Returns
     -------
@@ -58,13 +61,13 @@ def map_job(capture, out: Path, match_iou: float = 0.3, radius: int = 4, plot: b
         An invalid capture, predictions, point cloud, table plane or ground truth.
     """
     cap = capture if not isinstance(capture, (str, Path)) else read_capture(capture)
-    run = map_capture(cap, match_iou, radius, assign_first)
+    run = map_capture(cap, match_iou, radius, assign_first, soft)
     final = run.final
     gt = None
     if gt_path is not None or cap.ground_truth:
         gt = ground_truth(cap, gt_path)
     geo = location_map_geojson(final, cap.classes, cap.plane(), run.rejected(),
-                               meta={"capture": cap.name, "match_iou": match_iou})
+                               meta={"capture": cap.name, "match_iou": match_iou, **_voting_meta(soft)})
     out = Path(out)
     write_geojson(out / "location_map.geojson", geo)
     per_view = []
@@ -74,7 +77,7 @@ def map_job(capture, out: Path, match_iou: float = 0.3, radius: int = 4, plot: b
                          "classes": sorted(cap.classes[k] for k in fm.class_layout())})
     write_json(out / "views.json", per_view)
     write_json(out / "config.json", {"capture": str(cap.source), "match_iou": match_iou, "radius_px": radius,
-                                     "eval_iou": eval_iou, "assign_first": assign_first,
+                                     "eval_iou": eval_iou, "assign_first": assign_first, **_voting_meta(soft),
                                      "table_plane": cap.plane().to_dict()})
     summary = {"capture": cap.name, "views": len(cap.views), "instruments": len(final.assigned),
                "unassigned": sum(c.class_id is None for c in final.candidates),
@@ -91,33 +94,50 @@ def map_job(capture, out: Path, match_iou: float = 0.3, radius: int = 4, plot: b
     return summary
 
 
-def _evaluate_capture(path, st):
-    """One capture's evaluation (a batch task; bad input raises and becomes the task's failure)."""
+def _voting_meta(soft: SoftVoting | None) -> dict:
+    """How a map was voted, for its files."""
+    if soft is None:
+        return {"voting": "paper"}
+    return {"voting": "soft", "min_evidence": soft.min_evidence, "confusion": soft.confusion is not None}
+
+
+def _evaluate_capture(path, st) -> dict:
+    """One capture's evaluation under each voting (a batch task; bad input raises and becomes the
+    task's failure). The views are lifted once and voted once per rule."""
     cap = read_capture(path)
     gt_path = cap.ground_truth.get(st["gt_kind"]) if st["gt_kind"] else None
     gcls, gpolys = ground_truth(cap, gt_path, st["gt_kind"])
+    for _, soft in st["votings"]:
+        if soft is not None:
+            soft.check_classes(cap.classes, cap.source)
     vms = lift_capture(cap, st["radius"])
-    maps = vote_incrementally(vms, len(cap.classes), st["match_iou"], st["assign_first"])
-    res = evaluate_run(cap.name, vms, maps, gcls, gpolys, st["eval_iou"])
-    if st["plots_to"] is not None:
-        out = Path(st["plots_to"])
-        at = (res.mnvc or len(maps)) - 1
-        plot_location_map(out / f"{cap.name}_map.png", maps[at], cap.classes, gcls, gpolys, res.multi,
-                          title=f"{cap.name}: final map at {at + 1} views (ESV {res.esv}, EMV {res.emv})")
-        write_geojson(out / f"{cap.name}_map.geojson",
-                      location_map_geojson(maps[at], cap.classes, cap.plane(),
-                                           [dict(r, view_id=v.view_id) for v in vms for r in v.rejected]))
-    return res
+    out = {}
+    for k, (name, soft) in enumerate(st["votings"]):
+        maps = vote_incrementally(vms, len(cap.classes), st["match_iou"], st["assign_first"], soft)
+        res = evaluate_run(cap.name, vms, maps, gcls, gpolys, st["eval_iou"])
+        out[name] = res
+        if st["plots_to"] is not None:
+            folder, suffix = Path(st["plots_to"]), "" if k == 0 else f"_{name}"
+            at = (res.mnvc or len(maps)) - 1
+            plot_location_map(folder / f"{cap.name}_map{suffix}.png", maps[at], cap.classes, gcls, gpolys, res.multi,
+                              title=f"{cap.name}: final map at {at + 1} views, {name} voting "
+                                    f"(ESV {res.esv}, EMV {res.emv})")
+            write_geojson(folder / f"{cap.name}_map{suffix}.geojson",
+                          location_map_geojson(maps[at], cap.classes, cap.plane(),
+                                               [dict(r, view_id=v.view_id) for v in vms for r in v.rejected],
+                                               meta=_voting_meta(soft)))
+    return out
 
 
 def evaluate_dataset(dataset, match_iou: float = 0.3, eval_iou: float = 0.3, radius: int = 4,
                      out: Path | None = None, plots: bool = False, gt_kind: str | None = None,
                      show_progress: bool | None = None, assign_first: bool = True, keep_going: bool = False,
-                     executor=None):
-    """ESV, EMV, MNVC and mIoU of every capture of a dataset (Table 1).
+                     executor=None, soft: SoftVoting | None = None):
+    """ESV, EMV, MNVC and mIoU of every capture of a dataset (Table 1), under one voting.
 
-    With ``keep_going`` a capture with bad input is listed in ``doc["failures"]`` (file and reason)
-    and the others are still evaluated; otherwise the first bad capture raises.
+    :func:`compare_votings` with one rule: the paper's, or ``soft``. With ``keep_going`` a capture
+    with bad input is listed in ``doc["failures"]`` (file and reason) and the others are still
+    evaluated; otherwise the first bad capture raises.
 
     Parameters
     ----------
@@ -146,6 +166,8 @@ def evaluate_dataset(dataset, match_iou: float = 0.3, eval_iou: float = 0.3, rad
     executor : optional
         Where the captures run (``surgvision.batch``, e.g. ``InProcess`` or ``DaskExecutor``);
         in this process by default.
+    soft : SoftVoting, optional
+        Soft voting instead of the paper's class steps (:mod:`surgvision.mapping.soft_voting`).
 
     Returns
     -------
@@ -161,11 +183,47 @@ def evaluate_dataset(dataset, match_iou: float = 0.3, eval_iou: float = 0.3, rad
     InputError
         No captures at ``dataset``, or, without ``keep_going``, a capture with bad input.
     """
+    name = "paper" if soft is None else "soft"
+    return compare_votings(dataset, {name: soft}, match_iou, eval_iou, radius, out, plots, gt_kind,
+                           show_progress, assign_first, keep_going, executor)[name]
+
+
+def compare_votings(dataset, votings: dict, match_iou: float = 0.3, eval_iou: float = 0.3, radius: int = 4,
+                    out: Path | None = None, plots: bool = False, gt_kind: str | None = None,
+                    show_progress: bool | None = None, assign_first: bool = True, keep_going: bool = False,
+                    executor=None) -> dict:
+    """Table 1 of every capture of a dataset under several votings of the same predictions.
+
+    Parameters
+    ----------
+    dataset : str or Path
+        A capture folder, or a folder of captures.
+    votings : dict
+        Name -> :class:`~surgvision.mapping.soft_voting.SoftVoting`, or None for the paper's
+        voting; the first is written to ``evaluation.json``, each other to
+        ``evaluation_NAME.json`` (and its plots with the suffix ``_NAME``).
+    match_iou, eval_iou, radius, out, plots, gt_kind, show_progress, assign_first, keep_going, executor
+        As for :func:`evaluate_dataset`.
+
+    Returns
+    -------
+    dict
+        Name -> ``(results, doc)`` as :func:`evaluate_dataset` returns them.
+
+    Raises
+    ------
+    InputError
+        No captures at ``dataset``, no voting, or, without ``keep_going``, a capture with bad input.
+    """
+    if not votings:
+        raise InputError("no voting to evaluate", field="votings")
     settings = {"match_iou": match_iou, "eval_iou": eval_iou, "radius": radius, "gt_kind": gt_kind,
-                "assign_first": assign_first, "plots_to": str(out) if (out is not None and plots) else None}
+                "assign_first": assign_first, "votings": list(votings.items()),
+                "plots_to": str(out) if (out is not None and plots) else None}
     paths = find_captures(dataset)
     ex = executor or InProcess()
-    results, failures = [], []
+    per = {name: [] for name in votings}
+    failures = []
     for path, r in zip(paths, ex.map(_evaluate_capture, paths, shared=settings, desc="evaluate",
                                      show_progress=show_progress)):
         if isinstance(r, TaskFailure):
@@ -173,15 +231,19 @@ def evaluate_dataset(dataset, match_iou: float = 0.3, eval_iou: float = 0.3, rad
                 raise InputError(r.error)
             logger.warning("skipped %s: %s", path, r.error)
             failures.append({"capture": str(path), "error": r.error})
-        else:
-            results.append(r)
-    summary = summarize(results)
-    doc = {"arrangements": [r.to_dict() for r in results], **summary, "failures": failures,
-           "config": {"match_iou": match_iou, "eval_iou": eval_iou, "radius_px": radius,
-                      "assign_first": assign_first}}
-    if out is not None:
-        write_json(Path(out) / "evaluation.json", doc)
-    return results, doc
+            continue
+        for name in votings:
+            per[name].append(r[name])
+    docs = {}
+    for k, (name, soft) in enumerate(votings.items()):
+        results = per[name]
+        doc = {"arrangements": [r.to_dict() for r in results], **summarize(results), "failures": failures,
+               "config": {"match_iou": match_iou, "eval_iou": eval_iou, "radius_px": radius,
+                          "assign_first": assign_first, **_voting_meta(soft)}}
+        if out is not None:
+            write_json(Path(out) / ("evaluation.json" if k == 0 else f"evaluation_{name}.json"), doc)
+        docs[name] = (results, doc)
+    return docs
 
 
 def format_table(results, doc) -> str:
@@ -199,7 +261,8 @@ def format_table(results, doc) -> str:
     -------
     str
         Rows ``Arr``, ``ESV``, ``EMV``, ``MNVC`` (``-`` where not converged) with ``Sum`` and ``Ave``
-        columns, then a line with mIoU, the error reduction and the number not converged.
+        columns, then a line with mIoU, the error reduction and the number not converged, and a
+        line with the taxonomy of Fig. 1 (single view / final map).
     """
     ids = [r.id for r in results]
     w = max(4, *(len(i) for i in ids)) if ids else 4
@@ -220,6 +283,56 @@ def format_table(results, doc) -> str:
     lines.append(f"mIoU {'-' if miou is None else f'{100 * miou:.1f} %'}   error reduction "
                  f"{'-' if red is None else f'{100 * red:.1f} %'}   not converged {doc['not_converged']}"
                  f" of {len(results)}")
+    lines.append(_taxonomy_line(results))
+    return "\n".join(lines)
+
+
+def _taxonomy_line(results) -> str:
+    """The errors of Fig. 1 summed over the arrangements, single view / final map."""
+    kinds = ("misclassification", "omission", "redundancy", "false_detection")
+    one = {k: sum(r.single.counts()[k] for r in results) for k in kinds}
+    many = {k: sum(r.multi.counts()[k] for r in results) for k in kinds}
+    return "single / multi view: " + ", ".join(f"{k.replace('_', ' ')} {one[k]} / {many[k]}" for k in kinds)
+
+
+def format_comparison(docs: dict) -> str:
+    """Table 1 of several votings side by side: ESV once, then EMV and MNVC per voting.
+
+    Parameters
+    ----------
+    docs : dict
+        Name -> ``(results, doc)`` of :func:`compare_votings`, the same captures in each.
+
+    Returns
+    -------
+    str
+        Rows ``Arr``, ``ESV``, then ``EMV`` and ``MNVC`` of each voting (named in the row label),
+        with ``Sum`` and ``Ave`` columns; a summary line per voting (error reduction, converged,
+        mIoU, taxonomy).
+    """
+    first = next(iter(docs.values()))[0]
+    ids = [r.id for r in first]
+    w = max(4, *(len(i) for i in ids)) if ids else 4
+    lw = max(10, *(len(n) + 5 for n in docs))
+
+    def row(label, vals, total, mean):
+        return f"{label:<{lw}}" + "".join(f"{v:>{w + 1}}" for v in vals) + f"{total:>7}{mean:>8}"
+
+    fmt = lambda v: "-" if v is None else str(v)  # noqa: E731
+    fmt2 = lambda v: "-" if v is None else f"{v:.2f}"  # noqa: E731
+    doc0 = next(iter(docs.values()))[1]
+    lines = [row("Arr", ids, "Sum", "Ave"),
+             row("ESV", [r.esv for r in first], doc0["sum"]["esv"], fmt2(doc0["mean"]["esv"]))]
+    for name, (results, doc) in docs.items():
+        lines.append(row(f"EMV {name}", [r.emv for r in results], doc["sum"]["emv"], fmt2(doc["mean"]["emv"])))
+    for name, (results, doc) in docs.items():
+        lines.append(row(f"MNVC {name}", [fmt(r.mnvc) for r in results], fmt(doc["sum"]["mnvc"]),
+                         fmt2(doc["mean"]["mnvc"])))
+    for name, (results, doc) in docs.items():
+        red, miou = doc["error_reduction"], doc["mean"]["miou"]
+        lines.append(f"{name}: error reduction {'-' if red is None else f'{100 * red:.1f} %'}, "
+                     f"not converged {doc['not_converged']} of {len(results)}, "
+                     f"mIoU {'-' if miou is None else f'{100 * miou:.1f} %'}; {_taxonomy_line(results)}")
     return "\n".join(lines)
 
 
@@ -227,16 +340,18 @@ def _sweep_capture(path, st) -> tuple[str, dict]:
     """One capture's correct-instrument counts after each view, per threshold (a batch task)."""
     cap = read_capture(path)
     gcls, gpolys = ground_truth(cap)
+    if st["soft"] is not None:
+        st["soft"].check_classes(cap.classes, cap.source)
     vms = lift_capture(cap, st["radius"])
     rows = {}
     for t in st["thresholds"]:
-        maps = vote_incrementally(vms, len(cap.classes), t, st["assign_first"])
+        maps = vote_incrementally(vms, len(cap.classes), t, st["assign_first"], st["soft"])
         rows[t] = [match_errors(*fm.instruments(), gcls, gpolys, st["eval_iou"]).n_correct for fm in maps]
     return cap.name, rows
 
 
 def sweep_dataset(dataset, thresholds, eval_iou: float = 0.3, radius: int = 4, show_progress=None,
-                  assign_first: bool = True, executor=None) -> dict:
+                  assign_first: bool = True, executor=None, soft: SoftVoting | None = None) -> dict:
     """Fig. 6: correct instruments after each view, per matching threshold, per arrangement.
 
     Section "Determination of suitable IoU thresholds": each capture is lifted once and voted
@@ -259,6 +374,8 @@ def sweep_dataset(dataset, thresholds, eval_iou: float = 0.3, radius: int = 4, s
         Tie order of :func:`~surgvision.mapping.voting.assign_classes`.
     executor : optional
         Where the captures run (``surgvision.batch``); in this process by default.
+    soft : SoftVoting, optional
+        Soft voting instead of the paper's class steps (:mod:`surgvision.mapping.soft_voting`).
 
     Returns
     -------
@@ -273,7 +390,8 @@ def sweep_dataset(dataset, thresholds, eval_iou: float = 0.3, radius: int = 4, s
     InputError
         No captures, or a capture with bad input or without ground truth.
     """
-    st = {"thresholds": list(thresholds), "eval_iou": eval_iou, "radius": radius, "assign_first": assign_first}
+    st = {"thresholds": list(thresholds), "eval_iou": eval_iou, "radius": radius, "assign_first": assign_first,
+          "soft": soft}
     correct = {t: [] for t in thresholds}
     names = []
     for r in (executor or InProcess()).map(_sweep_capture, find_captures(dataset), shared=st, desc="sweep",

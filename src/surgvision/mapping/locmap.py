@@ -48,11 +48,14 @@ class ViewMap:
         Instances that could not be mapped, with ``det_index``, ``class_id`` and ``reason``.
     lifted_by : list of list of str
         Per polygon, how each corner was lifted (``cloud``, ``neighbour``, ``plane``).
+    class_scores : (N, K) ndarray or None
+        The detector's class distribution of each polygon where it gave one (a row of NaN where a
+        prediction has none); read by soft voting only.
 
     Raises
     ------
     InputError
-        ``corners``, ``class_ids``, ``scores`` and ``det_index`` differ in length.
+        ``corners``, ``class_ids``, ``scores``, ``det_index`` and ``class_scores`` differ in length.
     """
 
     view_id: int
@@ -62,6 +65,7 @@ class ViewMap:
     det_index: np.ndarray = None
     rejected: list = field(default_factory=list)
     lifted_by: list = field(default_factory=list)
+    class_scores: np.ndarray | None = None
 
     def __post_init__(self):
         self.corners = orient_ccw(np.asarray(self.corners, dtype=float).reshape(-1, 4, 2))
@@ -71,6 +75,10 @@ class ViewMap:
             self.det_index = np.arange(len(self.corners))
         self.det_index = np.asarray(self.det_index, dtype=np.int64).reshape(-1)
         n = len(self.corners)
+        if self.class_scores is not None:
+            self.class_scores = np.asarray(self.class_scores, dtype=float)
+            if self.class_scores.ndim != 2 or len(self.class_scores) != n:
+                raise InputError(f"class_scores must be ({n}, K), got {self.class_scores.shape}", field="view map")
         if not (len(self.class_ids) == len(self.scores) == len(self.det_index) == n):
             raise InputError("corners, class_ids, scores and det_index must have the same length", field="view map")
 
@@ -159,7 +167,8 @@ def lift_pixels(pixels, camera: PinholeCamera, ee2base, cam2ee, plane: Plane,
 
 
 def view_map(view_id: int, masks, class_ids, scores, camera: PinholeCamera, ee2base, cam2ee,
-             plane: Plane, cloud=None, radius: int = 4, min_area_mm2: float = 1.0) -> ViewMap:
+             plane: Plane, cloud=None, radius: int = 4, min_area_mm2: float = 1.0,
+             class_scores=None) -> ViewMap:
     """Build the location map of one view from its predicted masks.
 
     The three steps of section "Projection onto a common plane" (Fig. 3c): minimal rectangle of
@@ -187,6 +196,9 @@ def view_map(view_id: int, masks, class_ids, scores, camera: PinholeCamera, ee2b
         Neighbourhood searched for a valid point where the depth is invalid.
     min_area_mm2 : float
         Polygons smaller than this on the table are rejected as degenerate.
+    class_scores : (N, K) array_like, optional
+        Per mask, the detector's class distribution (rows of NaN where it gave none); kept for the
+        mapped polygons.
 
     Returns
     -------
@@ -219,8 +231,10 @@ def view_map(view_id: int, masks, class_ids, scores, camera: PinholeCamera, ee2b
         keep_sc.append(float(s))
         keep_idx.append(idx)
         lifted.append([str(h) for h in how])
+    kept = np.array(keep_idx, np.int64)
+    dist = None if class_scores is None else np.asarray(class_scores, float).reshape(len(masks), -1)[kept]
     return ViewMap(view_id, np.array(corners).reshape(-1, 4, 2), np.array(keep_cls, np.int64),
-                   np.array(keep_sc), np.array(keep_idx, np.int64), rejected, lifted)
+                   np.array(keep_sc), kept, rejected, lifted, dist)
 
 
 def _area(poly) -> float:

@@ -11,6 +11,7 @@ from surgvision.errors import InputError
 from surgvision.io.coco import decode_mask
 from surgvision.mapping.capture import Capture, predictions_by_view, read_capture
 from surgvision.mapping.locmap import ViewMap, view_map
+from surgvision.mapping.soft_voting import SoftVoting
 from surgvision.mapping.voting import FinalMap, MultiViewMap
 
 
@@ -67,6 +68,9 @@ def decode_view_predictions(cap: Capture, records: list):
         0-based class ids (``category_id - 1``).
     scores : (N,) ndarray
         Detection scores.
+    class_scores : (N, K) ndarray or None
+        The records' ``class_scores`` (a row of NaN for a record without it); None when no record
+        of the view has them.
 
     Raises
     ------
@@ -75,6 +79,7 @@ def decode_view_predictions(cap: Capture, records: list):
     """
     H, W = cap.camera.height, cap.camera.width
     masks, cls, sc = [], [], []
+    dist = np.full((len(records), len(cap.classes)), np.nan)
     for r in records:
         f = f"[{r['_index']}].segmentation"
         m = decode_mask(r["segmentation"], cap.predictions, f)
@@ -85,7 +90,10 @@ def decode_view_predictions(cap: Capture, records: list):
         masks.append(m)
         cls.append(r["category_id"] - 1)
         sc.append(float(r["score"]))
-    return masks, np.array(cls, np.int64), np.array(sc)
+        if "class_scores" in r:  # validated by read_results
+            dist[len(masks) - 1] = r["class_scores"]
+    has = bool(np.isfinite(dist).all(axis=1).any())
+    return masks, np.array(cls, np.int64), np.array(sc), dist if has else None
 
 
 def lift_capture(cap: Capture, radius: int = 4) -> list[ViewMap]:
@@ -114,14 +122,15 @@ def lift_capture(cap: Capture, radius: int = 4) -> list[ViewMap]:
     plane = cap.plane()
     maps = []
     for v in cap.views:
-        masks, cls, sc = decode_view_predictions(cap, preds[v.id])
+        masks, cls, sc, dist = decode_view_predictions(cap, preds[v.id])
         cloud = cap.load_cloud(v)
-        maps.append(view_map(v.id, masks, cls, sc, cap.camera, v.ee2base, cap.cam2ee, plane, cloud, radius))
+        maps.append(view_map(v.id, masks, cls, sc, cap.camera, v.ee2base, cap.cam2ee, plane, cloud, radius,
+                             class_scores=dist))
     return maps
 
 
 def vote_incrementally(view_maps, n_classes: int, match_iou: float = 0.3,
-                       assign_first: bool = True) -> list[FinalMap]:
+                       assign_first: bool = True, soft: SoftVoting | None = None) -> list[FinalMap]:
     """The final map after each added view (the paper's incremental protocol).
 
     Views are added in order (home view first), as for MNVC and Fig. 6.
@@ -136,6 +145,8 @@ def vote_incrementally(view_maps, n_classes: int, match_iou: float = 0.3,
         Matching threshold (paper: 0.3).
     assign_first : bool
         Tie order of :func:`~surgvision.mapping.voting.assign_classes`.
+    soft : SoftVoting, optional
+        Soft voting instead of the paper's class steps (:mod:`surgvision.mapping.soft_voting`).
 
     Returns
     -------
@@ -147,7 +158,7 @@ def vote_incrementally(view_maps, n_classes: int, match_iou: float = 0.3,
     InputError
         ``match_iou`` outside ``[0, 1)`` or a class id outside ``0 .. n_classes-1``.
     """
-    mv = MultiViewMap(n_classes, match_iou, assign_first)
+    mv = MultiViewMap(n_classes, match_iou, assign_first, soft)
     out = []
     for vm in view_maps:
         mv.add_view(vm)
@@ -156,7 +167,7 @@ def vote_incrementally(view_maps, n_classes: int, match_iou: float = 0.3,
 
 
 def map_capture(cap: Capture | str | Path, match_iou: float = 0.3, radius: int = 4,
-                assign_first: bool = True) -> MappingRun:
+                assign_first: bool = True, soft: SoftVoting | None = None) -> MappingRun:
     """Lift every view (Eq. 1) and vote incrementally (matching, Eq. 2, class steps 1-4).
 
     Parameters
@@ -170,6 +181,8 @@ def map_capture(cap: Capture | str | Path, match_iou: float = 0.3, radius: int =
         Neighbourhood (pixels) searched for a valid point where the depth is invalid.
     assign_first : bool
         Tie order of :func:`~surgvision.mapping.voting.assign_classes`.
+    soft : SoftVoting, optional
+        Soft voting instead of the paper's class steps (:mod:`surgvision.mapping.soft_voting`).
 
     Returns
     -------
@@ -178,10 +191,12 @@ def map_capture(cap: Capture | str | Path, match_iou: float = 0.3, radius: int =
     Raises
     ------
     InputError
-        Invalid predictions, clouds or table plane (see :func:`lift_capture`), or ``match_iou``
-        outside ``[0, 1)``.
+        Invalid predictions, clouds or table plane (see :func:`lift_capture`), ``match_iou``
+        outside ``[0, 1)``, or a confusion matrix of other classes than the capture's.
     """
     if isinstance(cap, (str, Path)):
         cap = read_capture(cap)
+    if soft is not None:
+        soft.check_classes(cap.classes, cap.source)
     vms = lift_capture(cap, radius)
-    return MappingRun(cap, vms, vote_incrementally(vms, len(cap.classes), match_iou, assign_first))
+    return MappingRun(cap, vms, vote_incrementally(vms, len(cap.classes), match_iou, assign_first, soft))

@@ -38,6 +38,7 @@ import numpy as np
 from surgvision.errors import InputError
 from surgvision.geometry.polygons import pairwise_iou, quad_stats
 from surgvision.mapping.locmap import ViewMap
+from surgvision.mapping.soft_voting import SoftVoting, assign_by_evidence, log_evidence
 from surgvision.mapping.voting_kernels import assign_core, candidate_tables, union_edges
 
 
@@ -61,7 +62,10 @@ class Candidate:
         classes"), None when unassigned.
     status : str
         ``"assigned"``, ``"unassigned"`` (lost every class), or ``"conflict"`` (its best class
-        was withheld by the conflict rule and it got no other).
+        was withheld by the conflict rule and it got no other); soft voting has no conflicts.
+    evidence : dict[int, float] or None
+        Soft voting only: class id -> summed evidence (log-likelihood ratio) of the classes it has
+        votes for.
     """
 
     members: np.ndarray
@@ -69,6 +73,7 @@ class Candidate:
     votes: dict
     class_id: int | None = None
     status: str = "unassigned"
+    evidence: dict | None = None
 
 
 @dataclass
@@ -196,6 +201,9 @@ class MultiViewMap:
         section "Determination of suitable IoU thresholds").
     assign_first : bool
         Tie order of :func:`assign_classes`.
+    soft : SoftVoting, optional
+        Replace the class steps 1-4 by soft voting (:mod:`surgvision.mapping.soft_voting`): class
+        evidence summed over each candidate's polygons, one global assignment. None: the paper's.
 
     Attributes
     ----------
@@ -225,9 +233,12 @@ class MultiViewMap:
     [1]
     """
 
-    def __init__(self, n_classes: int, match_iou: float = 0.3, assign_first: bool = True):
+    def __init__(self, n_classes: int, match_iou: float = 0.3, assign_first: bool = True,
+                 soft: SoftVoting | None = None):
         if not 0.0 <= match_iou < 1.0:
             raise InputError(f"must be in [0, 1), got {match_iou}", field="match_iou")
+        self.soft = soft
+        self._evidence: list[np.ndarray] = []  # soft voting: (n, K) per added view
         self.n_classes = int(n_classes)
         self.match_iou = float(match_iou)
         self.assign_first = bool(assign_first)
@@ -267,6 +278,9 @@ class MultiViewMap:
         self.n_views += 1
         if n == 0:
             return
+        if self.soft is not None:
+            self._evidence.append(log_evidence(self.soft.distributions(view.class_ids, view.scores, view.class_scores,
+                                                                       self.n_classes)))
         a, b = quad_stats(P)
         edges_i, edges_j, edges_v = [], [], []
         if n0:
@@ -331,7 +345,15 @@ class MultiViewMap:
         comp, final_of, V, S = candidate_tables(self._parent, N, ei, ej, ev, self.scores, self.class_ids,
                                                 self.n_classes)
         C = len(final_of)
-        assignment, conflicts = assign_classes(V, S, self.assign_first)
+        evidence = None
+        if self.soft is None:
+            assignment, conflicts = assign_classes(V, S, self.assign_first)
+        else:
+            if len(self._evidence) > 1:
+                self._evidence = [np.concatenate(self._evidence)]
+            evidence = np.zeros((C, self.n_classes))
+            np.add.at(evidence, comp, self._evidence[0])
+            assignment, conflicts = assign_by_evidence(evidence, self.soft.min_evidence), []
         members_sorted = np.argsort(comp, kind="stable")
         bounds = np.searchsorted(comp[members_sorted], np.arange(C + 1))
         conflict_set = set(conflicts)
@@ -347,12 +369,14 @@ class MultiViewMap:
                 # its best class: most votes, then the higher summed score, then the lower id (as assigned)
                 best = max(votes, key=lambda q: (V[c, q], S[c, q], -q))
                 status = "conflict" if best in conflict_set else "unassigned"
-            cands.append(Candidate(mem, int(final_of[c]), votes, cls, status))
+            ev = None if evidence is None else {q: round(float(evidence[c, q]), 3) for q in votes}
+            cands.append(Candidate(mem, int(final_of[c]), votes, cls, status, ev))
         return FinalMap(self.n_views, cands, self.corners, self.view_ids, self.class_ids, self.scores,
                         sorted(conflict_set))
 
 
-def fuse(views, n_classes: int, match_iou: float = 0.3, assign_first: bool = True) -> FinalMap:
+def fuse(views, n_classes: int, match_iou: float = 0.3, assign_first: bool = True,
+         soft: SoftVoting | None = None) -> FinalMap:
     """Fuse all views at once: the final location map of :class:`MultiViewMap`.
 
     Parameters
@@ -365,6 +389,8 @@ def fuse(views, n_classes: int, match_iou: float = 0.3, assign_first: bool = Tru
         Matching threshold (paper: 0.3).
     assign_first : bool
         Tie order of :func:`assign_classes`.
+    soft : SoftVoting, optional
+        Soft voting instead of the paper's class steps (:mod:`surgvision.mapping.soft_voting`).
 
     Returns
     -------
@@ -376,7 +402,7 @@ def fuse(views, n_classes: int, match_iou: float = 0.3, assign_first: bool = Tru
     InputError
         ``match_iou`` outside ``[0, 1)`` or a class id outside ``0 .. n_classes-1``.
     """
-    m = MultiViewMap(n_classes, match_iou, assign_first)
+    m = MultiViewMap(n_classes, match_iou, assign_first, soft)
     for v in views:
         m.add_view(v)
     return m.result()

@@ -27,6 +27,10 @@ The model, per instrument i and view v:
   view, of a random class; plus ``persistent_sites`` fixed places per arrangement (cloth folds, the
   table edge) detected from a viewpoint-coherent subset of views with a fixed class.
 * **Mask noise.** Vertex jitter (``mask_jitter_px``) and a random 1-pixel dilation or erosion.
+* **Class distributions** (``class_scores``, :func:`class_distribution`): the predicted label
+  holds its score; the rest of the mass goes half to the label's look-alike (where this detector
+  errs) and half evenly to the other classes. Correct labels score 0.7-1.0, confused ones 0.5-0.9,
+  so a confident wrong label happens, as with real detectors.
 
 Base rates per profile were calibrated (``surgvision table simulate`` + ``table evaluate`` over 20 and
 60 arrangements) so that the mean home-view error count is close to the paper's (4.9, 6.7, 6.4); the
@@ -159,6 +163,32 @@ def draw_arrangement_errors(profile: DetectorProfile, classes, site_region, rng)
         sites.append((rng.uniform([x0, y0], [x1, y1]), rng.uniform(-np.pi, np.pi), rng.uniform(50, 120),
                       rng.uniform(8, 25), int(rng.integers(N_CLASSES)), LatentField.draw(rng, profile.coherence)))
     return ArrangementErrors(inst, sites)
+
+
+LOOKALIKE_SHARE = 0.5  # of the mass a prediction leaves to other classes, the share of its look-alike
+
+
+def class_distribution(label: int, score: float, n_classes: int = N_CLASSES) -> list[float]:
+    """The ``class_scores`` of a simulated prediction (module docstring), rounded to 4 digits.
+
+    Parameters
+    ----------
+    label : int
+        The predicted class (0-based).
+    score : float
+        Its detection score, the label's probability.
+    n_classes : int
+
+    Returns
+    -------
+    list of float
+        ``n_classes`` probabilities summing to 1 (within rounding).
+    """
+    rest = 1.0 - score
+    out = np.full(n_classes, rest * (1 - LOOKALIKE_SHARE) / (n_classes - 2))
+    out[LOOKALIKE.get(label, (label + 1) % n_classes)] = rest * LOOKALIKE_SHARE
+    out[label] = score
+    return [round(float(v), 4) for v in out]
 
 
 def rate(base, tilt_rad, visible, quality, profile: DetectorProfile):

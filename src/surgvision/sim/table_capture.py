@@ -24,7 +24,7 @@ from surgvision.io.atomic import atomic_path, write_json
 from surgvision.io.coco import encode_mask
 from surgvision.io.geojson import ground_truth_geojson, write_geojson
 from surgvision.mapping.capture import Capture, View, capture_to_dict
-from surgvision.sim.detector import DetectorProfile, draw_arrangement_errors, rate
+from surgvision.sim.detector import DetectorProfile, class_distribution, draw_arrangement_errors, rate
 from surgvision.sim.scene import CLASSES, Rig, random_arrangement
 
 DEPTH_SCALE_MM = 0.1
@@ -215,7 +215,7 @@ def simulate_capture(out: Path, profile: DetectorProfile, n_views: int, rng: np.
         for j in rng.permutation(len(records)):
             m, cls, score = records[j]
             preds.append({"image_id": vid, "category_id": int(cls) + 1, "segmentation": encode_mask(m),
-                          "score": round(score, 4)})
+                          "score": round(score, 4), "class_scores": class_distribution(int(cls), round(score, 4))})
         depth = depth_image(rig, cam2base, scene.pix, inst_union, rng)
         with atomic_path(out / "depth" / f"view_{vid}.png") as tmp:
             cv2.imwrite(str(tmp), depth)

@@ -1,0 +1,246 @@
+"""Voting that uses everything the detector knows: class evidence summed, one global assignment.
+
+The paper's voting (:func:`~surgvision.mapping.voting.assign_classes`) counts hard labels and
+assigns classes greedily; the MVVS paper names better voting as future work. This one keeps the
+paper's candidates (matching by IoU, Eq. 2) and replaces the class steps:
+
+1. **Evidence per polygon.** Each prediction carries a distribution ``s`` over the K classes: the
+   detector's own ``class_scores`` (a COCO-results extension field), or, from a label alone, the
+   confusion-calibrated likelihood ``P(class | predicted label)`` of a validation run
+   (:func:`likelihood_from_confusion`), or, failing both, the label with its score and the rest of
+   the mass spread evenly (:func:`label_distribution`). Its evidence for class k is the
+   log-likelihood ratio ``log(K s_k)`` against a prediction that says nothing (uniform ``1/K``).
+2. **Evidence per candidate**: the sum over its member polygons, i.e. the log-likelihood ratio of
+   "this candidate is an instrument of class k" when the views are independent given the class.
+3. **One global assignment.** A scrub-nurse set holds each instrument once, so candidates and
+   classes are matched one to one by the assignment that maximises the summed evidence (scipy's
+   ``linear_sum_assignment`` over the candidate x (classes + none) matrix); a candidate stays
+   unassigned when its best evidence does not exceed ``min_evidence`` (weak evidence is not an
+   instrument) or when its class goes to a candidate with more evidence.
+
+With pure candidates (every member of a candidate predicts the same class, one-hot) and no two
+candidates with equal evidence for one class, this gives the paper's result: the candidate with
+the most votes for a class gets it. With mixed candidates it differs on purpose: a candidate
+whose members disagree is weaker evidence for each of its classes than one whose members agree.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from surgvision.errors import InputError
+
+#: floor of a probability before its logarithm: a one-hot distribution still has finite evidence
+EPS = 1e-4
+#: default evidence a candidate needs to be an instrument: about two views agreeing at score 0.5
+#: (log(18 * 0.5) = 2.2 each); chosen on simulated captures of other seeds than those reported
+MIN_EVIDENCE = 3.0
+_NEVER = -1e12  # the value of an impossible pairing (finite, so the solver stays exact)
+
+
+@dataclass(frozen=True)
+class SoftVoting:
+    """The settings of soft voting (module docstring).
+
+    Parameters
+    ----------
+    min_evidence : float
+        Evidence a candidate needs for a class (step 3).
+    confusion : (K, K + 1) ndarray, optional
+        A validation confusion matrix (:meth:`from_report`); when given, each prediction's
+        evidence is the likelihood of its label (:func:`likelihood_from_confusion`), whatever
+        ``class_scores`` it carries.
+    classes : tuple of str, optional
+        The classes of ``confusion``'s rows and columns; a capture of other classes is refused
+        (:meth:`check_classes`).
+    """
+
+    min_evidence: float = MIN_EVIDENCE
+    confusion: np.ndarray | None = None
+    classes: tuple | None = None
+
+    @classmethod
+    def from_report(cls, doc, source=None, min_evidence: float = MIN_EVIDENCE) -> SoftVoting:
+        """Soft voting with the confusion matrix of a ``table val`` report.
+
+        Parameters
+        ----------
+        doc : dict
+            The report (``report.json``): ``confusion`` (rows true, columns predicted, then
+            missed) and ``class_names``.
+        source : str or Path, optional
+            The file named in errors.
+        min_evidence : float
+
+        Returns
+        -------
+        SoftVoting
+
+        Raises
+        ------
+        InputError
+            Not a report, or counts that are not a ``K x (K + 1)`` matrix of non-negative numbers.
+        """
+        if not isinstance(doc, dict) or "confusion" not in doc:
+            raise InputError("expected a 'table val' report with a confusion matrix", source, "confusion")
+        names = doc.get("class_names")
+        if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
+            raise InputError("expected the list of class names the matrix is for", source, "class_names")
+        K = len(names)
+        try:
+            C = np.asarray(doc["confusion"], float)
+        except (TypeError, ValueError):
+            raise InputError("expected a matrix of counts", source, "confusion") from None
+        if C.shape != (K, K + 1) or not np.all(np.isfinite(C)) or (C < 0).any():
+            raise InputError(f"expected {K} x {K + 1} non-negative counts, got shape {C.shape}", source, "confusion")
+        return cls(float(min_evidence), C, tuple(names))
+
+    def check_classes(self, classes, source=None) -> None:
+        """Refuse a capture whose classes are not those of the confusion matrix.
+
+        Parameters
+        ----------
+        classes : sequence of str
+            The capture's class names, in category-id order.
+        source : str or Path, optional
+            The capture file named in errors.
+
+        Raises
+        ------
+        InputError
+            The confusion matrix is for another class set.
+        """
+        if self.classes is not None and tuple(classes) != self.classes:
+            raise InputError(f"the confusion matrix is for the classes {list(self.classes)!r:.60}..., the capture "
+                             f"has {list(classes)!r:.60}...", source, "classes")
+
+    def distributions(self, class_ids, scores, class_scores, n_classes: int) -> np.ndarray:
+        """Class distributions of one view's predictions (step 1).
+
+        Parameters
+        ----------
+        class_ids : (N,) int array_like
+            0-based predicted classes.
+        scores : (N,) array_like
+            Detection scores.
+        class_scores : (N, K) array_like or None
+            The detector's distributions, where it gave them (rows of NaN where one prediction
+            has none).
+        n_classes : int
+
+        Returns
+        -------
+        (N, K) float64 ndarray
+        """
+        if self.confusion is not None:
+            return likelihood_from_confusion(self.confusion, class_ids)
+        out = label_distribution(class_ids, scores, n_classes)
+        if class_scores is not None:
+            given = np.asarray(class_scores, float).reshape(len(out), n_classes)
+            has = np.all(np.isfinite(given), axis=1)
+            out[has] = given[has]
+        return out
+
+
+def label_distribution(class_ids, scores, n_classes: int) -> np.ndarray:
+    """Class distributions of predictions that carry only a label and a score.
+
+    Parameters
+    ----------
+    class_ids : (N,) int array_like
+        0-based predicted classes.
+    scores : (N,) array_like
+        Detection scores, clipped to ``[0, 1]``: the label's probability.
+    n_classes : int
+
+    Returns
+    -------
+    (N, n_classes) float64 ndarray
+        ``s[label] = score``, the rest ``(1 - score) / (K - 1)`` each.
+    """
+    c = np.asarray(class_ids, np.int64).reshape(-1)
+    p = np.clip(np.asarray(scores, float).reshape(-1), 0.0, 1.0)
+    out = np.repeat(((1.0 - p) / max(n_classes - 1, 1))[:, None], n_classes, axis=1)
+    out[np.arange(len(c)), c] = p
+    return out
+
+
+def likelihood_from_confusion(confusion, class_ids, smoothing: float = 1.0) -> np.ndarray:
+    """``P(class | predicted label)`` of each prediction, from a validation confusion matrix.
+
+    Parameters
+    ----------
+    confusion : (K, K[+1]) array_like
+        Counts: rows the true class, columns the predicted class (a last "missed" column, as
+        ``table val`` writes it, is ignored).
+    class_ids : (N,) int array_like
+        0-based predicted classes.
+    smoothing : float
+        Added to every count (a label never seen in validation says nothing).
+
+    Returns
+    -------
+    (N, K) float64 ndarray
+        Column ``label`` of the normalised confusion matrix for each prediction.
+    """
+    C = np.asarray(confusion, float)
+    K = C.shape[0]
+    P = C[:, :K] + smoothing
+    total = P.sum(axis=0, keepdims=True)
+    P = np.divide(P, total, out=np.full_like(P, 1.0 / K), where=total > 0)  # an unseen label: uniform
+    return P[:, np.asarray(class_ids, np.int64).reshape(-1)].T
+
+
+def log_evidence(distributions) -> np.ndarray:
+    """Evidence of each prediction for each class: ``log(K s_k)`` (step 1 of the module docstring).
+
+    Parameters
+    ----------
+    distributions : (N, K) array_like
+        One class distribution per prediction.
+
+    Returns
+    -------
+    (N, K) float64 ndarray
+    """
+    D = np.asarray(distributions, float)
+    return np.log(D.shape[1] * np.clip(D, EPS, 1.0))
+
+
+def assign_by_evidence(evidence, min_evidence: float = MIN_EVIDENCE) -> np.ndarray:
+    """One class per candidate and each class at most once, maximising the summed evidence (step 3).
+
+    Parameters
+    ----------
+    evidence : (C, K) array_like
+        Summed evidence of each candidate for each class.
+    min_evidence : float
+        A pairing must have more evidence than this.
+
+    Returns
+    -------
+    (C,) int64 ndarray
+        Class per candidate, -1 where none.
+
+    Examples
+    --------
+    Two candidates both most likely class 0: the stronger takes it and the other its second class.
+
+    >>> assign_by_evidence(np.array([[9.0, 4.0], [6.0, 5.0]]), min_evidence=1.0).tolist()
+    [0, 1]
+    """
+    E = np.asarray(evidence, float)
+    C, K = E.shape
+    if C == 0:
+        return np.zeros(0, np.int64)
+    value = np.full((C, K + C), _NEVER)
+    value[:, :K] = np.where(E > min_evidence, E - min_evidence, _NEVER)
+    value[np.arange(C), K + np.arange(C)] = 0.0  # each candidate's own "none"
+    rows, cols = linear_sum_assignment(value, maximize=True)
+    out = np.full(C, -1, np.int64)
+    pick = cols < K
+    out[rows[pick]] = cols[pick]
+    return out

@@ -1,0 +1,153 @@
+"""Soft voting: evidence summed per candidate, one global assignment (mapping.soft_voting)."""
+
+import itertools
+import json
+
+import numpy as np
+import pytest
+
+from surgvision.cli import main
+from surgvision.errors import InputError
+from surgvision.mapping.locmap import ViewMap
+from surgvision.mapping.soft_voting import SoftVoting, assign_by_evidence, label_distribution, likelihood_from_confusion
+from surgvision.mapping.voting import fuse
+
+
+def box(x0, y0=0.0, w=10.0, h=10.0):
+    return np.array([[x0, y0], [x0 + w, y0], [x0 + w, y0 + h], [x0, y0 + h]], float)
+
+
+def _brute_force(E, tau):
+    """The best total of any one-to-one partial assignment, enumerated."""
+    C, K = E.shape
+    best = 0.0
+    for labels in itertools.product(range(-1, K), repeat=C):
+        used = [k for k in labels if k >= 0]
+        if len(used) != len(set(used)):
+            continue
+        if any(k >= 0 and E[c, k] <= tau for c, k in enumerate(labels)):
+            continue
+        best = max(best, sum(E[c, k] - tau for c, k in enumerate(labels) if k >= 0))
+    return best
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_global_assignment_is_the_best_one_to_one_assignment(seed):
+    rng = np.random.default_rng(seed)
+    C, K = rng.integers(1, 5), rng.integers(1, 4)
+    E = rng.normal(2.0, 3.0, (C, K)).round(2)
+    tau = float(rng.uniform(0, 2))
+    a = assign_by_evidence(E, tau)
+    used = [k for k in a if k >= 0]
+    assert len(used) == len(set(used)) and all(E[c, k] > tau for c, k in enumerate(a) if k >= 0)
+    total = sum(E[c, k] - tau for c, k in enumerate(a) if k >= 0)
+    assert total == pytest.approx(_brute_force(E, tau))
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_soft_equals_paper_on_one_hot_pure_candidates_without_ties(seed):
+    """Every member of a candidate predicts the same class with score 1; vote counts differ between
+    candidates of one class. The paper gives each class to its candidate with the most votes, and
+    so must soft voting (a log-likelihood of n votes grows with n)."""
+    rng = np.random.default_rng(seed)
+    n_classes = 5
+    cands = []
+    for k in range(n_classes):
+        for n in rng.choice(np.arange(1, 8), size=rng.integers(1, 3), replace=False):  # distinct counts
+            cands.append((k, int(n)))
+    rng.shuffle(cands)
+    views = []
+    for v in range(max(n for _, n in cands)):
+        polys = [(i, k) for i, (k, n) in enumerate(cands) if v < n]
+        views.append(ViewMap(v + 1, np.stack([box(40.0 * i) for i, _ in polys]), [k for _, k in polys],
+                             np.ones(len(polys)), class_scores=np.eye(n_classes)[[k for _, k in polys]]))
+    paper = fuse(views, n_classes)
+    soft = fuse(views, n_classes, soft=SoftVoting(min_evidence=0.5))
+    assert [c.class_id for c in soft.candidates] == [c.class_id for c in paper.candidates]
+    assert sorted(c for c in (c.class_id for c in paper.candidates) if c is not None) == list(range(n_classes))
+
+
+def test_soft_voting_fixes_what_the_greedy_steps_get_wrong():
+    """Worked by hand (classes A=0, B=1). Instrument X (truly A) is seen 7 times: 4 times called B,
+    unsure (B 0.55, A 0.45), 3 times called A, sure (0.95). Instrument Y (truly B) is called B 3
+    times (0.9). The paper's steps: X has the most votes for one class (4 for B), takes B; Y then
+    has only B votes and stays unassigned; A is lost: two errors. Evidence (log 2 s, two classes):
+    X for A 4 log 0.9 + 3 log 1.9 = 1.504, X for B 4 log 1.1 + 3 log 0.1 = -6.527; Y for B
+    3 log 1.8 = 1.763. The best assignment, X -> A and Y -> B, is right."""
+    preds = [("X", 1, 0.55, [0.45, 0.55])] * 4 + [("X", 0, 0.95, [0.95, 0.05])] * 3 + \
+            [("Y", 1, 0.9, [0.1, 0.9])] * 3
+    at = {"X": 0.0, "Y": 100.0}
+    views = [ViewMap(i + 1, box(at[who])[None], [k], [s], class_scores=[d]) for i, (who, k, s, d) in enumerate(preds)]
+    paper = fuse(views, 2)
+    soft = fuse(views, 2, soft=SoftVoting(min_evidence=1.0))
+
+    def by_place(fm):
+        return {("X" if fm.corners[c.final][0, 0] < 50 else "Y"): c.class_id for c in fm.candidates}
+
+    assert by_place(paper) == {"X": 1, "Y": None}
+    assert by_place(soft) == {"X": 0, "Y": 1}
+    x = next(c for c in soft.candidates if c.class_id == 0)
+    assert x.evidence == {0: pytest.approx(1.504, abs=1e-3), 1: pytest.approx(-6.527, abs=1e-3)}
+
+
+def test_weak_evidence_stays_unassigned():
+    one = [ViewMap(1, box(0.0)[None], [0], [0.6], class_scores=[[0.6, 0.4]])]
+    assert fuse(one, 2, soft=SoftVoting(min_evidence=1.0)).candidates[0].class_id is None  # log 1.2 < 1
+    assert fuse(one, 2, soft=SoftVoting(min_evidence=0.1)).candidates[0].class_id == 0
+
+
+def test_label_distribution_and_confusion_likelihood():
+    d = label_distribution([2, 0], [0.7, 1.0], 3)
+    np.testing.assert_allclose(d, [[0.15, 0.15, 0.7], [1.0, 0.0, 0.0]])
+    # 8 instruments of class 0 were called 1, 2 of class 1 were called 1: a label 1 is 0.8 class 0
+    C = np.array([[0, 8, 0], [0, 2, 0]])
+    np.testing.assert_allclose(likelihood_from_confusion(C, [1], smoothing=0.0), [[0.8, 0.2]])
+
+
+@pytest.fixture
+def capture(sim_dataset, tmp_path):
+    import shutil
+
+    dst = tmp_path / "cap"
+    shutil.copytree(sim_dataset / "arr_00", dst)
+    return dst
+
+
+def test_simulated_predictions_carry_class_scores_and_both_votings_map_them(capture, capsys):
+    preds = json.loads((capture / "predictions.json").read_text())
+    assert all(len(p["class_scores"]) == 18 and abs(sum(p["class_scores"]) - 1) < 0.01 for p in preds)
+    assert all(np.argmax(p["class_scores"]) == p["category_id"] - 1 for p in preds)
+    assert main(["table", "evaluate", str(capture), "--voting", "paper,soft", "--json"]) == 0
+    both = json.loads(capsys.readouterr().out)
+    assert set(both) == {"paper", "soft"} and both["soft"]["config"]["voting"] == "soft"
+    assert both["paper"]["arrangements"][0]["esv"] == both["soft"]["arrangements"][0]["esv"]
+
+
+@pytest.mark.parametrize("value, message", [
+    ([0.5, 0.5], "one probability per category"),
+    ([-0.1] + [1.1 / 17] * 17, "must not be negative"),
+    (["NaN"] * 18, "finite numbers"),
+    ([0.5] * 18, "sum to 1"),
+])
+def test_bad_class_scores_are_one_line_errors(capture, capsys, value, message):
+    preds = json.loads((capture / "predictions.json").read_text())
+    preds[3]["class_scores"] = value
+    if value == ["NaN"] * 18:
+        (capture / "predictions.json").write_text(json.dumps(preds).replace('"NaN"', "NaN"))
+    else:
+        (capture / "predictions.json").write_text(json.dumps(preds))
+    assert main(["table", "map", str(capture), "--out", str(capture / "run"), "--no-plot"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "predictions.json: [3].class_scores" in err[0] and message in err[0]
+
+
+def test_a_confusion_matrix_of_another_class_set_is_refused(capture, tmp_path, capsys):
+    report = {"confusion": np.zeros((3, 4)).tolist(), "class_names": ["a", "b", "c"]}
+    (tmp_path / "report.json").write_text(json.dumps(report))
+    args = ["table", "map", str(capture), "--out", str(tmp_path / "run"), "--no-plot", "--voting", "soft",
+            "--confusion", str(tmp_path / "report.json")]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "capture.json: classes: the confusion matrix is for the classes" in err[0]
+    with pytest.raises(InputError, match="3 x 4 non-negative counts"):
+        SoftVoting.from_report({"confusion": [[1, 2]], "class_names": ["a", "b", "c"]})
