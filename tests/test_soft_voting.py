@@ -151,3 +151,28 @@ def test_a_confusion_matrix_of_another_class_set_is_refused(capture, tmp_path, c
     assert len(err) == 1 and "capture.json: classes: the confusion matrix is for the classes" in err[0]
     with pytest.raises(InputError, match="3 x 4 non-negative counts"):
         SoftVoting.from_report({"confusion": [[1, 2]], "class_names": ["a", "b", "c"]})
+
+
+def test_a_held_out_photo_split_never_mixes(tmp_path, capsys):
+    """Train on photos 1-2 and empty tables 1-2, render from photos 3-4 and table 3: the model file
+    and the rendered capture name the photos each used, and they are disjoint."""
+    from surgvision.detection.datasets import photo_id
+    from surgvision.sim.singles import write_singles
+
+    singles = write_singles(tmp_path / "s", n_classes=2, views=4, backgrounds=3)
+    assert main(["table", "train", "--data", str(singles), "--out", str(tmp_path / "m"), "--photos", "1-2",
+                 "--backgrounds", "1,2"]) == 0
+    assert main(["table", "simulate", str(tmp_path / "r"), "--render", "--singles", str(singles), "--photos",
+                 "3-4", "--backgrounds", "3", "--arrangements", "1", "--views", "2"]) == 0
+    trained = json.loads((tmp_path / "m.json").read_text())["training"]
+    rendered = json.loads((tmp_path / "r" / "arr_00" / "sim.json").read_text())
+    assert sorted({photo_id(p) for p in trained["photos"]}) == [1, 2] and len(trained["photos"]) == 4
+    assert sorted({photo_id(p) for p in rendered["photos"]}) == [3, 4] and len(rendered["photos"]) == 4
+    assert set(trained["photos"]).isdisjoint(rendered["photos"])
+    assert trained["backgrounds"] == ["bg_1.png", "bg_2.png"] and rendered["backgrounds"] == ["bg_3.png"]
+    capsys.readouterr()
+    assert main(["table", "train", "--data", str(singles), "--out", str(tmp_path / "m2"), "--photos", "3-9"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "inst_00: no photo numbered 5, 6, 7, 8, 9" in err[0]
+    assert main(["table", "train", "--data", str(singles), "--out", str(tmp_path / "m3"), "--photos", "2-1"]) == 2
+    assert "--photos: expected photo numbers like 1-8" in capsys.readouterr().err

@@ -42,6 +42,13 @@ def voting_rules(args, allow_several: bool = False) -> dict:
     return {n: None if n == "paper" else soft for n in names}
 
 
+def photo_selection(args):
+    """``--photos`` and ``--backgrounds`` as sets of photo numbers (None: all)."""
+    from surgvision.detection.datasets import parse_photo_ids
+
+    return parse_photo_ids(args.photos, "--photos"), parse_photo_ids(args.backgrounds, "--backgrounds")
+
+
 def load_capture(args):
     """The capture of ``table map``: a capture folder or the A0 layout with its settings from flags."""
     from surgvision.mapping.capture import open_capture
@@ -145,15 +152,16 @@ def cmd_simulate(args) -> int:
     if args.render:
         from surgvision.sim.rendered_capture import render_dataset
 
+        photos, bgs = photo_selection(args)
         with executor(args) as ex:
             paths = render_dataset(Path(args.out), args.arrangements, args.views, args.seed, args.singles,
-                                   args.instruments, executor=ex)
+                                   args.instruments, executor=ex, photos=photos, backgrounds=bgs)
         src = f"cut-outs of {args.singles}" if args.singles else "procedural instruments"
         print(f"rendered {len(paths)} captures ({args.views} views, {src}) into {args.out}; "
               f"next: 'surgvision table detect {args.out} --model M'")
         return 0
-    if args.singles or args.instruments:
-        raise InputError("--singles and --instruments need --render", field="--render")
+    if args.singles or args.instruments or args.photos or args.backgrounds:
+        raise InputError("--singles, --instruments, --photos and --backgrounds need --render", field="--render")
     from surgvision.sim.detector import get_profile
     from surgvision.sim.table_capture import simulate_dataset
 
@@ -197,8 +205,10 @@ def cmd_train(args) -> int:
     given = [f"--{k.replace('_', '-')}" for k, v in opts.items() if v is not None]
     if args.backend == "classical" and given:
         raise InputError(f"{', '.join(given)}: only for --backend maskrcnn", field="--backend")
+    photos, bgs = photo_selection(args)
     try:
-        det = train_detector(args.data, args.backend, args.out, seed=args.seed, options=opts)
+        det = train_detector(args.data, args.backend, args.out, seed=args.seed, options=opts, photos=photos,
+                             backgrounds=bgs)
     except InputError as e:
         raise with_flags(e, TRAIN_FLAGS) from None
     if args.backend == "maskrcnn":
@@ -279,6 +289,13 @@ def cmd_calibrate(args) -> int:
     return 0
 
 
+def add_photo_args(p, verb: str) -> None:
+    """``--photos`` and ``--backgrounds``: a held-out split of a singles folder's photos."""
+    p.add_argument("--photos", help=f"singles folder: the photos to {verb}, by their number K in inst_XX_K.png "
+                                    "(e.g. 1-8; train and render from disjoint sets)")
+    p.add_argument("--backgrounds", help=f"singles folder: the empty-table images to {verb}, by K in bg_K.png")
+
+
 def register(sub) -> None:
     """Add ``table`` and its modes to the top-level subparsers ``sub``."""
     t = sub.add_parser("table", help="scrub-nurse table mapping (multi-view voting)")
@@ -352,6 +369,7 @@ def register(sub) -> None:
                                       "(inst_XX/*.png + masks/, BG/); default: procedural instruments")
     si.add_argument("--instruments", type=positive_int,
                     help="with --render: instruments per table (default: one of each class)")
+    add_photo_args(si, "render from")
     si.add_argument("--boards", choices=["chessboard", "charuco"],
                     help="instead: rendered calibration-board views with their poses (for 'table calibrate')")
     add_batch_args(si)
@@ -382,6 +400,7 @@ def register(sub) -> None:
                                                             "(needs the extra: pip install 'surgvision[maskrcnn]')")
     tr.add_argument("--out", required=True, help="model path (classical: writes .npz + .json) or run folder (maskrcnn)")
     tr.add_argument("--seed", type=int, default=0)
+    add_photo_args(tr, "train on")
     mr = tr.add_argument_group("maskrcnn only")
     mr.add_argument("--backbone", choices=["mobilenet_v3", "resnet50"], help="default mobilenet_v3")
     mr.add_argument("--epochs", type=positive_int, help="default 12")

@@ -29,6 +29,60 @@ from surgvision.log import logger
 
 _INST = re.compile(r"^inst_(\d+)$")
 _PHOTO = re.compile(r"^inst_(\d+)_\d+\.png$", re.IGNORECASE)
+_PHOTO_ID = re.compile(r"_(\d+)\.png$", re.IGNORECASE)  # inst_XX_K.png, bg_K.png: the photo's number K
+
+
+def parse_photo_ids(spec: str | None, field: str = "photos") -> frozenset | None:
+    """The photo numbers of a selection such as ``"1-8"`` or ``"1,3,9-12"`` (inclusive ranges).
+
+    Parameters
+    ----------
+    spec : str or None
+        The selection; None selects every photo.
+    field : str
+        Named in errors.
+
+    Returns
+    -------
+    frozenset of int or None
+
+    Raises
+    ------
+    InputError
+        A part that is not a number or a range ``a-b`` with ``1 <= a <= b``.
+
+    Examples
+    --------
+    >>> sorted(parse_photo_ids("1-3,7"))
+    [1, 2, 3, 7]
+    """
+    if spec is None:
+        return None
+    out = set()
+    for part in str(spec).split(","):
+        m = re.fullmatch(r"\s*(\d+)\s*(?:-\s*(\d+)\s*)?", part)
+        if not m or int(m.group(1)) < 1 or (m.group(2) and int(m.group(2)) < int(m.group(1))):
+            raise InputError(f"expected photo numbers like 1-8 or 1,3,9-12, got {spec!r}", field=field)
+        out.update(range(int(m.group(1)), int(m.group(2) or m.group(1)) + 1))
+    return frozenset(out)
+
+
+def photo_id(path) -> int | None:
+    """The number K of a photo named ``..._K.png`` (None for other names)."""
+    m = _PHOTO_ID.search(Path(path).name)
+    return int(m.group(1)) if m else None
+
+
+def _select(files, ids, where, what: str) -> list:
+    """The files whose photo number is in ``ids``; every requested number must be there."""
+    if ids is None:
+        return list(files)
+    have = {photo_id(f): f for f in files}
+    missing = sorted(ids - set(have))
+    if missing:
+        raise InputError(f"no {what} numbered {', '.join(map(str, missing[:5]))} (there are "
+                         f"{', '.join(str(k) for k in sorted(k for k in have if k is not None)[:12])})", source=where)
+    return [f for f in files if photo_id(f) in ids]
 
 
 @dataclass
@@ -50,16 +104,21 @@ class SingleView:
     class_id: int
 
 
-def list_singles(folder) -> tuple[list[SingleView], list[Path], list[str]]:
+def list_singles(folder, photos=None, backgrounds=None) -> tuple[list[SingleView], list[Path], list[str]]:
     """Single-instrument views, background images and class names of a singles folder.
 
     Every view needs its mask; a photo is labelled by its own file name where that names another
-    instrument than its folder (module docstring).
+    instrument than its folder (module docstring). ``photos`` and ``backgrounds`` select photos by
+    their number K (``inst_XX_K.png``, ``bg_K.png``), so that a detector can be trained on some
+    photos and tables rendered from the others (a held-out split of the real material).
 
     Parameters
     ----------
     folder : str or Path
         The singles folder: ``inst_XX/`` class folders and ``BG/``.
+    photos, backgrounds : collection of int, optional
+        Photo numbers to use (:func:`parse_photo_ids`); every class folder (and ``BG/``) must
+        hold each of them. None: all.
 
     Returns
     -------
@@ -75,11 +134,14 @@ def list_singles(folder) -> tuple[list[SingleView], list[Path], list[str]]:
     InputError
         The folder is missing or has no ``inst_XX`` folders; class folders with gaps in their
         numbers; a class folder without images; a photo without its mask; a photo named after a class
-        that has no folder; a ``BG`` folder missing or without images.
+        that has no folder; a ``BG`` folder missing or without images; a selected photo number
+        that a folder does not hold.
     """
     root = Path(folder)
     if not root.is_dir():
         raise InputError("singles folder not found", source=root)
+    photos = None if photos is None else frozenset(photos)
+    backgrounds = None if backgrounds is None else frozenset(backgrounds)
     classes = sorted((p for p in root.iterdir() if p.is_dir() and _INST.match(p.name)),
                      key=lambda p: int(_INST.match(p.name).group(1)))
     if not classes:
@@ -91,6 +153,7 @@ def list_singles(folder) -> tuple[list[SingleView], list[Path], list[str]]:
         images = sorted(q for q in p.iterdir() if q.suffix.lower() == ".png")
         if not images:
             raise InputError("class folder has no images", source=p)
+        images = _select(images, photos, p, "photo")
         renamed = set()
         for q in images:
             m = p / "masks" / q.name
@@ -111,10 +174,10 @@ def list_singles(folder) -> tuple[list[SingleView], list[Path], list[str]]:
         raise InputError(f"photos named inst_{stray[0] - 1:02d}_*, but there is no class folder "
                          f"inst_{stray[0] - 1:02d}", source=root)
     bg_dir = root / "BG"
-    backgrounds = sorted(q for q in bg_dir.iterdir() if q.suffix.lower() == ".png") if bg_dir.is_dir() else []
-    if not backgrounds:
+    empty = sorted(q for q in bg_dir.iterdir() if q.suffix.lower() == ".png") if bg_dir.is_dir() else []
+    if not empty:
         raise InputError("background folder has no images", source=bg_dir)
-    return views, backgrounds, names
+    return views, _select(empty, backgrounds, bg_dir, "empty-table image"), names
 
 
 def _label_images(folder) -> tuple[Path, list[Path]]:

@@ -72,7 +72,7 @@ class Detector(Protocol):
 
 
 def train_detector(data, backend: str = "classical", out=None, seed: int = 0, show_progress: bool | None = None,
-                   options: dict | None = None) -> Detector:
+                   options: dict | None = None, photos=None, backgrounds=None) -> Detector:
     """Train a per-view detector and write it to ``out``.
 
     Parameters
@@ -93,6 +93,9 @@ def train_detector(data, backend: str = "classical", out=None, seed: int = 0, sh
     options : dict, optional
         Mask R-CNN only: fields of :class:`~surgvision.detection.maskrcnn.MaskRCNNConfig` plus
         ``val`` (a label-image folder validated after every epoch) and ``max_steps``.
+    photos, backgrounds : collection of int, optional
+        Singles folders only: the photo numbers to train on (``inst_XX_K.png``, ``bg_K.png``;
+        :func:`~surgvision.detection.datasets.list_singles`), so that others stay held out.
 
     Returns
     -------
@@ -122,11 +125,16 @@ def train_detector(data, backend: str = "classical", out=None, seed: int = 0, sh
         raise InputError(f"{', '.join(sorted(options))}: only for the maskrcnn backend", field="backend")
     cache = None if out is None else Path(out).with_suffix(".cache")
     if (root / "masks").is_dir() and not (root / "inst_00").is_dir():
-        samples, backgrounds, names = labelled_samples(root)
-        det = ClassicalDetector(names).fit_samples(samples, backgrounds, seed=seed, show_progress=show_progress, cache=cache)
+        if photos is not None or backgrounds is not None:
+            raise InputError("a selection of photos needs a singles folder (inst_XX/, BG/)", source=root,
+                             field="photos")
+        samples, empty, names = labelled_samples(root)
+        det = ClassicalDetector(names).fit_samples(samples, empty, seed=seed, show_progress=show_progress, cache=cache)
     else:
-        views, backgrounds, names = list_singles(root)
-        det = ClassicalDetector(names).fit(views, backgrounds, seed=seed, show_progress=show_progress, cache=cache)
+        views, empty, names = list_singles(root, photos, backgrounds)
+        det = ClassicalDetector(names).fit(views, empty, seed=seed, show_progress=show_progress, cache=cache)
+        det.stats["photos"] = sorted(f"{v.image.parent.name}/{v.image.name}" for v in views)
+        det.stats["backgrounds"] = sorted(p.name for p in empty)
     if out is not None:
         det.save(out)
         shutil.rmtree(cache, ignore_errors=True)

@@ -81,9 +81,12 @@ def crop_cutout(image, mask, class_id: int, px_per_mm: float, source: str = "", 
                   float(px_per_mm), source)
 
 
-def singles_cutouts(folder, px_per_mm: float = SINGLES_PX_PER_MM) -> CutoutSet:
-    """Real cut-outs and cloth photos from a singles folder (validated as in ``table train``)."""
-    views, backgrounds, names = list_singles(folder)
+def singles_cutouts(folder, px_per_mm: float = SINGLES_PX_PER_MM, photos=None, backgrounds=None) -> CutoutSet:
+    """Real cut-outs and cloth photos from a singles folder (validated as in ``table train``).
+
+    ``photos`` and ``backgrounds``: the photo numbers to use (``inst_XX_K.png``, ``bg_K.png``),
+    e.g. those a detector was not trained on; None: all."""
+    views, backgrounds, names = list_singles(folder, photos, backgrounds)
     cut = [[] for _ in names]
     for v in views:
         im = read_rgb(v.image)
@@ -92,7 +95,9 @@ def singles_cutouts(folder, px_per_mm: float = SINGLES_PX_PER_MM) -> CutoutSet:
             raise InputError("empty mask", source=v.mask)
         cut[v.class_id - 1].append(crop_cutout(im, m, v.class_id, px_per_mm, str(v.image)))
     cloths = [fill_depth_holes(read_rgb(p)) for p in backgrounds]
-    return CutoutSet(names, cut, cloths, px_per_mm, str(folder))
+    return CutoutSet(names, cut, cloths, px_per_mm, str(folder),
+                     {"photos": sorted(f"{v.image.parent.name}/{v.image.name}" for v in views),
+                      "backgrounds": sorted(p.name for p in backgrounds)})
 
 
 def fill_depth_holes(cloth, black: int | None = None) -> np.ndarray:

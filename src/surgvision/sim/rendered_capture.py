@@ -36,11 +36,13 @@ from surgvision.sim.table_capture import DEPTH_SCALE_MM, depth_image, pixel_grid
 _CUTSETS: dict = {}
 
 
-def cutout_set(singles=None) -> CutoutSet:
-    """The real cut-outs of ``singles`` or, with ``None``, the procedural ones (kept per process)."""
-    key = str(singles) if singles else None
+def cutout_set(singles=None, photos=None, backgrounds=None) -> CutoutSet:
+    """The real cut-outs of ``singles`` (the photos and empty tables numbered in ``photos`` and
+    ``backgrounds``, all by default) or, with ``None``, the procedural ones (kept per process)."""
+    key = (str(singles), photos and tuple(sorted(photos)), backgrounds and tuple(sorted(backgrounds))) if singles else None
     if key not in _CUTSETS:
-        _CUTSETS[key] = singles_cutouts(singles) if singles else procedural_cutouts()
+        _CUTSETS[key] = singles_cutouts(singles, photos=photos, backgrounds=backgrounds) if singles \
+            else procedural_cutouts()
     return _CUTSETS[key]
 
 
@@ -111,6 +113,7 @@ def render_capture(out, cutset: CutoutSet, n_views: int, rng: np.random.Generato
     write_geojson(out / "ground_truth.geojson",
                   ground_truth_geojson([c - 1 for c in scene.class_ids], scene.rectangles(), cutset.names, rig.plane))
     write_json(out / "sim.json", {"renderer": "surgvision.sim.render", "cutouts": cutset.source,
+                                  "photos": cutset.notes.get("photos"), "backgrounds": cutset.notes.get("backgrounds"),
                                   "instruments": [{"class": cutset.names[c - 1], "outline_mm": np.round(o, 2).tolist()}
                                                   for c, o in zip(scene.class_ids, scene.outlines)]})
     cap = Capture(out, cam, rig.cam2ee, list(cutset.names),
@@ -147,28 +150,31 @@ def _write_preview(out: Path, shown, anns) -> None:
 def _render_one(item, st) -> str:
     a, child = item
     folder = Path(st["out"]) / f"arr_{a:02d}"
-    cutset = st["cutset"] if st["cutset"] is not None else cutout_set(st["singles"])
+    cutset = st["cutset"] if st["cutset"] is not None else cutout_set(st["singles"], st["photos"], st["backgrounds"])
     render_capture(folder, cutset, st["n_views"], np.random.default_rng(child),
                    n_instruments=st["n_instruments"], name=f"arr_{a:02d}")
     return str(folder)
 
 
 def render_dataset(out, n_arrangements: int, n_views: int, seed: int, singles=None, n_instruments=None,
-                   show_progress: bool | None = None, executor=None) -> list[Path]:
+                   show_progress: bool | None = None, executor=None, photos=None, backgrounds=None) -> list[Path]:
     """Render ``n_arrangements`` captures into ``out/arr_NN``; finished ones are kept (resume).
 
     Each arrangement draws from its own child of ``SeedSequence(seed)`` (order- and
     machine-independent, like :func:`surgvision.sim.table_capture.simulate_dataset`). ``singles``:
     a singles folder, a :class:`~surgvision.sim.cutouts.CutoutSet`, or None for the procedural
-    instruments."""
+    instruments; ``photos`` and ``backgrounds`` the photo numbers of a singles folder to render from
+    (:func:`~surgvision.detection.datasets.list_singles`), e.g. those a detector never saw."""
     given = singles if isinstance(singles, CutoutSet) else None
     if given is None:
-        cutout_set(singles)  # validate the folder before any task starts
+        if (photos is not None or backgrounds is not None) and not singles:
+            raise InputError("a selection of photos needs a singles folder", field="photos")
+        cutout_set(singles, photos, backgrounds)  # validate the folder before any task starts
     out = Path(out)
     children = np.random.SeedSequence(seed).spawn(n_arrangements)
     todo = [(a, children[a]) for a in range(n_arrangements) if not (out / f"arr_{a:02d}" / "capture.json").is_file()]
     st = {"out": str(out), "singles": str(singles) if singles and given is None else None, "cutset": given,
-          "n_views": n_views, "n_instruments": n_instruments}
+          "n_views": n_views, "n_instruments": n_instruments, "photos": photos, "backgrounds": backgrounds}
     for r in (executor or InProcess()).map(_render_one, todo, shared=st, desc="render", show_progress=show_progress):
         if isinstance(r, TaskFailure):
             raise InputError(r.error)
