@@ -36,9 +36,12 @@ def voting_rules(args, allow_several: bool = False) -> dict:
                          field="--voting")
     if len(names) > 1 and not allow_several:
         raise InputError("one voting here ('table evaluate' compares several)", field="--voting")
-    soft = SoftVoting(args.min_evidence)
+    if not 0 <= args.miss_rate < 1:
+        raise InputError(f"expected a probability in [0, 1), got {args.miss_rate}", field="--miss-rate")
+    soft = SoftVoting(args.min_evidence, miss_rate=args.miss_rate)
     if args.confusion:  # checked against each capture's classes when it is voted
         soft = SoftVoting.from_report(read_json(args.confusion, "confusion report"), args.confusion, args.min_evidence)
+        soft = SoftVoting(soft.min_evidence, soft.confusion, soft.classes, args.miss_rate)
     return {n: None if n == "paper" else soft for n in names}
 
 
@@ -317,6 +320,9 @@ def register(sub) -> None:
                        help="soft: evidence (summed log-likelihood ratio) a candidate needs for a class (default 3)")
         q.add_argument("--confusion", help="soft: a 'table val' report.json; its confusion matrix turns each "
                                            "predicted label into P(class | label) instead of the class_scores")
+        q.add_argument("--miss-rate", type=float, default=0.2,
+                       help="soft: probability that a view misses an instrument it sees whole; each such view "
+                            "is evidence against a candidate (default 0.2; 0 ignores them)")
 
     m = ts.add_parser("map", help="fuse a capture's views into a location map (GeoJSON + PNG)")
     m.add_argument("capture", help="capture folder (capture.json) or the authors' A0 layout")

@@ -51,6 +51,10 @@ class ViewMap:
     class_scores : (N, K) ndarray or None
         The detector's class distribution of each polygon where it gave one (a row of NaN where a
         prediction has none); read by soft voting only.
+    footprint : (4, 2) ndarray or None
+        The image rectangle seen on the table plane (plane 2D frame, mm), None where a corner's
+        ray misses the plane: where the view could have seen an instrument (soft voting's
+        evidence of a miss).
 
     Raises
     ------
@@ -66,6 +70,7 @@ class ViewMap:
     rejected: list = field(default_factory=list)
     lifted_by: list = field(default_factory=list)
     class_scores: np.ndarray | None = None
+    footprint: np.ndarray | None = None
 
     def __post_init__(self):
         self.corners = orient_ccw(np.asarray(self.corners, dtype=float).reshape(-1, 4, 2))
@@ -234,7 +239,32 @@ def view_map(view_id: int, masks, class_ids, scores, camera: PinholeCamera, ee2b
     kept = np.array(keep_idx, np.int64)
     dist = None if class_scores is None else np.asarray(class_scores, float).reshape(len(masks), -1)[kept]
     return ViewMap(view_id, np.array(corners).reshape(-1, 4, 2), np.array(keep_cls, np.int64),
-                   np.array(keep_sc), kept, rejected, lifted, dist)
+                   np.array(keep_sc), kept, rejected, lifted, dist, view_footprint(camera, ee2base, cam2ee, plane))
+
+
+def view_footprint(camera: PinholeCamera, ee2base, cam2ee, plane: Plane) -> np.ndarray | None:
+    """The image rectangle as seen on the table plane: its corners lifted by their rays (Eq. 1).
+
+    Parameters
+    ----------
+    camera : PinholeCamera
+    ee2base, cam2ee : (4, 4) array_like
+        Robot pose of the view and hand-eye (``X^-1``).
+    plane : Plane
+        The table plane (base frame).
+
+    Returns
+    -------
+    (4, 2) ndarray or None
+        Counter-clockwise corners in the plane's 2D frame (mm); None when a corner looks past
+        the plane.
+    """
+    w, h = camera.width, camera.height
+    corners = np.array([[-0.5, -0.5], [w - 0.5, -0.5], [w - 0.5, h - 0.5], [-0.5, h - 0.5]])
+    p_base, how = lift_pixels(corners, camera, ee2base, cam2ee, plane)
+    if np.any(how == "none"):
+        return None
+    return orient_ccw(plane.to_2d(p_base)[None])[0]
 
 
 def _area(poly) -> float:

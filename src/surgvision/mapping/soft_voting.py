@@ -11,7 +11,11 @@ paper's candidates (matching by IoU, Eq. 2) and replaces the class steps:
    the mass spread evenly (:func:`label_distribution`). Its evidence for class k is the
    log-likelihood ratio ``log(K s_k)`` against a prediction that says nothing (uniform ``1/K``).
 2. **Evidence per candidate**: the sum over its member polygons, i.e. the log-likelihood ratio of
-   "this candidate is an instrument of class k" when the views are independent given the class.
+   "this candidate is an instrument of class k" when the views are independent given the class;
+   plus, for every view that saw the candidate's whole final polygon (inside the view's footprint
+   on the table) and predicted nothing there, the log-likelihood ratio of a miss,
+   ``log(miss_rate)`` against an empty place that is rarely detected. A false detection seen once
+   by views that all saw its place is then weak evidence, however confident its one prediction.
 3. **One global assignment.** A scrub-nurse set holds each instrument once, so candidates and
    classes are matched one to one by the assignment that maximises the summed evidence (scipy's
    ``linear_sum_assignment`` over the candidate x (classes + none) matrix); a candidate stays
@@ -38,6 +42,9 @@ EPS = 1e-4
 #: default evidence a candidate needs to be an instrument: about two views agreeing at score 0.5
 #: (log(18 * 0.5) = 2.2 each); chosen on simulated captures of other seeds than those reported
 MIN_EVIDENCE = 3.0
+#: default probability that a view misses an instrument it sees whole; chosen on simulated captures
+#: of other seeds than those reported
+MISS_RATE = 0.2
 _NEVER = -1e12  # the value of an impossible pairing (finite, so the solver stays exact)
 
 
@@ -56,11 +63,15 @@ class SoftVoting:
     classes : tuple of str, optional
         The classes of ``confusion``'s rows and columns; a capture of other classes is refused
         (:meth:`check_classes`).
+    miss_rate : float
+        The probability that a view misses an instrument it sees whole (step 2); 0 ignores the
+        views that predicted nothing.
     """
 
     min_evidence: float = MIN_EVIDENCE
     confusion: np.ndarray | None = None
     classes: tuple | None = None
+    miss_rate: float = MISS_RATE
 
     @classmethod
     def from_report(cls, doc, source=None, min_evidence: float = MIN_EVIDENCE) -> SoftVoting:
@@ -208,6 +219,35 @@ def log_evidence(distributions) -> np.ndarray:
     """
     D = np.asarray(distributions, float)
     return np.log(D.shape[1] * np.clip(D, EPS, 1.0))
+
+
+def misses(polygons, members_views, footprints) -> np.ndarray:
+    """Per candidate, the views that saw its whole polygon and have no member polygon of it (step 2).
+
+    Parameters
+    ----------
+    polygons : (C, 4, 2) array_like
+        Each candidate's final polygon (plane 2D frame, mm).
+    members_views : list of set of int
+        Per candidate, the ids of the views its members come from.
+    footprints : list of (int, (4, 2) ndarray or None)
+        ``(view id, footprint)`` of every view added (:func:`~surgvision.mapping.locmap.view_footprint`).
+
+    Returns
+    -------
+    (C,) int64 ndarray
+    """
+    P = np.asarray(polygons, float).reshape(-1, 4, 2)
+    out = np.zeros(len(P), np.int64)
+    for vid, fp in footprints:
+        if fp is None:
+            continue
+        edge = np.roll(fp, -1, axis=0) - fp                       # (4, 2), counter-clockwise
+        rel = P[:, :, None, :] - fp[None, None]                   # (C, 4 corners, 4 edges, 2)
+        cross = edge[None, None, :, 0] * rel[..., 1] - edge[None, None, :, 1] * rel[..., 0]
+        inside = (cross >= 0).all(axis=(1, 2))
+        out += inside & np.array([vid not in mv for mv in members_views], bool)
+    return out
 
 
 def assign_by_evidence(evidence, min_evidence: float = MIN_EVIDENCE) -> np.ndarray:

@@ -38,7 +38,7 @@ import numpy as np
 from surgvision.errors import InputError
 from surgvision.geometry.polygons import pairwise_iou, quad_stats
 from surgvision.mapping.locmap import ViewMap
-from surgvision.mapping.soft_voting import SoftVoting, assign_by_evidence, log_evidence
+from surgvision.mapping.soft_voting import SoftVoting, assign_by_evidence, log_evidence, misses
 from surgvision.mapping.voting_kernels import assign_core, candidate_tables, union_edges
 
 
@@ -239,6 +239,7 @@ class MultiViewMap:
             raise InputError(f"must be in [0, 1), got {match_iou}", field="match_iou")
         self.soft = soft
         self._evidence: list[np.ndarray] = []  # soft voting: (n, K) per added view
+        self._footprints: list = []  # soft voting: (view id, footprint or None) per added view
         self.n_classes = int(n_classes)
         self.match_iou = float(match_iou)
         self.assign_first = bool(assign_first)
@@ -276,6 +277,8 @@ class MultiViewMap:
         if n and (view.class_ids.min() < 0 or view.class_ids.max() >= self.n_classes):
             raise InputError(f"class id outside 0..{self.n_classes - 1}", field=f"view {view.view_id}: class_ids")
         self.n_views += 1
+        if self.soft is not None:
+            self._footprints.append((int(view.view_id), view.footprint))
         if n == 0:
             return
         if self.soft is not None:
@@ -353,6 +356,12 @@ class MultiViewMap:
                 self._evidence = [np.concatenate(self._evidence)]
             evidence = np.zeros((C, self.n_classes))
             np.add.at(evidence, comp, self._evidence[0])
+            if self.soft.miss_rate > 0:
+                seen = [set() for _ in range(C)]
+                for i, v in zip(comp, self.view_ids):
+                    seen[i].add(int(v))
+                n_miss = misses(self.corners[final_of], seen, self._footprints)
+                evidence += (n_miss * np.log(self.soft.miss_rate))[:, None]
             assignment, conflicts = assign_by_evidence(evidence, self.soft.min_evidence), []
         members_sorted = np.argsort(comp, kind="stable")
         bounds = np.searchsorted(comp[members_sorted], np.arange(C + 1))
