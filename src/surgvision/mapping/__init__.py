@@ -37,7 +37,14 @@ from surgvision.mapping.evaluate import (
                                         summarize,
 )
 from surgvision.mapping.groundtruth import ground_truth
-from surgvision.mapping.jobs import evaluate_dataset, format_table, map_job, sweep_dataset
+from surgvision.mapping.jobs import (
+                                        compare_votings,
+                                        evaluate_dataset,
+                                        format_comparison,
+                                        format_table,
+                                        map_job,
+                                        sweep_dataset,
+)
 from surgvision.mapping.locmap import (
                                         ViewMap,
                                         extents_rectangle,
@@ -54,12 +61,15 @@ from surgvision.mapping.pipeline import (
                                         vote_incrementally,
 )
 from surgvision.mapping.plot import plot_location_map, plot_sweep
+from surgvision.mapping.soft_voting import SoftVoting, assign_by_evidence
 from surgvision.mapping.voting import Candidate, FinalMap, MultiViewMap, assign_classes, fuse
 
-__all__ = ["ArrangementResult", "Candidate", "Capture", "ErrorReport", "FinalMap", "MappingRun", "MultiViewMap",
-           "View", "ViewMap", "assign_classes", "capture_to_dict", "decode_view_predictions", "detect_capture",
-           "detect_dataset", "evaluate_dataset", "evaluate_run", "extents_rectangle", "find_captures", "format_table",
-           "fuse", "ground_truth", "hand_eye_from_dict", "iou_matrix", "is_a0_layout", "lift_capture", "lift_pixels",
-           "map_capture", "map_job", "mask_rectangle", "match_errors", "mnvc", "open_capture", "plot_location_map",
-           "plot_sweep", "predictions_by_view", "read_a0", "read_capture", "rectangles_view_map", "same_classes",
-           "summarize", "sweep_dataset", "view_map", "vote_incrementally"]
+__all__ = ["ArrangementResult", "Candidate", "Capture", "ErrorReport", "FinalMap", "MappingRun",
+           "MultiViewMap", "SoftVoting", "View", "ViewMap", "assign_by_evidence", "assign_classes",
+           "capture_to_dict", "compare_votings", "decode_view_predictions", "detect_capture",
+           "detect_dataset", "evaluate_dataset", "evaluate_run", "extents_rectangle", "find_captures",
+           "format_comparison", "format_table", "fuse", "ground_truth", "hand_eye_from_dict", "iou_matrix",
+           "is_a0_layout", "lift_capture", "lift_pixels", "map_capture", "map_job", "mask_rectangle",
+           "match_errors", "mnvc", "open_capture", "plot_location_map", "plot_sweep", "predictions_by_view",
+           "read_a0", "read_capture", "rectangles_view_map", "same_classes", "summarize", "sweep_dataset",
+           "view_map", "vote_incrementally"]

@@ -48,11 +48,18 @@ class ViewMap:
         Instances that could not be mapped, with ``det_index``, ``class_id`` and ``reason``.
     lifted_by : list of list of str
         Per polygon, how each corner was lifted (``cloud``, ``neighbour``, ``plane``).
+    class_scores : (N, K) ndarray or None
+        The detector's class distribution of each polygon where it gave one (a row of NaN where a
+        prediction has none); read by soft voting only.
+    footprint : (4, 2) ndarray or None
+        The image rectangle seen on the table plane (plane 2D frame, mm), None where a corner's
+        ray misses the plane: where the view could have seen an instrument (soft voting's
+        evidence of a miss).
 
     Raises
     ------
     InputError
-        ``corners``, ``class_ids``, ``scores`` and ``det_index`` differ in length.
+        ``corners``, ``class_ids``, ``scores``, ``det_index`` and ``class_scores`` differ in length.
     """
 
     view_id: int
@@ -62,6 +69,8 @@ class ViewMap:
     det_index: np.ndarray = None
     rejected: list = field(default_factory=list)
     lifted_by: list = field(default_factory=list)
+    class_scores: np.ndarray | None = None
+    footprint: np.ndarray | None = None
 
     def __post_init__(self):
         self.corners = orient_ccw(np.asarray(self.corners, dtype=float).reshape(-1, 4, 2))
@@ -71,6 +80,10 @@ class ViewMap:
             self.det_index = np.arange(len(self.corners))
         self.det_index = np.asarray(self.det_index, dtype=np.int64).reshape(-1)
         n = len(self.corners)
+        if self.class_scores is not None:
+            self.class_scores = np.asarray(self.class_scores, dtype=float)
+            if self.class_scores.ndim != 2 or len(self.class_scores) != n:
+                raise InputError(f"class_scores must be ({n}, K), got {self.class_scores.shape}", field="view map")
         if not (len(self.class_ids) == len(self.scores) == len(self.det_index) == n):
             raise InputError("corners, class_ids, scores and det_index must have the same length", field="view map")
 
@@ -198,7 +211,8 @@ def lift_pixels(pixels, camera: PinholeCamera, ee2base, cam2ee, plane: Plane,
 
 
 def view_map(view_id: int, masks, class_ids, scores, camera: PinholeCamera, ee2base, cam2ee,
-             plane: Plane, cloud=None, radius: int = 4, min_area_mm2: float = 1.0) -> ViewMap:
+             plane: Plane, cloud=None, radius: int = 4, min_area_mm2: float = 1.0,
+             class_scores=None) -> ViewMap:
     """Build the location map of one view from its predicted masks.
 
     The three steps of section "Projection onto a common plane" (Fig. 3c): minimal rectangle of
@@ -226,6 +240,9 @@ def view_map(view_id: int, masks, class_ids, scores, camera: PinholeCamera, ee2b
         Neighbourhood searched for a valid point where the depth is invalid.
     min_area_mm2 : float
         Polygons smaller than this on the table are rejected as degenerate.
+    class_scores : (N, K) array_like, optional
+        Per mask, the detector's class distribution (rows of NaN where it gave none); kept for the
+        mapped polygons.
 
     Returns
     -------
@@ -240,11 +257,12 @@ def view_map(view_id: int, masks, class_ids, scores, camera: PinholeCamera, ee2b
     """
     rects = [mask_rectangle(m) for m in masks]
     return rectangles_view_map(view_id, rects, class_ids, scores, camera, ee2base, cam2ee, plane, cloud, radius,
-                               min_area_mm2)
+                               min_area_mm2, class_scores)
 
 
 def rectangles_view_map(view_id: int, rects, class_ids, scores, camera: PinholeCamera, ee2base, cam2ee,
-                        plane: Plane, cloud=None, radius: int = 4, min_area_mm2: float = 1.0) -> ViewMap:
+                        plane: Plane, cloud=None, radius: int = 4, min_area_mm2: float = 1.0,
+                        class_scores=None) -> ViewMap:
     """The location map of one view from the minimal rectangles of its masks (steps 3-4 of Fig. 3c).
 
     The corners of all rectangles are lifted with Eq. 1 (:func:`lift_pixels`) in one call and
@@ -259,7 +277,7 @@ def rectangles_view_map(view_id: int, rects, class_ids, scores, camera: PinholeC
         Per instance, its rectangle's corners ``(x, y)`` in pixels (:func:`mask_rectangle`).
     class_ids, scores : sequence
         Per instance, 0-based class index and detection score.
-    camera, ee2base, cam2ee, plane, cloud, radius, min_area_mm2
+    camera, ee2base, cam2ee, plane, cloud, radius, min_area_mm2, class_scores
         As for :func:`view_map`.
 
     Returns
@@ -290,8 +308,35 @@ def rectangles_view_map(view_id: int, rects, class_ids, scores, camera: PinholeC
         keep_idx.append(idx)
         lifted.append([str(h) for h in how_all[4 * idx:4 * idx + 4]])
     # ViewMap orients every polygon counter-clockwise
+    kept = np.array(keep_idx, np.int64)
+    dist = None if class_scores is None else np.asarray(class_scores, float).reshape(len(px) // 4, -1)[kept]
     return ViewMap(view_id, np.array(corners).reshape(-1, 4, 2), np.array(keep_cls, np.int64),
-                   np.array(keep_sc), np.array(keep_idx, np.int64), rejected, lifted)
+                   np.array(keep_sc), kept, rejected, lifted, dist, view_footprint(camera, ee2base, cam2ee, plane))
+
+
+def view_footprint(camera: PinholeCamera, ee2base, cam2ee, plane: Plane) -> np.ndarray | None:
+    """The image rectangle as seen on the table plane: its corners lifted by their rays (Eq. 1).
+
+    Parameters
+    ----------
+    camera : PinholeCamera
+    ee2base, cam2ee : (4, 4) array_like
+        Robot pose of the view and hand-eye (``X^-1``).
+    plane : Plane
+        The table plane (base frame).
+
+    Returns
+    -------
+    (4, 2) ndarray or None
+        Counter-clockwise corners in the plane's 2D frame (mm); None when a corner looks past
+        the plane.
+    """
+    w, h = camera.width, camera.height
+    corners = np.array([[-0.5, -0.5], [w - 0.5, -0.5], [w - 0.5, h - 0.5], [-0.5, h - 0.5]])
+    p_base, how = lift_pixels(corners, camera, ee2base, cam2ee, plane)
+    if np.any(how == "none"):
+        return None
+    return orient_ccw(plane.to_2d(p_base)[None])[0]
 
 
 def _area(poly) -> float:
