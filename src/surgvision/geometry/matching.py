@@ -1,0 +1,220 @@
+"""Local features matched across views and chained into tracks (for calibration from the scene).
+
+The instrument table is a plane: every pair of views is related by a homography, so matches are
+verified by RANSAC on one (:func:`match_pair`), and once a calibration is known, the homography it
+predicts restricts each feature's candidates to a small disc (:func:`guided_match`), which finds
+several times more matches on the weakly textured cloth than ratio-tested nearest neighbours.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy.spatial import cKDTree
+
+#: SIFT's contrast threshold: OpenCV's default (0.04) finds ~200 features on a surgical cloth
+#: (A0 views); 0.01 finds ~550 (RANSAC keeps ~55 per A0 pair) that are better localised on rendered views
+#: than the ~2500 of 0.005 (cam2ee 0.6 mm against 2 mm off on a rendered capture)
+CONTRAST = 0.01
+
+
+@dataclass
+class Features:
+    """Keypoints of one view.
+
+    Attributes
+    ----------
+    xy : (N, 2) float ndarray
+        Pixel ``(x, y)``.
+    desc : (N, D) float32 ndarray
+        Descriptors (SIFT: D = 128, RootSIFT-normalised).
+    """
+
+    xy: np.ndarray
+    desc: np.ndarray
+
+
+def detect_features(gray: np.ndarray, max_features: int = 3000, contrast: float = CONTRAST,
+                    mask: np.ndarray | None = None) -> Features:
+    """SIFT keypoints and RootSIFT descriptors of a grey image.
+
+    Parameters
+    ----------
+    gray : (H, W) uint8 ndarray
+        The image.
+    max_features : int
+        Strongest keypoints kept.
+    contrast : float
+        SIFT contrast threshold (low: the cloth has little texture).
+    mask : (H, W) bool ndarray, optional
+        Where keypoints may lie (e.g. not on the black pixels of invalid depth).
+
+    Returns
+    -------
+    Features
+    """
+    sift = cv2.SIFT_create(nfeatures=max_features, contrastThreshold=contrast)
+    m = None if mask is None else mask.astype(np.uint8) * 255
+    kps, desc = sift.detectAndCompute(gray, m)
+    if desc is None or not kps:
+        return Features(np.zeros((0, 2)), np.zeros((0, 128), np.float32))
+    desc = desc / np.maximum(desc.sum(axis=1, keepdims=True), 1e-9)  # RootSIFT (Arandjelovic 2012)
+    return Features(np.array([k.pt for k in kps], float), np.sqrt(desc).astype(np.float32))
+
+
+def match_pair(a: Features, b: Features, ratio: float = 0.8, threshold_px: float = 4.0,
+               min_inliers: int = 12) -> np.ndarray:
+    """Ratio-tested mutual nearest neighbours, verified by a RANSAC homography.
+
+    Parameters
+    ----------
+    a, b : Features
+        Two views' features.
+    ratio : float
+        Lowe's ratio test.
+    threshold_px : float
+        RANSAC reprojection threshold.
+    min_inliers : int
+        Fewer inliers than this: no matches at all (a chance homography).
+
+    Returns
+    -------
+    (M, 2) int ndarray
+        Index pairs ``(i in a, j in b)``.
+    """
+    if len(a.xy) < 4 or len(b.xy) < 4:
+        return np.zeros((0, 2), int)
+    flann = cv2.FlannBasedMatcher({"algorithm": 1, "trees": 4}, {"checks": 64})
+    knn = flann.knnMatch(a.desc, b.desc, k=2)
+    pairs = np.array([(m[0].queryIdx, m[0].trainIdx) for m in knn
+                      if len(m) == 2 and m[0].distance < ratio * m[1].distance], int).reshape(-1, 2)
+    if len(pairs) < min_inliers:
+        return np.zeros((0, 2), int)
+    H, inl = cv2.findHomography(a.xy[pairs[:, 0]], b.xy[pairs[:, 1]], cv2.RANSAC, threshold_px, maxIters=2000,
+                                confidence=0.999)
+    if H is None or inl is None or inl.sum() < min_inliers:
+        return np.zeros((0, 2), int)
+    return _unique(pairs[inl.ravel() > 0])
+
+
+def guided_match(a: Features, b: Features, H: np.ndarray, radius_px: float = 12.0, ratio: float = 0.9,
+                 shape=None) -> np.ndarray:
+    """Matches of ``a`` in ``b`` searched only near where the homography ``H`` sends them.
+
+    Parameters
+    ----------
+    a, b : Features
+        Two views' features.
+    H : (3, 3) ndarray
+        Predicted map from pixels of ``a`` to pixels of ``b`` (the plane homography of the current
+        calibration).
+    radius_px : float
+        Search radius around the prediction.
+    ratio : float
+        Ratio test among the candidates in the disc (looser than :func:`match_pair`'s: the disc
+        already rules out most look-alikes).
+    shape : (H, W), optional
+        Image size of ``b``: predictions outside it are skipped.
+
+    Returns
+    -------
+    (M, 2) int ndarray
+        Index pairs ``(i in a, j in b)``, mutually unique, best descriptor distance first.
+    """
+    if len(a.xy) == 0 or len(b.xy) < 2:
+        return np.zeros((0, 2), int)
+    ph = np.c_[a.xy, np.ones(len(a.xy))] @ np.asarray(H, float).T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        pred = ph[:, :2] / ph[:, 2:]
+    ok = np.isfinite(pred).all(axis=1) & (ph[:, 2] > 0)
+    if shape is not None:
+        ok &= (pred[:, 0] > -radius_px) & (pred[:, 1] > -radius_px)
+        ok &= (pred[:, 0] < shape[1] + radius_px) & (pred[:, 1] < shape[0] + radius_px)
+    idx = np.flatnonzero(ok)
+    cands = cKDTree(b.xy).query_ball_point(pred[idx], radius_px)
+    ia = np.repeat(idx, [len(c) for c in cands])
+    if len(ia) == 0:
+        return np.zeros((0, 2), int)
+    ib = np.concatenate([np.asarray(c, int) for c in cands])
+    d = np.linalg.norm(a.desc[ia] - b.desc[ib], axis=1)
+    # best and second-best candidate per feature of a: sort by (ia, d)
+    o = np.lexsort((d, ia))
+    ia, ib, d = ia[o], ib[o], d[o]
+    first = np.r_[True, ia[1:] != ia[:-1]]
+    starts = np.flatnonzero(first)
+    best_d = d[starts]
+    has_second = np.r_[starts[1:], len(ia)] - starts > 1
+    second_d = np.where(has_second, d[np.minimum(starts + 1, len(d) - 1)], np.inf)
+    keep = best_d < ratio * second_d
+    pairs = np.c_[ia[starts][keep], ib[starts][keep]]
+    return _unique(pairs[np.argsort(best_d[keep], kind="stable")])
+
+
+def _unique(pairs: np.ndarray) -> np.ndarray:
+    """Keep the first pair of each index on either side (one-to-one matches)."""
+    _, ia = np.unique(pairs[:, 0], return_index=True)
+    pairs = pairs[np.sort(ia)]
+    _, ib = np.unique(pairs[:, 1], return_index=True)
+    return pairs[np.sort(ib)]
+
+
+def build_tracks(n_features: list, matches: dict, min_views: int = 2) -> list:
+    """Chain pairwise matches into tracks (union-find); tracks that see one view twice are dropped.
+
+    Parameters
+    ----------
+    n_features : list of int
+        Number of features of each view.
+    matches : dict
+        ``(view a, view b) -> (M, 2)`` index pairs, views as positions in ``n_features``.
+    min_views : int
+        Shortest track kept.
+
+    Returns
+    -------
+    list of (K, 2) int ndarray
+        Each track's ``(view, feature)`` rows, one per view it is seen in. A track that reaches two
+        features of one view (a wrong match somewhere in its chain) loses both observations of that
+        view, not its others.
+
+    Examples
+    --------
+    >>> t = build_tracks([3, 3, 3], {(0, 1): np.array([[0, 2]]), (1, 2): np.array([[2, 1]])})
+    >>> t[0].tolist()
+    [[0, 0], [1, 2], [2, 1]]
+    """
+    offs = np.r_[0, np.cumsum(n_features)]
+    parent = np.arange(offs[-1])
+
+    def find(x):
+        root = x
+        while parent[root] != root:
+            root = parent[root]
+        while parent[x] != root:
+            parent[x], x = root, parent[x]
+        return root
+
+    for (va, vb), m in matches.items():
+        for i, j in m:
+            ra, rb = find(offs[va] + i), find(offs[vb] + j)
+            if ra != rb:
+                parent[max(ra, rb)] = min(ra, rb)
+    used = np.unique(np.concatenate([np.r_[offs[va] + m[:, 0], offs[vb] + m[:, 1]]
+                                     for (va, vb), m in matches.items() if len(m)] or [np.zeros(0, int)]))
+    if len(used) == 0:
+        return []
+    roots = np.array([find(int(x)) for x in used])
+    view = np.searchsorted(offs, used, side="right") - 1
+    feat = used - offs[view]
+    order = np.lexsort((view, roots))
+    roots, view, feat = roots[order], view[order], feat[order]
+    tracks = []
+    for grp in np.split(np.arange(len(roots)), np.flatnonzero(np.diff(roots)) + 1):
+        v = view[grp]
+        u, cnt = np.unique(v, return_counts=True)
+        once = np.isin(v, u[cnt == 1])
+        if once.sum() >= min_views:
+            tracks.append(np.c_[v[once], feat[grp][once]])
+    return tracks
