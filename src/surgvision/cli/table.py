@@ -18,6 +18,7 @@ from surgvision.cli._common import (
     with_flags,
 )
 from surgvision.cli.bag import register_import_bag
+from surgvision.cli.selfcal import register_selfcal
 from surgvision.cli.serve import register_stream
 from surgvision.errors import InputError
 
@@ -444,4 +445,5 @@ def register(sub) -> None:
     c.add_argument("--out", default="handeye.json")
     c.set_defaults(func=cmd_calibrate)
     register_import_bag(ts)
+    register_selfcal(ts)
     register_stream(ts)

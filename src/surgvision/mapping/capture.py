@@ -6,7 +6,9 @@ Format (``capture.json`` beside ``rgb/``, ``xyz/`` or ``depth/``)::
      "pose_convention": "xyzabc_zyx_mm_rad",          # R = Rz(A) Ry(B) Rx(C)
      "intrinsics": {"fx", "fy", "cx", "cy", "width", "height"},
      "cam2ee": [[4x4]]            # or "ee2cam" (the paper's X)
-     "classes": ["C00", ...],     # category id c is classes[c - 1]
+     "classes": ["C00", ...],     # category id c is classes[c - 1]; may be absent until 'table detect'
+     "images_root": "/data/A0",   # optional: view images relative to this folder, not to the capture's
+     "selfcal": {...},            # optional: what 'table selfcal' estimated (residual, std, stats)
      "table_plane": {"normal": [..], "offset": d},    # optional; else RANSAC on the clouds
      "depth_scale_mm": 1.0,       # for depth PNGs
      "views": [{"id": 1, "pose": [X, Y, Z, A, B, C], "image": "rgb/view_1.png",
@@ -58,7 +60,8 @@ AGREE_MM, AGREE_RAD = 0.01, 1e-4
 MAX_VIEW_ID = 2**31 - 1
 
 CAPTURE_KEYS = ("format", "version", "name", "pose_convention", "intrinsics", "cam2ee", "ee2cam", "classes",
-                "table_plane", "depth_scale_mm", "views", "predictions", "ground_truth", "predicted_by")
+                "table_plane", "depth_scale_mm", "views", "predictions", "ground_truth", "predicted_by",
+                "images_root", "selfcal")
 VIEW_KEYS = ("id", "pose", "ee2base", "image", "xyz", "depth")
 A0_CONFIG_KEYS = ("intrinsics", "cam2ee", "ee2cam", "table_plane", "classes", "predictions")
 
@@ -108,7 +111,8 @@ class Capture:
     cam2ee : (4, 4) ndarray
         Hand-eye transform, the paper's ``X^-1`` (Eq. 1).
     classes : list of str
-        Class names: class id ``k`` (0-based) is ``classes[k]``, COCO category id ``k + 1``.
+        Class names: class id ``k`` (0-based) is ``classes[k]``, COCO category id ``k + 1``; empty
+        for a capture written by ``table selfcal`` until ``table detect`` gives it the model's.
     views : list of View
         Views in capture order; the first is the home view.
     table_plane : Plane, optional
@@ -136,6 +140,7 @@ class Capture:
     depth_scale_mm: float = 1.0
     source: Path | None = None
     name: str = ""
+    images_root: Path | None = None
     _clouds: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
@@ -436,7 +441,11 @@ def read_capture(path: str | Path) -> Capture:
         raise InputError("missing camera intrinsics", src, "intrinsics")
     camera = PinholeCamera.from_dict(d["intrinsics"], src)
     cam2ee = hand_eye_from_dict(d, src)
-    classes = check_classes(d.get("classes"), src)
+    # a capture written by 'table selfcal' has no classes until 'table detect' gives it the model's
+    classes = check_classes(d.get("classes"), src) if "classes" in d else []
+    images_root = _images_root(d["images_root"], root, src) if "images_root" in d else None
+    if "selfcal" in d:
+        mapping(d["selfcal"], src, "selfcal")
     plane = Plane.from_dict(d["table_plane"], src) if d.get("table_plane") is not None else None
     scale = number(d.get("depth_scale_mm", 1.0), src, "depth_scale_mm", 0.0, MAX_DEPTH_SCALE_MM, lo_open=True)
     if "predicted_by" in d:
@@ -458,14 +467,27 @@ def read_capture(path: str | Path) -> Capture:
         pose, T = _view_pose(v, src, f)
         if v.get("xyz") is not None and v.get("depth") is not None:
             raise InputError("give xyz or depth, not both", src, f)
-        views.append(View(vid, pose, T, _rel(root, v.get("image"), src, f"{f}.image"),
+        views.append(View(vid, pose, T, _rel(images_root or root, v.get("image"), src, f"{f}.image"),
                           _rel(root, v.get("xyz"), src, f"{f}.xyz"), _rel(root, v.get("depth"), src, f"{f}.depth")))
     preds = _rel(root, d.get("predictions"), src, "predictions")
     gt = d.get("ground_truth") or {}
     if not isinstance(gt, dict) or not set(gt) <= {"location_map", "coco"}:
         raise InputError("expected {\"location_map\": path} or {\"coco\": path}", src, "ground_truth")
     gt = {k: _rel(root, p, src, f"ground_truth.{k}") for k, p in gt.items()}
-    return Capture(root, camera, cam2ee, classes, views, plane, preds, gt, scale, src, name)
+    return Capture(root, camera, cam2ee, classes, views, plane, preds, gt, scale, src, name, images_root)
+
+
+def _images_root(value, root: Path, src) -> Path:
+    """``images_root``: the folder of views referenced, not copied (``table selfcal`` of the A0 layout).
+
+    The one path of a capture that may lead out of its folder, and only to a folder of images: the
+    views' ``image`` paths stay confined to it, and clouds, depth and predictions to the capture's.
+    """
+    string(value, src, "images_root")
+    p = Path(value) if Path(value).is_absolute() else root / value
+    if not p.is_dir():
+        raise InputError(f"no such folder {value!r}", src, "images_root")
+    return p
 
 
 def capture_to_dict(cap: Capture) -> dict:
@@ -483,18 +505,22 @@ def capture_to_dict(cap: Capture) -> dict:
         ``cam2ee``, classes, the table plane when known, depth scale, views (id, pose and paths),
         predictions and ground truth.
     """
-    def rel(p):
-        return None if p is None else Path(p).relative_to(cap.root).as_posix()
+    def rel(p, root=cap.root):
+        return None if p is None else Path(p).relative_to(root).as_posix()
 
     views = []
     for v in cap.views:
         e = {"id": v.id, "pose": [float(x) for x in v.pose]}
         for k in ("image", "xyz", "depth"):
             if getattr(v, k) is not None:
-                e[k] = rel(getattr(v, k))
+                e[k] = rel(getattr(v, k), cap.images_root if k == "image" and cap.images_root else cap.root)
         views.append(e)
     d = {"format": FORMAT, "version": VERSION, "name": cap.name, "pose_convention": POSE_CONVENTION,
-         "intrinsics": cap.camera.to_dict(), "cam2ee": cap.cam2ee.tolist(), "classes": list(cap.classes)}
+         "intrinsics": cap.camera.to_dict(), "cam2ee": cap.cam2ee.tolist()}
+    if cap.classes:
+        d["classes"] = list(cap.classes)
+    if cap.images_root is not None:
+        d["images_root"] = str(cap.images_root)
     if cap.table_plane is not None:
         d["table_plane"] = cap.table_plane.to_dict()
     d["depth_scale_mm"] = cap.depth_scale_mm
@@ -554,12 +580,7 @@ def read_a0(path: str | Path, config: dict | None = None, sources: dict | None =
     sources = sources or {}
     for src in set(sources.get(k) for k in config):
         check_keys({k: v for k, v in config.items() if sources.get(k) == src}, A0_CONFIG_KEYS, src)
-    pose_file = path / "pose" / "pose.npy"
-    poses = read_pose_array(pose_file)
-    ks = sorted(int(p.stem.split("_")[1]) for p in (path / "rgb").glob("view_*.png")
-                if p.stem.split("_")[1].isdigit())
-    if not ks:
-        raise InputError("no rgb/view_K.png images", source=path)
+    views = a0_views(path)
     missing = {}
     if "intrinsics" not in config:
         missing["intrinsics"] = "camera intrinsics"
@@ -572,12 +593,6 @@ def read_a0(path: str | Path, config: dict | None = None, sources: dict | None =
     camera = PinholeCamera.from_dict(config["intrinsics"], sources.get("intrinsics"))
     cam2ee = hand_eye_from_dict(config, sources.get("cam2ee", sources.get("ee2cam")))
     plane = Plane.from_dict(config["table_plane"], sources.get("table_plane"))
-    views = []
-    for k in ks:
-        if k >= len(poses):
-            raise InputError(f"view {k} has no pose row (pose.npy has {len(poses)} rows)", source=pose_file)
-        T = matrix_from_xyzabc(_check_pose(poses[k].tolist(), pose_file, f"row {k}"), pose_file, f"row {k}")
-        views.append(View(k, poses[k].copy(), T, path / "rgb" / f"view_{k}.png"))
     classes = (check_classes(config["classes"], sources.get("classes")) if config.get("classes") is not None
                else [f"C{i:02d}" for i in range(18)])
     preds = config.get("predictions")
@@ -585,6 +600,40 @@ def read_a0(path: str | Path, config: dict | None = None, sources: dict | None =
         string(preds, sources.get("predictions"), "predictions")
     return Capture(path, camera, cam2ee, classes, views, plane,
                    Path(preds) if preds else None, {}, 1.0, path, path.name)
+
+
+def a0_views(path: str | Path) -> list:
+    """The views of the authors' A0 layout: ``rgb/view_K.png`` with row K of ``pose/pose.npy``.
+
+    Parameters
+    ----------
+    path : str or Path
+        The A0 folder.
+
+    Returns
+    -------
+    list of View
+        Ordered by K.
+
+    Raises
+    ------
+    InputError
+        No images, or a view without a valid pose row.
+    """
+    path = Path(path)
+    pose_file = path / "pose" / "pose.npy"
+    poses = read_pose_array(pose_file)
+    ks = sorted(int(p.stem.split("_")[1]) for p in (path / "rgb").glob("view_*.png")
+                if p.stem.split("_")[1].isdigit())
+    if not ks:
+        raise InputError("no rgb/view_K.png images", source=path)
+    views = []
+    for k in ks:
+        if k >= len(poses):
+            raise InputError(f"view {k} has no pose row (pose.npy has {len(poses)} rows)", source=pose_file)
+        T = matrix_from_xyzabc(_check_pose(poses[k].tolist(), pose_file, f"row {k}"), pose_file, f"row {k}")
+        views.append(View(k, poses[k].copy(), T, path / "rgb" / f"view_{k}.png"))
+    return views
 
 
 def open_capture(path: str | Path, settings: dict | None = None, sources: dict | None = None,
@@ -655,6 +704,9 @@ def predictions_by_view(cap: Capture) -> dict:
     if cap.predictions is None:
         raise InputError("capture has no predictions: run a detector on its views or give a COCO results file",
                          source=cap.source, field="predictions")
+    if not cap.classes:
+        raise InputError("capture has no class list: 'table detect' gives it the detector's", source=cap.source,
+                         field="classes")
     recs = read_results(cap.predictions, cap.category_ids(), cap.view_ids)
     out = {vid: [] for vid in cap.view_ids}
     for r in recs:

@@ -60,7 +60,8 @@ def detect_capture(cap_path, det, stamp: str, out_name: str = "predictions.json"
     Raises
     ------
     InputError
-        An invalid capture, classes other than the model's, a view without an image, or an image
+        An invalid capture, classes other than the model's (a capture without classes takes the
+        model's), a view without an image, or an image
         of another size than the intrinsics.
     """
     cap = read_capture(cap_path)
@@ -74,6 +75,9 @@ def detect_capture(cap_path, det, stamp: str, out_name: str = "predictions.json"
     if (not force and raw.get("predicted_by") == stamp and cap.predictions is not None
             and cap.predictions.resolve() == out_path.resolve() and out_path.is_file()):
         return {"capture": cap.name, "skipped": True}
+    if not cap.classes:  # a capture from 'table selfcal': it takes the model's class list
+        cap.classes = list(det.class_names)
+        raw["classes"] = cap.classes
     if list(cap.classes) != list(det.class_names):
         raise InputError(f"the capture's classes {cap.classes[:3]}... are not the model's "
                          f"{det.class_names[:3]}... (same names, same order)", cap.source, "classes")

@@ -152,6 +152,17 @@ class _Model:
         cc = self.ee2base[:, :3, :3] @ t + self.ee2base[:, :3, 3]  # camera centres in base (V, 3)
         return R, t, n, g[8], K, Rc, cc
 
+    def bounds(self, n_extra: int = 0):
+        """Bounds of the globals (and ``n_extra`` free unknowns after them): the focal scale within
+        [0.5, 2] and the principal point inside the image, which also rules out the mirror solution
+        of a negative focal length."""
+        lo, hi = np.full(self.n_globals + n_extra, -np.inf), np.full(self.n_globals + n_extra, np.inf)
+        if self.refine:
+            c = self.camera
+            lo[9:12] = 0.5, 0.0, 0.0
+            hi[9:12] = 2.0, c.width - 1.0, c.height - 1.0
+        return lo, hi
+
     def start(self, R, t, d) -> np.ndarray:
         self.R0 = R
         g = np.zeros(self.n_globals)
@@ -159,6 +170,13 @@ class _Model:
         if self.refine:
             g[9:12] = 1.0, self.camera.cx, self.camera.cy
         return g
+
+
+def _inside(x, lo, hi):
+    """``x`` moved strictly inside finite bounds (least_squares starts inside them)."""
+    fin = np.isfinite(lo) & np.isfinite(hi)
+    eps = 1e-6 * np.where(fin, hi - lo, 0.0)
+    return np.where(fin, np.clip(x, np.where(fin, lo, 0) + eps, np.where(fin, hi, 0) - eps), x)
 
 
 def _tangents(n):
@@ -233,7 +251,9 @@ def _transfer_residuals(g, model: _Model, va, xa, vb, xb):
 
 def _fit_transfer(model: _Model, g0, pairs, max_nfev):
     va, xa, vb, xb = pairs
-    res = least_squares(_transfer_residuals, g0, args=(model, va, xa, vb, xb), loss="soft_l1",
+    lo, hi = model.bounds()
+    g0 = _inside(g0, lo, hi)
+    res = least_squares(_transfer_residuals, g0, args=(model, va, xa, vb, xb), loss="soft_l1", bounds=(lo, hi),
                         f_scale=F_SCALE_PX, x_scale="jac", max_nfev=max_nfev, method="trf")
     return res.x, float(res.cost)
 
@@ -318,7 +338,10 @@ def _bundle_adjust(model: _Model, g, ti, vi, xy, n_tracks, loss="soft_l1"):
     A[:, :k] = 1
     A[rows, k + 2 * np.repeat(ti, 2)] = 1
     A[rows, k + 2 * np.repeat(ti, 2) + 1] = 1
+    lo, hi = model.bounds(len(x0) - k)
+    x0 = _inside(x0, lo, hi)
     res = least_squares(_ba_residuals, x0, args=(model, ti, vi, xy), jac_sparsity=A.tocsr(), loss=loss,
+                        bounds=(lo, hi),
                         f_scale=F_SCALE_PX, x_scale="jac", method="trf", tr_solver="lsmr", max_nfev=100,
                         xtol=1e-10, ftol=1e-10)
     return res
