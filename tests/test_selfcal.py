@@ -79,3 +79,127 @@ def test_fewer_than_three_views_are_refused():
     with pytest.raises(InputError, match="at least 3 views") as e:
         check_rotations(_poses([(0, 0, 0), (10, 5, 0)]))
     assert e.value.field == "views"
+
+
+# --- overlays: the map projected back into the views ---------------------------------------------------------
+
+
+def test_a_lifted_polygon_projected_back_lands_on_its_mask(rendered):
+    """Lift the minimal rectangle of a true instrument mask onto the plane, project it back: the same
+    pixels; and the true footprint rectangle of the simulator, projected, covers the rendered mask."""
+    import json
+
+    import cv2
+
+    from surgvision.geometry.plane import Plane
+    from surgvision.io.coco import decode_mask
+    from surgvision.io.geojson import read_instruments
+    from surgvision.mapping.locmap import lift_pixels, mask_rectangle
+    from surgvision.mapping.overlays import project_polygon
+
+    cap = rendered
+    plane = Plane.horizontal(350.0)  # sim.scene.Rig.default()'s table
+    coco = json.loads((cap.root / "gt_views_coco.json").read_text())
+    view = cap.views[3]
+    anns = [a for a in coco["annotations"] if a["image_id"] == view.id]
+    mask = decode_mask(anns[0]["segmentation"]).astype(bool)
+    rect = mask_rectangle(mask)
+    pts, how = lift_pixels(rect, cap.camera, view.ee2base, cap.cam2ee, plane)
+    assert (how == "plane").all()
+    back = project_polygon(plane.to_2d(pts), plane, cap.camera, view.ee2base, cap.cam2ee)
+    np.testing.assert_allclose(back, rect, atol=1e-6)
+    # independent of the lifting: the simulator's own footprint rectangles (plane, mm) seen in the view
+    classes, polys = read_instruments(cap.ground_truth["location_map"], cap.classes)
+    for a in anns:
+        m = decode_mask(a["segmentation"]).astype(bool)
+        k = classes.index(a["category_id"] - 1)
+        px = project_polygon(polys[k], plane, cap.camera, view.ee2base, cap.cam2ee)
+        drawn = np.zeros(m.shape, np.uint8)
+        cv2.fillPoly(drawn, [np.round(px).astype(np.int32)], 1)
+        inside = (drawn.astype(bool) & m).sum() / m.sum()
+        assert inside > 0.97, (a["category_id"], inside)
+
+
+# --- the verb: a calibrated capture folder, and bad input as one line naming the field -------------------------
+
+
+def _variant(rendered, tmp_path, views=None, edit=None):
+    """A capture.json in its own folder that references the rendered capture's images."""
+    import json
+
+    d = json.loads(rendered.source.read_text())
+    d["images_root"] = str(rendered.root)
+    d["views"] = [{k: v[k] for k in ("id", "pose", "image")} for v in d["views"]][:views]
+    d.pop("ground_truth", None)
+    if edit:
+        edit(d)
+    folder = tmp_path / "variant"
+    folder.mkdir()
+    (folder / "capture.json").write_text(json.dumps(d))
+    return folder
+
+
+def test_selfcal_writes_a_capture_that_table_map_reads(rendered, tmp_path, capsys):
+    import json
+
+    from surgvision.cli import main
+
+    src = _variant(rendered, tmp_path, views=8)
+    out = tmp_path / "cal"
+    assert main(["table", "selfcal", str(src), "--out", str(out), "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    cap = read_capture(out)
+    D = invert(rendered.cam2ee) @ cap.cam2ee
+    assert np.linalg.norm(D[:3, 3]) < 3.0 and abs(cap.table_plane.offset - 350.0) < 1.5
+    assert [v.image.resolve() for v in cap.views] == [v.image.resolve() for v in rendered.views[:8]]  # referenced
+    assert not (out / "rgb").exists()
+    doc = json.loads((out / "capture.json").read_text())
+    assert doc["selfcal"]["residual_px"] == s["residual_px"] and set(doc["selfcal"]["std"]) >= {
+        "cam2ee_translation_mm", "cam2ee_rotation_deg", "plane_normal_deg", "plane_offset_mm"}
+
+
+def _same_pose(d):
+    """Every view keeps its position but takes the home view's orientation: pure translations."""
+    for v in d["views"]:
+        v["pose"] = v["pose"][:3] + d["views"][0]["pose"][3:]
+
+
+@pytest.mark.parametrize("views, edit, args, field", [
+    (2, None, [], "views"),
+    (6, _same_pose, [], "views[].pose"),
+    (6, None, ["--intrinsics-guess=-614,614,317,249"], "--intrinsics-guess"),
+    (6, None, ["--intrinsics-guess", "614,614,700,249"], "--intrinsics-guess"),
+    (6, None, ["--intrinsics-guess", "614,614,317"], "--intrinsics-guess"),
+])
+def test_bad_input_is_one_line_naming_the_field(rendered, tmp_path, capsys, views, edit, args, field):
+    from surgvision.cli import main
+
+    src = _variant(rendered, tmp_path, views, edit)
+    assert main(["table", "selfcal", str(src), "--out", str(tmp_path / "o"), *args]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and err.startswith("surgvision: error: ") and f"{field}:" in err, err
+    assert not (tmp_path / "o" / "capture.json").exists()
+
+
+def test_images_of_different_sizes_are_refused(rendered, tmp_path, capsys):
+    import json
+    import shutil
+
+    import cv2
+
+    from surgvision.cli import main
+
+    def own_images(d):  # this capture holds copies of its images, one of them smaller
+        d.pop("images_root")
+        for v in d["views"]:
+            (tmp_path / "variant" / "rgb").mkdir(parents=True, exist_ok=True)
+            shutil.copy(rendered.root / v["image"], tmp_path / "variant" / v["image"])
+
+    src = _variant(rendered, tmp_path, 6)
+    d = json.loads((src / "capture.json").read_text())
+    own_images(d)
+    (src / "capture.json").write_text(json.dumps(d))
+    cv2.imwrite(str(src / d["views"][2]["image"]), np.zeros((240, 320, 3), np.uint8))
+    assert main(["table", "selfcal", str(src), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "views[2].image" in err and "320x240" in err and err.count("\n") == 0, err

@@ -86,7 +86,7 @@ def cmd_map(args) -> int:
     out = Path(args.out) if args.out else Path("surgvision-runs") / "map" / cap.name
     [soft] = voting_rules(args).values()
     summary = map_job(cap, out, args.match_iou, args.radius, not args.no_plot, args.gt, args.eval_iou,
-                      not args.conflict_first, soft)
+                      not args.conflict_first, soft, args.overlays)
     if args.json:
         print(json.dumps(summary))
         return 0
@@ -97,7 +97,11 @@ def cmd_map(args) -> int:
         print(f"against ground truth: {e['correct']} correct, {e['errors']} errors "
               f"(misclassification {e['misclassification']}, omission {e['omission']}, "
               f"false detection {e['false_detection']}, redundancy {e['redundancy']}); MNVC {summary['mnvc']}")
-    print(f"wrote {out / 'location_map.geojson'}")
+    iou = summary["cross_view_iou"]
+    print(f"{summary['candidates']} candidates; median cross-view IoU of one instrument's lifted polygons "
+          f"{'n/a' if iou is None else f'{iou:.2f}'}")
+    print(f"wrote {out / 'location_map.geojson'}" + (f" and {summary['overlays']} overlays in {out / 'overlays'}"
+                                                      if args.overlays else ""))
     return 0
 
 
@@ -337,6 +341,9 @@ def register(sub) -> None:
     m.add_argument("--config", help="JSON with any of intrinsics, cam2ee/ee2cam, table_plane, classes (A0 layout)")
     m.add_argument("--gt", help="ground truth (GeoJSON location map or COCO of the home view)")
     m.add_argument("--no-plot", action="store_true", help="skip the PNG")
+    m.add_argument("--overlays", action="store_true",
+                   help="also write overlays/view_K.png: each view's predictions beside the final map projected "
+                        "back into it (with classes)")
     m.add_argument("--json", action="store_true", help="print a JSON summary")
     common_map(m)
     m.set_defaults(func=cmd_map)

@@ -4,24 +4,28 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from surgvision.batch import InProcess, TaskFailure
 from surgvision.errors import InputError
-from surgvision.io.atomic import write_json
+from surgvision.io.atomic import atomic_path, write_json
 from surgvision.io.geojson import location_map_geojson, write_geojson
+from surgvision.io.images import read_rgb
 from surgvision.log import logger
-from surgvision.mapping.capture import find_captures, read_capture
+from surgvision.mapping.capture import find_captures, predictions_by_view, read_capture
 from surgvision.mapping.convergence import mnvc
 from surgvision.mapping.evaluate import evaluate_run, match_errors, summarize
 from surgvision.mapping.groundtruth import ground_truth
-from surgvision.mapping.pipeline import lift_capture, map_capture, vote_incrementally
+from surgvision.mapping.overlays import cross_view_iou, overlay_view, project_polygon
+from surgvision.mapping.pipeline import decode_view_predictions, lift_capture, map_capture, vote_incrementally
 from surgvision.mapping.plot import plot_location_map
 from surgvision.mapping.soft_voting import SoftVoting
 
 
 def map_job(capture, out: Path, match_iou: float = 0.3, radius: int = 4, plot: bool = True,
-            gt_path=None, eval_iou: float = 0.3, assign_first: bool = True, soft: SoftVoting | None = None) -> dict:
+            gt_path=None, eval_iou: float = 0.3, assign_first: bool = True, soft: SoftVoting | None = None,
+            overlays: bool = False) -> dict:
     """Map one capture; write ``location_map.geojson``, ``views.json``, ``config.json`` and a plot.
 
     The ``table map`` verb: :func:`~surgvision.mapping.pipeline.map_capture` over all views, and,
@@ -47,12 +51,17 @@ def map_job(capture, out: Path, match_iou: float = 0.3, radius: int = 4, plot: b
         Tie order of :func:`~surgvision.mapping.voting.assign_classes`.
     soft : SoftVoting, optional
         Soft voting instead of the paper's class steps (:mod:`surgvision.mapping.soft_voting`).
+    overlays : bool
+        Also write ``overlays/view_K.png``: each view's predictions beside the final map projected
+        into it (:func:`~surgvision.mapping.overlays.overlay_view`).
 
     Returns
     -------
     dict
         Summary: ``capture``, ``views``, ``instruments``, ``unassigned``, ``rejected``,
-        ``conflicts`` (class names), and with ground truth ``errors``
+        ``conflicts`` (class names), ``cross_view_iou`` (median IoU of one instrument's lifted
+        polygons in different views, :func:`~surgvision.mapping.overlays.cross_view_iou`), and
+        with ground truth ``errors``
         (:meth:`~surgvision.mapping.evaluate.ErrorReport.counts`) and ``mnvc``.
 
     Raises
@@ -81,7 +90,10 @@ def map_job(capture, out: Path, match_iou: float = 0.3, radius: int = 4, plot: b
                                      "table_plane": cap.plane().to_dict()})
     summary = {"capture": cap.name, "views": len(cap.views), "instruments": len(final.assigned),
                "unassigned": sum(c.class_id is None for c in final.candidates),
-               "rejected": len(run.rejected()), "conflicts": [cap.classes[k] for k in final.conflicts]}
+               "rejected": len(run.rejected()), "conflicts": [cap.classes[k] for k in final.conflicts],
+               "candidates": len(final.candidates), "cross_view_iou": cross_view_iou(final)["median"]}
+    if overlays:
+        summary["overlays"] = write_overlays(run, out / "overlays")
     report = None
     if gt is not None:
         cls, polys = final.instruments()
@@ -92,6 +104,24 @@ def map_job(capture, out: Path, match_iou: float = 0.3, radius: int = 4, plot: b
         plot_location_map(out / "location_map.png", final, cap.classes, *(gt or (None, None)), report,
                           title=f"{cap.name}: multi-view voting, {final.n_views} views")
     return summary
+
+
+def write_overlays(run, folder: Path) -> int:
+    """``folder/view_K.png`` for every view of a mapping run: its predictions beside the final map
+    projected into it; returns the number written."""
+    cap, final = run.capture, run.final
+    preds = predictions_by_view(cap)
+    cls, polys = final.instruments()
+    plane = cap.plane()
+    for v in cap.views:
+        if v.image is None:
+            continue
+        masks, mcls, _, _ = decode_view_predictions(cap, preds[v.id])
+        px = [project_polygon(p, plane, cap.camera, v.ee2base, cap.cam2ee) for p in polys]
+        img = overlay_view(read_rgb(v.image), masks, mcls, px, cls, cap.classes, f"view {v.id}: predictions")
+        with atomic_path(Path(folder) / f"view_{v.id}.png") as tmp:
+            cv2.imwrite(str(tmp), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+    return len(cap.views)
 
 
 def _voting_meta(soft: SoftVoting | None) -> dict:
