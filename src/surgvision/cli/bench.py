@@ -21,6 +21,8 @@ BENCHES = (
      "batch", "run_batch_bench"),
     ("perview", "per-view instrument detector: prediction per 640x480 view and training time", 3,
      "fewer views and photos, no real data (smoke test)", "perview", "run_perview_bench"),
+    ("selfcal", "calibration from the scene (15 views) vs board hand-eye calibration; errors against the truth", 10,
+     "2 seeds of 8 views (smoke test)", "selfcal", "run_selfcal_bench"),
     ("serve", "map service on loopback: views/s and p50/p99 latency per view (--repeats: units of 150 views)", 3,
      "two captures, 32 views per case (smoke test)", "serve", "run_serve_bench"),
 )

@@ -329,7 +329,7 @@ def _init_tracks(g, model: _Model, ti, vi, xy, n_tracks):
     return (s / np.maximum(cnt, 1)[:, None]).ravel()
 
 
-def _bundle_adjust(model: _Model, g, ti, vi, xy, n_tracks, loss="soft_l1"):
+def _bundle_adjust(model: _Model, g, ti, vi, xy, n_tracks, loss="soft_l1", f_scale=F_SCALE_PX):
     k = model.n_globals
     x0 = np.r_[g, _init_tracks(g, model, ti, vi, xy, n_tracks)]
     m = 2 * len(ti)
@@ -341,8 +341,7 @@ def _bundle_adjust(model: _Model, g, ti, vi, xy, n_tracks, loss="soft_l1"):
     lo, hi = model.bounds(len(x0) - k)
     x0 = _inside(x0, lo, hi)
     res = least_squares(_ba_residuals, x0, args=(model, ti, vi, xy), jac_sparsity=A.tocsr(), loss=loss,
-                        bounds=(lo, hi),
-                        f_scale=F_SCALE_PX, x_scale="jac", method="trf", tr_solver="lsmr", max_nfev=100,
+                        bounds=(lo, hi), f_scale=f_scale, x_scale="jac", method="trf", tr_solver="lsmr", max_nfev=100,
                         xtol=1e-10, ftol=1e-10)
     return res
 
@@ -439,17 +438,19 @@ def self_calibrate(features: list, ee2base, camera: PinholeCamera, refine_intrin
         ti, vi, xy = _observations(tracks, features)
         res = _bundle_adjust(model, g, ti, vi, xy, len(tracks))
         g = res.x[:model.n_globals]
-    # step 4: drop outliers, refit
-    r = np.linalg.norm(res.fun.reshape(-1, 2), axis=1)
-    sigma = 1.4826 * np.median(r)
-    keep = r < max(3.0 * sigma, 1.0)
-    kept_tracks = np.bincount(ti[keep], minlength=len(tracks)) >= 2
-    keep &= kept_tracks[ti]
-    remap = np.cumsum(kept_tracks) - 1
+    # step 4: drop observations beyond 3 robust sigmas and refit, twice (each refit sharpens sigma)
     n_obs_all = len(ti)
-    ti, vi, xy = remap[ti[keep]], vi[keep], xy[keep]
-    n_tracks = int(kept_tracks.sum())
-    res = _bundle_adjust(model, g, ti, vi, xy, n_tracks)
+    n_tracks = len(tracks)
+    for _ in range(2):
+        r = np.linalg.norm(res.fun.reshape(-1, 2), axis=1)
+        sigma = 1.4826 * float(np.median(r))
+        keep = r < max(3.0 * sigma, 1.0)
+        kept_tracks = np.bincount(ti[keep], minlength=n_tracks) >= 2
+        keep &= kept_tracks[ti]
+        remap = np.cumsum(kept_tracks) - 1
+        ti, vi, xy = remap[ti[keep]], vi[keep], xy[keep]
+        n_tracks = int(kept_tracks.sum())
+        res = _bundle_adjust(model, res.x[:model.n_globals], ti, vi, xy, n_tracks, f_scale=max(sigma, 0.5))
     k = model.n_globals
     g = res.x[:k]
     r = np.linalg.norm(res.fun.reshape(-1, 2), axis=1)
@@ -473,7 +474,8 @@ def self_calibrate(features: list, ee2base, camera: PinholeCamera, refine_intrin
              "tracks": n_tracks, "observations": int(len(ti)), "observations_matched": int(n_obs_all),
              "inlier_fraction": float(len(ti) / max(n_obs_all, 1)), "starts": n_starts,
              "robust_sigma_px": float(sigma), "rms_px": float(np.sqrt(np.mean(r ** 2))),
-             "median_track_views": float(np.median(np.bincount(ti)))}
+             "median_track_views": float(np.median(np.bincount(ti))), "ba_evaluations": int(res.nfev),
+             "ba_status": int(res.status)}
     if max(std["cam2ee_translation_mm"]) > 50 or max(std["cam2ee_rotation_deg"]) > 5:
         logger.warning("self-calibration is poorly constrained (std %s mm, %s deg)",
                        np.round(std["cam2ee_translation_mm"], 1), np.round(std["cam2ee_rotation_deg"], 2))
