@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from surgvision.data import dataset
 from surgvision.errors import InputError
 from surgvision.geometry.camera import PinholeCamera
 from surgvision.geometry.matching import detect_features
@@ -203,3 +204,40 @@ def test_images_of_different_sizes_are_refused(rendered, tmp_path, capsys):
     assert main(["table", "selfcal", str(src), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip()
     assert "views[2].image" in err and "320x240" in err and err.count("\n") == 0, err
+
+
+# --- the real A0 capture, end to end ----------------------------------------------------------------------------
+
+A0 = dataset("rsn-mvvs-A0")
+SINGLES = dataset("rsn-instruments-2022")
+
+
+@pytest.mark.skipif(A0 is None or SINGLES is None,
+                    reason="real data rsn-mvvs-A0 and rsn-instruments-2022 not found (set SURGVISION_DATA)")
+def test_a0_selfcal_detect_map_overlays(tmp_path, capsys):
+    """A0 has no intrinsics and no hand-eye. Started 5 % off the public D435 focal length (614 px),
+    the self-calibration must come back to it (an independent check of the estimate) with a small
+    residual; the calibrated capture then goes through detect, map and overlays. The detector is
+    trained on half the singles photos to keep the test short, so the map bounds are loose."""
+    import json
+
+    from surgvision.cli import main
+
+    cal = tmp_path / "a0cal"
+    assert main(["table", "selfcal", str(A0), "--intrinsics-guess", "583,583,317,249", "--out", str(cal),
+                 "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["residual_px"] <= 2.0 and s["stats"]["tracks"] >= 200
+    assert abs(s["intrinsics"]["fx"] - 614.0) < 0.02 * 614.0
+    assert max(s["std"]["cam2ee_translation_mm"]) < 5.0
+    model = tmp_path / "det"
+    assert main(["table", "train", "--data", str(SINGLES / "singles"), "--photos", "1-6", "--out", str(model)]) == 0
+    assert main(["table", "detect", str(cal), "--model", str(model)]) == 0
+    assert read_capture(cal).classes  # the model's classes, written by detect
+    assert main(["table", "map", str(cal), "--out", str(tmp_path / "map"), "--overlays", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["instruments"] >= 10 and summary["cross_view_iou"] >= 0.4
+    geo = json.loads((tmp_path / "map" / "location_map.geojson").read_text())
+    named = [f["properties"]["class"] for f in geo["features"] if f["properties"]["kind"] == "instrument"]
+    assert len(named) == len(set(named))
+    assert len(list((tmp_path / "map" / "overlays").glob("view_*.png"))) == 14

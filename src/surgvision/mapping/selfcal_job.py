@@ -37,7 +37,8 @@ def check_guess(guess, width: int, height: int, fld: str = "intrinsics_guess") -
 
     Returns
     -------
-    PinholeCamera
+    camera : PinholeCamera
+        The guess, for images of ``width x height``.
 
     Raises
     ------
