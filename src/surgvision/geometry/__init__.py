@@ -15,6 +15,7 @@ from surgvision.geometry.handeye import (
                                          hand_eye_residual,
                                          read_poses,
 )
+from surgvision.geometry.matching import Features, build_tracks, detect_features, guided_match, match_pair
 from surgvision.geometry.plane import Plane, fit_plane_ransac
 from surgvision.geometry.polygons import areas, bboxes, orient_ccw, pairwise_iou, quad_stats
 from surgvision.geometry.poses import (
@@ -31,8 +32,9 @@ from surgvision.geometry.poses import (
 from surgvision.geometry.rays import frame_box, ray_exit
 from surgvision.geometry.viewpoints import PoseSampler, plan_to_dict
 
-__all__ = ["Board", "HandEyeResult", "PinholeCamera", "Plane", "PoseSampler", "areas", "bboxes", "board_pose",
-           "calibrate_from_images", "calibrate_hand_eye", "check_cloud", "check_rotation", "check_transform",
-           "detect_board", "fit_plane_ransac", "frame_box", "hand_eye_residual", "invert", "lookup_points",
-           "matrix_from_xyzabc", "orient_ccw", "pairwise_iou", "plan_to_dict", "quad_stats", "ray_exit", "read_pose_array",
-           "read_poses", "rotation_angle", "transform_points", "valid_depth", "wrap_angle", "xyzabc_from_matrix"]
+__all__ = ["Board", "Features", "HandEyeResult", "PinholeCamera", "Plane", "PoseSampler", "areas", "bboxes",
+           "board_pose", "build_tracks", "calibrate_from_images", "calibrate_hand_eye", "check_cloud",
+           "check_rotation", "check_transform", "detect_board", "detect_features", "fit_plane_ransac", "frame_box",
+           "guided_match", "hand_eye_residual", "invert", "lookup_points", "match_pair", "matrix_from_xyzabc",
+           "orient_ccw", "pairwise_iou", "plan_to_dict", "quad_stats", "ray_exit", "read_pose_array", "read_poses",
+           "rotation_angle", "transform_points", "valid_depth", "wrap_angle", "xyzabc_from_matrix"]

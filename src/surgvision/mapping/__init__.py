@@ -5,7 +5,9 @@ location maps (:func:`view_map`, Eq. 1 and the projection onto the table plane) 
 (:class:`MultiViewMap`: matching, Eq. 2, the class steps 1-4) → convergence (:func:`mnvc`) →
 evaluation against ground truth (:func:`match_errors`, Table 1). :func:`map_capture` runs the
 chain on one capture; :func:`map_job`, :func:`evaluate_dataset` and :func:`sweep_dataset` are the
-``table map``, ``table evaluate`` and ``table sweep`` verbs with their files.
+``table map``, ``table evaluate`` and ``table sweep`` verbs with their files;
+:func:`self_calibrate` (``table selfcal``) finds the hand-eye, the table plane and the intrinsics from a
+capture's own views, and :func:`project_polygon` draws a map back into them (``table map --overlays``).
 
 Example::
 
@@ -17,6 +19,7 @@ Example::
 from surgvision.mapping.capture import (
                                         Capture,
                                         View,
+                                        a0_views,
                                         capture_to_dict,
                                         find_captures,
                                         hand_eye_from_dict,
@@ -44,6 +47,7 @@ from surgvision.mapping.jobs import (
                                         format_table,
                                         map_job,
                                         sweep_dataset,
+                                        write_overlays,
 )
 from surgvision.mapping.locmap import (
                                         ViewMap,
@@ -53,6 +57,7 @@ from surgvision.mapping.locmap import (
                                         rectangles_view_map,
                                         view_map,
 )
+from surgvision.mapping.overlays import cross_view_iou, overlay_view, project_polygon
 from surgvision.mapping.pipeline import (
                                         MappingRun,
                                         decode_view_predictions,
@@ -61,15 +66,18 @@ from surgvision.mapping.pipeline import (
                                         vote_incrementally,
 )
 from surgvision.mapping.plot import plot_location_map, plot_sweep
+from surgvision.mapping.selfcal import SelfCalResult, check_rotations, plane_homography, self_calibrate
+from surgvision.mapping.selfcal_job import check_guess, selfcal_job
 from surgvision.mapping.soft_voting import SoftVoting, assign_by_evidence
 from surgvision.mapping.voting import Candidate, FinalMap, MultiViewMap, assign_classes, fuse
 
-__all__ = ["ArrangementResult", "Candidate", "Capture", "ErrorReport", "FinalMap", "MappingRun",
-           "MultiViewMap", "SoftVoting", "View", "ViewMap", "assign_by_evidence", "assign_classes",
-           "capture_to_dict", "compare_votings", "decode_view_predictions", "detect_capture",
-           "detect_dataset", "evaluate_dataset", "evaluate_run", "extents_rectangle", "find_captures",
-           "format_comparison", "format_table", "fuse", "ground_truth", "hand_eye_from_dict", "iou_matrix",
-           "is_a0_layout", "lift_capture", "lift_pixels", "map_capture", "map_job", "mask_rectangle",
-           "match_errors", "mnvc", "open_capture", "plot_location_map", "plot_sweep", "predictions_by_view",
-           "read_a0", "read_capture", "rectangles_view_map", "same_classes", "summarize", "sweep_dataset",
-           "view_map", "vote_incrementally"]
+__all__ = ["ArrangementResult", "Candidate", "Capture", "ErrorReport", "FinalMap", "MappingRun", "MultiViewMap",
+           "SelfCalResult", "SoftVoting", "View", "ViewMap", "a0_views", "assign_by_evidence", "assign_classes",
+           "capture_to_dict", "check_guess", "check_rotations", "compare_votings", "cross_view_iou",
+           "decode_view_predictions", "detect_capture", "detect_dataset", "evaluate_dataset", "evaluate_run",
+           "extents_rectangle", "find_captures", "format_comparison", "format_table", "fuse", "ground_truth",
+           "hand_eye_from_dict", "iou_matrix", "is_a0_layout", "lift_capture", "lift_pixels", "map_capture",
+           "map_job", "mask_rectangle", "match_errors", "mnvc", "open_capture", "overlay_view", "plane_homography",
+           "plot_location_map", "plot_sweep", "predictions_by_view", "project_polygon", "read_a0", "read_capture",
+           "rectangles_view_map", "same_classes", "self_calibrate", "selfcal_job", "summarize", "sweep_dataset",
+           "view_map", "vote_incrementally", "write_overlays"]
