@@ -9,7 +9,15 @@ import pytest
 from surgvision.cli import main
 from surgvision.errors import InputError
 from surgvision.mapping.locmap import ViewMap
-from surgvision.mapping.soft_voting import SoftVoting, assign_by_evidence, label_distribution, likelihood_from_confusion
+import shapely
+
+from surgvision.mapping.soft_voting import (
+    SoftVoting,
+    assign_by_evidence,
+    label_distribution,
+    likelihood_from_confusion,
+    misses,
+)
 from surgvision.mapping.voting import fuse
 
 
@@ -96,6 +104,31 @@ def test_weak_evidence_stays_unassigned():
     assert fuse(one, 2, soft=SoftVoting(min_evidence=0.1)).candidates[0].class_id == 0
 
 
+@pytest.mark.parametrize("seed", range(5))
+def test_misses_count_views_that_saw_a_candidate_and_had_none_of_it(seed):
+    # second method: shapely containment per (candidate, view) and the views of each candidate's members
+    rng = np.random.default_rng(seed)
+    C, N, V = 12, 40, 6
+    centres = rng.uniform(0, 300, (C, 2))
+    polys = np.stack([c + rng.uniform(-20, 20, (4, 2)) for c in centres])
+    polys = np.stack([np.asarray(shapely.convex_hull(shapely.multipoints(p)).exterior.coords)[:4] for p in polys])
+    member_candidate, member_view = rng.integers(0, C, N), rng.integers(1, V + 1, N)
+    footprints = []
+    for vid in range(1, V + 1):
+        x0, y0 = rng.uniform(-50, 150, 2)
+        fp = np.array([[x0, y0], [x0 + 250, y0], [x0 + 250, y0 + 250], [x0, y0 + 250]])
+        footprints.append((vid, None if vid == 3 else fp))
+    footprints.append((2, footprints[1][1]))  # a view id twice: both footprints count
+    want = np.zeros(C, int)
+    for c in range(C):
+        members = set(member_view[member_candidate == c].tolist())
+        for vid, fp in footprints:
+            if fp is not None and vid not in members and shapely.Polygon(fp).covers(shapely.Polygon(polys[c])):
+                want[c] += 1
+    assert want.any() and not want.all()
+    np.testing.assert_array_equal(misses(polys, member_candidate, member_view, footprints), want)
+
+
 def test_label_distribution_and_confusion_likelihood():
     d = label_distribution([2, 0], [0.7, 1.0], 3)
     np.testing.assert_allclose(d, [[0.15, 0.15, 0.7], [1.0, 0.0, 0.0]])
@@ -126,7 +159,7 @@ def test_simulated_predictions_carry_class_scores_and_both_votings_map_them(capt
 @pytest.mark.parametrize("value, message", [
     ([0.5, 0.5], "one probability per category"),
     ([-0.1] + [1.1 / 17] * 17, "must not be negative"),
-    (["NaN"] * 18, "finite numbers"),
+    (["NaN"] * 18, "finite number"),
     ([0.5] * 18, "sum to 1"),
 ])
 def test_bad_class_scores_are_one_line_errors(capture, capsys, value, message):

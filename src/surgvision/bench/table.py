@@ -1,7 +1,8 @@
 """``surgvision bench table``: multi-view voting speed against a plain all-pairs shapely baseline.
 
 Cases: fusing a 15-view capture with 25 polygons per view (target 5 ms), adding the 15th view to a
-14-view map including the new final map (target 1 ms), and fusing 5 to 60 views (growth). Polygons
+14-view map including the new final map (target 1 ms), the same fuse with soft voting against the
+paper's voting in the same run (target: adds at most 1 ms), and fusing 5 to 60 views (growth). Polygons
 are drawn like real ones: 25 instruments, each seen in every view with a few mm of position noise,
 a few degrees of angle noise, 10 % truncated, 10 % misclassified and one false detection per view.
 """
@@ -17,7 +18,11 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from surgvision.mapping.locmap import ViewMap
+from surgvision.mapping.soft_voting import SoftVoting
 from surgvision.mapping.voting import MultiViewMap, assign_classes
+
+# soft voting may add at most this to the 15-view fuse (issue 18)
+SOFT_ADDED_TARGET_S = 0.001
 
 
 def synthetic_views(n_views: int, per_view: int = 25, n_classes: int = 25, seed: int = 0) -> list[ViewMap]:
@@ -41,7 +46,12 @@ def synthetic_views(n_views: int, per_view: int = 25, n_classes: int = 25, seed:
             k.append(cls[i] if rng.uniform() > 0.1 else rng.integers(n_classes))
         corners.append(_rect(rng.uniform([0, 0], [550, 570]), rng.uniform(40, 120), rng.uniform(8, 30), rng.uniform(0, np.pi)))
         k.append(rng.integers(n_classes))
-        views.append(ViewMap(v + 1, np.array(corners), np.array(k), rng.uniform(0.5, 1.0, per_view)))
+        sc = rng.uniform(0.5, 1.0, per_view)
+        # a class distribution per polygon as a detector gives it: the score on the label, the rest spread
+        dist = rng.dirichlet(np.ones(n_classes), per_view) * (1.0 - sc)[:, None]
+        dist[np.arange(per_view), k] += sc
+        footprint = np.array([[-200.0, -200.0], [800.0, -200.0], [800.0, 800.0], [-200.0, 800.0]])
+        views.append(ViewMap(v + 1, np.array(corners), np.array(k), sc, class_scores=dist, footprint=footprint))
     return views
 
 
@@ -90,8 +100,8 @@ def _fuse_shapely_allpairs(views, n_classes: int, match_iou: float = 0.3, assign
     return cands, finals, assignment
 
 
-def _fuse(views, n_classes):
-    m = MultiViewMap(n_classes)
+def _fuse(views, n_classes, soft=None):
+    m = MultiViewMap(n_classes, soft=soft)
     for v in views:
         m.add_view(v)
     return m.result()
@@ -105,6 +115,17 @@ def _median(fn, repeats: int, setup=None) -> float:
         fn(arg) if setup else fn()
         times.append(time.perf_counter() - t0)
     return float(np.median(times))
+
+
+def _paired_medians(fn_a, fn_b, repeats: int) -> tuple[float, float]:
+    """Medians of two functions timed alternately, so that a busy machine slows both alike."""
+    ta, tb = [], []
+    for _ in range(repeats):
+        for fn, ts in ((fn_a, ta), (fn_b, tb)):
+            t0 = time.perf_counter()
+            fn()
+            ts.append(time.perf_counter() - t0)
+    return float(np.median(ta)), float(np.median(tb))
 
 
 def _rss_mb() -> float:
@@ -123,6 +144,14 @@ def run_table_bench(repeats: int = 30, quick: bool = False) -> dict:
     t_ours = _median(lambda: _fuse(views15, n_classes), repeats)
     t_base = _median(lambda: _fuse_shapely_allpairs(views15, n_classes), base_repeats)
     cases.append(_case("fuse_15_views_25_polygons", t_ours, "shapely_all_pairs", t_base, 0.005, 375))
+
+    soft = SoftVoting()
+    _fuse(views15[:2], n_classes, soft)
+    t_paper, t_soft = _paired_medians(lambda: _fuse(views15, n_classes), lambda: _fuse(views15, n_classes, soft),
+                                      max(repeats, 30))  # a difference of two noisy figures: more repeats
+    c = _case("fuse_15_views_soft_voting", t_soft, "paper_voting", t_paper, None, 375)
+    c.update(added_s=t_soft - t_paper, target_added_s=SOFT_ADDED_TARGET_S)
+    cases.append(c)
 
     def setup():
         m = MultiViewMap(n_classes)
@@ -156,4 +185,6 @@ def format_case(c: dict) -> str:
     """One line of ``surgvision bench table``."""
     base = f"  baseline {c['baseline']} {1e3 * c['baseline_median_s']:.2f} ms, x{c['speedup']:.1f}" if c["baseline"] else ""
     tgt = f"  target {1e3 * c['target_s']:.1f} ms" if c["target_s"] else ""
+    if c.get("target_added_s") is not None:
+        tgt = f"  adds {1e3 * c['added_s']:.3f} ms (target {1e3 * c['target_added_s']:.1f} ms)"
     return f"{c['case']:<34} {1e3 * c['median_s']:8.3f} ms{tgt}{base}"

@@ -221,33 +221,41 @@ def log_evidence(distributions) -> np.ndarray:
     return np.log(D.shape[1] * np.clip(D, EPS, 1.0))
 
 
-def misses(polygons, members_views, footprints) -> np.ndarray:
+def misses(polygons, member_candidate, member_view, footprints) -> np.ndarray:
     """Per candidate, the views that saw its whole polygon and have no member polygon of it (step 2).
 
     Parameters
     ----------
     polygons : (C, 4, 2) array_like
         Each candidate's final polygon (plane 2D frame, mm).
-    members_views : list of set of int
-        Per candidate, the ids of the views its members come from.
+    member_candidate, member_view : (N,) int array_like
+        Per polygon of the map, its candidate (``0 .. C-1``) and the id of its view.
     footprints : list of (int, (4, 2) ndarray or None)
-        ``(view id, footprint)`` of every view added (:func:`~surgvision.mapping.locmap.view_footprint`).
+        ``(view id, footprint)`` of every view added (:func:`~surgvision.mapping.locmap.view_footprint`),
+        counter-clockwise.
 
     Returns
     -------
     (C,) int64 ndarray
     """
     P = np.asarray(polygons, float).reshape(-1, 4, 2)
-    out = np.zeros(len(P), np.int64)
-    for vid, fp in footprints:
-        if fp is None:
-            continue
-        edge = np.roll(fp, -1, axis=0) - fp                       # (4, 2), counter-clockwise
-        rel = P[:, :, None, :] - fp[None, None]                   # (C, 4 corners, 4 edges, 2)
-        cross = edge[None, None, :, 0] * rel[..., 1] - edge[None, None, :, 1] * rel[..., 0]
-        inside = (cross >= 0).all(axis=(1, 2))
-        out += inside & np.array([vid not in mv for mv in members_views], bool)
-    return out
+    fps = [(vid, fp) for vid, fp in footprints if fp is not None]
+    if not fps or not len(P):
+        return np.zeros(len(P), np.int64)
+    ids = np.array([vid for vid, _ in fps], np.int64)
+    F = np.stack([np.asarray(fp, float) for _, fp in fps])        # (V, 4, 2)
+    edge = np.roll(F, -1, axis=1) - F                               # (V, 4 edges, 2)
+    rel = P[:, None, :, None, :] - F[None, :, None, :, :]           # (C, V, 4 corners, 4 edges, 2)
+    cross = edge[None, :, None, :, 0] * rel[..., 1] - edge[None, :, None, :, 1] * rel[..., 0]
+    inside = (cross >= 0).all(axis=(2, 3))                          # (C, V)
+    uniq, col_of_fp = np.unique(ids, return_inverse=True)
+    mv = np.asarray(member_view, np.int64)
+    ucol = np.clip(np.searchsorted(uniq, mv), 0, len(uniq) - 1)
+    hit = uniq[ucol] == mv                                          # members from views with a footprint
+    seen = np.zeros(len(P) * len(uniq), bool)
+    seen[np.asarray(member_candidate, np.int64)[hit] * len(uniq) + ucol[hit]] = True
+    seen = seen.reshape(len(P), len(uniq))[:, col_of_fp]            # (C, V)
+    return (inside & ~seen).sum(axis=1).astype(np.int64)
 
 
 def assign_by_evidence(evidence, min_evidence: float = MIN_EVIDENCE) -> np.ndarray:

@@ -240,6 +240,7 @@ class MultiViewMap:
         self.soft = soft
         self._evidence: list[np.ndarray] = []  # soft voting: (n, K) per added view
         self._footprints: list = []  # soft voting: (view id, footprint or None) per added view
+        self._pending: list = []  # soft voting: (class ids, scores, class scores) of views not yet in _evidence
         self.n_classes = int(n_classes)
         self.match_iou = float(match_iou)
         self.assign_first = bool(assign_first)
@@ -282,8 +283,9 @@ class MultiViewMap:
         if n == 0:
             return
         if self.soft is not None:
-            self._evidence.append(log_evidence(self.soft.distributions(view.class_ids, view.scores, view.class_scores,
-                                                                       self.n_classes)))
+            # the evidence is computed in result(), for all views added since in one call
+            given = view.class_scores if view.class_scores is not None else np.full((n, self.n_classes), np.nan)
+            self._pending.append((view.class_ids, view.scores, given))
         a, b = quad_stats(P)
         edges_i, edges_j, edges_v = [], [], []
         if n0:
@@ -352,15 +354,17 @@ class MultiViewMap:
         if self.soft is None:
             assignment, conflicts = assign_classes(V, S, self.assign_first)
         else:
+            if self._pending:
+                cls, sc, given = (np.concatenate(x) for x in zip(*self._pending))
+                self._evidence.append(log_evidence(self.soft.distributions(cls, sc, given, self.n_classes)))
+                self._pending = []
             if len(self._evidence) > 1:
                 self._evidence = [np.concatenate(self._evidence)]
-            evidence = np.zeros((C, self.n_classes))
-            np.add.at(evidence, comp, self._evidence[0])
+            member_of = np.zeros((C, N))
+            member_of[comp, np.arange(N)] = 1.0
+            evidence = member_of @ self._evidence[0]  # summed per candidate (faster than np.add.at)
             if self.soft.miss_rate > 0:
-                seen = [set() for _ in range(C)]
-                for i, v in zip(comp, self.view_ids):
-                    seen[i].add(int(v))
-                n_miss = misses(self.corners[final_of], seen, self._footprints)
+                n_miss = misses(self.corners[final_of], comp, self.view_ids, self._footprints)
                 evidence += (n_miss * np.log(self.soft.miss_rate))[:, None]
             assignment, conflicts = assign_by_evidence(evidence, self.soft.min_evidence), []
         members_sorted = np.argsort(comp, kind="stable")
