@@ -5,12 +5,11 @@ import json
 
 import numpy as np
 import pytest
+import shapely
 
 from surgvision.cli import main
 from surgvision.errors import InputError
 from surgvision.mapping.locmap import ViewMap
-import shapely
-
 from surgvision.mapping.soft_voting import (
     SoftVoting,
     assign_by_evidence,
