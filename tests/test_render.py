@@ -13,7 +13,7 @@ from surgvision.sim.cutouts import (
     fill_depth_holes,
     procedural_cutouts,
 )
-from surgvision.sim.render import compose_table, plane_homography, render_geometry
+from surgvision.sim.render import _paste, compose_table, plane_homography, register_photo, render_geometry, view_scene
 from surgvision.sim.scene import Rig
 
 HOME = matrix_from_xyzabc(PoseSampler().home)
@@ -190,3 +190,53 @@ def test_pixels_to_map_with_a_detector_trained_on_rendered_singles(tmp_path):
     assert main(["table", "detect", str(cap), "--model", str(tmp_path / "m")]) == 0
     assert (cap / "predictions.json").stat().st_mtime_ns == mtime
     assert main(["table", "evaluate", str(tmp_path / "caps"), "--out", str(tmp_path / "ev")]) == 0
+
+
+def _turned_over(cut):
+    """The same instrument photographed turned by 90 degrees and turned over (a rigid change of its mask)."""
+    from dataclasses import replace
+
+    return replace(cut, rgb=np.ascontiguousarray(np.rot90(cut.rgb)[:, ::-1]),
+                   mask=np.ascontiguousarray(np.rot90(cut.mask)[:, ::-1]))
+
+
+def test_another_photo_is_registered_onto_the_instruments_footprint():
+    cs = procedural_cutouts()
+    scene = compose_table(cs, Rig.default(), HOME, np.random.default_rng(5), [3, 7, 12])
+    for i, k in enumerate(scene.class_ids):
+        other = _turned_over(cs.cutouts[k - 1][1])
+        cut, centre, angle, iou = register_photo(other, scene.outlines[i])
+        assert iou > 0.92 and cut.source.endswith("(mirrored)")  # turned over: the mirror image fits
+        tex, lab = scene.cloth.copy(), np.zeros_like(scene.labels)
+        _paste(tex, lab, cut, 1, centre, angle, scene.u0, scene.v1, scene.px_per_mm)
+        # independent of the registration: the pasted photo covers the pixels the scene's label image gives
+        a, b = lab == 1, scene.labels == i + 1
+        assert (a & b).sum() / (a | b).sum() > 0.92  # thin instruments at 1 px/mm: a 0.3 px shift costs 0.05
+
+
+def test_each_view_draws_its_instruments_from_their_photos_on_the_same_footprints():
+    cs = procedural_cutouts()
+    cs.cutouts = [[c, _turned_over(c2)] for c, c2 in ((v[0], v[1]) for v in cs.cutouts)]
+    scene = compose_table(cs, Rig.default(), HOME, np.random.default_rng(2))
+    seen = view_scene(scene, cs, np.random.default_rng(0))
+    assert seen.outlines is scene.outlines and seen.class_ids == scene.class_ids
+    changed = 0
+    for i in range(len(scene.class_ids)):
+        a, b = seen.labels == i + 1, scene.labels == i + 1
+        assert (a & b).sum() / (a | b).sum() > 0.9
+        changed += np.abs(seen.texture[b].astype(int) - scene.texture[b]).mean() > 1.0
+    assert 0 < changed < len(scene.class_ids)  # some instruments drew their other photo, some the same one
+
+
+def test_rendered_views_differ_in_photos_but_not_in_ground_truth(tmp_path, capsys):
+    from surgvision.cli import main
+
+    for name, extra in (("per_view", []), ("same", ["--same-photo"])):
+        assert main(["table", "simulate", str(tmp_path / name), "--render", "--arrangements", "1",
+                     "--views", "2", "--instruments", "4", "--seed", "3", *extra]) == 0
+    a, b = tmp_path / "per_view" / "arr_00", tmp_path / "same" / "arr_00"
+    assert (a / "ground_truth.geojson").read_bytes() == (b / "ground_truth.geojson").read_bytes()
+    assert json.loads((a / "sim.json").read_text())["photo_per_view"] is True
+    assert json.loads((b / "sim.json").read_text())["photo_per_view"] is False
+    assert main(["table", "simulate", str(tmp_path / "x"), "--same-photo"]) == 2
+    assert "--same-photo" in capsys.readouterr().err

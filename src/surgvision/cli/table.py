@@ -160,13 +160,17 @@ def cmd_simulate(args) -> int:
         photos, bgs = photo_selection(args)
         with executor(args) as ex:
             paths = render_dataset(Path(args.out), args.arrangements, args.views, args.seed, args.singles,
-                                   args.instruments, executor=ex, photos=photos, backgrounds=bgs)
+                                   args.instruments, executor=ex, photos=photos, backgrounds=bgs,
+                                   photo_per_view=not args.same_photo)
         src = f"cut-outs of {args.singles}" if args.singles else "procedural instruments"
+        if not args.same_photo:
+            src += ", each view an instrument's photo at random"
         print(f"rendered {len(paths)} captures ({args.views} views, {src}) into {args.out}; "
               f"next: 'surgvision table detect {args.out} --model M'")
         return 0
-    if args.singles or args.instruments or args.photos or args.backgrounds:
-        raise InputError("--singles, --instruments, --photos and --backgrounds need --render", field="--render")
+    if args.singles or args.instruments or args.photos or args.backgrounds or args.same_photo:
+        raise InputError("--singles, --instruments, --photos, --backgrounds and --same-photo need --render",
+                         field="--render")
     from surgvision.sim.detector import get_profile
     from surgvision.sim.table_capture import simulate_dataset
 
@@ -378,6 +382,9 @@ def register(sub) -> None:
     si.add_argument("--instruments", type=positive_int,
                     help="with --render: instruments per table (default: one of each class)")
     add_photo_args(si, "render from")
+    si.add_argument("--same-photo", action="store_true",
+                    help="with --render: every view shows an instrument from the same photo (default: each view "
+                         "from one of its photos at random, registered onto the same footprint)")
     si.add_argument("--boards", choices=["chessboard", "charuco"],
                     help="instead: rendered calibration-board views with their poses (for 'table calibrate')")
     add_batch_args(si)

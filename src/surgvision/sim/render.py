@@ -6,7 +6,13 @@ the same size. A view is the exact plane homography of that texture seen from
 ``ee2base @ cam2ee`` (:func:`plane_homography`), followed by what a real colour stream adds:
 exposure and white-balance changes, vignetting, a specular highlight on the metal, blur and sensor
 noise (:func:`photometric`). Instruments are flat (the depth image raises them by
-``THICKNESS_MM``); their appearance is that of their photo.
+``THICKNESS_MM``).
+
+An instrument's appearance may change from view to view (:func:`view_scene`): each view draws it from
+another photo of the same instrument, registered onto the footprint it has in the scene (the photo's
+outline on the footprint by their area moments, with the turn and flip that overlap it best), as real views
+differ in highlights, shading and visible outline. The footprint, and so the ground-truth map, stays
+the scene's.
 
 Texture coordinates: pixel ``(x, y)`` has its centre at plane coordinates
 ``(u0 + (x + 0.5) / s, v1 - (y + 0.5) / s)``. The v axis is flipped so that a cut-out photographed
@@ -16,7 +22,7 @@ right-handed with z into the table, the plane's e1, e2, n with n out of it).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -42,6 +48,7 @@ class TableScene:
     px_per_mm: float
     class_ids: list       # 1-based class of instrument i
     outlines: list        # (n, 2) plane coordinates of instrument i's outer contour (mm)
+    cloth: np.ndarray | None = None  # the texture before any instrument was pasted
 
     def texture_to_plane(self) -> np.ndarray:
         """``3 x 3`` map from texture pixels to plane coordinates (mm)."""
@@ -113,11 +120,111 @@ def compose_table(cutset: CutoutSet, rig: Rig, home_ee2base, rng, class_ids=None
         raise InputError(f"could not lay {len(ids)} instruments without overlap in the home view "
                          f"({layouts} tries); ask for fewer", field="instruments")
     outlines, classes = [], []
+    cloth_only = tex.copy()
     for idx, (poly, c, a) in zip(order, layout):
         outlines.append(np.asarray(poly.exterior.coords)[:-1])
         classes.append(cuts[idx].class_id)
         _paste(tex, labels, cuts[idx], len(classes), c, a, u0, v1, s)
-    return TableScene(tex, labels, float(u0), float(v1), s, classes, outlines)
+    return TableScene(tex, labels, float(u0), float(v1), s, classes, outlines, cloth_only)
+
+
+def _plane_hull(cut) -> shapely.Polygon:
+    """The cut-out's outline in plane coordinates about its crop centre (texture y down = plane v up)."""
+    hull = shapely.Polygon(cut.outline_mm() * [1, -1]).buffer(0)
+    return max(hull.geoms, key=lambda g: g.area) if hull.geom_type == "MultiPolygon" else hull
+
+
+def _axis_pose(points) -> tuple[np.ndarray, float]:
+    """Centroid and principal-axis angle (degrees) of the polygon ``points``, from its area moments.
+
+    Unlike the minimal rectangle, whose angle can jump between near-equal minima for a shape with
+    ring handles, the moments of the same outline turned or turned over are the same, turned."""
+    x, y = np.asarray(points, float).T
+    x, y = x - x.mean(), y - y.mean()  # moments about a nearby point: better conditioned
+    xn, yn = np.roll(x, -1), np.roll(y, -1)
+    cr = x * yn - xn * y
+    a = cr.sum() / 2.0
+    cx, cy = ((x + xn) * cr).sum() / (6 * a), ((y + yn) * cr).sum() / (6 * a)
+    sxx = ((x * x + x * xn + xn * xn) * cr).sum() / (12 * a) - cx * cx
+    syy = ((y * y + y * yn + yn * yn) * cr).sum() / (12 * a) - cy * cy
+    sxy = ((x * yn + 2 * x * y + 2 * xn * yn + xn * y) * cr).sum() / (24 * a) - cx * cy
+    centre = np.array([cx, cy]) + np.asarray(points, float).mean(axis=0)
+    return centre, float(np.degrees(0.5 * np.arctan2(2 * sxy, sxx - syy)))
+
+
+def _mirrored(cut):
+    return replace(cut, rgb=np.ascontiguousarray(cut.rgb[:, ::-1]), mask=np.ascontiguousarray(cut.mask[:, ::-1]),
+                   source=f"{cut.source} (mirrored)")
+
+
+def register_photo(cut, outline) -> tuple:
+    """Place another photo of an instrument onto its footprint in the scene.
+
+    The photo's outline is put on the footprint (centroids together, principal axes parallel: the
+    axes of the outlines' area moments, which are stable where a minimal rectangle's angle is not)
+    and of the two turns (0, 180 degrees) and the photo or its mirror image (an instrument turned
+    over), the placement whose outline overlaps the footprint most is kept.
+
+    Parameters
+    ----------
+    cut : Cutout
+        The other photo.
+    outline : (n, 2) array_like
+        The instrument's outline in the scene (plane coordinates, mm).
+
+    Returns
+    -------
+    (Cutout, (2,) ndarray, float, float)
+        The photo (mirrored where that fits better), the plane point its crop centre goes to, its
+        turn in degrees (as :func:`compose_table` places a cut-out) and the IoU with the footprint.
+    """
+    target = shapely.Polygon(outline).buffer(0)
+    c_t, a_t = _axis_pose(np.asarray(outline))
+    best = None
+    for cand in (cut, _mirrored(cut)):
+        hull = _plane_hull(cand)
+        c_h, a_h = _axis_pose(np.asarray(hull.exterior.coords)[:-1])
+        for turn in (0.0, 180.0):
+            a = a_t - a_h + turn
+            r = np.deg2rad(a)
+            rot = np.array([[np.cos(r), -np.sin(r)], [np.sin(r), np.cos(r)]])
+            centre = c_t - rot @ c_h
+            poly = affinity.translate(affinity.rotate(hull, a, origin=(0, 0)), *centre)
+            iou = poly.intersection(target).area / max(poly.union(target).area, 1e-9)
+            if best is None or iou > best[3]:
+                best = (cand, centre, a, iou)
+    return best
+
+
+def view_scene(scene: TableScene, cutset: CutoutSet, rng) -> TableScene:
+    """The scene as one view sees it: every instrument drawn from a photo of it picked at random.
+
+    Parameters
+    ----------
+    scene : TableScene
+        The arrangement (:func:`compose_table`); its footprints are kept.
+    cutset : CutoutSet
+        The photos; an instrument with one photo looks the same in every view.
+    rng : numpy.random.Generator
+
+    Returns
+    -------
+    TableScene
+        A texture and labels of this view's photos, with the scene's outlines and classes.
+
+    Raises
+    ------
+    InputError
+        The scene was not made by :func:`compose_table` (it has no cloth of its own).
+    """
+    if scene.cloth is None:
+        raise InputError("the scene has no cloth texture to paste other photos on", field="scene")
+    tex, labels = scene.cloth.copy(), np.zeros_like(scene.labels)
+    for i, (k, outline) in enumerate(zip(scene.class_ids, scene.outlines)):
+        photos = cutset.cutouts[k - 1]
+        cut, centre, angle, _ = register_photo(photos[int(rng.integers(len(photos)))], outline)
+        _paste(tex, labels, cut, i + 1, centre, angle, scene.u0, scene.v1, scene.px_per_mm)
+    return replace(scene, texture=tex, labels=labels)
 
 
 def _lay_out(cuts, order, region, rng, gap_mm, spread_deg, max_tries):
@@ -163,12 +270,21 @@ def _paste(tex, labels, cut, label: int, centre_uv, angle_deg: float, u0: float,
     if k < 0.8:  # low-pass before shrinking
         src = cv2.GaussianBlur(src, (0, 0), 0.45 / k)
     H, W = labels.shape
-    rgb = cv2.warpAffine(src, M, (W, H), flags=cv2.INTER_LINEAR, borderValue=0)
-    alpha = cv2.warpAffine(cut.mask.astype(np.float32), M, (W, H), flags=cv2.INTER_LINEAR, borderValue=0)
+    # warp into the bounding box of the pasted crop only (the same pixels as a full-texture warp)
+    box = M @ np.array([[0, 0, 1], [w - 1, 0, 1], [0, h - 1, 1], [w - 1, h - 1, 1]], float).T
+    x0, y0 = (max(int(np.floor(box[i].min())) - 1, 0) for i in (0, 1))
+    x1, y1 = min(int(np.ceil(box[0].max())) + 2, W), min(int(np.ceil(box[1].max())) + 2, H)
+    if x1 <= x0 or y1 <= y0:
+        return
+    M[:, 2] -= (x0, y0)
+    size = (x1 - x0, y1 - y0)
+    rgb = cv2.warpAffine(src, M, size, flags=cv2.INTER_LINEAR, borderValue=0)
+    alpha = cv2.warpAffine(cut.mask.astype(np.float32), M, size, flags=cv2.INTER_LINEAR, borderValue=0)
+    t, lab = tex[y0:y1, x0:x1], labels[y0:y1, x0:x1]
     sel = alpha > 0
     a = alpha[sel][:, None]
-    tex[sel] = np.clip(rgb[sel] * a + tex[sel] * (1 - a) + 0.5, 0, 255).astype(np.uint8)
-    labels[alpha >= 0.5] = label
+    t[sel] = np.clip(rgb[sel] * a + t[sel] * (1 - a) + 0.5, 0, 255).astype(np.uint8)
+    lab[alpha >= 0.5] = label
 
 
 def render_geometry(scene: TableScene, rig: Rig, ee2base) -> tuple[np.ndarray, np.ndarray]:

@@ -29,7 +29,7 @@ from surgvision.io.coco import decode_mask, encode_mask
 from surgvision.io.geojson import ground_truth_geojson, write_geojson
 from surgvision.mapping.capture import Capture, View, capture_to_dict
 from surgvision.sim.cutouts import CutoutSet, procedural_cutouts, singles_cutouts
-from surgvision.sim.render import compose_table, photometric, render_geometry
+from surgvision.sim.render import compose_table, photometric, render_geometry, view_scene
 from surgvision.sim.scene import Rig
 from surgvision.sim.table_capture import DEPTH_SCALE_MM, claim_dataset, depth_image, pixel_grid
 
@@ -71,8 +71,14 @@ def view_annotations(labels, view_id: int, class_ids, min_area: int = 30) -> lis
 
 
 def render_capture(out, cutset: CutoutSet, n_views: int, rng: np.random.Generator, rig: Rig | None = None,
-                   sampler: PoseSampler | None = None, n_instruments: int | None = None, name: str = "") -> Path:
-    """Render one arrangement seen from the home pose and ``n_views - 1`` Eq. 3 poses into ``out``."""
+                   sampler: PoseSampler | None = None, n_instruments: int | None = None, name: str = "",
+                   photo_per_view: bool = True) -> Path:
+    """Render one arrangement seen from the home pose and ``n_views - 1`` Eq. 3 poses into ``out``.
+
+    With ``photo_per_view``, every view after the home view draws each instrument from a photo of it
+    picked at random (:func:`~surgvision.sim.render.view_scene`), so that a detector's mistake on one
+    photo is not repeated from every viewpoint; the footprints, and the ground truth, are the home
+    view's."""
     rig = rig or Rig.default()
     sampler = sampler or PoseSampler()
     out = Path(out)
@@ -88,7 +94,8 @@ def render_capture(out, cutset: CutoutSet, n_views: int, rng: np.random.Generato
     anns, views, shown = [], [], []
     for vi, (pose, ee2base) in enumerate(zip(poses, T)):
         vid = vi + 1
-        rgb, lab = render_geometry(scene, rig, ee2base)
+        seen = view_scene(scene, cutset, rng) if photo_per_view and vi > 0 else scene
+        rgb, lab = render_geometry(seen, rig, ee2base)
         inst = lab > 0
         rgb = photometric(rgb, inst, rng, strength=0.5 if vi == 0 else 1.0)
         depth = depth_image(rig, rig.cam2base(ee2base), pix, inst, rng)
@@ -114,6 +121,7 @@ def render_capture(out, cutset: CutoutSet, n_views: int, rng: np.random.Generato
                   ground_truth_geojson([c - 1 for c in scene.class_ids], scene.rectangles(), cutset.names, rig.plane))
     write_json(out / "sim.json", {"renderer": "surgvision.sim.render", "cutouts": cutset.source,
                                   "photos": cutset.notes.get("photos"), "backgrounds": cutset.notes.get("backgrounds"),
+                                  "photo_per_view": photo_per_view,
                                   "instruments": [{"class": cutset.names[c - 1], "outline_mm": np.round(o, 2).tolist()}
                                                   for c, o in zip(scene.class_ids, scene.outlines)]})
     cap = Capture(out, cam, rig.cam2ee, list(cutset.names),
@@ -152,19 +160,21 @@ def _render_one(item, st) -> str:
     folder = Path(st["out"]) / f"arr_{a:02d}"
     cutset = st["cutset"] if st["cutset"] is not None else cutout_set(st["singles"], st["photos"], st["backgrounds"])
     render_capture(folder, cutset, st["n_views"], np.random.default_rng(child),
-                   n_instruments=st["n_instruments"], name=f"arr_{a:02d}")
+                   n_instruments=st["n_instruments"], name=f"arr_{a:02d}", photo_per_view=st["photo_per_view"])
     return str(folder)
 
 
 def render_dataset(out, n_arrangements: int, n_views: int, seed: int, singles=None, n_instruments=None,
-                   show_progress: bool | None = None, executor=None, photos=None, backgrounds=None) -> list[Path]:
+                   show_progress: bool | None = None, executor=None, photos=None, backgrounds=None,
+                   photo_per_view: bool = True) -> list[Path]:
     """Render ``n_arrangements`` captures into ``out/arr_NN``; finished ones are kept (resume).
 
     Each arrangement draws from its own child of ``SeedSequence(seed)`` (order- and
     machine-independent, like :func:`surgvision.sim.table_capture.simulate_dataset`). ``singles``:
     a singles folder, a :class:`~surgvision.sim.cutouts.CutoutSet`, or None for the procedural
     instruments; ``photos`` and ``backgrounds`` the photo numbers of a singles folder to render from
-    (:func:`~surgvision.detection.datasets.list_singles`), e.g. those a detector never saw."""
+    (:func:`~surgvision.detection.datasets.list_singles`), e.g. those a detector never saw;
+    ``photo_per_view`` as for :func:`render_capture`."""
     given = singles if isinstance(singles, CutoutSet) else None
     if given is None:
         if (photos is not None or backgrounds is not None) and not singles:
@@ -173,11 +183,12 @@ def render_dataset(out, n_arrangements: int, n_views: int, seed: int, singles=No
     out = Path(out)
     claim_dataset(out, {"kind": "rendered", "seed": int(seed), "views": int(n_views),
                         "singles": str(singles) if singles and given is None else None,
-                        "instruments": n_instruments})
+                        "instruments": n_instruments, "photo_per_view": bool(photo_per_view)})
     children = np.random.SeedSequence(seed).spawn(n_arrangements)
     todo = [(a, children[a]) for a in range(n_arrangements) if not (out / f"arr_{a:02d}" / "capture.json").is_file()]
     st = {"out": str(out), "singles": str(singles) if singles and given is None else None, "cutset": given,
-          "n_views": n_views, "n_instruments": n_instruments, "photos": photos, "backgrounds": backgrounds}
+          "n_views": n_views, "n_instruments": n_instruments, "photos": photos, "backgrounds": backgrounds,
+          "photo_per_view": bool(photo_per_view)}
     for r in (executor or InProcess()).map(_render_one, todo, shared=st, desc="render", show_progress=show_progress):
         if isinstance(r, TaskFailure):
             raise InputError(r.error)
