@@ -153,6 +153,10 @@ def test_simulated_predictions_carry_class_scores_and_both_votings_map_them(capt
     both = json.loads(capsys.readouterr().out)
     assert set(both) == {"paper", "soft"} and both["soft"]["config"]["voting"] == "soft"
     assert both["paper"]["arrangements"][0]["esv"] == both["soft"]["arrangements"][0]["esv"]
+    out = capture.parent / "eval_both"
+    assert main(["table", "evaluate", str(capture), "--voting", "paper,soft", "--out", str(out)]) == 0
+    assert (out / "evaluation.json").is_file() and (out / "evaluation_soft.json").is_file()
+    assert (out / "errors_by_views.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 @pytest.mark.parametrize("value, message", [

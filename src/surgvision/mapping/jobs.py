@@ -16,7 +16,7 @@ from surgvision.mapping.convergence import mnvc
 from surgvision.mapping.evaluate import evaluate_run, match_errors, summarize
 from surgvision.mapping.groundtruth import ground_truth
 from surgvision.mapping.pipeline import lift_capture, map_capture, vote_incrementally
-from surgvision.mapping.plot import plot_location_map
+from surgvision.mapping.plot import plot_errors_by_views, plot_location_map
 from surgvision.mapping.soft_voting import SoftVoting
 
 
@@ -200,7 +200,8 @@ def compare_votings(dataset, votings: dict, match_iou: float = 0.3, eval_iou: fl
     votings : dict
         Name -> :class:`~surgvision.mapping.soft_voting.SoftVoting`, or None for the paper's
         voting; the first is written to ``evaluation.json``, each other to
-        ``evaluation_NAME.json`` (and its plots with the suffix ``_NAME``).
+        ``evaluation_NAME.json`` (and its plots with the suffix ``_NAME``); with ``plots`` or more
+        than one voting, ``errors_by_views.png`` shows the errors of each against the views.
     match_iou, eval_iou, radius, out, plots, gt_kind, show_progress, assign_first, keep_going, executor
         As for :func:`evaluate_dataset`.
 
@@ -242,6 +243,8 @@ def compare_votings(dataset, votings: dict, match_iou: float = 0.3, eval_iou: fl
         if out is not None:
             write_json(Path(out) / ("evaluation.json" if k == 0 else f"evaluation_{name}.json"), doc)
         docs[name] = (results, doc)
+    if out is not None and (plots or len(votings) > 1):
+        plot_errors_by_views(Path(out) / "errors_by_views.png", {n: [r.errors_per_view for r in per[n]] for n in votings})
     return docs
 
 

@@ -140,3 +140,38 @@ def plot_sweep(path, thresholds, correct, n_instruments: int = 18, title: str = 
     ax.grid(alpha=0.3)
     fig.tight_layout()
     save_figure(fig, path, dpi=110)
+
+
+def plot_errors_by_views(path, errors: dict, title: str = ""):
+    """Errors of the final map against the number of views, one line per voting.
+
+    Parameters
+    ----------
+    path : str or Path
+        PNG file to write.
+    errors : mapping of str to list of list of int
+        Per voting, per arrangement, the errors of the final map after 1, 2, ... views
+        (:attr:`~surgvision.mapping.evaluate.ArrangementResult.errors_per_view`, the paper's
+        per-instrument count); a shorter capture keeps its last map. The line is the mean over
+        arrangements, the band min to max.
+    title : str
+        Figure title; a default one when empty.
+    """
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for name, per in errors.items():
+        if not per:
+            continue
+        n = max(len(e) for e in per)
+        arr = np.array([list(e) + [e[-1]] * (n - len(e)) if e else [0] * n for e in per], dtype=float)
+        v = np.arange(1, n + 1)
+        ax.plot(v, arr.mean(axis=0), marker="o", ms=3, label=f"{name} voting")
+        ax.fill_between(v, arr.min(axis=0), arr.max(axis=0), alpha=0.12)
+    ax.set_xlabel("number of viewpoints")
+    ax.set_ylabel("errors per arrangement (mean, min-max band)")
+    ax.set_title(title or "errors of the final map against views")
+    ax.set_ylim(bottom=0)
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    save_figure(fig, path, dpi=110)
