@@ -212,3 +212,24 @@ def test_a_held_out_photo_split_never_mixes(tmp_path, capsys):
     assert len(err) == 1 and "inst_00: no photo numbered 5, 6, 7, 8, 9" in err[0]
     assert main(["table", "train", "--data", str(singles), "--out", str(tmp_path / "m3"), "--photos", "2-1"]) == 2
     assert "--photos: expected photo numbers like 1-8" in capsys.readouterr().err
+
+
+def test_single_view_figures_on_a_hand_worked_image():
+    from surgvision.detection.metrics import single_view_figures
+    from surgvision.io.coco import encode_mask
+
+    def box(y0, y1, x0, x1):
+        m = np.zeros((100, 100), np.uint8)
+        m[y0:y1, x0:x1] = 1
+        return encode_mask(m)
+
+    gt = {"images": [{"id": 1, "width": 100, "height": 100}],
+          "annotations": [{"id": i + 1, "image_id": 1, "category_id": c, "segmentation": s, "iscrowd": 0}
+                          for i, (c, s) in enumerate([(1, box(10, 20, 10, 60)), (2, box(25, 35, 10, 60)),
+                                                      (3, box(0, 10, 80, 100)), (5, box(50, 60, 10, 60))])]}
+    results = [{"image_id": 1, "category_id": 1, "score": 0.9, "segmentation": box(10, 35, 10, 60)},  # A and B as one
+               {"image_id": 1, "category_id": 4, "score": 0.8, "segmentation": box(0, 10, 80, 100)},  # C misnamed
+               {"image_id": 1, "category_id": 5, "score": 0.7, "segmentation": box(50, 60, 12, 60)}]  # D named right
+    # A: IoU 500/1250 < 0.5 with the merged box; C touches the top and right border
+    assert single_view_figures(gt, results) == {"instruments": 4, "named_right": 0.25, "merged": 0.5,
+                                                "cut_by_frame": 0.25}

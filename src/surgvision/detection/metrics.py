@@ -92,7 +92,7 @@ def validate_detector(det, data, show_progress: bool | None = None) -> tuple[dic
     -------
     report : dict
         :func:`coco_ap` plus ``images``, ``instances``, ``median_predict_s``, ``confusion``
-        (:func:`confusion`) and ``class_names`` (its rows' and columns' classes; soft voting reads
+        (:func:`confusion`), ``single_view`` (:func:`single_view_figures`) and ``class_names`` (its rows' and columns' classes; soft voting reads
         the matrix as ``P(class | predicted label)``).
     gt : dict
         The COCO ground truth, categories named by ``det.class_names``.
@@ -118,6 +118,7 @@ def validate_detector(det, data, show_progress: bool | None = None) -> tuple[dic
     report["instances"] = len(gt["annotations"])
     report["median_predict_s"] = round(float(np.median(times)), 4)
     report["confusion"] = confusion(gt, results, len(det.class_names))
+    report["single_view"] = single_view_figures(gt, results)
     report["class_names"] = list(det.class_names)
     return report, gt, results
 
@@ -161,3 +162,59 @@ def confusion(gt: dict, results: list[dict], n_classes: int, iou: float = 0.5) -
                 col = preds[hit[0]]["category_id"] - 1
         C[a["category_id"] - 1, col] += 1
     return C.tolist()
+
+
+def single_view_figures(gt: dict, results: list[dict], iou: float = 0.5, cover: float = 0.5) -> dict:
+    """How a detector's single views go wrong, per annotated instrument: named right, merged, cut.
+
+    The figures the multi-view twin is calibrated on (real validation images against rendered home
+    views): an instrument is **named right** when the highest-scoring prediction overlapping it with
+    mask IoU >= ``iou`` has its class; **merged** when one prediction covers at least ``cover`` of it
+    and of another instrument of the same image (two instruments taken for one); **cut by the frame**
+    when its mask touches the image border.
+
+    Parameters
+    ----------
+    gt : dict
+        COCO ground truth with RLE segmentations.
+    results : list of dict
+        COCO results with RLE segmentations.
+    iou : float
+        Smallest mask IoU of a prediction that names an instrument.
+    cover : float
+        Share of each of two instruments one prediction must cover for a merge.
+
+    Returns
+    -------
+    dict
+        ``instruments`` (count) and the shares ``named_right``, ``merged`` and ``cut_by_frame``, each
+        in [0, 1] (None without instruments).
+    """
+    def rle(r):
+        return {"size": r["segmentation"]["size"], "counts": r["segmentation"]["counts"].encode("ascii")}
+
+    by_image: dict = {}
+    for r in results:
+        by_image.setdefault(r["image_id"], []).append(r)
+    anns: dict = {}
+    for a in gt["annotations"]:
+        anns.setdefault(a["image_id"], []).append(a)
+    n = right = merged = cut = 0
+    for img, gs in anns.items():
+        g = [rle(a) for a in gs]
+        preds = sorted(by_image.get(img, []), key=lambda r: -r["score"])
+        d = [rle(r) for r in preds]
+        n += len(gs)
+        for a, m in zip(gs, mask_utils.decode(g).transpose(2, 0, 1)):
+            cut += bool(m[0].any() or m[-1].any() or m[:, 0].any() or m[:, -1].any())
+        if not d:
+            continue
+        ious = np.asarray(mask_utils.iou(d, g, [0] * len(g))).reshape(len(d), len(g))
+        covered = np.asarray(mask_utils.iou(g, d, [1] * len(d))).reshape(len(g), len(d))  # inter / area(gt)
+        for j, a in enumerate(gs):
+            hit = np.flatnonzero(ious[:, j] >= iou)
+            right += bool(hit.size) and preds[hit[0]]["category_id"] == a["category_id"]
+            merged += bool(any(covered[j, i] >= cover and (np.delete(covered[:, i], j) >= cover).any()
+                               for i in range(len(d))))
+    share = (lambda k: round(k / n, 4)) if n else (lambda k: None)
+    return {"instruments": n, "named_right": share(right), "merged": share(merged), "cut_by_frame": share(cut)}
