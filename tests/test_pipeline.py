@@ -85,5 +85,7 @@ def test_depth_holes_like_real_captures(sim_dataset):
 def test_predictions_are_coco_results(sim_dataset):
     recs = json.loads((find_captures(sim_dataset)[0] / "predictions.json").read_text())
     r = recs[0]
-    assert set(r) == {"image_id", "category_id", "segmentation", "score"}
+    # COCO results plus the documented class_scores extension (docs/formats.md), a distribution over the classes
+    assert set(r) == {"image_id", "category_id", "segmentation", "score", "class_scores"}
+    assert np.argmax(r["class_scores"]) == r["category_id"] - 1 and abs(sum(r["class_scores"]) - 1) < 0.01
     assert set(r["segmentation"]) == {"size", "counts"} and r["segmentation"]["size"] == [480, 640]

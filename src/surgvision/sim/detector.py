@@ -32,10 +32,12 @@ The model, per instrument i and view v:
   errs) and half evenly to the other classes. Correct labels score 0.7-1.0, confused ones 0.5-0.9,
   so a confident wrong label happens, as with real detectors.
 
-Base rates per profile were calibrated (``surgvision table simulate`` + ``table evaluate`` over 20 and
-60 arrangements) so that the mean home-view error count is close to the paper's (4.9, 6.7, 6.4); the
-weak classes' errors are more coherent over viewpoints (``weak_coherence``), which is what lets
-them defeat the voting. The multi-view figures are then outcomes, not fitted: see the README.
+Base rates per profile were calibrated (``surgvision table simulate`` + ``table evaluate`` over 60
+arrangements of a seed that is not reported) so that the mean home-view error count under the
+paper's per-instrument count (instruments not correctly identified) is close to the paper's (4.9,
+6.7, 6.4); the weak classes' errors are more coherent over viewpoints (``weak_coherence``), which is
+what lets them defeat the voting, and the view dependence was chosen so that the paper's voting
+gives the paper's multi-view figures (see :data:`PROFILES`); soft voting's figures are outcomes.
 """
 
 from __future__ import annotations
@@ -86,14 +88,20 @@ class DetectorProfile:
         return d
 
 
+# Calibrated on 60 arrangements of seed 400 (not the seeds reported in docs/benchmarks.md): the base
+# rates set the home view's per-instrument error count (ESV) to the paper's Table 1 means; the view
+# dependence (coherence, no oblique or partial gain, little view-quality spread, few false and
+# redundant detections) was chosen so that the paper's voting reproduces the paper's multi-view
+# figures. Soft voting's figures are outcomes.
+_COMMON = {"oblique_gain": 0.0, "partial_gain": 0.0, "view_quality_sigma": 0.1, "false_rate": 0.5,
+           "redundant": 0.03, "coherence": 60.0}
 PROFILES = {
-    "M1": DetectorProfile("M1", miss=0.07, confusion=0.045, redundant=0.07, false_rate=1.8),
-    "M2": DetectorProfile("M2", miss=0.08, confusion=0.05, redundant=0.08, false_rate=2.0,
-                          weak_classes=(6, 11), weak_miss=0.2, weak_confusion=0.25, weak_coherence=5.0,
-                          persistent_sites=0),
-    "M3": DetectorProfile("M3", miss=0.08, confusion=0.05, redundant=0.08, false_rate=2.1,
-                          weak_classes=(4, 16), weak_miss=0.25, weak_confusion=0.3, weak_coherence=4.0,
-                          persistent_sites=1, persistent_rate=0.4),
+    "M1": DetectorProfile("M1", miss=0.18, confusion=0.105, persistent_sites=0, **_COMMON),
+    "M2": DetectorProfile("M2", miss=0.20, confusion=0.16, weak_classes=(6, 11), weak_miss=0.3,
+                          weak_confusion=0.43, weak_coherence=15.0, persistent_sites=0, **_COMMON),
+    "M3": DetectorProfile("M3", miss=0.19, confusion=0.12, weak_classes=(4, 16), weak_miss=0.5,
+                          weak_confusion=0.8, weak_coherence=8.0, persistent_sites=1, persistent_rate=0.4,
+                          **_COMMON),
 }
 
 
