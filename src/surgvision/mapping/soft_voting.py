@@ -13,7 +13,9 @@ paper's candidates (matching by IoU, Eq. 2) and replaces the class steps:
 2. **Evidence per candidate**: the sum over its member polygons, i.e. the log-likelihood ratio of
    "this candidate is an instrument of class k" when the views are independent given the class;
    plus, for every view that saw the candidate's whole final polygon (inside the view's footprint
-   on the table) and predicted nothing there, the log-likelihood ratio of a miss,
+   on the table) and had no polygon there (none of its polygons is a member or overlaps the final
+   polygon, so an instrument split over two candidates is not missed by either), the
+   log-likelihood ratio of a miss,
    ``log(miss_rate)`` against an empty place that is rarely detected. A false detection seen once
    by views that all saw its place is then weak evidence, however confident its one prediction.
 3. **One global assignment.** A scrub-nurse set holds each instrument once, so candidates and
@@ -222,14 +224,16 @@ def log_evidence(distributions) -> np.ndarray:
 
 
 def misses(polygons, member_candidate, member_view, footprints) -> np.ndarray:
-    """Per candidate, the views that saw its whole polygon and have no member polygon of it (step 2).
+    """Per candidate, the views that saw its whole polygon and had nothing there (step 2).
 
     Parameters
     ----------
     polygons : (C, 4, 2) array_like
         Each candidate's final polygon (plane 2D frame, mm).
     member_candidate, member_view : (N,) int array_like
-        Per polygon of the map, its candidate (``0 .. C-1``) and the id of its view.
+        Pairs (candidate ``0 .. C-1``, view id) of the views that had a polygon at a candidate's place:
+        :class:`~surgvision.mapping.voting.MultiViewMap` gives its members and every polygon that
+        overlaps its final polygon.
     footprints : list of (int, (4, 2) ndarray or None)
         ``(view id, footprint)`` of every view added (:func:`~surgvision.mapping.locmap.view_footprint`),
         counter-clockwise.

@@ -364,7 +364,14 @@ class MultiViewMap:
             member_of[comp, np.arange(N)] = 1.0
             evidence = member_of @ self._evidence[0]  # summed per candidate (faster than np.add.at)
             if self.soft.miss_rate > 0:
-                n_miss = misses(self.corners[final_of], comp, self.view_ids, self._footprints)
+                # a view "saw something there" where one of its polygons is a member or overlaps the final
+                # polygon at all: an instrument split over two candidates is not counted missed by either
+                cand_of = np.full(N, -1, np.int64)
+                cand_of[final_of] = np.arange(C)
+                ci, cj = cand_of[ei], cand_of[ej]
+                at_c = np.concatenate([comp, ci[ci >= 0], cj[cj >= 0]])
+                at_v = np.concatenate([self.view_ids, self.view_ids[ej[ci >= 0]], self.view_ids[ei[cj >= 0]]])
+                n_miss = misses(self.corners[final_of], at_c, at_v, self._footprints)
                 evidence += (n_miss * np.log(self.soft.miss_rate))[:, None]
             assignment, conflicts = assign_by_evidence(evidence, self.soft.min_evidence), []
         members_sorted = np.argsort(comp, kind="stable")
