@@ -361,10 +361,19 @@ def test_client_errors_are_one_line(tmp_path, sim_dataset, capsys, server):
 
 
 def test_default_token_file_is_private(tmp_path):
+    import os
+    import stat
+
     from surgvision.serve.server import ensure_token
 
-    path = ensure_token(tmp_path / "d")
-    assert path.stat().st_mode & 0o077 == 0 and len(path.read_text().strip()) >= 32
+    old = os.umask(0o022)  # outputs get the umask's mode (issue 22), the token must not
+    try:
+        path = ensure_token(tmp_path / "d")
+        (tmp_path / "d" / "other.json").write_text("{}")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o600 and len(path.read_text().strip()) >= 32
+    assert stat.S_IMODE((tmp_path / "d" / "other.json").stat().st_mode) == 0o644  # the umask was in force
     assert ensure_token(tmp_path / "d").read_text() == path.read_text()
 
 

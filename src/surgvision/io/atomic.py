@@ -62,7 +62,7 @@ def ensure_dir(path: str | Path) -> Path:
 
 
 @contextmanager
-def atomic_path(path: str | Path, suffix: str | None = None) -> Iterator[Path]:
+def atomic_path(path: str | Path, suffix: str | None = None, mode: int | None = None) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; rename it onto ``path`` if the block succeeds.
 
     The temporary file is created in ``path``'s folder (so the final :func:`os.replace` is a rename
@@ -77,6 +77,9 @@ def atomic_path(path: str | Path, suffix: str | None = None) -> Iterator[Path]:
     suffix : str, optional
         Suffix of the temporary file. Defaults to the target's suffix so that libraries that choose a
         format by the file name (matplotlib, OpenCV) still do so.
+    mode : int, optional
+        The file's mode whatever the umask or the replaced file's mode (``0o600`` for a secret such
+        as the service's token); by default that of a newly created file, as above.
 
     Yields
     ------
@@ -103,10 +106,11 @@ def atomic_path(path: str | Path, suffix: str | None = None) -> Iterator[Path]:
         yield tmp_path
         with open(tmp_path, "rb+") as fh:
             os.fsync(fh.fileno())
-        try:
-            mode = path.stat().st_mode & 0o7777
-        except OSError:
-            mode = 0o666 & ~_umask()
+        if mode is None:
+            try:
+                mode = path.stat().st_mode & 0o7777
+            except OSError:
+                mode = 0o666 & ~_umask()
         os.chmod(tmp_path, mode)
         try:
             os.replace(tmp_path, path)
@@ -117,7 +121,7 @@ def atomic_path(path: str | Path, suffix: str | None = None) -> Iterator[Path]:
             tmp_path.unlink()
 
 
-def write_bytes(path: str | Path, data: bytes) -> None:
+def write_bytes(path: str | Path, data: bytes, mode: int | None = None) -> None:
     """Write ``data`` to ``path`` atomically (:func:`atomic_path`).
 
     Parameters
@@ -126,17 +130,19 @@ def write_bytes(path: str | Path, data: bytes) -> None:
         The file to write; missing parent folders are created.
     data : bytes
         The complete new contents.
+    mode : int, optional
+        The file's mode (:func:`atomic_path`); default: the umask's, or the replaced file's.
 
     Raises
     ------
     InputError
         ``path`` is a folder, one of its parents is a file, or the folder cannot be written to.
     """
-    with atomic_path(path) as tmp:
+    with atomic_path(path, mode=mode) as tmp:
         tmp.write_bytes(data)
 
 
-def write_text(path: str | Path, text: str) -> None:
+def write_text(path: str | Path, text: str, mode: int | None = None) -> None:
     """Write ``text`` (UTF-8) to ``path`` atomically.
 
     Parameters
@@ -145,13 +151,15 @@ def write_text(path: str | Path, text: str) -> None:
         The file to write; missing parent folders are created.
     text : str
         The complete new contents, encoded as UTF-8.
+    mode : int, optional
+        The file's mode (:func:`atomic_path`); default: the umask's, or the replaced file's.
 
     Raises
     ------
     InputError
         ``path`` is a folder, or one of its parents is a file.
     """
-    write_bytes(path, text.encode("utf-8"))
+    write_bytes(path, text.encode("utf-8"), mode)
 
 
 def write_json(path: str | Path, obj: Any, indent: int | None = 1) -> None:

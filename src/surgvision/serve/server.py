@@ -39,7 +39,8 @@ def ensure_token(data) -> Path:
     """
     path = Path(data) / "token"
     if not path.exists():
-        write_text(path, secrets.token_urlsafe(32) + "\n")  # atomic_path's temp file is created 0600
+        # 0600 whatever the umask: outputs get the umask's mode (0644 under 022), a secret must not
+        write_text(path, secrets.token_urlsafe(32) + "\n", mode=0o600)
     return path
 
 
