@@ -126,12 +126,14 @@ EXTREMES = st.one_of(
 @st.composite
 def mutations(draw, doc):
     """1 to 3 edits of ``doc``: drop a key or element, set a value, or add a misspelt key."""
-    paths, dicts = _paths(doc), _dict_paths(doc)
+    paths = _paths(doc)
+    dicts = [p for p in _dict_paths(doc) if _get(doc, p)]  # a key to misspell: not in an empty object
+    numeric = [p for p in paths if _is_number(_get(doc, p))]
+    kinds = ["drop", "set", "set"] + ["perturb", "perturb"] * bool(numeric) + ["misspell"] * bool(dicts)
     edits = []
     for _ in range(draw(st.integers(1, 3))):
-        kind = draw(st.sampled_from(["drop", "set", "set", "perturb", "perturb", "misspell"]))
+        kind = draw(st.sampled_from(kinds))
         if kind == "perturb":  # a plausible change of a number: most of these are valid captures
-            numeric = [p for p in paths if _is_number(_get(doc, p))]
             edits.append(("set", (p := draw(st.sampled_from(numeric))),
                           _get(doc, p) * draw(st.sampled_from([1.0, 0.999, 1.001, 0.5, 2.0, -1.0]))
                           + draw(st.sampled_from([0, 0.001, 1, -1]))))
