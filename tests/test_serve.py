@@ -450,3 +450,38 @@ def test_bench_serve_json_schema(capsys):
         assert 0 < c["median_s"] <= c["p99_s"] and c["views_per_s"] > 0 and c["n_views"] == 32
         assert c["meets_target"] == (c["p99_s"] <= 0.020 and c["views_per_s"] >= 200)
 
+
+
+def test_concurrent_commits_share_one_transaction_and_a_bad_row_fails_alone(tmp_path):
+    """Group commit: rows of other sessions queued while a commit is on disk go in one transaction
+    (one fsync); a row the log refuses (a client id already used in its session) fails alone."""
+    import sqlite3
+
+    from surgvision.serve.store import Store
+
+    store = Store(tmp_path / "log.sqlite")
+    for sid in ("a", "b"):
+        store.add_session(sid, None, "d", {"n": sid})
+    store.add_record("a", "event", "dup", "d", {"k": 0}, {})
+    commits = []
+    store._db.set_trace_callback(lambda sql: commits.append(sql) if sql.strip().upper() == "COMMIT" else None)
+    rows = [("a", "v1"), ("b", "v1"), ("a", "dup"), ("b", "v2"), ("a", "v2")]
+    errors = {}
+
+    def add(sid, cid):
+        try:
+            store.add_record(sid, "view", cid, "d", {"cid": cid}, {"ok": cid})
+        except sqlite3.IntegrityError as e:
+            errors[(sid, cid)] = e
+
+    with store._lock:  # a commit in flight: everything arriving now waits for the next one
+        threads = [threading.Thread(target=add, args=r) for r in rows]
+        for t in threads:
+            t.start()
+        wait_until(lambda: len(store._queue) == len(rows))
+    for t in threads:
+        t.join(30)
+    assert len(commits) == 1 and list(errors) == [("a", "dup")]
+    _, records = store.read()
+    assert sorted((r[1], r[3]) for r in records) == sorted([("a", "dup")] + [r for r in rows if r[1] != "dup"])
+    store.close()

@@ -67,15 +67,19 @@ def _captures(root: Path, n: int) -> list:
     return [read_capture(f) for f in folders]
 
 
-def _robot(url, token, caps, depth, n_views, deadline, out):
-    """Send ``n_views`` views (15 per new session), recording each one's latency into ``out``."""
-    bodies = [view_bodies(c, depth) for c in caps]
+def _robot(url, token, sessions, bodies, n_views, deadline, out, start):
+    """Send ``n_views`` views (15 per new session), recording each one's latency into ``out``.
+
+    The bodies are made before ``start`` (a barrier all robots pass at once), so the rate counts
+    what the service does, not the benchmark's own encoding of the captures' files.
+    """
     with Client(url, token, retries=0) as c:
+        c.healthz()  # the connection is open before the clock starts
+        start.wait(TIME_LIMIT_S)
         k = 0
         while len(out) < n_views and time.monotonic() < deadline:
-            cap = caps[k % len(caps)]
-            sid = c.create_session(session_body(cap))
-            for b in bodies[k % len(caps)]:
+            sid = c.create_session(sessions[k % len(sessions)])
+            for b in bodies[k % len(bodies)]:
                 if len(out) >= n_views or time.monotonic() > deadline:
                     break
                 t0 = time.perf_counter()
@@ -86,12 +90,17 @@ def _robot(url, token, caps, depth, n_views, deadline, out):
 
 def _http_case(url, token, caps, depth, n_views, clients):
     lat = [[] for _ in range(clients)]
+    sessions = [session_body(c) for c in caps]
+    bodies = [view_bodies(c, depth) for c in caps]
+    start = threading.Barrier(clients + 1)
     deadline = time.monotonic() + TIME_LIMIT_S
-    threads = [threading.Thread(target=_robot, args=(url, token, caps[i:] + caps[:i], depth, n_views // clients,
-                                                     deadline, lat[i])) for i in range(clients)]
-    t0 = time.perf_counter()
+    threads = [threading.Thread(target=_robot, args=(url, token, sessions[i:] + sessions[:i], bodies[i:] + bodies[:i],
+                                                     n_views // clients, deadline, lat[i], start))
+               for i in range(clients)]
     for t in threads:
         t.start()
+    start.wait(TIME_LIMIT_S)
+    t0 = time.perf_counter()
     for t in threads:
         t.join()
     wall = time.perf_counter() - t0

@@ -103,6 +103,15 @@ def viewmap_from_dict(d, n_classes: int, source=None, field: str = "viewmap") ->
     return ViewMap(vid, corners, cls, scores, det, rejected)
 
 
+class _Pending:
+    """A row waiting for the group commit of :meth:`Store._commit`."""
+
+    __slots__ = ("sql", "args", "done", "error")
+
+    def __init__(self, sql: str, args: tuple):
+        self.sql, self.args, self.done, self.error = sql, args, False, None
+
+
 class Store:
     """The SQLite log of one service (``DATA/surgvision.sqlite``).
 
@@ -127,7 +136,9 @@ class Store:
         self.path = Path(path)
         self.sync = sync
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # the connection: one transaction at a time
+        self._queue_lock = threading.Lock()  # rows waiting for the next group commit
+        self._queue: list = []
         try:
             self._db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
             mode = self._db.execute("PRAGMA journal_mode=WAL").fetchone()[0]
@@ -149,14 +160,46 @@ class Store:
                              f"version {meta.get('version')!r}", self.path, "meta")
 
     def _commit(self, sql: str, args: tuple) -> None:
+        """Insert one row and return once it is committed; concurrent callers share one commit.
+
+        Group commit: with ``synchronous=FULL`` each commit costs an fsync (milliseconds), so
+        requests of other sessions that arrive while one commit is on its way to disk queue up, and
+        whichever caller takes the lock next commits every queued row in one transaction, one fsync.
+        Each row has its own savepoint: a row that fails is rolled back alone and its caller gets the
+        error; the others are committed. No caller returns before its row is on disk.
+        """
+        mine = _Pending(sql, args)
+        with self._queue_lock:
+            self._queue.append(mine)
         with self._lock:
-            self._db.execute("BEGIN IMMEDIATE")
-            try:
-                self._db.execute(sql, args)
-            except BaseException:
-                self._db.execute("ROLLBACK")
-                raise
-            self._db.execute("COMMIT")
+            if not mine.done:
+                with self._queue_lock:
+                    batch, self._queue = self._queue, []
+                self._write(batch)
+        if mine.error is not None:
+            raise mine.error
+
+    def _write(self, batch: list) -> None:
+        db = self._db
+        try:
+            db.execute("BEGIN IMMEDIATE")
+            for p in batch:
+                db.execute("SAVEPOINT row")
+                try:
+                    db.execute(p.sql, p.args)
+                except sqlite3.Error as e:
+                    db.execute("ROLLBACK TO row")
+                    p.error = e
+                db.execute("RELEASE row")
+            db.execute("COMMIT")
+        except BaseException as e:
+            if db.in_transaction:
+                db.execute("ROLLBACK")
+            for p in batch:
+                p.error = p.error or e
+        finally:
+            for p in batch:
+                p.done = True
 
     def add_session(self, sid: str, client_id: str | None, digest: str, config: dict) -> None:
         """Commit a new session (returns once it is on disk).
