@@ -339,6 +339,34 @@ def test_infinite_depth_scale_names_the_file_and_field(capture, tmp_path, capfd)
     one_line(rc, capfd.readouterr().err, "capture.json", "depth_scale_mm")
 
 
+def _corrupt_videos(tmp_path):
+    """An AVI with damaged headers (OpenCV's own reader prints "Unexpected element") and an MP4 of
+    zeros (ffmpeg prints "moov atom not found"), both straight to descriptor 2."""
+    avi = tmp_path / "clip.avi"
+    w = cv2.VideoWriter(str(avi), cv2.VideoWriter_fourcc(*"MJPG"), 5, (64, 48))
+    for k in range(6):
+        w.write(np.random.default_rng(k).integers(0, 255, (48, 64, 3), dtype=np.uint8))
+    w.release()
+    data = bytearray(avi.read_bytes())
+    for i in range(600, len(data) - 400, 7):
+        data[i] ^= 0x55
+    avi.write_bytes(bytes(data))
+    mp4 = tmp_path / "zeros.mp4"
+    mp4.write_bytes(b"\x00" * 100)
+    return avi, mp4
+
+
+@pytest.mark.parametrize("verb", ["detect", "track"])
+def test_corrupt_video_gives_our_line_only(tmp_path, capfd, verb):
+    from surgvision.sim.tool import hand_built_model
+
+    hand_built_model().save(tmp_path / "m")
+    for video in _corrupt_videos(tmp_path):
+        capfd.readouterr()
+        rc = main(["pose", verb, str(tmp_path / "m"), str(video), "--out", str(tmp_path / f"{video.stem}.json")])
+        one_line(rc, capfd.readouterr().err, video.name, "cannot open video")
+
+
 def test_missing_image_gives_no_opencv_warning(tmp_path, capfd):
     from surgvision.errors import InputError
     from surgvision.io.images import read_rgb

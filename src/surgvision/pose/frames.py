@@ -180,16 +180,20 @@ def frame_source(inputs) -> Iterator[tuple[str, np.ndarray | InputError]]:
         if len(inputs) != 1:
             raise InputError("a camera or stream must be the only input", source=str(captures[0]))
         spec = str(captures[0])
-        cap = cv2.VideoCapture(int(spec) if spec.isdigit() else spec)
+        with native_stderr() as native:  # OpenCV and ffmpeg complain on descriptor 2: into our message
+            cap = cv2.VideoCapture(int(spec) if spec.isdigit() else spec)
         if not cap.isOpened():
-            raise InputError("cannot open the camera or stream", source=spec)
+            why = native.first_line()
+            raise InputError("cannot open the camera or stream" + (f" ({why})" if why else ""), source=spec)
         yield from _capture_frames(cap, f"camera{spec}" if spec.isdigit() else spec, spec)
         return
     for path, _ in list_inputs(inputs):
         if path.suffix.lower() in VIDEO_SUFFIXES:
-            cap = cv2.VideoCapture(str(path))
+            with native_stderr() as native:
+                cap = cv2.VideoCapture(str(path))
             if not cap.isOpened():
-                raise InputError("cannot open video", source=path)
+                why = native.first_line()
+                raise InputError("cannot open video" + (f" ({why})" if why else ""), source=path)
             yield from _capture_frames(cap, path.name, path)
         else:
             try:

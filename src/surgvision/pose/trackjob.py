@@ -17,6 +17,7 @@ import numpy as np
 
 from surgvision.errors import InputError
 from surgvision.io.atomic import write_json
+from surgvision.io.native import native_stderr
 from surgvision.log import progress
 from surgvision.pose.frames import VIDEO_SUFFIXES, BackgroundFrames, frame_source, is_capture, list_inputs
 from surgvision.pose.jobs import image_ids_from_gt, overlay, result_record
@@ -73,7 +74,8 @@ def _count_frames(inputs) -> int | None:
     n = 0
     for path, _ in list_inputs(inputs):
         if path.suffix.lower() in VIDEO_SUFFIXES:
-            cap = cv2.VideoCapture(str(path))
+            with native_stderr():  # a corrupt file's complaints: frame_source puts them in its error
+                cap = cv2.VideoCapture(str(path))
             c = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
             cap.release()
             if c <= 0:
