@@ -230,3 +230,22 @@ def test_depth_in_its_own_frame_is_reprojected_through_tf(tmp_path):
     assert ok[:, 10:].mean() > 0.95  # the depth camera, 15 mm to the side, misses a strip on the left
     assert np.abs(got - truth)[ok].max() <= 1.0  # whole millimetres (16UC1)
     np.testing.assert_allclose(cap.views[0].ee2base, ee2base, atol=1e-9)
+
+
+@pytest.mark.parametrize("bag_kw,argv,needles", [
+    ({}, ["--image-topic", "/nope"], ["--image-topic", "no topic /nope"]),
+    ({}, ["--image-topic", "/cam/image_raw", "--base-frame", "odom"], ["frame 'odom' is not in tf"]),
+    ({"depth_size": (4, 3)}, ["--image-topic", "/cam/image_raw", "--depth-topic", "/depth/image_raw"],
+     ["--depth-topic", "depth image is 4x3 but the colour image is 8x6"]),
+    ({"encoding": "bayer_rggb8"}, ["--image-topic", "/cam/image_raw"], ["unknown colour encoding 'bayer_rggb8'"]),
+    ({"hand_eye": False}, ["--image-topic", "/cam/image_raw"], ["--hand-eye", "no hand-eye"]),
+])
+def test_cli_errors_of_a_bad_recording_are_one_line(tmp_path, capfd, bag_kw, argv, needles):
+    bag = _tiny_bag(tmp_path / "rec", **bag_kw)
+    capfd.readouterr()
+    rc = main(["table", "import-bag", str(bag), *argv, "--at", "2", "--out", str(tmp_path / "cap")])
+    err = capfd.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert rc == 2 and len(lines) == 1 and lines[0].startswith(f"surgvision: error: {bag}: "), err
+    assert "Traceback" not in err and all(n in lines[0] for n in needles), lines[0]
+    assert not (tmp_path / "cap" / "capture.json").exists()
