@@ -226,6 +226,14 @@ def bad_requests(sid, body, accepted, cap):
         ("session: vertical table", "POST", "/sessions", sess(table_plane={"normal": [1, 0, 0], "offset": 3}), 422),
         ("session: negative focal length", "POST", "/sessions",
          sess(intrinsics=dict(session["intrinsics"], fx=-1.0)), 422),
+        # capture.json's ranges (issue 22) hold for the service too: no junk map from absurd magnitudes
+        ("session: focal length 1e308", "POST", "/sessions", sess(intrinsics=dict(session["intrinsics"], fx=1e308)), 422),
+        ("session: principal point 1e9", "POST", "/sessions", sess(intrinsics=dict(session["intrinsics"], cx=1e9)), 422),
+        ("session: depth scale of 500 mm", "POST", "/sessions", sess(depth_scale_mm=500.0), 422),
+        ("pose X of 1e300 mm", "POST", views, view(ee2base=None, pose=[1e300, 0, 650, 0, 0, 0]), 422),
+        ("pose angles in degrees", "POST", views, view(ee2base=None, pose=[500, 0, 650, 180.0, 0, 0]), 422),
+        ("ee2base moved 1e300 mm", "POST", views, view(ee2base=(T + np.pad([[0, 0, 0, 1e300]], ((0, 3), (0, 0))))
+                                                      .tolist()), 422),
         ("wrong method", "DELETE", f"/sessions/{sid}", {"headers": auth}, 405),
     ]
 

@@ -333,7 +333,29 @@ def hand_eye_from_dict(d: dict, source, prefix: str = "") -> np.ndarray:
     return cam2ee
 
 
-def _check_pose(p, source, fld) -> np.ndarray:
+def check_pose(p, source, fld) -> np.ndarray:
+    """A robot pose ``[X, Y, Z, A, B, C]`` as ``capture.json`` gives it, every number checked.
+
+    Parameters
+    ----------
+    p : object
+        The value read: a list of 6 numbers, X, Y, Z in mm and A, B, C in rad
+        (``R = Rz(A) Ry(B) Rx(C)``, docs/conventions.md).
+    source : str or Path or None
+        The file (or request) it came from, named in errors.
+    fld : str
+        The field, named in errors.
+
+    Returns
+    -------
+    (6,) ndarray
+
+    Raises
+    ------
+    InputError
+        Not 6 numbers (booleans and strings refused), a position beyond 100 m, or an angle beyond
+        ±7 rad (degrees given for radians).
+    """
     if not isinstance(p, list) or len(p) != 6:
         raise InputError("expected 6 numbers X, Y, Z (mm), A, B, C (rad)", source, fld)
     xyz = numbers(p[:3], 3, source, fld, -MAX_POSITION_MM, MAX_POSITION_MM)
@@ -348,7 +370,7 @@ def _view_pose(v: dict, src, f) -> tuple[np.ndarray, np.ndarray]:
     T = check_rigid(v["ee2base"], src, f"{f}.ee2base") if "ee2base" in v else None
     if "pose" not in v:
         return xyzabc_from_matrix(T, src, f"{f}.ee2base"), T
-    pose = _check_pose(v["pose"], src, f"{f}.pose")
+    pose = check_pose(v["pose"], src, f"{f}.pose")
     from_pose = matrix_from_xyzabc(pose, src, f"{f}.pose")
     if T is None:
         return pose, from_pose
@@ -576,7 +598,7 @@ def read_a0(path: str | Path, config: dict | None = None, sources: dict | None =
     for k in ks:
         if k >= len(poses):
             raise InputError(f"view {k} has no pose row (pose.npy has {len(poses)} rows)", source=pose_file)
-        T = matrix_from_xyzabc(_check_pose(poses[k].tolist(), pose_file, f"row {k}"), pose_file, f"row {k}")
+        T = matrix_from_xyzabc(check_pose(poses[k].tolist(), pose_file, f"row {k}"), pose_file, f"row {k}")
         views.append(View(k, poses[k].copy(), T, path / "rgb" / f"view_{k}.png"))
     classes = (check_classes(config["classes"], sources.get("classes")) if config.get("classes") is not None
                else [f"C{i:02d}" for i in range(18)])

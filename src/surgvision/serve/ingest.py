@@ -20,8 +20,9 @@ import numpy as np
 
 from surgvision.errors import InputError
 from surgvision.geometry.camera import check_cloud
-from surgvision.geometry.poses import check_transform, matrix_from_xyzabc
+from surgvision.geometry.poses import matrix_from_xyzabc
 from surgvision.io.coco import rle_column_extents
+from surgvision.mapping.capture import check_pose, check_rigid
 from surgvision.mapping.locmap import extents_rectangle, mask_rectangle, rectangles_view_map
 from surgvision.serve.session import SessionConfig
 
@@ -177,13 +178,15 @@ def view_from_request(req, cfg: SessionConfig, detector=None):
     Raises
     ------
     InputError
-        A pose that is not a rigid transform, a prediction of another image size, an unknown
+        A pose that is not a rigid transform or is out of range (as in ``capture.json``), a prediction of another image size, an unknown
         category, a corrupt or empty RLE, a bad depth or cloud, an image without a detector.
     """
+    # the ranges of capture.json (positions within 100 m, angles within 7 rad): a pose in degrees or
+    # of 1e300 mm is refused here, not turned into overflow warnings and a junk map
     if req.pose is not None:
-        ee2base = matrix_from_xyzabc(req.pose, field="pose")
+        ee2base = matrix_from_xyzabc(check_pose(list(req.pose), None, "pose"), field="pose")
     else:
-        ee2base = check_transform(req.ee2base, field="ee2base")
+        ee2base = check_rigid(req.ee2base, None, "ee2base")
     cloud = request_cloud(req, cfg)
     if req.predictions is not None:
         rects, cls, sc, preds = _rectangles(req, cfg)

@@ -60,7 +60,7 @@ class SessionCreate(_Strict):
     ee2cam: Matrix4 | None = None
     classes: Annotated[list[ClassName], Field(min_length=1, max_length=MAX_CLASSES)]
     table_plane: TablePlane
-    depth_scale_mm: Annotated[float, Field(gt=0, le=1000, allow_inf_nan=False)] = 1.0
+    depth_scale_mm: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)] = 1.0  # capture.json's (0, 100]
     match_iou: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)] = 0.3
     assign_first: bool = True
     radius_px: Annotated[int, Field(ge=0, le=50)] = 4

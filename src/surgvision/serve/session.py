@@ -109,12 +109,15 @@ class SessionConfig:
         Raises
         ------
         InputError
-            A hand-eye matrix that is not a rigid transform, or a vertical or zero table normal.
+            Intrinsics out of ``capture.json``'s ranges (focal lengths 10-100,000 px, principal
+            point within the image's size of it), a hand-eye matrix that is not a rigid transform
+            (or moves more than 100 m), or a vertical or zero table normal.
         """
         he = {"cam2ee": req.cam2ee} if req.cam2ee is not None else {"ee2cam": req.ee2cam}
         cam2ee = hand_eye_from_dict(he, source)
         plane = Plane.from_dict(req.table_plane.model_dump(), source, "table_plane")
-        return cls(req.name, PinholeCamera(**req.intrinsics.model_dump()), cam2ee, tuple(req.classes), plane,
+        camera = PinholeCamera.from_dict(req.intrinsics.model_dump(), source)  # capture.json's ranges
+        return cls(req.name, camera, cam2ee, tuple(req.classes), plane,
                    req.depth_scale_mm, req.match_iou, req.assign_first, req.radius_px, req.confirm_views)
 
     def class_id(self, name: str, field: str = "class") -> int:
