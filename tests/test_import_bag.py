@@ -124,9 +124,9 @@ def test_realsense_recording_with_the_robot_tf_in_another_bag(original, tmp_path
     assert np.median(d) < 0.5 and d.max() < 6.0
 
 
-def _tiny_bag(path, encoding="rgb8", depth_size=None, hand_eye=True):
+def _tiny_bag(path, encoding="rgb8", depth_size=None, hand_eye=True, fx=10.0):
     """Three 8x6 frames, camera info and tf, for the error cases."""
-    cam = PinholeCamera(10.0, 10.0, 3.5, 2.5, 8, 6)
+    cam = PinholeCamera(fx, 10.0, 3.5, 2.5, 8, 6)
     with BagWriter(path, "ros2-sqlite3") as w:
         w.write("/tf_static", w.tf([("tool0", "cam" if hand_eye else "camera_mount", np.eye(4))], 0), 1)
         for k in range(3):
@@ -239,6 +239,7 @@ def test_depth_in_its_own_frame_is_reprojected_through_tf(tmp_path):
      ["--depth-topic", "depth image is 4x3 but the colour image is 8x6"]),
     ({"encoding": "bayer_rggb8"}, ["--image-topic", "/cam/image_raw"], ["unknown colour encoding 'bayer_rggb8'"]),
     ({"hand_eye": False}, ["--image-topic", "/cam/image_raw"], ["--hand-eye", "no hand-eye"]),
+    ({"fx": 2.0}, ["--image-topic", "/cam/image_raw"], ["camera_info.fx: must be in [10, 100000], got 2"]),
 ])
 def test_cli_errors_of_a_bad_recording_are_one_line(tmp_path, capfd, bag_kw, argv, needles):
     bag = _tiny_bag(tmp_path / "rec", **bag_kw)

@@ -229,7 +229,10 @@ def _camera(info, image_topic: str, source, field: str):
         K = info.K
         maps = (undistort_maps(K, info.D, info.distortion_model, (info.width, info.height), source, field)
                 if has_distortion(info.D) else None)
-    cam = PinholeCamera(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), info.width, info.height)
+    # capture.json's ranges, checked here so that the error names the bag and the message's field
+    intrinsics = {"fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]), "cy": float(K[1, 2]),
+                  "width": info.width, "height": info.height}
+    cam = PinholeCamera.from_dict(intrinsics, source, "camera_info")
     return cam, maps
 
 
