@@ -227,8 +227,10 @@ def bad_requests(sid, body, accepted, cap):
         ("session: negative focal length", "POST", "/sessions",
          sess(intrinsics=dict(session["intrinsics"], fx=-1.0)), 422),
         # capture.json's ranges (issue 22) hold for the service too: no junk map from absurd magnitudes
-        ("session: focal length 1e308", "POST", "/sessions", sess(intrinsics=dict(session["intrinsics"], fx=1e308)), 422),
-        ("session: principal point 1e9", "POST", "/sessions", sess(intrinsics=dict(session["intrinsics"], cx=1e9)), 422),
+        ("session: focal length 1e308", "POST", "/sessions",
+         sess(intrinsics=dict(session["intrinsics"], fx=1e308)), 422),
+        ("session: principal point 1e9", "POST", "/sessions",
+         sess(intrinsics=dict(session["intrinsics"], cx=1e9)), 422),
         ("session: depth scale of 500 mm", "POST", "/sessions", sess(depth_scale_mm=500.0), 422),
         ("pose X of 1e300 mm", "POST", views, view(ee2base=None, pose=[1e300, 0, 650, 0, 0, 0]), 422),
         ("pose angles in degrees", "POST", views, view(ee2base=None, pose=[500, 0, 650, 180.0, 0, 0]), 422),
@@ -493,3 +495,38 @@ def test_concurrent_commits_share_one_transaction_and_a_bad_row_fails_alone(tmp_
     _, records = store.read()
     assert sorted((r[1], r[3]) for r in records) == sorted([("a", "dup")] + [r for r in rows if r[1] != "dup"])
     store.close()
+
+
+def test_soft_voting_session_gives_the_library_soft_map_and_survives_a_restart(tmp_path, token, sim_dataset):
+    from surgvision.mapping.soft_voting import SoftVoting
+
+    cap_path = sim_dataset / "arr_01"
+    cap = read_capture(cap_path)
+    vms = lift_capture(cap)
+    assert any(vm.class_scores is not None for vm in vms)  # the simulated detector gives class_scores
+    rejected = [dict(r, view_id=vm.view_id) for vm in vms for r in vm.rejected]
+    refs = {}
+    for name, soft in (("paper", None), ("soft", SoftVoting())):
+        m = MultiViewMap(len(cap.classes), soft=soft)
+        for vm in vms:
+            m.add_view(vm)
+        refs[name] = strip(location_map_geojson(m.result(), cap.classes, cap.plane(), rejected))
+    assert refs["soft"] != refs["paper"]  # else this test could not tell the two apart
+    srv = Server(tmp_path / "data", token)
+    try:
+        with Client(srv.url, TOKEN, retries=0) as c:
+            sid, _ = stream_capture(c, cap_path, rate=0, voting="soft")
+            got = c.map(sid)
+            assert got["properties"]["voting"] == "soft" and strip(got) == refs["soft"]
+            with pytest.raises(ServiceError, match=r"predictions\[0\]\.class_scores"):
+                b = view_bodies(cap)[0]
+                b["predictions"][0]["class_scores"] = [0.5] * len(cap.classes)  # sums to 9, not 1
+                c.add_view(sid, dict(b, client_id="bad", view_id=99))
+    finally:
+        srv.stop()
+    srv = Server(tmp_path / "data", token)  # rebuilt from the log: class scores and footprints kept
+    try:
+        with Client(srv.url, TOKEN) as c:
+            assert strip(c.map(sid)) == refs["soft"]
+    finally:
+        srv.stop()

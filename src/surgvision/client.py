@@ -214,7 +214,8 @@ class Client:
         return self.request("GET", f"/sessions/{sid}/events")
 
 
-def session_body(cap: Capture, name: str | None = None, match_iou: float = 0.3, assign_first: bool = True) -> dict:
+def session_body(cap: Capture, name: str | None = None, match_iou: float = 0.3, assign_first: bool = True,
+                 voting: str = "paper") -> dict:
     """The ``POST /sessions`` body of a capture: its camera, hand-eye, classes and table plane.
 
     Parameters
@@ -224,6 +225,8 @@ def session_body(cap: Capture, name: str | None = None, match_iou: float = 0.3, 
         Shown on the page; default the capture's name.
     match_iou : float
     assign_first : bool
+    voting : {"paper", "soft"}
+        The paper's class steps or soft voting (with its default ``min_evidence`` and ``miss_rate``).
 
     Returns
     -------
@@ -236,7 +239,7 @@ def session_body(cap: Capture, name: str | None = None, match_iou: float = 0.3, 
     """
     return {"name": name or cap.name, "intrinsics": cap.camera.to_dict(), "cam2ee": cap.cam2ee.tolist(),
             "classes": list(cap.classes), "table_plane": cap.plane().to_dict(), "depth_scale_mm": cap.depth_scale_mm,
-            "match_iou": match_iou, "assign_first": assign_first}
+            "match_iou": match_iou, "assign_first": assign_first, "voting": voting}
 
 
 def view_bodies(cap: Capture, depth: bool = True) -> list[dict]:
@@ -252,7 +255,8 @@ def view_bodies(cap: Capture, depth: bool = True) -> list[dict]:
     Returns
     -------
     list of dict
-        ``client_id`` (``view-<id>``), ``view_id``, ``ee2base``, ``predictions`` and ``depth`` or ``xyz``.
+        ``client_id`` (``view-<id>``), ``view_id``, ``ee2base``, ``predictions`` (with their
+        ``class_scores`` where the capture has them) and ``depth`` or ``xyz``.
 
     Raises
     ------
@@ -262,7 +266,8 @@ def view_bodies(cap: Capture, depth: bool = True) -> list[dict]:
     preds = predictions_by_view(cap)
     out = []
     for v in cap.views:
-        recs = [{k: r[k] for k in ("category_id", "segmentation", "score")} for r in preds[v.id]]
+        recs = [{k: r[k] for k in ("category_id", "segmentation", "score", "class_scores") if k in r}
+                for r in preds[v.id]]
         body = {"client_id": f"view-{v.id}", "view_id": v.id, "ee2base": v.ee2base.tolist(), "predictions": recs}
         for key, path in (("depth", v.depth), ("xyz", v.xyz)):
             if depth and path is not None:
@@ -275,7 +280,7 @@ def view_bodies(cap: Capture, depth: bool = True) -> list[dict]:
 
 
 def stream_capture(client: Client, capture, rate: float = 2.0, name: str | None = None, depth: bool = True,
-                   on_ack=None):
+                   on_ack=None, voting: str = "paper"):
     """Replay a capture's views into a new session, as the robot would send them.
 
     Parameters
@@ -291,6 +296,8 @@ def stream_capture(client: Client, capture, rate: float = 2.0, name: str | None 
         Send depth (see :func:`view_bodies`).
     on_ack : callable, optional
         Called with each view's acknowledgement.
+    voting : {"paper", "soft"}
+        The session's voting (:func:`session_body`).
 
     Returns
     -------
@@ -309,7 +316,7 @@ def stream_capture(client: Client, capture, rate: float = 2.0, name: str | None 
     if not rate >= 0:
         raise InputError(f"must be >= 0 views per second, got {rate}", field="rate")
     cap = capture if isinstance(capture, Capture) else read_capture(capture)
-    sid = client.create_session(session_body(cap, name))
+    sid = client.create_session(session_body(cap, name, voting=voting))
     acks, t0 = [], time.monotonic()
     for i, body in enumerate(view_bodies(cap, depth)):
         if rate > 0:

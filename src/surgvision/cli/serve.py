@@ -61,7 +61,7 @@ def cmd_stream(args) -> int:
 
     token = read_token(args.token_file) if args.token_file else None
     with Client(args.server, token) as client:
-        sid, acks = stream_capture(client, args.capture, args.rate, args.name, not args.no_depth)
+        sid, acks = stream_capture(client, args.capture, args.rate, args.name, not args.no_depth, voting=args.voting)
     polys = sum(a["polygons"] for a in acks)
     print(f"streamed {len(acks)} views ({polys} polygons) of {args.capture} into {args.server.rstrip('/')}/?session={sid}")
     print(sid)
@@ -95,4 +95,7 @@ def register_stream(ts) -> None:
     s.add_argument("--token-file", help="file holding the bearer token (the server's DATA/token by default there)")
     s.add_argument("--name", help="session name shown on the page (default the capture's name)")
     s.add_argument("--no-depth", action="store_true", help="send no depth: every corner is lifted by the table plane")
+    s.add_argument("--voting", choices=["paper", "soft"], default="paper",
+                   help="the session's voting: the paper's class steps (default) or soft voting "
+                        "('table map --voting soft')")
     s.set_defaults(func=cmd_stream)

@@ -21,7 +21,7 @@ import numpy as np
 from surgvision.errors import InputError
 from surgvision.geometry.camera import check_cloud
 from surgvision.geometry.poses import matrix_from_xyzabc
-from surgvision.io.coco import rle_column_extents
+from surgvision.io.coco import check_class_scores, rle_column_extents
 from surgvision.mapping.capture import check_pose, check_rigid
 from surgvision.mapping.locmap import extents_rectangle, mask_rectangle, rectangles_view_map
 from surgvision.serve.session import SessionConfig
@@ -123,6 +123,7 @@ def _rectangles(req, cfg: SessionConfig):
     H, W = cfg.camera.height, cfg.camera.width
     n = len(cfg.classes)
     rects, cls, sc = [], [], []
+    dist = np.full((len(req.predictions), n), np.nan)  # a row of NaN: no class_scores (docs/formats.md)
     for i, p in enumerate(req.predictions):
         f = f"predictions[{i}]"
         if p.image_id is not None and p.image_id != req.view_id:
@@ -135,10 +136,13 @@ def _rectangles(req, cfg: SessionConfig):
         ymin, ymax = rle_column_extents(p.segmentation.model_dump(), field=f"{f}.segmentation")
         if ymin.max() < 0:
             raise InputError("mask has zero area", field=f"{f}.segmentation")
+        if p.class_scores is not None:
+            dist[i] = check_class_scores(p.class_scores, n, None, f"{f}.class_scores")
         rects.append(extents_rectangle(ymin, ymax))
         cls.append(p.category_id - 1)
         sc.append(p.score)
-    return rects, cls, sc, [p.model_dump(exclude_none=True) for p in req.predictions]
+    dist = dist if np.isfinite(dist).any() else None
+    return rects, cls, sc, dist, [p.model_dump(exclude_none=True) for p in req.predictions]
 
 
 def _detect(req, cfg: SessionConfig, detector):
@@ -151,7 +155,7 @@ def _detect(req, cfg: SessionConfig, detector):
     bgr = _decode_image(req.image, (cfg.camera.height, cfg.camera.width), "image", cv2.IMREAD_COLOR)
     inst = detector.predict(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), top=1)
     rects = [mask_rectangle(m) for m in inst.masks]
-    return rects, (inst.class_ids - 1).tolist(), inst.scores.tolist(), inst.to_coco(req.view_id)
+    return rects, (inst.class_ids - 1).tolist(), inst.scores.tolist(), None, inst.to_coco(req.view_id)
 
 
 def view_from_request(req, cfg: SessionConfig, detector=None):
@@ -169,7 +173,8 @@ def view_from_request(req, cfg: SessionConfig, detector=None):
     Returns
     -------
     vm : ViewMap
-        Its polygons and rejected instances (``det_index`` = position in the predictions).
+        Its polygons and rejected instances (``det_index`` = position in the predictions), the
+        predictions' ``class_scores`` where given and the view's footprint (soft voting).
     predictions : list of dict
         COCO result records, as sent or as the detector made them.
     ee2base : (4, 4) ndarray
@@ -178,8 +183,10 @@ def view_from_request(req, cfg: SessionConfig, detector=None):
     Raises
     ------
     InputError
-        A pose that is not a rigid transform or is out of range (as in ``capture.json``), a prediction of another image size, an unknown
-        category, a corrupt or empty RLE, a bad depth or cloud, an image without a detector.
+        A pose that is not a rigid transform or is out of range (as in ``capture.json``), a
+        prediction of another image size, ``class_scores`` that are not a probability per class,
+        an unknown category, a corrupt or empty RLE, a bad depth or cloud, an image without a
+        detector.
     """
     # the ranges of capture.json (positions within 100 m, angles within 7 rad): a pose in degrees or
     # of 1e300 mm is refused here, not turned into overflow warnings and a junk map
@@ -189,10 +196,10 @@ def view_from_request(req, cfg: SessionConfig, detector=None):
         ee2base = check_rigid(req.ee2base, None, "ee2base")
     cloud = request_cloud(req, cfg)
     if req.predictions is not None:
-        rects, cls, sc, preds = _rectangles(req, cfg)
+        rects, cls, sc, dist, preds = _rectangles(req, cfg)
     else:
-        rects, cls, sc, preds = _detect(req, cfg, detector)
+        rects, cls, sc, dist, preds = _detect(req, cfg, detector)
     vm = rectangles_view_map(req.view_id, rects, np.asarray(cls, np.int64), np.asarray(sc, float), cfg.camera,
-                             ee2base, cfg.cam2ee, cfg.plane, cloud, cfg.radius)
+                             ee2base, cfg.cam2ee, cfg.plane, cloud, cfg.radius, class_scores=dist)
     return vm, preds, ee2base
 

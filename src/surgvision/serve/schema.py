@@ -12,6 +12,8 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from surgvision.mapping.soft_voting import MIN_EVIDENCE, MISS_RATE
+
 #: idempotency key of a request: what a robot controller retries with
 ClientId = Annotated[str, Field(min_length=1, max_length=128, pattern=r"^[A-Za-z0-9._:-]+$")]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
@@ -48,7 +50,7 @@ class TablePlane(_Strict):
 
 
 class SessionCreate(_Strict):
-    """``POST /sessions``: one table, its camera, hand-eye, classes, plane and voting mode.
+    """``POST /sessions``: one table, its camera, hand-eye, classes, plane and voting (paper or soft).
 
     Exactly one of ``cam2ee`` and ``ee2cam`` (the MVVS paper's X).
     """
@@ -65,6 +67,10 @@ class SessionCreate(_Strict):
     assign_first: bool = True
     radius_px: Annotated[int, Field(ge=0, le=50)] = 4
     confirm_views: Annotated[int, Field(ge=1, le=100)] = 2
+    #: the paper's class steps 1-4, or soft voting (``table map --voting soft``, its min_evidence and miss_rate)
+    voting: Literal["paper", "soft"] = "paper"
+    min_evidence: Annotated[float, Field(ge=0, le=1e6, allow_inf_nan=False)] = MIN_EVIDENCE
+    miss_rate: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)] = MISS_RATE
 
     @model_validator(mode="after")
     def _one_hand_eye(self):
@@ -91,6 +97,9 @@ class Prediction(_Strict):
     segmentation: Rle
     score: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)]
     bbox: Annotated[list[Finite], Field(min_length=4, max_length=4)] | None = None
+    #: the detector's probability of each class (COCO-results extension, docs/formats.md); soft voting reads it
+    class_scores: Annotated[list[Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)]],
+                            Field(min_length=1, max_length=MAX_CLASSES)] | None = None
 
 
 class ViewCreate(_Strict):

@@ -34,6 +34,7 @@ from surgvision.io.geojson import location_map_geojson
 from surgvision.mapping.capture import hand_eye_from_dict
 from surgvision.mapping.convergence import mnvc
 from surgvision.mapping.locmap import ViewMap
+from surgvision.mapping.soft_voting import SoftVoting
 from surgvision.mapping.voting import FinalMap, MultiViewMap
 
 ON_TABLE = "on table"
@@ -78,6 +79,8 @@ class SessionConfig:
         Pixels searched around invalid depth.
     confirm_views : int
         Views that must support a class before it is verified (rule 3 of the module docstring).
+    soft : SoftVoting or None
+        Soft voting (:mod:`surgvision.mapping.soft_voting`) instead of the paper's class steps.
     """
 
     name: str
@@ -90,6 +93,7 @@ class SessionConfig:
     assign_first: bool = True
     radius: int = 4
     confirm_views: int = 2
+    soft: SoftVoting | None = None
 
     @classmethod
     def from_request(cls, req, source=None) -> SessionConfig:
@@ -117,8 +121,9 @@ class SessionConfig:
         cam2ee = hand_eye_from_dict(he, source)
         plane = Plane.from_dict(req.table_plane.model_dump(), source, "table_plane")
         camera = PinholeCamera.from_dict(req.intrinsics.model_dump(), source)  # capture.json's ranges
+        soft = SoftVoting(req.min_evidence, miss_rate=req.miss_rate) if req.voting == "soft" else None
         return cls(req.name, camera, cam2ee, tuple(req.classes), plane,
-                   req.depth_scale_mm, req.match_iou, req.assign_first, req.radius_px, req.confirm_views)
+                   req.depth_scale_mm, req.match_iou, req.assign_first, req.radius_px, req.confirm_views, soft)
 
     def class_id(self, name: str, field: str = "class") -> int:
         """The 0-based id of a class name of the set.
@@ -148,7 +153,9 @@ class SessionConfig:
 
 
 def _subset(vm: ViewMap, keep: np.ndarray) -> ViewMap:
-    return ViewMap(vm.view_id, vm.corners[keep], vm.class_ids[keep], vm.scores[keep], vm.det_index[keep])
+    dist = None if vm.class_scores is None else vm.class_scores[keep]
+    return ViewMap(vm.view_id, vm.corners[keep], vm.class_ids[keep], vm.scores[keep], vm.det_index[keep],
+                   class_scores=dist, footprint=vm.footprint)
 
 
 class MapSession:
@@ -194,7 +201,7 @@ class MapSession:
         self._snapshot = (-1, "")
 
     def _new_map(self) -> MultiViewMap:
-        return MultiViewMap(len(self.config.classes), self.config.match_iou, self.config.assign_first)
+        return MultiViewMap(len(self.config.classes), self.config.match_iou, self.config.assign_first, self.config.soft)
 
     @property
     def n_views(self) -> int:
@@ -356,12 +363,13 @@ class MapSession:
         dict
             :func:`~surgvision.io.geojson.location_map_geojson` of the final map and of every view's
             rejected instances; collection properties add ``session``, ``name``, ``match_iou``,
-            ``assign_first``, ``converged`` and ``n_events``.
+            ``assign_first``, ``voting``, ``converged`` and ``n_events``.
         """
         classes = list(self.config.classes)
         rejected = [dict(r, view_id=vm.view_id) for vm in self._views for r in vm.rejected]
         meta = {"session": self.id, "name": self.config.name, "match_iou": self.config.match_iou,
-                "assign_first": self.config.assign_first, "converged": self.converged, "n_events": len(self.events)}
+                "assign_first": self.config.assign_first, "voting": "soft" if self.config.soft else "paper",
+                "converged": self.converged, "n_events": len(self.events)}
         geo = location_map_geojson(self.final, classes, self.config.plane, rejected, meta=meta)
         status = {x["class"]: x["status"] for x in self.statuses()}
         for f in geo["features"]:

@@ -55,10 +55,15 @@ def viewmap_to_dict(vm: ViewMap) -> dict:
     -------
     dict
         ``view_id``, ``corners`` (N x 4 x 2, mm), ``class_ids``, ``scores``, ``det_index``,
-        ``rejected``.
+        ``rejected``, ``class_scores`` (N rows of K probabilities or null, or null) and
+        ``footprint`` (4 x 2, mm, or null): the last two are what soft voting reads.
     """
+    dist = None
+    if vm.class_scores is not None:  # a row of NaN (no class_scores) as null: JSON has no NaN
+        dist = [row.tolist() if np.isfinite(row).all() else None for row in vm.class_scores]
     return {"view_id": int(vm.view_id), "corners": vm.corners.tolist(), "class_ids": vm.class_ids.tolist(),
-            "scores": vm.scores.tolist(), "det_index": vm.det_index.tolist(), "rejected": vm.rejected}
+            "scores": vm.scores.tolist(), "det_index": vm.det_index.tolist(), "rejected": vm.rejected,
+            "class_scores": dist, "footprint": None if vm.footprint is None else vm.footprint.tolist()}
 
 
 def viewmap_from_dict(d, n_classes: int, source=None, field: str = "viewmap") -> ViewMap:
@@ -89,8 +94,19 @@ def viewmap_from_dict(d, n_classes: int, source=None, field: str = "viewmap") ->
         scores = np.asarray(d["scores"], dtype=float).reshape(-1)
         det = np.asarray(d["det_index"], dtype=np.int64).reshape(-1)
         vid, rejected = int(d["view_id"]), list(d["rejected"])
+        dist = d.get("class_scores")
+        if dist is not None:
+            rows = [[np.nan] * n_classes if r is None else r for r in dist]
+            dist = np.array(rows, dtype=float).reshape(-1, n_classes)
+        foot = d.get("footprint")
+        foot = None if foot is None else np.asarray(foot, dtype=float).reshape(4, 2)
     except (KeyError, TypeError, ValueError) as e:
         raise InputError(f"unreadable view map: {e}", source, field) from None
+    if dist is not None and (len(dist) != len(corners) or (dist[np.isfinite(dist)] < 0).any()):
+        raise InputError("class_scores disagree with the polygons or hold negative values", source,
+                         f"{field}.class_scores")
+    if foot is not None and not np.all(np.isfinite(foot)):
+        raise InputError("non-finite footprint", source, f"{field}.footprint")
     if not (len(corners) == len(cls) == len(scores) == len(det)) or not np.all(np.isfinite(corners)):
         raise InputError("view map arrays disagree in length or hold non-finite corners", source, field)
     if len(cls) and (cls.min() < 0 or cls.max() >= n_classes):
@@ -100,7 +116,7 @@ def viewmap_from_dict(d, n_classes: int, source=None, field: str = "viewmap") ->
             raise InputError("expected det_index, class_id, score and reason", source, f"{field}.rejected[{i}]")
         if not isinstance(r["class_id"], int) or not 0 <= r["class_id"] < n_classes:
             raise InputError("class id outside the set", source, f"{field}.rejected[{i}].class_id")
-    return ViewMap(vid, corners, cls, scores, det, rejected)
+    return ViewMap(vid, corners, cls, scores, det, rejected, class_scores=dist, footprint=foot)
 
 
 class _Pending:
