@@ -164,3 +164,20 @@ def test_without_torch_the_message_names_the_extra(monkeypatch, tmp_path, capsys
 def test_maskrcnn_options_are_refused_for_the_classical_backend(tmp_path, capsys):
     assert main(["table", "train", "--data", str(tmp_path), "--out", str(tmp_path / "m"), "--epochs", "3"]) == 2
     assert "--epochs" in capsys.readouterr().err
+
+
+def test_predictions_carry_the_box_heads_class_distribution(toy):
+    det = mr.MaskRCNNDetector(["inst_00", "inst_01"], mr.MaskRCNNConfig(**SMALL, score_threshold=0.0))
+    from surgvision.io.images import read_rgb
+
+    img = read_rgb(toy / "im_1.png")
+    inst = det.predict(img)
+    assert len(inst.scores) > 0 and inst.class_scores.shape == (len(inst.scores), 2)
+    np.testing.assert_allclose(inst.class_scores.sum(axis=1), 1.0, atol=1e-9)
+    # a detection's score is its proposal's softmax for its label, p_label = class_scores[label] * (1 - p_bg):
+    # renormalising without the background can only raise it
+    rows = np.take_along_axis(inst.class_scores, (inst.class_ids - 1)[:, None], axis=1)[:, 0]
+    assert np.all(rows >= inst.scores - 1e-6)
+    assert "postprocess_detections" not in vars(det.model.roi_heads)  # the patch is undone
+    recs = inst.to_coco(3)
+    assert all(len(r["class_scores"]) == 2 for r in recs)

@@ -345,6 +345,48 @@ class LabelledImages:
 
 # ------------------------------------------------------------------ the detector
 
+class _recording_distributions:
+    """Within the block, ``heads.postprocess_detections`` also leaves, per image, the box head's
+    softmax over the instrument classes of each detection's proposal in
+    ``heads.surgvision_distributions`` (for soft voting's ``class_scores``).
+
+    torchvision turns every (proposal, class) pair above its threshold into a detection and keeps
+    only the box, the label and that class's score; the proposal of a detection is found again as
+    the one whose softmax gives that score for that label (decoded box and score are both exact
+    copies, so the match is exact). The distribution is renormalised without the background: the
+    class of the instrument given that it is one, as the classical detector writes it.
+    """
+
+    def __init__(self, heads):
+        self.heads = heads
+
+    def __enter__(self):
+        heads, original = self.heads, self.heads.postprocess_detections
+        torch, _ = require_torch()
+
+        def postprocess(class_logits, box_regression, proposals, image_shapes):
+            boxes, scores, labels = original(class_logits, box_regression, proposals, image_shapes)
+            probs = torch.softmax(class_logits, -1).split([len(p) for p in proposals], 0)
+            out = []
+            for P, sc, lab in zip(probs, scores, labels):
+                if len(sc) == 0:
+                    out.append(np.zeros((0, P.shape[1] - 1)))
+                    continue
+                # per detection, the proposal whose probability of its label is its score
+                row = (P[:, lab].T - sc[:, None]).abs().argmin(dim=1)
+                D = P[row, 1:].double()
+                out.append((D / D.sum(dim=1, keepdim=True).clamp_min(1e-12)).cpu().numpy())
+            heads.surgvision_distributions = out
+            return boxes, scores, labels
+
+        heads.postprocess_detections = postprocess
+        return heads
+
+    def __exit__(self, *exc):
+        del self.heads.postprocess_detections  # the class's method again
+        return False
+
+
 class MaskRCNNDetector:
     """A trained Mask R-CNN behind the per-view interface (MVVS sec. 2.1).
 
@@ -393,7 +435,8 @@ class MaskRCNNDetector:
         Returns
         -------
         Instances
-            The detections whose mask is not empty.
+            The detections whose mask is not empty, with ``class_scores``: the box head's softmax
+            over the instrument classes for each detection's proposal.
 
         Raises
         ------
@@ -407,13 +450,15 @@ class MaskRCNNDetector:
         thr = self.cfg.score_threshold if min_score is None else min_score
         self.model.eval()
         x = torch.from_numpy(np.ascontiguousarray(im)).permute(2, 0, 1).float().div_(255.0).to(self.device)
-        with torch.inference_mode():
+        heads = self.model.roi_heads
+        with torch.inference_mode(), _recording_distributions(heads):
             out = self.model([x])[0]
-        keep = out["scores"] >= thr
+        keep = (out["scores"] >= thr).cpu().numpy()
         masks = (out["masks"][keep, 0] > 0.5).cpu().numpy()
         nonempty = masks.reshape(len(masks), -1).any(axis=1)
-        return Instances(masks[nonempty], out["labels"][keep].cpu().numpy()[nonempty].astype(np.int64),
-                         out["scores"][keep].cpu().numpy()[nonempty].astype(np.float64))
+        dist = heads.surgvision_distributions[0][keep][nonempty]
+        return Instances(masks[nonempty], out["labels"].cpu().numpy()[keep][nonempty].astype(np.int64),
+                         out["scores"].cpu().numpy()[keep][nonempty].astype(np.float64), class_scores=dist)
 
     def save(self, path) -> tuple[Path, Path]:
         """Write the model: ``path.pt`` (the state dict) and ``path.json`` (versioned metadata), atomically.
