@@ -322,13 +322,15 @@ def register(sub) -> None:
         q.add_argument("--voting", default="paper",
                        help="paper (the paper's class steps 1-4, default) or soft (class evidence summed, one global "
                             "assignment)" + ("; paper,soft prints both side by side" if several else ""))
-        q.add_argument("--min-evidence", type=float, default=3.0,
-                       help="soft: evidence (summed log-likelihood ratio) a candidate needs for a class (default 3)")
+        q.add_argument("--min-evidence", type=float, default=0.0,
+                       help="soft: evidence (summed log-likelihood ratio) a candidate needs for a class (default 0: "
+                            "any positive evidence)")
         q.add_argument("--confusion", help="soft: a 'table val' report.json; its confusion matrix turns each "
                                            "predicted label into P(class | label) instead of the class_scores")
-        q.add_argument("--miss-rate", type=float, default=0.2,
-                       help="soft: probability that a view misses an instrument it sees whole; each such view "
-                            "is evidence against a candidate (default 0.2; 0 ignores them)")
+        q.add_argument("--miss-rate", type=float, default=0.0,
+                       help="soft: probability that a view misses an instrument it sees whole; each view that saw "
+                            "a candidate's place and had no polygon there is evidence against it (default 0: "
+                            "not counted)")
 
     m = ts.add_parser("map", help="fuse a capture's views into a location map (GeoJSON + PNG)")
     m.add_argument("capture", help="capture folder (capture.json) or the authors' A0 layout")
