@@ -253,6 +253,10 @@ def cmd_val(args) -> int:
         print(f"{name:4s} AP {r['AP']:5.1f}  AP50 {r['AP50']:5.1f}   ({report['instances']} instances, "
               f"{report['images']} images)")
     print("per-class mask AP: " + ", ".join(f"{k} {v}" for k, v in report["segm"]["per_class_AP"].items()))
+    sv = report["single_view"]
+    if sv["instruments"]:
+        print(f"instruments named right {100 * sv['named_right']:.1f} %, merged with a neighbour "
+              f"{100 * sv['merged']:.1f} %, cut by the frame {100 * sv['cut_by_frame']:.1f} %")
     print(f"median prediction time per view: {report['median_predict_s'] * 1e3:.0f} ms")
     return 0
 
