@@ -226,6 +226,16 @@ def bad_requests(sid, body, accepted, cap):
         ("session: vertical table", "POST", "/sessions", sess(table_plane={"normal": [1, 0, 0], "offset": 3}), 422),
         ("session: negative focal length", "POST", "/sessions",
          sess(intrinsics=dict(session["intrinsics"], fx=-1.0)), 422),
+        # capture.json's ranges (issue 22) hold for the service too: no junk map from absurd magnitudes
+        ("session: focal length 1e308", "POST", "/sessions",
+         sess(intrinsics=dict(session["intrinsics"], fx=1e308)), 422),
+        ("session: principal point 1e9", "POST", "/sessions",
+         sess(intrinsics=dict(session["intrinsics"], cx=1e9)), 422),
+        ("session: depth scale of 500 mm", "POST", "/sessions", sess(depth_scale_mm=500.0), 422),
+        ("pose X of 1e300 mm", "POST", views, view(ee2base=None, pose=[1e300, 0, 650, 0, 0, 0]), 422),
+        ("pose angles in degrees", "POST", views, view(ee2base=None, pose=[500, 0, 650, 180.0, 0, 0]), 422),
+        ("ee2base moved 1e300 mm", "POST", views, view(ee2base=(T + np.pad([[0, 0, 0, 1e300]], ((0, 3), (0, 0))))
+                                                      .tolist()), 422),
         ("wrong method", "DELETE", f"/sessions/{sid}", {"headers": auth}, 405),
     ]
 
@@ -361,10 +371,19 @@ def test_client_errors_are_one_line(tmp_path, sim_dataset, capsys, server):
 
 
 def test_default_token_file_is_private(tmp_path):
+    import os
+    import stat
+
     from surgvision.serve.server import ensure_token
 
-    path = ensure_token(tmp_path / "d")
-    assert path.stat().st_mode & 0o077 == 0 and len(path.read_text().strip()) >= 32
+    old = os.umask(0o022)  # outputs get the umask's mode (issue 22), the token must not
+    try:
+        path = ensure_token(tmp_path / "d")
+        (tmp_path / "d" / "other.json").write_text("{}")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o600 and len(path.read_text().strip()) >= 32
+    assert stat.S_IMODE((tmp_path / "d" / "other.json").stat().st_mode) == 0o644  # the umask was in force
     assert ensure_token(tmp_path / "d").read_text() == path.read_text()
 
 
@@ -441,3 +460,73 @@ def test_bench_serve_json_schema(capsys):
         assert 0 < c["median_s"] <= c["p99_s"] and c["views_per_s"] > 0 and c["n_views"] == 32
         assert c["meets_target"] == (c["p99_s"] <= 0.020 and c["views_per_s"] >= 200)
 
+
+
+def test_concurrent_commits_share_one_transaction_and_a_bad_row_fails_alone(tmp_path):
+    """Group commit: rows of other sessions queued while a commit is on disk go in one transaction
+    (one fsync); a row the log refuses (a client id already used in its session) fails alone."""
+    import sqlite3
+
+    from surgvision.serve.store import Store
+
+    store = Store(tmp_path / "log.sqlite")
+    for sid in ("a", "b"):
+        store.add_session(sid, None, "d", {"n": sid})
+    store.add_record("a", "event", "dup", "d", {"k": 0}, {})
+    commits = []
+    store._db.set_trace_callback(lambda sql: commits.append(sql) if sql.strip().upper() == "COMMIT" else None)
+    rows = [("a", "v1"), ("b", "v1"), ("a", "dup"), ("b", "v2"), ("a", "v2")]
+    errors = {}
+
+    def add(sid, cid):
+        try:
+            store.add_record(sid, "view", cid, "d", {"cid": cid}, {"ok": cid})
+        except sqlite3.IntegrityError as e:
+            errors[(sid, cid)] = e
+
+    with store._lock:  # a commit in flight: everything arriving now waits for the next one
+        threads = [threading.Thread(target=add, args=r) for r in rows]
+        for t in threads:
+            t.start()
+        wait_until(lambda: len(store._queue) == len(rows))
+    for t in threads:
+        t.join(30)
+    assert len(commits) == 1 and list(errors) == [("a", "dup")]
+    _, records = store.read()
+    assert sorted((r[1], r[3]) for r in records) == sorted([("a", "dup")] + [r for r in rows if r[1] != "dup"])
+    store.close()
+
+
+def test_soft_voting_session_gives_the_library_soft_map_and_survives_a_restart(tmp_path, token, sim_dataset):
+    from surgvision.mapping.soft_voting import SoftVoting
+
+    cap_path = sim_dataset / "arr_01"
+    cap = read_capture(cap_path)
+    vms = lift_capture(cap)
+    assert any(vm.class_scores is not None for vm in vms)  # the simulated detector gives class_scores
+    rejected = [dict(r, view_id=vm.view_id) for vm in vms for r in vm.rejected]
+    refs = {}
+    for name, soft in (("paper", None), ("soft", SoftVoting())):
+        m = MultiViewMap(len(cap.classes), soft=soft)
+        for vm in vms:
+            m.add_view(vm)
+        refs[name] = strip(location_map_geojson(m.result(), cap.classes, cap.plane(), rejected))
+    assert refs["soft"] != refs["paper"]  # else this test could not tell the two apart
+    srv = Server(tmp_path / "data", token)
+    try:
+        with Client(srv.url, TOKEN, retries=0) as c:
+            sid, _ = stream_capture(c, cap_path, rate=0, voting="soft")
+            got = c.map(sid)
+            assert got["properties"]["voting"] == "soft" and strip(got) == refs["soft"]
+            with pytest.raises(ServiceError, match=r"predictions\[0\]\.class_scores"):
+                b = view_bodies(cap)[0]
+                b["predictions"][0]["class_scores"] = [0.5] * len(cap.classes)  # sums to 9, not 1
+                c.add_view(sid, dict(b, client_id="bad", view_id=99))
+    finally:
+        srv.stop()
+    srv = Server(tmp_path / "data", token)  # rebuilt from the log: class scores and footprints kept
+    try:
+        with Client(srv.url, TOKEN) as c:
+            assert strip(c.map(sid)) == refs["soft"]
+    finally:
+        srv.stop()

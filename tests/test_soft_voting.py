@@ -5,11 +5,18 @@ import json
 
 import numpy as np
 import pytest
+import shapely
 
 from surgvision.cli import main
 from surgvision.errors import InputError
 from surgvision.mapping.locmap import ViewMap
-from surgvision.mapping.soft_voting import SoftVoting, assign_by_evidence, label_distribution, likelihood_from_confusion
+from surgvision.mapping.soft_voting import (
+    SoftVoting,
+    assign_by_evidence,
+    label_distribution,
+    likelihood_from_confusion,
+    misses,
+)
 from surgvision.mapping.voting import fuse
 
 
@@ -96,6 +103,31 @@ def test_weak_evidence_stays_unassigned():
     assert fuse(one, 2, soft=SoftVoting(min_evidence=0.1)).candidates[0].class_id == 0
 
 
+@pytest.mark.parametrize("seed", range(5))
+def test_misses_count_views_that_saw_a_candidate_and_had_none_of_it(seed):
+    # second method: shapely containment per (candidate, view) and the views of each candidate's members
+    rng = np.random.default_rng(seed)
+    C, N, V = 12, 40, 6
+    centres = rng.uniform(0, 300, (C, 2))
+    polys = np.stack([c + rng.uniform(-20, 20, (4, 2)) for c in centres])
+    polys = np.stack([np.asarray(shapely.convex_hull(shapely.multipoints(p)).exterior.coords)[:4] for p in polys])
+    member_candidate, member_view = rng.integers(0, C, N), rng.integers(1, V + 1, N)
+    footprints = []
+    for vid in range(1, V + 1):
+        x0, y0 = rng.uniform(-50, 150, 2)
+        fp = np.array([[x0, y0], [x0 + 250, y0], [x0 + 250, y0 + 250], [x0, y0 + 250]])
+        footprints.append((vid, None if vid == 3 else fp))
+    footprints.append((2, footprints[1][1]))  # a view id twice: both footprints count
+    want = np.zeros(C, int)
+    for c in range(C):
+        members = set(member_view[member_candidate == c].tolist())
+        for vid, fp in footprints:
+            if fp is not None and vid not in members and shapely.Polygon(fp).covers(shapely.Polygon(polys[c])):
+                want[c] += 1
+    assert want.any() and not want.all()
+    np.testing.assert_array_equal(misses(polys, member_candidate, member_view, footprints), want)
+
+
 def test_label_distribution_and_confusion_likelihood():
     d = label_distribution([2, 0], [0.7, 1.0], 3)
     np.testing.assert_allclose(d, [[0.15, 0.15, 0.7], [1.0, 0.0, 0.0]])
@@ -121,12 +153,16 @@ def test_simulated_predictions_carry_class_scores_and_both_votings_map_them(capt
     both = json.loads(capsys.readouterr().out)
     assert set(both) == {"paper", "soft"} and both["soft"]["config"]["voting"] == "soft"
     assert both["paper"]["arrangements"][0]["esv"] == both["soft"]["arrangements"][0]["esv"]
+    out = capture.parent / "eval_both"
+    assert main(["table", "evaluate", str(capture), "--voting", "paper,soft", "--out", str(out)]) == 0
+    assert (out / "evaluation.json").is_file() and (out / "evaluation_soft.json").is_file()
+    assert (out / "errors_by_views.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 @pytest.mark.parametrize("value, message", [
     ([0.5, 0.5], "one probability per category"),
     ([-0.1] + [1.1 / 17] * 17, "must not be negative"),
-    (["NaN"] * 18, "finite numbers"),
+    (["NaN"] * 18, "finite number"),
     ([0.5] * 18, "sum to 1"),
 ])
 def test_bad_class_scores_are_one_line_errors(capture, capsys, value, message):
@@ -176,3 +212,24 @@ def test_a_held_out_photo_split_never_mixes(tmp_path, capsys):
     assert len(err) == 1 and "inst_00: no photo numbered 5, 6, 7, 8, 9" in err[0]
     assert main(["table", "train", "--data", str(singles), "--out", str(tmp_path / "m3"), "--photos", "2-1"]) == 2
     assert "--photos: expected photo numbers like 1-8" in capsys.readouterr().err
+
+
+def test_single_view_figures_on_a_hand_worked_image():
+    from surgvision.detection.metrics import single_view_figures
+    from surgvision.io.coco import encode_mask
+
+    def box(y0, y1, x0, x1):
+        m = np.zeros((100, 100), np.uint8)
+        m[y0:y1, x0:x1] = 1
+        return encode_mask(m)
+
+    gt = {"images": [{"id": 1, "width": 100, "height": 100}],
+          "annotations": [{"id": i + 1, "image_id": 1, "category_id": c, "segmentation": s, "iscrowd": 0}
+                          for i, (c, s) in enumerate([(1, box(10, 20, 10, 60)), (2, box(25, 35, 10, 60)),
+                                                      (3, box(0, 10, 80, 100)), (5, box(50, 60, 10, 60))])]}
+    results = [{"image_id": 1, "category_id": 1, "score": 0.9, "segmentation": box(10, 35, 10, 60)},  # A and B as one
+               {"image_id": 1, "category_id": 4, "score": 0.8, "segmentation": box(0, 10, 80, 100)},  # C misnamed
+               {"image_id": 1, "category_id": 5, "score": 0.7, "segmentation": box(50, 60, 12, 60)}]  # D named right
+    # A: IoU 500/1250 < 0.5 with the merged box; C touches the top and right border
+    assert single_view_figures(gt, results) == {"instruments": 4, "named_right": 0.25, "merged": 0.5,
+                                                "cut_by_frame": 0.25}

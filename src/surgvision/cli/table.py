@@ -165,13 +165,17 @@ def cmd_simulate(args) -> int:
         photos, bgs = photo_selection(args)
         with executor(args) as ex:
             paths = render_dataset(Path(args.out), args.arrangements, args.views, args.seed, args.singles,
-                                   args.instruments, executor=ex, photos=photos, backgrounds=bgs)
+                                   args.instruments, executor=ex, photos=photos, backgrounds=bgs,
+                                   photo_per_view=not args.same_photo)
         src = f"cut-outs of {args.singles}" if args.singles else "procedural instruments"
+        if not args.same_photo:
+            src += ", each view an instrument's photo at random"
         print(f"rendered {len(paths)} captures ({args.views} views, {src}) into {args.out}; "
               f"next: 'surgvision table detect {args.out} --model M'")
         return 0
-    if args.singles or args.instruments or args.photos or args.backgrounds:
-        raise InputError("--singles, --instruments, --photos and --backgrounds need --render", field="--render")
+    if args.singles or args.instruments or args.photos or args.backgrounds or args.same_photo:
+        raise InputError("--singles, --instruments, --photos, --backgrounds and --same-photo need --render",
+                         field="--render")
     from surgvision.sim.detector import get_profile
     from surgvision.sim.table_capture import simulate_dataset
 
@@ -254,6 +258,10 @@ def cmd_val(args) -> int:
         print(f"{name:4s} AP {r['AP']:5.1f}  AP50 {r['AP50']:5.1f}   ({report['instances']} instances, "
               f"{report['images']} images)")
     print("per-class mask AP: " + ", ".join(f"{k} {v}" for k, v in report["segm"]["per_class_AP"].items()))
+    sv = report["single_view"]
+    if sv["instruments"]:
+        print(f"instruments named right {100 * sv['named_right']:.1f} %, merged with a neighbour "
+              f"{100 * sv['merged']:.1f} %, cut by the frame {100 * sv['cut_by_frame']:.1f} %")
     print(f"median prediction time per view: {report['median_predict_s'] * 1e3:.0f} ms")
     return 0
 
@@ -323,13 +331,15 @@ def register(sub) -> None:
         q.add_argument("--voting", default="paper",
                        help="paper (the paper's class steps 1-4, default) or soft (class evidence summed, one global "
                             "assignment)" + ("; paper,soft prints both side by side" if several else ""))
-        q.add_argument("--min-evidence", type=float, default=3.0,
-                       help="soft: evidence (summed log-likelihood ratio) a candidate needs for a class (default 3)")
+        q.add_argument("--min-evidence", type=float, default=0.0,
+                       help="soft: evidence (summed log-likelihood ratio) a candidate needs for a class (default 0: "
+                            "any positive evidence)")
         q.add_argument("--confusion", help="soft: a 'table val' report.json; its confusion matrix turns each "
                                            "predicted label into P(class | label) instead of the class_scores")
-        q.add_argument("--miss-rate", type=float, default=0.2,
-                       help="soft: probability that a view misses an instrument it sees whole; each such view "
-                            "is evidence against a candidate (default 0.2; 0 ignores them)")
+        q.add_argument("--miss-rate", type=float, default=0.0,
+                       help="soft: probability that a view misses an instrument it sees whole; each view that saw "
+                            "a candidate's place and had no polygon there is evidence against it (default 0: "
+                            "not counted)")
 
     m = ts.add_parser("map", help="fuse a capture's views into a location map (GeoJSON + PNG)")
     m.add_argument("capture", help="capture folder (capture.json) or the authors' A0 layout")
@@ -386,6 +396,9 @@ def register(sub) -> None:
     si.add_argument("--instruments", type=positive_int,
                     help="with --render: instruments per table (default: one of each class)")
     add_photo_args(si, "render from")
+    si.add_argument("--same-photo", action="store_true",
+                    help="with --render: every view shows an instrument from the same photo (default: each view "
+                         "from one of its photos at random, registered onto the same footprint)")
     si.add_argument("--boards", choices=["chessboard", "charuco"],
                     help="instead: rendered calibration-board views with their poses (for 'table calibrate')")
     add_batch_args(si)

@@ -13,7 +13,9 @@ paper's candidates (matching by IoU, Eq. 2) and replaces the class steps:
 2. **Evidence per candidate**: the sum over its member polygons, i.e. the log-likelihood ratio of
    "this candidate is an instrument of class k" when the views are independent given the class;
    plus, for every view that saw the candidate's whole final polygon (inside the view's footprint
-   on the table) and predicted nothing there, the log-likelihood ratio of a miss,
+   on the table) and had no polygon there (none of its polygons is a member or overlaps the final
+   polygon, so an instrument split over two candidates is not missed by either), the
+   log-likelihood ratio of a miss,
    ``log(miss_rate)`` against an empty place that is rarely detected. A false detection seen once
    by views that all saw its place is then weak evidence, however confident its one prediction.
 3. **One global assignment.** A scrub-nurse set holds each instrument once, so candidates and
@@ -39,12 +41,14 @@ from surgvision.errors import InputError
 
 #: floor of a probability before its logarithm: a one-hot distribution still has finite evidence
 EPS = 1e-4
-#: default evidence a candidate needs to be an instrument: about two views agreeing at score 0.5
-#: (log(18 * 0.5) = 2.2 each); chosen on simulated captures of other seeds than those reported
-MIN_EVIDENCE = 3.0
-#: default probability that a view misses an instrument it sees whole; chosen on simulated captures
-#: of other seeds than those reported
-MISS_RATE = 0.2
+#: default evidence a candidate needs to be an instrument: any positive evidence. Chosen on simulated
+#: captures of a seed that is not reported (60 arrangements of each profile: 0 gave a higher error
+#: reduction and a lower MNVC than 3 for M1, M2 and M3; docs/benchmarks.md)
+MIN_EVIDENCE = 0.0
+#: default probability that a view misses an instrument it sees whole; 0: views without a polygon at
+#: a candidate's place are not counted. Chosen like MIN_EVIDENCE: 0.2 raised the MNVC and, for M2 and
+#: M3, the errors (a view's polygon that the matching put elsewhere is taken for a miss)
+MISS_RATE = 0.0
 _NEVER = -1e12  # the value of an impossible pairing (finite, so the solver stays exact)
 
 
@@ -221,33 +225,43 @@ def log_evidence(distributions) -> np.ndarray:
     return np.log(D.shape[1] * np.clip(D, EPS, 1.0))
 
 
-def misses(polygons, members_views, footprints) -> np.ndarray:
-    """Per candidate, the views that saw its whole polygon and have no member polygon of it (step 2).
+def misses(polygons, member_candidate, member_view, footprints) -> np.ndarray:
+    """Per candidate, the views that saw its whole polygon and had nothing there (step 2).
 
     Parameters
     ----------
     polygons : (C, 4, 2) array_like
         Each candidate's final polygon (plane 2D frame, mm).
-    members_views : list of set of int
-        Per candidate, the ids of the views its members come from.
+    member_candidate, member_view : (N,) int array_like
+        Pairs (candidate ``0 .. C-1``, view id) of the views that had a polygon at a candidate's place:
+        :class:`~surgvision.mapping.voting.MultiViewMap` gives its members and every polygon that
+        overlaps its final polygon.
     footprints : list of (int, (4, 2) ndarray or None)
-        ``(view id, footprint)`` of every view added (:func:`~surgvision.mapping.locmap.view_footprint`).
+        ``(view id, footprint)`` of every view added (:func:`~surgvision.mapping.locmap.view_footprint`),
+        counter-clockwise.
 
     Returns
     -------
     (C,) int64 ndarray
     """
     P = np.asarray(polygons, float).reshape(-1, 4, 2)
-    out = np.zeros(len(P), np.int64)
-    for vid, fp in footprints:
-        if fp is None:
-            continue
-        edge = np.roll(fp, -1, axis=0) - fp                       # (4, 2), counter-clockwise
-        rel = P[:, :, None, :] - fp[None, None]                   # (C, 4 corners, 4 edges, 2)
-        cross = edge[None, None, :, 0] * rel[..., 1] - edge[None, None, :, 1] * rel[..., 0]
-        inside = (cross >= 0).all(axis=(1, 2))
-        out += inside & np.array([vid not in mv for mv in members_views], bool)
-    return out
+    fps = [(vid, fp) for vid, fp in footprints if fp is not None]
+    if not fps or not len(P):
+        return np.zeros(len(P), np.int64)
+    ids = np.array([vid for vid, _ in fps], np.int64)
+    F = np.stack([np.asarray(fp, float) for _, fp in fps])        # (V, 4, 2)
+    edge = np.roll(F, -1, axis=1) - F                               # (V, 4 edges, 2)
+    rel = P[:, None, :, None, :] - F[None, :, None, :, :]           # (C, V, 4 corners, 4 edges, 2)
+    cross = edge[None, :, None, :, 0] * rel[..., 1] - edge[None, :, None, :, 1] * rel[..., 0]
+    inside = (cross >= 0).all(axis=(2, 3))                          # (C, V)
+    uniq, col_of_fp = np.unique(ids, return_inverse=True)
+    mv = np.asarray(member_view, np.int64)
+    ucol = np.clip(np.searchsorted(uniq, mv), 0, len(uniq) - 1)
+    hit = uniq[ucol] == mv                                          # members from views with a footprint
+    seen = np.zeros(len(P) * len(uniq), bool)
+    seen[np.asarray(member_candidate, np.int64)[hit] * len(uniq) + ucol[hit]] = True
+    seen = seen.reshape(len(P), len(uniq))[:, col_of_fp]            # (C, V)
+    return (inside & ~seen).sum(axis=1).astype(np.int64)
 
 
 def assign_by_evidence(evidence, min_evidence: float = MIN_EVIDENCE) -> np.ndarray:

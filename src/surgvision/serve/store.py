@@ -55,10 +55,15 @@ def viewmap_to_dict(vm: ViewMap) -> dict:
     -------
     dict
         ``view_id``, ``corners`` (N x 4 x 2, mm), ``class_ids``, ``scores``, ``det_index``,
-        ``rejected``.
+        ``rejected``, ``class_scores`` (N rows of K probabilities or null, or null) and
+        ``footprint`` (4 x 2, mm, or null): the last two are what soft voting reads.
     """
+    dist = None
+    if vm.class_scores is not None:  # a row of NaN (no class_scores) as null: JSON has no NaN
+        dist = [row.tolist() if np.isfinite(row).all() else None for row in vm.class_scores]
     return {"view_id": int(vm.view_id), "corners": vm.corners.tolist(), "class_ids": vm.class_ids.tolist(),
-            "scores": vm.scores.tolist(), "det_index": vm.det_index.tolist(), "rejected": vm.rejected}
+            "scores": vm.scores.tolist(), "det_index": vm.det_index.tolist(), "rejected": vm.rejected,
+            "class_scores": dist, "footprint": None if vm.footprint is None else vm.footprint.tolist()}
 
 
 def viewmap_from_dict(d, n_classes: int, source=None, field: str = "viewmap") -> ViewMap:
@@ -89,8 +94,19 @@ def viewmap_from_dict(d, n_classes: int, source=None, field: str = "viewmap") ->
         scores = np.asarray(d["scores"], dtype=float).reshape(-1)
         det = np.asarray(d["det_index"], dtype=np.int64).reshape(-1)
         vid, rejected = int(d["view_id"]), list(d["rejected"])
+        dist = d.get("class_scores")
+        if dist is not None:
+            rows = [[np.nan] * n_classes if r is None else r for r in dist]
+            dist = np.array(rows, dtype=float).reshape(-1, n_classes)
+        foot = d.get("footprint")
+        foot = None if foot is None else np.asarray(foot, dtype=float).reshape(4, 2)
     except (KeyError, TypeError, ValueError) as e:
         raise InputError(f"unreadable view map: {e}", source, field) from None
+    if dist is not None and (len(dist) != len(corners) or (dist[np.isfinite(dist)] < 0).any()):
+        raise InputError("class_scores disagree with the polygons or hold negative values", source,
+                         f"{field}.class_scores")
+    if foot is not None and not np.all(np.isfinite(foot)):
+        raise InputError("non-finite footprint", source, f"{field}.footprint")
     if not (len(corners) == len(cls) == len(scores) == len(det)) or not np.all(np.isfinite(corners)):
         raise InputError("view map arrays disagree in length or hold non-finite corners", source, field)
     if len(cls) and (cls.min() < 0 or cls.max() >= n_classes):
@@ -100,7 +116,16 @@ def viewmap_from_dict(d, n_classes: int, source=None, field: str = "viewmap") ->
             raise InputError("expected det_index, class_id, score and reason", source, f"{field}.rejected[{i}]")
         if not isinstance(r["class_id"], int) or not 0 <= r["class_id"] < n_classes:
             raise InputError("class id outside the set", source, f"{field}.rejected[{i}].class_id")
-    return ViewMap(vid, corners, cls, scores, det, rejected)
+    return ViewMap(vid, corners, cls, scores, det, rejected, class_scores=dist, footprint=foot)
+
+
+class _Pending:
+    """A row waiting for the group commit of :meth:`Store._commit`."""
+
+    __slots__ = ("sql", "args", "done", "error")
+
+    def __init__(self, sql: str, args: tuple):
+        self.sql, self.args, self.done, self.error = sql, args, False, None
 
 
 class Store:
@@ -127,7 +152,9 @@ class Store:
         self.path = Path(path)
         self.sync = sync
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # the connection: one transaction at a time
+        self._queue_lock = threading.Lock()  # rows waiting for the next group commit
+        self._queue: list = []
         try:
             self._db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
             mode = self._db.execute("PRAGMA journal_mode=WAL").fetchone()[0]
@@ -149,14 +176,46 @@ class Store:
                              f"version {meta.get('version')!r}", self.path, "meta")
 
     def _commit(self, sql: str, args: tuple) -> None:
+        """Insert one row and return once it is committed; concurrent callers share one commit.
+
+        Group commit: with ``synchronous=FULL`` each commit costs an fsync (milliseconds), so
+        requests of other sessions that arrive while one commit is on its way to disk queue up, and
+        whichever caller takes the lock next commits every queued row in one transaction, one fsync.
+        Each row has its own savepoint: a row that fails is rolled back alone and its caller gets the
+        error; the others are committed. No caller returns before its row is on disk.
+        """
+        mine = _Pending(sql, args)
+        with self._queue_lock:
+            self._queue.append(mine)
         with self._lock:
-            self._db.execute("BEGIN IMMEDIATE")
-            try:
-                self._db.execute(sql, args)
-            except BaseException:
-                self._db.execute("ROLLBACK")
-                raise
-            self._db.execute("COMMIT")
+            if not mine.done:
+                with self._queue_lock:
+                    batch, self._queue = self._queue, []
+                self._write(batch)
+        if mine.error is not None:
+            raise mine.error
+
+    def _write(self, batch: list) -> None:
+        db = self._db
+        try:
+            db.execute("BEGIN IMMEDIATE")
+            for p in batch:
+                db.execute("SAVEPOINT row")
+                try:
+                    db.execute(p.sql, p.args)
+                except sqlite3.Error as e:
+                    db.execute("ROLLBACK TO row")
+                    p.error = e
+                db.execute("RELEASE row")
+            db.execute("COMMIT")
+        except BaseException as e:
+            if db.in_transaction:
+                db.execute("ROLLBACK")
+            for p in batch:
+                p.error = p.error or e
+        finally:
+            for p in batch:
+                p.done = True
 
     def add_session(self, sid: str, client_id: str | None, digest: str, config: dict) -> None:
         """Commit a new session (returns once it is on disk).
