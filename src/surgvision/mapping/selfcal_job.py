@@ -143,8 +143,9 @@ def selfcal_job(capture, out, intrinsics: PinholeCamera | None = None, guess=Non
                   name=cap.name if cap is not None else path.name, images_root=img_root)
     doc = capture_to_dict(new)
     seconds = time.perf_counter() - t0
+    # no timing in the file: the same inputs give the same capture.json (the summary has the seconds)
     doc["selfcal"] = {"source": str(source), "refined_intrinsics": bool(refine), "intrinsics_start": camera.to_dict(),
-                      **res.to_dict(), "seconds": round(seconds, 2)}
+                      **res.to_dict()}
     write_json(out / "capture.json", doc)
     return {"capture": new.name, "views": len(views), "seconds": seconds, "residual_px": res.residual_px,
             "cam2ee": res.cam2ee.tolist(), "table_plane": res.plane.to_dict(), "intrinsics": res.camera.to_dict(),
