@@ -250,3 +250,49 @@ def test_the_tracker_s_features_are_the_full_level_s_where_its_windows_read():
     assert (win[0].level, win[0].component, win[0].shaft_type) == (best.level, best.component, best.shaft_type)
     np.testing.assert_allclose(win[0].keypoints, best.keypoints)
     assert abs(win[0].score - best.score) < 1e-5 and abs(win[0].angle - best.angle) < 1e-9
+
+
+def test_the_refined_shaft_orientation_is_nearer_the_rendered_one_than_the_pooled():
+    # renders at orientations up to 9 degrees off the model's one shaft type: six good sub-parts
+    # (partNbest 6/3) fix the entry point loosely, the mean along the whole shaft fixes it better
+    model = hand_built_model()
+
+    def err(d, a):
+        return np.degrees(abs((d.angle - a + np.pi) % (2 * np.pi) - np.pi))
+
+    pooled, refined = [], []
+    for da in (-8, -4, 0, 3, 6, 9):
+        for c in ((170, 190), (120, 200)):
+            a = ANGLE + np.radians(da)
+            img, _ = render_tool((288, 384), c, a, 1.0, rng=np.random.default_rng(5))
+            p = detect(model, img)[0][0]
+            r = detect(model, img, refine_deg=12)[0][0]
+            # the refinement moves the orientation and the entry point only
+            assert np.array_equal(p.keypoints[1], r.keypoints[1]) and p.score == r.score
+            u = np.array([np.cos(r.angle), np.sin(r.angle)])
+            np.testing.assert_allclose(r.shaft_begin, r.shaft_end + u * np.linalg.norm(r.shaft_begin - r.shaft_end),
+                                       atol=1e-6)
+            pooled.append(err(p, a))
+            refined.append(err(r, a))
+    assert np.mean(refined) < 2.0 < np.mean(pooled), (np.round(pooled, 1), np.round(refined, 1))
+    assert max(refined) < 5.0
+
+
+def test_refine_orientation_reads_the_nearest_type_and_stays_in_its_cone():
+    from surgvision.pose.shaft import refine_orientation
+
+    # type 0 at 0 degrees, type 1 at 40: a line at 40 degrees is bright in type 1's table only
+    t = np.zeros((2, 50, 50))
+    for r in np.arange(0, 40, 0.25):
+        t[1, int(round(5 + r * np.sin(np.radians(40)))), int(round(5 + r * np.cos(np.radians(40))))] = 1
+    t[0, 5, 5:] = 0.5  # a weaker line at 0 degrees in type 0's table
+    inside = np.ones((50, 50), bool)
+    a, _ = refine_orientation(t, inside, np.radians([0, 40]), (5, 5), np.radians(20), np.radians(25), np.radians(1))
+    assert round(np.degrees(a)) == 40
+    # directions farther than 15 degrees from every type are not tried; nor those outside the cone
+    a, _ = refine_orientation(t, inside, np.radians([0, 40]), (5, 5), np.radians(20), np.radians(25), np.radians(1),
+                              within=(np.radians(10), np.radians(12)))
+    assert round(np.degrees(a)) == 0
+    a, s = refine_orientation(t, inside, np.radians([0, 40]), (5, 5), np.radians(20), np.radians(3), np.radians(1),
+                              max_angle=np.radians(10))
+    assert a == np.radians(20) and np.isnan(s)

@@ -8,6 +8,9 @@ Cases:
   two tools per frame, NMS 0.2; centre KT@20, shaft K+@2.0 and the median shaft orientation error of
   both. Frames are read into memory first, so both time detection only. The tracked case's
   baseline is the per-frame case; the target is 40 ms per frame (25 fps; issue 20).
+* ``lapa_validation_per_frame`` / ``lapa_validation_tracked`` (``--validation``, instead of the two
+  above): how the settings were chosen without the test frames. A model learned as ``bench lapa``
+  learns, on the first 300 LAPA training frames (by frame number), on the last 100 training frames.
 * ``synthetic_crossing_per_frame`` / ``synthetic_crossing_tracked``: a model learned on a synthetic
   two-tool video (``pose simulate``) tracks a held-out video whose two tools cross
   (``--crossing``); identity switches are counted (CLEAR MOT, :func:`surgvision.pose.evaluate.identity_switches`).
@@ -25,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from surgvision.bench.lapa import LAPA_CONFIG, NMS_OVERLAP, PAPER_TABLE2
+from surgvision.bench.train import split
 from surgvision.data import dataset
 from surgvision.errors import InputError
 from surgvision.io.atomic import write_json
@@ -41,14 +45,15 @@ from surgvision.sim.video import simulate_video
 
 TARGET_S = 0.040   # issue 20: <= 40 ms per frame on the 2-core machine
 PAPER_LAPA_S = 3.8  # the paper's detection time per LAPA frame (Table 1, its machine)
+VALIDATION_TRAIN_FRAMES = 300  # the first 300 LAPA training frames train, the last 100 validate
 
 
-def _per_frame(model, frames, top: int, overlap: float, show_progress):
+def _per_frame(model, frames, top: int, overlap: float, show_progress, refine_deg=None):
     """Detection of every frame alone: per-frame seconds and COCO records (image id = index + 1)."""
     times, recs = [], []
     for k, img in enumerate(progress(frames, "per-frame detection", enabled=show_progress, unit="frame")):
         t0 = time.perf_counter()
-        dets, _ = detect(model, img, overlap=overlap)
+        dets, _ = detect(model, img, overlap=overlap, refine_deg=refine_deg)
         times.append(time.perf_counter() - t0)
         recs += [result_record(d, k + 1, model.keypoint_names) for d in dets[:top]]
     return np.array(times), recs
@@ -80,7 +85,7 @@ def _measures(gt, path) -> dict:
 
 def _pair(name, frames, gt, ids, model, cfg, out: Path, show_progress, paper_s=None) -> list[dict]:
     """The per-frame and the tracked case of one set of frames."""
-    t_det, recs = _per_frame(model, frames, cfg.max_tracks, cfg.overlap, show_progress)
+    t_det, recs = _per_frame(model, frames, cfg.max_tracks, cfg.overlap, show_progress, cfg.refine_deg)
     write_json(out / f"{name}.per_frame.json", _renumbered(recs, ids), indent=None)
     t_trk, trecs, stats = _tracked(model, frames, cfg, show_progress)
     write_json(out / f"{name}.tracked.json", _renumbered(trecs, ids), indent=None)
@@ -130,6 +135,23 @@ def lapa_model(out: Path, show_progress=None) -> Path:
     return out / "model"
 
 
+def _validation(out: Path, cfg: TrackConfig, show_progress) -> list[dict]:
+    """The pair on the validation split of the LAPA training frames (module docstring)."""
+    lapa = dataset("lapa-sznitman-2012")
+    out.mkdir(parents=True, exist_ok=True)
+    tr, va = split(lapa_to_coco(lapa / "train.xml", lapa / "train"), VALIDATION_TRAIN_FRAMES)
+    gt = out / "val.json"
+    write_json(gt, va, indent=None)
+    if not (out / "model.json").is_file():
+        write_json(out / "train.json", tr, indent=None)
+        train(out / "train.json", lapa / "train", out / "model", config=TrainConfig.from_mapping(LAPA_CONFIG),
+              show_progress=show_progress)
+    images = sorted(va["images"], key=lambda im: im["id"])
+    frames = [read_rgb(lapa / "train" / im["file_name"]) for im in images]
+    return _pair("lapa_validation", frames, gt, [im["id"] for im in images], load_model(out / "model"), cfg, out,
+                 show_progress, PAPER_LAPA_S)
+
+
 def _lapa(out: Path, model, cfg: TrackConfig, show_progress) -> list[dict]:
     lapa = dataset("lapa-sznitman-2012")
     out.mkdir(parents=True, exist_ok=True)
@@ -146,7 +168,7 @@ def _lapa(out: Path, model, cfg: TrackConfig, show_progress) -> list[dict]:
 
 
 def run_track_bench(out="track-bench", model=None, quick: bool = False, full_every: int | None = None,
-                    show_progress=None) -> dict:
+                    show_progress=None, validation: bool = False, settings: dict | None = None) -> dict:
     """Run the cases (module docstring); returns ``{"cases": [...]}`` as DESIGN.md specifies.
 
     Parameters
@@ -161,6 +183,10 @@ def run_track_bench(out="track-bench", model=None, quick: bool = False, full_eve
         Overrides the tracker's full-frame interval.
     show_progress : bool, optional
         Progress bars.
+    validation : bool
+        The LAPA cases on the validation split of the training frames instead of the test frames.
+    settings : dict, optional
+        Tracker settings other than the defaults (:meth:`TrackConfig.from_mapping`).
 
     Returns
     -------
@@ -170,13 +196,19 @@ def run_track_bench(out="track-bench", model=None, quick: bool = False, full_eve
     Raises
     ------
     InputError
-        For a ``model`` that cannot be read, or a ``full_every`` below 1.
+        For a ``model`` that cannot be read, a ``full_every`` below 1, bad ``settings``, or
+        ``validation`` without the LAPA data.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    cfg = TrackConfig() if full_every is None else TrackConfig(full_every=full_every)
-    cases = _synthetic(out / ("synthetic-quick" if quick else "synthetic"), quick, cfg, show_progress)
-    if not quick:
+    cfg = TrackConfig.from_mapping(dict(settings or {}, **({} if full_every is None else {"full_every": full_every})))
+    if validation:
+        if dataset("lapa-sznitman-2012") is None:
+            raise InputError("lapa-sznitman-2012 not found: set SURGVISION_DATA", field="SURGVISION_DATA")
+        cases = _validation(out / "validation", cfg, show_progress)
+    else:
+        cases = _synthetic(out / ("synthetic-quick" if quick else "synthetic"), quick, cfg, show_progress)
+    if not quick and not validation:
         if dataset("lapa-sznitman-2012") is None:
             if model is not None:
                 raise InputError("lapa-sznitman-2012 not found: set SURGVISION_DATA", field="SURGVISION_DATA")

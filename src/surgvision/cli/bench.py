@@ -8,6 +8,7 @@ import json
 from pathlib import Path
 
 from surgvision.cli._common import positive_int
+from surgvision.errors import InputError
 
 #: mode, help, default repeats, what --quick does, module, runner
 BENCHES = (
@@ -53,7 +54,17 @@ def cmd_lapa(args) -> int:
 def cmd_track(args) -> int:
     from surgvision.bench.track import format_case, run_track_bench
 
-    doc = run_track_bench(Path(args.out), args.model, quick=args.quick, full_every=args.full_every)
+    settings = {}
+    for kv in args.set or ():
+        key, sep, value = kv.partition("=")
+        if not sep:
+            raise InputError(f"expected KEY=VALUE, got {kv!r}", field="--set")
+        try:
+            settings[key] = json.loads(value)
+        except json.JSONDecodeError:
+            settings[key] = value  # a word, e.g. smoothing=kalman
+    doc = run_track_bench(Path(args.out), args.model, quick=args.quick, full_every=args.full_every,
+                          validation=args.validation, settings=settings)
     if args.json:
         print(json.dumps(doc))
     else:
@@ -83,5 +94,9 @@ def register(sub) -> None:
     bt.add_argument("--model", help="the LAPA model (default: trained as bench lapa does, into OUT/lapa)")
     bt.add_argument("--full-every", type=positive_int, help="the tracker's full-frame interval")
     bt.add_argument("--quick", action="store_true", help="synthetic cases only, shorter videos (smoke test)")
+    bt.add_argument("--validation", action="store_true",
+                    help="instead of the test frames: a model of the first 300 LAPA training frames on the last 100")
+    bt.add_argument("--set", action="append", metavar="KEY=VALUE",
+                    help="a tracker setting other than its default (surgvision.pose.track.TrackConfig), repeatable")
     bt.add_argument("--json", action="store_true")
     bt.set_defaults(func=cmd_track)

@@ -16,8 +16,12 @@ def cmd_detect(args) -> int:
 
     model = load_model(args.model)
     with executor(args) as ex:
-        s = detect_job(model, args.images, Path(args.out), args.gt, Path(args.plot) if args.plot else None,
-                       args.threshold, args.top, args.det_mode, overlap=args.overlap, executor=ex)
+        try:
+            s = detect_job(model, args.images, Path(args.out), args.gt, Path(args.plot) if args.plot else None,
+                           args.threshold, args.top, args.det_mode, overlap=args.overlap, executor=ex,
+                           refine_deg=args.refine_deg or None)
+        except InputError as e:
+            raise with_flags(e, {"refine_deg": "--refine-deg"}) from None
     print(f"{s['detections']} detections in {s['frames']} frames; wrote {args.out}")
     if s["failures"]:
         raise InputError(f"{len(s['failures'])} input(s) failed, the rest is in {args.out}: "
@@ -25,8 +29,10 @@ def cmd_detect(args) -> int:
     return 0
 
 
+TRACK_REFINE_DEG = 0.0  # as surgvision.pose.track.TrackConfig.refine_deg (that module loads slowly)
 TRACK_FLAGS = {"full_every": "--full-every", "max_tracks": "--top", "threshold": "--threshold",
-               "overlap": "--overlap", "window_px": "--window", "smoothing": "--smoothing"}
+               "overlap": "--overlap", "window_px": "--window", "smoothing": "--smoothing",
+               "refine_deg": "--refine-deg"}
 
 
 def cmd_track(args) -> int:
@@ -36,7 +42,8 @@ def cmd_track(args) -> int:
 
     try:
         cfg = TrackConfig(full_every=args.full_every, max_tracks=args.top, threshold=args.threshold,
-                          overlap=args.overlap, window_px=args.window, smoothing=args.smoothing)
+                          overlap=args.overlap, window_px=args.window, smoothing=args.smoothing,
+                          refine_deg=args.refine_deg or None)
     except InputError as e:
         raise with_flags(e, TRACK_FLAGS) from None
     model = load_model(args.model)
@@ -116,6 +123,9 @@ def register(sub) -> None:
                     help="drop candidates scoring below")
     pd.add_argument("--top", type=nonneg_int, default=1, help="detections kept per frame (0 = all after NMS)")
     pd.add_argument("--overlap", type=float, default=0.1, help="NMS overlap threshold (paper: 0.1)")
+    pd.add_argument("--refine-deg", type=float, default=0.0,
+                    help="re-estimate each shaft's orientation within this many degrees by the mean response "
+                    "along the whole shaft (0 = the pooled orientation)")
     add_batch_args(pd)
     pd.add_argument("--mode", default="full", choices=["full", "end_effector", "shaft"], dest="det_mode",
                     help="full model, end-effector only (0 sub-parts) or shaft only")
@@ -139,6 +149,9 @@ def register(sub) -> None:
                     "(beyond its predicted motion)")
     pk.add_argument("--smoothing", default="one_euro", choices=["one_euro", "kalman", "none"],
                     help="how reported keypoints are smoothed over time")
+    pk.add_argument("--refine-deg", type=float, default=TRACK_REFINE_DEG,
+                    help="re-estimate each shaft's orientation within this many degrees by the mean response "
+                    "along the whole shaft (0 = the pooled orientation)")
     pk.add_argument("--fps", type=float, default=25.0, help="frame rate of the overlay video")
     pk.set_defaults(func=cmd_track)
 

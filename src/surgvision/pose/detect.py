@@ -10,6 +10,7 @@ sub-part window centre lies inside the image), or of a given field-of-view mask.
 
 from __future__ import annotations
 
+import copy
 import threading
 import time
 from contextlib import contextmanager
@@ -27,6 +28,7 @@ from surgvision.geometry.rays import frame_box, ray_exit
 from surgvision.pose.dp import compose, links_table
 from surgvision.pose.nms import nms_oriented
 from surgvision.pose.pooling import border_stripe, pool_shafts
+from surgvision.pose.shaft import refine_orientation
 
 MODES = ("full", "end_effector", "shaft")
 
@@ -159,7 +161,7 @@ class Window:
 
 def detect(model, image, threshold: float = -np.inf, overlap: float = 0.1, mode: str = "full",
            max_per_level: int = 30, fov_mask=None, pooling: dict | None = None, pyramid=None,
-           window: Window | None = None):
+           window: Window | None = None, refine_deg: float | None = None):
     """Detect tools in one image (BLAS on one thread meanwhile, see :func:`one_blas_thread`).
 
     On every pyramid level: Step 1 (end-effector and shaft responses), Step 2 (shaft pooling,
@@ -196,6 +198,10 @@ def detect(model, image, threshold: float = -np.inf, overlap: float = 0.1, mode:
     window : Window, optional
         Search only there (``mode="full"`` only); candidates are those of the full search whose
         window position, level, shaft type and orientation the window admits.
+    refine_deg : float, optional
+        After NMS, each detection's shaft orientation is re-estimated within this many degrees of
+        the pooled one, in 1-degree steps, by the mean shaft response along the whole ray
+        (:func:`surgvision.pose.shaft.refine_orientation`); None: the pooled orientation.
 
     Returns
     -------
@@ -209,16 +215,17 @@ def detect(model, image, threshold: float = -np.inf, overlap: float = 0.1, mode:
     InputError
         For an unknown ``mode``, a model without shaft components in a mode that needs them, a
         ``pyramid`` built with other ``sbin``, levels or padding than the model's or lacking a level
-        searched, a ``window`` with another mode or a level outside the model's, or bad pooling
-        settings.
+        searched, a ``window`` with another mode or a level outside the model's, bad pooling
+        settings, or a ``refine_deg`` that is not a positive number of at most 90.
     """
     with one_blas_thread():
-        return _detect(model, image, threshold, overlap, mode, max_per_level, fov_mask, pooling, pyramid, window)
+        return _detect(model, image, threshold, overlap, mode, max_per_level, fov_mask, pooling, pyramid, window,
+                       refine_deg)
 
 
 def _detect(model, image, threshold: float = -np.inf, overlap: float = 0.1, mode: str = "full",
             max_per_level: int = 30, fov_mask=None, pooling: dict | None = None, pyramid=None,
-            window: Window | None = None):
+            window: Window | None = None, refine_deg: float | None = None):
     """:func:`detect` without the BLAS thread limit (the benchmark's baseline)."""
     if mode not in MODES:
         raise InputError(f"mode must be one of {MODES}, got {mode!r}", field="mode")
@@ -226,6 +233,9 @@ def _detect(model, image, threshold: float = -np.inf, overlap: float = 0.1, mode
         raise InputError("the model has no shaft components; use mode='end_effector'", field="mode")
     if window is not None and mode != "full":
         raise InputError(f"a window search needs mode='full', got {mode!r}", field="window")
+    if refine_deg is not None and (isinstance(refine_deg, bool) or not isinstance(refine_deg, (int, float))
+                                   or not 0 < refine_deg <= 90):
+        raise InputError(f"must be a number in (0, 90] degrees, got {refine_deg!r}", field="refine_deg")
     t = {"features": 0.0, "convolution": 0.0, "pooling": 0.0, "dp": 0.0, "nms": 0.0}
     t0 = time.perf_counter()
     levels = range(model.n_levels) if window is None else sorted(set(int(k) for k in window.levels))
@@ -242,6 +252,8 @@ def _detect(model, image, threshold: float = -np.inf, overlap: float = 0.1, mode
                               only=None if window is None else levels)
     t["features"] += time.perf_counter() - t0
     ctx = _Context(model, pyr, mode, dict(model.pooling, **(pooling or {})), fov_mask)
+    ctx.refine = refine_deg is not None and mode != "end_effector"
+    ctx.direction = None if window is None else window.direction
     cands = []
     for lev in levels:
         cands += _level_candidates(ctx, lev, threshold, max_per_level, window, t)
@@ -251,7 +263,36 @@ def _detect(model, image, threshold: float = -np.inf, overlap: float = 0.1, mode
         return [], t
     keep = nms_oriented(np.stack([c.box for c in cands]), [c.score for c in cands], overlap)
     t["nms"] += time.perf_counter() - t0
-    return [cands[k] for k in keep], t
+    dets = [cands[k] for k in keep]
+    if ctx.refine:
+        t0 = time.perf_counter()
+        dets = [_refined(ctx, d, np.radians(refine_deg)) for d in dets]
+        t["refine"] = time.perf_counter() - t0
+    return dets, t
+
+
+def _refined(ctx, det, half_width):
+    """``det`` with its shaft orientation and entry point re-estimated along the whole ray
+    (:func:`surgvision.pose.shaft.refine_orientation`); its box stays the pooled shaft's."""
+    if det.angle is None or det.shaft_end is None or det.level not in ctx.tables:
+        return det
+    tables, mask, win = ctx.tables[det.level]
+    s = ctx.model.sbin / float(ctx.pyr.scales[det.level])
+    oy, ox = 1 - ctx.pyr.pad[0], 1 - ctx.pyr.pad[1]
+    # the inverse of the ending's pixel position in _candidate: (cell + win / 2 + pad offset) * s
+    end = (det.shaft_end[0] / s - ox - win[1] / 2.0, det.shaft_end[1] / s - oy - win[0] / 2.0)
+    ma = ctx.pool.get("max_angle_deg")
+    angle, _ = refine_orientation(tables, mask, ctx.angles, end, det.angle, half_width, np.radians(1.0),
+                                  max_angle=np.radians(ma) if ma else None, within=ctx.direction)
+    if angle == det.angle:
+        return det
+    out = copy.copy(det)
+    out.angle = angle
+    out.shaft_begin = ray_exit(det.shaft_end, angle, ctx.box)
+    if "shaft_begin" in ctx.model.keypoint_names:
+        out.keypoints = det.keypoints.copy()
+        out.keypoints[list(ctx.model.keypoint_names).index("shaft_begin")] = out.shaft_begin
+    return out
 
 
 class _Context:
@@ -271,6 +312,8 @@ class _Context:
         self.angles = np.array([s.angle for s in model.shafts])
         self.anchors = [e.anchors for e in model.end_effectors]
         self.links = links_table(self.anchors, model.bias) if mode == "full" else None
+        self.refine = False
+        self.tables = {}  # level -> (shaft tables, inside mask, sub-part window) for refine_deg
 
 
 def _ee_region(model, px, box, shape):
@@ -427,6 +470,8 @@ def _level_candidates(ctx, lev, threshold, max_per_level, window, t) -> list:
         win = ctx.sh_t[0].shape[:2]
         t0 = time.perf_counter()
         mask = _fov_cells(F.shape[:2], model.pad, win, ctx.fov_mask, pyr, lev)
+        if ctx.refine:
+            ctx.tables[lev] = (tables, mask, win)
         stripe = border_stripe(mask.shape, int(model.stripe.get("width", 1)), fov=mask)
         ma = pool.get("max_angle_deg")
         entries = None

@@ -220,7 +220,7 @@ def _detect_task(task: DetectTask, shared) -> dict:
         try:
             for name, frame in iter_frames([path]):
                 dets, _ = detect(model, frame, threshold=settings["threshold"], mode=settings["mode"],
-                                 overlap=settings["overlap"])
+                                 overlap=settings["overlap"], refine_deg=settings.get("refine_deg"))
                 dets = dets[:settings["top"]] if settings["top"] else dets
                 frames.append([name, [result_record(d, 0, model.keypoint_names) for d in dets]])
                 if settings["plot_dir"] is not None:
@@ -284,7 +284,8 @@ def _reusable_parts(parts: Path, job: str, tasks, task_digests: dict) -> dict:
 
 
 def detect_job(model: RPMModel, inputs, out, gt=None, plot_dir=None, threshold=-np.inf, top: int = 1,
-               mode: str = "full", show_progress=None, overlap: float = 0.1, executor=None) -> dict:
+               mode: str = "full", show_progress=None, overlap: float = 0.1, executor=None,
+               refine_deg: float | None = None) -> dict:
     """Detect over all frames; write COCO keypoint results to ``out``.
 
     With ``gt`` the results are a plain COCO results list using its image ids (frames missing from
@@ -321,6 +322,8 @@ def detect_job(model: RPMModel, inputs, out, gt=None, plot_dir=None, threshold=-
         NMS IoU threshold (paper: 0.1).
     executor : optional
         A :mod:`surgvision.batch` executor.
+    refine_deg : float, optional
+        Shaft orientation refinement (:func:`surgvision.pose.detect.detect`).
 
     Returns
     -------
@@ -331,13 +334,17 @@ def detect_job(model: RPMModel, inputs, out, gt=None, plot_dir=None, threshold=-
     Raises
     ------
     InputError
-        For bad inputs (:func:`detect_tasks`), an unreadable ``gt``, or a frame whose file name is
-        not among ``gt``'s images.
+        For bad inputs (:func:`detect_tasks`), an unreadable ``gt``, a frame whose file name is
+        not among ``gt``'s images, or a ``refine_deg`` outside ``(0, 90]``.
     """
     ids = image_ids_from_gt(gt) if gt is not None else None
     tasks = detect_tasks(inputs)
     settings = {"threshold": threshold, "top": top, "mode": mode, "overlap": overlap,
                 "plot_dir": None if plot_dir is None else str(plot_dir)}
+    if refine_deg is not None:  # absent otherwise: the parts of earlier jobs stay reusable
+        if isinstance(refine_deg, bool) or not isinstance(refine_deg, (int, float)) or not 0 < refine_deg <= 90:
+            raise InputError(f"must be a number in (0, 90] degrees, got {refine_deg!r}", field="refine_deg")
+        settings["refine_deg"] = refine_deg
     out = Path(out)
     if out.is_dir():
         raise InputError("is a folder; the results file goes here", source=out)

@@ -85,6 +85,10 @@ class TrackConfig:
         Kalman acceleration noise, pixels per frame squared.
     measurement_px : float
         Kalman measurement noise, pixels.
+    refine_deg : float or None
+        The detector's shaft refinement (:func:`surgvision.pose.detect.detect`'s ``refine_deg``):
+        orientations within this many degrees of the pooled one, by the mean response along the
+        whole shaft; None: the pooled orientation.
     """
 
     full_every: int = 10
@@ -105,6 +109,7 @@ class TrackConfig:
     beta_angle: float = 5.0
     process_px: float = 2.0
     measurement_px: float = 4.0
+    refine_deg: float | None = None
 
     def __post_init__(self):
         self.validate()
@@ -142,6 +147,9 @@ class TrackConfig:
             raise InputError(f"must be in [0, 1), got {self.overlap!r}", field="overlap")
         if not isinstance(self.threshold, (int, float)) or np.isnan(self.threshold):
             raise InputError(f"must be a number, got {self.threshold!r}", field="threshold")
+        r = self.refine_deg
+        if r is not None and (isinstance(r, bool) or not isinstance(r, (int, float)) or not 0 < r <= 90):
+            raise InputError(f"must be None or a number in (0, 90] degrees, got {r!r}", field="refine_deg")
         if self.smoothing not in SMOOTHING:
             raise InputError(f"must be one of {', '.join(SMOOTHING)}, got {self.smoothing!r}", field="smoothing")
 
@@ -427,7 +435,7 @@ class Tracker:
         found, taken, trigger = {}, [], False
         for t in order:
             cands, _ = detect(m, img, threshold=cfg.threshold, overlap=cfg.overlap, max_per_level=WINDOW_CANDIDATES,
-                              pyramid=pyr, window=windows[t.id])
+                              pyramid=pyr, window=windows[t.id], refine_deg=cfg.refine_deg)
             self.stats["window"] += 1
             best = next((d for d in cands if not _overlaps(d, taken, cfg.overlap)), None)
             ok = best is not None and best.score >= t.score - cfg.drop
@@ -442,7 +450,7 @@ class Tracker:
         """A full-frame detection, matched to the tracks (Hungarian on predicted-centre distance and
         orientation, gated); the unmatched detections start tracks."""
         cfg = self.cfg
-        dets, _ = detect(self.model, img, threshold=cfg.threshold, overlap=cfg.overlap)
+        dets, _ = detect(self.model, img, threshold=cfg.threshold, overlap=cfg.overlap, refine_deg=cfg.refine_deg)
         dets = dets[:cfg.max_tracks]
         found = {}
         free = list(range(len(dets)))
