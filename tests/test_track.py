@@ -66,7 +66,9 @@ def test_a_tracked_tool_stays_within_the_kt_threshold_through_a_fast_motion():
         errs.append(np.linalg.norm(tool.detection.keypoints[1] - c))
     assert max(errs) < 20, np.round(errs, 1)  # KT@20 in every frame, smoothed keypoints included
     # window searches in every frame after the first; a full-frame search only where a score dropped
-    assert ids == {1} and tracker.stats["window"] == len(imgs) - 1 and tracker.stats["full"] <= 3
+    # (at the turns), besides the first frame's
+    st = tracker.stats
+    assert ids == {1} and st["window"] == len(imgs) - 1 and st["full"] == 1 + st["triggered"] <= 5, st
     # the smoothing does not lag behind: the mean error is that of the raw detections' cell accuracy
     assert np.mean(errs) < 8
 
@@ -254,7 +256,7 @@ def test_the_tracker_s_features_are_the_full_level_s_where_its_windows_read():
 
 def test_the_refined_shaft_orientation_is_nearer_the_rendered_one_than_the_pooled():
     # renders at orientations up to 9 degrees off the model's one shaft type: six good sub-parts
-    # (partNbest 6/3) fix the entry point loosely, the mean along the whole shaft fixes it better
+    # (partNbest 6/3) fix the entry point loosely, the shaft's edges in the image fix it better
     model = hand_built_model()
 
     def err(d, a):
@@ -275,24 +277,26 @@ def test_the_refined_shaft_orientation_is_nearer_the_rendered_one_than_the_poole
             pooled.append(err(p, a))
             refined.append(err(r, a))
     assert np.mean(refined) < 2.0 < np.mean(pooled), (np.round(pooled, 1), np.round(refined, 1))
-    assert max(refined) < 5.0
+    assert max(refined) < 1.5
 
 
-def test_refine_orientation_reads_the_nearest_type_and_stays_in_its_cone():
-    from surgvision.pose.shaft import refine_orientation
+def test_the_shaft_axis_of_a_band_is_that_of_a_drawn_bar_and_keeps_the_pooled_one_when_far():
+    import cv2
 
-    # type 0 at 0 degrees, type 1 at 40: a line at 40 degrees is bright in type 1's table only
-    t = np.zeros((2, 50, 50))
-    for r in np.arange(0, 40, 0.25):
-        t[1, int(round(5 + r * np.sin(np.radians(40)))), int(round(5 + r * np.cos(np.radians(40))))] = 1
-    t[0, 5, 5:] = 0.5  # a weaker line at 0 degrees in type 0's table
-    inside = np.ones((50, 50), bool)
-    a, _ = refine_orientation(t, inside, np.radians([0, 40]), (5, 5), np.radians(20), np.radians(25), np.radians(1))
-    assert round(np.degrees(a)) == 40
-    # directions farther than 15 degrees from every type are not tried; nor those outside the cone
-    a, _ = refine_orientation(t, inside, np.radians([0, 40]), (5, 5), np.radians(20), np.radians(25), np.radians(1),
-                              within=(np.radians(10), np.radians(12)))
-    assert round(np.degrees(a)) == 0
-    a, s = refine_orientation(t, inside, np.radians([0, 40]), (5, 5), np.radians(20), np.radians(3), np.radians(1),
-                              max_angle=np.radians(10))
-    assert a == np.radians(20) and np.isnan(s)
+    from surgvision.pose.shaft import shaft_orientation
+
+    rng = np.random.default_rng(4)
+    for deg in (-170, -95, -35, 12, 61, 150):
+        img = rng.integers(90, 110, (288, 384, 3)).astype(np.uint8)  # textured background
+        c = np.array([190.0, 150.0])
+        d = np.array([np.cos(np.radians(deg)), np.sin(np.radians(deg))])
+        cv2.line(img, tuple(np.rint(c).astype(int)), tuple(np.rint(c + 400 * d).astype(int)), (40, 40, 45), 13,
+                 cv2.LINE_AA)
+        for guess in (-9, 7):
+            a = shaft_orientation(img, c, np.radians(deg + guess), np.radians(15))
+            assert abs((np.degrees(a) - deg + 180) % 360 - 180) < 1.0, (deg, guess, np.degrees(a))
+        # an axis farther than max_change from the pooled orientation: the pooled one is kept
+        assert shaft_orientation(img, c, np.radians(deg + 9), np.radians(5)) == np.radians(deg + 9)
+    # a band outside the image, or without any gradient
+    assert shaft_orientation(img, (-500.0, -500.0), 0.3, np.radians(15)) == 0.3
+    assert shaft_orientation(np.full((100, 100), 7, np.uint8), (50.0, 50.0), 0.3, np.radians(15)) == 0.3

@@ -36,6 +36,9 @@ PAPER_CENTRE_KT20 = {"POSE": 0.580, "FMP": 0.579, "RPMM": 0.667}
 PAPER_TABLE2 = {"shaft": 0.363, "center": 0.667, "left_tip": 0.601, "right_tip": 0.527}
 PAPER_TABLE3 = {"shaft": 0.391, "center": 0.643, "left_tip": 0.803, "right_tip": 0.749}
 NMS_OVERLAP = 0.2
+# shaft orientation refinement (surgvision.pose.shaft), chosen on the same validation split
+# (``surgvision bench track --validation``; docs/benchmarks.md, "Tracking and the shaft")
+REFINE_DEG = 15.0
 LAPA_CONFIG = {"rotation_range_deg": [270, 360], "rotation_step_deg": 5, "flip": False,
                "regularisation": "intent", "multiresolution": True, "mining_rounds": 3}
 
@@ -61,11 +64,11 @@ def run_lapa_bench(out, model=None, show_progress=None) -> dict:
     frames = sorted(str(p) for p in (lapa / "test").glob("*.png"))
     t0 = time.perf_counter()
     detect_job(m, frames, out / "results.json", gt=out / "test.json", top=2, show_progress=show_progress,
-               overlap=NMS_OVERLAP)
+               overlap=NMS_OVERLAP, refine_deg=REFINE_DEG)
     report["detect_s_per_frame"] = (time.perf_counter() - t0) / len(frames)
     ev = evaluate(out / "test.json", out / "results.json")
     write_json(out / "metrics.json", ev)
-    report.update({"frames": len(frames), "tools": ev["n_tools"], "nms_overlap": NMS_OVERLAP,
+    report.update({"frames": len(frames), "tools": ev["n_tools"], "nms_overlap": NMS_OVERLAP, "refine_deg": REFINE_DEG,
                    "center_kt20": ev["summary"]["center_kt20"], "center_kt20_by_tool": ev["center_kt20_by_tool"],
                    "center_apk0.2": ev["keypoints"]["center"].get("apk", {}).get("0.2"),
                    "center_kbb0.2": ev["keypoints"]["center"].get("kbb", {}).get("0.2"),

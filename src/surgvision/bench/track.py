@@ -1,5 +1,7 @@
 """``surgvision bench track``: per-frame detection and tracking by detection on the same frames, in one
-run: milliseconds per frame, the speed-up, and what tracking does to the paper's measures.
+run: milliseconds per frame, the speed-up, and what tracking does to the paper's measures. Beside the
+wall-clock median each case gives the median CPU time of the process per frame and the machine's
+load average: on a shared machine the wall clock counts the other users' work too.
 
 Cases:
 
@@ -21,6 +23,7 @@ training frames (``docs/design/pose-learning.md``); the test frames are a test, 
 
 from __future__ import annotations
 
+import os
 import resource
 import time
 from pathlib import Path
@@ -50,25 +53,27 @@ VALIDATION_TRAIN_FRAMES = 300  # the first 300 LAPA training frames train, the l
 
 def _per_frame(model, frames, top: int, overlap: float, show_progress, refine_deg=None):
     """Detection of every frame alone: per-frame seconds and COCO records (image id = index + 1)."""
-    times, recs = [], []
+    times, cpu, recs = [], [], []
     for k, img in enumerate(progress(frames, "per-frame detection", enabled=show_progress, unit="frame")):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         dets, _ = detect(model, img, overlap=overlap, refine_deg=refine_deg)
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
         recs += [result_record(d, k + 1, model.keypoint_names) for d in dets[:top]]
-    return np.array(times), recs
+    return np.array(times), np.array(cpu), recs
 
 
 def _tracked(model, frames, cfg: TrackConfig, show_progress):
     """The tracker over the frames in order: per-frame seconds, records with track ids, statistics."""
     tracker = Tracker(model, cfg)
-    times, recs = [], []
+    times, cpu, recs = [], [], []
     for k, img in enumerate(progress(frames, "tracking", enabled=show_progress, unit="frame")):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         tools = tracker.step(img)
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
         recs += [dict(result_record(t.detection, k + 1, model.keypoint_names), track_id=t.track_id) for t in tools]
-    return np.array(times), recs, tracker.stats
+    return np.array(times), np.array(cpu), recs, tracker.stats
 
 
 def _renumbered(recs, ids):
@@ -85,15 +90,18 @@ def _measures(gt, path) -> dict:
 
 def _pair(name, frames, gt, ids, model, cfg, out: Path, show_progress, paper_s=None) -> list[dict]:
     """The per-frame and the tracked case of one set of frames."""
-    t_det, recs = _per_frame(model, frames, cfg.max_tracks, cfg.overlap, show_progress, cfg.refine_deg)
+    t_det, c_det, recs = _per_frame(model, frames, cfg.max_tracks, cfg.overlap, show_progress, cfg.refine_deg)
     write_json(out / f"{name}.per_frame.json", _renumbered(recs, ids), indent=None)
-    t_trk, trecs, stats = _tracked(model, frames, cfg, show_progress)
+    t_trk, c_trk, trecs, stats = _tracked(model, frames, cfg, show_progress)
     write_json(out / f"{name}.tracked.json", _renumbered(trecs, ids), indent=None)
     rss = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
+    load = round(os.getloadavg()[0], 1)
     per = {"case": f"{name}_per_frame", "median_s": float(np.median(t_det)), "mean_s": float(np.mean(t_det)),
+           "cpu_median_s": float(np.median(c_det)), "load_average": load,
            "baseline": None, "baseline_median_s": None, "target_s": None, "paper_s": paper_s, "peak_rss_mb": rss,
            "frames": len(frames), **_measures(gt, out / f"{name}.per_frame.json")}
     trk = {"case": f"{name}_tracked", "median_s": float(np.median(t_trk)), "mean_s": float(np.mean(t_trk)),
+           "cpu_median_s": float(np.median(c_trk)), "load_average": load,
            "baseline": f"{name}_per_frame (same frames, same run)", "baseline_median_s": per["median_s"],
            "target_s": TARGET_S, "paper_s": paper_s, "peak_rss_mb": rss, "frames": len(frames),
            "speedup_median": per["median_s"] / float(np.median(t_trk)),
@@ -226,6 +234,7 @@ def _pct(v) -> str:
 def format_case(c: dict) -> str:
     """One line of ``surgvision bench track``."""
     line = (f"{c['case']:<30} median {1000 * c['median_s']:7.1f} ms  mean {1000 * c['mean_s']:7.1f} ms per frame"
+            f" (CPU {1000 * c['cpu_median_s']:.1f} ms, load {c['load_average']})"
             f"  centre KT@20 {_pct(c.get('center_kt20'))}  shaft K+@2.0 {_pct(c.get('shaft_kplus2.0'))}")
     if c.get("shaft_angle_error_deg") is not None:
         line += f"  orientation error {c['shaft_angle_error_deg']:.1f} deg"

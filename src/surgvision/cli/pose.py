@@ -29,7 +29,7 @@ def cmd_detect(args) -> int:
     return 0
 
 
-TRACK_REFINE_DEG = 0.0  # as surgvision.pose.track.TrackConfig.refine_deg (that module loads slowly)
+TRACK_REFINE_DEG = 15.0  # as surgvision.pose.track.TrackConfig.refine_deg (that module loads slowly)
 TRACK_FLAGS = {"full_every": "--full-every", "max_tracks": "--top", "threshold": "--threshold",
                "overlap": "--overlap", "window_px": "--window", "smoothing": "--smoothing",
                "refine_deg": "--refine-deg"}
@@ -124,8 +124,8 @@ def register(sub) -> None:
     pd.add_argument("--top", type=nonneg_int, default=1, help="detections kept per frame (0 = all after NMS)")
     pd.add_argument("--overlap", type=float, default=0.1, help="NMS overlap threshold (paper: 0.1)")
     pd.add_argument("--refine-deg", type=float, default=0.0,
-                    help="re-estimate each shaft's orientation within this many degrees by the mean response "
-                    "along the whole shaft (0 = the pooled orientation)")
+                    help="re-estimate each shaft's orientation from the image: the axis of a band along the "
+                    "pooled shaft where it lies within this many degrees (0 = the pooled orientation)")
     add_batch_args(pd)
     pd.add_argument("--mode", default="full", choices=["full", "end_effector", "shaft"], dest="det_mode",
                     help="full model, end-effector only (0 sub-parts) or shaft only")
@@ -139,19 +139,19 @@ def register(sub) -> None:
     pk.add_argument("--out", required=True, help="results JSON (COCO keypoint results with track_id)")
     pk.add_argument("--gt", help="COCO keypoints file whose image ids the results use")
     pk.add_argument("--overlay", help="video file (.mp4) with keypoints, shaft and track ids drawn")
-    pk.add_argument("--full-every", type=positive_int, default=10,
+    pk.add_argument("--full-every", type=positive_int, default=5,
                     help="a full-frame detection every N frames (and when a track's score drops)")
     pk.add_argument("--top", type=positive_int, default=2, help="tools tracked and reported per frame at most")
     pk.add_argument("--threshold", type=float, default=float("-inf"),
                     help="a detection scoring below neither starts nor continues a track")
     pk.add_argument("--overlap", type=float, default=0.2, help="NMS overlap threshold")
-    pk.add_argument("--window", type=float, default=24.0, help="half side of a track's search window in pixels "
+    pk.add_argument("--window", type=float, default=16.0, help="half side of a track's search window in pixels "
                     "(beyond its predicted motion)")
     pk.add_argument("--smoothing", default="one_euro", choices=["one_euro", "kalman", "none"],
                     help="how reported keypoints are smoothed over time")
     pk.add_argument("--refine-deg", type=float, default=TRACK_REFINE_DEG,
-                    help="re-estimate each shaft's orientation within this many degrees by the mean response "
-                    "along the whole shaft (0 = the pooled orientation)")
+                    help="re-estimate each shaft's orientation from the image: the axis of a band along the "
+                    "pooled shaft where it lies within this many degrees (0 = the pooled orientation)")
     pk.add_argument("--fps", type=float, default=25.0, help="frame rate of the overlay video")
     pk.set_defaults(func=cmd_track)
 

@@ -28,7 +28,7 @@ from surgvision.geometry.rays import frame_box, ray_exit
 from surgvision.pose.dp import compose, links_table
 from surgvision.pose.nms import nms_oriented
 from surgvision.pose.pooling import border_stripe, pool_shafts
-from surgvision.pose.shaft import refine_orientation
+from surgvision.pose.shaft import shaft_orientation
 
 MODES = ("full", "end_effector", "shaft")
 
@@ -199,9 +199,10 @@ def detect(model, image, threshold: float = -np.inf, overlap: float = 0.1, mode:
         Search only there (``mode="full"`` only); candidates are those of the full search whose
         window position, level, shaft type and orientation the window admits.
     refine_deg : float, optional
-        After NMS, each detection's shaft orientation is re-estimated within this many degrees of
-        the pooled one, in 1-degree steps, by the mean shaft response along the whole ray
-        (:func:`surgvision.pose.shaft.refine_orientation`); None: the pooled orientation.
+        After NMS, each detection's shaft orientation is re-estimated from the image, as the axis
+        of a band along the pooled shaft, where that axis lies within this many degrees of the
+        pooled orientation (:func:`surgvision.pose.shaft.shaft_orientation`); None: the pooled
+        orientation.
 
     Returns
     -------
@@ -252,8 +253,6 @@ def _detect(model, image, threshold: float = -np.inf, overlap: float = 0.1, mode
                               only=None if window is None else levels)
     t["features"] += time.perf_counter() - t0
     ctx = _Context(model, pyr, mode, dict(model.pooling, **(pooling or {})), fov_mask)
-    ctx.refine = refine_deg is not None and mode != "end_effector"
-    ctx.direction = None if window is None else window.direction
     cands = []
     for lev in levels:
         cands += _level_candidates(ctx, lev, threshold, max_per_level, window, t)
@@ -264,34 +263,28 @@ def _detect(model, image, threshold: float = -np.inf, overlap: float = 0.1, mode
     keep = nms_oriented(np.stack([c.box for c in cands]), [c.score for c in cands], overlap)
     t["nms"] += time.perf_counter() - t0
     dets = [cands[k] for k in keep]
-    if ctx.refine:
+    if refine_deg is not None and mode != "end_effector":
         t0 = time.perf_counter()
-        dets = [_refined(ctx, d, np.radians(refine_deg)) for d in dets]
+        img = np.asarray(image)
+        dets = [_refined(model, img, d, ctx.box, np.radians(refine_deg)) for d in dets]
         t["refine"] = time.perf_counter() - t0
     return dets, t
 
 
-def _refined(ctx, det, half_width):
-    """``det`` with its shaft orientation and entry point re-estimated along the whole ray
-    (:func:`surgvision.pose.shaft.refine_orientation`); its box stays the pooled shaft's."""
-    if det.angle is None or det.shaft_end is None or det.level not in ctx.tables:
+def _refined(model, image, det, box, max_change):
+    """``det`` with its shaft orientation and entry point re-estimated from the image
+    (:func:`surgvision.pose.shaft.shaft_orientation`); its box stays the pooled shaft's."""
+    if det.angle is None or det.shaft_end is None:
         return det
-    tables, mask, win = ctx.tables[det.level]
-    s = ctx.model.sbin / float(ctx.pyr.scales[det.level])
-    oy, ox = 1 - ctx.pyr.pad[0], 1 - ctx.pyr.pad[1]
-    # the inverse of the ending's pixel position in _candidate: (cell + win / 2 + pad offset) * s
-    end = (det.shaft_end[0] / s - ox - win[1] / 2.0, det.shaft_end[1] / s - oy - win[0] / 2.0)
-    ma = ctx.pool.get("max_angle_deg")
-    angle, _ = refine_orientation(tables, mask, ctx.angles, end, det.angle, half_width, np.radians(1.0),
-                                  max_angle=np.radians(ma) if ma else None, within=ctx.direction)
+    angle = shaft_orientation(image, det.shaft_end, det.angle, max_change)
     if angle == det.angle:
         return det
     out = copy.copy(det)
     out.angle = angle
-    out.shaft_begin = ray_exit(det.shaft_end, angle, ctx.box)
-    if "shaft_begin" in ctx.model.keypoint_names:
+    out.shaft_begin = ray_exit(det.shaft_end, angle, box)
+    if "shaft_begin" in model.keypoint_names:
         out.keypoints = det.keypoints.copy()
-        out.keypoints[list(ctx.model.keypoint_names).index("shaft_begin")] = out.shaft_begin
+        out.keypoints[list(model.keypoint_names).index("shaft_begin")] = out.shaft_begin
     return out
 
 
@@ -312,8 +305,6 @@ class _Context:
         self.angles = np.array([s.angle for s in model.shafts])
         self.anchors = [e.anchors for e in model.end_effectors]
         self.links = links_table(self.anchors, model.bias) if mode == "full" else None
-        self.refine = False
-        self.tables = {}  # level -> (shaft tables, inside mask, sub-part window) for refine_deg
 
 
 def _ee_region(model, px, box, shape):
@@ -470,8 +461,6 @@ def _level_candidates(ctx, lev, threshold, max_per_level, window, t) -> list:
         win = ctx.sh_t[0].shape[:2]
         t0 = time.perf_counter()
         mask = _fov_cells(F.shape[:2], model.pad, win, ctx.fov_mask, pyr, lev)
-        if ctx.refine:
-            ctx.tables[lev] = (tables, mask, win)
         stripe = border_stripe(mask.shape, int(model.stripe.get("width", 1)), fov=mask)
         ma = pool.get("max_angle_deg")
         entries = None

@@ -1,94 +1,97 @@
-"""The shaft's orientation refined along its whole length (issue 20: where the shaft estimate loses).
+"""The shaft's orientation refined from the image (issue 20: where the shaft estimate loses).
 
 Algorithm 1's pooling (:func:`surgvision.pose.pooling.pool_shafts`) scores a segment by its ``N``
 best sub-parts (``partNbest``: the ``N*`` best of each of ``N / N*`` subsegments; paper: 6 and 3).
 Six good cells fix where a segment runs only loosely: every entry point whose line meets three good
 cells in each half of the shaft scores alike, so the orientation from the ending to the chosen entry
-point scatters over the width of a shaft type's bin. The orientation is therefore re-estimated from
-the ending (the tool centre) by the *mean* sub-part response along the whole ray to the field of
-view's edge, over a fine fan of directions around the pooled one, each direction read in the shaft
-type nearest to it: the same tables and types, a longer pooling. Why, with its validation figures:
-``docs/benchmarks.md`` ("Tracking and the shaft").
+point scatters over the width of a shaft type's bin (20 degrees on LAPA: errors of +-8-12 degrees
+around a type's own orientation on the validation frames). A shaft is a straight bar: its two long
+edges give the strongest image gradients across it. The orientation is therefore re-estimated as
+the direction perpendicular to the dominant gradient (the structure tensor's principal axis [1]_)
+in a band along the pooled shaft, near the ending; the pooled orientation stays where the band's
+direction is farther from it than ``max_change``. The mean sub-part response along the whole ray,
+tried first, made the LAPA validation frames worse; both, with their figures: ``docs/benchmarks.md``
+("Tracking and the shaft").
+
+References
+----------
+.. [1] J. Bigun and G. H. Granlund, "Optimal orientation detection of linear symmetry", ICCV 1987.
 """
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
-from scipy.ndimage import map_coordinates
+
+#: the band, in pixels (chosen on the LAPA validation frames, 384 x 288): from 10 to 80 px along the
+#: pooled shaft from its ending, 8 px to each side
+BAND_START, BAND_STOP, BAND_HALF_WIDTH = 10.0, 80.0, 8.0
+SMOOTHING_SIGMA = 1.5  # pixels, before the gradients
 
 
-def refine_orientation(tables, mask, type_angles, end, angle: float, half_width: float, step: float,
-                       max_angle: float | None = None, start: float = 1.0, within=None) -> tuple[float, float]:
-    """The direction from ``end`` whose ray has the best mean shaft response.
+def shaft_orientation(image, end, angle: float, max_change: float, start: float = BAND_START,
+                      stop: float = BAND_STOP, half_width: float = BAND_HALF_WIDTH) -> float:
+    """The shaft's axis near its pooled orientation: perpendicular to the band's dominant gradient.
 
     Parameters
     ----------
-    tables : (n_S, h, w) float ndarray
-        Sub-part responses of each shaft type on one pyramid level (shaft-table grid: ``(y, x)`` is a
-        sub-part window's top-left cell).
-    mask : (h, w) bool ndarray
-        Positions inside the image (or field of view); a ray stops where it leaves them.
-    type_angles : (n_S,) array_like
-        Orientation of each shaft type (ending -> entry point, radians, image axes).
+    image : (H, W[, 3]) array_like
+        The frame, RGB or grey.
     end : (float, float)
-        The shaft ending ``(x, y)`` in the shaft-table grid (fractional).
+        The shaft ending ``(x, y)`` in pixels (the tool centre).
     angle : float
-        The pooled orientation, radians.
-    half_width, step : float
-        Directions ``angle + k * step`` within ``half_width`` are tried (radians).
-    max_angle : float, optional
-        A direction farther than this from every type's orientation is not tried
-        (:func:`surgvision.pose.pooling.pool_shafts`'s rule for segments).
-    start : float
-        Distance in cells from the ending before the first sample (the jaws lie around the ending).
-    within : (float, float), optional
-        ``(angle, half_width)``: only directions inside this cone are tried (a window search's tables
-        hold responses only there).
+        The pooled orientation (ending -> entry point), radians, image axes.
+    max_change : float
+        The pooled orientation is kept where the band's axis lies farther from it (radians).
+    start, stop, half_width : float
+        The band: from ``start`` to ``stop`` pixels along ``angle`` from ``end``, ``half_width``
+        pixels to each side.
 
     Returns
     -------
-    (float, float)
-        The refined orientation (``angle`` itself where no direction has a sample) and its mean
-        response (NaN then).
+    float
+        The refined orientation in ``(-pi, pi]`` (``angle`` itself where the band holds fewer than
+        50 pixels of the image, or has no gradient, or its axis is too far).
 
     Examples
     --------
-    A bright line of one type's responses at 30 degrees from the ending is found to the degree:
+    A bar at 30 degrees, found from a pooled guess of 22:
 
-    >>> t = np.zeros((1, 40, 40))
-    >>> for r in np.arange(0, 30, 0.25):
-    ...     t[0, int(round(5 + r * np.sin(np.radians(30)))), int(round(5 + r * np.cos(np.radians(30))))] = 1
-    >>> a, s = refine_orientation(t, np.ones((40, 40), bool), [np.radians(30)], (5, 5), np.radians(22),
-    ...                           np.radians(12), np.radians(1))
-    >>> round(float(np.degrees(a)))
+    >>> img = np.zeros((200, 200), np.uint8)
+    >>> c = np.array([40.0, 40.0])
+    >>> d = np.array([np.cos(np.radians(30)), np.sin(np.radians(30))])
+    >>> _ = cv2.line(img, tuple(map(int, c)), tuple(map(int, c + 200 * d)), 255, 9, cv2.LINE_AA)
+    >>> round(float(np.degrees(shaft_orientation(img, c, np.radians(22), np.radians(15)))))
     30
     """
-    tables = np.asarray(tables)
-    n_s, h, w = tables.shape
-    type_angles = np.asarray(type_angles, float)
-    k = int(np.floor(half_width / step + 1e-9))
-    cands = angle + step * np.arange(-k, k + 1)
-    # nearest type per direction (circular distance), as pooling assigns a segment its type
-    d = np.abs((cands[:, None] - type_angles[None, :] + np.pi) % (2 * np.pi) - np.pi)
-    types = np.argmin(d, axis=1)
-    ok = np.ones(len(cands), bool) if max_angle is None else d[np.arange(len(cands)), types] <= max_angle
-    if within is not None:
-        ok &= np.abs((cands - within[0] + np.pi) % (2 * np.pi) - np.pi) <= within[1] + 1e-9
-    r = start + 0.5 * np.arange(int(2 * np.hypot(h, w)))
-    xs = float(end[0]) + np.cos(cands)[:, None] * r[None, :]   # (directions, samples)
-    ys = float(end[1]) + np.sin(cands)[:, None] * r[None, :]
-    inside = (xs >= 0) & (xs <= w - 1) & (ys >= 0) & (ys <= h - 1)
-    inside &= np.asarray(mask, bool)[np.clip(np.rint(ys).astype(int), 0, h - 1),
-                                     np.clip(np.rint(xs).astype(int), 0, w - 1)]
-    # a ray ends where it first leaves the image
-    valid = np.cumprod(inside, axis=1).astype(bool) & ok[:, None]
-    n = valid.sum(axis=1)
-    if not n.any():
-        return float(angle), float("nan")
-    js = np.broadcast_to(types[:, None], xs.shape).astype(float)
-    # integer type coordinates: the linear interpolation mixes neighbouring cells, never two types
-    v = map_coordinates(tables, [js, np.clip(ys, 0, h - 1), np.clip(xs, 0, w - 1)], order=1, mode="nearest")
-    with np.errstate(invalid="ignore", divide="ignore"):
-        means = np.where(n > 0, (v * valid).sum(axis=1) / np.maximum(n, 1), -np.inf)
-    b = int(np.argmax(means))
-    return float(np.angle(np.exp(1j * cands[b]))), float(means[b])
+    img = np.asarray(image)
+    if img.ndim == 3:
+        img = cv2.cvtColor(np.ascontiguousarray(img[..., :3]), cv2.COLOR_RGB2GRAY)
+    H, W = img.shape[:2]
+    u = np.array([np.cos(angle), np.sin(angle)])
+    n = np.array([-u[1], u[0]])
+    rs = np.arange(start, stop, 1.0)
+    ss = np.arange(-half_width, half_width + 1.0, 1.0)
+    P = np.asarray(end, float)[None, None] + rs[:, None, None] * u + ss[None, :, None] * n
+    x, y = P[..., 0].ravel(), P[..., 1].ravel()
+    ok = (x >= 0) & (x <= W - 1) & (y >= 0) & (y <= H - 1)
+    if ok.sum() < 50:
+        return float(angle)
+    xi, yi = np.rint(x[ok]).astype(int), np.rint(y[ok]).astype(int)
+    # gradients on a crop around the band only (a tracker refines a few shafts per frame)
+    m = int(np.ceil(3 * SMOOTHING_SIGMA)) + 2
+    x0, x1 = max(xi.min() - m, 0), min(xi.max() + m + 1, W)
+    y0, y1 = max(yi.min() - m, 0), min(yi.max() + m + 1, H)
+    g = cv2.GaussianBlur(img[y0:y1, x0:x1].astype(np.float32), (0, 0), SMOOTHING_SIGMA)
+    gx = cv2.Sobel(g, cv2.CV_32F, 1, 0)[yi - y0, xi - x0].astype(float)
+    gy = cv2.Sobel(g, cv2.CV_32F, 0, 1)[yi - y0, xi - x0].astype(float)
+    jxx, jyy, jxy = (gx * gx).sum(), (gy * gy).sum(), (gx * gy).sum()
+    if jxx + jyy <= 0:
+        return float(angle)
+    axis = 0.5 * np.arctan2(2 * jxy, jxx - jyy) + np.pi / 2  # across the dominant gradient
+    cands = np.array([axis, axis + np.pi])
+    d = np.abs((cands - angle + np.pi) % (2 * np.pi) - np.pi)
+    k = int(np.argmin(d))
+    if d[k] > max_change:
+        return float(angle)
+    return float(np.angle(np.exp(1j * cands[k])))

@@ -87,15 +87,15 @@ class TrackConfig:
         Kalman measurement noise, pixels.
     refine_deg : float or None
         The detector's shaft refinement (:func:`surgvision.pose.detect.detect`'s ``refine_deg``):
-        orientations within this many degrees of the pooled one, by the mean response along the
-        whole shaft; None: the pooled orientation.
+        the axis of a band along the pooled shaft in the image, where it lies within this many
+        degrees of the pooled orientation; None: the pooled orientation.
     """
 
-    full_every: int = 10
+    full_every: int = 5
     max_tracks: int = 2
     threshold: float = -np.inf
     overlap: float = 0.2
-    window_px: float = 24.0
+    window_px: float = 16.0
     level_range: int = 2
     angle_range_deg: float = 15.0
     drop: float = 0.5
@@ -109,7 +109,7 @@ class TrackConfig:
     beta_angle: float = 5.0
     process_px: float = 2.0
     measurement_px: float = 4.0
-    refine_deg: float | None = None
+    refine_deg: float | None = 15.0
 
     def __post_init__(self):
         self.validate()
