@@ -300,3 +300,14 @@ def test_the_shaft_axis_of_a_band_is_that_of_a_drawn_bar_and_keeps_the_pooled_on
     # a band outside the image, or without any gradient
     assert shaft_orientation(img, (-500.0, -500.0), 0.3, np.radians(15)) == 0.3
     assert shaft_orientation(np.full((100, 100), 7, np.uint8), (50.0, 50.0), 0.3, np.radians(15)) == 0.3
+
+
+def test_the_shaft_band_refuses_settings_that_are_no_band():
+    from surgvision.pose.shaft import shaft_orientation
+
+    img = np.zeros((50, 50), np.uint8)
+    for kw, field in (({"max_change": 0.0}, "max_change"), ({"max_change": np.nan}, "max_change"),
+                      ({"max_change": 0.2, "start": 30, "stop": 10}, "band")):
+        with pytest.raises(InputError) as e:
+            shaft_orientation(img, (10.0, 10.0), 0.0, **kw)
+        assert e.value.field == field

@@ -23,6 +23,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from surgvision.errors import InputError
+
 #: the band, in pixels (chosen on the LAPA validation frames, 384 x 288): from 10 to 80 px along the
 #: pooled shaft from its ending, 8 px to each side
 BAND_START, BAND_STOP, BAND_HALF_WIDTH = 10.0, 80.0, 8.0
@@ -53,6 +55,11 @@ def shaft_orientation(image, end, angle: float, max_change: float, start: float 
         The refined orientation in ``(-pi, pi]`` (``angle`` itself where the band holds fewer than
         50 pixels of the image, or has no gradient, or its axis is too far).
 
+    Raises
+    ------
+    InputError
+        For a ``max_change`` that is not a positive angle, or a band not running forward from its start.
+
     Examples
     --------
     A bar at 30 degrees, found from a pooled guess of 22:
@@ -64,6 +71,11 @@ def shaft_orientation(image, end, angle: float, max_change: float, start: float 
     >>> round(float(np.degrees(shaft_orientation(img, c, np.radians(22), np.radians(15)))))
     30
     """
+    if not (np.isfinite(max_change) and max_change > 0):
+        raise InputError(f"must be a positive angle, got {max_change!r}", field="max_change")
+    if not (0 <= start < stop and half_width >= 0):
+        raise InputError(f"the band must run from 0 <= start < stop, half width >= 0, got {start}, {stop}, "
+                         f"{half_width}", field="band")
     img = np.asarray(image)
     if img.ndim == 3:
         img = cv2.cvtColor(np.ascontiguousarray(img[..., :3]), cv2.COLOR_RGB2GRAY)
