@@ -10,7 +10,7 @@ a track that is not found is *lost*, keeps its id for ``max_missed`` frames and 
 window search that scores as the track used to, or by a full-frame detection near its prediction.
 The keypoints a track reports are smoothed over time by a One-Euro filter (speed-adaptive, so that
 fast motion is not delayed). Why each choice is as it is, with its validation figures:
-``docs/design/pose-learning.md`` ("Tracking").
+``docs/design/pose-learning.md`` (section 12, "Tracking by detection").
 
 References
 ----------
@@ -42,7 +42,8 @@ WINDOW_CANDIDATES = 4
 
 @dataclass
 class TrackConfig:
-    """Settings of the tracker (chosen on the LAPA training frames, ``docs/design/pose-learning.md``).
+    """Settings of the tracker (chosen on a validation split of the LAPA training frames,
+    ``docs/design/pose-learning.md`` section 12).
 
     Attributes
     ----------
