@@ -311,3 +311,33 @@ def test_the_shaft_band_refuses_settings_that_are_no_band():
         with pytest.raises(InputError) as e:
             shaft_orientation(img, (10.0, 10.0), 0.0, **kw)
         assert e.value.field == field
+
+
+def test_two_tools_whose_shafts_cross_are_two_tracks_by_their_centres():
+    from surgvision.pose.detect import ToolDetection
+    from surgvision.pose.track import TrackConfig, Tracker
+
+    model = hand_built_model()
+
+    def tool(cx, cy, angle):
+        kp = np.full((len(model.keypoint_names), 2), np.nan)
+        kp[1] = (cx, cy)
+        u = np.array([np.cos(angle), np.sin(angle)])
+        n = np.array([-u[1], u[0]])
+        end = np.array([cx, cy], float)
+        far = end + 120 * u
+        box = np.array([end - 15 * n, far - 15 * n, far + 15 * n, end + 15 * n])
+        return ToolDetection(1.0, 0, 1.0, 0, kp, end, far, angle, box)
+
+    # two shafts from opposite sides, side by side after the tools' heads passed each other; the
+    # centres 80 px apart: the boxes overlap (IoU 0.36 > 0.2), the tools are distinct
+    a = tool(160, 150, 0.0)
+    b = tool(240, 156, np.pi)
+    by_box = Tracker(model, TrackConfig(separation_px=None))
+    by_centre = Tracker(model, TrackConfig(separation_px=24))
+    assert by_box._duplicate(b, [a]) and not by_centre._duplicate(b, [a])
+    # one tool found twice (centres 5 px apart) is one tool either way
+    c = tool(164, 153, 0.05)
+    assert by_box._duplicate(c, [a]) and by_centre._duplicate(c, [a])
+    with pytest.raises(InputError, match="positive distance"):
+        TrackConfig(separation_px=0)

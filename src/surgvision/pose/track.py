@@ -86,6 +86,11 @@ class TrackConfig:
         Kalman acceleration noise, pixels per frame squared.
     measurement_px : float
         Kalman measurement noise, pixels.
+    separation_px : float or None
+        Two tracks' window searches may not take the same tool: with None a candidate whose box
+        overlaps a track's detection by more than ``overlap`` is that track's; with a distance, one
+        whose centre lies nearer than this to that track's centre (two tools whose shafts cross
+        have overlapping boxes but distinct centres).
     refine_deg : float or None
         The detector's shaft refinement (:func:`surgvision.pose.detect.detect`'s ``refine_deg``):
         the axis of a band along the pooled shaft in the image, where it lies within this many
@@ -111,6 +116,7 @@ class TrackConfig:
     process_px: float = 2.0
     measurement_px: float = 4.0
     refine_deg: float | None = 15.0
+    separation_px: float | None = 24.0
 
     def __post_init__(self):
         self.validate()
@@ -148,6 +154,11 @@ class TrackConfig:
             raise InputError(f"must be in [0, 1), got {self.overlap!r}", field="overlap")
         if not isinstance(self.threshold, (int, float)) or np.isnan(self.threshold):
             raise InputError(f"must be a number, got {self.threshold!r}", field="threshold")
+        if self.separation_px is not None and (isinstance(self.separation_px, bool)
+                                               or not isinstance(self.separation_px, (int, float))
+                                               or not self.separation_px > 0):
+            raise InputError(f"must be None or a positive distance, got {self.separation_px!r}",
+                             field="separation_px")
         r = self.refine_deg
         if r is not None and (isinstance(r, bool) or not isinstance(r, (int, float)) or not 0 < r <= 90):
             raise InputError(f"must be None or a number in (0, 90] degrees, got {r!r}", field="refine_deg")
@@ -438,7 +449,7 @@ class Tracker:
             cands, _ = detect(m, img, threshold=cfg.threshold, overlap=cfg.overlap, max_per_level=WINDOW_CANDIDATES,
                               pyramid=pyr, window=windows[t.id], refine_deg=cfg.refine_deg)
             self.stats["window"] += 1
-            best = next((d for d in cands if not _overlaps(d, taken, cfg.overlap)), None)
+            best = next((d for d in cands if not self._duplicate(d, taken)), None)
             ok = best is not None and best.score >= t.score - cfg.drop
             if ok:
                 found[t.id] = best
@@ -446,6 +457,15 @@ class Tracker:
             elif t.missed == 0:
                 trigger = True  # an active track lost its tool or its score dropped: look at the whole frame
         return found, trigger
+
+    def _duplicate(self, det, taken) -> bool:
+        """Whether ``det`` is the tool of a track served before: its box overlaps one of theirs by more
+        than ``overlap``, or (``separation_px`` set) its centre lies nearer than that to one of theirs."""
+        sep = self.cfg.separation_px
+        if sep is None:
+            return _overlaps(det, taken, self.cfg.overlap)
+        c = _centre(det, self.ci)
+        return any(np.hypot(*(c - _centre(o, self.ci))) < sep for o in taken)
 
     def _full_search(self, img):
         """A full-frame detection, matched to the tracks (Hungarian on predicted-centre distance and
