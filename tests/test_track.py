@@ -66,7 +66,9 @@ def test_a_tracked_tool_stays_within_the_kt_threshold_through_a_fast_motion():
         errs.append(np.linalg.norm(tool.detection.keypoints[1] - c))
     assert max(errs) < 20, np.round(errs, 1)  # KT@20 in every frame, smoothed keypoints included
     # window searches in every frame after the first; a full-frame search only where a score dropped
-    assert ids == {1} and tracker.stats["window"] == len(imgs) - 1 and tracker.stats["full"] <= 3
+    # (at the turns), besides the first frame's
+    st = tracker.stats
+    assert ids == {1} and st["window"] == len(imgs) - 1 and st["full"] == 1 + st["triggered"] <= 5, st
     # the smoothing does not lag behind: the mean error is that of the raw detections' cell accuracy
     assert np.mean(errs) < 8
 
@@ -250,3 +252,92 @@ def test_the_tracker_s_features_are_the_full_level_s_where_its_windows_read():
     assert (win[0].level, win[0].component, win[0].shaft_type) == (best.level, best.component, best.shaft_type)
     np.testing.assert_allclose(win[0].keypoints, best.keypoints)
     assert abs(win[0].score - best.score) < 1e-5 and abs(win[0].angle - best.angle) < 1e-9
+
+
+def test_the_refined_shaft_orientation_is_nearer_the_rendered_one_than_the_pooled():
+    # renders at orientations up to 9 degrees off the model's one shaft type: six good sub-parts
+    # (partNbest 6/3) fix the entry point loosely, the shaft's edges in the image fix it better
+    model = hand_built_model()
+
+    def err(d, a):
+        return np.degrees(abs((d.angle - a + np.pi) % (2 * np.pi) - np.pi))
+
+    pooled, refined = [], []
+    for da in (-8, -4, 0, 3, 6, 9):
+        for c in ((170, 190), (120, 200)):
+            a = ANGLE + np.radians(da)
+            img, _ = render_tool((288, 384), c, a, 1.0, rng=np.random.default_rng(5))
+            p = detect(model, img)[0][0]
+            r = detect(model, img, refine_deg=12)[0][0]
+            # the refinement moves the orientation and the entry point only
+            assert np.array_equal(p.keypoints[1], r.keypoints[1]) and p.score == r.score
+            u = np.array([np.cos(r.angle), np.sin(r.angle)])
+            np.testing.assert_allclose(r.shaft_begin, r.shaft_end + u * np.linalg.norm(r.shaft_begin - r.shaft_end),
+                                       atol=1e-6)
+            pooled.append(err(p, a))
+            refined.append(err(r, a))
+    assert np.mean(refined) < 2.0 < np.mean(pooled), (np.round(pooled, 1), np.round(refined, 1))
+    assert max(refined) < 1.5
+
+
+def test_the_shaft_axis_of_a_band_is_that_of_a_drawn_bar_and_keeps_the_pooled_one_when_far():
+    import cv2
+
+    from surgvision.pose.shaft import shaft_orientation
+
+    rng = np.random.default_rng(4)
+    for deg in (-170, -95, -35, 12, 61, 150):
+        img = rng.integers(90, 110, (288, 384, 3)).astype(np.uint8)  # textured background
+        c = np.array([190.0, 150.0])
+        d = np.array([np.cos(np.radians(deg)), np.sin(np.radians(deg))])
+        cv2.line(img, tuple(np.rint(c).astype(int)), tuple(np.rint(c + 400 * d).astype(int)), (40, 40, 45), 13,
+                 cv2.LINE_AA)
+        for guess in (-9, 7):
+            a = shaft_orientation(img, c, np.radians(deg + guess), np.radians(15))
+            assert abs((np.degrees(a) - deg + 180) % 360 - 180) < 1.0, (deg, guess, np.degrees(a))
+        # an axis farther than max_change from the pooled orientation: the pooled one is kept
+        assert shaft_orientation(img, c, np.radians(deg + 9), np.radians(5)) == np.radians(deg + 9)
+    # a band outside the image, or without any gradient
+    assert shaft_orientation(img, (-500.0, -500.0), 0.3, np.radians(15)) == 0.3
+    assert shaft_orientation(np.full((100, 100), 7, np.uint8), (50.0, 50.0), 0.3, np.radians(15)) == 0.3
+
+
+def test_the_shaft_band_refuses_settings_that_are_no_band():
+    from surgvision.pose.shaft import shaft_orientation
+
+    img = np.zeros((50, 50), np.uint8)
+    for kw, field in (({"max_change": 0.0}, "max_change"), ({"max_change": np.nan}, "max_change"),
+                      ({"max_change": 0.2, "start": 30, "stop": 10}, "band")):
+        with pytest.raises(InputError) as e:
+            shaft_orientation(img, (10.0, 10.0), 0.0, **kw)
+        assert e.value.field == field
+
+
+def test_two_tools_whose_shafts_cross_are_two_tracks_by_their_centres():
+    from surgvision.pose.detect import ToolDetection
+    from surgvision.pose.track import TrackConfig, Tracker
+
+    model = hand_built_model()
+
+    def tool(cx, cy, angle):
+        kp = np.full((len(model.keypoint_names), 2), np.nan)
+        kp[1] = (cx, cy)
+        u = np.array([np.cos(angle), np.sin(angle)])
+        n = np.array([-u[1], u[0]])
+        end = np.array([cx, cy], float)
+        far = end + 120 * u
+        box = np.array([end - 15 * n, far - 15 * n, far + 15 * n, end + 15 * n])
+        return ToolDetection(1.0, 0, 1.0, 0, kp, end, far, angle, box)
+
+    # two shafts from opposite sides, side by side after the tools' heads passed each other; the
+    # centres 80 px apart: the boxes overlap (IoU 0.36 > 0.2), the tools are distinct
+    a = tool(160, 150, 0.0)
+    b = tool(240, 156, np.pi)
+    by_box = Tracker(model, TrackConfig(separation_px=None))
+    by_centre = Tracker(model, TrackConfig(separation_px=24))
+    assert by_box._duplicate(b, [a]) and not by_centre._duplicate(b, [a])
+    # one tool found twice (centres 5 px apart) is one tool either way
+    c = tool(164, 153, 0.05)
+    assert by_box._duplicate(c, [a]) and by_centre._duplicate(c, [a])
+    with pytest.raises(InputError, match="positive distance"):
+        TrackConfig(separation_px=0)

@@ -1,5 +1,7 @@
 """``surgvision bench track``: per-frame detection and tracking by detection on the same frames, in one
-run: milliseconds per frame, the speed-up, and what tracking does to the paper's measures.
+run: milliseconds per frame, the speed-up, and what tracking does to the paper's measures. Beside the
+wall-clock median each case gives the median CPU time of the process per frame and the machine's
+load average: on a shared machine the wall clock counts the other users' work too.
 
 Cases:
 
@@ -8,6 +10,9 @@ Cases:
   two tools per frame, NMS 0.2; centre KT@20, shaft K+@2.0 and the median shaft orientation error of
   both. Frames are read into memory first, so both time detection only. The tracked case's
   baseline is the per-frame case; the target is 40 ms per frame (25 fps; issue 20).
+* ``lapa_validation_per_frame`` / ``lapa_validation_tracked`` (``--validation``, instead of the two
+  above): how the settings were chosen without the test frames. A model learned as ``bench lapa``
+  learns, on the first 300 LAPA training frames (by frame number), on the last 100 training frames.
 * ``synthetic_crossing_per_frame`` / ``synthetic_crossing_tracked``: a model learned on a synthetic
   two-tool video (``pose simulate``) tracks a held-out video whose two tools cross
   (``--crossing``); identity switches are counted (CLEAR MOT, :func:`surgvision.pose.evaluate.identity_switches`).
@@ -18,6 +23,7 @@ training frames (``docs/design/pose-learning.md``); the test frames are a test, 
 
 from __future__ import annotations
 
+import os
 import resource
 import time
 from pathlib import Path
@@ -25,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from surgvision.bench.lapa import LAPA_CONFIG, NMS_OVERLAP, PAPER_TABLE2
+from surgvision.bench.train import split
 from surgvision.data import dataset
 from surgvision.errors import InputError
 from surgvision.io.atomic import write_json
@@ -41,29 +48,32 @@ from surgvision.sim.video import simulate_video
 
 TARGET_S = 0.040   # issue 20: <= 40 ms per frame on the 2-core machine
 PAPER_LAPA_S = 3.8  # the paper's detection time per LAPA frame (Table 1, its machine)
+VALIDATION_TRAIN_FRAMES = 300  # the first 300 LAPA training frames train, the last 100 validate
 
 
-def _per_frame(model, frames, top: int, overlap: float, show_progress):
+def _per_frame(model, frames, top: int, overlap: float, show_progress, refine_deg=None):
     """Detection of every frame alone: per-frame seconds and COCO records (image id = index + 1)."""
-    times, recs = [], []
+    times, cpu, recs = [], [], []
     for k, img in enumerate(progress(frames, "per-frame detection", enabled=show_progress, unit="frame")):
-        t0 = time.perf_counter()
-        dets, _ = detect(model, img, overlap=overlap)
+        t0, c0 = time.perf_counter(), time.process_time()
+        dets, _ = detect(model, img, overlap=overlap, refine_deg=refine_deg)
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
         recs += [result_record(d, k + 1, model.keypoint_names) for d in dets[:top]]
-    return np.array(times), recs
+    return np.array(times), np.array(cpu), recs
 
 
 def _tracked(model, frames, cfg: TrackConfig, show_progress):
     """The tracker over the frames in order: per-frame seconds, records with track ids, statistics."""
     tracker = Tracker(model, cfg)
-    times, recs = [], []
+    times, cpu, recs = [], [], []
     for k, img in enumerate(progress(frames, "tracking", enabled=show_progress, unit="frame")):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         tools = tracker.step(img)
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
         recs += [dict(result_record(t.detection, k + 1, model.keypoint_names), track_id=t.track_id) for t in tools]
-    return np.array(times), recs, tracker.stats
+    return np.array(times), np.array(cpu), recs, tracker.stats
 
 
 def _renumbered(recs, ids):
@@ -80,15 +90,18 @@ def _measures(gt, path) -> dict:
 
 def _pair(name, frames, gt, ids, model, cfg, out: Path, show_progress, paper_s=None) -> list[dict]:
     """The per-frame and the tracked case of one set of frames."""
-    t_det, recs = _per_frame(model, frames, cfg.max_tracks, cfg.overlap, show_progress)
+    t_det, c_det, recs = _per_frame(model, frames, cfg.max_tracks, cfg.overlap, show_progress, cfg.refine_deg)
     write_json(out / f"{name}.per_frame.json", _renumbered(recs, ids), indent=None)
-    t_trk, trecs, stats = _tracked(model, frames, cfg, show_progress)
+    t_trk, c_trk, trecs, stats = _tracked(model, frames, cfg, show_progress)
     write_json(out / f"{name}.tracked.json", _renumbered(trecs, ids), indent=None)
     rss = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
+    load = round(os.getloadavg()[0], 1)
     per = {"case": f"{name}_per_frame", "median_s": float(np.median(t_det)), "mean_s": float(np.mean(t_det)),
+           "cpu_median_s": float(np.median(c_det)), "load_average": load,
            "baseline": None, "baseline_median_s": None, "target_s": None, "paper_s": paper_s, "peak_rss_mb": rss,
            "frames": len(frames), **_measures(gt, out / f"{name}.per_frame.json")}
     trk = {"case": f"{name}_tracked", "median_s": float(np.median(t_trk)), "mean_s": float(np.mean(t_trk)),
+           "cpu_median_s": float(np.median(c_trk)), "load_average": load,
            "baseline": f"{name}_per_frame (same frames, same run)", "baseline_median_s": per["median_s"],
            "target_s": TARGET_S, "paper_s": paper_s, "peak_rss_mb": rss, "frames": len(frames),
            "speedup_median": per["median_s"] / float(np.median(t_trk)),
@@ -130,6 +143,23 @@ def lapa_model(out: Path, show_progress=None) -> Path:
     return out / "model"
 
 
+def _validation(out: Path, cfg: TrackConfig, show_progress) -> list[dict]:
+    """The pair on the validation split of the LAPA training frames (module docstring)."""
+    lapa = dataset("lapa-sznitman-2012")
+    out.mkdir(parents=True, exist_ok=True)
+    tr, va = split(lapa_to_coco(lapa / "train.xml", lapa / "train"), VALIDATION_TRAIN_FRAMES)
+    gt = out / "val.json"
+    write_json(gt, va, indent=None)
+    if not (out / "model.json").is_file():
+        write_json(out / "train.json", tr, indent=None)
+        train(out / "train.json", lapa / "train", out / "model", config=TrainConfig.from_mapping(LAPA_CONFIG),
+              show_progress=show_progress)
+    images = sorted(va["images"], key=lambda im: im["id"])
+    frames = [read_rgb(lapa / "train" / im["file_name"]) for im in images]
+    return _pair("lapa_validation", frames, gt, [im["id"] for im in images], load_model(out / "model"), cfg, out,
+                 show_progress, PAPER_LAPA_S)
+
+
 def _lapa(out: Path, model, cfg: TrackConfig, show_progress) -> list[dict]:
     lapa = dataset("lapa-sznitman-2012")
     out.mkdir(parents=True, exist_ok=True)
@@ -146,7 +176,7 @@ def _lapa(out: Path, model, cfg: TrackConfig, show_progress) -> list[dict]:
 
 
 def run_track_bench(out="track-bench", model=None, quick: bool = False, full_every: int | None = None,
-                    show_progress=None) -> dict:
+                    show_progress=None, validation: bool = False, settings: dict | None = None) -> dict:
     """Run the cases (module docstring); returns ``{"cases": [...]}`` as DESIGN.md specifies.
 
     Parameters
@@ -161,6 +191,10 @@ def run_track_bench(out="track-bench", model=None, quick: bool = False, full_eve
         Overrides the tracker's full-frame interval.
     show_progress : bool, optional
         Progress bars.
+    validation : bool
+        The LAPA cases on the validation split of the training frames instead of the test frames.
+    settings : dict, optional
+        Tracker settings other than the defaults (:meth:`TrackConfig.from_mapping`).
 
     Returns
     -------
@@ -170,13 +204,19 @@ def run_track_bench(out="track-bench", model=None, quick: bool = False, full_eve
     Raises
     ------
     InputError
-        For a ``model`` that cannot be read, or a ``full_every`` below 1.
+        For a ``model`` that cannot be read, a ``full_every`` below 1, bad ``settings``, or
+        ``validation`` without the LAPA data.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    cfg = TrackConfig() if full_every is None else TrackConfig(full_every=full_every)
-    cases = _synthetic(out / ("synthetic-quick" if quick else "synthetic"), quick, cfg, show_progress)
-    if not quick:
+    cfg = TrackConfig.from_mapping(dict(settings or {}, **({} if full_every is None else {"full_every": full_every})))
+    if validation:
+        if dataset("lapa-sznitman-2012") is None:
+            raise InputError("lapa-sznitman-2012 not found: set SURGVISION_DATA", field="SURGVISION_DATA")
+        cases = _validation(out / "validation", cfg, show_progress)
+    else:
+        cases = _synthetic(out / ("synthetic-quick" if quick else "synthetic"), quick, cfg, show_progress)
+    if not quick and not validation:
         if dataset("lapa-sznitman-2012") is None:
             if model is not None:
                 raise InputError("lapa-sznitman-2012 not found: set SURGVISION_DATA", field="SURGVISION_DATA")
@@ -194,6 +234,7 @@ def _pct(v) -> str:
 def format_case(c: dict) -> str:
     """One line of ``surgvision bench track``."""
     line = (f"{c['case']:<30} median {1000 * c['median_s']:7.1f} ms  mean {1000 * c['mean_s']:7.1f} ms per frame"
+            f" (CPU {1000 * c['cpu_median_s']:.1f} ms, load {c['load_average']})"
             f"  centre KT@20 {_pct(c.get('center_kt20'))}  shaft K+@2.0 {_pct(c.get('shaft_kplus2.0'))}")
     if c.get("shaft_angle_error_deg") is not None:
         line += f"  orientation error {c['shaft_angle_error_deg']:.1f} deg"
