@@ -10,6 +10,7 @@ sub-part window centre lies inside the image), or of a given field-of-view mask.
 
 from __future__ import annotations
 
+import copy
 import threading
 import time
 from contextlib import contextmanager
@@ -27,6 +28,7 @@ from surgvision.geometry.rays import frame_box, ray_exit
 from surgvision.pose.dp import compose, links_table
 from surgvision.pose.nms import nms_oriented
 from surgvision.pose.pooling import border_stripe, pool_shafts
+from surgvision.pose.shaft import shaft_orientation
 
 MODES = ("full", "end_effector", "shaft")
 
@@ -159,7 +161,7 @@ class Window:
 
 def detect(model, image, threshold: float = -np.inf, overlap: float = 0.1, mode: str = "full",
            max_per_level: int = 30, fov_mask=None, pooling: dict | None = None, pyramid=None,
-           window: Window | None = None):
+           window: Window | None = None, refine_deg: float | None = None):
     """Detect tools in one image (BLAS on one thread meanwhile, see :func:`one_blas_thread`).
 
     On every pyramid level: Step 1 (end-effector and shaft responses), Step 2 (shaft pooling,
@@ -196,6 +198,11 @@ def detect(model, image, threshold: float = -np.inf, overlap: float = 0.1, mode:
     window : Window, optional
         Search only there (``mode="full"`` only); candidates are those of the full search whose
         window position, level, shaft type and orientation the window admits.
+    refine_deg : float, optional
+        After NMS, each detection's shaft orientation is re-estimated from the image, as the axis
+        of a band along the pooled shaft, where that axis lies within this many degrees of the
+        pooled orientation (:func:`surgvision.pose.shaft.shaft_orientation`); None: the pooled
+        orientation.
 
     Returns
     -------
@@ -209,16 +216,17 @@ def detect(model, image, threshold: float = -np.inf, overlap: float = 0.1, mode:
     InputError
         For an unknown ``mode``, a model without shaft components in a mode that needs them, a
         ``pyramid`` built with other ``sbin``, levels or padding than the model's or lacking a level
-        searched, a ``window`` with another mode or a level outside the model's, or bad pooling
-        settings.
+        searched, a ``window`` with another mode or a level outside the model's, bad pooling
+        settings, or a ``refine_deg`` that is not a positive number of at most 90.
     """
     with one_blas_thread():
-        return _detect(model, image, threshold, overlap, mode, max_per_level, fov_mask, pooling, pyramid, window)
+        return _detect(model, image, threshold, overlap, mode, max_per_level, fov_mask, pooling, pyramid, window,
+                       refine_deg)
 
 
 def _detect(model, image, threshold: float = -np.inf, overlap: float = 0.1, mode: str = "full",
             max_per_level: int = 30, fov_mask=None, pooling: dict | None = None, pyramid=None,
-            window: Window | None = None):
+            window: Window | None = None, refine_deg: float | None = None):
     """:func:`detect` without the BLAS thread limit (the benchmark's baseline)."""
     if mode not in MODES:
         raise InputError(f"mode must be one of {MODES}, got {mode!r}", field="mode")
@@ -226,6 +234,9 @@ def _detect(model, image, threshold: float = -np.inf, overlap: float = 0.1, mode
         raise InputError("the model has no shaft components; use mode='end_effector'", field="mode")
     if window is not None and mode != "full":
         raise InputError(f"a window search needs mode='full', got {mode!r}", field="window")
+    if refine_deg is not None and (isinstance(refine_deg, bool) or not isinstance(refine_deg, (int, float))
+                                   or not 0 < refine_deg <= 90):
+        raise InputError(f"must be a number in (0, 90] degrees, got {refine_deg!r}", field="refine_deg")
     t = {"features": 0.0, "convolution": 0.0, "pooling": 0.0, "dp": 0.0, "nms": 0.0}
     t0 = time.perf_counter()
     levels = range(model.n_levels) if window is None else sorted(set(int(k) for k in window.levels))
@@ -251,7 +262,30 @@ def _detect(model, image, threshold: float = -np.inf, overlap: float = 0.1, mode
         return [], t
     keep = nms_oriented(np.stack([c.box for c in cands]), [c.score for c in cands], overlap)
     t["nms"] += time.perf_counter() - t0
-    return [cands[k] for k in keep], t
+    dets = [cands[k] for k in keep]
+    if refine_deg is not None and mode != "end_effector":
+        t0 = time.perf_counter()
+        img = np.asarray(image)
+        dets = [_refined(model, img, d, ctx.box, np.radians(refine_deg)) for d in dets]
+        t["refine"] = time.perf_counter() - t0
+    return dets, t
+
+
+def _refined(model, image, det, box, max_change):
+    """``det`` with its shaft orientation and entry point re-estimated from the image
+    (:func:`surgvision.pose.shaft.shaft_orientation`); its box stays the pooled shaft's."""
+    if det.angle is None or det.shaft_end is None:
+        return det
+    angle = shaft_orientation(image, det.shaft_end, det.angle, max_change)
+    if angle == det.angle:
+        return det
+    out = copy.copy(det)
+    out.angle = angle
+    out.shaft_begin = ray_exit(det.shaft_end, angle, box)
+    if "shaft_begin" in model.keypoint_names:
+        out.keypoints = det.keypoints.copy()
+        out.keypoints[list(model.keypoint_names).index("shaft_begin")] = out.shaft_begin
+    return out
 
 
 class _Context:

@@ -10,7 +10,7 @@ a track that is not found is *lost*, keeps its id for ``max_missed`` frames and 
 window search that scores as the track used to, or by a full-frame detection near its prediction.
 The keypoints a track reports are smoothed over time by a One-Euro filter (speed-adaptive, so that
 fast motion is not delayed). Why each choice is as it is, with its validation figures:
-``docs/design/pose-learning.md`` ("Tracking").
+``docs/design/pose-learning.md`` (section 12, "Tracking by detection").
 
 References
 ----------
@@ -42,7 +42,8 @@ WINDOW_CANDIDATES = 4
 
 @dataclass
 class TrackConfig:
-    """Settings of the tracker (chosen on the LAPA training frames, ``docs/design/pose-learning.md``).
+    """Settings of the tracker (chosen on a validation split of the LAPA training frames,
+    ``docs/design/pose-learning.md`` section 12).
 
     Attributes
     ----------
@@ -85,13 +86,22 @@ class TrackConfig:
         Kalman acceleration noise, pixels per frame squared.
     measurement_px : float
         Kalman measurement noise, pixels.
+    separation_px : float or None
+        Two tracks' window searches may not take the same tool: with None a candidate whose box
+        overlaps a track's detection by more than ``overlap`` is that track's; with a distance, one
+        whose centre lies nearer than this to that track's centre (two tools whose shafts cross
+        have overlapping boxes but distinct centres).
+    refine_deg : float or None
+        The detector's shaft refinement (:func:`surgvision.pose.detect.detect`'s ``refine_deg``):
+        the axis of a band along the pooled shaft in the image, where it lies within this many
+        degrees of the pooled orientation; None: the pooled orientation.
     """
 
-    full_every: int = 10
+    full_every: int = 5
     max_tracks: int = 2
     threshold: float = -np.inf
     overlap: float = 0.2
-    window_px: float = 24.0
+    window_px: float = 16.0
     level_range: int = 2
     angle_range_deg: float = 15.0
     drop: float = 0.5
@@ -105,6 +115,8 @@ class TrackConfig:
     beta_angle: float = 5.0
     process_px: float = 2.0
     measurement_px: float = 4.0
+    refine_deg: float | None = 15.0
+    separation_px: float | None = 24.0
 
     def __post_init__(self):
         self.validate()
@@ -142,6 +154,14 @@ class TrackConfig:
             raise InputError(f"must be in [0, 1), got {self.overlap!r}", field="overlap")
         if not isinstance(self.threshold, (int, float)) or np.isnan(self.threshold):
             raise InputError(f"must be a number, got {self.threshold!r}", field="threshold")
+        if self.separation_px is not None and (isinstance(self.separation_px, bool)
+                                               or not isinstance(self.separation_px, (int, float))
+                                               or not self.separation_px > 0):
+            raise InputError(f"must be None or a positive distance, got {self.separation_px!r}",
+                             field="separation_px")
+        r = self.refine_deg
+        if r is not None and (isinstance(r, bool) or not isinstance(r, (int, float)) or not 0 < r <= 90):
+            raise InputError(f"must be None or a number in (0, 90] degrees, got {r!r}", field="refine_deg")
         if self.smoothing not in SMOOTHING:
             raise InputError(f"must be one of {', '.join(SMOOTHING)}, got {self.smoothing!r}", field="smoothing")
 
@@ -427,9 +447,9 @@ class Tracker:
         found, taken, trigger = {}, [], False
         for t in order:
             cands, _ = detect(m, img, threshold=cfg.threshold, overlap=cfg.overlap, max_per_level=WINDOW_CANDIDATES,
-                              pyramid=pyr, window=windows[t.id])
+                              pyramid=pyr, window=windows[t.id], refine_deg=cfg.refine_deg)
             self.stats["window"] += 1
-            best = next((d for d in cands if not _overlaps(d, taken, cfg.overlap)), None)
+            best = next((d for d in cands if not self._duplicate(d, taken)), None)
             ok = best is not None and best.score >= t.score - cfg.drop
             if ok:
                 found[t.id] = best
@@ -438,11 +458,20 @@ class Tracker:
                 trigger = True  # an active track lost its tool or its score dropped: look at the whole frame
         return found, trigger
 
+    def _duplicate(self, det, taken) -> bool:
+        """Whether ``det`` is the tool of a track served before: its box overlaps one of theirs by more
+        than ``overlap``, or (``separation_px`` set) its centre lies nearer than that to one of theirs."""
+        sep = self.cfg.separation_px
+        if sep is None:
+            return _overlaps(det, taken, self.cfg.overlap)
+        c = _centre(det, self.ci)
+        return any(np.hypot(*(c - _centre(o, self.ci))) < sep for o in taken)
+
     def _full_search(self, img):
         """A full-frame detection, matched to the tracks (Hungarian on predicted-centre distance and
         orientation, gated); the unmatched detections start tracks."""
         cfg = self.cfg
-        dets, _ = detect(self.model, img, threshold=cfg.threshold, overlap=cfg.overlap)
+        dets, _ = detect(self.model, img, threshold=cfg.threshold, overlap=cfg.overlap, refine_deg=cfg.refine_deg)
         dets = dets[:cfg.max_tracks]
         found = {}
         free = list(range(len(dets)))
