@@ -34,6 +34,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.sparse import csr_matrix
 
 from surgvision.errors import InputError
 from surgvision.geometry.polygons import pairwise_iou, quad_stats
@@ -360,9 +361,9 @@ class MultiViewMap:
                 self._pending = []
             if len(self._evidence) > 1:
                 self._evidence = [np.concatenate(self._evidence)]
-            member_of = np.zeros((C, N))
-            member_of[comp, np.arange(N)] = 1.0
-            evidence = member_of @ self._evidence[0]  # summed per candidate (faster than np.add.at)
+            # summed per candidate: a sparse membership product (faster than np.add.at, memory O(N))
+            member_of = csr_matrix((np.ones(N), (comp, np.arange(N))), shape=(C, N))
+            evidence = np.asarray(member_of @ self._evidence[0])
             if self.soft.miss_rate > 0:
                 # a view "saw something there" where one of its polygons is a member or overlaps the final
                 # polygon at all: an instrument split over two candidates is not counted missed by either
