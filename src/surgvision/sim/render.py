@@ -139,17 +139,11 @@ def _axis_pose(points) -> tuple[np.ndarray, float]:
 
     Unlike the minimal rectangle, whose angle can jump between near-equal minima for a shape with
     ring handles, the moments of the same outline turned or turned over are the same, turned."""
-    x, y = np.asarray(points, float).T
-    x, y = x - x.mean(), y - y.mean()  # moments about a nearby point: better conditioned
-    xn, yn = np.roll(x, -1), np.roll(y, -1)
-    cr = x * yn - xn * y
-    a = cr.sum() / 2.0
-    cx, cy = ((x + xn) * cr).sum() / (6 * a), ((y + yn) * cr).sum() / (6 * a)
-    sxx = ((x * x + x * xn + xn * xn) * cr).sum() / (12 * a) - cx * cx
-    syy = ((y * y + y * yn + yn * yn) * cr).sum() / (12 * a) - cy * cy
-    sxy = ((x * yn + 2 * x * y + 2 * xn * yn + xn * y) * cr).sum() / (24 * a) - cx * cy
-    centre = np.array([cx, cy]) + np.asarray(points, float).mean(axis=0)
-    return centre, float(np.degrees(0.5 * np.arctan2(2 * sxy, sxx - syy)))
+    p = np.asarray(points, float)
+    o = p.mean(axis=0)  # moments about a nearby point: better conditioned in float32
+    m = cv2.moments((p - o).astype(np.float32))
+    centre = np.array([m["m10"] / m["m00"], m["m01"] / m["m00"]]) + o
+    return centre, float(np.degrees(0.5 * np.arctan2(2 * m["mu11"], m["mu20"] - m["mu02"])))
 
 
 def _mirrored(cut):
