@@ -129,7 +129,8 @@ def compose_table(cutset: CutoutSet, rig: Rig, home_ee2base, rng, class_ids=None
 
 
 def _plane_hull(cut) -> shapely.Polygon:
-    """The cut-out's outline in plane coordinates about its crop centre (texture y down = plane v up)."""
+    """The cut-out's outline in plane coordinates about its crop centre (texture y down = plane v up);
+    of a self-touching contour, mended in parts, its largest part."""
     hull = shapely.Polygon(cut.outline_mm() * [1, -1]).buffer(0)
     return max(hull.geoms, key=lambda g: g.area) if hull.geom_type == "MultiPolygon" else hull
 
@@ -230,9 +231,7 @@ def _lay_out(cuts, order, region, rng, gap_mm, spread_deg, max_tries):
     theta = rng.uniform(-180.0, 180.0)
     for idx in order:
         cut = cuts[idx]
-        hull = shapely.Polygon(cut.outline_mm() * [1, -1]).buffer(0)  # texture y down = plane v up
-        if hull.geom_type == "MultiPolygon":  # a self-touching contour, mended in parts
-            hull = max(hull.geoms, key=lambda g: g.area)
+        hull = _plane_hull(cut)
         # the cut-out's own long axis, so that "parallel" means parallel instruments
         rect = cv2.minAreaRect(cut.outline_mm().astype(np.float32))
         own = rect[2] + (90.0 if rect[1][1] > rect[1][0] else 0.0)
