@@ -240,6 +240,42 @@ def bad_requests(sid, body, accepted, cap):
     ]
 
 
+def test_views_fast_path_answers_as_the_fastapi_route_it_shadows(sim_dataset, tmp_path):
+    """``POST /sessions/{id}/views`` is answered below FastAPI (the robot's hot path); the FastAPI
+    route stays for /docs. Both must give the same acknowledgements, statuses and error fields."""
+    import asyncio
+
+    from surgvision.serve.app import WriteGuard, create_app
+    from surgvision.serve.service import MapService
+
+    cap = read_capture(sim_dataset / "arr_00")
+    bodies = view_bodies(cap)
+    auth = {"Authorization": f"Bearer {TOKEN}"}
+
+    async def answers(fast: bool):
+        svc = MapService.open(tmp_path / f"data-{fast}", sync="normal")
+        app = create_app(svc, TOKEN, max_body=1024 * 1024)
+        target = app.state.asgi if fast else WriteGuard(app, TOKEN, 1024 * 1024)
+        assert (target.fast != {}) == fast
+        out = []
+        async with httpx.AsyncClient(transport=httpx.ASGITransport(app=target), base_url="http://t") as c:
+            sid = (await c.post("/sessions", json=session_body(cap), headers=auth)).json()["id"]
+            for b in bodies[:3] + bodies[:1]:  # three views and a retry
+                r = await c.post(f"/sessions/{sid}/views", json=b, headers=auth)
+                out.append((r.status_code, {k: v for k, v in r.json().items() if k != "session"}))
+            for what, method, path, kw, status in bad_requests(sid, bodies[3], bodies[2], cap):
+                if not path.endswith("/views") or not isinstance(kw.get("content", ""), str):
+                    continue  # the FastAPI routes of the others are the same in both; a chunked body needs a server
+                r = await c.request(method, path, **kw)
+                out.append((what, r.status_code, r.json()["error"].split(":")[0].replace(sid, "SID")))
+        svc.store.close()
+        return out
+
+    fast, route = asyncio.run(answers(True)), asyncio.run(answers(False))
+    assert len(fast) > 25 and fast == route
+    assert [a[0] for a in fast[:4]] == [201, 201, 201, 200]
+
+
 def test_malformed_requests_get_a_4xx_and_change_nothing(server, client, sim_dataset, tmp_path, token):
     cap = read_capture(sim_dataset / "arr_00")
     sid = client.create_session(session_body(cap))
@@ -453,8 +489,9 @@ def test_bench_serve_json_schema(capsys):
     doc = json.loads(capsys.readouterr().out)
     assert [c["case"] for c in doc["cases"]] == [
         "views_predictions_1_client_sync_full", "views_predictions_4_clients_sync_full",
-        "views_predictions_depth_1_client_sync_full", "views_predictions_1_client_sync_normal",
-        "views_predictions_4_clients_sync_normal"]
+        "views_predictions_depth_1_client_sync_full", "views_predictions_4_robots_200_per_s_sync_full",
+        "views_predictions_1_client_sync_normal", "views_predictions_4_clients_sync_normal",
+        "views_predictions_4_robots_200_per_s_sync_normal"]
     for c in doc["cases"]:
         assert {"case", "median_s", "baseline", "baseline_median_s", "target_s", "paper_s", "peak_rss_mb"} <= set(c)
         assert 0 < c["median_s"] <= c["p99_s"] and c["views_per_s"] > 0 and c["n_views"] == 32

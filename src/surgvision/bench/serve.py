@@ -11,6 +11,16 @@ of a few simulated captures are replayed into as many sessions as the count need
   >= 200 views/s.
 - ``views_predictions_4_clients_sync_S``: four robots at once into four sessions (throughput).
 - ``views_predictions_depth_1_client_sync_full``: as a robot would send them, with its depth PNG.
+- ``views_predictions_4_robots_200_per_s_sync_S``: **the issue's target** (>= 200 views/s accepted
+  with p99 <= 20 ms): four robots, each its own process, together offering 200 views/s (one view
+  every 20 ms each, their schedules staggered), predictions given. Open loop: a view's latency
+  runs from the moment it was due, not from when it was sent, so a late answer also delays (and
+  is charged to) the views queued behind it (no coordinated omission); the rate is the views
+  acknowledged per second of the run. The closed-loop cases above measure something else: one
+  robot waiting for each answer before the next view cannot exceed 1 / latency (with an fsync
+  per commit, about 100 views/s on this disk), and four that never pause measure saturation,
+  where latency is queueing by construction (Little's law: 4 clients at 200 views/s wait 20 ms
+  on average).
 
 ``S`` is the log's durability (``serve --sync``): ``full`` fsyncs every commit, ``normal`` does not.
 
@@ -21,6 +31,7 @@ Bounded: at most ``--repeats`` x 150 views per case (``--quick``: 32) and 60 s p
 
 from __future__ import annotations
 
+import multiprocessing
 import resource
 import subprocess
 import tempfile
@@ -41,6 +52,8 @@ from surgvision.sim.table_capture import simulate_dataset
 TIME_LIMIT_S = 60.0
 TARGET_P99_S = 0.020
 TARGET_VIEWS_PER_S = 200.0
+#: robots of the open-loop case, and the views per second they offer together
+OPEN_ROBOTS = 4
 
 
 class _Service:
@@ -62,9 +75,9 @@ class _Service:
         stop(self.proc)
 
 
-def _captures(root: Path, n: int) -> list:
+def _captures(root: Path, n: int) -> tuple[list, list]:
     folders = simulate_dataset(root / "captures", n, 15, get_profile("M1"), seed=0, show_progress=False)
-    return [read_capture(f) for f in folders]
+    return [read_capture(f) for f in folders], [str(f) for f in folders]
 
 
 def _robot(url, token, sessions, bodies, n_views, deadline, out, start):
@@ -106,6 +119,53 @@ def _http_case(url, token, caps, depth, n_views, clients):
     wall = time.perf_counter() - t0
     all_lat = np.concatenate([np.asarray(x) for x in lat])
     return all_lat, len(all_lat) / wall
+
+
+def _paced_robot(url, token, folders, n_views, rate, phase, start, queue):
+    """One robot process of the open-loop case: views due every ``1 / rate`` s from the start.
+
+    Sends views of ``folders``' captures (15 per new session) on its schedule and puts
+    ``(latencies from each view's due time, seconds from the start to its last answer)`` on ``queue``.
+    """
+    caps = [read_capture(f) for f in folders]
+    sessions = [session_body(c) for c in caps]
+    bodies = [view_bodies(c, False) for c in caps]
+    lat = []
+    with Client(url, token, retries=0) as c:
+        c.healthz()
+        start.wait(TIME_LIMIT_S)
+        t0 = time.monotonic() + phase
+        k, due = 0, t0
+        while len(lat) < n_views and time.monotonic() < t0 + TIME_LIMIT_S:
+            sid = c.create_session(sessions[k % len(sessions)])  # between views, as a robot starts a table
+            for b in bodies[k % len(bodies)]:
+                if len(lat) >= n_views:
+                    break
+                due = t0 + len(lat) / rate
+                pause = due - time.monotonic()
+                if pause > 0:
+                    time.sleep(pause)
+                c.add_view(sid, b)
+                lat.append(time.monotonic() - due)
+            k += 1
+        queue.put((lat, time.monotonic() - t0 + phase))
+
+
+def _open_loop_case(url, token, folders, n_views, robots, rate):
+    """``robots`` processes offering ``rate`` views/s in all; ``(latencies, acknowledged views/s)``."""
+    ctx = multiprocessing.get_context("spawn")  # a fresh interpreter per robot: no state forked from ours
+    start, queue = ctx.Barrier(robots + 1), ctx.Queue()
+    each = rate / robots
+    procs = [ctx.Process(target=_paced_robot, args=(url, token, folders[i:] + folders[:i], n_views // robots, each,
+                                                    i / rate, start, queue), daemon=True) for i in range(robots)]
+    for p in procs:
+        p.start()
+    start.wait(TIME_LIMIT_S + 60)
+    got = [queue.get(timeout=2 * TIME_LIMIT_S) for _ in procs]
+    for p in procs:
+        p.join(10)
+    lat = np.concatenate([np.asarray(g[0]) for g in got])
+    return lat, len(lat) / max(g[1] for g in got)
 
 
 def _in_process(root: Path, caps, depth, n_views, sync) -> np.ndarray:
@@ -155,7 +215,7 @@ def run_serve_bench(repeats: int = 3, quick: bool = False) -> dict:
     n_views = 32 if quick else 150 * repeats
     with tempfile.TemporaryDirectory(prefix="surgvision-bench-serve-") as tmp:
         root = Path(tmp)
-        caps = _captures(root, 2 if quick else 4)
+        caps, folders = _captures(root, 2 if quick else 4)
         token_file = ensure_token(root / "token")
         token = token_file.read_text().strip()
         cases = []
@@ -170,6 +230,12 @@ def run_serve_bench(repeats: int = 3, quick: bool = False) -> dict:
                     lat, rate = _http_case(svc.url, token, caps, depth, n_views, clients)
                     cases.append(_case(f"{name}_sync_{sync}", lat, rate, base, clients, depth, sync,
                                        svc.peak_rss_mb()))
+                base = _in_process(root, caps, False, min(n_views, 150), sync)
+                lat, rate = _open_loop_case(svc.url, token, folders, n_views, OPEN_ROBOTS, TARGET_VIEWS_PER_S)
+                c = _case(f"views_predictions_{OPEN_ROBOTS}_robots_{TARGET_VIEWS_PER_S:.0f}_per_s_sync_{sync}", lat,
+                          rate, base, OPEN_ROBOTS, False, sync, svc.peak_rss_mb())
+                c["offered_views_per_s"] = TARGET_VIEWS_PER_S
+                cases.append(c)
             finally:
                 svc.stop()
     for c in cases:

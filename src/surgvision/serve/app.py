@@ -17,11 +17,14 @@ from __future__ import annotations
 import asyncio
 import hmac
 import json
+import re
+from concurrent.futures import ThreadPoolExecutor
 from importlib import resources
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response, StreamingResponse
+from pydantic import ValidationError
 from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException
 
@@ -58,12 +61,17 @@ class WriteGuard:
         The bearer token.
     max_body : int
         Largest accepted body in bytes; a longer one (declared or streamed) gets 413.
+    fast : dict, optional
+        ``{(method, compiled path pattern): handler}``: a write request whose path matches is
+        answered by ``await handler(match, body, send)`` instead of ``app`` (after the token and
+        size checks, which hold for it too).
     """
 
-    def __init__(self, app, token: str, max_body: int = MAX_BODY):
+    def __init__(self, app, token: str, max_body: int = MAX_BODY, fast=None):
         self.app = app
         self.token = token.encode()
         self.max_body = int(max_body)
+        self.fast = dict(fast or {})
 
     async def _refuse(self, send, status: int, message: str, extra=()) -> None:
         body = _error_body(message)
@@ -103,6 +111,11 @@ class WriteGuard:
             if not msg.get("more_body"):
                 break
         body, given = b"".join(chunks), False
+        for (method, pattern), handler in self.fast.items():
+            m = pattern.match(scope["path"]) if scope["method"] == method else None
+            if m is not None:
+                await handler(m, body, send)
+                return
 
         async def replay():
             nonlocal given
@@ -129,6 +142,57 @@ def _validation_message(exc: RequestValidationError) -> tuple[int, str]:
     msg = str(e.get("msg", "invalid")).removeprefix("Value error, ")
     more = f" (and {len(errs) - 1} more)" if len(errs) > 1 else ""
     return 422, f"{_where(e.get('loc', ()))}: {msg}{more}"
+
+
+def error_status(exc: SurgvisionError) -> int:
+    """The HTTP status of one of our errors: 404 unknown session, 409 conflict, else 422."""
+    return 404 if isinstance(exc, NotFound) else 409 if isinstance(exc, Conflict) else 422
+
+
+async def _send_json(send, status: int, body: bytes) -> None:
+    await send({"type": "http.response.start", "status": status,
+                "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]})
+    await send({"type": "http.response.body", "body": body})
+
+
+def views_fast_path(service: MapService, workers: int = 8):
+    """``POST /sessions/{id}/views`` answered below FastAPI: the robot's hot path.
+
+    The same contract as the FastAPI route it shadows (which stays, for ``/docs`` and the OpenAPI
+    schema): the body validated by :class:`~surgvision.serve.schema.ViewCreate` straight from its
+    JSON bytes (pydantic's parser, no ``json.loads`` first), the view accepted by
+    :meth:`~surgvision.serve.service.MapService.add_view` on a worker thread (the commit waits for
+    the disk there, and other sessions' requests share it: group commit), and the same replies and
+    one-line errors. FastAPI's routing, dependency solving and middleware stack cost about as much
+    CPU as the service's own work per view (``surgvision bench serve``), which the load target
+    cannot afford on two cores. Its own pool of ``workers`` threads (``loop.run_in_executor``)
+    costs less per call than anyio's thread hop; more than one lets requests of other sessions
+    join a commit that is on its way to disk.
+    """
+    pool = ThreadPoolExecutor(workers, thread_name_prefix="surgvision-views")
+
+    async def handle(match, body: bytes, send) -> None:
+        try:
+            if not body.strip():  # as FastAPI answers an empty body: a required body is missing
+                raise RequestValidationError([{"type": "missing", "loc": ("body",), "msg": "Field required"}])
+            try:
+                req = ViewCreate.model_validate_json(body)
+            except ValidationError as e:
+                raise RequestValidationError(e.errors(include_url=False, include_input=False)) from None
+            ack, created = await asyncio.get_running_loop().run_in_executor(pool, service.add_view, match.group(1), req)
+            await _send_json(send, 201 if created else 200, json.dumps(ack).encode())
+        except RequestValidationError as e:
+            status, msg = _validation_message(e)
+            await _send_json(send, status, _error_body(msg))
+        except SurgvisionError as e:
+            if not isinstance(e, (NotFound, Conflict, InputError)):
+                logger.warning("POST /sessions/%s/views: %s", match.group(1), e)
+            await _send_json(send, error_status(e), _error_body(e))
+        except Exception as e:  # a bug: logged with its traceback, one line to the client
+            logger.exception("POST /sessions/%s/views failed", match.group(1))
+            await _send_json(send, 500, _error_body(f"internal error: {type(e).__name__}"))
+
+    return {("POST", re.compile(r"^/sessions/([^/]+)/views$")): handle}
 
 
 def _answer(ack: dict, created: bool) -> JSONResponse:
@@ -174,7 +238,7 @@ def create_app(service: MapService, token: str, max_body: int = MAX_BODY, live_i
 
     @app.exception_handler(SurgvisionError)
     async def _ours(request, exc):
-        status = 404 if isinstance(exc, NotFound) else 409 if isinstance(exc, Conflict) else 422
+        status = error_status(exc)
         if not isinstance(exc, (NotFound, Conflict, InputError)):
             logger.warning("%s %s: %s", request.method, request.url.path, exc)
         return Response(_error_body(exc), status, media_type="application/json")
@@ -262,5 +326,5 @@ def create_app(service: MapService, token: str, max_body: int = MAX_BODY, live_i
         return StreamingResponse(stream(), media_type="text/event-stream",
                                  headers={"Cache-Control": "no-store", "X-Accel-Buffering": "no"})
 
-    app.state.asgi = WriteGuard(app, token, max_body)
+    app.state.asgi = WriteGuard(app, token, max_body, fast=views_fast_path(service))
     return app

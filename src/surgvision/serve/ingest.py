@@ -21,7 +21,7 @@ import numpy as np
 from surgvision.errors import InputError
 from surgvision.geometry.camera import check_cloud
 from surgvision.geometry.poses import matrix_from_xyzabc
-from surgvision.io.coco import check_class_scores, rle_column_extents
+from surgvision.io.coco import SUM_TOLERANCE, check_class_scores, rle_column_extents
 from surgvision.mapping.capture import check_pose, check_rigid
 from surgvision.mapping.locmap import extents_rectangle, mask_rectangle, rectangles_view_map
 from surgvision.serve.session import SessionConfig
@@ -137,7 +137,12 @@ def _rectangles(req, cfg: SessionConfig):
         if ymin.max() < 0:
             raise InputError("mask has zero area", field=f"{f}.segmentation")
         if p.class_scores is not None:
-            dist[i] = check_class_scores(p.class_scores, n, None, f"{f}.class_scores")
+            # pydantic has checked every value (finite, in [0, 1]); only the length and the sum are
+            # left, and the full check runs only to word the error of a row that fails them
+            row = p.class_scores
+            if len(row) != n or abs(sum(row) - 1.0) > SUM_TOLERANCE:
+                check_class_scores(row, n, None, f"{f}.class_scores")
+            dist[i] = row
         rects.append(extents_rectangle(ymin, ymax))
         cls.append(p.category_id - 1)
         sc.append(p.score)
