@@ -165,3 +165,12 @@ def test_demo_pixels_part(tmp_path, capsys):
     d = tmp_path / "d" / "pixels"
     assert (d / "table1.txt").is_file() and (d / "detector.json").is_file()
     assert len(list((d / "captures").glob("arr_*/predictions.json"))) == 3
+
+
+def test_no_verb_prints_the_help_and_exits_2(capsys):
+    from surgvision.cli import main
+
+    assert main([]) == 2
+    assert "TASK" in capsys.readouterr().out
+    assert main(["table"]) == 2  # a task without its mode: that task's help
+    assert "MODE" in capsys.readouterr().out

@@ -49,7 +49,10 @@ def main(argv=None) -> int:
     setup_logging(args.verbose)
     if not hasattr(args, "func"):
         sub = {"table": "table", "bench": "bench", "pose": "pose"}.get(getattr(args, "task", None))
-        parser.parse_args(([sub] if sub else []) + ["--help"])
+        try:  # the help of what was given, then the status of a usage error: no verb ran
+            parser.parse_args(([sub] if sub else []) + ["--help"])
+        except SystemExit:
+            pass
         return 2
     # native libraries (OpenCV, libpng, ffmpeg) print warnings of their own: ours are the one line
     os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
