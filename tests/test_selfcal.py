@@ -53,6 +53,47 @@ def test_recovers_hand_eye_and_plane_on_a_rendered_capture(rendered, focal_error
     assert 0 < max(res.std["cam2ee_translation_mm"]) < 2.0
 
 
+def test_patch_alignment_refines_observations_to_a_fraction_of_a_pixel(rendered):
+    """With the grey views given, each track's observations are re-located by aligning its first
+    view's patch under the plane homography (step 3b): on a rendered capture (exact plane, its true
+    rig known) this takes the hand-eye from the detector's error level to a fraction of it."""
+    import cv2
+
+    grey = [cv2.cvtColor(read_rgb(v.image), cv2.COLOR_RGB2GRAY) for v in rendered.views]
+    E = [v.ee2base for v in rendered.views]
+    plain = self_calibrate(_features(rendered), E, rendered.camera)
+    refined = self_calibrate(_features(rendered), E, rendered.camera, images=grey)
+    assert refined.stats["observations_refined"] > 0.25 * refined.stats["observations_matched"]
+    assert refined.residual_px < 0.5 * plain.residual_px
+    dt, da, dd, _ = _errors(rendered, refined)
+    assert dt < 0.5 and da < 0.05 and dd < 0.4, (dt, da, dd)  # measured 0.10 mm, 0.006 deg, 0.26 mm
+
+
+def test_align_patches_finds_a_point_under_a_homography_that_is_off_by_a_shift():
+    """A textured image warped by a known homography (and brightened: views differ in lighting);
+    aligned with a homography off by (0.7, -0.4) px, the points land where the true one sends them."""
+    import cv2
+
+    from surgvision.geometry.matching import align_patches
+
+    rng = np.random.default_rng(3)
+    ref = cv2.GaussianBlur((rng.random((240, 320)) * 255).astype(np.uint8), (0, 0), 2.0)
+    H = np.array([[0.95, 0.08, 12.0], [-0.05, 1.02, 7.0], [1e-4, -5e-5, 1.0]])
+    img = np.clip(cv2.warpPerspective(ref, H, (320, 240), flags=cv2.INTER_CUBIC) * 1.3 + 10, 0, 255).astype(np.uint8)
+    pts = rng.uniform([60, 60], [260, 180], (20, 2))
+    ph = np.c_[pts, np.ones(len(pts))] @ H.T
+    truth = ph[:, :2] / ph[:, 2:]
+    H_off = np.array([[1, 0, 0.7], [0, 1, -0.4], [0, 0, 1.0]]) @ H
+    xy, ok = align_patches(ref, img, H_off, pts, truth + 1.0)
+    assert ok.all()
+    assert np.abs(xy - truth).max() < 0.05
+    # a patch that touches invalid pixels is left as matched
+    mask = np.ones(img.shape, bool)
+    mask[:, :160] = False
+    xy2, ok2 = align_patches(ref, img, H_off, pts, truth + 1.0, mask=mask)
+    assert not ok2[truth[:, 0] < 140].any() and np.allclose(xy2[~ok2], truth[~ok2] + 1.0)
+
+
 def _poses(rotations_deg, translations=None):
     rng = np.random.default_rng(0)
     out = []

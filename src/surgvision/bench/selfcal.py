@@ -52,12 +52,15 @@ def _errors(true_cam2ee, cam2ee, plane=None, true_plane=None, res=None) -> dict:
     return e
 
 
-def _selfcal(images, ee2base, camera, refine):
+def _selfcal(images, ee2base, camera, refine, black_is_invalid=True):
+    """``black_is_invalid``: black pixels are invalid depth (rendered captures, as a RealSense's
+    registered colour); not for board views, whose black squares are the scene."""
     t0, c0 = time.perf_counter(), time.process_time()
     grey = [cv2.cvtColor(im, cv2.COLOR_RGB2GRAY) for im in images]
-    masks = [cv2.erode((~is_black(im)).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0 for im in images]
+    masks = [cv2.erode((~is_black(im)).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0 if black_is_invalid
+             else None for im in images]
     feats = [detect_features(g, mask=m) for g, m in zip(grey, masks)]
-    res = self_calibrate(feats, ee2base, camera, refine)
+    res = self_calibrate(feats, ee2base, camera, refine, images=grey, masks=masks if black_is_invalid else None)
     res.stats["cpu_s"] = time.process_time() - c0  # the machine is shared: CPU time says what wall time cannot
     return res, time.perf_counter() - t0
 
@@ -108,7 +111,7 @@ def run_selfcal_bench(repeats: int = 10, quick: bool = False) -> dict:
             he, _ = calibrate_from_images(ims, poses, board, rig.camera)
             out["board"][0].append(time.perf_counter() - t0)
             out["board"][1].append({**_errors(rig.cam2ee, he.cam2ee), "cpu_s": time.process_time() - c0})
-            res, dt = _selfcal([read_rgb(p) for p in ims], poses, rig.camera, False)
+            res, dt = _selfcal([read_rgb(p) for p in ims], poses, rig.camera, False, black_is_invalid=False)
             out["selfcal_board"][0].append(dt)
             out["selfcal_board"][1].append(_errors(rig.cam2ee, res.cam2ee, res.plane, rig.plane, res))
 

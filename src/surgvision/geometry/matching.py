@@ -218,3 +218,90 @@ def build_tracks(n_features: list, matches: dict, min_views: int = 2) -> list:
         if once.sum() >= min_views:
             tracks.append(np.c_[v[once], feat[grp][once]])
     return tracks
+
+
+def align_patches(ref: np.ndarray, img: np.ndarray, H: np.ndarray, ref_xy: np.ndarray, guess_xy: np.ndarray,
+                  half: int = 15, mask: np.ndarray | None = None, max_shift_px: float = 2.0,
+                  min_ecc: float = 0.8) -> tuple[np.ndarray, np.ndarray]:
+    """Where points of ``ref`` appear in ``img``, by aligning each one's neighbourhood under ``H``.
+
+    A keypoint detector locates the same physical point differently in different views: SIFT
+    finds blobs, and a projected blob's centre is not the projection of the blob's centre once the
+    view is oblique, so its error follows the view's tilt, which is what the hand-eye depth along
+    the tool axis is estimated from. Here the patch around ``ref_xy`` in ``ref`` is warped into
+    ``img`` by the plane homography ``H`` and aligned there by a translation (OpenCV's ECC,
+    invariant to gain and offset of the brightness: views differ in lighting), so every view
+    locates the point ``ref_xy`` itself (the refinement step of pixel-perfect SfM, Lindenberger
+    et al., ICCV 2021, on a plane).
+
+    Parameters
+    ----------
+    ref, img : (H, W) uint8 ndarray
+        Grey images of the reference view and of the view searched.
+    H : (3, 3) ndarray
+        Homography from pixels of ``ref`` to pixels of ``img`` (the plane's, of the current estimate).
+    ref_xy : (N, 2) ndarray
+        Points in ``ref``.
+    guess_xy : (N, 2) ndarray
+        Where they were matched in ``img`` (kept where the alignment fails).
+    half : int
+        Patch half-size in pixels.
+    mask : (H, W) bool ndarray, optional
+        Valid pixels of ``img`` (and of ``ref`` warped into it); patches that touch invalid ones
+        are not aligned.
+    max_shift_px : float
+        An alignment further than this from ``H``'s prediction is refused.
+    min_ecc : float
+        Lowest correlation accepted.
+
+    Returns
+    -------
+    xy : (N, 2) ndarray
+        Aligned positions, ``guess_xy`` where refused.
+    ok : (N,) bool ndarray
+        Which were aligned.
+    """
+    ref_xy = np.asarray(ref_xy, float).reshape(-1, 2)
+    out = np.asarray(guess_xy, float).reshape(-1, 2).copy()
+    ok = np.zeros(len(out), bool)
+    Hinv = np.linalg.inv(np.asarray(H, float))
+    ph = np.c_[ref_xy, np.ones(len(ref_xy))] @ np.asarray(H, float).T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        pred = ph[:, :2] / ph[:, 2:]
+    g = np.arange(-half, half + 1, dtype=np.float32)
+    gx, gy = np.meshgrid(g, g)
+    crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 1e-3)
+    big = half + int(np.ceil(max_shift_px)) + 2
+    hgt, wid = img.shape
+    img_f = img.astype(np.float32)
+    for i in range(len(out)):
+        p = pred[i]
+        if not np.all(np.isfinite(p)) or np.linalg.norm(p - out[i]) > 4 * max_shift_px:
+            continue
+        c = np.round(p).astype(int)
+        if c[0] - big < 0 or c[1] - big < 0 or c[0] + big >= wid or c[1] + big >= hgt:
+            continue
+        if mask is not None and not mask[c[1] - big:c[1] + big + 1, c[0] - big:c[0] + big + 1].all():
+            continue
+        # the template: ref resampled at the pixels of img around the prediction, through H^-1
+        X, Y = gx + np.float32(c[0]), gy + np.float32(c[1])
+        q = np.stack([X, Y, np.ones_like(X)], -1) @ Hinv.T.astype(np.float32)
+        mx, my = q[..., 0] / q[..., 2], q[..., 1] / q[..., 2]
+        tmpl = cv2.remap(ref, mx.astype(np.float32), my.astype(np.float32), cv2.INTER_LINEAR,
+                         borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
+        if tmpl.std() < 2.0:  # flat: nothing to align on
+            continue
+        win = img_f[c[1] - big:c[1] + big + 1, c[0] - big:c[0] + big + 1]
+        warp = np.array([[1, 0, big - half], [0, 1, big - half]], np.float32)
+        try:
+            cc, warp = cv2.findTransformECC(tmpl, win, warp, cv2.MOTION_TRANSLATION, crit, None, 1)
+        except cv2.error:  # did not converge
+            continue
+        shift = warp[:, 2] - (big - half)
+        if cc < min_ecc or np.linalg.norm(shift) > max_shift_px:
+            continue
+        # template pixel (half, half) is img pixel c; the template shows ref's neighbourhood of
+        # H^-1(c), so ref_xy sits in the template at pred - c + half, and in img at that plus the shift
+        out[i] = p + shift
+        ok[i] = True
+    return out, ok

@@ -35,7 +35,7 @@ from scipy.spatial.transform import Rotation
 
 from surgvision.errors import CalibrationError, InputError
 from surgvision.geometry.camera import PinholeCamera
-from surgvision.geometry.matching import build_tracks, guided_match, match_pair
+from surgvision.geometry.matching import align_patches, build_tracks, guided_match, match_pair
 from surgvision.geometry.plane import Plane
 from surgvision.geometry.poses import rotation_angle
 from surgvision.log import logger
@@ -366,9 +366,31 @@ def _global_covariance(jac, k, ti, n_tracks, sigma2):
     return sigma2 * np.linalg.pinv(S, rcond=1e-12)
 
 
+def _refine_observations(images, masks, model: _Model, g, ti, vi, xy):
+    """Each track's observations re-located by aligning its first view's patch (step 3b).
+
+    Returns the observations (refined where the alignment succeeded) and how many were refined.
+    """
+    _, _, n, d, K, Rc, cc = model.unpack(g)
+    plane = Plane(tuple(n), float(d))
+    T = np.tile(np.eye(4), (len(Rc), 1, 1))
+    T[:, :3, :3], T[:, :3, 3] = Rc, cc
+    first = np.r_[True, ti[1:] != ti[:-1]]  # observations are grouped by track, first view first
+    ref_row = np.flatnonzero(first)[np.cumsum(first) - 1]
+    out, n_ok = xy.copy(), 0
+    todo = ~first
+    for a, b in {(int(vi[ref_row[i]]), int(vi[i])) for i in np.flatnonzero(todo)}:
+        rows = np.flatnonzero(todo & (vi == b) & (vi[ref_row] == a))
+        H = plane_homography(K, T[a], T[b], plane)
+        out[rows], ok = align_patches(images[a], images[b], H, xy[ref_row[rows]], xy[rows],
+                                      mask=None if masks is None else masks[b])
+        n_ok += int(ok.sum())
+    return out, n_ok
+
+
 def self_calibrate(features: list, ee2base, camera: PinholeCamera, refine_intrinsics: bool = False,
                    shape=None, min_track_views: int = 2, max_start_pairs: int = 1500,
-                   seed: int = 0) -> SelfCalResult:
+                   seed: int = 0, images=None, masks=None) -> SelfCalResult:
     """Estimate ``cam2ee``, the table plane and optionally the focal length and principal point.
 
     Parameters
@@ -389,6 +411,13 @@ def self_calibrate(features: list, ee2base, camera: PinholeCamera, refine_intrin
         Observation pairs drawn at random for the starts (step 2).
     seed : int
         Seed of that draw.
+    images : list of (H, W) uint8 ndarray, optional
+        The grey views the features come from: each track's observations are then re-located by
+        aligning the patch of its first view under the plane homography (step 3b,
+        :func:`~surgvision.geometry.matching.align_patches`), which removes the detector's
+        view-dependent error (on board views it set the hand-eye depth off by up to 2.6 mm).
+    masks : list of (H, W) bool ndarray, optional
+        Valid pixels of ``images`` (patches touching others are left as detected).
 
     Returns
     -------
@@ -438,6 +467,14 @@ def self_calibrate(features: list, ee2base, camera: PinholeCamera, refine_intrin
         ti, vi, xy = _observations(tracks, features)
         res = _bundle_adjust(model, g, ti, vi, xy, len(tracks))
         g = res.x[:model.n_globals]
+    # step 3b: observations re-located photometrically, with the homographies of the estimate so far
+    n_refined = 0
+    if images is not None:
+        for _ in range(2):  # the second round with the homographies the first one sharpened
+            xy_r, n_refined = _refine_observations(images, masks, model, g, ti, vi, xy)
+            res = _bundle_adjust(model, g, ti, vi, xy_r, len(tracks))
+            g = res.x[:model.n_globals]
+        xy = xy_r
     # step 4: drop observations beyond 3 robust sigmas and refit, twice (each refit sharpens sigma)
     n_obs_all = len(ti)
     n_tracks = len(tracks)
@@ -473,6 +510,7 @@ def self_calibrate(features: list, ee2base, camera: PinholeCamera, refine_intrin
     stats = {"views": V, "pairs_matched_unguided": first_pairs, "pairs_matched_guided": len(matches),
              "tracks": n_tracks, "observations": int(len(ti)), "observations_matched": int(n_obs_all),
              "inlier_fraction": float(len(ti) / max(n_obs_all, 1)), "starts": n_starts,
+             "observations_refined": n_refined,
              "robust_sigma_px": float(sigma), "rms_px": float(np.sqrt(np.mean(r ** 2))),
              "median_track_views": float(np.median(np.bincount(ti))), "ba_evaluations": int(res.nfev),
              "ba_status": int(res.status)}

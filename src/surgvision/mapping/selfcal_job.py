@@ -134,7 +134,8 @@ def selfcal_job(capture, out, intrinsics: PinholeCamera | None = None, guess=Non
         raise InputError(f"intrinsics are for {camera.width}x{camera.height} images but the views are {w}x{h}",
                          field="intrinsics")
     feats = [detect_features(g, mask=m) for g, m in zip(grey, masks)]
-    res = self_calibrate(feats, [v.ee2base for v in views], camera, refine, shape=(h, w), seed=seed)
+    res = self_calibrate(feats, [v.ee2base for v in views], camera, refine, shape=(h, w), seed=seed, images=grey,
+                         masks=masks)
     out = Path(out)
     img_root = Path((cap.images_root or cap.root) if cap is not None else path).resolve()
     # images referenced in place; clouds are not carried over (they would lie outside the new folder)
