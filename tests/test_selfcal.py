@@ -200,6 +200,43 @@ def test_selfcal_writes_a_capture_that_table_map_reads(rendered, tmp_path, capsy
         "cam2ee_translation_mm", "cam2ee_rotation_deg", "plane_normal_deg", "plane_offset_mm"}
 
 
+def _drop_hand_eye(d):
+    d.pop("cam2ee", None)
+    d.pop("ee2cam", None)
+
+
+def _drop_calibration(d):
+    _drop_hand_eye(d)
+    d.pop("intrinsics")
+
+
+def test_a_capture_whose_calibration_was_lost_is_calibrated(rendered, tmp_path, capsys):
+    """The user story of the issue: a recorded capture without its hand-eye (and without intrinsics:
+    then a guess is needed). ``table map`` refuses it; ``table selfcal`` calibrates it."""
+    import json
+
+    from surgvision.cli import main
+
+    src = _variant(rendered, tmp_path, views=8, edit=_drop_hand_eye)
+    assert main(["table", "map", str(src), "--out", str(tmp_path / "m")]) == 2
+    assert "cam2ee" in capsys.readouterr().err
+    assert main(["table", "selfcal", str(src), "--out", str(tmp_path / "cal"), "--json"]) == 0
+    capsys.readouterr()
+    D = invert(rendered.cam2ee) @ read_capture(tmp_path / "cal").cam2ee
+    assert np.linalg.norm(D[:3, 3]) < 2.0 and np.degrees(rotation_angle(D[:3, :3])) < 0.3
+
+    (tmp_path / "variant").rename(tmp_path / "with-intrinsics")
+    src = _variant(rendered, tmp_path, views=8, edit=_drop_calibration)
+    assert main(["table", "selfcal", str(src), "--out", str(tmp_path / "cal2")]) == 2
+    assert "intrinsics" in capsys.readouterr().err
+    c = rendered.camera
+    guess = f"{1.03 * c.fx},{1.03 * c.fy},{c.cx},{c.cy}"
+    assert main(["table", "selfcal", str(src), "--intrinsics-guess", guess, "--out", str(tmp_path / "cal2"),
+                 "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert abs(s["intrinsics"]["fx"] - c.fx) < 0.01 * c.fx
+
+
 def _same_pose(d):
     """Every view keeps its position but takes the home view's orientation: pure translations."""
     for v in d["views"]:

@@ -424,13 +424,17 @@ def _check_name(name, source) -> str:
     return name
 
 
-def read_capture(path: str | Path) -> Capture:
+def read_capture(path: str | Path, calibrated: bool = True) -> Capture:
     """Read and validate a capture folder (or its ``capture.json``).
 
     Parameters
     ----------
     path : str or Path
         The capture folder or its ``capture.json`` (format in the module docstring).
+    calibrated : bool
+        Require the intrinsics and the hand-eye. ``table selfcal`` reads with False: a capture whose
+        calibration was lost or never done is what it is for (``camera`` and ``cam2ee`` are then
+        None where missing; whatever is given is still checked).
 
     Returns
     -------
@@ -459,10 +463,11 @@ def read_capture(path: str | Path) -> Capture:
     if conv != POSE_CONVENTION:
         raise InputError(f"unsupported pose convention {conv!r}; expected {POSE_CONVENTION!r}", src, "pose_convention")
     name = _check_name(d["name"], src) if "name" in d else root.name
-    if "intrinsics" not in d:
+    if "intrinsics" not in d and calibrated:
         raise InputError("missing camera intrinsics", src, "intrinsics")
-    camera = PinholeCamera.from_dict(d["intrinsics"], src)
-    cam2ee = hand_eye_from_dict(d, src)
+    camera = PinholeCamera.from_dict(d["intrinsics"], src) if "intrinsics" in d else None
+    has_hand_eye = "cam2ee" in d or "ee2cam" in d
+    cam2ee = hand_eye_from_dict(d, src) if has_hand_eye or calibrated else None
     # a capture written by 'table selfcal' has no classes until 'table detect' gives it the model's
     classes = check_classes(d.get("classes"), src) if "classes" in d else []
     images_root = _images_root(d["images_root"], root, src) if "images_root" in d else None

@@ -17,6 +17,11 @@ Method (measured on rendered captures and on A0, see docs/cli.md):
    into the other); the best start wins.
 3. Guided matching: every pair's plane homography predicted by that estimate restricts the search
    (several times more matches on the weakly textured cloth), tracks rebuilt.
+3b. With the images given: each track's observations re-located by aligning the patch of its
+   first view, warped by the plane homography, in the others (ECC, a translation), so that every
+   view sees the same physical point and not the detector's view-dependent guess of it; bundle
+   adjustment, twice (on rendered and board views the residual falls from ~0.4-0.6 px to
+   0.01-0.14 px and the hand-eye error by 2-20x, ``surgvision bench selfcal``).
 4. Robust bundle adjustment (``scipy.optimize.least_squares``, soft-L1) over the globals and the
    tracks' plane coordinates; observations beyond 3 robust sigmas dropped; refit.
 5. Standard deviations of the globals from the Gauss-Newton covariance ``sigma^2 (J^T J)^-1``, the

@@ -60,7 +60,7 @@ def _views(path: Path):
     """``(views, source, capture or None)`` of a capture folder or the A0 layout."""
     if path.is_dir() and is_a0_layout(path) and not (path / "capture.json").exists():
         return a0_views(path), path, None
-    cap = read_capture(path)
+    cap = read_capture(path, calibrated=False)  # what it lacks is what selfcal estimates
     return cap.views, cap.source, cap
 
 
@@ -128,8 +128,8 @@ def selfcal_job(capture, out, intrinsics: PinholeCamera | None = None, guess=Non
     else:
         camera = intrinsics or (cap.camera if cap is not None else None)
         if camera is None:
-            raise InputError("the A0 layout has no intrinsics: give them, or a guess to refine", source,
-                             "intrinsics")
+            what = "the A0 layout has" if cap is None else "the capture has"
+            raise InputError(f"{what} no intrinsics: give them, or a guess to refine", source, "intrinsics")
     if (camera.width, camera.height) != (w, h):
         raise InputError(f"intrinsics are for {camera.width}x{camera.height} images but the views are {w}x{h}",
                          field="intrinsics")
