@@ -163,11 +163,12 @@ def views_fast_path(service: MapService, workers: int = 8):
     JSON bytes (pydantic's parser, no ``json.loads`` first), the view accepted by
     :meth:`~surgvision.serve.service.MapService.add_view` on a worker thread (the commit waits for
     the disk there, and other sessions' requests share it: group commit), and the same replies and
-    one-line errors. FastAPI's routing, dependency solving and middleware stack cost about as much
-    CPU as the service's own work per view (``surgvision bench serve``), which the load target
-    cannot afford on two cores. Its own pool of ``workers`` threads (``loop.run_in_executor``)
-    costs less per call than anyio's thread hop; more than one lets requests of other sessions
-    join a commit that is on its way to disk.
+    one-line errors. Measured with the app called in-process (no socket), FastAPI's routing,
+    dependency solving, ``json.loads`` and middleware stack cost 0.45 ms of CPU per view over this
+    path (3.27 against 2.81 ms, 14 %), which a two-core machine meant to take 200 views/s cannot
+    spare. Its own pool of ``workers`` threads (``loop.run_in_executor``) costs less per call than
+    anyio's thread hop; more than one lets requests of other sessions join a commit that is on its
+    way to disk.
     """
     pool = ThreadPoolExecutor(workers, thread_name_prefix="surgvision-views")
 
@@ -179,7 +180,8 @@ def views_fast_path(service: MapService, workers: int = 8):
                 req = ViewCreate.model_validate_json(body)
             except ValidationError as e:
                 raise RequestValidationError(e.errors(include_url=False, include_input=False)) from None
-            ack, created = await asyncio.get_running_loop().run_in_executor(pool, service.add_view, match.group(1), req)
+            loop = asyncio.get_running_loop()
+            ack, created = await loop.run_in_executor(pool, service.add_view, match.group(1), req)
             await _send_json(send, 201 if created else 200, json.dumps(ack).encode())
         except RequestValidationError as e:
             status, msg = _validation_message(e)
