@@ -31,6 +31,10 @@ from surgvision.pose.pooling import border_stripe, pool_shafts
 from surgvision.pose.shaft import shaft_orientation
 
 MODES = ("full", "end_effector", "shaft")
+#: "box": the paper's NMS of the tools' boxes; "tool": a box is suppressed only where its end-effector
+#: window overlaps the kept one's as well or its shaft shares the kept one's orientation
+#: (:func:`surgvision.pose.nms.nms_oriented` ``parts`` and ``angles``)
+NMS_RULES = ("box", "tool")
 
 
 @dataclass
@@ -73,6 +77,9 @@ class ToolDetection:
         ``((y, x) ending, (y, x) entry)`` of the shaft in the level's shaft table.
     shaft_type : int
         Shaft component ``j`` (-1 without a shaft).
+    head_box : (4, 2) float ndarray or None
+        Corners ``(x, y)`` of the end-effector window (None without one, ``mode="shaft"``): the part
+        the ``"tool"`` NMS compares besides ``box``.
     """
 
     score: float
@@ -88,6 +95,7 @@ class ToolDetection:
     cell: tuple | None = None          # (y, x) window top-left in the padded level (mining needs it)
     shaft_cells: tuple | None = None   # ((y, x) ending, (y, x) entry) in the level's shaft table
     shaft_type: int = -1
+    head_box: np.ndarray | None = None
 
 
 def _fov_cells(level_shape, pad, win, fov_mask=None, pyr=None, level=0):
@@ -161,7 +169,7 @@ class Window:
 
 def detect(model, image, threshold: float = -np.inf, overlap: float = 0.1, mode: str = "full",
            max_per_level: int = 30, fov_mask=None, pooling: dict | None = None, pyramid=None,
-           window: Window | None = None, refine_deg: float | None = None):
+           window: Window | None = None, refine_deg: float | None = None, nms: str = "box"):
     """Detect tools in one image (BLAS on one thread meanwhile, see :func:`one_blas_thread`).
 
     On every pyramid level: Step 1 (end-effector and shaft responses), Step 2 (shaft pooling,
@@ -203,6 +211,11 @@ def detect(model, image, threshold: float = -np.inf, overlap: float = 0.1, mode:
         of a band along the pooled shaft, where that axis lies within this many degrees of the
         pooled orientation (:func:`surgvision.pose.shaft.shaft_orientation`); None: the pooled
         orientation.
+    nms : {"box", "tool"}
+        ``"box"``: the paper's NMS of the tools' oriented boxes (sec. 4.1); ``"tool"``: a box is
+        suppressed only where the end-effector windows overlap by more than ``overlap`` too, or the
+        shafts' orientations lie within 30 degrees (a false head along the kept tool's shaft), so
+        that two tools whose shafts cross stay two (:func:`surgvision.pose.nms.nms_oriented`).
 
     Returns
     -------
@@ -217,19 +230,21 @@ def detect(model, image, threshold: float = -np.inf, overlap: float = 0.1, mode:
         For an unknown ``mode``, a model without shaft components in a mode that needs them, a
         ``pyramid`` built with other ``sbin``, levels or padding than the model's or lacking a level
         searched, a ``window`` with another mode or a level outside the model's, bad pooling
-        settings, or a ``refine_deg`` that is not a positive number of at most 90.
+        settings, a ``refine_deg`` that is not a positive number of at most 90, or an unknown ``nms``.
     """
     with one_blas_thread():
         return _detect(model, image, threshold, overlap, mode, max_per_level, fov_mask, pooling, pyramid, window,
-                       refine_deg)
+                       refine_deg, nms)
 
 
 def _detect(model, image, threshold: float = -np.inf, overlap: float = 0.1, mode: str = "full",
             max_per_level: int = 30, fov_mask=None, pooling: dict | None = None, pyramid=None,
-            window: Window | None = None, refine_deg: float | None = None):
+            window: Window | None = None, refine_deg: float | None = None, nms: str = "box"):
     """:func:`detect` without the BLAS thread limit (the benchmark's baseline)."""
     if mode not in MODES:
         raise InputError(f"mode must be one of {MODES}, got {mode!r}", field="mode")
+    if nms not in NMS_RULES:
+        raise InputError(f"nms must be one of {NMS_RULES}, got {nms!r}", field="nms")
     if mode != "end_effector" and not model.shafts:
         raise InputError("the model has no shaft components; use mode='end_effector'", field="mode")
     if window is not None and mode != "full":
@@ -260,7 +275,12 @@ def _detect(model, image, threshold: float = -np.inf, overlap: float = 0.1, mode
     if not cands:
         t["nms"] += time.perf_counter() - t0
         return [], t
-    keep = nms_oriented(np.stack([c.box for c in cands]), [c.score for c in cands], overlap)
+    parts = angles = None
+    if nms == "tool":  # a candidate without an end-effector (shaft mode) is its own part
+        parts = np.stack([c.box if c.head_box is None else c.head_box for c in cands])
+        angles = [np.nan if c.angle is None else c.angle for c in cands]
+    keep = nms_oriented(np.stack([c.box for c in cands]), [c.score for c in cands], overlap, parts=parts,
+                        angles=angles)
     t["nms"] += time.perf_counter() - t0
     dets = [cands[k] for k in keep]
     if refine_deg is not None and mode != "end_effector":
@@ -536,6 +556,7 @@ def _candidate(model, pyr, lev, score, y, x, i, a, j, X, win, box):
     kp = np.full((K, 2), np.nan)
     skel = []
     pts = []
+    head = None
     if i >= 0:
         e = model.end_effectors[i]
         h, w = e.template.shape[:2]
@@ -546,6 +567,7 @@ def _candidate(model, pyr, lev, score, y, x, i, a, j, X, win, box):
             skel.append(np.stack([(x + poly[:, 0] + ox) * s, (y + poly[:, 1] + oy) * s], axis=1))
         x0, y0, x1, y1 = (x + ox) * s, (y + oy) * s, (x + w + ox) * s, (y + h + oy) * s
         pts += [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
+        head = np.array(pts, float)
     end = begin = None
     angle = None
     shaft_cells = None
@@ -575,7 +597,7 @@ def _candidate(model, pyr, lev, score, y, x, i, a, j, X, win, box):
             kp[list(model.keypoint_names).index("shaft_begin")] = begin
     box = _box(pts, s)
     return ToolDetection(score, lev, float(pyr.scales[lev]), i, kp, end, begin, angle, box, skel, (int(y), int(x)),
-                         shaft_cells, int(j))
+                         shaft_cells, int(j), head)
 
 
 def _box(points, min_width):
