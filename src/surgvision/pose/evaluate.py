@@ -331,6 +331,9 @@ def identity_switches(gt_path, pred_path, T: float = 20.0) -> dict:
         if not ts or not ds:
             continue
         C = np.array([[np.nan_to_num(np.linalg.norm(t["xy"][ci] - d["xy"][ci]), nan=1e9) for d in ds] for t in ts])
+        # only pairs closer than T may match (CLEAR MOT): a far result must not decide, through the
+        # sum of distances, which of two near tools a near result is matched to
+        C = np.where(C < T, C, 1e9)
         for r, c in zip(*linear_sum_assignment(C)):
             if C[r, c] >= T:
                 continue
