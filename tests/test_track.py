@@ -341,3 +341,98 @@ def test_two_tools_whose_shafts_cross_are_two_tracks_by_their_centres():
     assert by_box._duplicate(c, [a]) and by_centre._duplicate(c, [a])
     with pytest.raises(InputError, match="positive distance"):
         TrackConfig(separation_px=0)
+
+
+def _scripted(tools_at, model):
+    """A stand-in for :func:`surgvision.pose.detect.detect` that returns, for frame ``k``, the
+    detections ``tools_at(k)`` lists (centre, angle, score), best first, inside a window's box."""
+    from surgvision.pose.detect import ToolDetection
+
+    state = {"k": 0}
+
+    def tool(c, angle, score):
+        kp = np.full((len(model.keypoint_names), 2), np.nan)
+        kp[1] = c
+        u = np.array([np.cos(angle), np.sin(angle)])
+        n = np.array([-u[1], u[0]])
+        end = np.asarray(c, float)
+        far = end + 150 * u
+        box = np.array([end - 12 * n - 20 * u, far - 12 * n, far + 12 * n, end + 12 * n - 20 * u])
+        head = np.array([end - 12 * n - 20 * u, end - 12 * n + 10 * u, end + 12 * n + 10 * u, end + 12 * n - 20 * u])
+        d = ToolDetection(float(score), 0, 1.0, 0, kp, end, far, float(angle), box)
+        d.head_box = head
+        return d
+
+    def detect(model_, img, window=None, **kw):
+        dets = sorted((tool(*t) for t in tools_at(state["k"])), key=lambda d: -d.score)
+        if window is not None:
+            x0, y0, x1, y1 = window.box
+            dets = [d for d in dets if x0 <= d.keypoints[1][0] <= x1 and y0 <= d.keypoints[1][1] <= y1]
+        return dets, {}
+
+    return state, detect
+
+
+def test_two_crossing_tools_keep_their_track_ids(monkeypatch):
+    from surgvision.pose import track as track_mod
+    from surgvision.pose.track import TrackConfig, Tracker
+
+    # tool A sweeps right to left, shaft to the upper right; tool B left to right, shaft to the upper
+    # left. Where their heads are within 30 px the detector finds one tool (the stronger, A) and a
+    # false head 30 px up A's shaft (as the learned model does on the synthetic crossing video)
+    n = 60
+    a_x = np.linspace(300, 80, n)
+    b_x = np.linspace(80, 300, n)
+    ua = np.array([np.cos(np.radians(-40)), np.sin(np.radians(-40))])
+
+    def tools_at(k):
+        a = ((a_x[k], 160.0), np.radians(-40), 1.0)
+        b = ((b_x[k], 170.0), np.radians(-140), 0.9)
+        if abs(a_x[k] - b_x[k]) < 30:
+            return [a, (tuple(np.array(a[0]) + 30 * ua), np.radians(-40), 0.5)]
+        return [a, b]
+
+    model = hand_built_model()
+    state, fake = _scripted(tools_at, model)
+    monkeypatch.setattr(track_mod, "detect", fake)
+    monkeypatch.setattr(track_mod, "window_pyramid", lambda *a, **k: None)
+    tracker = Tracker(model, TrackConfig(smoothing="none"))
+    owner = {0: [], 1: []}  # the track id reported within 20 px of each tool, frame by frame
+    for k in range(n):
+        state["k"] = k
+        tools = tracker.step(np.zeros((288, 384, 3), np.uint8))
+        for i, (x, y) in enumerate(((a_x[k], 160.0), (b_x[k], 170.0))):
+            near = [t.track_id for t in tools if np.hypot(*(t.detection.keypoints[1] - (x, y))) < 20]
+            if near and abs(a_x[k] - b_x[k]) >= 30:  # where the two are told apart
+                owner[i].append(near[0])
+    # each tool is one track from start to end: no identity switch, two ids in all
+    assert len(set(owner[0])) == 1 and len(set(owner[1])) == 1 and owner[0][0] != owner[1][0], owner
+    assert owner[0][-1] == owner[0][0] and len(owner[1]) > 40
+    assert tracker.stats["births"] == 2, tracker.stats
+
+
+def test_identity_switches_match_only_pairs_within_the_radius(tmp_path):
+    import json
+
+    from surgvision.pose.evaluate import identity_switches
+
+    def kp(x, y):
+        return [0, 0, 0, x, y, 2, 0, 0, 0, 0, 0, 0, 0, 0, 0]
+
+    # frame 2: the tools 16 px apart, one result between them (9 px from tool 0, 7 px from tool 1:
+    # tool 1's) and tool 0's own result astray, 54 px from tool 0 and 47 px from tool 1. Matched by
+    # the sum of all distances, the stray result would hand tool 0 the near result (9 + 47 < 54 + 7),
+    # a switch there and one back in frame 3; matched only within 20 px, tool 1 keeps it: none
+    gt = {"images": [{"id": k, "file_name": f"{k}.png"} for k in (1, 2, 3)], "annotations": [],
+          "categories": [{"id": 1, "keypoints": ["shaft_begin", "center", "left_tip", "right_tip", "head"]}]}
+    where = {1: ((100, 50), (140, 50)), 2: ((120, 50), (136, 50)), 3: ((140, 50), (120, 50))}
+    results = {1: [(7, 100, 50), (8, 140, 50)], 2: [(8, 129, 50), (7, 150, 95)], 3: [(7, 140, 50), (8, 120, 50)]}
+    res = []
+    for k in (1, 2, 3):
+        for t, (x, y) in enumerate(where[k]):
+            gt["annotations"].append({"image_id": k, "keypoints": kp(x, y), "track_id": t})
+        res += [{"image_id": k, "keypoints": kp(x, y), "score": 1.0, "track_id": i} for i, x, y in results[k]]
+    (tmp_path / "gt.json").write_text(json.dumps(gt))
+    (tmp_path / "res.json").write_text(json.dumps(res))
+    r = identity_switches(tmp_path / "gt.json", tmp_path / "res.json")
+    assert r["switches"] == 0 and r["matched"] == 5, r

@@ -51,12 +51,12 @@ PAPER_LAPA_S = 3.8  # the paper's detection time per LAPA frame (Table 1, its ma
 VALIDATION_TRAIN_FRAMES = 300  # the first 300 LAPA training frames train, the last 100 validate
 
 
-def _per_frame(model, frames, top: int, overlap: float, show_progress, refine_deg=None):
+def _per_frame(model, frames, top: int, overlap: float, show_progress, refine_deg=None, nms="box"):
     """Detection of every frame alone: per-frame seconds and COCO records (image id = index + 1)."""
     times, cpu, recs = [], [], []
     for k, img in enumerate(progress(frames, "per-frame detection", enabled=show_progress, unit="frame")):
         t0, c0 = time.perf_counter(), time.process_time()
-        dets, _ = detect(model, img, overlap=overlap, refine_deg=refine_deg)
+        dets, _ = detect(model, img, overlap=overlap, refine_deg=refine_deg, nms=nms)
         times.append(time.perf_counter() - t0)
         cpu.append(time.process_time() - c0)
         recs += [result_record(d, k + 1, model.keypoint_names) for d in dets[:top]]
@@ -90,7 +90,8 @@ def _measures(gt, path) -> dict:
 
 def _pair(name, frames, gt, ids, model, cfg, out: Path, show_progress, paper_s=None) -> list[dict]:
     """The per-frame and the tracked case of one set of frames."""
-    t_det, c_det, recs = _per_frame(model, frames, cfg.max_tracks, cfg.overlap, show_progress, cfg.refine_deg)
+    t_det, c_det, recs = _per_frame(model, frames, cfg.max_tracks, cfg.overlap, show_progress, cfg.refine_deg,
+                                    cfg.nms)
     write_json(out / f"{name}.per_frame.json", _renumbered(recs, ids), indent=None)
     t_trk, c_trk, trecs, stats = _tracked(model, frames, cfg, show_progress)
     write_json(out / f"{name}.tracked.json", _renumbered(trecs, ids), indent=None)
@@ -111,24 +112,27 @@ def _pair(name, frames, gt, ids, model, cfg, out: Path, show_progress, paper_s=N
     return [per, trk]
 
 
-def _synthetic(out: Path, quick: bool, cfg: TrackConfig, show_progress) -> list[dict]:
-    """A model learned on a synthetic two-tool video tracks a held-out video of two crossing tools."""
+def _synthetic(out: Path, quick: bool, cfg: TrackConfig, show_progress, seed: int = 11) -> list[dict]:
+    """A model learned on a synthetic two-tool video tracks a held-out video of two crossing tools
+    (video seed ``seed``; cases of a seed other than 11 are named ``..._seed<seed>``)."""
     n_train, n_test = (60, 40) if quick else (150, 120)
     model_path = out / "model"
     if not model_path.with_suffix(".json").is_file():
         tr = simulate_video(out / "train", n_train, seed=10, tools=2, show_progress=False)
         train(tr, tr.parent, model_path, config=TrainConfig(mining_rounds=1, random_negatives=2000, seed=10),
               show_progress=show_progress, plots=False)
-    te = simulate_video(out / "crossing", n_test, seed=11, tools=2, crossing=True, show_progress=False)
+    name = "crossing" if seed == 11 else f"crossing-{seed}"
+    te = simulate_video(out / name, n_test, seed=seed, tools=2, crossing=True, show_progress=False)
     model = load_model(model_path)
-    files = sorted((out / "crossing").glob("frame_*.png"))
+    files = sorted((out / name).glob("frame_*.png"))
     frames = [read_rgb(p) for p in files]
     names = image_ids_from_gt(te)
     ids = [names[p.name] for p in files]
-    cases = _pair("synthetic_crossing", frames, te, ids, model, cfg, out, show_progress)
+    case = "synthetic_crossing" if seed == 11 else f"synthetic_crossing_seed{seed}"
+    cases = _pair(case, frames, te, ids, model, cfg, out, show_progress)
     for c, kind in zip(cases, ("per_frame", "tracked")):
         if kind == "tracked":
-            c.update(identity_switches(te, out / f"synthetic_crossing.{kind}.json"))
+            c.update(identity_switches(te, out / f"{case}.{kind}.json"))
             c["crossings"] = 1
     return cases
 
@@ -176,7 +180,8 @@ def _lapa(out: Path, model, cfg: TrackConfig, show_progress) -> list[dict]:
 
 
 def run_track_bench(out="track-bench", model=None, quick: bool = False, full_every: int | None = None,
-                    show_progress=None, validation: bool = False, settings: dict | None = None) -> dict:
+                    show_progress=None, validation: bool = False, settings: dict | None = None,
+                    synthetic_only: bool = False, crossing_seeds=(11,)) -> dict:
     """Run the cases (module docstring); returns ``{"cases": [...]}`` as DESIGN.md specifies.
 
     Parameters
@@ -195,6 +200,10 @@ def run_track_bench(out="track-bench", model=None, quick: bool = False, full_eve
         The LAPA cases on the validation split of the training frames instead of the test frames.
     settings : dict, optional
         Tracker settings other than the defaults (:meth:`TrackConfig.from_mapping`).
+    synthetic_only : bool
+        Only the synthetic crossing cases (full length), no LAPA cases.
+    crossing_seeds : sequence of int
+        Seeds of the held-out crossing videos (one pair of cases each; 11 is the standard one).
 
     Returns
     -------
@@ -204,8 +213,8 @@ def run_track_bench(out="track-bench", model=None, quick: bool = False, full_eve
     Raises
     ------
     InputError
-        For a ``model`` that cannot be read, a ``full_every`` below 1, bad ``settings``, or
-        ``validation`` without the LAPA data.
+        For a ``model`` that cannot be read, a ``full_every`` below 1, bad ``settings``, no
+        ``crossing_seeds``, or ``validation`` without the LAPA data.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -215,8 +224,13 @@ def run_track_bench(out="track-bench", model=None, quick: bool = False, full_eve
             raise InputError("lapa-sznitman-2012 not found: set SURGVISION_DATA", field="SURGVISION_DATA")
         cases = _validation(out / "validation", cfg, show_progress)
     else:
-        cases = _synthetic(out / ("synthetic-quick" if quick else "synthetic"), quick, cfg, show_progress)
-    if not quick and not validation:
+        seeds = [int(k) for k in crossing_seeds]
+        if not seeds:
+            raise InputError("name at least one crossing video seed", field="crossing_seeds")
+        cases = []
+        for seed in seeds:
+            cases += _synthetic(out / ("synthetic-quick" if quick else "synthetic"), quick, cfg, show_progress, seed)
+    if not quick and not validation and not synthetic_only:
         if dataset("lapa-sznitman-2012") is None:
             if model is not None:
                 raise InputError("lapa-sznitman-2012 not found: set SURGVISION_DATA", field="SURGVISION_DATA")
@@ -242,5 +256,5 @@ def format_case(c: dict) -> str:
         line += (f"  x{c['speedup_median']:.1f} faster (median; mean x{c['speedup_mean']:.1f})"
                  f"  target {1000 * c['target_s']:.0f} ms  {c['full_frame_searches']} full-frame searches")
     if "switches" in c:
-        line += f"  identity switches {c['switches']} ({c['crossings']} crossing)"
+        line += f"  identity switches {c['switches']} ({c['crossings']} crossing), {c['result_tracks']} track ids"
     return line

@@ -65,8 +65,13 @@ def cmd_track(args) -> int:
             settings[key] = json.loads(value)
         except json.JSONDecodeError:
             settings[key] = value  # a word, e.g. smoothing=kalman
+    try:
+        seeds = [int(k) for k in args.crossing_seeds.split(",")]
+    except ValueError:
+        raise InputError(f"expected seeds like 11,12,13, got {args.crossing_seeds!r}", field="--crossing-seeds") from None
     doc = run_track_bench(Path(args.out), args.model, quick=args.quick, full_every=args.full_every,
-                          validation=args.validation, settings=settings)
+                          validation=args.validation, settings=settings, synthetic_only=args.synthetic,
+                          crossing_seeds=seeds)
     if args.json:
         print(json.dumps(doc))
     else:
@@ -98,6 +103,9 @@ def register(sub) -> None:
     bt.add_argument("--quick", action="store_true", help="synthetic cases only, shorter videos (smoke test)")
     bt.add_argument("--validation", action="store_true",
                     help="instead of the test frames: a model of the first 300 LAPA training frames on the last 100")
+    bt.add_argument("--synthetic", action="store_true", help="only the synthetic crossing cases (full length)")
+    bt.add_argument("--crossing-seeds", default="11", metavar="S,S,...",
+                    help="seeds of the held-out crossing videos (default 11)")
     bt.add_argument("--set", action="append", metavar="KEY=VALUE",
                     help="a tracker setting other than its default (surgvision.pose.track.TrackConfig), repeatable")
     bt.add_argument("--json", action="store_true")

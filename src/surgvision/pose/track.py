@@ -26,18 +26,23 @@ import copy
 import time
 from dataclasses import asdict, dataclass, field, fields
 
+import cv2
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from surgvision.errors import InputError
 from surgvision.features.pyramid import feature_pyramid
 from surgvision.geometry.rays import frame_box, ray_exit
-from surgvision.pose.detect import ToolDetection, Window, detect, one_blas_thread, search_region
+from surgvision.pose.detect import NMS_RULES, ToolDetection, Window, detect, one_blas_thread, search_region
 from surgvision.pose.nms import nms_oriented
 
 SMOOTHING = ("one_euro", "kalman", "none")
 # candidates per level of a window search: the best, and spares for when two tracks want the same tool
 WINDOW_CANDIDATES = 4
+# the cost of a track or a full-frame detection left unmatched: a gated pair costs its distance over
+# the distance gate plus its turn over the orientation gate; it is matched only where that sum is
+# below 1 (below leaving both unmatched), and one good match is preferred over two poor ones
+UNMATCHED_COST = 0.5
 
 
 @dataclass
@@ -95,6 +100,22 @@ class TrackConfig:
         The detector's shaft refinement (:func:`surgvision.pose.detect.detect`'s ``refine_deg``):
         the axis of a band along the pooled shaft in the image, where it lies within this many
         degrees of the pooled orientation; None: the pooled orientation.
+    spare_gate : float or None
+        Where a window's best candidate is another track's tool, a lesser one is this track's only
+        within this squared Mahalanobis distance of its Kalman prediction (9.21: 99 % of a 2-D
+        normal); else the track is taken as hidden behind the other tool and coasts. None: any.
+    reassign : bool
+        At most ``max_tracks`` tracks (lost ones included): a full-frame detection that matches no
+        track starts one only while there is room, else it is the tool of a lost track of the same
+        orientation (within ``gate_angle_deg``) that scored at most ``drop`` above it (that track
+        keeps its id, its motion restarts). False: every unmatched detection starts a track.
+    report_hidden : int
+        A lost track whose prediction lies inside the end-effector window of a tool reported in
+        this frame (hidden behind it: a crossing) is reported at its prediction for this many
+        frames (0: never).
+    nms : {"tool", "box"}
+        The detector's NMS (:func:`surgvision.pose.detect.detect`'s ``nms``): ``"tool"`` keeps two
+        tools whose boxes overlap while their end-effector windows do not (crossing shafts).
     """
 
     full_every: int = 5
@@ -117,6 +138,10 @@ class TrackConfig:
     measurement_px: float = 4.0
     refine_deg: float | None = 15.0
     separation_px: float | None = 24.0
+    nms: str = "tool"
+    spare_gate: float | None = 9.21
+    reassign: bool = True
+    report_hidden: int = 0
 
     def __post_init__(self):
         self.validate()
@@ -135,7 +160,7 @@ class TrackConfig:
             v = getattr(self, k)
             if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 1:
                 raise InputError(f"must be an integer >= 1, got {v!r}", field=k)
-        for k in ("level_range", "max_missed"):
+        for k in ("level_range", "max_missed", "report_hidden"):
             v = getattr(self, k)
             if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 0:
                 raise InputError(f"must be an integer >= 0, got {v!r}", field=k)
@@ -162,6 +187,14 @@ class TrackConfig:
         r = self.refine_deg
         if r is not None and (isinstance(r, bool) or not isinstance(r, (int, float)) or not 0 < r <= 90):
             raise InputError(f"must be None or a number in (0, 90] degrees, got {r!r}", field="refine_deg")
+        if not isinstance(self.reassign, bool):
+            raise InputError(f"must be true or false, got {self.reassign!r}", field="reassign")
+        if self.spare_gate is not None and (isinstance(self.spare_gate, bool)
+                                            or not isinstance(self.spare_gate, (int, float))
+                                            or not self.spare_gate > 0):
+            raise InputError(f"must be None or a positive number, got {self.spare_gate!r}", field="spare_gate")
+        if self.nms not in NMS_RULES:
+            raise InputError(f"must be one of {', '.join(NMS_RULES)}, got {self.nms!r}", field="nms")
         if self.smoothing not in SMOOTHING:
             raise InputError(f"must be one of {', '.join(SMOOTHING)}, got {self.smoothing!r}", field="smoothing")
 
@@ -218,6 +251,13 @@ class Kalman:
         self.x = self.F @ self.x
         self.P = self.F @ self.P @ self.F.T + self.Q
         return self.x[:2].copy()
+
+    def distance2(self, xy) -> float:
+        """Squared Mahalanobis distance of a measured ``(x, y)`` from the prediction (under the
+        innovation covariance ``H P H' + R``; chi-square with 2 degrees of freedom)."""
+        y = np.asarray(xy, float) - self.H @ self.x
+        S = self.H @ self.P @ self.H.T + self.R
+        return float(y @ np.linalg.solve(S, y))
 
     def update(self, xy) -> np.ndarray:
         """Fuse a measured ``(x, y)``; returns the estimate."""
@@ -362,7 +402,8 @@ class Tracker:
         self.last_full = None
         self.shape = None
         self.stats = {"frames": 0, "full": 0, "triggered": 0, "window": 0, "births": 0, "refound": 0,
-                      "seconds_full": 0.0, "seconds_window": 0.0}
+                      "reassigned": 0, "seconds_full": 0.0, "seconds_window": 0.0}
+        self._restart: set[int] = set()  # tracks given a tool by elimination in this frame
 
     # -- the steps of one frame -------------------------------------------------------------------
     def step(self, frame) -> list[TrackedTool]:
@@ -415,6 +456,7 @@ class Tracker:
             self.stats["full"] += 1
             self.last_full = self.frame
         out = self._update(found)
+        self._restart.clear()
         self.frame += 1
         self.stats["frames"] += 1
         return out
@@ -438,18 +480,25 @@ class Tracker:
         return Window((c[0] - half, c[1] - half, c[0] + half, c[1] + half), levels, None, direction)
 
     def _window_search(self, img):
-        """Each track in its window, best running score first; a candidate overlapping the detection
-        of a track served before is passed over. Returns ``(found, trigger)``."""
+        """Each track in its window, best running score first; a candidate that is the tool of a
+        track served before is passed over, and a lost track (or one whose window's best is another
+        track's tool) takes a candidate only near its prediction (``spare_gate``). Returns
+        ``(found, trigger)``."""
         cfg, m = self.cfg, self.model
-        order = sorted(self.tracks, key=lambda t: (t.missed, -t.score))
+        order = sorted(self.tracks, key=lambda t: -t.score)
         windows = {t.id: self._window(t) for t in order}
         pyr = window_pyramid(m, img, list(windows.values()))
         found, taken, trigger = {}, [], False
         for t in order:
             cands, _ = detect(m, img, threshold=cfg.threshold, overlap=cfg.overlap, max_per_level=WINDOW_CANDIDATES,
-                              pyramid=pyr, window=windows[t.id], refine_deg=cfg.refine_deg)
+                              pyramid=pyr, window=windows[t.id], refine_deg=cfg.refine_deg, nms=cfg.nms)
             self.stats["window"] += 1
             best = next((d for d in cands if not self._duplicate(d, taken)), None)
+            if (best is not None and (best is not cands[0] or t.missed) and cfg.spare_gate is not None
+                    and t.kalman.distance2(_centre(best, self.ci)) > cfg.spare_gate):
+                # the window's best is another track's tool (this one likely behind it, a crossing), or
+                # the track is lost: a candidate away from its prediction is clutter, the track coasts
+                best = None
             ok = best is not None and best.score >= t.score - cfg.drop
             if ok:
                 found[t.id] = best
@@ -469,14 +518,22 @@ class Tracker:
 
     def _full_search(self, img):
         """A full-frame detection, matched to the tracks (Hungarian on predicted-centre distance and
-        orientation, gated); the unmatched detections start tracks."""
+        orientation, gated); the unmatched detections start tracks, or (``reassign``, no room for
+        more than ``max_tracks`` tracks) are the tools of the tracks left unmatched."""
         cfg = self.cfg
-        dets, _ = detect(self.model, img, threshold=cfg.threshold, overlap=cfg.overlap, refine_deg=cfg.refine_deg)
+        dets, _ = detect(self.model, img, threshold=cfg.threshold, overlap=cfg.overlap, refine_deg=cfg.refine_deg,
+                         nms=cfg.nms)
         dets = dets[:cfg.max_tracks]
         found = {}
         free = list(range(len(dets)))
         if self.tracks and dets:
-            C = np.full((len(self.tracks), len(dets)), 1e9)
+            nt, nd = len(self.tracks), len(dets)
+            # a pair outside the gates cannot match; leaving a track or a detection unmatched costs
+            # UNMATCHED_COST, so that the assignment does not buy a second match with a poor first one
+            C = np.full((nt + nd, nd + nt), 1e9)
+            C[:nt, nd:] = np.where(np.eye(nt, dtype=bool), UNMATCHED_COST, 1e9)
+            C[nt:, :nd] = np.where(np.eye(nd, dtype=bool), UNMATCHED_COST, 1e9)
+            C[nt:, nd:] = 0.0
             for a, t in enumerate(self.tracks):
                 gate = cfg.gate_px + t.step + min(t.missed, 5) * cfg.window_px
                 for b, d in enumerate(dets):
@@ -488,11 +545,29 @@ class Tracker:
                         C[a, b] = dist / gate + dang / np.radians(cfg.gate_angle_deg)
             rows, cols = linear_sum_assignment(C)
             for a, b in zip(rows, cols):
-                if C[a, b] < 1e9:
+                if a < nt and b < nd and C[a, b] < 1e9:
                     found[self.tracks[a].id] = dets[b]
                     free.remove(b)
-        for b in free:
-            found[-(b + 1)] = dets[b]  # a birth: negative keys, ids given in _update
+        unmatched = [t for t in self.tracks if t.id not in found]
+        room = cfg.max_tracks - len(self.tracks) if cfg.reassign else len(free)
+        for b in free:  # best first
+            d = dets[b]
+            if room > 0:
+                found[-(b + 1)] = d  # a birth: negative keys, ids given in _update
+                room -= 1
+                continue
+            # the frame holds at most max_tracks tools and the other tracks have theirs: this is the
+            # tool of a lost track beyond its distance gate (a long gap, a crossing) if it keeps the
+            # track's orientation and scores as the track did
+            c = _centre(d, self.ci)
+            lost = [t for t in unmatched if (d.score > t.score or t.missed > 0 and d.score >= t.score - cfg.drop)
+                    and (d.angle is None or t.detection.angle is None
+                         or _angle_diff(d.angle, t.detection.angle) <= np.radians(cfg.gate_angle_deg))]
+            if lost:
+                t = min(lost, key=lambda t: float(np.hypot(*(c - t.predicted))))
+                unmatched.remove(t)
+                found[t.id] = d
+                self._restart.add(t.id)
         return found
 
     def _update(self, found) -> list[TrackedTool]:
@@ -502,6 +577,13 @@ class Tracker:
             d = found.get(t.id)
             if d is None:
                 t.missed += 1
+            elif t.id in self._restart:  # reassigned: its motion and smoothing start afresh at the tool
+                self.stats["reassigned"] += 1
+                t.kalman = Kalman(_centre(d, self.ci), cfg.process_px, cfg.measurement_px)
+                t.filter = t.angle_filter = None
+                t.missed = 0
+                t.detection = d
+                t.score = float(d.score)
             else:
                 if t.missed:
                     self.stats["refound"] += 1
@@ -521,7 +603,12 @@ class Tracker:
             live.append(t)
         self.tracks = live
         active = sorted((t for t in live if t.missed == 0), key=lambda t: -t.score)[:cfg.max_tracks]
-        return [TrackedTool(t.id, self._smoothed(t), t.detection) for t in active]
+        out = [TrackedTool(t.id, self._smoothed(t), t.detection) for t in active]
+        for t in sorted((t for t in live if 0 < t.missed <= cfg.report_hidden), key=lambda t: -t.score):
+            if len(out) < cfg.max_tracks and any(_inside(t.predicted, o.raw.head_box) for o in out):
+                moved = _moved(t.detection, t.predicted - _centre(t.detection, self.ci))
+                out.append(TrackedTool(t.id, moved, moved))
+        return out
 
     def _smoothed(self, t: Track) -> ToolDetection:
         """The track's detection with its keypoints smoothed (``smoothing``); the shaft's entry point
@@ -559,6 +646,25 @@ class Tracker:
                 out.keypoints = out.keypoints.copy()
                 out.keypoints[list(self.model.keypoint_names).index("shaft_begin")] = out.shaft_begin
         return out
+
+
+def _inside(xy, quad) -> bool:
+    """Whether the point lies inside the convex quadrilateral (None: no)."""
+    if quad is None:
+        return False
+    return cv2.pointPolygonTest(np.asarray(quad, np.float32), (float(xy[0]), float(xy[1])), False) >= 0
+
+
+def _moved(det: ToolDetection, shift) -> ToolDetection:
+    """The detection moved by ``shift`` pixels (a hidden tool reported at its predicted place)."""
+    out = copy.copy(det)
+    out.keypoints = det.keypoints + shift
+    out.box = det.box + shift
+    out.skeleton = [q + shift for q in det.skeleton]
+    out.head_box = None if det.head_box is None else det.head_box + shift
+    if det.shaft_end is not None:
+        out.shaft_end = det.shaft_end + shift
+    return out
 
 
 def window_pyramid(model, image, windows):
