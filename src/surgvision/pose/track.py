@@ -26,7 +26,6 @@ import copy
 import time
 from dataclasses import asdict, dataclass, field, fields
 
-import cv2
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
@@ -109,10 +108,6 @@ class TrackConfig:
         track starts one only while there is room, else it is the tool of a lost track of the same
         orientation (within ``gate_angle_deg``) that scored at most ``drop`` above it (that track
         keeps its id, its motion restarts). False: every unmatched detection starts a track.
-    report_hidden : int
-        A lost track whose prediction lies inside the end-effector window of a tool reported in
-        this frame (hidden behind it: a crossing) is reported at its prediction for this many
-        frames (0: never).
     nms : {"tool", "box"}
         The detector's NMS (:func:`surgvision.pose.detect.detect`'s ``nms``): ``"tool"`` keeps two
         tools whose boxes overlap while their end-effector windows do not (crossing shafts).
@@ -141,7 +136,6 @@ class TrackConfig:
     nms: str = "tool"
     spare_gate: float | None = 9.21
     reassign: bool = True
-    report_hidden: int = 0
 
     def __post_init__(self):
         self.validate()
@@ -160,7 +154,7 @@ class TrackConfig:
             v = getattr(self, k)
             if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 1:
                 raise InputError(f"must be an integer >= 1, got {v!r}", field=k)
-        for k in ("level_range", "max_missed", "report_hidden"):
+        for k in ("level_range", "max_missed"):
             v = getattr(self, k)
             if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 0:
                 raise InputError(f"must be an integer >= 0, got {v!r}", field=k)
@@ -603,12 +597,7 @@ class Tracker:
             live.append(t)
         self.tracks = live
         active = sorted((t for t in live if t.missed == 0), key=lambda t: -t.score)[:cfg.max_tracks]
-        out = [TrackedTool(t.id, self._smoothed(t), t.detection) for t in active]
-        for t in sorted((t for t in live if 0 < t.missed <= cfg.report_hidden), key=lambda t: -t.score):
-            if len(out) < cfg.max_tracks and any(_inside(t.predicted, o.raw.head_box) for o in out):
-                moved = _moved(t.detection, t.predicted - _centre(t.detection, self.ci))
-                out.append(TrackedTool(t.id, moved, moved))
-        return out
+        return [TrackedTool(t.id, self._smoothed(t), t.detection) for t in active]
 
     def _smoothed(self, t: Track) -> ToolDetection:
         """The track's detection with its keypoints smoothed (``smoothing``); the shaft's entry point
@@ -646,25 +635,6 @@ class Tracker:
                 out.keypoints = out.keypoints.copy()
                 out.keypoints[list(self.model.keypoint_names).index("shaft_begin")] = out.shaft_begin
         return out
-
-
-def _inside(xy, quad) -> bool:
-    """Whether the point lies inside the convex quadrilateral (None: no)."""
-    if quad is None:
-        return False
-    return cv2.pointPolygonTest(np.asarray(quad, np.float32), (float(xy[0]), float(xy[1])), False) >= 0
-
-
-def _moved(det: ToolDetection, shift) -> ToolDetection:
-    """The detection moved by ``shift`` pixels (a hidden tool reported at its predicted place)."""
-    out = copy.copy(det)
-    out.keypoints = det.keypoints + shift
-    out.box = det.box + shift
-    out.skeleton = [q + shift for q in det.skeleton]
-    out.head_box = None if det.head_box is None else det.head_box + shift
-    if det.shaft_end is not None:
-        out.shaft_end = det.shaft_end + shift
-    return out
 
 
 def window_pyramid(model, image, windows):
