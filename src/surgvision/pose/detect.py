@@ -116,6 +116,25 @@ def _fov_cells(level_shape, pad, win, fov_mask=None, pyr=None, level=0):
     return m
 
 
+_STRIPES: dict = {}  # (level shape, pad, window, width) -> stripe, without a field-of-view mask
+
+
+def _stripe(level_shape, pad, win, width, fov_mask, pyr, level):
+    """The border stripe of one level's shaft table (:func:`surgvision.pose.pooling.border_stripe`
+    of :func:`_fov_cells`); without a mask it depends on the sizes only and is made once."""
+    key = (tuple(level_shape), pad, win, width)
+    if fov_mask is None and key in _STRIPES:
+        return _STRIPES[key]
+    mask = _fov_cells(level_shape, pad, win, fov_mask, pyr, level)
+    stripe = border_stripe(mask.shape, width, fov=mask)
+    if fov_mask is None:
+        if len(_STRIPES) > 256:
+            _STRIPES.clear()
+        stripe.setflags(write=False)  # shared between searches
+        _STRIPES[key] = stripe
+    return stripe
+
+
 _CONTROLLER = None
 _LIMITED = threading.local()  # how deep this thread is inside one_blas_thread()
 
@@ -165,6 +184,9 @@ class Window:
     levels: tuple
     shaft_types: np.ndarray | None = None
     direction: tuple | None = None
+    # search_region's answers per (model, image size, level): the tracker's feature crop and each
+    # level's search ask for the same ones (a window is not changed after it is made)
+    _regions: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
 
 def detect(model, image, threshold: float = -np.inf, overlap: float = 0.1, mode: str = "full",
@@ -318,13 +340,34 @@ class _Context:
         if fov_mask is not None and np.any(fov_mask):
             ys, xs = np.nonzero(fov_mask)
             self.box = (float(xs.min()), float(ys.min()), float(xs.max()), float(ys.max()))
-        self.ee_t = [e.template for e in model.end_effectors]
-        self.sh_t = [s.template for s in model.shafts]
-        self.one_size = len({t.shape for t in self.ee_t}) == 1
-        self.ee_stack = check_templates(np.stack(self.ee_t)) if self.one_size else None
-        self.angles = np.array([s.angle for s in model.shafts])
-        self.anchors = [e.anchors for e in model.end_effectors]
-        self.links = links_table(self.anchors, model.bias) if mode == "full" else None
+        parts = _model_parts(model)
+        self.ee_t, self.sh_t, self.one_size, self.ee_stack, self.angles, self.anchors = parts[:6]
+        self.links = parts[6] if mode == "full" else None
+
+
+_PARTS: dict = {}  # id(model) -> (model, parts): a tracker runs a few small searches per frame
+
+
+def _model_parts(model):
+    """What :class:`_Context` takes from the model alone (templates, stacked end-effector templates,
+    shaft angles, anchors, the DP's link table), made once per model: a window search is too small
+    to rebuild them each time (a model is not changed after it is made; training makes a new one
+    per round)."""
+    hit = _PARTS.get(id(model))
+    if hit is not None and hit[0] is model:
+        return hit[1]
+    ee_t = [e.template for e in model.end_effectors]
+    sh_t = [s.template for s in model.shafts]
+    one_size = len({t.shape for t in ee_t}) == 1
+    ee_stack = check_templates(np.stack(ee_t)) if one_size else None
+    angles = np.array([s.angle for s in model.shafts])
+    anchors = [e.anchors for e in model.end_effectors]
+    links = links_table(anchors, model.bias)
+    res = (ee_t, sh_t, one_size, ee_stack, angles, anchors, links)
+    if len(_PARTS) > 16:
+        _PARTS.clear()
+    _PARTS[id(model)] = (model, res)
+    return res
 
 
 def _ee_region(model, px, box, shape):
@@ -332,18 +375,35 @@ def _ee_region(model, px, box, shape):
     the response grid ``shape``) whose component's centre keypoint can fall inside the pixel box, on
     a level of ``px`` pixels per cell."""
     oy, ox = 1 - model.pad[0], 1 - model.pad[1]
+    lo_x, hi_x, lo_y, hi_y = _centre_offsets(model)
+    x0, y0, x1, y1 = box
+    ry0 = int(np.floor(y0 / px - oy - hi_y))
+    ry1 = int(np.ceil(y1 / px - oy - lo_y)) + 1
+    rx0 = int(np.floor(x0 / px - ox - hi_x))
+    rx1 = int(np.ceil(x1 / px - ox - lo_x)) + 1
+    return max(ry0, 0), min(ry1, shape[0]), max(rx0, 0), min(rx1, shape[1])
+
+
+_OFFSETS: dict = {}  # id(model) -> (model, offsets): a tracker asks for them a few dozen times a frame
+
+
+def _centre_offsets(model):
+    """``(min x, max x, min y, max y)`` over the end-effector components of the centre keypoint, in
+    cells from the window's corner (a component without one: its window's centre)."""
+    hit = _OFFSETS.get(id(model))
+    if hit is not None and hit[0] is model:
+        return hit[1]
     ci = _CENTRE[tuple(model.keypoint_names)]
     off = []
     for e in model.end_effectors:
         c = e.keypoints[ci] if ci is not None else np.array([np.nan, np.nan])
         off.append(c if np.all(np.isfinite(c)) else np.array(e.template.shape[1::-1], float) / 2)
-    off = np.array(off)  # (n_E, 2) centre keypoint (x, y) in cells from the window's corner
-    x0, y0, x1, y1 = box
-    ry0 = int(np.floor(y0 / px - oy - off[:, 1].max()))
-    ry1 = int(np.ceil(y1 / px - oy - off[:, 1].min())) + 1
-    rx0 = int(np.floor(x0 / px - ox - off[:, 0].max()))
-    rx1 = int(np.ceil(x1 / px - ox - off[:, 0].min())) + 1
-    return max(ry0, 0), min(ry1, shape[0]), max(rx0, 0), min(rx1, shape[1])
+    off = np.array(off)  # (n_E, 2) centre keypoint (x, y)
+    res = (float(off[:, 0].min()), float(off[:, 0].max()), float(off[:, 1].min()), float(off[:, 1].max()))
+    if len(_OFFSETS) > 16:
+        _OFFSETS.clear()
+    _OFFSETS[id(model)] = (model, res)
+    return res
 
 
 def _level_scale(model, level: int) -> float:
@@ -398,6 +458,17 @@ def search_region(model, image_shape, window: Window, level: int):
     (int, int, int, int) or None
         None where the window holds no end-effector position on this level.
     """
+    key = (id(model), tuple(image_shape[:2]), int(level))
+    memo = window._regions
+    if key in memo and memo[key][0] is model:
+        return memo[key][1]
+    region = _search_region(model, image_shape, window, level)
+    memo[key] = (model, region)
+    return region
+
+
+def _search_region(model, image_shape, window: Window, level: int):
+    """:func:`search_region`, not memoised."""
     F = level_shape(model, image_shape, level)
     ee_h = max(e.template.shape[0] for e in model.end_effectors)
     ee_w = max(e.template.shape[1] for e in model.end_effectors)
@@ -480,8 +551,8 @@ def _level_candidates(ctx, lev, threshold, max_per_level, window, t) -> list:
         tables = np.stack([r[:hs, :ws] for r in S])
         win = ctx.sh_t[0].shape[:2]
         t0 = time.perf_counter()
-        mask = _fov_cells(F.shape[:2], model.pad, win, ctx.fov_mask, pyr, lev)
-        stripe = border_stripe(mask.shape, int(model.stripe.get("width", 1)), fov=mask)
+        stripe = _stripe(F.shape[:2], tuple(model.pad), tuple(win), int(model.stripe.get("width", 1)), ctx.fov_mask,
+                         pyr, lev)
         ma = pool.get("max_angle_deg")
         entries = None
         if region is not None:  # only the entry points whose shafts can reach the window
