@@ -16,6 +16,8 @@ Cases:
 * ``synthetic_crossing_per_frame`` / ``synthetic_crossing_tracked``: a model learned on a synthetic
   two-tool video (``pose simulate``) tracks a held-out video whose two tools cross
   (``--crossing``); identity switches are counted (CLEAR MOT, :func:`surgvision.pose.evaluate.identity_switches`).
+  ``--crossing-seeds`` adds held-out videos of other seeds (``synthetic_crossing_seedS``);
+  ``--synthetic`` runs only these cases.
 
 The tracker's settings are :class:`surgvision.pose.track.TrackConfig`'s defaults, chosen on the LAPA
 training frames (``docs/design/pose-learning.md``); the test frames are a test, not a tuning target.
