@@ -92,6 +92,11 @@ def test_align_patches_finds_a_point_under_a_homography_that_is_off_by_a_shift()
     mask[:, :160] = False
     xy2, ok2 = align_patches(ref, img, H_off, pts, truth + 1.0, mask=mask)
     assert not ok2[truth[:, 0] < 140].any() and np.allclose(xy2[~ok2], truth[~ok2] + 1.0)
+    # and one whose template would sample invalid pixels of the reference view
+    ref_mask = np.ones(ref.shape, bool)
+    ref_mask[:120] = False
+    _, ok3 = align_patches(ref, img, H_off, pts, truth + 1.0, ref_mask=ref_mask)
+    assert not ok3[pts[:, 1] < 100].any() and ok3[pts[:, 1] > 140].all()
 
 
 def _poses(rotations_deg, translations=None):

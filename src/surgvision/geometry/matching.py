@@ -222,7 +222,7 @@ def build_tracks(n_features: list, matches: dict, min_views: int = 2) -> list:
 
 def align_patches(ref: np.ndarray, img: np.ndarray, H: np.ndarray, ref_xy: np.ndarray, guess_xy: np.ndarray,
                   half: int = 15, mask: np.ndarray | None = None, max_shift_px: float = 2.0,
-                  min_ecc: float = 0.8) -> tuple[np.ndarray, np.ndarray]:
+                  min_ecc: float = 0.8, ref_mask: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Where points of ``ref`` appear in ``img``, by aligning each one's neighbourhood under ``H``.
 
     A keypoint detector locates the same physical point differently in different views: SIFT
@@ -247,12 +247,14 @@ def align_patches(ref: np.ndarray, img: np.ndarray, H: np.ndarray, ref_xy: np.nd
     half : int
         Patch half-size in pixels.
     mask : (H, W) bool ndarray, optional
-        Valid pixels of ``img`` (and of ``ref`` warped into it); patches that touch invalid ones
-        are not aligned.
+        Valid pixels of ``img``; a patch that touches invalid ones is not aligned (the edge of a
+        hole in the depth is not on the table).
     max_shift_px : float
         An alignment further than this from ``H``'s prediction is refused.
     min_ecc : float
         Lowest correlation accepted.
+    ref_mask : (H, W) bool ndarray, optional
+        Valid pixels of ``ref``: a template that samples invalid ones is not used either.
 
     Returns
     -------
@@ -274,6 +276,7 @@ def align_patches(ref: np.ndarray, img: np.ndarray, H: np.ndarray, ref_xy: np.nd
     big = half + int(np.ceil(max_shift_px)) + 2
     hgt, wid = img.shape
     img_f = img.astype(np.float32)
+    ref_mask_u8 = None if ref_mask is None else np.asarray(ref_mask, bool).astype(np.uint8)
     for i in range(len(out)):
         p = pred[i]
         if not np.all(np.isfinite(p)) or np.linalg.norm(p - out[i]) > 4 * max_shift_px:
@@ -287,8 +290,11 @@ def align_patches(ref: np.ndarray, img: np.ndarray, H: np.ndarray, ref_xy: np.nd
         X, Y = gx + np.float32(c[0]), gy + np.float32(c[1])
         q = np.stack([X, Y, np.ones_like(X)], -1) @ Hinv.T.astype(np.float32)
         mx, my = q[..., 0] / q[..., 2], q[..., 1] / q[..., 2]
-        tmpl = cv2.remap(ref, mx.astype(np.float32), my.astype(np.float32), cv2.INTER_LINEAR,
-                         borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
+        mx, my = mx.astype(np.float32), my.astype(np.float32)
+        if ref_mask is not None and not cv2.remap(ref_mask_u8, mx, my, cv2.INTER_NEAREST,
+                                                  borderMode=cv2.BORDER_CONSTANT, borderValue=0).all():
+            continue
+        tmpl = cv2.remap(ref, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
         if tmpl.std() < 2.0:  # flat: nothing to align on
             continue
         win = img_f[c[1] - big:c[1] + big + 1, c[0] - big:c[0] + big + 1]

@@ -388,7 +388,8 @@ def _refine_observations(images, masks, model: _Model, g, ti, vi, xy):
         rows = np.flatnonzero(todo & (vi == b) & (vi[ref_row] == a))
         H = plane_homography(K, T[a], T[b], plane)
         out[rows], ok = align_patches(images[a], images[b], H, xy[ref_row[rows]], xy[rows],
-                                      mask=None if masks is None else masks[b])
+                                      mask=None if masks is None else masks[b],
+                                      ref_mask=None if masks is None else masks[a])
         n_ok += int(ok.sum())
     return out, n_ok
 
