@@ -291,6 +291,8 @@ def align_patches(ref: np.ndarray, img: np.ndarray, H: np.ndarray, ref_xy: np.nd
         q = np.stack([X, Y, np.ones_like(X)], -1) @ Hinv.T.astype(np.float32)
         mx, my = q[..., 0] / q[..., 2], q[..., 1] / q[..., 2]
         mx, my = mx.astype(np.float32), my.astype(np.float32)
+        if mx.min() < 0 or my.min() < 0 or mx.max() > ref.shape[1] - 1 or my.max() > ref.shape[0] - 1:
+            continue  # the patch would leave the reference view
         if ref_mask is not None and not cv2.remap(ref_mask_u8, mx, my, cv2.INTER_NEAREST,
                                                   borderMode=cv2.BORDER_CONSTANT, borderValue=0).all():
             continue
