@@ -17,8 +17,8 @@ of a few simulated captures are replayed into as many sessions as the count need
   runs from the moment it was due, not from when it was sent, so a late answer also delays (and
   is charged to) the views queued behind it (no coordinated omission); the rate is the views
   acknowledged per second of the run. The closed-loop cases above measure something else: one
-  robot waiting for each answer before the next view cannot exceed 1 / latency (with an fsync
-  per commit, about 100 views/s on this disk), and four that never pause measure saturation,
+  robot waiting for each answer before the next view cannot exceed 1 / latency (an fsync per
+  commit included), and four that never pause measure saturation,
   where latency is queueing by construction (Little's law: 4 clients at 200 views/s wait 20 ms
   on average).
 
@@ -135,7 +135,7 @@ def _paced_robot(url, token, folders, n_views, rate, phase, start, queue):
         c.healthz()
         start.wait(TIME_LIMIT_S)
         t0 = time.monotonic() + phase
-        k, due = 0, t0
+        k = 0
         while len(lat) < n_views and time.monotonic() < t0 + TIME_LIMIT_S:
             sid = c.create_session(sessions[k % len(sessions)])  # between views, as a robot starts a table
             for b in bodies[k % len(bodies)]:
