@@ -65,6 +65,26 @@ def test_instance_mask_drops_the_halo_that_the_component_keeps():
     assert (component & bar).sum() / (component | bar).sum() < 0.5
 
 
+
+def test_the_table_edge_in_an_empty_table_photo_does_not_raise_the_threshold():
+    """The threshold describes the cloth: the same cloth with the table's edge along the top of the
+    frame (4 % of the pixels, far from the cloth colour) or a tool half in view must give the same
+    threshold. Taken over all pixels, the 99.9th percentile would be the edge's distance."""
+    rng = np.random.default_rng(3)
+    cloth = np.clip(rng.normal(128, 6, (240, 320, 3)), 0, 255).astype(np.uint8)
+    cloth = cv2.GaussianBlur(cloth, (0, 0), 1.5)
+    edge = cloth.copy()
+    edge[:10] = (230, 140, 90)  # the orange table top beyond the cloth
+    tool = cloth.copy()
+    tool[100:110, 280:] = 220  # a shaft entering from the right
+    speck = cloth.copy()
+    speck[50:52, 60:62] = 230  # a speck of the cloth itself stays in
+    clean = classical.fit_threshold([cloth], floor=3.0)
+    assert classical.fit_threshold([edge], floor=3.0) == pytest.approx(clean, rel=0.05)
+    assert classical.fit_threshold([tool], floor=3.0) == pytest.approx(clean, rel=0.05)
+    assert np.percentile(classical.cloth_distance(edge), 99.9) > 3 * clean  # what the old rule took
+    assert not classical.non_cloth(classical.cloth_distance(speck) > 3 * clean).any()
+
 def test_unique_scores_by_hand():
     """Both instances prefer class 1. Jointly, (0->2, 1->1) has log .4 + log .7 = -1.27 against
     log .6 + log .1 = -2.81 for (0->1, 1->2): instance 0 is demoted on class 1."""

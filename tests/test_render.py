@@ -10,10 +10,20 @@ from surgvision.geometry.viewpoints import PoseSampler
 from surgvision.sim.cutouts import (
     Cutout,
     CutoutSet,
+    crop_cutout,
     fill_depth_holes,
     procedural_cutouts,
+    whole_photos,
 )
-from surgvision.sim.render import _paste, compose_table, plane_homography, register_photo, render_geometry, view_scene
+from surgvision.sim.render import (
+    _paste,
+    compose_table,
+    halo_alpha,
+    plane_homography,
+    register_photo,
+    render_geometry,
+    view_scene,
+)
 from surgvision.sim.scene import Rig
 
 HOME = matrix_from_xyzabc(PoseSampler().home)
@@ -98,6 +108,61 @@ def test_instruments_do_not_overlap_and_stay_in_the_home_view():
     assert set(np.unique(lab)) == set(range(19))  # all 18 seen in the home view
 
 
+def test_the_a0_geometry_keeps_its_gaps_and_shows_every_instrument_in_the_home_view():
+    """Gaps drawn from 15-40 mm: no two outlines closer than 15 mm, and not all at the same gap;
+    the A0 rig's home view, 640 mm above the table (its self-calibration), sees all 18."""
+    import shapely
+
+    rig = Rig.a0()
+    scene = compose_table(procedural_cutouts(), rig, HOME, np.random.default_rng(5), gap_mm=(15.0, 40.0))
+    polys = [shapely.Polygon(o) for o in scene.outlines]
+    nearest = [min(p.distance(q) for q in polys if q is not p) for p in polys]
+    assert min(nearest) > 14.9 and max(nearest) - min(nearest) > 5.0
+    _, lab = render_geometry(scene, rig, HOME)
+    assert set(np.unique(lab)) == set(range(19))
+    cam = rig.cam2base(HOME)
+    n = np.asarray(rig.plane.normal)
+    assert n @ cam[:3, 3] - rig.plane.offset == pytest.approx(640.0, abs=2.0)
+
+
+def test_photos_cut_by_their_frame_are_not_laid_on_the_table():
+    """A photo whose mask reaches its frame shows part of an instrument: the renderer takes the
+    whole ones, or all where there is none."""
+    img = np.zeros((40, 60, 3), np.uint8)
+    inside, edge = np.zeros((40, 60), bool), np.zeros((40, 60), bool)
+    inside[10:30, 10:50] = True
+    edge[10:30, 0:40] = True
+    whole, cut = crop_cutout(img, inside, 1, 1.0), crop_cutout(img, edge, 1, 1.0)
+    assert whole.whole and not cut.whole
+    assert whole_photos([cut, whole]) == [whole]
+    assert whole_photos([cut]) == [cut]
+
+
+def test_a_halo_brings_the_photos_surroundings_but_not_into_the_labels():
+    """Pasted with a halo, the instrument's labels are those of its mask alone, the pixels just
+    outside it come from the photo (its shadow), and the cloth farther away is untouched."""
+    mask = np.zeros((60, 80), bool)
+    mask[25:35, 15:65] = True
+    w = halo_alpha(mask, 4.0)
+    assert (w[mask] == 1).all() and w[:5].max() == 0 and w[:15].max() < 0.01
+    assert 0.2 < w[23, 40] < 1.0 and w[36, 40] > w[38, 40] > w[40, 40]  # falls off with distance
+    photo = np.full((60, 80, 3), 200, np.uint8)
+    photo[20:40, 10:70] = 60  # a dark shadow round the instrument
+    photo[mask] = 250
+    cut = Cutout(photo, mask, 1, 1.0, halo_px=4.0)
+    bare = Cutout(photo, mask, 1, 1.0)
+    out = {}
+    for name, c in (("halo", cut), ("bare", bare)):
+        tex, lab = np.full((100, 120, 3), 128, np.uint8), np.zeros((100, 120), np.uint8)
+        _paste(tex, lab, c, 1, (60.0, 50.0), 0.0, 0.0, 100.0, 1.0)
+        out[name] = tex, lab
+    assert np.array_equal(out["halo"][1], out["bare"][1])
+    ys, xs = np.nonzero(out["bare"][1])
+    above = (ys.min() - 2, int(xs.mean()))
+    assert out["halo"][0][above][0] < 110 < out["bare"][0][above][0] + 1  # the shadow came along
+    assert (out["halo"][0][:5] == 128).all()
+
+
 def test_cloth_depth_holes_are_filled_from_their_surroundings():
     """A smooth cloth with a row of black dots along its top edge, as in the published empty
     tables: the dots take the cloth's colour, every other pixel stays as it was."""
@@ -142,13 +207,16 @@ def test_render_capture_files_ground_truth_and_resume(tmp_path):
     assert len(home) == 5
     sim = json.loads((paths[0] / "sim.json").read_text())
     assert len(sim["instruments"]) == 5
-    # the depth is the table plane: lifting the home view's cloth pixels lands on z = 350 mm
+    # the depth is the table plane: lifting the home view's cloth pixels lands on the A0 rig's
+    # table (the default geometry), 640 mm from the home view's camera
     cloud = cap.load_cloud(cap.home)
     from surgvision.geometry.poses import transform_points
 
+    plane = Rig.a0().plane
     P = transform_points(cap.home.ee2base @ cap.cam2ee, cloud.reshape(-1, 3))
     P = P[np.isfinite(P).all(1)]
-    assert np.median(P[:, 2]) == pytest.approx(350.0, abs=0.5)
+    assert np.median(P @ np.asarray(plane.normal) - plane.offset) == pytest.approx(0.0, abs=0.5)
+    assert np.median(cloud.reshape(-1, 3)[:, 2][np.isfinite(cloud.reshape(-1, 3)[:, 2])]) == pytest.approx(640, abs=20)
     for a in home:
         assert gt.annToMask(a).sum() == a["area"]
     # resume: a finished capture is kept, an unfinished one redone identically
@@ -176,7 +244,8 @@ def test_pixels_to_map_with_a_detector_trained_on_rendered_singles(tmp_path):
                    full.cloths, full.cloth_px_per_mm)
     write_rendered_singles(tmp_path / "singles", cs, views=4, backgrounds=2, seed=0)
     assert main(["table", "train", "--data", str(tmp_path / "singles"), "--out", str(tmp_path / "m")]) == 0
-    render_dataset(tmp_path / "caps", 1, 4, seed=2, singles=cs, show_progress=False)
+    # the compact geometry: the rendered singles were shot with its rig, at its scale
+    render_dataset(tmp_path / "caps", 1, 4, seed=2, singles=cs, show_progress=False, geometry="compact")
     assert main(["table", "detect", str(tmp_path / "caps"), "--model", str(tmp_path / "m")]) == 0
     cap = tmp_path / "caps" / "arr_00"
     preds = json.loads((cap / "predictions.json").read_text())

@@ -166,15 +166,16 @@ def cmd_simulate(args) -> int:
         with executor(args) as ex:
             paths = render_dataset(Path(args.out), args.arrangements, args.views, args.seed, args.singles,
                                    args.instruments, executor=ex, photos=photos, backgrounds=bgs,
-                                   photo_per_view=not args.same_photo)
+                                   photo_per_view=not args.same_photo, geometry=args.geometry or "a0")
         src = f"cut-outs of {args.singles}" if args.singles else "procedural instruments"
+        src += f", {args.geometry or 'a0'} geometry"
         if not args.same_photo:
             src += ", each view an instrument's photo at random"
         print(f"rendered {len(paths)} captures ({args.views} views, {src}) into {args.out}; "
               f"next: 'surgvision table detect {args.out} --model M'")
         return 0
-    if args.singles or args.instruments or args.photos or args.backgrounds or args.same_photo:
-        raise InputError("--singles, --instruments, --photos, --backgrounds and --same-photo need --render",
+    if args.singles or args.instruments or args.photos or args.backgrounds or args.same_photo or args.geometry:
+        raise InputError("--singles, --instruments, --photos, --backgrounds, --same-photo and --geometry need --render",
                          field="--render")
     from surgvision.sim.detector import get_profile
     from surgvision.sim.table_capture import simulate_dataset
@@ -399,6 +400,10 @@ def register(sub) -> None:
     si.add_argument("--same-photo", action="store_true",
                     help="with --render: every view shows an instrument from the same photo (default: each view "
                          "from one of its photos at random, registered onto the same footprint)")
+    si.add_argument("--geometry", choices=["a0", "compact"],
+                    help="with --render: the table's layout and rig; a0 (default): the A0 capture's self-calibrated "
+                         "rig, 15-40 mm gaps, the photos at their real scale; compact: the earlier twin, all "
+                         "instruments 4 mm apart at the validation images' pixel scale")
     si.add_argument("--boards", choices=["chessboard", "charuco"],
                     help="instead: rendered calibration-board views with their poses (for 'table calibrate')")
     add_batch_args(si)

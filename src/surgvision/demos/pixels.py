@@ -21,7 +21,7 @@ def pixels_demo(out, arrangements: int = 3, say=print) -> dict:
     det = train_detector(singles, out=out / "detector", show_progress=False)
     say(f"  {det.stats['views']} photos, {det.stats['seconds']} s")
     say(f"rendering {arrangements} tables x 15 views (RGB, depth, ground truth) ...")
-    render_dataset(out / "captures", arrangements, 15, seed=0, show_progress=False)
+    render_dataset(out / "captures", arrangements, 15, seed=0, show_progress=False, geometry="compact")
     say("detecting instruments in every view ...")
     rows = detect_dataset(out / "captures", out / "detector", show_progress=False)
     ms = sorted(r["median_ms_per_view"] for r in rows if "median_ms_per_view" in r)

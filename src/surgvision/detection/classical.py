@@ -111,18 +111,26 @@ def cloth_distance(image, kernel: int = MEDIAN_KERNEL) -> np.ndarray:
     return np.sqrt((d * d).sum(axis=-1))
 
 
-def fit_threshold(backgrounds, quantile: float = 99.9, floor: float = 12.0) -> float:
+def fit_threshold(backgrounds, quantile: float = 99.9, floor: float = 12.0, min_area: int = 150) -> float:
     """Foreground threshold of the cloth model (step 1) from the empty tables.
+
+    The threshold is what the cloth's own folds and texture reach: an "empty" table photo that also
+    shows the table's edge or an object at its frame (a fifth of the published ones do) must not
+    raise it, or every instrument of the detector's views loses its thinner parts (on the published
+    empty tables 52-65 the percentile rose from below 10 to 21.9 and mask AP50 on the validation
+    images fell by half). So pixels of :func:`non_cloth` regions, and a margin round them, are left
+    out of the percentile.
 
     Parameters
     ----------
     backgrounds : sequence of (H, W, 3) uint8 ndarray
         RGB images of empty tables.
     quantile : float
-        Percentile (0-100) of :func:`cloth_distance` over each image's non-black pixels: the distances
-        that the cloth's folds and texture reach.
+        Percentile (0-100) of :func:`cloth_distance` over each image's cloth pixels.
     floor : float
-        Smallest threshold returned.
+        Smallest threshold returned; also the distance beyond which a region can be :func:`non_cloth`.
+    min_area : int
+        Smallest region, in pixels, that is an object rather than the cloth's texture.
 
     Returns
     -------
@@ -134,10 +142,44 @@ def fit_threshold(backgrounds, quantile: float = 99.9, floor: float = 12.0) -> f
     InputError
         No background images.
     """
-    vals = [np.percentile(cloth_distance(im)[~is_black(im)], quantile) for im in backgrounds]
+    vals = []
+    for im in backgrounds:
+        d = cloth_distance(im)
+        valid = ~is_black(im)
+        cloth = valid & ~non_cloth(d > floor, min_area)
+        vals.append(np.percentile(d[cloth if cloth.any() else valid], quantile))
     if not vals:
         raise InputError("no background images", field="backgrounds")
     return float(max(floor, np.median(vals)))
+
+
+def non_cloth(away, min_area: int = 150, margin: int = 15) -> np.ndarray:
+    """Regions of an empty-table image that are not cloth: components of ``away`` (pixels far from
+    the cloth colour) of at least ``min_area`` pixels or touching the image frame (the table's edge,
+    an object half in view), grown by ``margin`` pixels to take their blurred rim too.
+
+    Parameters
+    ----------
+    away : (H, W) bool ndarray
+        Pixels whose :func:`cloth_distance` exceeds the smallest foreground threshold.
+    min_area : int
+        Smallest component that is an object rather than a speck of the cloth.
+    margin : int
+        Pixels added round each such component.
+
+    Returns
+    -------
+    (H, W) bool ndarray
+    """
+    n, lab, st, _ = cv2.connectedComponentsWithStats(away.astype(np.uint8), connectivity=8)
+    h, w = away.shape
+    x, y, bw, bh, area = (st[:, i] for i in range(5))
+    big = (area >= min_area) | (x == 0) | (y == 0) | (x + bw == w) | (y + bh == h)
+    big[0] = False  # the label of everything not away
+    if not big[1:].any():
+        return np.zeros_like(away, dtype=bool)
+    k = 2 * margin + 1
+    return cv2.dilate(big[lab].astype(np.uint8), np.ones((k, k), np.uint8)) > 0
 
 
 def foreground(image, threshold: float, distance=None) -> np.ndarray:
@@ -547,7 +589,7 @@ class ClassicalDetector:
         """
         t0 = time.perf_counter()
         bg_images = [read_rgb(p) for p in backgrounds]
-        self.threshold = fit_threshold(bg_images)
+        self.threshold = fit_threshold(bg_images, min_area=self.min_area)
         K = self.border_members
         store = _FeatureCache(cache, self.threshold, self.min_area, seed, K) if cache is not None else None
         X, y, border, member = [], [], [], []

@@ -29,6 +29,13 @@ from surgvision.io.images import BLACK, is_black, read_mask, read_rgb
 from surgvision.sim.scene import CLASSES, INSTRUMENTS
 
 SINGLES_PX_PER_MM = 1.0
+# A photo's instrument is pasted with this many pixels of its surroundings, feathered: its shadow
+# and the blurred rim that real views show round an instrument and that the detector's foreground
+# (and its training photos) include. Pasted by the mask alone, the held-out photos' instruments in
+# rendered home views of the A0 geometry were named right 51 % of the time, with 4 px 69 % and
+# with 8 px 68 % (10 layouts, 180 instruments), against 73 % on the real validation images at the
+# same pixel scale (docs/benchmarks.md, "Held-out photos").
+SINGLES_HALO_PX = 4.0
 PROCEDURAL_PX_PER_MM = 2.0
 
 # classes of scene.INSTRUMENTS drawn with a dark resin handle
@@ -44,6 +51,8 @@ class Cutout:
     class_id: int  # 1-based, as in COCO
     px_per_mm: float
     source: str = ""
+    whole: bool = True  # False: the instrument was cut by the photo's frame
+    halo_px: float = 0.0  # how far round the mask the photo's own surroundings are pasted too
 
     def outline_mm(self) -> np.ndarray:
         """Outer contour of the mask's largest part (simplified to 1.5 px), centred on the crop
@@ -69,16 +78,32 @@ class CutoutSet:
     notes: dict = field(default_factory=dict)
 
 
-def crop_cutout(image, mask, class_id: int, px_per_mm: float, source: str = "", pad: int = 2) -> Cutout:
-    """The bounding box of ``mask`` (plus ``pad`` pixels) cut out of ``image``."""
+def crop_cutout(image, mask, class_id: int, px_per_mm: float, source: str = "", pad: int = 2,
+                edge: int = 2, halo_px: float = 0.0) -> Cutout:
+    """The bounding box of ``mask`` (plus ``pad`` pixels, at least enough for ``halo_px``) cut out
+    of ``image``; not ``whole`` when the mask comes within ``edge`` pixels of the photo's frame (the
+    instrument is cut by it)."""
+    pad = max(pad, int(np.ceil(2 * halo_px)) + 2)
     m = np.asarray(mask, bool)
     if not m.any():
         raise InputError("empty mask", source=source or None)
     ys, xs = np.nonzero(m)
+    H, W = m.shape
+    whole = bool(ys.min() >= edge and xs.min() >= edge and ys.max() < H - edge and xs.max() < W - edge)
     y0, y1 = max(ys.min() - pad, 0), min(ys.max() + pad + 1, m.shape[0])
     x0, x1 = max(xs.min() - pad, 0), min(xs.max() + pad + 1, m.shape[1])
     return Cutout(np.ascontiguousarray(image[y0:y1, x0:x1]), m[y0:y1, x0:x1].copy(), int(class_id),
-                  float(px_per_mm), source)
+                  float(px_per_mm), source, whole, float(halo_px))
+
+
+def whole_photos(cuts: list) -> list:
+    """The cut-outs of one instrument that show it whole, or all of them where none does.
+
+    A photo whose frame cuts the instrument pasted onto a table would lie there with a straight
+    edge no real instrument has (a quarter of the published singles photos are such), so the
+    renderer draws only whole ones."""
+    whole = [c for c in cuts if c.whole]
+    return whole or list(cuts)
 
 
 def singles_cutouts(folder, px_per_mm: float = SINGLES_PX_PER_MM, photos=None, backgrounds=None) -> CutoutSet:
@@ -93,7 +118,7 @@ def singles_cutouts(folder, px_per_mm: float = SINGLES_PX_PER_MM, photos=None, b
         m = read_mask(v.mask, im.shape).astype(bool)
         if not m.any():
             raise InputError("empty mask", source=v.mask)
-        cut[v.class_id - 1].append(crop_cutout(im, m, v.class_id, px_per_mm, str(v.image)))
+        cut[v.class_id - 1].append(crop_cutout(im, m, v.class_id, px_per_mm, str(v.image), halo_px=SINGLES_HALO_PX))
     cloths = [fill_depth_holes(read_rgb(p)) for p in backgrounds]
     return CutoutSet(names, cut, cloths, px_per_mm, str(folder),
                      {"photos": sorted(f"{v.image.parent.name}/{v.image.name}" for v in views),

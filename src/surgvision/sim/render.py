@@ -31,7 +31,7 @@ from shapely import affinity
 
 from surgvision.errors import InputError
 from surgvision.geometry.poses import invert
-from surgvision.sim.cutouts import CutoutSet
+from surgvision.sim.cutouts import CutoutSet, whole_photos
 from surgvision.sim.scene import Rig
 
 MARGIN_MM = 250.0
@@ -92,11 +92,12 @@ def _placement_region(rig: Rig, home_ee2base, margin_mm: float):
 
 
 def compose_table(cutset: CutoutSet, rig: Rig, home_ee2base, rng, class_ids=None, px_per_mm: float = 1.0,
-                  margin_mm: float = 20.0, gap_mm: float = 4.0, spread_deg: float = 25.0,
+                  margin_mm: float = 20.0, gap_mm=4.0, spread_deg: float = 25.0,
                   max_tries: int = 2000, layouts: int = 10) -> TableScene:
     """Lay one cut-out of each class in ``class_ids`` (default: every class) on a cloth, at random
-    positions inside the home view, ``gap_mm`` apart (outer contours), roughly parallel: a random
-    common direction, each turned by up to ``spread_deg`` from it and end for end at random.
+    positions inside the home view, ``gap_mm`` apart (outer contours; a ``(lo, hi)`` pair draws each
+    instrument's clearance from that range), roughly parallel: a random common direction, each
+    turned by up to ``spread_deg`` from it and end for end at random.
 
     Raises :class:`~surgvision.errors.InputError` when ``layouts`` random layouts all fail."""
     region = _placement_region(rig, home_ee2base, margin_mm)
@@ -110,7 +111,8 @@ def compose_table(cutset: CutoutSet, rig: Rig, home_ee2base, rng, class_ids=None
     labels = np.zeros(shape, np.uint8)
     ids = list(range(1, len(cutset.names) + 1)) if class_ids is None else [int(c) for c in class_ids]
     # big instruments first: they are the hard ones to fit
-    cuts = [cutset.cutouts[c - 1][int(rng.integers(len(cutset.cutouts[c - 1])))] for c in ids]
+    photos = [whole_photos(cutset.cutouts[c - 1]) for c in ids]
+    cuts = [ph[int(rng.integers(len(ph)))] for ph in photos]
     order = np.argsort([-c.mask.sum() / c.px_per_mm ** 2 for c in cuts], kind="stable")
     for _ in range(layouts):
         layout = _lay_out(cuts, order, region, rng, gap_mm, spread_deg, max_tries)
@@ -216,7 +218,7 @@ def view_scene(scene: TableScene, cutset: CutoutSet, rng) -> TableScene:
         raise InputError("the scene has no cloth texture to paste other photos on", field="scene")
     tex, labels = scene.cloth.copy(), np.zeros_like(scene.labels)
     for i, (k, outline) in enumerate(zip(scene.class_ids, scene.outlines)):
-        photos = cutset.cutouts[k - 1]
+        photos = whole_photos(cutset.cutouts[k - 1])
         cut, centre, angle, _ = register_photo(photos[int(rng.integers(len(photos)))], outline)
         _paste(tex, labels, cut, i + 1, centre, angle, scene.u0, scene.v1, scene.px_per_mm)
     return replace(scene, texture=tex, labels=labels)
@@ -226,6 +228,7 @@ def _lay_out(cuts, order, region, rng, gap_mm, spread_deg, max_tries):
     """Random sequential placement; ``[(outline polygon, centre, angle)]`` in ``order``, or None
     when one instrument finds no place."""
     placed, out = [], []  # buffered by the gap: one intersects() test per placed instrument
+    gaps = (gap_mm, gap_mm) if np.isscalar(gap_mm) else tuple(gap_mm)
     minx, miny, maxx, maxy = region.bounds
     # instruments on a tray lie roughly parallel (the authors' views): a common direction, +-spread
     theta = rng.uniform(-180.0, 180.0)
@@ -243,7 +246,7 @@ def _lay_out(cuts, order, region, rng, gap_mm, spread_deg, max_tries):
                 break
         else:
             return None
-        grown = poly.buffer(gap_mm)
+        grown = poly.buffer(float(rng.uniform(*gaps)) if gaps[1] > gaps[0] else float(gaps[0]))
         shapely.prepare(grown)
         placed.append(grown)
         out.append((poly, c, a))
@@ -262,6 +265,8 @@ def _paste(tex, labels, cut, label: int, centre_uv, angle_deg: float, u0: float,
     src = cut.rgb
     if k < 0.8:  # low-pass before shrinking
         src = cv2.GaussianBlur(src, (0, 0), 0.45 / k)
+    inside = cut.mask.astype(np.float32)
+    weight = halo_alpha(cut.mask, cut.halo_px) if cut.halo_px > 0 else inside
     H, W = labels.shape
     # warp into the bounding box of the pasted crop only (the same pixels as a full-texture warp)
     box = M @ np.array([[0, 0, 1], [w - 1, 0, 1], [0, h - 1, 1], [w - 1, h - 1, 1]], float).T
@@ -272,12 +277,23 @@ def _paste(tex, labels, cut, label: int, centre_uv, angle_deg: float, u0: float,
     M[:, 2] -= (x0, y0)
     size = (x1 - x0, y1 - y0)
     rgb = cv2.warpAffine(src, M, size, flags=cv2.INTER_LINEAR, borderValue=0)
-    alpha = cv2.warpAffine(cut.mask.astype(np.float32), M, size, flags=cv2.INTER_LINEAR, borderValue=0)
+    alpha = cv2.warpAffine(weight, M, size, flags=cv2.INTER_LINEAR, borderValue=0)
+    own = alpha if weight is inside else cv2.warpAffine(inside, M, size, flags=cv2.INTER_LINEAR, borderValue=0)
     t, lab = tex[y0:y1, x0:x1], labels[y0:y1, x0:x1]
     sel = alpha > 0
     a = alpha[sel][:, None]
     t[sel] = np.clip(rgb[sel] * a + t[sel] * (1 - a) + 0.5, 0, 255).astype(np.uint8)
-    lab[alpha >= 0.5] = label
+    lab[own >= 0.5] = label
+
+
+def halo_alpha(mask, halo_px: float) -> np.ndarray:
+    """Paste weights of a photo's instrument with ``halo_px`` pixels of its surroundings: 1 on the
+    mask, falling smoothly to 0 about ``halo_px`` beyond it (the mask grown by ``halo_px`` and
+    blurred by half that), so that its shadow and rim come along without a visible seam."""
+    k = 2 * int(np.ceil(halo_px)) + 1
+    grown = cv2.dilate(mask.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+    soft = cv2.GaussianBlur(grown.astype(np.float32), (0, 0), halo_px / 2)
+    return np.maximum(np.clip(soft, 0.0, 1.0), mask.astype(np.float32))
 
 
 def render_geometry(scene: TableScene, rig: Rig, ee2base) -> tuple[np.ndarray, np.ndarray]:

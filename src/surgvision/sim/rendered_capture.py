@@ -15,7 +15,9 @@ depth holes are left out of the colour image.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import cv2
 import numpy as np
@@ -28,7 +30,7 @@ from surgvision.io.atomic import atomic_path, ensure_dir, write_json
 from surgvision.io.coco import decode_mask, encode_mask
 from surgvision.io.geojson import ground_truth_geojson, write_geojson
 from surgvision.mapping.capture import Capture, View, capture_to_dict
-from surgvision.sim.cutouts import CutoutSet, procedural_cutouts, singles_cutouts
+from surgvision.sim.cutouts import SINGLES_PX_PER_MM, CutoutSet, procedural_cutouts, singles_cutouts
 from surgvision.sim.render import compose_table, photometric, render_geometry, view_scene
 from surgvision.sim.scene import Rig
 from surgvision.sim.table_capture import DEPTH_SCALE_MM, claim_dataset, depth_image, pixel_grid
@@ -36,12 +38,47 @@ from surgvision.sim.table_capture import DEPTH_SCALE_MM, claim_dataset, depth_im
 _CUTSETS: dict = {}
 
 
-def cutout_set(singles=None, photos=None, backgrounds=None) -> CutoutSet:
+@dataclass(frozen=True)
+class Geometry:
+    """How a rendered table is laid out and seen: the rig, the clearance between instruments and the
+    scale of the singles photos (pixels per mm of the instrument).
+
+    ``a0`` (the default) is the authors' A0 capture: its self-calibrated rig (:meth:`Rig.a0`), gaps of
+    15-40 mm as on their tray, and the photos at their real scale, 1.7 px/mm (each instrument's
+    median length in its photos over its length in the A0 location map, median over the 18:
+    1.69, quartiles 1.63-1.85). The home view then shows the set at A0's pixel scale. ``compact``
+    is the earlier twin: the TCP rig of :meth:`Rig.default`, 4 mm gaps and the photos at 1 px/mm,
+    so that the 18 instruments, too large by that scale, lie close together at the validation
+    images' pixel scale (the pixels demo and the self-calibration benchmark use it).
+    """
+
+    name: str
+    rig: Callable[[], Rig]
+    gap_mm: tuple[float, float]
+    singles_px_per_mm: float
+
+
+GEOMETRIES = {"a0": Geometry("a0", Rig.a0, (15.0, 40.0), 1.7),
+              "compact": Geometry("compact", Rig.default, (4.0, 4.0), SINGLES_PX_PER_MM)}
+
+
+def table_geometry(name) -> Geometry:
+    """The :class:`Geometry` called ``name`` (``a0`` or ``compact``), or ``name`` itself if it is one."""
+    if isinstance(name, Geometry):
+        return name
+    if name not in GEOMETRIES:
+        raise InputError(f"unknown table geometry {name!r}; known: {', '.join(GEOMETRIES)}", field="geometry")
+    return GEOMETRIES[name]
+
+
+def cutout_set(singles=None, photos=None, backgrounds=None, px_per_mm: float = SINGLES_PX_PER_MM) -> CutoutSet:
     """The real cut-outs of ``singles`` (the photos and empty tables numbered in ``photos`` and
-    ``backgrounds``, all by default) or, with ``None``, the procedural ones (kept per process)."""
-    key = (str(singles), photos and tuple(sorted(photos)), backgrounds and tuple(sorted(backgrounds))) if singles else None
+    ``backgrounds``, all by default, at ``px_per_mm``) or, with ``None``, the procedural ones (kept
+    per process)."""
+    key = (str(singles), photos and tuple(sorted(photos)), backgrounds and tuple(sorted(backgrounds)),
+           float(px_per_mm)) if singles else None
     if key not in _CUTSETS:
-        _CUTSETS[key] = singles_cutouts(singles, photos=photos, backgrounds=backgrounds) if singles \
+        _CUTSETS[key] = singles_cutouts(singles, px_per_mm, photos=photos, backgrounds=backgrounds) if singles \
             else procedural_cutouts()
     return _CUTSETS[key]
 
@@ -72,13 +109,14 @@ def view_annotations(labels, view_id: int, class_ids, min_area: int = 30) -> lis
 
 def render_capture(out, cutset: CutoutSet, n_views: int, rng: np.random.Generator, rig: Rig | None = None,
                    sampler: PoseSampler | None = None, n_instruments: int | None = None, name: str = "",
-                   photo_per_view: bool = True) -> Path:
+                   photo_per_view: bool = True, gap_mm=4.0) -> Path:
     """Render one arrangement seen from the home pose and ``n_views - 1`` Eq. 3 poses into ``out``.
 
     With ``photo_per_view``, every view after the home view draws each instrument from a photo of it
     picked at random (:func:`~surgvision.sim.render.view_scene`), so that a detector's mistake on one
     photo is not repeated from every viewpoint; the footprints, and the ground truth, are the home
-    view's."""
+    view's. ``rig`` (default :meth:`Rig.default`) and ``gap_mm`` (a clearance or a range, as for
+    :func:`~surgvision.sim.render.compose_table`): see :class:`Geometry`."""
     rig = rig or Rig.default()
     sampler = sampler or PoseSampler()
     out = Path(out)
@@ -89,7 +127,7 @@ def render_capture(out, cutset: CutoutSet, n_views: int, rng: np.random.Generato
     n_cls = len(cutset.names)
     ids = (np.arange(1, n_cls + 1) if n_instruments is None or n_instruments >= n_cls
            else np.sort(rng.choice(np.arange(1, n_cls + 1), n_instruments, replace=False)))
-    scene = compose_table(cutset, rig, T[0], rng, ids)
+    scene = compose_table(cutset, rig, T[0], rng, ids, gap_mm=gap_mm)
     pix = pixel_grid(rig.camera)
     anns, views, shown = [], [], []
     for vi, (pose, ee2base) in enumerate(zip(poses, T)):
@@ -120,6 +158,7 @@ def render_capture(out, cutset: CutoutSet, n_views: int, rng: np.random.Generato
     write_geojson(out / "ground_truth.geojson",
                   ground_truth_geojson([c - 1 for c in scene.class_ids], scene.rectangles(), cutset.names, rig.plane))
     write_json(out / "sim.json", {"renderer": "surgvision.sim.render", "cutouts": cutset.source,
+                                  "px_per_mm_of_photos": cutset.cloth_px_per_mm,
                                   "photos": cutset.notes.get("photos"), "backgrounds": cutset.notes.get("backgrounds"),
                                   "photo_per_view": photo_per_view,
                                   "instruments": [{"class": cutset.names[c - 1], "outline_mm": np.round(o, 2).tolist()}
@@ -158,15 +197,18 @@ def _write_preview(out: Path, shown, anns) -> None:
 def _render_one(item, st) -> str:
     a, child = item
     folder = Path(st["out"]) / f"arr_{a:02d}"
-    cutset = st["cutset"] if st["cutset"] is not None else cutout_set(st["singles"], st["photos"], st["backgrounds"])
-    render_capture(folder, cutset, st["n_views"], np.random.default_rng(child),
-                   n_instruments=st["n_instruments"], name=f"arr_{a:02d}", photo_per_view=st["photo_per_view"])
+    geo = GEOMETRIES[st["geometry"]]
+    cutset = st["cutset"] if st["cutset"] is not None else cutout_set(st["singles"], st["photos"], st["backgrounds"],
+                                                                      geo.singles_px_per_mm)
+    render_capture(folder, cutset, st["n_views"], np.random.default_rng(child), rig=geo.rig(),
+                   n_instruments=st["n_instruments"], name=f"arr_{a:02d}", photo_per_view=st["photo_per_view"],
+                   gap_mm=geo.gap_mm)
     return str(folder)
 
 
 def render_dataset(out, n_arrangements: int, n_views: int, seed: int, singles=None, n_instruments=None,
                    show_progress: bool | None = None, executor=None, photos=None, backgrounds=None,
-                   photo_per_view: bool = True) -> list[Path]:
+                   photo_per_view: bool = True, geometry="a0") -> list[Path]:
     """Render ``n_arrangements`` captures into ``out/arr_NN``; finished ones are kept (resume).
 
     Each arrangement draws from its own child of ``SeedSequence(seed)`` (order- and
@@ -174,21 +216,26 @@ def render_dataset(out, n_arrangements: int, n_views: int, seed: int, singles=No
     a singles folder, a :class:`~surgvision.sim.cutouts.CutoutSet`, or None for the procedural
     instruments; ``photos`` and ``backgrounds`` the photo numbers of a singles folder to render from
     (:func:`~surgvision.detection.datasets.list_singles`), e.g. those a detector never saw;
-    ``photo_per_view`` as for :func:`render_capture`."""
+    ``photo_per_view`` as for :func:`render_capture`; ``geometry``: the layout and rig,
+    :class:`Geometry` (a given :class:`~surgvision.sim.cutouts.CutoutSet` keeps its own scale)."""
+    geo = table_geometry(geometry)
     given = singles if isinstance(singles, CutoutSet) else None
     if given is None:
         if (photos is not None or backgrounds is not None) and not singles:
             raise InputError("a selection of photos needs a singles folder", field="photos")
-        cutout_set(singles, photos, backgrounds)  # validate the folder before any task starts
+        cutout_set(singles, photos, backgrounds, geo.singles_px_per_mm)  # validate the folder before any task starts
     out = Path(out)
-    claim_dataset(out, {"kind": "rendered", "seed": int(seed), "views": int(n_views),
-                        "singles": str(singles) if singles and given is None else None,
-                        "instruments": n_instruments, "photo_per_view": bool(photo_per_view)})
+    settings = {"kind": "rendered", "seed": int(seed), "views": int(n_views),
+                "singles": str(singles) if singles and given is None else None,
+                "instruments": n_instruments, "photo_per_view": bool(photo_per_view)}
+    if geo.name != "compact":  # folders rendered before there was a choice are compact ones
+        settings["geometry"] = geo.name
+    claim_dataset(out, settings)
     children = np.random.SeedSequence(seed).spawn(n_arrangements)
     todo = [(a, children[a]) for a in range(n_arrangements) if not (out / f"arr_{a:02d}" / "capture.json").is_file()]
     st = {"out": str(out), "singles": str(singles) if singles and given is None else None, "cutset": given,
           "n_views": n_views, "n_instruments": n_instruments, "photos": photos, "backgrounds": backgrounds,
-          "photo_per_view": bool(photo_per_view)}
+          "photo_per_view": bool(photo_per_view), "geometry": geo.name}
     for r in (executor or InProcess()).map(_render_one, todo, shared=st, desc="render", show_progress=show_progress):
         if isinstance(r, TaskFailure):
             raise InputError(r.error)

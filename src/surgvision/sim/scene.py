@@ -81,6 +81,23 @@ class Rig:
         cam2ee = matrix_from_xyzabc([-60.0, 8.0, -450.0, np.pi / 2, np.radians(1.5), np.radians(-1.0)])
         return cls(cam, cam2ee, Plane.horizontal(350.0))
 
+    @classmethod
+    def a0(cls) -> "Rig":
+        """The authors' A0 rig as its own views calibrate it: intrinsics, hand-eye and table plane
+        estimated from the 14 published views by :func:`surgvision.mapping.selfcal.self_calibrate`
+        (``surgvision table selfcal DATA/rsn-mvvs-A0 --intrinsics-guess 583,583,317,249
+        --refine-intrinsics``: residual 0.8 px, fx 615.0 +- 0.7 px, hand-eye translation
+        +- 0.4/0.3/0.7 mm, plane offset +- 0.9 mm), rounded to 0.1 mm and 0.01 degree.
+
+        The camera sits 38 mm ahead of the reported pose and 91 mm off its axis, looking 6.5 degrees
+        off it: at the home pose (Eq. 3's X0, Y0, Z0, A0, B0, C0) it is 640 mm above the table and
+        sees about 705 x 520 mm of it (0.96 px/mm); the published views see the table from
+        495-800 mm, tilted by 2-21 degrees, with a share of the set cut by the frame.
+        """
+        cam = PinholeCamera(615.0, 615.0, 329.9, 240.9, 640, 480)
+        cam2ee = matrix_from_xyzabc([-84.9, 33.5, 38.4, np.radians(-90.86), np.radians(-0.17), np.radians(-6.48)])
+        return cls(cam, cam2ee, Plane((-0.0127, -0.0042, 0.9999), -35.4))
+
     def cam2base(self, ee2base) -> np.ndarray:
         return np.asarray(ee2base) @ self.cam2ee
 
