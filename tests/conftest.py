@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from surgvision.data import dataset
 from surgvision.detection import train_detector
 from surgvision.sim.detector import get_profile
 from surgvision.sim.singles import write_singles
@@ -26,6 +27,20 @@ def trained(singles, tmp_path_factory):
     """The classical detector trained on ``singles``, and its model path (per-view and service tests)."""
     out = tmp_path_factory.mktemp("model") / "det"
     return train_detector(singles, out=out, show_progress=False), out
+
+
+@pytest.fixture(scope="session")
+def real_detector(tmp_path_factory):
+    """The classical detector trained on the held-out protocol's part of the real singles photos
+    (photos 1-8, empty tables 52-65), and its model path: trained once for the tests on real
+    validation images and on the A0 capture (the slowest training of the suite)."""
+    real = dataset("rsn-instruments-2022")
+    if real is None:
+        pytest.skip("real data rsn-instruments-2022 not found (set SURGVISION_DATA)")
+    out = tmp_path_factory.mktemp("real_model") / "det"
+    det = train_detector(real / "singles", out=out, photos=range(1, 9), backgrounds=range(52, 66),
+                         show_progress=False)
+    return det, out
 
 
 @pytest.fixture

@@ -96,6 +96,24 @@ def test_unique_scores_by_hand():
     assert classical.unique_scores(np.zeros((0, 3))).shape == (0, 3)
 
 
+def test_first_guesses_name_each_class_once(trained, monkeypatch):
+    """Two instruments that both look most like class 1 (0.8 and 0.9): the joint labelling gives the
+    first class 2 (log .2 + log .9 > log .8 + log .1), and its first guess must be class 2 although
+    its demoted class 1 scores 0.4 > 0.2. A map reads the first guesses: a class named twice in one
+    view is a conflict for the paper's voting."""
+    det, _ = trained
+    im = np.full((120, 200, 3), 128, np.uint8)
+    im[20:40, 20:180] = 230
+    im[80:100, 20:180] = 230
+    probs = iter([np.array([0.0, 0.8, 0.2, 0.0]), np.array([0.0, 0.9, 0.1, 0.0])])
+    monkeypatch.setattr(det, "class_probabilities", lambda feats, border=False: next(probs))
+    monkeypatch.setattr(det, "threshold", 10.0)
+    inst = det.predict(im, top=1)
+    assert sorted(inst.class_ids.tolist()) == [1, 2]
+    first = inst.class_ids[np.argmax([m[30].any() for m in inst.masks])]
+    assert first == 2 and inst.scores[inst.class_ids == 2][0] == pytest.approx(0.2)
+
+
 def test_truncations_are_cut_by_the_frame():
     img = np.random.default_rng(0).integers(0, 255, (120, 160, 3), np.uint8)
     mask = np.zeros((120, 160), bool)
@@ -283,12 +301,15 @@ REAL = dataset("rsn-instruments-2022")
 
 
 @pytest.mark.skipif(REAL is None, reason="real data rsn-instruments-2022 not found (set SURGVISION_DATA)")
-def test_real_validation_images(tmp_path):
-    """Trained only on the singles photos, measured on the 27 real validation images: mask AP50
-    81.4 with seed 0 and five border members, 80.5-83.8 over seeds 0-4 (one border head: 75.0,
-    and 75.0-79.5 over seeds 0-4; 53.5 before the border head and the two alignments). The
-    issue's target is 80; the bound leaves room for other BLAS and solver builds."""
-    det = train_detector(REAL / "singles", show_progress=False)
+@pytest.mark.xdist_group("real_detector")  # one worker trains the shared detector once
+def test_real_validation_images(real_detector):
+    """Trained only on singles photos 1-8 and empty tables 52-65 (the held-out protocol's part),
+    measured on the 27 real validation images: mask AP50 81.8 and 82.5 % of the instruments named
+    right with seed 0 (on all 12 photos: 81.4, and 80.5-83.8 over seeds 0-4). A cloth threshold
+    raised by the table's edge in some of those empty tables gave 41.8 and 48.0 %. The issue's
+    target is 80; the bound leaves room for other BLAS and solver builds."""
+    det, _ = real_detector
     report, _, _ = validate_detector(det, REAL / "val", show_progress=False)
     assert report["instances"] == 154
     assert report["segm"]["AP50"] >= 78 and report["bbox"]["AP50"] >= 78
+    assert report["single_view"]["named_right"] >= 0.75

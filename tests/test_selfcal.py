@@ -297,11 +297,12 @@ SINGLES = dataset("rsn-instruments-2022")
 
 @pytest.mark.skipif(A0 is None or SINGLES is None,
                     reason="real data rsn-mvvs-A0 and rsn-instruments-2022 not found (set SURGVISION_DATA)")
-def test_a0_selfcal_detect_map_overlays(tmp_path, capsys):
+@pytest.mark.xdist_group("real_detector")  # one worker trains the shared detector once
+def test_a0_selfcal_detect_map_overlays(tmp_path, capsys, real_detector):
     """A0 has no intrinsics and no hand-eye. Started 5 % off the public D435 focal length (614 px),
     the self-calibration must come back to it (an independent check of the estimate) with a small
-    residual; the calibrated capture then goes through detect, map and overlays. The detector is
-    trained on 3 of the 12 singles photos per instrument to keep the test short, so the map bounds are loose."""
+    residual; the calibrated capture then goes through detect, map and overlays, with the detector
+    trained on singles photos 1-8 (shared with the validation-image test)."""
     import json
 
     from surgvision.cli import main
@@ -313,13 +314,12 @@ def test_a0_selfcal_detect_map_overlays(tmp_path, capsys):
     assert s["residual_px"] <= 2.0 and s["stats"]["tracks"] >= 200
     assert abs(s["intrinsics"]["fx"] - 614.0) < 0.02 * 614.0
     assert max(s["std"]["cam2ee_translation_mm"]) < 5.0
-    model = tmp_path / "det"
-    assert main(["table", "train", "--data", str(SINGLES / "singles"), "--photos", "1-3", "--out", str(model)]) == 0
+    _, model = real_detector
     assert main(["table", "detect", str(cal), "--model", str(model)]) == 0
     assert read_capture(cal).classes  # the model's classes, written by detect
     assert main(["table", "map", str(cal), "--out", str(tmp_path / "map"), "--overlays", "--json"]) == 0
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert summary["instruments"] >= 8 and summary["cross_view_iou"] >= 0.4
+    assert summary["instruments"] >= 14 and summary["cross_view_iou"] >= 0.6  # seed 0: 17 of 18 and 0.74
     geo = json.loads((tmp_path / "map" / "location_map.geojson").read_text())
     named = [f["properties"]["class"] for f in geo["features"] if f["properties"]["kind"] == "instrument"]
     assert len(named) == len(set(named))

@@ -789,10 +789,16 @@ class ClassicalDetector:
         P = np.array([self.class_probabilities(instance_features(im, c), touches_border(c))[1:]
                       for c, _ in found]).reshape(len(found), len(self.class_names))
         S = unique_scores(P) if unique else P
+        first = one_to_one(P) if unique else {}
         masks, cls, scores, dists = [], [], [], []
-        for (_, c), p, sc in zip(found, P, S):
+        for i, ((_, c), p, sc) in enumerate(zip(found, P, S)):
             dist = p / max(p.sum(), 1e-12)  # given that it is an instrument: the soft voting's evidence
-            for k in np.argsort(-sc)[:top]:
+            # the matched class is the first guess even where a demoted one scores higher: a view's
+            # first guesses name each class once (a multi-view map reads only those)
+            order = np.argsort(-sc)
+            if i in first:
+                order = np.r_[first[i], order[order != first[i]]]
+            for k in order[:top]:
                 if p[k] >= min_score:
                     masks.append(c)
                     cls.append(int(k) + 1)
@@ -852,10 +858,36 @@ def unique_scores(P, demote: float = 0.5) -> np.ndarray:
     """
     P = np.asarray(P, np.float64)
     S = P * demote
-    if P.size:
-        r, k = linear_sum_assignment(-np.log(P + 1e-12))
+    for r, k in one_to_one(P).items():
         S[r, k] = P[r, k]
     return S
+
+
+def one_to_one(P) -> dict:
+    """The most likely joint labelling of one view's instances when each class appears at most once:
+    instance -> class, maximising the sum of log probabilities (scipy's Hungarian solver); instances
+    beyond the number of classes stay out.
+
+    Parameters
+    ----------
+    P : (N, K) array_like
+        Instrument probabilities of N instances over K classes.
+
+    Returns
+    -------
+    dict
+        Row index -> column index of each matched instance.
+
+    Examples
+    --------
+    >>> one_to_one([[0.8, 0.2], [0.9, 0.1]])  # the second takes class 0, the first class 1
+    {0: 1, 1: 0}
+    """
+    P = np.asarray(P, np.float64)
+    if not P.size:
+        return {}
+    r, k = linear_sum_assignment(-np.log(P + 1e-12))
+    return {int(i): int(j) for i, j in zip(r, k)}
 
 
 def load_classical(path) -> ClassicalDetector:
