@@ -788,8 +788,8 @@ class ClassicalDetector:
         found = instance_masks(im, self.threshold, self.min_area)
         P = np.array([self.class_probabilities(instance_features(im, c), touches_border(c))[1:]
                       for c, _ in found]).reshape(len(found), len(self.class_names))
-        S = unique_scores(P) if unique else P
         first = one_to_one(P) if unique else {}
+        S = unique_scores(P, matching=first) if unique else P
         masks, cls, scores, dists = [], [], [], []
         for i, ((_, c), p, sc) in enumerate(zip(found, P, S)):
             dist = p / max(p.sum(), 1e-12)  # given that it is an instrument: the soft voting's evidence
@@ -836,7 +836,7 @@ class ClassicalDetector:
         return npz, jsn
 
 
-def unique_scores(P, demote: float = 0.5) -> np.ndarray:
+def unique_scores(P, demote: float = 0.5, matching: dict | None = None) -> np.ndarray:
     """Scores of one view's instances when each class appears at most once.
 
     Instances and classes are matched one to one by the most likely joint labelling (the assignment
@@ -850,6 +850,8 @@ def unique_scores(P, demote: float = 0.5) -> np.ndarray:
         Instrument probabilities of N instances over K classes.
     demote : float
         Factor applied to every pair off the matching.
+    matching : dict, optional
+        :func:`one_to_one` of ``P``, where the caller has it.
 
     Returns
     -------
@@ -858,7 +860,7 @@ def unique_scores(P, demote: float = 0.5) -> np.ndarray:
     """
     P = np.asarray(P, np.float64)
     S = P * demote
-    for r, k in one_to_one(P).items():
+    for r, k in (one_to_one(P) if matching is None else matching).items():
         S[r, k] = P[r, k]
     return S
 

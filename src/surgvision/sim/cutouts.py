@@ -34,7 +34,7 @@ SINGLES_PX_PER_MM = 1.0
 # (and its training photos) include. Pasted by the mask alone, the held-out photos' instruments in
 # rendered home views of the A0 geometry were named right 51 % of the time, with 4 px 69 % and
 # with 8 px 68 % (10 layouts, 180 instruments), against 73 % on the real validation images at the
-# same pixel scale (docs/benchmarks.md, "Held-out photos").
+# same pixel scale (docs/benchmarks.md, "the twin calibrated against reality").
 SINGLES_HALO_PX = 4.0
 PROCEDURAL_PX_PER_MM = 2.0
 
