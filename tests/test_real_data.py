@@ -42,6 +42,28 @@ def test_real_poses_respect_eq3_bounds():
     assert np.all(np.abs(d) <= bounds + 1e-9)
 
 
+def test_the_a0_sampler_spreads_poses_as_the_published_ones():
+    """PoseSampler.like_a0 draws each coordinate with the standard deviation of the 28 published
+    poses about the home pose (within 15 % on 20,000 draws), inside Eq. 3's bounds; Eq. 3 as
+    printed spreads Y and A more than twice as far as those poses."""
+    from surgvision.geometry.poses import wrap_angle
+    from surgvision.geometry.viewpoints import PoseSampler
+
+    def spread(p):
+        d = p - [500, 0, 650, -np.pi, 0, np.pi]
+        d[:, 3:] = wrap_angle(d[:, 3:])
+        return d.std(axis=0)
+
+    real = spread(np.load(A0 / "pose" / "pose.npy"))
+    rng = np.random.default_rng(0)
+    like = PoseSampler.like_a0().sample(20000, rng)
+    np.testing.assert_allclose(spread(like), real, rtol=0.15)
+    printed = spread(PoseSampler().sample(20000, rng))
+    assert printed[1] > 2 * real[1] and printed[3] > 2 * real[3]
+    bounds = np.array([100, 300, 200, 2 * np.pi / 8, np.pi / 8, np.pi / 8])
+    assert np.all(np.abs(spread(like) * np.sqrt(3)) <= bounds)
+
+
 def test_invalid_depth_fraction_of_bg_images():
     import cv2
 

@@ -8,7 +8,7 @@ Y0 = 0, Z0 = 650 mm, Ta = 100 mm, A0 = -pi, B0 = 0, C0 = pi, Oa = pi/8.
 Noticed, not changed: the 28 published A0 poses stay within |Y| <= 169 mm and |A - A0| <= 0.33 rad,
 far inside Eq. 3's +-300 mm and +-0.79 rad (28 uniform draws would exceed 250 mm and 0.6 rad almost
 surely), so the authors' robot probably sampled narrower ranges than printed. We follow the paper
-as printed; pass other constants to :class:`PoseSampler` to match a real rig.
+as printed by default; :meth:`PoseSampler.like_a0` has the amplitudes the A0 poses show.
 """
 
 from __future__ import annotations
@@ -37,6 +37,9 @@ class PoseSampler:
         Translation amplitude ``Ta``, mm (paper: 100).
     oa : float
         Orientation amplitude ``Oa``, rad (paper: pi/8).
+    amplitudes : tuple of 6 float, optional
+        The six half-ranges of ``X, Y, Z`` (mm) and ``A, B, C`` (rad) themselves, in place of
+        ``(Ta, 3 Ta, 2 Ta, 2 Oa, Oa, Oa)``.
     """
 
     x0: float = 500.0
@@ -47,6 +50,29 @@ class PoseSampler:
     c0: float = np.pi
     ta: float = 100.0
     oa: float = np.pi / 8
+    amplitudes: tuple | None = None
+
+    @classmethod
+    def like_a0(cls) -> "PoseSampler":
+        """Eq. 3 with the amplitudes of the authors' 28 published A0 poses: for each coordinate the
+        half-range of a uniform draw with the poses' standard deviation about the home pose
+        (method of moments): X, Y, Z +-73, +-125, +-109 mm and A, B, C +-17.2, +-15.3, +-15.3
+        degrees, against Eq. 3's +-100, +-300, +-200 mm and +-45, +-22.5, +-22.5 degrees. From A0's
+        poses a view sees 14 of the 18 instruments of a rendered A0 layout (median), from Eq. 3's
+        9; the published views show about 16 each.
+
+        Returns
+        -------
+        PoseSampler
+        """
+        return cls(amplitudes=(73.0, 124.7, 109.3, 0.300, 0.268, 0.267))
+
+    @property
+    def scale(self) -> np.ndarray:
+        """The six half-ranges of Eq. 3: ``(Ta, 3 Ta, 2 Ta, 2 Oa, Oa, Oa)`` or :attr:`amplitudes`."""
+        if self.amplitudes is not None:
+            return np.asarray(self.amplitudes, float)
+        return np.array([self.ta, 3 * self.ta, 2 * self.ta, 2 * self.oa, self.oa, self.oa])
 
     @property
     def home(self) -> np.ndarray:
@@ -69,8 +95,7 @@ class PoseSampler:
             ``(X, Y, Z, A, B, C)`` rows, mm and radians.
         """
         u = rng.uniform(-1.0, 1.0, size=(n, 6))
-        scale = np.array([self.ta, 3 * self.ta, 2 * self.ta, 2 * self.oa, self.oa, self.oa])
-        p = self.home + u * scale
+        p = self.home + u * self.scale
         p[:, 3:] = wrap_angle(p[:, 3:])
         return p
 
@@ -126,6 +151,8 @@ def plan_to_dict(poses: np.ndarray, sampler: PoseSampler, seed: int) -> dict:
                       "abc_deg": [round(float(np.degrees(v)), 6) for v in p[3:]],
                       "ee2base": np.round(matrix_from_xyzabc(p), 9).tolist()})
     return {"format": "surgvision.view_plan", "version": 1, "pose_convention": "xyzabc_zyx_mm_rad",
-            "seed": seed, "sampler": {k: float(getattr(sampler, k)) for k in
-                                      ("x0", "y0", "z0", "a0", "b0", "c0", "ta", "oa")},
+            "seed": seed, "sampler": {**{k: float(getattr(sampler, k)) for k in
+                                         ("x0", "y0", "z0", "a0", "b0", "c0", "ta", "oa")},
+                                      **({"amplitudes": [float(v) for v in sampler.amplitudes]}
+                                         if sampler.amplitudes is not None else {})},
             "views": views}

@@ -40,26 +40,28 @@ _CUTSETS: dict = {}
 
 @dataclass(frozen=True)
 class Geometry:
-    """How a rendered table is laid out and seen: the rig, the clearance between instruments and the
-    scale of the singles photos (pixels per mm of the instrument).
+    """How a rendered table is laid out and seen: the rig, the poses, the clearance between
+    instruments and the scale of the singles photos (pixels per mm of the instrument).
 
-    ``a0`` (the default) is the authors' A0 capture: its self-calibrated rig (:meth:`Rig.a0`), gaps of
-    15-40 mm as on their tray, and the photos at their real scale, 1.7 px/mm (each instrument's
+    ``a0`` (the default) is the authors' A0 capture: its self-calibrated rig (:meth:`Rig.a0`), poses
+    drawn with the spread of its published ones (:meth:`PoseSampler.like_a0`), gaps of 15-40 mm as
+    on their tray, and the photos at their real scale, 1.7 px/mm (each instrument's
     median length in its photos over its length in the A0 location map, median over the 18:
     1.69, quartiles 1.63-1.85). The home view then shows the set at A0's pixel scale. ``compact``
-    is the earlier twin: the TCP rig of :meth:`Rig.default`, 4 mm gaps and the photos at 1 px/mm,
+    is the earlier twin: the TCP rig of :meth:`Rig.default`, Eq. 3 as printed, 4 mm gaps and the photos at 1 px/mm,
     so that the 18 instruments, too large by that scale, lie close together at the validation
     images' pixel scale (the pixels demo and the self-calibration benchmark use it).
     """
 
     name: str
     rig: Callable[[], Rig]
+    sampler: Callable[[], PoseSampler]
     gap_mm: tuple[float, float]
     singles_px_per_mm: float
 
 
-GEOMETRIES = {"a0": Geometry("a0", Rig.a0, (15.0, 40.0), 1.7),
-              "compact": Geometry("compact", Rig.default, (4.0, 4.0), SINGLES_PX_PER_MM)}
+GEOMETRIES = {"a0": Geometry("a0", Rig.a0, PoseSampler.like_a0, (15.0, 40.0), 1.7),
+              "compact": Geometry("compact", Rig.default, PoseSampler, (4.0, 4.0), SINGLES_PX_PER_MM)}
 
 
 def table_geometry(name) -> Geometry:
@@ -200,7 +202,7 @@ def _render_one(item, st) -> str:
     geo = GEOMETRIES[st["geometry"]]
     cutset = st["cutset"] if st["cutset"] is not None else cutout_set(st["singles"], st["photos"], st["backgrounds"],
                                                                       geo.singles_px_per_mm)
-    render_capture(folder, cutset, st["n_views"], np.random.default_rng(child), rig=geo.rig(),
+    render_capture(folder, cutset, st["n_views"], np.random.default_rng(child), rig=geo.rig(), sampler=geo.sampler(),
                    n_instruments=st["n_instruments"], name=f"arr_{a:02d}", photo_per_view=st["photo_per_view"],
                    gap_mm=geo.gap_mm)
     return str(folder)
