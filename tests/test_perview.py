@@ -301,7 +301,6 @@ REAL = dataset("rsn-instruments-2022")
 
 
 @pytest.mark.skipif(REAL is None, reason="real data rsn-instruments-2022 not found (set SURGVISION_DATA)")
-@pytest.mark.xdist_group("real_detector")  # one worker trains the shared detector once
 def test_real_validation_images(real_detector):
     """Trained only on singles photos 1-8 and empty tables 52-65 (the held-out protocol's part),
     measured on the 27 real validation images: mask AP50 81.8 and 82.5 % of the instruments named

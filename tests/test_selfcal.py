@@ -297,7 +297,6 @@ SINGLES = dataset("rsn-instruments-2022")
 
 @pytest.mark.skipif(A0 is None or SINGLES is None,
                     reason="real data rsn-mvvs-A0 and rsn-instruments-2022 not found (set SURGVISION_DATA)")
-@pytest.mark.xdist_group("real_detector")  # one worker trains the shared detector once
 def test_a0_selfcal_detect_map_overlays(tmp_path, capsys, real_detector):
     """A0 has no intrinsics and no hand-eye. Started 5 % off the public D435 focal length (614 px),
     the self-calibration must come back to it (an independent check of the estimate) with a small
