@@ -401,9 +401,10 @@ def register(sub) -> None:
                     help="with --render: every view shows an instrument from the same photo (default: each view "
                          "from one of its photos at random, registered onto the same footprint)")
     si.add_argument("--geometry", choices=["a0", "compact"],
-                    help="with --render: the table's layout and rig; a0 (default): the A0 capture's self-calibrated "
-                         "rig, 15-40 mm gaps, the photos at their real scale; compact: the earlier twin, all "
-                         "instruments 4 mm apart at the validation images' pixel scale")
+                    help="with --render: the table's layout, rig and poses; a0 (default): the A0 capture's "
+                         "self-calibrated rig, poses spread like its published ones, 15-40 mm gaps, the photos at "
+                         "their real scale; compact: the earlier twin, Eq. 3 as printed, all instruments 4 mm apart "
+                         "at the validation images' pixel scale")
     si.add_argument("--boards", choices=["chessboard", "charuco"],
                     help="instead: rendered calibration-board views with their poses (for 'table calibrate')")
     add_batch_args(si)

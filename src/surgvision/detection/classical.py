@@ -171,7 +171,7 @@ def non_cloth(away, min_area: int = 150, margin: int = 15) -> np.ndarray:
     -------
     (H, W) bool ndarray
     """
-    n, lab, st, _ = cv2.connectedComponentsWithStats(away.astype(np.uint8), connectivity=8)
+    _, lab, st, _ = cv2.connectedComponentsWithStats(away.astype(np.uint8), connectivity=8)
     h, w = away.shape
     x, y, bw, bh, area = (st[:, i] for i in range(5))
     big = (area >= min_area) | (x == 0) | (y == 0) | (x + bw == w) | (y + bh == h)
