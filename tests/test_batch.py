@@ -92,7 +92,7 @@ def _detect_and_kill_a_worker(jobs, model, root, ann, tmp_path, ex, only_worker:
         except BaseException as e:  # noqa: BLE001 - reported below
             done["error"] = e
 
-    th = threading.Thread(target=run)
+    th = threading.Thread(target=run, daemon=True)  # a hung job must not keep pytest from exiting
     th.start()
     parts = tmp_path / "out.json.parts"
     t0 = time.time()
@@ -125,6 +125,37 @@ def test_the_only_worker_killed_the_model_is_scattered_again(frames, model, tmp_
     monkeypatch.setattr(jobs, "CHUNK", 2)
     with DaskExecutor(workers=1) as ex:
         _detect_and_kill_a_worker(jobs, model, *frames, tmp_path, ex, only_worker=True)
+
+
+def test_the_worker_holding_the_model_killed_the_model_is_scattered_again(frames, model, tmp_path, monkeypatch,
+                                                                         cluster):
+    # two workers, the ones that hold the scattered model die before any task ran: its dependants
+    # are cancelled, the model is scattered again and they are resubmitted; same bytes as in-process
+    import surgvision.pose.jobs as jobs
+
+    monkeypatch.setattr(jobs, "CHUNK", 4)
+    root, ann = frames
+    jobs.detect_job(model, [root], tmp_path / "ref.json", gt=ann)
+    real, scatters = cluster._scatter, []
+
+    def scatter_then_kill_the_holder(shared):
+        f = real(shared)
+        scatters.append(f)
+        if len(scatters) == 1:
+            parts = f if isinstance(f, (list, tuple)) else [f]  # a tuple is scattered item by item
+            holders = sorted({w for part in parts for w in cluster.client.who_has(part)[part.key]})
+            try:
+                cluster.client.run(os._exit, 1, workers=holders)
+            except Exception:  # the worker dies while answering: expected
+                pass
+        return f
+
+    monkeypatch.setattr(cluster, "_scatter", scatter_then_kill_the_holder)
+    s = jobs.detect_job(model, [root], tmp_path / "out.json", gt=ann, executor=cluster)
+    assert s["frames"] == 24 and not s["failures"]
+    assert len(scatters) >= 2  # the lost model was scattered again
+    assert (tmp_path / "out.json").read_bytes() == (tmp_path / "ref.json").read_bytes()
+    cluster.client.wait_for_workers(2, timeout=120)  # the nannies restarted them, for the next tests
 
 
 def test_interrupted_detection_resumes_without_duplicates(frames, model, tmp_path, monkeypatch):

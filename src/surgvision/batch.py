@@ -2,11 +2,12 @@
 
 Tasks are independent (chunks of frames, one capture, one negative image). An executor maps a
 module-level function over the items with an optional ``shared`` object (a model) that a cluster
-receives once (scattered to every worker), not with every task; results come back in input order.
+receives once per round (scattered to one worker, fetched from it by the others once), not with
+every task; results come back in input order.
 A task that fails on bad input (:class:`surgvision.errors.SurgvisionError`) or on a file system
 error returns a :class:`TaskFailure` naming its item and the job goes on; a worker that dies is
-retried by Dask (``retries``), and when the shared object was lost with it (a cluster of one
-worker) it is scattered again and the cancelled tasks resubmitted (``rescatters``). One progress
+retried by Dask (``retries``), and when the shared object was lost with it (the last worker
+holding it) it is scattered again and the cancelled tasks resubmitted (``rescatters``). One progress
 bar counts finished tasks either way.
 
 Dask is an optional extra (``pip install "surgvision[dask]"``); asking for a cluster without it
@@ -125,14 +126,18 @@ class DaskExecutor(InProcess):
         return out
 
     def _scatter(self, shared):
-        """Broadcast ``shared`` to every worker. A job maps in rounds and broadcasts each round; a
-        worker that dies during a broadcast (the nanny restarts it) is waited for and the
-        broadcast retried, rather than failing the job (seen in CI once detection got faster)."""
+        """Put ``shared`` on one worker; the others fetch it from there with their first task that
+        needs it and keep the copy. Not ``broadcast=True``: the scheduler's replication loops for
+        ever when a worker it copies to dies mid-copy (distributed's ``Scheduler.replicate`` keeps the
+        dead worker among its targets), and holds its replica lock, so every later scatter hung too;
+        seen in CI as a killed-worker test that never finished. A worker that dies during the
+        scatter itself is waited for and the scatter retried; one that dies holding the only copy
+        cancels the tasks that need it, which :meth:`map` resubmits with a new scatter."""
         from distributed.comm.core import CommClosedError
 
         for attempt in range(3):
             try:
-                return self.client.scatter(shared, broadcast=True, hash=False)
+                return self.client.scatter(shared, hash=False)
             except (CommClosedError, OSError, TimeoutError):
                 if attempt == 2:
                     raise
