@@ -230,6 +230,35 @@ def test_identity_switches_by_hand(tmp_path):
         identity_switches(tmp_path / "gt.json", tmp_path / "res.json")
 
 
+def test_identity_switches_keep_a_valid_correspondence_through_an_overlap(tmp_path):
+    import json
+
+    from surgvision.pose.evaluate import identity_switches
+
+    def kp(x, y):
+        return [0, 0, 0, x, y, 2, 0, 0, 0, 0, 0, 0, 0, 0, 0]
+
+    # tools 0 and 1 pass through each other; in frames 2-4 one result is found, 1-3 px from both. By
+    # CLEAR MOT step 1, result 7, tool 0's, stays tool 0's while within 20 px even where it is nearer
+    # tool 1 (frame 3): no switch. Hungarian matching alone would give it to tool 1 in frame 3 and
+    # count a switch there and one back in frame 5. In the second video result 7 really goes on with
+    # tool 1 after the overlap and 8 with tool 0: both tools switch once (frame 5)
+    where = {1: (100, 140), 2: (118, 121), 3: (120, 119), 4: (121, 118), 5: (140, 100)}
+    one = {1: [(7, 100), (8, 140)], 2: [(7, 119)], 3: [(7, 119)], 4: [(7, 120)], 5: [(7, 140), (8, 100)]}
+    swapped = {**one, 5: [(7, 100), (8, 140)]}
+    gt = {"images": [{"id": k, "file_name": f"{k}.png"} for k in where], "annotations": [],
+          "categories": [{"id": 1, "keypoints": ["shaft_begin", "center", "left_tip", "right_tip", "head"]}]}
+    for k, xs in where.items():
+        gt["annotations"] += [{"image_id": k, "keypoints": kp(x, 50), "track_id": t} for t, x in enumerate(xs)]
+    (tmp_path / "gt.json").write_text(json.dumps(gt))
+    for results, expected in ((one, {"0": 0, "1": 0}), (swapped, {"0": 1, "1": 1})):
+        res = [{"image_id": k, "keypoints": kp(x, 50), "score": 1.0, "track_id": i}
+               for k, rs in results.items() for i, x in rs]
+        (tmp_path / "res.json").write_text(json.dumps(res))
+        r = identity_switches(tmp_path / "gt.json", tmp_path / "res.json")
+        assert r["by_track"] == expected and r["matched"] == 7, r
+
+
 def test_the_tracker_s_features_are_the_full_level_s_where_its_windows_read():
     from surgvision.features.pyramid import feature_pyramid
     from surgvision.pose.detect import search_region

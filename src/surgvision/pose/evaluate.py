@@ -292,10 +292,12 @@ def evaluate(gt_path, pred_path) -> dict:
 
 def identity_switches(gt_path, pred_path, T: float = 20.0) -> dict:
     """Identity switches of tracked results (CLEAR MOT, Bernardin & Stiefelhagen, EURASIP JIVP 2008,
-    https://doi.org/10.1155/2008/246309): in every frame, annotated tools and results are matched
-    one-to-one (Hungarian on centre distance, only pairs closer than ``T`` px); a switch is an
-    annotated track matched to a result whose ``track_id`` differs from the one it was last matched
-    to.
+    https://doi.org/10.1155/2008/246309, sec. 2.1.2): in every frame, an annotated track keeps the
+    result track it was last matched to where that result is still closer than ``T`` px; the tools
+    and results left are matched one-to-one (Hungarian on centre distance, only pairs closer than
+    ``T``); a switch is an annotated track matched there to a result whose ``track_id`` differs from
+    the one it was last matched to. So where two tools overlap and one result covers both, the tool
+    it followed keeps it and the other is missed, not switched and back.
 
     Parameters
     ----------
@@ -334,15 +336,28 @@ def identity_switches(gt_path, pred_path, T: float = 20.0) -> dict:
         # only pairs closer than T may match (CLEAR MOT): a far result must not decide, through the
         # sum of distances, which of two near tools a near result is matched to
         C = np.where(C < T, C, 1e9)
-        for r, c in zip(*linear_sum_assignment(C)):
-            if C[r, c] >= T:
+        keys = [t["track"] if t["track"] is not None else r for r, t in enumerate(ts)]
+        kept_t, kept_d = set(), set()
+        for r, key in enumerate(keys):  # step 1: correspondences still valid are kept
+            c = next((c for c, d in enumerate(ds) if c not in kept_d and key in last
+                      and d["track"] == last[key] and C[r, c] < T), None)
+            if c is not None:
+                kept_t.add(r)
+                kept_d.add(c)
+                matched += 1
+                switches.setdefault(key, 0)
+        rows = [r for r in range(len(ts)) if r not in kept_t]
+        cols = [c for c in range(len(ds)) if c not in kept_d]
+        sub = C[np.ix_(rows, cols)]
+        for i, j in zip(*linear_sum_assignment(sub)):  # step 2: the rest, one-to-one
+            if sub[i, j] >= T:
                 continue
-            key = ts[r]["track"] if ts[r]["track"] is not None else r
+            key, track = keys[rows[i]], ds[cols[j]]["track"]
             matched += 1
-            if key in last and last[key] != ds[c]["track"]:
+            if key in last and last[key] != track:
                 switches[key] = switches.get(key, 0) + 1
             switches.setdefault(key, 0)
-            last[key] = ds[c]["track"]
+            last[key] = track
     return {"switches": int(sum(switches.values())), "matched": matched, "tool_frames": n_tools,
             "gt_tracks": len(switches), "result_tracks": len(seen), "by_track": {str(k): v for k, v in switches.items()}}
 
