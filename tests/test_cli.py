@@ -174,3 +174,16 @@ def test_no_verb_prints_the_help_and_exits_2(capsys):
     assert "TASK" in capsys.readouterr().out
     assert main(["table"]) == 2  # a task without its mode: that task's help
     assert "MODE" in capsys.readouterr().out
+
+
+def test_pose_track_defaults_are_the_tracker_s():
+    # the CLI spells its defaults out (the tracker module loads slowly, so help does not import it);
+    # they must not drift from TrackConfig's
+    from surgvision.cli import build_parser
+    from surgvision.cli.pose import TRACK_FLAGS
+    from surgvision.pose.track import TrackConfig
+
+    args = build_parser().parse_args(["pose", "track", "model", "video.mp4", "--out", "r.json"])
+    cfg = TrackConfig()
+    for field, flag in TRACK_FLAGS.items():
+        assert getattr(args, flag[2:].replace("-", "_")) == getattr(cfg, field), flag
