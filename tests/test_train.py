@@ -57,12 +57,14 @@ def test_warp_puts_a_marked_keypoint_where_the_canonical_window_expects_it():
     img = np.zeros((200, 300, 3), np.uint8)
     centre, tip = np.array([150.0, 100.0]), np.array([190.0, 80.0])
     img[80, 190] = 255  # the marked keypoint (x=190, y=80)
-    for theta, s in ((0.0, 1.0), (np.radians(90), 1.0), (np.radians(-35), 1.0), (np.radians(30), 0.5)):
-        side = 120
+    # s > 1: a tool smaller than the canonical one, enlarged when multiresolution is off (sec. 5.2)
+    for theta, s in ((0.0, 1.0), (np.radians(90), 1.0), (np.radians(-35), 1.0), (np.radians(30), 0.5),
+                     (np.radians(20), 1.5)):
+        side = 180 if s > 1 else 120  # the enlarged tip lies beyond 60 px
         crop = warp_patch(scaled_frame(img.astype(np.float32), s), s, centre, theta, side).max(axis=2)
         ys, xs = np.nonzero(crop > 0.3 * crop.max())
         found = np.array([np.average(xs, weights=crop[ys, xs]), np.average(ys, weights=crop[ys, xs])])
-        assert found == pytest.approx(to_canonical(tip, centre, theta, s, side), abs=0.6 if s == 1 else 1.0)
+        assert found == pytest.approx(to_canonical(tip, centre, theta, s, side), abs=0.6 if s == 1 else 1.0), s
         # and the tool centre at the crop centre
         assert to_canonical(centre, centre, theta, s, side) == pytest.approx([(side - 1) / 2] * 2)
 

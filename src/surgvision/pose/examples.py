@@ -157,8 +157,10 @@ def warp_patch(scaled: np.ndarray, s: float, centre, theta: float, side: int) ->
     scaled : (h, w[, C]) ndarray
         The frame as :func:`scaled_frame` returns it for ``s``.
     s : float
-        The scale of ``scaled``; only used to place ``centre`` in it, as ``min(s, 1)`` (the scale
-        :func:`scaled_frame` applies). The crop itself is not scaled.
+        The example's scale: ``min(s, 1)`` is the scale :func:`scaled_frame` applied to ``scaled``
+        (it places ``centre`` there); where ``s > 1`` the crop is enlarged by ``s`` (bilinear), so
+        that a tool smaller than the canonical one reaches the canonical radius when
+        multiresolution is off (paper sec. 5.2).
     centre : (2,) array_like
         ``(x, y)`` in original pixels.
     theta : float
@@ -172,10 +174,11 @@ def warp_patch(scaled: np.ndarray, s: float, centre, theta: float, side: int) ->
         Bilinear interpolation; the centre lands on the crop's centre ``(side - 1) / 2``.
     """
     c = (np.asarray(centre, float) + 0.5) * min(s, 1.0) - 0.5  # pixel centres under cv2.resize
-    R = rotation(theta)
+    # the frame is never enlarged (scaled_frame); where s > 1 the crop is, by the warp itself
+    A = rotation(theta) * max(s, 1.0)
     m = np.zeros((2, 3))
-    m[:, :2] = R
-    m[:, 2] = (side - 1) / 2.0 - R @ c
+    m[:, :2] = A
+    m[:, 2] = (side - 1) / 2.0 - A @ c
     return cv2.warpAffine(scaled, m, (side, side), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101)
 
 
@@ -183,8 +186,8 @@ def to_canonical(p, centre, theta: float, s: float, side: int) -> np.ndarray:
     """Original pixel ``p`` -> crop pixel: rotated by ``theta`` about ``centre``, scaled by ``s`` and
     centred in the ``side x side`` crop.
 
-    For ``s <= 1`` this is the transform of :func:`warp_patch`; for ``s > 1`` it scales while
-    :func:`warp_patch` (whose frame :func:`scaled_frame` never enlarges) does not, so the two differ.
+    This is the transform of :func:`warp_patch` for every ``s`` (down-scaling by
+    :func:`scaled_frame`, enlarging by the warp).
 
     Parameters
     ----------
