@@ -190,11 +190,15 @@ def cmd_simulate(args) -> int:
 def cmd_detect(args) -> int:
     from surgvision.mapping.detect_views import detect_dataset
 
-    rows = detect_dataset(args.data, args.model, force=args.force, top=args.top)
+    try:
+        rows = detect_dataset(args.data, args.model, force=args.force, top=args.top, px_per_mm=args.px_per_mm)
+    except InputError as e:
+        raise with_flags(e, {"px_per_mm": "--px-per-mm"}) from None
     done = [r for r in rows if not r.get("skipped")]
     for r in done:
+        scaled = f", views resampled x{r['median_factor']:.2f} (median)" if "median_factor" in r else ""
         print(f"{r['capture']}: {r['views']} views, {r['predictions']} predictions, "
-              f"{r['median_ms_per_view']:.0f} ms per view")
+              f"{r['median_ms_per_view']:.0f} ms per view{scaled}")
     if len(done) < len(rows):
         print(f"{len(rows) - len(done)} captures already had this model's predictions (--force redoes them)")
     print(f"next: 'surgvision table evaluate {args.data}'")
@@ -417,6 +421,10 @@ def register(sub) -> None:
     de.add_argument("--top", type=positive_int, default=1,
                     help="classes kept per instance (default 1: second guesses would be redundant detections)")
     de.add_argument("--force", action="store_true", help="redo captures that already have this model's predictions")
+    de.add_argument("--px-per-mm", type=float, default=None,
+                    help="pixels per mm of the detector's training images (1.7 for the authors' singles photos): "
+                         "each view is resampled to that scale first, by its depth at the centre or else the "
+                         "table plane (default: views as they are)")
     de.set_defaults(func=cmd_detect)
 
     co = ts.add_parser("compose", help="composed training images: cut-outs laid on cloth photos and rendered "
