@@ -4,8 +4,8 @@ A per-view detector learns instruments at the scale of its training images. The 
 the table at another scale (the authors' single-instrument photos at 1.7 px/mm, A0's home view at
 0.96 px/mm, an oblique view less), and a detector of hand-made features such as the classical
 backend does not carry over: on the rendered twin of A0 (20 tables, 15 views each, held-out photos)
-it made 4.8 errors per table in the home view at the view's own scale and 1.65 with every view
-resampled to 1.7 px/mm (docs/benchmarks.md, "pixels to map at the detector's scale"). The view is
+it made 4.8 errors per table of 18 in the home view at the view's own scale and 1.3 with every
+view resampled to 1.7 px/mm (docs/benchmarks.md, "pixels to map at the detector's scale"). The view is
 resampled by ``k``, detected, and the masks are brought back to the view's pixels, so the mapping
 downstream sees predictions of the view's size as always.
 """
