@@ -323,3 +323,11 @@ def test_a0_selfcal_detect_map_overlays(tmp_path, capsys, real_detector):
     named = [f["properties"]["class"] for f in geo["features"] if f["properties"]["kind"] == "instrument"]
     assert len(named) == len(set(named))
     assert len(list((tmp_path / "map" / "overlays").glob("view_*.png"))) == 14
+    # A0 has no depth: each view's scale comes from its principal ray on the self-calibrated table
+    # plane (home view about 0.96 px/mm, so about x1.8 to the photos' 1.7)
+    assert main(["table", "detect", str(cal), "--model", str(model), "--px-per-mm", "1.7"]) == 0
+    factor = float(capsys.readouterr().out.split("views resampled x")[1].split()[0])
+    assert 1.6 < factor < 2.1
+    assert main(["table", "map", str(cal), "--out", str(tmp_path / "map17"), "--no-plot", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["instruments"] >= 14 and summary["cross_view_iou"] >= 0.6  # seed 0: 18 of 18 and 0.73
