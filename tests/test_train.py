@@ -47,6 +47,13 @@ def test_small_types_merge_until_every_type_is_large_enough(caplog):
         labels, types = assign_types(keys, [0] * 6, min_examples=2, n_bins={"j": 36})
     assert len(types) == 2 and set(labels[:4]) == {labels[0]} and labels[4] == labels[5] != labels[0]
     assert "merged" in caplog.text
+    # without bin counts the distance is not circular: bin 35 is 35 from bin 0 (not 1), so the
+    # singleton at 35 joins the pair at 30 rather than the pair at 0
+    keys = [(("j", b),) for b in (0, 0, 30, 30, 35)]
+    labels, types = assign_types(keys, [0] * 5, min_examples=2)
+    assert labels[4] == labels[2] != labels[0]
+    labels, _ = assign_types(keys, [0] * 5, min_examples=2, n_bins={"j": 36})
+    assert labels[4] == labels[0] != labels[2]  # circular: 35 is 1 from 0, 5 from 30
 
 
 # ------------------------------------------------------------------ warping

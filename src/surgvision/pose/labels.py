@@ -133,10 +133,15 @@ def end_effector_key(center, angle, points: dict, forceps_deg: float = 10.0, hea
 
 
 def _key_distance(a, b, n_bins) -> float:
-    """Circular bin distance of two keys of the same layout (inf when layouts differ)."""
+    """Bin distance of two keys of the same layout (inf when layouts differ): circular for the
+    element kinds ``n_bins`` gives a bin count, plain difference for the others."""
     if len(a) != len(b) or any(x[0] != y[0] for x, y in zip(a, b)):
         return np.inf
-    return float(sum(min(abs(x[1] - y[1]), n_bins[x[0]] - abs(x[1] - y[1])) for x, y in zip(a, b)))
+    total = 0.0
+    for (kind, i), (_, j) in zip(a, b):
+        d = abs(i - j)
+        total += min(d, n_bins[kind] - d) if kind in n_bins else d
+    return float(total)
 
 
 def assign_types(keys, resolutions, min_examples: int = 5, n_bins=None, what: str = "end-effector"):
@@ -153,7 +158,8 @@ def assign_types(keys, resolutions, min_examples: int = 5, n_bins=None, what: st
         layout (smallest first, circular bin distance), or dropped when there is none; both are
         logged as warnings.
     n_bins : dict, optional
-        Bins per key element kind (for circular distances), e.g. ``{"t": 36, "j": 36, "h": 8}``.
+        Bins per key element kind (for circular distances), e.g. ``{"t": 36, "j": 36, "h": 8}``; a
+        kind without an entry is compared by the plain bin difference.
     what : str
         The part named in the warnings.
 
