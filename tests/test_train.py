@@ -64,7 +64,7 @@ def test_warp_puts_a_marked_keypoint_where_the_canonical_window_expects_it():
     img = np.zeros((200, 300, 3), np.uint8)
     centre, tip = np.array([150.0, 100.0]), np.array([190.0, 80.0])
     img[80, 190] = 255  # the marked keypoint (x=190, y=80)
-    # s > 1: a tool smaller than the canonical one, enlarged when multiresolution is off (sec. 5.2)
+    # s > 1: the crop is enlarged by the warp itself, and to_canonical agrees
     for theta, s in ((0.0, 1.0), (np.radians(90), 1.0), (np.radians(-35), 1.0), (np.radians(30), 0.5),
                      (np.radians(20), 1.5)):
         side = 180 if s > 1 else 120  # the enlarged tip lies beyond 60 px
@@ -99,6 +99,29 @@ def test_positive_keypoints_follow_the_rotation(tmp_path):
         rot = np.array([[np.cos(theta), -np.sin(theta)], [np.sin(theta), np.cos(theta)]])
         assert lt == pytest.approx(rot @ d0, abs=1e-6)
     assert pos.angle[1] == pytest.approx(np.radians(60))
+
+
+def test_a_tool_smaller_than_the_canonical_one_is_never_enlarged(tmp_path):
+    # the detector's pyramid only shrinks frames, so a small tool's example is cut at its own
+    # scale with or without multiresolution; the setting only decides its resolution type
+    import cv2
+
+    from surgvision.pose.annotations import ToolAnnotation
+    from surgvision.pose.examples import Canonical, extract_positives
+    from surgvision.sim.tool import render_tool
+
+    img, kp = render_tool((288, 384), (180, 160), np.radians(-30), 1.0, rng=np.random.default_rng(3))
+    path = tmp_path / "f.png"
+    cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+    t = ToolAnnotation(path, 1, 1, np.array(kp["center"]), np.radians(-30), 38.0,
+                       {"left_tip": np.array(kp["left_tip"]), "right_tip": np.array(kp["right_tip"])})
+    can = Canonical(10, 8, 60.0, 3)  # canonical radius 60 px, the tool's 38 px
+    on = extract_positives([t], [38.0], can, multiresolution=True)
+    off = extract_positives([t], [38.0], can, multiresolution=False)
+    assert on.resolution.tolist() == [1] and off.resolution.tolist() == [0]
+    assert np.array_equal(on.xe, off.xe) and np.allclose(on.keypoints, off.keypoints, equal_nan=True)
+    tip = off.keypoints[0, 1] - off.keypoints[0, 0]  # 38 px from the centre: 4.75 cells, unscaled
+    assert np.hypot(*tip) == pytest.approx(np.hypot(*(np.array(kp["left_tip"]) - kp["center"])) / 8, rel=1e-6)
 
 
 # ------------------------------------------------------------------ the SVM

@@ -5,9 +5,11 @@ Geometry of one example (annotation, rotation ``theta``, optional flip): the fra
 then) rotated about the tool centre by ``theta`` (image axes, so a direction ``phi`` becomes
 ``phi + theta``) and scaled by ``s`` about it; the end-effector window is the square of
 ``T x T`` cells centred on the tool centre. ``s = r_c / d`` brings the smoothed radius ``d`` to the
-canonical radius ``r_c`` (the mean of the two extreme radii); with multiresolution on, an example
-with ``d < r_c`` is not enlarged but cut at its own resolution with the canonical window (``s = 1``)
-and becomes a resolution-1 example ("their window sizes are set to the canonical window size").
+canonical radius ``r_c`` (the mean of the two extreme radii) where ``d > r_c``; an example with
+``d < r_c`` is not enlarged but cut at its own resolution with the canonical window (``s = 1``),
+since the detector's pyramid never enlarges a frame either; with multiresolution on it becomes a
+resolution-1 example ("their window sizes are set to the canonical window size"), off it joins the
+resolution-0 types.
 Down-scaling uses area interpolation like the detector's pyramid.
 
 Cells: the FHOG of a crop of ``(T + 2) sbin`` pixels has ``T x T`` cells; a canonical pixel ``p``
@@ -334,8 +336,8 @@ def extract_positives(anns, radii, can: Canonical, rotations=(0.0,), flips=(Fals
     flips : sequence of bool
         ``(False,)``, or ``(False, True)`` to add the mirrored frames.
     multiresolution : bool
-        Cut examples with ``d < r_c`` at their own scale as resolution type 1 instead of scaling them
-        by ``r_c / d``.
+        Examples with ``d < r_c`` (cut at their own scale either way: the frame is never enlarged)
+        are resolution type 1 instead of joining the resolution-0 types.
     forceps_deg, head_deg : float
         Polar-bin widths of the articulation keys for the tips and the head (paper: 10 and 45 degrees).
     seed : int
@@ -366,7 +368,12 @@ def extract_positives(anns, radii, can: Canonical, rotations=(0.0,), flips=(Fals
             t0 = anns[n]
             d = float(radii[n])
             low = multiresolution and d < can.radius
-            s = 1.0 if low else can.radius / d
+            # never enlarged: the detector's pyramid only shrinks the frame (scales 1 to 0.5), so an
+            # example enlarged to the canonical radius would be a template no level of a frame
+            # matches (with multiresolution off, enlarging cut centre KT@10 on the LAPA validation
+            # split from 55.9 to 29.6 %); off, a small tool is cut at its own scale like a
+            # resolution-1 example but joins the resolution-0 types
+            s = min(1.0, can.radius / d)
             for flip in flips:
                 img = frame[:, ::-1] if flip else frame
                 t = flip_annotation(t0, frame.shape[1]) if flip else t0
