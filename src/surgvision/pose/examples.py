@@ -370,9 +370,8 @@ def extract_positives(anns, radii, can: Canonical, rotations=(0.0,), flips=(Fals
             low = multiresolution and d < can.radius
             # never enlarged: the detector's pyramid only shrinks the frame (scales 1 to 0.5), so an
             # example enlarged to the canonical radius would be a template no level of a frame
-            # matches (with multiresolution off, enlarging cut centre KT@10 on the LAPA validation
-            # split from 55.9 to 29.6 %); off, a small tool is cut at its own scale like a
-            # resolution-1 example but joins the resolution-0 types
+            # matches (docs/design/pose-learning.md, section 3); with multiresolution off a small
+            # tool is cut at its own scale like a resolution-1 example but joins the resolution-0 types
             s = min(1.0, can.radius / d)
             for flip in flips:
                 img = frame[:, ::-1] if flip else frame
