@@ -76,11 +76,12 @@ def test_warp_puts_a_marked_keypoint_where_the_canonical_window_expects_it():
         assert to_canonical(centre, centre, theta, s, side) == pytest.approx([(side - 1) / 2] * 2)
 
 
-def test_positive_keypoints_follow_the_rotation(tmp_path):
+def _one_tool(tmp_path):
+    """A rendered tool (radius 38 px, shaft at -30 degrees) saved as a frame, its annotation and
+    its keypoints."""
     import cv2
 
     from surgvision.pose.annotations import ToolAnnotation
-    from surgvision.pose.examples import Canonical, extract_positives
     from surgvision.sim.tool import render_tool
 
     img, kp = render_tool((288, 384), (180, 160), np.radians(-30), 1.0, rng=np.random.default_rng(3))
@@ -88,6 +89,13 @@ def test_positive_keypoints_follow_the_rotation(tmp_path):
     cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
     t = ToolAnnotation(path, 1, 1, np.array(kp["center"]), np.radians(-30), 38.0,
                        {"left_tip": np.array(kp["left_tip"]), "right_tip": np.array(kp["right_tip"])})
+    return t, kp
+
+
+def test_positive_keypoints_follow_the_rotation(tmp_path):
+    from surgvision.pose.examples import Canonical, extract_positives
+
+    t, kp = _one_tool(tmp_path)
     can = Canonical(10, 8, 38.0, 3)
     pos = extract_positives([t], [38.0], can, rotations=np.radians([0, 90]))
     # centre at the window's middle; tips 38 px = 4.75 cells from it, rotated by 90 degrees in row 2
@@ -104,17 +112,9 @@ def test_positive_keypoints_follow_the_rotation(tmp_path):
 def test_a_tool_smaller_than_the_canonical_one_is_never_enlarged(tmp_path):
     # the detector's pyramid only shrinks frames, so a small tool's example is cut at its own
     # scale with or without multiresolution; the setting only decides its resolution type
-    import cv2
-
-    from surgvision.pose.annotations import ToolAnnotation
     from surgvision.pose.examples import Canonical, extract_positives
-    from surgvision.sim.tool import render_tool
 
-    img, kp = render_tool((288, 384), (180, 160), np.radians(-30), 1.0, rng=np.random.default_rng(3))
-    path = tmp_path / "f.png"
-    cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
-    t = ToolAnnotation(path, 1, 1, np.array(kp["center"]), np.radians(-30), 38.0,
-                       {"left_tip": np.array(kp["left_tip"]), "right_tip": np.array(kp["right_tip"])})
+    t, kp = _one_tool(tmp_path)
     can = Canonical(10, 8, 60.0, 3)  # canonical radius 60 px, the tool's 38 px
     on = extract_positives([t], [38.0], can, multiresolution=True)
     off = extract_positives([t], [38.0], can, multiresolution=False)
