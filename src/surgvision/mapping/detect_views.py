@@ -29,6 +29,7 @@ from surgvision.io.images import read_rgb
 from surgvision.io.jsonfile import read_json
 from surgvision.log import progress as bar
 from surgvision.mapping.capture import find_captures, read_capture
+from surgvision.mapping.locmap import lift_pixels
 
 # the central part of a view whose depth gives its scale: the table under the camera's axis, not
 # the far edge of an oblique view
@@ -71,14 +72,14 @@ def view_px_per_mm(cap, view) -> float:
         ok = valid_depth(centre)
         if ok.any():
             return f / float(np.median(centre[..., 2][ok]))
-    cam2base = view.ee2base @ cap.cam2ee
-    axis = cam2base[:3, 2]
-    hit = cap.plane().intersect_rays(cam2base[:3, 3], axis)
+    # the principal point lifted by the lifting's own plane fallback; its depth along the camera's axis
+    (hit,), _ = lift_pixels([[cam.cx, cam.cy]], cam, view.ee2base, cap.cam2ee, cap.plane())
     if not np.all(np.isfinite(hit)):
         i = cap.views.index(view)
         raise InputError("the camera's axis does not meet the table plane in front of it: no scale for this view",
                          cap.source, f"views[{i}].pose")
-    return f / float((hit - cam2base[:3, 3]) @ axis)
+    cam2base = view.ee2base @ cap.cam2ee
+    return f / float((hit - cam2base[:3, 3]) @ cam2base[:3, 2])
 
 
 def detect_capture(cap_path, det, stamp: str, out_name: str = "predictions.json", force: bool = False,
