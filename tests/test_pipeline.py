@@ -73,6 +73,27 @@ def test_simulation_is_deterministic(tmp_path):
         assert (tmp_path / "a/arr_00" / name).read_bytes() == (tmp_path / "b/arr_00" / name).read_bytes()
 
 
+def test_later_view_rate_scales_the_errors_of_the_views_after_the_home_view(tmp_path):
+    from surgvision.sim.detector import get_profile
+    from surgvision.sim.scene import CLASSES
+    from surgvision.sim.table_capture import simulate_dataset
+
+    def later_errors(rate, d):
+        # a bad detector with weak classes 6 and 11, no persistent sites (cloth, not the detector)
+        prof = get_profile("M2", miss=0.4, confusion=0.4, false_rate=2.0, persistent_sites=0, later_view_rate=rate)
+        simulate_dataset(tmp_path / d, 1, 6, prof, seed=3, show_progress=False)
+        doc = json.loads((tmp_path / d / "arr_00" / "sim.json").read_text())
+        cls = [CLASSES.index(i["class"]) for i in doc["instruments"]]
+        home = [e for e in doc["injected"] if e["view"] == 1]
+        return home, [cls[e["instrument"]] if "instrument" in e else "false" for e in doc["injected"] if e["view"] > 1]
+
+    home_off, off = later_errors(0.0, "off")
+    home_on, on = later_errors(1.0, "on")
+    assert home_off == home_on and home_off  # the home view keeps its base rates
+    assert off and set(off) <= {6, 11}  # after it only the weak classes err (they are hard from anywhere)
+    assert len([c for c in on if c not in (6, 11)]) > 10
+
+
 def test_depth_holes_like_real_captures(sim_dataset):
     import cv2
 

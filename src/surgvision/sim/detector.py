@@ -17,7 +17,16 @@ The model, per instrument i and view v:
   hard instrument stays hard.
 * **Rates.** p = base rate of the class x (1 + ``oblique_gain`` x tilt / 22.5 deg) x
   (1 + ``partial_gain`` x (1 - f)) x view quality (lognormal per view, lighting/blur), capped at 0.95.
-  The home view looks straight down at fully visible instruments, so it sees the base rates.
+  The home view looks straight down at fully visible instruments, so it sees the base rates. In
+  every later view the rates of the classes that are not weak, and the false-detection rate, are
+  multiplied by ``later_view_rate``; the weak classes are hard from any viewpoint.
+* **Why later views err less.** The paper's Table 1 gives M1 an MNVC of 2 (no class change in
+  views 3-15) in 5 of its 20 arrangements and of at most 3 in 8, while its home views err 4.9 times
+  per table of 18. With the home view's rates in every view that is out of reach: simulated M1
+  captures then never converged before view 4 (0 of 30 arrangements), since 13 more views of 18
+  instruments, each wrong about a quarter of the time, all but surely change some class. So the
+  paper's own figures say that its later views err less than its home view; the paper does not say
+  why, and ``later_view_rate`` is that factor, set from the paper's MNVC.
 * **Confusion.** A confused instrument takes its look-alike's class
   (:data:`surgvision.sim.scene.LOOKALIKE`) or, with probability 0.2, a random class; which one is
   drawn once per instrument, so the confusion is consistent.
@@ -71,6 +80,7 @@ class DetectorProfile:
     oblique_gain: float = 0.3
     partial_gain: float = 0.5
     view_quality_sigma: float = 0.2
+    later_view_rate: float = 1.0
     coherence: float = 8.0
     min_visible: float = 0.3
     mask_jitter_px: float = 1.0
@@ -90,15 +100,16 @@ class DetectorProfile:
 
 # Calibrated on 60 arrangements of seed 400 (not the seeds reported in docs/benchmarks.md): the base
 # rates set the home view's per-instrument error count (ESV) to the paper's Table 1 means; the view
-# dependence (coherence, no oblique or partial gain, little view-quality spread, few false and
-# redundant detections) was chosen so that the paper's voting reproduces the paper's multi-view
-# figures. Soft voting's figures are outcomes.
+# dependence (later views at half the home view's rates, errors that vary from view to view but are
+# alike in neighbouring ones, no oblique or partial gain, little view-quality spread, few false and
+# redundant detections) and the weak classes' coherence were chosen so that the paper's voting
+# reproduces the paper's MNVC and at least its error reduction. Soft voting's figures are outcomes.
 _COMMON = {"oblique_gain": 0.0, "partial_gain": 0.0, "view_quality_sigma": 0.1, "false_rate": 0.5,
-           "redundant": 0.03, "coherence": 60.0}
+           "redundant": 0.03, "coherence": 15.0, "later_view_rate": 0.5}
 PROFILES = {
     "M1": DetectorProfile("M1", miss=0.18, confusion=0.105, persistent_sites=0, **_COMMON),
     "M2": DetectorProfile("M2", miss=0.20, confusion=0.16, weak_classes=(6, 11), weak_miss=0.3,
-                          weak_confusion=0.43, weak_coherence=15.0, persistent_sites=0, **_COMMON),
+                          weak_confusion=0.43, weak_coherence=8.0, persistent_sites=0, **_COMMON),
     "M3": DetectorProfile("M3", miss=0.19, confusion=0.12, weak_classes=(4, 16), weak_miss=0.5,
                           weak_confusion=0.8, weak_coherence=8.0, persistent_sites=1, persistent_rate=0.4,
                           **_COMMON),

@@ -144,6 +144,8 @@ def _instrument_predictions(scene: _Scene, i, ee2base, view_uv, tilt, quality, c
     d_local = _view_direction(scene, i, cam_pos)
     e = scene.errs.instruments[i]
     k = int(scene.arr.classes[i])
+    if vid > 1 and k not in prof.weak_classes:
+        quality = quality * prof.later_view_rate
     if e.miss.uniform(d_local) < rate(scene.miss_rate[k], tilt, f, quality, prof):
         injected.append({"view": vid, "instrument": i, "error": "miss"})
         return true_mask
@@ -169,7 +171,8 @@ def _false_detections(scene: _Scene, ee2base, view_uv, tilt, quality, cam_pos, r
     """Random false detections anywhere in the view, and the arrangement's persistent sites."""
     prof = scene.profile
     fds = []
-    n_false = rng.poisson(quality * prof.false_rate * (1 + prof.oblique_gain * tilt / (np.pi / 8)))
+    later = prof.later_view_rate if vid > 1 else 1.0
+    n_false = rng.poisson(later * quality * prof.false_rate * (1 + prof.oblique_gain * tilt / (np.pi / 8)))
     for _ in range(int(n_false)):
         c = view_uv.mean(axis=0) + rng.uniform(-0.45, 0.45, 2) * (view_uv.max(axis=0) - view_uv.min(axis=0))
         fds.append((c, rng.uniform(-np.pi, np.pi), rng.uniform(40, 120), rng.uniform(8, 30), int(rng.integers(18)), "random"))
