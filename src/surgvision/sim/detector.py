@@ -110,8 +110,8 @@ PROFILES = {
     "M1": DetectorProfile("M1", miss=0.18, confusion=0.105, persistent_sites=0, **_COMMON),
     "M2": DetectorProfile("M2", miss=0.20, confusion=0.16, weak_classes=(6, 11), weak_miss=0.3,
                           weak_confusion=0.43, weak_coherence=8.0, persistent_sites=0, **_COMMON),
-    "M3": DetectorProfile("M3", miss=0.19, confusion=0.12, weak_classes=(4, 16), weak_miss=0.5,
-                          weak_confusion=0.8, weak_coherence=8.0, persistent_sites=1, persistent_rate=0.4,
+    "M3": DetectorProfile("M3", miss=0.19, confusion=0.12, weak_classes=(4, 16), weak_miss=0.45,
+                          weak_confusion=0.7, weak_coherence=8.0, persistent_sites=1, persistent_rate=0.4,
                           **_COMMON),
 }
 
