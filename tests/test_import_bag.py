@@ -121,6 +121,9 @@ def test_realsense_recording_with_the_robot_tf_in_another_bag(original, tmp_path
     # the same instruments mapped; an unassigned candidate (a partial or false polygon) may sit at the
     # matching threshold and split or merge with the clouds' millimetres
     assert sorted(new.instruments()[0]) == sorted(ref.instruments()[0])
+    at_ref = dict(zip(*ref.instruments()))
+    for k, poly in zip(*new.instruments()):
+        assert np.abs(poly - at_ref[k]).max() < 6.0, k
     # only the clouds differ (a bare table: no instruments 3 mm high, no holes), so the corners barely do
     d = np.abs(new.corners - ref.corners)
     assert np.median(d) < 0.5 and d.max() < 6.0
