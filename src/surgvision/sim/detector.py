@@ -102,8 +102,9 @@ class DetectorProfile:
 # rates set the home view's per-instrument error count (ESV) to the paper's Table 1 means; the view
 # dependence (later views at half the home view's rates, errors that vary from view to view but are
 # alike in neighbouring ones, no oblique or partial gain, little view-quality spread, few false and
-# redundant detections) and the weak classes' coherence were chosen so that the paper's voting
-# reproduces the paper's MNVC and at least its error reduction. Soft voting's figures are outcomes.
+# redundant detections) and the weak classes' coherence and severity were chosen so that the
+# paper's voting reproduces the paper's MNVC and at least its error reduction. Soft voting's figures
+# are outcomes.
 _COMMON = {"oblique_gain": 0.0, "partial_gain": 0.0, "view_quality_sigma": 0.1, "false_rate": 0.5,
            "redundant": 0.03, "coherence": 15.0, "later_view_rate": 0.5}
 PROFILES = {
