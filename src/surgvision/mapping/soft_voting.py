@@ -42,8 +42,8 @@ from surgvision.errors import InputError
 #: floor of a probability before its logarithm: a one-hot distribution still has finite evidence
 EPS = 1e-4
 #: default evidence a candidate needs to be an instrument: any positive evidence. Chosen on simulated
-#: captures of a seed that is not reported (60 arrangements of each profile: 0 gave a higher error
-#: reduction and a lower MNVC than 3 for M1, M2 and M3; docs/benchmarks.md)
+#: captures of a seed that is not reported (60 arrangements of each profile: 0 gave a lower MNVC than
+#: 3 for M1, M2 and M3, and a higher error reduction for M2 and M3; docs/benchmarks.md)
 MIN_EVIDENCE = 0.0
 #: default probability that a view misses an instrument it sees whole; 0: views without a polygon at
 #: a candidate's place are not counted. Chosen like MIN_EVIDENCE: 0.2 raised the MNVC and, for M2 and
