@@ -20,13 +20,15 @@ The model, per instrument i and view v:
   The home view looks straight down at fully visible instruments, so it sees the base rates. In
   every later view the rates of the classes that are not weak, and the false-detection rate, are
   multiplied by ``later_view_rate``; the weak classes are hard from any viewpoint.
-* **Why later views err less.** The paper's Table 1 gives M1 an MNVC of 2 (no class change in
-  views 3-15) in 5 of its 20 arrangements and of at most 3 in 8, while its home views err 4.9 times
-  per table of 18. With the home view's rates in every view that is out of reach: simulated M1
-  captures then never converged before view 4 (0 of 30 arrangements), since 13 more views of 18
-  instruments, each wrong about a quarter of the time, all but surely change some class. So the
-  paper's own figures say that its later views err less than its home view; the paper does not say
-  why, and ``later_view_rate`` is that factor, set from the paper's MNVC.
+* **Why later views err less (an inference under this model).** The paper's Table 1 gives M1 an
+  MNVC of 2 (no class change in views 3-15) in 5 of its 20 arrangements and of at most 3 in 8,
+  while its home views err 4.9 times per table of 18. The paper gives no error rates for the later
+  views. In this simulator, with the home view's rates in every view, no M1 arrangement converged
+  before view 4 (0 of 30 of the calibration seed): over 13 more views some instrument's votes
+  still tie or flip. ``later_view_rate`` (fitted together with ``coherence`` and the weak classes'
+  settings, to the paper's MNVC) makes the later views err less than the home view. That the weak
+  classes stay hard from any viewpoint is an assumption; the paper says only that they score below
+  50 box AP.
 * **Confusion.** A confused instrument takes its look-alike's class
   (:data:`surgvision.sim.scene.LOOKALIKE`) or, with probability 0.2, a random class; which one is
   drawn once per instrument, so the confusion is consistent.
@@ -46,7 +48,8 @@ arrangements of a seed that is not reported) so that the mean home-view error co
 paper's per-instrument count (instruments not correctly identified) is close to the paper's (4.9,
 6.7, 6.4); the weak classes' errors are more coherent over viewpoints (``weak_coherence``), which is
 what lets them defeat the voting, and the view dependence was chosen so that the paper's voting
-gives the paper's multi-view figures (see :data:`PROFILES`); soft voting's figures are outcomes.
+gives the paper's mean MNVC and at least its error reduction (see :data:`PROFILES`); soft voting's
+figures are outcomes.
 """
 
 from __future__ import annotations
