@@ -13,6 +13,8 @@ from surgvision.mapping.locmap import ViewMap
 from surgvision.mapping.soft_voting import (
     SoftVoting,
     assign_by_evidence,
+    complete_the_set,
+    eligible_to_complete,
     label_distribution,
     likelihood_from_confusion,
     misses,
@@ -97,6 +99,77 @@ def test_soft_voting_fixes_what_the_greedy_steps_get_wrong():
     assert x.evidence == {0: pytest.approx(1.504, abs=1e-3), 1: pytest.approx(-6.527, abs=1e-3)}
 
 
+@pytest.mark.parametrize("seed", range(12))
+def test_the_complete_set_pass_pairs_the_leftovers_best_and_keeps_the_first_pass(seed):
+    """Step 4 against enumeration: the first pass's pairs stay; among the classes and the supported
+    candidates it left over, the added pairs are the best one-to-one assignment of any evidence."""
+    rng = np.random.default_rng(seed)
+    C, K = rng.integers(2, 6), rng.integers(2, 5)
+    E = rng.normal(-1.0, 3.0, (C, K)).round(2)
+    support = rng.integers(1, 5, C)
+    first = assign_by_evidence(E, 0.0)
+    both = complete_the_set(E, first, support >= 2)
+    kept = first >= 0
+    np.testing.assert_array_equal(both[kept], first[kept])
+    free_c = [c for c in range(C) if first[c] < 0 and support[c] >= 2]
+    free_k = [k for k in range(K) if k not in first]
+    assert all(both[c] < 0 for c in range(C) if first[c] < 0 and support[c] < 2)
+    added = [(c, both[c]) for c in free_c if both[c] >= 0]
+    assert len(added) == min(len(free_c), len(free_k)) and len({k for _, k in added}) == len(added)
+    best = max(sum(E[c, k] for c, k in zip(cs, ks))
+               for cs in itertools.permutations(free_c, min(len(free_c), len(free_k)))
+               for ks in itertools.permutations(free_k, len(cs))) if added else 0.0
+    assert sum(E[c, k] for c, k in added) == pytest.approx(best)
+
+
+@pytest.mark.parametrize("seed", [0, 2, 4])  # seeds whose layout has both kinds of unassigned candidate
+def test_a_piece_of_a_mapped_instrument_is_not_eligible_to_complete_the_set(seed):
+    # second method: shapely's intersection of each unassigned candidate with the assigned ones
+    rng = np.random.default_rng(seed)
+    C = 14
+    centres = rng.uniform(0, 60, (C, 2))  # crowded: some unassigned ones lie mostly inside assigned ones
+    polys = np.stack([np.asarray(shapely.box(x, y, x + rng.uniform(20, 60), y + rng.uniform(5, 20)).exterior.coords)[:4]
+                      for x, y in centres])
+    assignment = np.where(rng.uniform(size=C) < 0.5, rng.integers(0, 5, C), -1)
+    support = rng.integers(1, 5, C)
+    want, covered_any = np.zeros(C, bool), np.zeros(C, bool)
+    for c in range(C):
+        if assignment[c] >= 0 or support[c] < 2:
+            continue
+        me = shapely.Polygon(polys[c])
+        cov = max([me.intersection(shapely.Polygon(polys[d])).area / me.area for d in range(C) if assignment[d] >= 0],
+                  default=0.0)
+        want[c] = cov <= 0.5
+        covered_any[c] = cov > 0.5
+    got = eligible_to_complete(polys, assignment, support, 2)
+    np.testing.assert_array_equal(got, want)
+    assert want.any() and covered_any.any()
+    assert not eligible_to_complete(polys, assignment, support, 0).any()
+
+
+def test_a_misnamed_instrument_takes_the_class_the_set_still_misses():
+    """Worked by hand (classes A=0, B=1). Instrument X (truly A) is called B in 3 views (0.8); Y
+    (truly B) is called B in 5 views (0.9). Y takes B (evidence 5 log 1.8 against 3 log 1.6). X's
+    evidence for A, 3 log(2 x 0.2) = -2.75, is negative: without step 4 X stays unassigned and A is
+    missing from the map; the paper's steps too leave X without a class (it has no vote for A). The
+    set holds A, X was seen 3 times: step 4 gives it A."""
+    preds = [("X", [0.2, 0.8])] * 3 + [("Y", [0.1, 0.9])] * 5
+    at = {"X": 0.0, "Y": 100.0}
+    views = [ViewMap(i + 1, box(at[who])[None], [1], [d[1]], class_scores=[d]) for i, (who, d) in enumerate(preds)]
+
+    def by_place(fm):
+        return {("X" if fm.corners[c.final][0, 0] < 50 else "Y"): c.class_id for c in fm.candidates}
+
+    assert by_place(fuse(views, 2)) == {"X": None, "Y": 1}
+    assert by_place(fuse(views, 2, soft=SoftVoting(fill_members=0))) == {"X": None, "Y": 1}
+    filled = fuse(views, 2, soft=SoftVoting())
+    assert by_place(filled) == {"X": 0, "Y": 1}
+    x = next(c for c in filled.candidates if c.class_id == 0)
+    assert x.evidence == {0: pytest.approx(3 * np.log(0.4), abs=1e-3), 1: pytest.approx(3 * np.log(1.6), abs=1e-3)}
+    # seen once only, it is not taken for an instrument
+    assert by_place(fuse(views[2:], 2, soft=SoftVoting())) == {"X": None, "Y": 1}
+
+
 def test_weak_evidence_stays_unassigned():
     one = [ViewMap(1, box(0.0)[None], [0], [0.6], class_scores=[[0.6, 0.4]])]
     assert fuse(one, 2, soft=SoftVoting(min_evidence=1.0)).candidates[0].class_id is None  # log 1.2 < 1
@@ -152,6 +225,13 @@ def test_simulated_predictions_carry_class_scores_and_both_votings_map_them(capt
     assert main(["table", "evaluate", str(capture), "--voting", "paper,soft", "--json"]) == 0
     both = json.loads(capsys.readouterr().out)
     assert set(both) == {"paper", "soft"} and both["soft"]["config"]["voting"] == "soft"
+    assert both["soft"]["config"]["fill_members"] == SoftVoting().fill_members == 2  # the CLI's default is the library's
+    assert main(["table", "evaluate", str(capture), "--voting", "soft", "--fill-members", "0", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["config"]["fill_members"] == 0
+    with pytest.raises(SystemExit) as e:
+        main(["table", "evaluate", str(capture), "--voting", "soft", "--fill-members", "-1"])
+    assert e.value.code == 2
+    assert "--fill-members" in capsys.readouterr().err
     assert both["paper"]["arrangements"][0]["esv"] == both["soft"]["arrangements"][0]["esv"]
     out = capture.parent / "eval_both"
     assert main(["table", "evaluate", str(capture), "--voting", "paper,soft", "--out", str(out)]) == 0

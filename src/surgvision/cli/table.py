@@ -41,10 +41,11 @@ def voting_rules(args, allow_several: bool = False) -> dict:
         raise InputError("one voting here ('table evaluate' compares several)", field="--voting")
     if not 0 <= args.miss_rate < 1:
         raise InputError(f"expected a probability in [0, 1), got {args.miss_rate}", field="--miss-rate")
-    soft = SoftVoting(args.min_evidence, miss_rate=args.miss_rate)
+    fill = SoftVoting.fill_members if args.fill_members is None else args.fill_members
+    soft = SoftVoting(args.min_evidence, miss_rate=args.miss_rate, fill_members=fill)
     if args.confusion:  # checked against each capture's classes when it is voted
         soft = SoftVoting.from_report(read_json(args.confusion, "confusion report"), args.confusion, args.min_evidence)
-        soft = SoftVoting(soft.min_evidence, soft.confusion, soft.classes, args.miss_rate)
+        soft = SoftVoting(soft.min_evidence, soft.confusion, soft.classes, args.miss_rate, fill)
     return {n: None if n == "paper" else soft for n in names}
 
 
@@ -345,6 +346,9 @@ def register(sub) -> None:
                        help="soft: probability that a view misses an instrument it sees whole; each view that saw "
                             "a candidate's place and had no polygon there is evidence against it (default 0: "
                             "not counted)")
+        q.add_argument("--fill-members", type=nonneg_int, metavar="N",
+                       help="soft: the set is complete, so a class left without a candidate goes to a candidate "
+                            "left without a class that has at least N member polygons (default 2; 0: off)")
 
     m = ts.add_parser("map", help="fuse a capture's views into a location map (GeoJSON + PNG)")
     m.add_argument("capture", help="capture folder (capture.json) or the authors' A0 layout")

@@ -128,7 +128,8 @@ def _voting_meta(soft: SoftVoting | None) -> dict:
     """How a map was voted, for its files."""
     if soft is None:
         return {"voting": "paper"}
-    return {"voting": "soft", "min_evidence": soft.min_evidence, "confusion": soft.confusion is not None}
+    return {"voting": "soft", "min_evidence": soft.min_evidence, "miss_rate": soft.miss_rate,
+            "fill_members": soft.fill_members, "confusion": soft.confusion is not None}
 
 
 def _evaluate_capture(path, st) -> dict:

@@ -23,10 +23,16 @@ paper's candidates (matching by IoU, Eq. 2) and replaces the class steps:
    ``linear_sum_assignment`` over the candidate x (classes + none) matrix); a candidate stays
    unassigned when its best evidence does not exceed ``min_evidence`` (weak evidence is not an
    instrument) or when its class goes to a candidate with more evidence.
+4. **The set is complete.** The table holds every instrument of the set, so a class left without a
+   candidate and a candidate left without a class, seen in at least ``fill_members`` member polygons
+   (an object, not a one-view false detection) and not lying mostly inside a mapped instrument's
+   polygon (a partial or redundant view of it), are most likely one instrument whose views were
+   misnamed: a second assignment over those alone, by the same evidence, pairs them. It never
+   changes a pairing of step 3.
 
 With pure candidates (every member of a candidate predicts the same class, one-hot) and no two
-candidates with equal evidence for one class, this gives the paper's result: the candidate with
-the most votes for a class gets it. With mixed candidates it differs on purpose: a candidate
+candidates with equal evidence for one class, steps 1-3 give the paper's result: the candidate
+with the most votes for a class gets it (step 4 only pairs what is left over). With mixed candidates it differs on purpose: a candidate
 whose members disagree is weaker evidence for each of its classes than one whose members agree.
 """
 
@@ -38,6 +44,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from surgvision.errors import InputError
+from surgvision.geometry.polygons import areas, pairwise_iou
 
 #: floor of a probability before its logarithm: a one-hot distribution still has finite evidence
 EPS = 1e-4
@@ -49,6 +56,12 @@ MIN_EVIDENCE = 0.0
 #: a candidate's place are not counted. Chosen like MIN_EVIDENCE: 0.2 raised the MNVC and, for M2 and
 #: M3, the errors (a view's polygon that the matching put elsewhere is taken for a miss)
 MISS_RATE = 0.0
+#: default number of member polygons a candidate left without a class needs to take a class left
+#: without a candidate (step 4); 0 turns step 4 off. Chosen like MIN_EVIDENCE (60 arrangements of
+#: each profile), 2 against off: errors 3 / 5 / 21 against 2 / 5 / 28 for M1 / M2 / M3, MNVC 3.15 /
+#: 4.90 / 6.32 against 3.32 / 5.24 / 6.33 (3 and 5 gave M3 21 and 18 errors, but 3 raised its MNVC to
+#: 6.45 and 5 its non-converged arrangements from 8 to 12)
+FILL_MEMBERS = 2
 _NEVER = -1e12  # the value of an impossible pairing (finite, so the solver stays exact)
 
 
@@ -70,12 +83,16 @@ class SoftVoting:
     miss_rate : float
         The probability that a view misses an instrument it sees whole (step 2); 0 ignores the
         views that predicted nothing.
+    fill_members : int
+        Member polygons a candidate without a class needs to take a class without a candidate
+        (step 4); 0 turns step 4 off.
     """
 
     min_evidence: float = MIN_EVIDENCE
     confusion: np.ndarray | None = None
     classes: tuple | None = None
     miss_rate: float = MISS_RATE
+    fill_members: int = FILL_MEMBERS
 
     @classmethod
     def from_report(cls, doc, source=None, min_evidence: float = MIN_EVIDENCE) -> SoftVoting:
@@ -297,4 +314,83 @@ def assign_by_evidence(evidence, min_evidence: float = MIN_EVIDENCE) -> np.ndarr
     out = np.full(C, -1, np.int64)
     pick = cols < K
     out[rows[pick]] = cols[pick]
+    return out
+
+
+def eligible_to_complete(polygons, assignment, support, fill_members: int, max_covered: float = 0.5) -> np.ndarray:
+    """The candidates step 4 may give a class: unassigned, seen in ``fill_members`` member polygons,
+    and not a piece of an instrument already mapped.
+
+    Parameters
+    ----------
+    polygons : (C, 4, 2) array_like
+        Each candidate's final polygon (plane 2D frame, mm), counter-clockwise.
+    assignment : (C,) int array_like
+        Step 3's class per candidate, -1 where none.
+    support : (C,) int array_like
+        Member polygons per candidate.
+    fill_members : int
+    max_covered : float
+        A candidate whose final polygon lies more than this share inside an assigned candidate's
+        (a partial or redundant view of a mapped instrument) is left alone.
+
+    Returns
+    -------
+    (C,) bool ndarray
+    """
+    a = np.asarray(assignment).reshape(-1)
+    ok = (a < 0) & (np.asarray(support).reshape(-1) >= max(int(fill_members), 1))
+    done = np.flatnonzero(a >= 0)
+    cand = np.flatnonzero(ok)
+    if fill_members <= 0 or not len(cand) or not len(done):
+        return ok if fill_members > 0 else np.zeros(len(a), bool)
+    P = np.asarray(polygons, float)
+    i, j, iou = pairwise_iou(P[cand], P[done])
+    area_c, area_d = areas(P[cand]), areas(P[done])
+    inter = iou * (area_c[i] + area_d[j]) / (1.0 + iou)
+    covered = np.zeros(len(cand))
+    np.maximum.at(covered, i, inter / np.maximum(area_c[i], 1e-12))
+    ok[cand[covered > max_covered]] = False
+    return ok
+
+
+def complete_the_set(evidence, assignment, eligible) -> np.ndarray:
+    """Step 4: the classes left without a candidate go to the eligible candidates left without a class.
+
+    A second assignment (scipy's ``linear_sum_assignment``) over those alone, by the same evidence
+    and whatever its sign: the set holds every instrument, so a well-observed object without a class
+    and a class without an object are most likely one instrument whose views were misnamed. Step 3's
+    pairs do not change.
+
+    Parameters
+    ----------
+    evidence : (C, K) array_like
+        Summed evidence of each candidate for each class.
+    assignment : (C,) int array_like
+        Step 3's class per candidate, -1 where none.
+    eligible : (C,) bool array_like
+        The candidates that may take a class (:func:`eligible_to_complete`).
+
+    Returns
+    -------
+    (C,) int64 ndarray
+        Class per candidate, -1 where none.
+
+    Examples
+    --------
+    The second candidate's evidence for class 1 is negative, so step 3 leaves it without a class;
+    the set still misses class 1, so step 4 gives it.
+
+    >>> E = np.array([[9.0, -2.0], [6.0, -1.0]])
+    >>> first = assign_by_evidence(E)
+    >>> first.tolist(), complete_the_set(E, first, [False, True]).tolist()
+    ([0, -1], [0, 1])
+    """
+    E = np.asarray(evidence, float)
+    out = np.array(assignment, np.int64).reshape(-1)
+    free_c = np.flatnonzero((out < 0) & np.asarray(eligible, bool).reshape(-1))
+    free_k = np.setdiff1d(np.arange(E.shape[1]), out[out >= 0])
+    if len(free_c) and len(free_k):
+        r, c = linear_sum_assignment(E[np.ix_(free_c, free_k)], maximize=True)
+        out[free_c[r]] = free_k[c]
     return out

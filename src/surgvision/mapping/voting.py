@@ -39,7 +39,14 @@ from scipy.sparse import csr_matrix
 from surgvision.errors import InputError
 from surgvision.geometry.polygons import pairwise_iou, quad_stats
 from surgvision.mapping.locmap import ViewMap
-from surgvision.mapping.soft_voting import SoftVoting, assign_by_evidence, log_evidence, misses
+from surgvision.mapping.soft_voting import (
+    SoftVoting,
+    assign_by_evidence,
+    complete_the_set,
+    eligible_to_complete,
+    log_evidence,
+    misses,
+)
 from surgvision.mapping.voting_kernels import assign_core, candidate_tables, union_edges
 
 
@@ -66,7 +73,7 @@ class Candidate:
         was withheld by the conflict rule and it got no other); soft voting has no conflicts.
     evidence : dict[int, float] or None
         Soft voting only: class id -> summed evidence (log-likelihood ratio) of the classes it has
-        votes for.
+        votes for and of its assigned class.
     """
 
     members: np.ndarray
@@ -375,6 +382,9 @@ class MultiViewMap:
                 n_miss = misses(self.corners[final_of], at_c, at_v, self._footprints)
                 evidence += (n_miss * np.log(self.soft.miss_rate))[:, None]
             assignment, conflicts = assign_by_evidence(evidence, self.soft.min_evidence), []
+            if self.soft.fill_members > 0:
+                ok = eligible_to_complete(self.corners[final_of], assignment, V.sum(axis=1), self.soft.fill_members)
+                assignment = complete_the_set(evidence, assignment, ok)
         members_sorted = np.argsort(comp, kind="stable")
         bounds = np.searchsorted(comp[members_sorted], np.arange(C + 1))
         conflict_set = set(conflicts)
@@ -390,7 +400,9 @@ class MultiViewMap:
                 # its best class: most votes, then the higher summed score, then the lower id (as assigned)
                 best = max(votes, key=lambda q: (V[c, q], S[c, q], -q))
                 status = "conflict" if best in conflict_set else "unassigned"
-            ev = None if evidence is None else {q: round(float(evidence[c, q]), 3) for q in votes}
+            # the classes voted for, and the assigned one (step 4 of soft voting may give a class without a vote)
+            ev = None if evidence is None else {q: round(float(evidence[c, q]), 3)
+                                                for q in sorted(set(votes) | ({k} if k >= 0 else set()))}
             cands.append(Candidate(mem, int(final_of[c]), votes, cls, status, ev))
         return FinalMap(self.n_views, cands, self.corners, self.view_ids, self.class_ids, self.scores,
                         sorted(conflict_set))
