@@ -542,9 +542,9 @@ def test_soft_voting_session_gives_the_library_soft_map_and_survives_a_restart(t
     vms = lift_capture(cap)
     assert any(vm.class_scores is not None for vm in vms)  # the simulated detector gives class_scores
     rejected = [dict(r, view_id=vm.view_id) for vm in vms for r in vm.rejected]
-    refs = {}
+    refs, maps = {}, {}
     for name, soft in (("paper", None), ("soft", SoftVoting())):
-        m = MultiViewMap(len(cap.classes), soft=soft)
+        m = maps[name] = MultiViewMap(len(cap.classes), soft=soft)
         for vm in vms:
             m.add_view(vm)
         refs[name] = strip(location_map_geojson(m.result(), cap.classes, cap.plane(), rejected))
@@ -565,5 +565,13 @@ def test_soft_voting_session_gives_the_library_soft_map_and_survives_a_restart(t
     try:
         with Client(srv.url, TOKEN) as c:
             assert strip(c.map(sid)) == refs["soft"]
+            # an instrument with the surgeon is not on the table: soft voting's complete-set step
+            # must not place its class on another candidate
+            holder = max(maps["soft"].result().assigned, key=lambda q: len(q.members))
+            name = cap.classes[holder.class_id]
+            c.event(sid, "handover", name, client_id="h-soft")
+            placed = [f["properties"].get("class") for f in c.map(sid)["features"]
+                      if f["properties"].get("kind") == "instrument"]
+            assert placed and name not in placed
     finally:
         srv.stop()

@@ -19,7 +19,7 @@ from surgvision.mapping.soft_voting import (
     likelihood_from_confusion,
     misses,
 )
-from surgvision.mapping.voting import fuse
+from surgvision.mapping.voting import MultiViewMap, fuse
 
 
 def box(x0, y0=0.0, w=10.0, h=10.0):
@@ -166,8 +166,15 @@ def test_a_misnamed_instrument_takes_the_class_the_set_still_misses():
     assert by_place(filled) == {"X": 0, "Y": 1}
     x = next(c for c in filled.candidates if c.class_id == 0)
     assert x.evidence == {0: pytest.approx(3 * np.log(0.4), abs=1e-3), 1: pytest.approx(3 * np.log(1.6), abs=1e-3)}
-    # seen once only, it is not taken for an instrument
+    # seen once only, it is not taken for an instrument, nor when that one view has it twice
     assert by_place(fuse(views[2:], 2, soft=SoftVoting())) == {"X": None, "Y": 1}
+    twice = ViewMap(3, np.stack([box(0.0), box(0.5)]), [1, 1], [0.8, 0.8], class_scores=[[0.2, 0.8]] * 2)
+    assert by_place(fuse([twice] + views[3:], 2, soft=SoftVoting())) == {"X": None, "Y": 1}
+    # A is known to be with the surgeon: the set on the table is not complete in A
+    m = MultiViewMap(2, soft=SoftVoting())
+    for v in views:
+        m.add_view(v)
+    assert by_place(m.result(absent=[0])) == {"X": None, "Y": 1} and by_place(m.result()) == {"X": 0, "Y": 1}
 
 
 def test_weak_evidence_stays_unassigned():

@@ -348,7 +348,7 @@ def register(sub) -> None:
                             "not counted)")
         q.add_argument("--fill-members", type=nonneg_int, metavar="N",
                        help="soft: the set is complete, so a class left without a candidate goes to a candidate "
-                            "left without a class that has at least N member polygons (default 2; 0: off)")
+                            "left without a class that was seen in at least N views (default 2; 0: off)")
 
     m = ts.add_parser("map", help="fuse a capture's views into a location map (GeoJSON + PNG)")
     m.add_argument("capture", help="capture folder (capture.json) or the authors' A0 layout")

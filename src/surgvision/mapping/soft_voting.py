@@ -23,12 +23,12 @@ paper's candidates (matching by IoU, Eq. 2) and replaces the class steps:
    ``linear_sum_assignment`` over the candidate x (classes + none) matrix); a candidate stays
    unassigned when its best evidence does not exceed ``min_evidence`` (weak evidence is not an
    instrument) or when its class goes to a candidate with more evidence.
-4. **The set is complete.** The table holds every instrument of the set, so a class left without a
-   candidate and a candidate left without a class, seen in at least ``fill_members`` member polygons
-   (an object, not a one-view false detection) and not lying mostly inside a mapped instrument's
-   polygon (a partial or redundant view of it), are most likely one instrument whose views were
-   misnamed: a second assignment over those alone, by the same evidence, pairs them. It never
-   changes a pairing of step 3.
+4. **The set is complete.** The table holds every instrument of the set (except those known to be
+   with the surgeon), so a class left without a candidate and a candidate left without a class,
+   seen in at least ``fill_members`` views (an object, not a one-view false detection) and not
+   lying mostly inside a mapped instrument's polygon (a partial or redundant view of it), are most
+   likely one instrument whose views were misnamed: a second assignment over those alone, by the
+   same evidence, pairs them. It never changes a pairing of step 3.
 
 With pure candidates (every member of a candidate predicts the same class, one-hot) and no two
 candidates with equal evidence for one class, steps 1-3 give the paper's result: the candidate
@@ -56,8 +56,8 @@ MIN_EVIDENCE = 0.0
 #: a candidate's place are not counted. Chosen like MIN_EVIDENCE: 0.2 raised the MNVC and, for M2 and
 #: M3, the errors (a view's polygon that the matching put elsewhere is taken for a miss)
 MISS_RATE = 0.0
-#: default number of member polygons a candidate left without a class needs to take a class left
-#: without a candidate (step 4); 0 turns step 4 off. Chosen like MIN_EVIDENCE (60 arrangements of
+#: default number of views a candidate left without a class must have been seen in to take a class
+#: left without a candidate (step 4); 0 turns step 4 off. Chosen like MIN_EVIDENCE (60 arrangements of
 #: each profile), 2 against off: errors 3 / 5 / 21 against 2 / 5 / 28 for M1 / M2 / M3, MNVC 3.15 /
 #: 4.90 / 6.32 against 3.32 / 5.24 / 6.33 (3 and 5 gave M3 21 and 18 errors, but 3 raised its MNVC to
 #: 6.45 and 5 its non-converged arrangements from 8 to 12)
@@ -84,8 +84,8 @@ class SoftVoting:
         The probability that a view misses an instrument it sees whole (step 2); 0 ignores the
         views that predicted nothing.
     fill_members : int
-        Member polygons a candidate without a class needs to take a class without a candidate
-        (step 4); 0 turns step 4 off.
+        Views a candidate without a class must have been seen in to take a class without a
+        candidate (step 4); 0 turns step 4 off.
     """
 
     min_evidence: float = MIN_EVIDENCE
@@ -318,8 +318,8 @@ def assign_by_evidence(evidence, min_evidence: float = MIN_EVIDENCE) -> np.ndarr
 
 
 def eligible_to_complete(polygons, assignment, support, fill_members: int, max_covered: float = 0.5) -> np.ndarray:
-    """The candidates step 4 may give a class: unassigned, seen in ``fill_members`` member polygons,
-    and not a piece of an instrument already mapped.
+    """The candidates step 4 may give a class: unassigned, seen in ``fill_members`` views, and not a
+    piece of an instrument already mapped.
 
     Parameters
     ----------
@@ -328,7 +328,7 @@ def eligible_to_complete(polygons, assignment, support, fill_members: int, max_c
     assignment : (C,) int array_like
         Step 3's class per candidate, -1 where none.
     support : (C,) int array_like
-        Member polygons per candidate.
+        Views per candidate (of its member polygons).
     fill_members : int
     max_covered : float
         A candidate whose final polygon lies more than this share inside an assigned candidate's
@@ -354,7 +354,7 @@ def eligible_to_complete(polygons, assignment, support, fill_members: int, max_c
     return ok
 
 
-def complete_the_set(evidence, assignment, eligible) -> np.ndarray:
+def complete_the_set(evidence, assignment, eligible, absent=()) -> np.ndarray:
     """Step 4: the classes left without a candidate go to the eligible candidates left without a class.
 
     A second assignment (scipy's ``linear_sum_assignment``) over those alone, by the same evidence
@@ -370,6 +370,8 @@ def complete_the_set(evidence, assignment, eligible) -> np.ndarray:
         Step 3's class per candidate, -1 where none.
     eligible : (C,) bool array_like
         The candidates that may take a class (:func:`eligible_to_complete`).
+    absent : iterable of int
+        Classes known not to be on the table (with the surgeon): not placed.
 
     Returns
     -------
@@ -389,7 +391,7 @@ def complete_the_set(evidence, assignment, eligible) -> np.ndarray:
     E = np.asarray(evidence, float)
     out = np.array(assignment, np.int64).reshape(-1)
     free_c = np.flatnonzero((out < 0) & np.asarray(eligible, bool).reshape(-1))
-    free_k = np.setdiff1d(np.arange(E.shape[1]), out[out >= 0])
+    free_k = np.setdiff1d(np.arange(E.shape[1]), np.concatenate([out[out >= 0], np.asarray(list(absent), np.int64)]))
     if len(free_c) and len(free_k):
         r, c = linear_sum_assignment(E[np.ix_(free_c, free_k)], maximize=True)
         out[free_c[r]] = free_k[c]

@@ -342,8 +342,14 @@ class MultiViewMap:
             self._ev = [np.concatenate(self._ev)]
         return self._ei[0], self._ej[0], self._ev[0]
 
-    def result(self) -> FinalMap:
+    def result(self, absent=()) -> FinalMap:
         """Candidates, final polygons (Eq. 2) and classes (steps 1-4) for the views added so far.
+
+        Parameters
+        ----------
+        absent : iterable of int
+            Classes known not to be on the table (e.g. with the surgeon): soft voting's step 4,
+            which assumes the whole set is there, does not place them.
 
         Returns
         -------
@@ -383,8 +389,11 @@ class MultiViewMap:
                 evidence += (n_miss * np.log(self.soft.miss_rate))[:, None]
             assignment, conflicts = assign_by_evidence(evidence, self.soft.min_evidence), []
             if self.soft.fill_members > 0:
-                ok = eligible_to_complete(self.corners[final_of], assignment, V.sum(axis=1), self.soft.fill_members)
-                assignment = complete_the_set(evidence, assignment, ok)
+                # support: the distinct views of a candidate's members (two polygons of one view are one sighting)
+                seen = np.unique(comp * (int(self.view_ids.max()) + 1) + self.view_ids) // (int(self.view_ids.max()) + 1)
+                views_per = np.bincount(seen, minlength=C)
+                ok = eligible_to_complete(self.corners[final_of], assignment, views_per, self.soft.fill_members)
+                assignment = complete_the_set(evidence, assignment, ok, absent)
         members_sorted = np.argsort(comp, kind="stable")
         bounds = np.searchsorted(comp[members_sorted], np.arange(C + 1))
         conflict_set = set(conflicts)

@@ -213,7 +213,8 @@ class MapSession:
     def final(self) -> FinalMap:
         """The final location map over the polygons still on the table."""
         if self._final is None:
-            self._final = self._mvm.result()
+            # the instruments with the surgeon are not on the table: soft voting must not place them
+            self._final = self._mvm.result(absent=[k for k, (st, _) in self._state.items() if st == WITH_SURGEON])
         return self._final
 
     @property
