@@ -161,7 +161,7 @@ def test_a_misnamed_instrument_takes_the_class_the_set_still_misses():
         return {("X" if fm.corners[c.final][0, 0] < 50 else "Y"): c.class_id for c in fm.candidates}
 
     assert by_place(fuse(views, 2)) == {"X": None, "Y": 1}
-    assert by_place(fuse(views, 2, soft=SoftVoting(fill_members=0))) == {"X": None, "Y": 1}
+    assert by_place(fuse(views, 2, soft=SoftVoting(fill_views=0))) == {"X": None, "Y": 1}
     filled = fuse(views, 2, soft=SoftVoting())
     assert by_place(filled) == {"X": 0, "Y": 1}
     x = next(c for c in filled.candidates if c.class_id == 0)
@@ -232,13 +232,13 @@ def test_simulated_predictions_carry_class_scores_and_both_votings_map_them(capt
     assert main(["table", "evaluate", str(capture), "--voting", "paper,soft", "--json"]) == 0
     both = json.loads(capsys.readouterr().out)
     assert set(both) == {"paper", "soft"} and both["soft"]["config"]["voting"] == "soft"
-    assert both["soft"]["config"]["fill_members"] == SoftVoting().fill_members == 2  # the CLI's default is the library's
-    assert main(["table", "evaluate", str(capture), "--voting", "soft", "--fill-members", "0", "--json"]) == 0
-    assert json.loads(capsys.readouterr().out)["config"]["fill_members"] == 0
+    assert both["soft"]["config"]["fill_views"] == SoftVoting().fill_views == 2  # the CLI's default is the library's
+    assert main(["table", "evaluate", str(capture), "--voting", "soft", "--fill-views", "0", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["config"]["fill_views"] == 0
     with pytest.raises(SystemExit) as e:
-        main(["table", "evaluate", str(capture), "--voting", "soft", "--fill-members", "-1"])
+        main(["table", "evaluate", str(capture), "--voting", "soft", "--fill-views", "-1"])
     assert e.value.code == 2
-    assert "--fill-members" in capsys.readouterr().err
+    assert "--fill-views" in capsys.readouterr().err
     assert both["paper"]["arrangements"][0]["esv"] == both["soft"]["arrangements"][0]["esv"]
     out = capture.parent / "eval_both"
     assert main(["table", "evaluate", str(capture), "--voting", "paper,soft", "--out", str(out)]) == 0

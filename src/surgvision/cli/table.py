@@ -41,8 +41,8 @@ def voting_rules(args, allow_several: bool = False) -> dict:
         raise InputError("one voting here ('table evaluate' compares several)", field="--voting")
     if not 0 <= args.miss_rate < 1:
         raise InputError(f"expected a probability in [0, 1), got {args.miss_rate}", field="--miss-rate")
-    fill = SoftVoting.fill_members if args.fill_members is None else args.fill_members
-    soft = SoftVoting(args.min_evidence, miss_rate=args.miss_rate, fill_members=fill)
+    fill = SoftVoting.fill_views if args.fill_views is None else args.fill_views
+    soft = SoftVoting(args.min_evidence, miss_rate=args.miss_rate, fill_views=fill)
     if args.confusion:  # checked against each capture's classes when it is voted
         soft = SoftVoting.from_report(read_json(args.confusion, "confusion report"), args.confusion, args.min_evidence)
         soft = SoftVoting(soft.min_evidence, soft.confusion, soft.classes, args.miss_rate, fill)
@@ -346,7 +346,7 @@ def register(sub) -> None:
                        help="soft: probability that a view misses an instrument it sees whole; each view that saw "
                             "a candidate's place and had no polygon there is evidence against it (default 0: "
                             "not counted)")
-        q.add_argument("--fill-members", type=nonneg_int, metavar="N",
+        q.add_argument("--fill-views", type=nonneg_int, metavar="N",
                        help="soft: the set is complete, so a class left without a candidate goes to a candidate "
                             "left without a class that was seen in at least N views (default 2; 0: off)")
 

@@ -25,7 +25,7 @@ paper's candidates (matching by IoU, Eq. 2) and replaces the class steps:
    instrument) or when its class goes to a candidate with more evidence.
 4. **The set is complete.** The table holds every instrument of the set (except those known to be
    with the surgeon), so a class left without a candidate and a candidate left without a class,
-   seen in at least ``fill_members`` views (an object, not a one-view false detection) and not
+   seen in at least ``fill_views`` views (an object, not a one-view false detection) and not
    lying mostly inside a mapped instrument's polygon (a partial or redundant view of it), are most
    likely one instrument whose views were misnamed: a second assignment over those alone, by the
    same evidence, pairs them. It never changes a pairing of step 3.
@@ -61,7 +61,7 @@ MISS_RATE = 0.0
 #: each profile), 2 against off: errors 3 / 5 / 21 against 2 / 5 / 28 for M1 / M2 / M3, MNVC 3.15 /
 #: 4.90 / 6.32 against 3.32 / 5.24 / 6.33 (3 and 5 gave M3 21 and 18 errors, but 3 raised its MNVC to
 #: 6.45 and 5 its non-converged arrangements from 8 to 12)
-FILL_MEMBERS = 2
+FILL_VIEWS = 2
 _NEVER = -1e12  # the value of an impossible pairing (finite, so the solver stays exact)
 
 
@@ -83,7 +83,7 @@ class SoftVoting:
     miss_rate : float
         The probability that a view misses an instrument it sees whole (step 2); 0 ignores the
         views that predicted nothing.
-    fill_members : int
+    fill_views : int
         Views a candidate without a class must have been seen in to take a class without a
         candidate (step 4); 0 turns step 4 off.
     """
@@ -92,7 +92,7 @@ class SoftVoting:
     confusion: np.ndarray | None = None
     classes: tuple | None = None
     miss_rate: float = MISS_RATE
-    fill_members: int = FILL_MEMBERS
+    fill_views: int = FILL_VIEWS
 
     @classmethod
     def from_report(cls, doc, source=None, min_evidence: float = MIN_EVIDENCE) -> SoftVoting:
@@ -317,8 +317,8 @@ def assign_by_evidence(evidence, min_evidence: float = MIN_EVIDENCE) -> np.ndarr
     return out
 
 
-def eligible_to_complete(polygons, assignment, support, fill_members: int, max_covered: float = 0.5) -> np.ndarray:
-    """The candidates step 4 may give a class: unassigned, seen in ``fill_members`` views, and not a
+def eligible_to_complete(polygons, assignment, support, fill_views: int, max_covered: float = 0.5) -> np.ndarray:
+    """The candidates step 4 may give a class: unassigned, seen in ``fill_views`` views, and not a
     piece of an instrument already mapped.
 
     Parameters
@@ -329,7 +329,7 @@ def eligible_to_complete(polygons, assignment, support, fill_members: int, max_c
         Step 3's class per candidate, -1 where none.
     support : (C,) int array_like
         Views per candidate (of its member polygons).
-    fill_members : int
+    fill_views : int
     max_covered : float
         A candidate whose final polygon lies more than this share inside an assigned candidate's
         (a partial or redundant view of a mapped instrument) is left alone.
@@ -339,11 +339,11 @@ def eligible_to_complete(polygons, assignment, support, fill_members: int, max_c
     (C,) bool ndarray
     """
     a = np.asarray(assignment).reshape(-1)
-    ok = (a < 0) & (np.asarray(support).reshape(-1) >= max(int(fill_members), 1))
+    ok = (a < 0) & (np.asarray(support).reshape(-1) >= max(int(fill_views), 1))
     done = np.flatnonzero(a >= 0)
     cand = np.flatnonzero(ok)
-    if fill_members <= 0 or not len(cand) or not len(done):
-        return ok if fill_members > 0 else np.zeros(len(a), bool)
+    if fill_views <= 0 or not len(cand) or not len(done):
+        return ok if fill_views > 0 else np.zeros(len(a), bool)
     P = np.asarray(polygons, float)
     i, j, iou = pairwise_iou(P[cand], P[done])
     area_c, area_d = areas(P[cand]), areas(P[done])

@@ -388,11 +388,10 @@ class MultiViewMap:
                 n_miss = misses(self.corners[final_of], at_c, at_v, self._footprints)
                 evidence += (n_miss * np.log(self.soft.miss_rate))[:, None]
             assignment, conflicts = assign_by_evidence(evidence, self.soft.min_evidence), []
-            if self.soft.fill_members > 0:
+            if self.soft.fill_views > 0:
                 # support: the distinct views of a candidate's members (two polygons of one view are one sighting)
-                seen = np.unique(comp * (int(self.view_ids.max()) + 1) + self.view_ids) // (int(self.view_ids.max()) + 1)
-                views_per = np.bincount(seen, minlength=C)
-                ok = eligible_to_complete(self.corners[final_of], assignment, views_per, self.soft.fill_members)
+                views_per = np.bincount(np.unique(np.stack([comp, self.view_ids], 1), axis=0)[:, 0], minlength=C)
+                ok = eligible_to_complete(self.corners[final_of], assignment, views_per, self.soft.fill_views)
                 assignment = complete_the_set(evidence, assignment, ok, absent)
         members_sorted = np.argsort(comp, kind="stable")
         bounds = np.searchsorted(comp[members_sorted], np.arange(C + 1))
