@@ -339,11 +339,13 @@ def eligible_to_complete(polygons, assignment, support, fill_views: int, max_cov
     (C,) bool ndarray
     """
     a = np.asarray(assignment).reshape(-1)
-    ok = (a < 0) & (np.asarray(support).reshape(-1) >= max(int(fill_views), 1))
+    if fill_views <= 0:
+        return np.zeros(len(a), bool)
+    ok = (a < 0) & (np.asarray(support).reshape(-1) >= fill_views)
     done = np.flatnonzero(a >= 0)
     cand = np.flatnonzero(ok)
-    if fill_views <= 0 or not len(cand) or not len(done):
-        return ok if fill_views > 0 else np.zeros(len(a), bool)
+    if not len(cand) or not len(done):
+        return ok
     P = np.asarray(polygons, float)
     i, j, iou = pairwise_iou(P[cand], P[done])
     area_c, area_d = areas(P[cand]), areas(P[done])
