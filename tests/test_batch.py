@@ -127,35 +127,37 @@ def test_the_only_worker_killed_the_model_is_scattered_again(frames, model, tmp_
         _detect_and_kill_a_worker(jobs, model, *frames, tmp_path, ex, only_worker=True)
 
 
-def test_the_worker_holding_the_model_killed_the_model_is_scattered_again(frames, model, tmp_path, monkeypatch,
-                                                                         cluster):
+def test_the_worker_holding_the_model_killed_the_model_is_scattered_again(frames, model, tmp_path, monkeypatch):
     # two workers, the ones that hold the scattered model die before any task ran: its dependants
-    # are cancelled, the model is scattered again and they are resubmitted; same bytes as in-process
+    # are cancelled, the model is scattered again and they are resubmitted; same bytes as in-process.
+    # Its own cluster: the shared one need not wait for the nannies to restart what this kills (one
+    # CI run waited 120 s for the second and it never came)
     import surgvision.pose.jobs as jobs
+    from surgvision.batch import DaskExecutor
 
     monkeypatch.setattr(jobs, "CHUNK", 4)
     root, ann = frames
     jobs.detect_job(model, [root], tmp_path / "ref.json", gt=ann)
-    real, scatters = cluster._scatter, []
+    with DaskExecutor(workers=2) as cluster:
+        real, scatters = cluster._scatter, []
 
-    def scatter_then_kill_the_holder(shared):
-        f = real(shared)
-        scatters.append(f)
-        if len(scatters) == 1:
-            parts = f if isinstance(f, (list, tuple)) else [f]  # a tuple is scattered item by item
-            holders = sorted({w for part in parts for w in cluster.client.who_has(part)[part.key]})
-            try:
-                cluster.client.run(os._exit, 1, workers=holders)
-            except Exception:  # the worker dies while answering: expected
-                pass
-        return f
+        def scatter_then_kill_the_holder(shared):
+            f = real(shared)
+            scatters.append(f)
+            if len(scatters) == 1:
+                parts = f if isinstance(f, (list, tuple)) else [f]  # a tuple is scattered item by item
+                holders = sorted({w for part in parts for w in cluster.client.who_has(part)[part.key]})
+                try:
+                    cluster.client.run(os._exit, 1, workers=holders)
+                except Exception:  # the worker dies while answering: expected
+                    pass
+            return f
 
-    monkeypatch.setattr(cluster, "_scatter", scatter_then_kill_the_holder)
-    s = jobs.detect_job(model, [root], tmp_path / "out.json", gt=ann, executor=cluster)
+        monkeypatch.setattr(cluster, "_scatter", scatter_then_kill_the_holder)
+        s = jobs.detect_job(model, [root], tmp_path / "out.json", gt=ann, executor=cluster)
     assert s["frames"] == 24 and not s["failures"]
     assert len(scatters) >= 2  # the lost model was scattered again
     assert (tmp_path / "out.json").read_bytes() == (tmp_path / "ref.json").read_bytes()
-    cluster.client.wait_for_workers(2, timeout=120)  # the nannies restarted them, for the next tests
 
 
 def test_interrupted_detection_resumes_without_duplicates(frames, model, tmp_path, monkeypatch):
