@@ -575,3 +575,67 @@ def test_soft_voting_session_gives_the_library_soft_map_and_survives_a_restart(t
             assert placed and name not in placed
     finally:
         srv.stop()
+
+
+def test_views_of_other_sessions_compute_one_at_a_time_but_overlap_the_commit(tmp_path, sim_dataset, monkeypatch):
+    """The lifting of a view runs for one request at a time across sessions (threads sharing the
+    GIL only slow each other), while another request's commit is on its way to disk (group commit
+    still gathers); the maps equal those of sequential streaming."""
+    import time
+
+    from surgvision.serve import service as service_mod
+    from surgvision.serve.schema import SessionCreate, ViewCreate
+    from surgvision.serve.service import MapService
+    from surgvision.serve.store import Store
+
+    caps = [read_capture(sim_dataset / f"arr_0{k}") for k in range(3)]
+    state = {"lifting": 0, "most": 0, "committing": 0, "overlap": 0}
+    guard = threading.Lock()
+    lift, commit = service_mod.view_from_request, Store.add_record
+
+    def slow_lift(*a, **k):
+        with guard:
+            state["lifting"] += 1
+            state["most"] = max(state["most"], state["lifting"])
+            state["overlap"] += state["committing"] > 0
+        time.sleep(0.004)
+        try:
+            return lift(*a, **k)
+        finally:
+            with guard:
+                state["lifting"] -= 1
+
+    def slow_commit(self, *a, **k):
+        with guard:
+            state["committing"] += 1
+        time.sleep(0.004)  # the disk
+        try:
+            return commit(self, *a, **k)
+        finally:
+            with guard:
+                state["committing"] -= 1
+
+    def stream(svc, threads):
+        sids = [svc.create_session(SessionCreate.model_validate(session_body(c)))[0]["id"] for c in caps]
+
+        def send(i):
+            for b in view_bodies(caps[i]):
+                svc.add_view(sids[i], ViewCreate.model_validate(b))
+
+        if threads:
+            ts = [threading.Thread(target=send, args=(i,)) for i in range(len(caps))]
+            for t in ts:
+                t.start()
+            for t in ts:
+                t.join(60)
+        else:
+            for i in range(len(caps)):
+                send(i)
+        return [strip(svc.get(s).geojson()) for s in sids]
+
+    ref = stream(MapService.open(tmp_path / "seq", sync="normal"), threads=False)
+    monkeypatch.setattr(service_mod, "view_from_request", slow_lift)
+    monkeypatch.setattr(Store, "add_record", slow_commit)
+    got = stream(MapService.open(tmp_path / "par", sync="normal"), threads=True)
+    assert state["most"] == 1 and state["overlap"] > 0
+    assert got == ref

@@ -5,6 +5,12 @@ lock check the client id (a retry with the same content gets the first reply aga
 once; with other content it is refused), commit the record to the log, and only then apply it to
 the in-memory map. A crash between commit and reply loses no acknowledged request, and the retry
 the client then sends is recognised by its client id. :meth:`MapService.open` replays the log.
+
+The Python work of a view (its digest, lifting and vote) runs for one request at a time, across
+sessions: worker threads that share the GIL only slow each other down (4 threads feeding 4 sessions
+took 6.2-8.1 ms of CPU per view without this lock, 3.7-4.8 ms with it; docs/benchmarks.md, "Map
+service"). The commit stays outside it, so one request's wait for the disk lets the next one
+compute and join the following group commit.
 """
 
 from __future__ import annotations
@@ -74,6 +80,8 @@ class MapService:
         self.sessions: dict[str, MapSession] = {}
         self._session_acks: dict = {}
         self._create = threading.Lock()
+        # lock order: a session's lock, then this one; never the other way round
+        self._compute = threading.Lock()
         self._replay()
 
     @classmethod
@@ -160,12 +168,14 @@ class MapService:
             a view id already in the session, or a client id reused with other content.
         """
         s = self.get(sid)
-        dig = digest(req)
+        with self._compute:
+            dig = digest(req)
         with s.lock:
             ack = _retry(s.acks, req.client_id, dig, "view")
         if ack is not None:  # a retry: no lifting
             return ack, False
-        vm, preds, ee2base = view_from_request(req, s.config, self.detector)
+        with self._compute:
+            vm, preds, ee2base = view_from_request(req, s.config, self.detector)
         with s.lock:
             ack = _retry(s.acks, req.client_id, dig, "view")
             if ack is not None:
@@ -178,7 +188,8 @@ class MapService:
                     "source": "predictions" if req.predictions is not None else "detector",
                     "viewmap": viewmap_to_dict(vm)}
             self.store.add_record(sid, "view", req.client_id, dig, body, ack)
-            s.apply_view(vm)
+            with self._compute:
+                s.apply_view(vm)
             s.acks[req.client_id] = (dig, ack)
         return ack, True
 
