@@ -639,3 +639,42 @@ def test_views_of_other_sessions_compute_one_at_a_time_but_overlap_the_commit(tm
     got = stream(MapService.open(tmp_path / "par", sync="normal"), threads=True)
     assert state["most"] == 1 and state["overlap"] > 0
     assert got == ref
+
+
+def test_a_session_logged_before_a_soft_voting_setting_is_rebuilt_as_it_was_voted(tmp_path, sim_dataset):
+    """A log written before ``fill_views`` and ``label_noise`` existed holds soft sessions without
+    them; after a restart such a session is voted as it was then (step 4 off, no label noise), not
+    with today's defaults, which give a different map for this capture."""
+    import sqlite3
+
+    from surgvision.mapping.soft_voting import SoftVoting
+    from surgvision.serve.schema import SessionCreate, ViewCreate
+    from surgvision.serve.service import MapService
+
+    cap_path = sim_dataset / "arr_01"
+    cap = read_capture(cap_path)
+    svc = MapService.open(tmp_path / "data", sync="normal")
+    sid = svc.create_session(SessionCreate.model_validate(dict(session_body(cap), voting="soft")))[0]["id"]
+    for b in view_bodies(cap):
+        svc.add_view(sid, ViewCreate.model_validate(b))
+    today = strip(svc.get(sid).geojson())
+    svc.store.close()
+    db = sqlite3.connect(tmp_path / "data" / "surgvision.sqlite")
+    cfg = json.loads(db.execute("SELECT config FROM sessions WHERE id = ?", (sid,)).fetchone()[0])
+    assert cfg["fill_views"] == 2 and cfg["label_noise"] == 0.7
+    del cfg["fill_views"], cfg["label_noise"]
+    db.execute("UPDATE sessions SET config = ? WHERE id = ?", (json.dumps(cfg), sid))
+    db.commit()
+    db.close()
+    old = MapService.open(tmp_path / "data", sync="normal")
+    vms = lift_capture(cap)
+    rejected = [dict(r, view_id=vm.view_id) for vm in vms for r in vm.rejected]
+    want = {}
+    for name, soft in (("then", SoftVoting(fill_views=0, label_noise=0.0)), ("today", SoftVoting())):
+        m = MultiViewMap(len(cap.classes), soft=soft)
+        for vm in vms:
+            m.add_view(vm)
+        want[name] = strip(location_map_geojson(m.result(), cap.classes, cap.plane(), rejected))
+    assert want["then"] != want["today"] == today
+    assert strip(old.get(sid).geojson()) == want["then"]
+    old.store.close()

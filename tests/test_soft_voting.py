@@ -18,6 +18,7 @@ from surgvision.mapping.soft_voting import (
     label_distribution,
     likelihood_from_confusion,
     misses,
+    robust_distribution,
 )
 from surgvision.mapping.voting import MultiViewMap, fuse
 
@@ -82,13 +83,13 @@ def test_soft_voting_fixes_what_the_greedy_steps_get_wrong():
     times (0.9). The paper's steps: X has the most votes for one class (4 for B), takes B; Y then
     has only B votes and stays unassigned; A is lost: two errors. Evidence (log 2 s, two classes):
     X for A 4 log 0.9 + 3 log 1.9 = 1.504, X for B 4 log 1.1 + 3 log 0.1 = -6.527; Y for B
-    3 log 1.8 = 1.763. The best assignment, X -> A and Y -> B, is right."""
+    3 log 1.8 = 1.763 (no label noise). The best assignment, X -> A and Y -> B, is right."""
     preds = [("X", 1, 0.55, [0.45, 0.55])] * 4 + [("X", 0, 0.95, [0.95, 0.05])] * 3 + \
             [("Y", 1, 0.9, [0.1, 0.9])] * 3
     at = {"X": 0.0, "Y": 100.0}
     views = [ViewMap(i + 1, box(at[who])[None], [k], [s], class_scores=[d]) for i, (who, k, s, d) in enumerate(preds)]
     paper = fuse(views, 2)
-    soft = fuse(views, 2, soft=SoftVoting(min_evidence=1.0))
+    soft = fuse(views, 2, soft=SoftVoting(min_evidence=1.0, label_noise=0.0))
 
     def by_place(fm):
         return {("X" if fm.corners[c.final][0, 0] < 50 else "Y"): c.class_id for c in fm.candidates}
@@ -97,6 +98,47 @@ def test_soft_voting_fixes_what_the_greedy_steps_get_wrong():
     assert by_place(soft) == {"X": 0, "Y": 1}
     x = next(c for c in soft.candidates if c.class_id == 0)
     assert x.evidence == {0: pytest.approx(1.504, abs=1e-3), 1: pytest.approx(-6.527, abs=1e-3)}
+
+
+def test_label_noise_bounds_what_one_confident_wrong_view_costs():
+    """Worked by hand (A=0, B=1; step 4 off, to see step 1 alone). X (truly A): 4 views say A, unsure
+    (0.7, 0.3), one says B, certain (0, 1). Y (truly B): 2 views (0.2, 0.8). Without label noise (s
+    clipped at EPS = 1e-4; log 2 s): X for A 4 log 1.4 + log 2e-4 = -7.171, for B 4 log 0.6 + log 2 =
+    -1.350, so X is dropped and A is lost. With e = 0.7 (s' = 0.3 s + 0.35): X for A
+    4 log 1.12 + log 0.7 = 0.097, for B 4 log 0.88 + log 1.3 = -0.249; Y for B 2 log 1.18 = 0.331:
+    X -> A, Y -> B, as the paper's vote count has it."""
+    preds = [("X", 0, [0.7, 0.3])] * 4 + [("X", 1, [0.0, 1.0])] + [("Y", 1, [0.2, 0.8])] * 2
+    at = {"X": 0.0, "Y": 100.0}
+    views = [ViewMap(i + 1, box(at[who])[None], [k], [max(d)], class_scores=[d])
+             for i, (who, k, d) in enumerate(preds)]
+
+    def voted(e):
+        fm = fuse(views, 2, soft=SoftVoting(fill_views=0, label_noise=e))
+        return {("X" if fm.corners[c.final][0, 0] < 50 else "Y"): (c.class_id, c.evidence) for c in fm.candidates}
+
+    plain, robust = voted(0.0), voted(0.7)
+    assert plain["X"][0] is None and plain["Y"][0] == 1
+    assert plain["X"][1] == {0: pytest.approx(-7.171, abs=1e-3), 1: pytest.approx(-1.350, abs=1e-3)}
+    assert robust["X"][0] == 0 and robust["Y"][0] == 1
+    assert robust["X"][1] == {0: pytest.approx(0.097, abs=1e-3), 1: pytest.approx(-0.249, abs=1e-3)}
+    assert robust["Y"][1][1] == pytest.approx(0.331, abs=1e-3)
+    paper = fuse(views, 2)
+    assert {("X" if paper.corners[c.final][0, 0] < 50 else "Y"): c.class_id for c in paper.candidates} == {"X": 0, "Y": 1}
+
+
+@pytest.mark.parametrize("e", [0.0, 0.3, 0.7, 0.99])
+def test_robust_distribution_is_a_distribution_with_a_floor(e):
+    rng = np.random.default_rng(3)
+    D = rng.dirichlet(np.ones(6) * 0.2, 50)
+    R = robust_distribution(D, e)
+    assert np.allclose(R.sum(axis=1), 1.0) and R.min() >= e / 6 - 1e-12
+    assert np.allclose(R, D) if e == 0 else np.all(np.argmax(R, 1) == np.argmax(D, 1))
+
+
+@pytest.mark.parametrize("e", [-0.1, 1.0, float("nan")])
+def test_label_noise_outside_zero_one_is_refused(e):
+    with pytest.raises(InputError, match="label noise"):
+        robust_distribution(np.full((1, 3), 1 / 3), e)
 
 
 @pytest.mark.parametrize("seed", range(12))
@@ -148,7 +190,7 @@ def test_a_piece_of_a_mapped_instrument_is_not_eligible_to_complete_the_set(seed
 
 
 def test_a_misnamed_instrument_takes_the_class_the_set_still_misses():
-    """Worked by hand (classes A=0, B=1). Instrument X (truly A) is called B in 3 views (0.8); Y
+    """Worked by hand (classes A=0, B=1; no label noise). Instrument X (truly A) is called B in 3 views (0.8); Y
     (truly B) is called B in 5 views (0.9). Y takes B (evidence 5 log 1.8 against 3 log 1.6). X's
     evidence for A, 3 log(2 x 0.2) = -2.75, is negative: without step 4 X stays unassigned and A is
     missing from the map; the paper's steps too leave X without a class (it has no vote for A). The
@@ -161,17 +203,17 @@ def test_a_misnamed_instrument_takes_the_class_the_set_still_misses():
         return {("X" if fm.corners[c.final][0, 0] < 50 else "Y"): c.class_id for c in fm.candidates}
 
     assert by_place(fuse(views, 2)) == {"X": None, "Y": 1}
-    assert by_place(fuse(views, 2, soft=SoftVoting(fill_views=0))) == {"X": None, "Y": 1}
-    filled = fuse(views, 2, soft=SoftVoting())
+    assert by_place(fuse(views, 2, soft=SoftVoting(fill_views=0, label_noise=0.0))) == {"X": None, "Y": 1}
+    filled = fuse(views, 2, soft=SoftVoting(label_noise=0.0))
     assert by_place(filled) == {"X": 0, "Y": 1}
     x = next(c for c in filled.candidates if c.class_id == 0)
     assert x.evidence == {0: pytest.approx(3 * np.log(0.4), abs=1e-3), 1: pytest.approx(3 * np.log(1.6), abs=1e-3)}
     # seen once only, it is not taken for an instrument, nor when that one view has it twice
-    assert by_place(fuse(views[2:], 2, soft=SoftVoting())) == {"X": None, "Y": 1}
+    assert by_place(fuse(views[2:], 2, soft=SoftVoting(label_noise=0.0))) == {"X": None, "Y": 1}
     twice = ViewMap(3, np.stack([box(0.0), box(0.5)]), [1, 1], [0.8, 0.8], class_scores=[[0.2, 0.8]] * 2)
-    assert by_place(fuse([twice] + views[3:], 2, soft=SoftVoting())) == {"X": None, "Y": 1}
+    assert by_place(fuse([twice] + views[3:], 2, soft=SoftVoting(label_noise=0.0))) == {"X": None, "Y": 1}
     # A is known to be with the surgeon: the set on the table is not complete in A
-    m = MultiViewMap(2, soft=SoftVoting())
+    m = MultiViewMap(2, soft=SoftVoting(label_noise=0.0))
     for v in views:
         m.add_view(v)
     assert by_place(m.result(absent=[0])) == {"X": None, "Y": 1} and by_place(m.result()) == {"X": 0, "Y": 1}
@@ -179,8 +221,8 @@ def test_a_misnamed_instrument_takes_the_class_the_set_still_misses():
 
 def test_weak_evidence_stays_unassigned():
     one = [ViewMap(1, box(0.0)[None], [0], [0.6], class_scores=[[0.6, 0.4]])]
-    assert fuse(one, 2, soft=SoftVoting(min_evidence=1.0)).candidates[0].class_id is None  # log 1.2 < 1
-    assert fuse(one, 2, soft=SoftVoting(min_evidence=0.1)).candidates[0].class_id == 0
+    assert fuse(one, 2, soft=SoftVoting(min_evidence=1.0, label_noise=0.0)).candidates[0].class_id is None  # log 1.2 < 1
+    assert fuse(one, 2, soft=SoftVoting(min_evidence=0.1, label_noise=0.0)).candidates[0].class_id == 0
 
 
 @pytest.mark.parametrize("seed", range(5))
@@ -233,12 +275,15 @@ def test_simulated_predictions_carry_class_scores_and_both_votings_map_them(capt
     both = json.loads(capsys.readouterr().out)
     assert set(both) == {"paper", "soft"} and both["soft"]["config"]["voting"] == "soft"
     assert both["soft"]["config"]["fill_views"] == SoftVoting().fill_views == 2  # the CLI's default is the library's
+    assert both["soft"]["config"]["label_noise"] == SoftVoting().label_noise == 0.7
     assert main(["table", "evaluate", str(capture), "--voting", "soft", "--fill-views", "0", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["config"]["fill_views"] == 0
     with pytest.raises(SystemExit) as e:
         main(["table", "evaluate", str(capture), "--voting", "soft", "--fill-views", "-1"])
     assert e.value.code == 2
     assert "--fill-views" in capsys.readouterr().err
+    assert main(["table", "evaluate", str(capture), "--voting", "soft", "--label-noise", "1"]) == 2
+    assert "--label-noise" in capsys.readouterr().err
     assert both["paper"]["arrangements"][0]["esv"] == both["soft"]["arrangements"][0]["esv"]
     out = capture.parent / "eval_both"
     assert main(["table", "evaluate", str(capture), "--voting", "paper,soft", "--out", str(out)]) == 0

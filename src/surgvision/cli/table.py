@@ -41,8 +41,11 @@ def voting_rules(args, allow_several: bool = False) -> dict:
         raise InputError("one voting here ('table evaluate' compares several)", field="--voting")
     if not 0 <= args.miss_rate < 1:
         raise InputError(f"expected a probability in [0, 1), got {args.miss_rate}", field="--miss-rate")
+    noise = SoftVoting.label_noise if args.label_noise is None else args.label_noise
+    if not 0 <= noise < 1:
+        raise InputError(f"expected a share in [0, 1), got {noise}", field="--label-noise")
     fill = SoftVoting.fill_views if args.fill_views is None else args.fill_views
-    soft = SoftVoting(args.min_evidence, miss_rate=args.miss_rate, fill_views=fill)
+    soft = SoftVoting(args.min_evidence, miss_rate=args.miss_rate, fill_views=fill, label_noise=noise)
     if args.confusion:  # checked against each capture's classes when it is voted
         soft = SoftVoting.from_report(read_json(args.confusion, "confusion report"), args.confusion, args.min_evidence)
         soft = SoftVoting(soft.min_evidence, soft.confusion, soft.classes, args.miss_rate, fill)
@@ -349,6 +352,10 @@ def register(sub) -> None:
         q.add_argument("--fill-views", type=nonneg_int, metavar="N",
                        help="soft: the set is complete, so a class left without a candidate goes to a candidate "
                             "left without a class that was seen in at least N views (default 2; 0: off)")
+        q.add_argument("--label-noise", type=float, metavar="E",
+                       help="soft: share of predictions whose class_scores are taken to say nothing (the evidence "
+                            "of (1 - E) s + E / K); bounds what one confident wrong view costs (default %s; "
+                            "not used with --confusion)" % "the library's")
 
     m = ts.add_parser("map", help="fuse a capture's views into a location map (GeoJSON + PNG)")
     m.add_argument("capture", help="capture folder (capture.json) or the authors' A0 layout")

@@ -8,8 +8,11 @@ paper's candidates (matching by IoU, Eq. 2) and replaces the class steps:
    detector's own ``class_scores`` (a COCO-results extension field), or, from a label alone, the
    confusion-calibrated likelihood ``P(class | predicted label)`` of a validation run
    (:func:`likelihood_from_confusion`), or, failing both, the label with its score and the rest of
-   the mass spread evenly (:func:`label_distribution`). Its evidence for class k is the
-   log-likelihood ratio ``log(K s_k)`` against a prediction that says nothing (uniform ``1/K``).
+   the mass spread evenly (:func:`label_distribution`). A detector's own distribution is trusted
+   only in part: with probability ``label_noise`` it says nothing about the instrument
+   (:func:`robust_distribution`), so one confident wrong view cannot outweigh several right ones.
+   Its evidence for class k is the log-likelihood ratio ``log(K s_k)`` against a prediction that
+   says nothing (uniform ``1/K``).
 2. **Evidence per candidate**: the sum over its member polygons, i.e. the log-likelihood ratio of
    "this candidate is an instrument of class k" when the views are independent given the class;
    plus, for every view that saw the candidate's whole final polygon (inside the view's footprint
@@ -62,6 +65,12 @@ MISS_RATE = 0.0
 #: 4.90 / 6.32 against 3.32 / 5.24 / 6.33 (3 and 5 gave M3 21 and 18 errors, but 3 raised its MNVC to
 #: 6.45 and 5 its non-converged arrangements from 8 to 12)
 FILL_VIEWS = 2
+#: default share of predictions whose class distribution is taken to say nothing (step 1). Chosen like
+#: MIN_EVIDENCE (60 arrangements of each profile), 0.7 against 0 / 0.05 / 0.2 / 0.4 / 0.9: errors M2 3, M3
+#: 14 (0: 5 and 21), MNVC 3.07 / 4.73 / 5.37 (0: 3.15 / 4.90 / 6.32), M3's non-converged arrangements 11
+#: (0: 7). Evidence then grows nearly linearly with a view's probability, close to counting votes
+#: weighted by confidence: the detectors' scores are less reliable than their log suggests
+LABEL_NOISE = 0.7
 _NEVER = -1e12  # the value of an impossible pairing (finite, so the solver stays exact)
 
 
@@ -86,6 +95,9 @@ class SoftVoting:
     fill_views : int
         Views a candidate without a class must have been seen in to take a class without a
         candidate (step 4); 0 turns step 4 off.
+    label_noise : float
+        In ``[0, 1)``: the share of predictions whose class distribution says nothing about the
+        instrument (step 1). Not used with ``confusion``, which is calibrated already.
     """
 
     min_evidence: float = MIN_EVIDENCE
@@ -93,6 +105,7 @@ class SoftVoting:
     classes: tuple | None = None
     miss_rate: float = MISS_RATE
     fill_views: int = FILL_VIEWS
+    label_noise: float = LABEL_NOISE
 
     @classmethod
     def from_report(cls, doc, source=None, min_evidence: float = MIN_EVIDENCE) -> SoftVoting:
@@ -174,7 +187,32 @@ class SoftVoting:
             given = np.asarray(class_scores, float).reshape(len(out), n_classes)
             has = np.all(np.isfinite(given), axis=1)
             out[has] = given[has]
-        return out
+        return robust_distribution(out, self.label_noise)
+
+
+def robust_distribution(distributions, label_noise: float) -> np.ndarray:
+    """The class likelihood of a prediction that is uninformative with probability ``label_noise``.
+
+    ``(1 - e) s + e / K``: with probability ``1 - e`` the detector's distribution ``s`` describes
+    the instrument, else (a view where the instrument looks like another, a detector whose scores
+    are overconfident) it says nothing. One confident wrong view then costs at most ``log(e)`` of
+    evidence (step 1) instead of ``log(K EPS)``, so a candidate named right by most of its views
+    keeps its class.
+
+    Parameters
+    ----------
+    distributions : (N, K) array_like
+    label_noise : float
+        ``e``, in ``[0, 1)``.
+
+    Returns
+    -------
+    (N, K) float64 ndarray
+    """
+    D = np.asarray(distributions, float)
+    if not 0.0 <= label_noise < 1.0:
+        raise InputError(f"expected a label noise in [0, 1), got {label_noise!r}", field="label_noise")
+    return (1.0 - label_noise) * D + label_noise / D.shape[1] if label_noise else D
 
 
 def label_distribution(class_ids, scores, n_classes: int) -> np.ndarray:

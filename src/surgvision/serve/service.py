@@ -28,6 +28,10 @@ from surgvision.serve.session import RETURNED, WITH_SURGEON, Conflict, MapSessio
 from surgvision.serve.store import FILENAME, Store, viewmap_from_dict, viewmap_to_dict
 
 
+#: soft-voting settings added after the log's format was fixed, and how sessions logged before them voted
+_BEFORE_SETTING = {"fill_views": 0, "label_noise": 0.0}
+
+
 class NotFound(SurgvisionError):
     """No session of that id (HTTP 404)."""
 
@@ -234,6 +238,10 @@ class MapService:
         sessions, records = self.store.read()
         src = self.store.path
         for sid, cid, dig, cfg in sessions:
+            if isinstance(cfg, dict):
+                # a session logged before a soft-voting setting existed is rebuilt as it was voted then,
+                # not with today's default for it: its map after a restart is the one it had
+                cfg = {**_BEFORE_SETTING, **cfg}
             try:
                 req = SessionCreate.model_validate(cfg)
             except ValueError as e:
