@@ -623,15 +623,26 @@ def test_views_of_other_sessions_compute_one_at_a_time_but_overlap_the_commit(tm
                 svc.add_view(sids[i], ViewCreate.model_validate(b))
 
         if threads:
-            ts = [threading.Thread(target=send, args=(i,)) for i in range(len(caps))]
+            errors = []
+
+            def guarded(i):
+                try:
+                    send(i)
+                except Exception as e:  # surfaced below, not lost in the thread
+                    errors.append(e)
+
+            ts = [threading.Thread(target=guarded, args=(i,)) for i in range(len(caps))]
             for t in ts:
                 t.start()
             for t in ts:
                 t.join(60)
+            assert not any(t.is_alive() for t in ts) and not errors
         else:
             for i in range(len(caps)):
                 send(i)
-        return [strip(svc.get(s).geojson()) for s in sids]
+        out = [strip(svc.get(s).geojson()) for s in sids]
+        svc.store.close()
+        return out
 
     ref = stream(MapService.open(tmp_path / "seq", sync="normal"), threads=False)
     monkeypatch.setattr(service_mod, "view_from_request", slow_lift)
@@ -642,9 +653,10 @@ def test_views_of_other_sessions_compute_one_at_a_time_but_overlap_the_commit(tm
 
 
 def test_a_session_logged_before_a_soft_voting_setting_is_rebuilt_as_it_was_voted(tmp_path, sim_dataset):
-    """A log written before ``fill_views`` and ``label_noise`` existed holds soft sessions without
-    them; after a restart such a session is voted as it was then (step 4 off, no label noise), not
-    with today's defaults, which give a different map for this capture."""
+    """A log written before ``fill_views``, ``label_noise`` and ``cut_weight`` existed holds soft
+    sessions without them; after a restart such a session is voted as it was then (step 4 off, no
+    label noise, cut polygons counted whole), not with today's defaults, which give a different map
+    for this capture."""
     import sqlite3
 
     from surgvision.mapping.soft_voting import SoftVoting
@@ -661,8 +673,9 @@ def test_a_session_logged_before_a_soft_voting_setting_is_rebuilt_as_it_was_vote
     svc.store.close()
     db = sqlite3.connect(tmp_path / "data" / "surgvision.sqlite")
     cfg = json.loads(db.execute("SELECT config FROM sessions WHERE id = ?", (sid,)).fetchone()[0])
-    assert cfg["fill_views"] == 2 and cfg["label_noise"] == 0.7
-    del cfg["fill_views"], cfg["label_noise"]
+    assert {k: cfg[k] for k in ("fill_views", "label_noise", "cut_weight")} == {
+        "fill_views": SoftVoting.fill_views, "label_noise": SoftVoting.label_noise, "cut_weight": SoftVoting.cut_weight}
+    del cfg["fill_views"], cfg["label_noise"], cfg["cut_weight"]
     db.execute("UPDATE sessions SET config = ? WHERE id = ?", (json.dumps(cfg), sid))
     db.commit()
     db.close()
@@ -670,7 +683,7 @@ def test_a_session_logged_before_a_soft_voting_setting_is_rebuilt_as_it_was_vote
     vms = lift_capture(cap)
     rejected = [dict(r, view_id=vm.view_id) for vm in vms for r in vm.rejected]
     want = {}
-    for name, soft in (("then", SoftVoting(fill_views=0, label_noise=0.0)), ("today", SoftVoting())):
+    for name, soft in (("then", SoftVoting(fill_views=0, label_noise=0.0, cut_weight=1.0)), ("today", SoftVoting())):
         m = MultiViewMap(len(cap.classes), soft=soft)
         for vm in vms:
             m.add_view(vm)

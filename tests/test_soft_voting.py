@@ -14,6 +14,7 @@ from surgvision.mapping.soft_voting import (
     SoftVoting,
     assign_by_evidence,
     complete_the_set,
+    cut_by_frame,
     eligible_to_complete,
     label_distribution,
     likelihood_from_confusion,
@@ -132,13 +133,52 @@ def test_robust_distribution_is_a_distribution_with_a_floor(e):
     D = rng.dirichlet(np.ones(6) * 0.2, 50)
     R = robust_distribution(D, e)
     assert np.allclose(R.sum(axis=1), 1.0) and R.min() >= e / 6 - 1e-12
-    assert np.allclose(R, D) if e == 0 else np.all(np.argmax(R, 1) == np.argmax(D, 1))
+    assert np.all(np.argmax(R, 1) == np.argmax(D, 1))
+    # the mixture: a prediction right with probability 1 - e, else uniform
+    assert R[0, 2] == pytest.approx((1 - e) * D[0, 2] + e / 6)
 
 
 @pytest.mark.parametrize("e", [-0.1, 1.0, float("nan")])
 def test_label_noise_outside_zero_one_is_refused(e):
     with pytest.raises(InputError, match="label noise"):
         robust_distribution(np.full((1, 3), 1 / 3), e)
+    with pytest.raises(InputError, match="label noise"):
+        SoftVoting(label_noise=e)
+
+
+@pytest.mark.parametrize("w", [-0.1, 1.5, float("nan")])
+def test_cut_weight_outside_zero_one_is_refused(w):
+    with pytest.raises(InputError, match="weight"):
+        SoftVoting(cut_weight=w)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_cut_by_frame_is_a_corner_within_the_margin_of_the_footprint_edge(seed):
+    """Against shapely: cut exactly when the polygon is not inside the footprint shrunk by the margin."""
+    rng = np.random.default_rng(seed)
+    fp = np.array([[0.0, 0.0], [300.0, 20.0], [320.0, 240.0], [-10.0, 200.0]])  # counter-clockwise, oblique
+    polys = np.stack([box(x, y) for x, y in rng.uniform(-60, 330, (40, 2))]) + rng.normal(0, 3, (40, 4, 2))
+    want = [not shapely.Polygon(fp).buffer(-2.0, join_style="mitre").contains(shapely.Polygon(p)) for p in polys]
+    np.testing.assert_array_equal(cut_by_frame(polys, fp, 2.0), want)
+    assert 0 < sum(want) < len(want)
+    assert not cut_by_frame(polys, None).any()
+
+
+def test_a_polygon_cut_by_the_frame_counts_as_much_as_cut_weight():
+    """Two views of one place, one whole (class 0, sure) and one cut by the frame (class 1, sure): the
+    candidate's evidence for class 1 is the cut view's, times cut_weight."""
+    fp = np.array([[0.0, 0.0], [200.0, 0.0], [200.0, 200.0], [0.0, 200.0]])
+    whole = ViewMap(1, box(50.0, 50.0)[None], [0], [0.9], class_scores=[[0.9, 0.1]], footprint=fp)
+    # the same place, 1 mm inside the second view's left edge
+    cut = ViewMap(2, box(50.0, 50.0)[None], [1], [0.9], class_scores=[[0.1, 0.9]], footprint=fp + [49.0, 0.0])
+    assert cut_by_frame(cut.corners, cut.footprint).tolist() == [True]
+    assert not cut_by_frame(whole.corners, whole.footprint).any()
+    e = 0.5
+    for w in (1.0, 0.5, 0.0):
+        c = fuse([whole, cut], 2, soft=SoftVoting(label_noise=e, cut_weight=w)).candidates[0]
+        s_whole, s_cut = (1 - e) * np.array([0.9, 0.1]) + e / 2, (1 - e) * np.array([0.1, 0.9]) + e / 2
+        want = np.log(2 * s_whole) + w * np.log(2 * s_cut)
+        assert [c.evidence[0], c.evidence[1]] == pytest.approx(want.round(3), abs=1e-3)
 
 
 @pytest.mark.parametrize("seed", range(12))
@@ -284,6 +324,9 @@ def test_simulated_predictions_carry_class_scores_and_both_votings_map_them(capt
     assert "--fill-views" in capsys.readouterr().err
     assert main(["table", "evaluate", str(capture), "--voting", "soft", "--label-noise", "1"]) == 2
     assert "--label-noise" in capsys.readouterr().err
+    assert both["soft"]["config"]["cut_weight"] == SoftVoting().cut_weight
+    assert main(["table", "evaluate", str(capture), "--voting", "soft", "--cut-weight", "1.5"]) == 2
+    assert "--cut-weight" in capsys.readouterr().err
     assert both["paper"]["arrangements"][0]["esv"] == both["soft"]["arrangements"][0]["esv"]
     out = capture.parent / "eval_both"
     assert main(["table", "evaluate", str(capture), "--voting", "paper,soft", "--out", str(out)]) == 0
@@ -319,6 +362,8 @@ def test_a_confusion_matrix_of_another_class_set_is_refused(capture, tmp_path, c
     assert len(err) == 1 and "capture.json: classes: the confusion matrix is for the classes" in err[0]
     with pytest.raises(InputError, match="3 x 4 non-negative counts"):
         SoftVoting.from_report({"confusion": [[1, 2]], "class_names": ["a", "b", "c"]})
+    assert main(args + ["--label-noise", "0.5"]) == 2  # label noise is for distributions, not calibrated counts
+    assert "--label-noise: not used with --confusion" in capsys.readouterr().err
 
 
 def test_a_held_out_photo_split_never_mixes(tmp_path, capsys):

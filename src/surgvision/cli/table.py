@@ -44,11 +44,16 @@ def voting_rules(args, allow_several: bool = False) -> dict:
     noise = SoftVoting.label_noise if args.label_noise is None else args.label_noise
     if not 0 <= noise < 1:
         raise InputError(f"expected a share in [0, 1), got {noise}", field="--label-noise")
+    if args.confusion and args.label_noise is not None:
+        raise InputError("not used with --confusion (its likelihoods are calibrated already)", field="--label-noise")
+    cut = SoftVoting.cut_weight if args.cut_weight is None else args.cut_weight
+    if not 0 <= cut <= 1:
+        raise InputError(f"expected a weight in [0, 1], got {cut}", field="--cut-weight")
     fill = SoftVoting.fill_views if args.fill_views is None else args.fill_views
-    soft = SoftVoting(args.min_evidence, miss_rate=args.miss_rate, fill_views=fill, label_noise=noise)
+    soft = SoftVoting(args.min_evidence, miss_rate=args.miss_rate, fill_views=fill, label_noise=noise, cut_weight=cut)
     if args.confusion:  # checked against each capture's classes when it is voted
         soft = SoftVoting.from_report(read_json(args.confusion, "confusion report"), args.confusion, args.min_evidence)
-        soft = SoftVoting(soft.min_evidence, soft.confusion, soft.classes, args.miss_rate, fill)
+        soft = SoftVoting(soft.min_evidence, soft.confusion, soft.classes, args.miss_rate, fill, cut_weight=cut)
     return {n: None if n == "paper" else soft for n in names}
 
 
@@ -353,9 +358,12 @@ def register(sub) -> None:
                        help="soft: the set is complete, so a class left without a candidate goes to a candidate "
                             "left without a class that was seen in at least N views (default 2; 0: off)")
         q.add_argument("--label-noise", type=float, metavar="E",
-                       help="soft: share of predictions whose class_scores are taken to say nothing (the evidence "
-                            "of (1 - E) s + E / K); bounds what one confident wrong view costs (default %s; "
-                            "not used with --confusion)" % "the library's")
+                       help="soft: share of predictions whose class distribution (class_scores, or the label and "
+                            "its score) is taken to say nothing: the evidence of (1 - E) s + E / K bounds what one "
+                            "confident wrong view costs (default 0.7; not with --confusion)")
+        q.add_argument("--cut-weight", type=float, metavar="W",
+                       help="soft: weight of the evidence of a polygon cut by its view's frame, against 1 for a "
+                            "whole one (default 1)")
 
     m = ts.add_parser("map", help="fuse a capture's views into a location map (GeoJSON + PNG)")
     m.add_argument("capture", help="capture folder (capture.json) or the authors' A0 layout")

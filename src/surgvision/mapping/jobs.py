@@ -129,7 +129,8 @@ def _voting_meta(soft: SoftVoting | None) -> dict:
     if soft is None:
         return {"voting": "paper"}
     return {"voting": "soft", "min_evidence": soft.min_evidence, "miss_rate": soft.miss_rate,
-            "fill_views": soft.fill_views, "label_noise": None if soft.confusion is not None else soft.label_noise, "confusion": soft.confusion is not None}
+            "fill_views": soft.fill_views, "label_noise": None if soft.confusion is not None else soft.label_noise,
+            "cut_weight": soft.cut_weight, "confusion": soft.confusion is not None}
 
 
 def _evaluate_capture(path, st) -> dict:

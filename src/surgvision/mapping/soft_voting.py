@@ -8,13 +8,13 @@ paper's candidates (matching by IoU, Eq. 2) and replaces the class steps:
    detector's own ``class_scores`` (a COCO-results extension field), or, from a label alone, the
    confusion-calibrated likelihood ``P(class | predicted label)`` of a validation run
    (:func:`likelihood_from_confusion`), or, failing both, the label with its score and the rest of
-   the mass spread evenly (:func:`label_distribution`). A detector's own distribution is trusted
-   only in part: with probability ``label_noise`` it says nothing about the instrument
+   the mass spread evenly (:func:`label_distribution`). The last two are trusted only in part: with probability ``label_noise`` it says nothing about the instrument
    (:func:`robust_distribution`), so one confident wrong view cannot outweigh several right ones.
    Its evidence for class k is the log-likelihood ratio ``log(K s_k)`` against a prediction that
    says nothing (uniform ``1/K``).
 2. **Evidence per candidate**: the sum over its member polygons, i.e. the log-likelihood ratio of
-   "this candidate is an instrument of class k" when the views are independent given the class;
+   "this candidate is an instrument of class k" when the views are independent given the class
+   (a polygon cut by its view's frame, :func:`cut_by_frame`, weighted by ``cut_weight``);
    plus, for every view that saw the candidate's whole final polygon (inside the view's footprint
    on the table) and had no polygon there (none of its polygons is a member or overlaps the final
    polygon, so an instrument split over two candidates is not missed by either), the
@@ -71,6 +71,12 @@ FILL_VIEWS = 2
 #: (0: 7). Evidence then grows nearly linearly with a view's probability, close to counting votes
 #: weighted by confidence: the detectors' scores are less reliable than their log suggests
 LABEL_NOISE = 0.7
+#: default weight of the evidence of a polygon cut by its view's frame; 1: as much as a whole one
+CUT_WEIGHT = 1.0
+#: a polygon with a corner closer than this to its view's footprint edge (or beyond it) is cut by the
+#: frame: a mask that touches the image border has its rectangle's edge within a pixel of it (about 1 mm
+#: at A0's scale, more in oblique views' far rows)
+CUT_MARGIN_MM = 2.0
 _NEVER = -1e12  # the value of an impossible pairing (finite, so the solver stays exact)
 
 
@@ -96,8 +102,12 @@ class SoftVoting:
         Views a candidate without a class must have been seen in to take a class without a
         candidate (step 4); 0 turns step 4 off.
     label_noise : float
-        In ``[0, 1)``: the share of predictions whose class distribution says nothing about the
-        instrument (step 1). Not used with ``confusion``, which is calibrated already.
+        In ``[0, 1)``: the share of predictions whose class distribution (``class_scores``, or a
+        label and its score) says nothing about the instrument (step 1). Not used with
+        ``confusion``, which is calibrated already.
+    cut_weight : float
+        In ``[0, 1]``: the weight of the evidence of a polygon cut by its view's frame
+        (:func:`cut_by_frame`), against 1 for a whole one (step 2).
     """
 
     min_evidence: float = MIN_EVIDENCE
@@ -106,6 +116,13 @@ class SoftVoting:
     miss_rate: float = MISS_RATE
     fill_views: int = FILL_VIEWS
     label_noise: float = LABEL_NOISE
+    cut_weight: float = CUT_WEIGHT
+
+    def __post_init__(self):
+        if not 0.0 <= self.label_noise < 1.0:
+            raise InputError(f"expected a label noise in [0, 1), got {self.label_noise!r}", field="label_noise")
+        if not 0.0 <= self.cut_weight <= 1.0:
+            raise InputError(f"expected a weight in [0, 1], got {self.cut_weight!r}", field="cut_weight")
 
     @classmethod
     def from_report(cls, doc, source=None, min_evidence: float = MIN_EVIDENCE) -> SoftVoting:
@@ -195,9 +212,10 @@ def robust_distribution(distributions, label_noise: float) -> np.ndarray:
 
     ``(1 - e) s + e / K``: with probability ``1 - e`` the detector's distribution ``s`` describes
     the instrument, else (a view where the instrument looks like another, a detector whose scores
-    are overconfident) it says nothing. One confident wrong view then costs at most ``log(e)`` of
-    evidence (step 1) instead of ``log(K EPS)``, so a candidate named right by most of its views
-    keeps its class.
+    are overconfident) it says nothing. One confident wrong view then costs at most ``-log(e)`` of
+    evidence (step 1) instead of up to ``-log(K EPS)``, so a candidate named right by most of its
+    views keeps its class. Chosen on simulated detectors that give ``class_scores``; for a label and
+    its score alone (:func:`label_distribution`) it is not calibrated.
 
     Parameters
     ----------
@@ -278,6 +296,37 @@ def log_evidence(distributions) -> np.ndarray:
     """
     D = np.asarray(distributions, float)
     return np.log(D.shape[1] * np.clip(D, EPS, 1.0))
+
+
+def cut_by_frame(polygons, footprint, margin: float = CUT_MARGIN_MM) -> np.ndarray:
+    """Which polygons of one view are cut by the image frame (lie on or beyond its footprint's edge).
+
+    The detector sees only part of such an instrument, and its class is less sure: a shorter piece
+    looks like a shorter instrument (on the rendered twin at 1.7 px/mm, 29 % of the polygons cut by the
+    frame were misnamed against 18 % of the whole ones; docs/benchmarks.md).
+
+    Parameters
+    ----------
+    polygons : (N, 4, 2) array_like
+        The view's polygons on the table plane (mm).
+    footprint : (4, 2) array_like or None
+        The view's image rectangle on the plane, counter-clockwise
+        (:func:`~surgvision.mapping.locmap.view_footprint`); None: nothing is taken to be cut.
+    margin : float
+        Distance (mm) inside the footprint's edge within which a corner counts as on it.
+
+    Returns
+    -------
+    (N,) bool ndarray
+    """
+    P = np.asarray(polygons, float).reshape(-1, 4, 2)
+    if footprint is None or not len(P):
+        return np.zeros(len(P), bool)
+    F = np.asarray(footprint, float)
+    edge = np.roll(F, -1, axis=0) - F                                    # (4 edges, 2)
+    rel = P[:, :, None, :] - F[None, None, :, :]                         # (N, 4 corners, 4 edges, 2)
+    dist = (edge[:, 0] * rel[..., 1] - edge[:, 1] * rel[..., 0]) / np.linalg.norm(edge, axis=1)
+    return dist.min(axis=(1, 2)) < margin
 
 
 def misses(polygons, member_candidate, member_view, footprints) -> np.ndarray:

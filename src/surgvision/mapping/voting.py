@@ -43,6 +43,7 @@ from surgvision.mapping.soft_voting import (
     SoftVoting,
     assign_by_evidence,
     complete_the_set,
+    cut_by_frame,
     eligible_to_complete,
     log_evidence,
     misses,
@@ -293,7 +294,8 @@ class MultiViewMap:
         if self.soft is not None:
             # the evidence is computed in result(), for all views added since in one call
             given = view.class_scores if view.class_scores is not None else np.full((n, self.n_classes), np.nan)
-            self._pending.append((view.class_ids, view.scores, given))
+            weight = np.where(cut_by_frame(P, view.footprint), self.soft.cut_weight, 1.0)
+            self._pending.append((view.class_ids, view.scores, given, weight))
         a, b = quad_stats(P)
         edges_i, edges_j, edges_v = [], [], []
         if n0:
@@ -369,8 +371,9 @@ class MultiViewMap:
             assignment, conflicts = assign_classes(V, S, self.assign_first)
         else:
             if self._pending:
-                cls, sc, given = (np.concatenate(x) for x in zip(*self._pending))
-                self._evidence.append(log_evidence(self.soft.distributions(cls, sc, given, self.n_classes)))
+                cls, sc, given, weight = (np.concatenate(x) for x in zip(*self._pending))
+                ev = log_evidence(self.soft.distributions(cls, sc, given, self.n_classes))
+                self._evidence.append(ev * weight[:, None])
                 self._pending = []
             if len(self._evidence) > 1:
                 self._evidence = [np.concatenate(self._evidence)]

@@ -6,8 +6,8 @@ once; with other content it is refused), commit the record to the log, and only 
 the in-memory map. A crash between commit and reply loses no acknowledged request, and the retry
 the client then sends is recognised by its client id. :meth:`MapService.open` replays the log.
 
-The Python work of a view (its digest, lifting and vote) runs for one request at a time, across
-sessions: worker threads that share the GIL only slow each other down (4 threads feeding 4 sessions
+The Python work of a view sent with its predictions (its digest, lifting and vote) runs for one
+request at a time, across sessions: worker threads that share the GIL only slow each other down (4 threads feeding 4 sessions
 took 6.2-8.1 ms of CPU per view without this lock, 3.7-4.8 ms with it; docs/benchmarks.md, "Map
 service"). The commit stays outside it, so one request's wait for the disk lets the next one
 compute and join the following group commit.
@@ -15,6 +15,7 @@ compute and join the following group commit.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import secrets
 import threading
@@ -29,7 +30,7 @@ from surgvision.serve.store import FILENAME, Store, viewmap_from_dict, viewmap_t
 
 
 #: soft-voting settings added after the log's format was fixed, and how sessions logged before them voted
-_BEFORE_SETTING = {"fill_views": 0, "label_noise": 0.0}
+_BEFORE_SETTING = {"fill_views": 0, "label_noise": 0.0, "cut_weight": 1.0}
 
 
 class NotFound(SurgvisionError):
@@ -178,7 +179,9 @@ class MapService:
             ack = _retry(s.acks, req.client_id, dig, "view")
         if ack is not None:  # a retry: no lifting
             return ack, False
-        with self._compute:
+        # a view sent as an image is mostly its detection (OpenCV and torch release the GIL while they
+        # work): it runs beside the other requests, not behind them
+        with self._compute if req.predictions is not None else contextlib.nullcontext():
             vm, preds, ee2base = view_from_request(req, s.config, self.detector)
         with s.lock:
             ack = _retry(s.acks, req.client_id, dig, "view")
@@ -239,8 +242,9 @@ class MapService:
         src = self.store.path
         for sid, cid, dig, cfg in sessions:
             if isinstance(cfg, dict):
-                # a session logged before a soft-voting setting existed is rebuilt as it was voted then,
-                # not with today's default for it: its map after a restart is the one it had
+                # a session logged before a soft-voting setting existed is rebuilt as it was voted when it
+                # was created, not with today's default for that setting (a server of the versions in
+                # between rebuilt it with their defaults)
                 cfg = {**_BEFORE_SETTING, **cfg}
             try:
                 req = SessionCreate.model_validate(cfg)
