@@ -8,10 +8,11 @@ paper's candidates (matching by IoU, Eq. 2) and replaces the class steps:
    detector's own ``class_scores`` (a COCO-results extension field), or, from a label alone, the
    confusion-calibrated likelihood ``P(class | predicted label)`` of a validation run
    (:func:`likelihood_from_confusion`), or, failing both, the label with its score and the rest of
-   the mass spread evenly (:func:`label_distribution`). The last two are trusted only in part: with probability ``label_noise`` it says nothing about the instrument
-   (:func:`robust_distribution`), so one confident wrong view cannot outweigh several right ones.
-   Its evidence for class k is the log-likelihood ratio ``log(K s_k)`` against a prediction that
-   says nothing (uniform ``1/K``).
+   the mass spread evenly (:func:`label_distribution`). The detector's own distribution and the
+   label's are trusted only in part: with probability ``label_noise`` a prediction says nothing
+   about the instrument (:func:`robust_distribution`), so one confident wrong view cannot outweigh
+   several right ones. Its evidence for class k is the log-likelihood ratio ``log(K s_k)``
+   against a prediction that says nothing (uniform ``1/K``).
 2. **Evidence per candidate**: the sum over its member polygons, i.e. the log-likelihood ratio of
    "this candidate is an instrument of class k" when the views are independent given the class
    (a polygon cut by its view's frame, :func:`cut_by_frame`, weighted by ``cut_weight``);

@@ -7,10 +7,10 @@ the in-memory map. A crash between commit and reply loses no acknowledged reques
 the client then sends is recognised by its client id. :meth:`MapService.open` replays the log.
 
 The Python work of a view sent with its predictions (its digest, lifting and vote) runs for one
-request at a time, across sessions: worker threads that share the GIL only slow each other down (4 threads feeding 4 sessions
-took 6.2-8.1 ms of CPU per view without this lock, 3.7-4.8 ms with it; docs/benchmarks.md, "Map
-service"). The commit stays outside it, so one request's wait for the disk lets the next one
-compute and join the following group commit.
+request at a time, across sessions: worker threads that share the GIL only slow each other down
+(4 threads feeding 4 sessions took 6.2-8.1 ms of CPU per view without this lock, 3.7-4.8 ms with
+it; docs/benchmarks.md, "Map service"). The commit stays outside it, so one request's wait for
+the disk lets the next one compute and join the following group commit.
 """
 
 from __future__ import annotations

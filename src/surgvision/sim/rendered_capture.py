@@ -140,7 +140,7 @@ def render_capture(out, cutset: CutoutSet, n_views: int, rng: np.random.Generato
         # the home view at full strength too: the same camera under the same lights. At half strength the
         # detector named 87.0 % of the home views' instruments right at its scale (1.7 px/mm; seeds 11-13)
         # against 81.2 % of the real validation images', at full strength 81.0 % (A0's scale: 66.7 against
-        # 70.8 %); docs/benchmarks.md, "the twin calibrated against reality"
+        # 70.8 %); docs/benchmarks.md, "the home view rendered like every other view"
         rgb = photometric(rgb, inst, rng)
         depth = depth_image(rig, rig.cam2base(ee2base), pix, inst, rng)
         rgb[specular_holes(rgb, depth, inst)] = 0
