@@ -3,6 +3,7 @@ compose, train, val, plan, calibrate. Parsing and calls only; the work is in the
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -52,8 +53,9 @@ def voting_rules(args, allow_several: bool = False) -> dict:
     fill = SoftVoting.fill_views if args.fill_views is None else args.fill_views
     soft = SoftVoting(args.min_evidence, miss_rate=args.miss_rate, fill_views=fill, label_noise=noise, cut_weight=cut)
     if args.confusion:  # checked against each capture's classes when it is voted
-        soft = SoftVoting.from_report(read_json(args.confusion, "confusion report"), args.confusion, args.min_evidence)
-        soft = SoftVoting(soft.min_evidence, soft.confusion, soft.classes, args.miss_rate, fill, cut_weight=cut)
+        calibrated = SoftVoting.from_report(read_json(args.confusion, "confusion report"), args.confusion,
+                                            args.min_evidence)
+        soft = dataclasses.replace(soft, confusion=calibrated.confusion, classes=calibrated.classes)
     return {n: None if n == "paper" else soft for n in names}
 
 

@@ -294,7 +294,8 @@ class MultiViewMap:
         if self.soft is not None:
             # the evidence is computed in result(), for all views added since in one call
             given = view.class_scores if view.class_scores is not None else np.full((n, self.n_classes), np.nan)
-            weight = np.where(cut_by_frame(P, view.footprint), self.soft.cut_weight, 1.0)
+            w = self.soft.cut_weight
+            weight = np.ones(n) if w == 1.0 else np.where(cut_by_frame(P, view.footprint), w, 1.0)
             self._pending.append((view.class_ids, view.scores, given, weight))
         a, b = quad_stats(P)
         edges_i, edges_j, edges_v = [], [], []
