@@ -1,11 +1,12 @@
 import numpy as np
 import pytest
+import shapely
 
 from surgvision.errors import InputError
 from surgvision.geometry.camera import PinholeCamera, check_cloud, lookup_points, valid_depth
 from surgvision.geometry.plane import Plane, fit_plane_ransac
 from surgvision.geometry.poses import matrix_from_xyzabc
-from surgvision.mapping.locmap import lift_pixels, mask_rectangle
+from surgvision.mapping.locmap import lift_pixels, mask_rectangle, rectangles_view_map
 
 CAM = PinholeCamera(614.0, 614.0, 317.0, 249.0, 640, 480)
 
@@ -51,6 +52,36 @@ def test_lift_uses_cloud_and_eq1():
     assert how.tolist() == ["cloud"]
     expected = ee2base @ cam2ee @ np.array([1.0, 2.0, 570.0, 1.0])  # Eq. 1: p0 = 0T_EE X^-1 p_C
     np.testing.assert_allclose(p[0], expected[:3], atol=1e-4)
+
+
+def test_view_polygons_are_the_convex_hulls_of_the_lifted_corners(rng):
+    # shapely's hull of each quadrilateral's lifted corners is the reference: convex ones, ones
+    # with a corner pushed inside, self-intersecting ones and flat ones (rejected) in one view
+    ee2base = matrix_from_xyzabc([500, 0, 600, -np.pi + 0.3, 0.2, np.pi])
+    plane = Plane.horizontal(0.0)
+    quads = []
+    for kind in ["convex", "dent", "bowtie", "flat"] * 6:
+        c, a = rng.uniform([150, 120], [490, 360]), rng.uniform(0, np.pi)
+        u, v = np.array([np.cos(a), np.sin(a)]), np.array([-np.sin(a), np.cos(a)])
+        q = c + np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]]) @ np.array([60 * u, 15 * v])
+        if kind == "dent":
+            q[2] = c + 0.2 * (q[2] - c)
+        elif kind == "bowtie":
+            q[[1, 2]] = q[[2, 1]]
+        elif kind == "flat":
+            q = c + np.outer(rng.uniform(-50, 50, 4), u)
+        quads.append(q)
+    vm = rectangles_view_map(7, quads, np.arange(len(quads)) % 3, np.ones(len(quads)), CAM, ee2base, np.eye(4), plane)
+    assert [r["det_index"] for r in vm.rejected] == list(range(3, len(quads), 4))
+    assert {r["reason"] for r in vm.rejected} == {"degenerate polygon on the table plane"}
+    assert vm.det_index.tolist() == [i for i in range(len(quads)) if i % 4 != 3]
+    assert vm.class_ids.tolist() == [i % 3 for i in vm.det_index]
+    for i, poly in zip(vm.det_index, vm.corners):
+        lifted, _ = lift_pixels(quads[i], CAM, ee2base, np.eye(4), plane)
+        hull = shapely.MultiPoint(plane.to_2d(lifted)).convex_hull
+        got = shapely.Polygon(poly)
+        assert shapely.Polygon(poly).exterior.is_ccw
+        assert got.symmetric_difference(hull).area < 1e-9 * hull.area
 
 
 def test_ransac_plane_with_outliers(rng):

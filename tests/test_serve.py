@@ -499,6 +499,19 @@ def test_bench_serve_json_schema(capsys):
 
 
 
+def test_record_bodies_read_back_bit_for_bit_as_json_dumps_wrote_them(rng):
+    from surgvision.serve.store import dumps
+
+    x = rng.standard_normal(3000) * 10.0 ** rng.integers(-320, 308, 3000)
+    x = np.concatenate([x, [5e-324, -0.0, 1e-5, 0.1, 1 / 3, 2.0 ** 53 + 2, 1.7976931348623157e308]])
+    body = {"f": x.tolist(), "s": 'a "b" \\ \n \u00fc \U0001f600', "i": [0, -2 ** 62, 2 ** 63 - 1], "n": None,
+            "t": True, "nested": [{"corners": [[1.5, -2.25]], "rejected": []}]}
+    back = json.loads(dumps(body))
+    assert back == json.loads(json.dumps(body))
+    assert np.array_equal(np.array(back["f"]).view(np.int64), x.view(np.int64))  # every bit, signed zero too
+    assert json.loads(dumps({"v": [float("nan"), float("inf")]})) == {"v": [None, None]}  # never the non-JSON NaN
+
+
 def test_concurrent_commits_share_one_transaction_and_a_bad_row_fails_alone(tmp_path):
     """Group commit: rows of other sessions queued while a commit is on disk go in one transaction
     (one fsync); a row the log refuses (a client id already used in its session) fails alone."""

@@ -7,7 +7,7 @@ usual horizontal table this is simply the base frame's (x, y) in mm.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -50,6 +50,9 @@ class Plane:
 
     normal: tuple[float, float, float]
     offset: float
+    # derived once: every view lifted onto the table projects through them (not compared, not printed)
+    _basis: np.ndarray = field(init=False, repr=False, compare=False)
+    _origin: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self):
         n = np.asarray(self.normal, dtype=float)
@@ -63,6 +66,10 @@ class Plane:
         sign = 1.0 if n[2] > 0 else -1.0
         object.__setattr__(self, "normal", tuple(float(v) for v in sign * n / norm))
         object.__setattr__(self, "offset", float(sign * self.offset / norm))
+        object.__setattr__(self, "_basis", _basis(np.asarray(self.normal)))
+        object.__setattr__(self, "_origin", np.asarray(self.normal) * self.offset)
+        self._basis.flags.writeable = False
+        self._origin.flags.writeable = False
 
     @classmethod
     def horizontal(cls, z: float) -> "Plane":
@@ -130,19 +137,13 @@ class Plane:
 
     @property
     def basis(self) -> np.ndarray:
-        """``(3, 3)`` rows: in-plane axes e1, e2 and the normal."""
-        n = np.asarray(self.normal)
-        e1 = np.array([1.0, 0.0, 0.0]) - n[0] * n
-        if np.linalg.norm(e1) < 1e-6:
-            e1 = np.array([0.0, 1.0, 0.0]) - n[1] * n
-        e1 /= np.linalg.norm(e1)
-        e2 = np.cross(n, e1)
-        return np.stack([e1, e2, n])
+        """``(3, 3)`` rows: in-plane axes e1, e2 and the normal (read-only)."""
+        return self._basis
 
     @property
     def origin(self) -> np.ndarray:
-        """The base origin projected onto the plane."""
-        return np.asarray(self.normal) * self.offset
+        """The base origin projected onto the plane (read-only)."""
+        return self._origin
 
     def to_2d(self, points) -> np.ndarray:
         """Orthogonal projection of ``(..., 3)`` base-frame points into plane coordinates ``(..., 2)``.
@@ -158,8 +159,7 @@ class Plane:
             Coordinates along the in-plane axes e1, e2 (:attr:`basis`) from :attr:`origin`, mm; for a
             horizontal table these are base ``(x, y)``.
         """
-        b = self.basis
-        return (np.asarray(points, dtype=float) - self.origin) @ b[:2].T
+        return (np.asarray(points, dtype=float) - self._origin) @ self._basis[:2].T
 
     def to_3d(self, uv) -> np.ndarray:
         """Plane coordinates ``(..., 2)`` back to base-frame points on the plane.
@@ -221,6 +221,15 @@ class Plane:
         out = o + t[..., None] * d
         out[~ok] = np.nan
         return out
+
+
+def _basis(n: np.ndarray) -> np.ndarray:
+    """Rows e1, e2, n: e1 the base x axis projected onto the plane (y where x is the normal)."""
+    e1 = np.array([1.0, 0.0, 0.0]) - n[0] * n
+    if np.linalg.norm(e1) < 1e-6:
+        e1 = np.array([0.0, 1.0, 0.0]) - n[1] * n
+    e1 /= np.linalg.norm(e1)
+    return np.stack([e1, np.cross(n, e1), n])
 
 
 def fit_plane_ransac(points, threshold: float = 3.0, iterations: int = 200, seed: int = 0,

@@ -142,9 +142,7 @@ def orient_ccw(corners) -> np.ndarray:
         reversed; the others are unchanged.
     """
     c = np.ascontiguousarray(corners, dtype=np.float64)
-    x, y = c[..., 0], c[..., 1]
-    signed = 0.5 * np.sum(x * np.roll(y, -1, axis=-1) - np.roll(x, -1, axis=-1) * y, axis=-1)
-    flip = signed < 0
+    flip = _signed_areas(c) < 0
     c[flip] = c[flip, ::-1]
     return c
 
@@ -162,8 +160,16 @@ def areas(corners) -> np.ndarray:
     (N,) float ndarray
         Areas in squared units of the coordinates (mm² on the table plane).
     """
-    x, y = corners[..., 0], corners[..., 1]
-    return np.abs(0.5 * np.sum(x * np.roll(y, -1, axis=-1) - np.roll(x, -1, axis=-1) * y, axis=-1))
+    return np.abs(_signed_areas(np.asarray(corners, dtype=np.float64)))
+
+
+def _signed_areas(c: np.ndarray) -> np.ndarray:
+    """Shoelace sums of ``(..., K, 2)`` polygons: positive counter-clockwise (y up)."""
+    x, y = c[..., 0], c[..., 1]
+    # each vertex's successor by concatenation: np.roll costs ten times as much on a view's few polygons
+    xn = np.concatenate([x[..., 1:], x[..., :1]], axis=-1)
+    yn = np.concatenate([y[..., 1:], y[..., :1]], axis=-1)
+    return 0.5 * np.sum(x * yn - xn * y, axis=-1)
 
 
 def bboxes(corners) -> np.ndarray:

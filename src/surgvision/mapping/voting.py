@@ -400,11 +400,15 @@ class MultiViewMap:
         members_sorted = np.argsort(comp, kind="stable")
         bounds = np.searchsorted(comp[members_sorted], np.arange(C + 1))
         conflict_set = set(conflicts)
+        # every candidate's votes from one nonzero() (row-major: grouped by candidate), as Python ints
+        vr, vk = np.nonzero(V)
+        vstart = np.searchsorted(vr, np.arange(C + 1)).tolist()
+        vk_l, vn_l, assigned = vk.tolist(), V[vr, vk].tolist(), np.asarray(assignment).tolist()
         cands = []
         for c in range(C):
             mem = members_sorted[bounds[c]:bounds[c + 1]]
-            votes = {int(k): int(V[c, k]) for k in np.flatnonzero(V[c])}
-            k = int(assignment[c])
+            votes = dict(zip(vk_l[vstart[c]:vstart[c + 1]], vn_l[vstart[c]:vstart[c + 1]]))
+            k = int(assigned[c])
             if k >= 0:
                 cls, status = k, "assigned"
             else:

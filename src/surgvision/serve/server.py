@@ -7,6 +7,7 @@ token (mode 0600) on the first start.
 
 from __future__ import annotations
 
+import gc
 import os
 import secrets
 import socket
@@ -21,7 +22,7 @@ from surgvision.detection import load_detector
 from surgvision.errors import InputError
 from surgvision.io.atomic import write_text
 from surgvision.serve.app import MAX_BODY, create_app
-from surgvision.serve.service import MapService
+from surgvision.serve.service import MapService, warm_up
 
 
 def ensure_token(data) -> Path:
@@ -111,6 +112,12 @@ def serve(data, host: str = "127.0.0.1", port: int = 8765, token_file=None, mode
     detector = load_detector(model) if model else None
     service = MapService.open(data, detector, sync)
     app = create_app(service, token, max_body)
+    warm_up()
+    # A full collection walks every object the collector tracks: the ~230,000 that the imports and
+    # the replay leave took it 85-110 ms, a pause that every request in flight waits out (the p99 of
+    # 'bench serve'). Frozen, they are never walked again; what sessions add later still is.
+    gc.collect()
+    gc.freeze()
     sock = bind(host, port)
     shown = f"[{host}]" if ":" in host else host
     n = sum(s.n_views for s in service.sessions.values())

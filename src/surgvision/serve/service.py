@@ -21,12 +21,21 @@ import secrets
 import threading
 from pathlib import Path
 
+import numpy as np
+
 from surgvision.errors import InputError, SurgvisionError
+from surgvision.geometry.camera import PinholeCamera
+from surgvision.geometry.plane import Plane
+from surgvision.geometry.poses import matrix_from_xyzabc
+from surgvision.io.coco import encode_mask, rle_column_extents
 from surgvision.log import logger
+from surgvision.mapping.locmap import extents_rectangle, rectangles_view_map
+from surgvision.mapping.soft_voting import SoftVoting
+from surgvision.mapping.voting import MultiViewMap
 from surgvision.serve.ingest import view_from_request
 from surgvision.serve.schema import EventCreate, SessionCreate
 from surgvision.serve.session import RETURNED, WITH_SURGEON, Conflict, MapSession, SessionConfig
-from surgvision.serve.store import FILENAME, Store, viewmap_from_dict, viewmap_to_dict
+from surgvision.serve.store import FILENAME, Store, dumps, viewmap_from_dict, viewmap_to_dict
 
 
 #: soft-voting settings added after the log's format was fixed, and how sessions logged before them voted
@@ -51,6 +60,29 @@ def digest(req) -> str:
         64 hex digits.
     """
     return hashlib.sha256(req.model_dump_json(by_alias=True).encode()).hexdigest()
+
+
+def warm_up() -> None:
+    """Run two synthetic views through lifting, both votings and the log's serializer, in no session.
+
+    Each numba kernel is loaded from its cache on its first call, and the first soft vote imports
+    what it needs: tens of milliseconds that the first robot's view would otherwise wait for.
+    ``surgvision serve`` calls this before it freezes its start-up objects out of the garbage
+    collector's way (:func:`surgvision.serve.server.serve`), so what they leave is frozen too.
+    """
+    cam = PinholeCamera(600.0, 600.0, 159.5, 119.5, 320, 240)
+    ee2base = matrix_from_xyzabc([0.0, 0.0, 500.0, np.pi, 0.0, 0.0])  # 500 mm above the table, looking down
+    mask = np.zeros((240, 320), np.uint8)
+    mask[100:140, 60:260] = 1
+    rect = extents_rectangle(*rle_column_extents(encode_mask(mask)))
+    for soft in (None, SoftVoting()):
+        votes = MultiViewMap(2, soft=soft)
+        for view_id in (1, 2):
+            vm = rectangles_view_map(view_id, [rect], np.array([0]), np.array([0.9]), cam, ee2base, np.eye(4),
+                                     Plane.horizontal(0.0), class_scores=np.array([[0.9, 0.1]]))
+            votes.add_view(vm)
+        votes.result().class_layout()
+    dumps(viewmap_to_dict(vm))
 
 
 def _retry(acks: dict, client_id: str, dig: str, what: str):
