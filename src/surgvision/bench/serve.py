@@ -15,8 +15,11 @@ of a few simulated captures are replayed into as many sessions as the count need
   with p99 <= 20 ms): four robots, each its own process, together offering 200 views/s (one view
   every 20 ms each, their schedules staggered), predictions given. Open loop: a view's latency
   runs from the moment it was due, not from when it was sent, so a late answer also delays (and
-  is charged to) the views queued behind it (no coordinated omission); the rate is the views
-  acknowledged per second of the run. The closed-loop cases above measure something else: one
+  is charged to) the views queued behind it (no coordinated omission). The rate is the views
+  acknowledged within each robot's schedule (n views due every 20 ms span n x 20 ms), per second
+  of it: a service that keeps up accepts the 200 views/s offered, one that falls behind fewer.
+  (Views over the time to the last answer would read 199.x even then: the last answer comes a
+  latency after the schedule's last due time, and the robots' staggered starts add to it.) The closed-loop cases above measure something else: one
   robot waiting for each answer before the next view cannot exceed 1 / latency (an fsync per
   commit included), and four that never pause measure saturation,
   where latency is queueing by construction (Little's law: 4 clients at 200 views/s wait 20 ms
@@ -125,7 +128,8 @@ def _paced_robot(url, token, folders, n_views, rate, phase, start, queue):
     """One robot process of the open-loop case: views due every ``1 / rate`` s from the start.
 
     Sends views of ``folders``' captures (15 per new session) on its schedule and puts
-    ``(latencies from each view's due time, seconds from the start to its last answer)`` on ``queue``.
+    ``(latencies from each view's due time, views answered within the schedule's n / rate seconds)``
+    on ``queue``.
     """
     caps = [read_capture(f) for f in folders]
     sessions = [session_body(c) for c in caps]
@@ -148,7 +152,8 @@ def _paced_robot(url, token, folders, n_views, rate, phase, start, queue):
                 c.add_view(sid, b)
                 lat.append(time.monotonic() - due)
             k += 1
-        queue.put((lat, time.monotonic() - t0 + phase))
+    window = n_views / rate
+    queue.put((lat, sum(i / rate + x <= window for i, x in enumerate(lat))))
 
 
 def _open_loop_case(url, token, folders, n_views, robots, rate):
@@ -165,7 +170,7 @@ def _open_loop_case(url, token, folders, n_views, robots, rate):
     for p in procs:
         p.join(10)
     lat = np.concatenate([np.asarray(g[0]) for g in got])
-    return lat, len(lat) / max(g[1] for g in got)
+    return lat, sum(g[1] for g in got) / ((n_views // robots) / each)
 
 
 def _in_process(root: Path, caps, depth, n_views, sync) -> np.ndarray:

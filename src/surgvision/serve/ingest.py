@@ -134,8 +134,10 @@ def _rectangles(req, cfg: SessionConfig):
             h, w = p.segmentation.size
             raise InputError(f"mask is {w}x{h} but the image is {W}x{H}", field=f"{f}.segmentation.size")
         ymin, ymax = rle_column_extents(p.segmentation.model_dump(), field=f"{f}.segmentation")
-        if ymin.max() < 0:
-            raise InputError("mask has zero area", field=f"{f}.segmentation")
+        try:
+            rect = extents_rectangle(ymin, ymax)
+        except InputError:  # its one error for two (W,) extents: no column holds a pixel
+            raise InputError("mask has zero area", field=f"{f}.segmentation") from None
         if p.class_scores is not None:
             # pydantic has checked every value (finite, in [0, 1]); only the length and the sum are
             # left, and the full check runs only to word the error of a row that fails them
@@ -143,7 +145,7 @@ def _rectangles(req, cfg: SessionConfig):
             if len(row) != n or abs(sum(row) - 1.0) > SUM_TOLERANCE:
                 check_class_scores(row, n, None, f"{f}.class_scores")
             dist[i] = row
-        rects.append(extents_rectangle(ymin, ymax))
+        rects.append(rect)
         cls.append(p.category_id - 1)
         sc.append(p.score)
     dist = dist if np.isfinite(dist).any() else None

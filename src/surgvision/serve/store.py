@@ -82,7 +82,8 @@ def viewmap_to_dict(vm: ViewMap) -> dict:
     """
     dist = None
     if vm.class_scores is not None:  # a row of NaN (no class_scores) as null: JSON has no NaN
-        dist = [row.tolist() if np.isfinite(row).all() else None for row in vm.class_scores]
+        given = np.isfinite(vm.class_scores).all(axis=1).tolist()
+        dist = [row if ok else None for row, ok in zip(vm.class_scores.tolist(), given)]
     return {"view_id": int(vm.view_id), "corners": vm.corners.tolist(), "class_ids": vm.class_ids.tolist(),
             "scores": vm.scores.tolist(), "det_index": vm.det_index.tolist(), "rejected": vm.rejected,
             "class_scores": dist, "footprint": None if vm.footprint is None else vm.footprint.tolist()}
