@@ -499,6 +499,18 @@ def test_bench_serve_json_schema(capsys):
 
 
 
+def test_open_loop_rate_counts_the_answers_within_the_schedule():
+    from surgvision.bench.serve import answered_within_schedule
+
+    # 50 views/s, 10 views: due at 0, 20, ..., 180 ms, the schedule ends at 200 ms
+    assert answered_within_schedule([0.005] * 10, 50.0, 10) == 10
+    assert answered_within_schedule([0.005] * 9 + [0.021], 50.0, 10) == 9  # the last one after 200 ms
+    # a service 30 ms behind from view 5 on: views 5..8 still land before 200 ms, view 9 not
+    assert answered_within_schedule([0.005] * 5 + [0.030] * 5, 50.0, 10) == 9
+    assert answered_within_schedule([0.5] * 10, 50.0, 10) == 0
+    assert answered_within_schedule([0.005] * 7, 50.0, 10) == 7  # the run stopped early
+
+
 def test_record_bodies_read_back_bit_for_bit_as_json_dumps_wrote_them(rng):
     from surgvision.serve.store import dumps
 

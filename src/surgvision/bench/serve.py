@@ -152,8 +152,29 @@ def _paced_robot(url, token, folders, n_views, rate, phase, start, queue):
                 c.add_view(sid, b)
                 lat.append(time.monotonic() - due)
             k += 1
-    window = n_views / rate
-    queue.put((lat, sum(i / rate + x <= window for i, x in enumerate(lat))))
+    queue.put((lat, answered_within_schedule(lat, rate, n_views)))
+
+
+def answered_within_schedule(lat, rate: float, n_views: int) -> int:
+    """Views answered by the end of a schedule of ``n_views`` due every ``1 / rate`` s.
+
+    View ``i`` is due at ``i / rate`` and answered ``lat[i]`` later; the schedule ends at
+    ``n_views / rate``, one interval after the last due time.
+
+    Parameters
+    ----------
+    lat : sequence of float
+        Seconds from each view's due time to its answer, in schedule order.
+    rate : float
+        Views per second offered.
+    n_views : int
+        Views in the schedule.
+
+    Returns
+    -------
+    int
+    """
+    return sum(i / rate + x <= n_views / rate for i, x in enumerate(lat))
 
 
 def _open_loop_case(url, token, folders, n_views, robots, rate):
@@ -170,7 +191,7 @@ def _open_loop_case(url, token, folders, n_views, robots, rate):
     for p in procs:
         p.join(10)
     lat = np.concatenate([np.asarray(g[0]) for g in got])
-    return lat, sum(g[1] for g in got) / ((n_views // robots) / each)
+    return lat, sum(g[1] for g in got) * each / (n_views // robots)  # views / (n / each s), without rounding
 
 
 def _in_process(root: Path, caps, depth, n_views, sync) -> np.ndarray:
