@@ -3,7 +3,7 @@ import pytest
 import shapely
 
 from surgvision.errors import InputError
-from surgvision.geometry.camera import PinholeCamera, check_cloud, lookup_points, valid_depth
+from surgvision.geometry.camera import MAX_RANGE_MM, PinholeCamera, check_cloud, lookup_points, valid_depth
 from surgvision.geometry.plane import Plane, fit_plane_ransac
 from surgvision.geometry.poses import matrix_from_xyzabc
 from surgvision.mapping.locmap import lift_pixels, mask_rectangle, rectangles_view_map
@@ -29,6 +29,15 @@ def test_lookup_takes_nearest_valid_neighbour():
     assert how.tolist() == ["neighbour", "none", "cloud", "none"]
     np.testing.assert_allclose(pts[0], [1, 2, 600])
     assert np.isnan(pts[1]).all() and np.isnan(pts[3]).all()
+
+
+def test_valid_depth_is_its_definition_point_by_point(rng):
+    c = rng.normal(0, 2 * MAX_RANGE_MM, (24, 32, 3)).astype(np.float32)
+    for value, share in ((np.nan, 0.1), (np.inf, 0.05), (-np.inf, 0.05), (0.0, 0.05), (MAX_RANGE_MM, 0.05)):
+        c[rng.random(c.shape) < share] = value
+    expected = [[all(np.isfinite(v) and abs(v) <= MAX_RANGE_MM for v in p) and p[2] > 0 for p in row] for row in c]
+    assert valid_depth(c).tolist() == expected
+    assert valid_depth(c.astype(np.float64)).tolist() == expected
 
 
 def test_lift_falls_back_to_the_table_plane():
