@@ -93,6 +93,14 @@ def test_view_polygons_are_the_convex_hulls_of_the_lifted_corners(rng):
         assert got.symmetric_difference(hull).area < 1e-9 * hull.area
 
 
+def test_view_map_refuses_class_ids_or_scores_of_another_length():
+    ee2base = matrix_from_xyzabc([500, 0, 600, -np.pi, 0, np.pi])
+    quads = [np.array([[100, 100], [200, 100], [200, 150], [100, 150]], float)] * 3
+    for cls, sc in (([0, 1], [1, 1, 1]), ([0, 1, 2], [1, 1, 1, 1])):
+        with pytest.raises(InputError, match="3 rectangles but"):
+            rectangles_view_map(1, quads, cls, sc, CAM, ee2base, np.eye(4), Plane.horizontal(0.0))
+
+
 def test_ransac_plane_with_outliers(rng):
     n = np.array([0.02, -0.03, 1.0])
     n /= np.linalg.norm(n)

@@ -494,7 +494,11 @@ def test_bench_serve_json_schema(capsys):
         "views_predictions_4_robots_200_per_s_sync_normal"]
     for c in doc["cases"]:
         assert {"case", "median_s", "baseline", "baseline_median_s", "target_s", "paper_s", "peak_rss_mb"} <= set(c)
-        assert 0 < c["median_s"] <= c["p99_s"] and c["views_per_s"] > 0 and c["n_views"] == 32
+        assert 0 < c["median_s"] <= c["p99_s"] and c["n_views"] == 32
+        if "offered_views_per_s" in c:  # open loop: the views answered within the schedule, per second of it
+            assert 0 <= c["views_per_s"] <= c["offered_views_per_s"]
+        else:
+            assert c["views_per_s"] > 0
         assert c["meets_target"] == (c["p99_s"] <= 0.020 and c["views_per_s"] >= 200)
 
 
@@ -521,7 +525,17 @@ def test_record_bodies_read_back_bit_for_bit_as_json_dumps_wrote_them(rng):
     back = json.loads(dumps(body))
     assert back == json.loads(json.dumps(body))
     assert np.array_equal(np.array(back["f"]).view(np.int64), x.view(np.int64))  # every bit, signed zero too
-    assert json.loads(dumps({"v": [float("nan"), float("inf")]})) == {"v": [None, None]}  # never the non-JSON NaN
+    assert json.loads(dumps({"counts": "0NaN1Infinity2"})) == {"counts": "0NaN1Infinity2"}  # words, not numbers
+    for bad in (float("nan"), float("inf"), -float("inf")):
+        with pytest.raises(ValueError):  # the log holds standard JSON only, as json.dumps(allow_nan=False)
+            dumps({"scores": [0.5, bad]})
+
+
+def test_warm_up_maps_its_instrument_in_both_votings():
+    from surgvision.serve.service import warm_up
+
+    for final in warm_up():  # a view that maps nothing would leave the voting's kernels cold
+        assert final.n_views == 2 and [(c.class_id, len(c.members)) for c in final.assigned] == [(0, 2)]
 
 
 def test_concurrent_commits_share_one_transaction_and_a_bad_row_fails_alone(tmp_path):

@@ -17,7 +17,8 @@ of a few simulated captures are replayed into as many sessions as the count need
   runs from the moment it was due, not from when it was sent, so a late answer also delays (and
   is charged to) the views queued behind it (no coordinated omission). The rate is the views
   acknowledged within each robot's schedule (n views due every 20 ms span n x 20 ms), per second
-  of it: a service that keeps up accepts the 200 views/s offered, one that falls behind fewer.
+  of it: 200 views/s when every answer comes within one interval (20 ms, the p99 target) of its
+  due time, fewer when the service falls behind.
   (Views over the time to the last answer would read 199.x even then: the last answer comes a
   latency after the schedule's last due time, and the robots' staggered starts add to it.) The closed-loop cases above measure something else: one
   robot waiting for each answer before the next view cannot exceed 1 / latency (an fsync per

@@ -7,7 +7,8 @@ usual horizontal table this is simply the base frame's (x, y) in mm.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -50,9 +51,6 @@ class Plane:
 
     normal: tuple[float, float, float]
     offset: float
-    # derived once: every view lifted onto the table projects through them (not compared, not printed)
-    _basis: np.ndarray = field(init=False, repr=False, compare=False)
-    _origin: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self):
         n = np.asarray(self.normal, dtype=float)
@@ -66,10 +64,6 @@ class Plane:
         sign = 1.0 if n[2] > 0 else -1.0
         object.__setattr__(self, "normal", tuple(float(v) for v in sign * n / norm))
         object.__setattr__(self, "offset", float(sign * self.offset / norm))
-        object.__setattr__(self, "_basis", _basis(np.asarray(self.normal)))
-        object.__setattr__(self, "_origin", np.asarray(self.normal) * self.offset)
-        self._basis.flags.writeable = False
-        self._origin.flags.writeable = False
 
     @classmethod
     def horizontal(cls, z: float) -> "Plane":
@@ -135,15 +129,20 @@ class Plane:
         """
         return {"normal": list(self.normal), "offset": self.offset}
 
-    @property
+    # cached: every corner of every view lifted onto the table is projected through them
+    @cached_property
     def basis(self) -> np.ndarray:
         """``(3, 3)`` rows: in-plane axes e1, e2 and the normal (read-only)."""
-        return self._basis
+        b = _basis(np.asarray(self.normal))
+        b.flags.writeable = False
+        return b
 
-    @property
+    @cached_property
     def origin(self) -> np.ndarray:
         """The base origin projected onto the plane (read-only)."""
-        return self._origin
+        o = np.asarray(self.normal) * self.offset
+        o.flags.writeable = False
+        return o
 
     def to_2d(self, points) -> np.ndarray:
         """Orthogonal projection of ``(..., 3)`` base-frame points into plane coordinates ``(..., 2)``.
@@ -159,7 +158,7 @@ class Plane:
             Coordinates along the in-plane axes e1, e2 (:attr:`basis`) from :attr:`origin`, mm; for a
             horizontal table these are base ``(x, y)``.
         """
-        return (np.asarray(points, dtype=float) - self._origin) @ self._basis[:2].T
+        return (np.asarray(points, dtype=float) - self.origin) @ self.basis[:2].T
 
     def to_3d(self, uv) -> np.ndarray:
         """Plane coordinates ``(..., 2)`` back to base-frame points on the plane.

@@ -165,8 +165,7 @@ def extents_rectangle(ymin, ymax, field: str = "mask") -> np.ndarray:
 def _extent_points(ymin, ymax):
     """``(2n, 2)`` int32 points ``(x, ymin[x])`` then ``(x, ymax[x])`` of the n non-empty columns.
 
-    One pass instead of the half-dozen NumPy temporaries it replaces (10 µs of a mask's 26): a
-    view's masks go through here once each on the service's hot path.
+    One pass and no NumPy temporaries: every mask of every view the service gets comes through here.
     """
     n = 0
     for x in range(len(ymin)):
@@ -317,6 +316,8 @@ def rectangles_view_map(view_id: int, rects, class_ids, scores, camera: PinholeC
     n = len(px) // 4
     class_ids = np.asarray(class_ids, np.int64).reshape(-1)
     scores = np.asarray(scores, float).reshape(-1)
+    if len(class_ids) != n or len(scores) != n:
+        raise InputError(f"{n} rectangles but {len(class_ids)} class ids and {len(scores)} scores", field="view map")
     if n:
         p_all, how_all = lift_pixels(px, camera, ee2base, cam2ee, plane, cloud, None, radius)
         uv = plane.to_2d(p_all).reshape(n, 4, 2)

@@ -62,27 +62,37 @@ def digest(req) -> str:
     return hashlib.sha256(req.model_dump_json(by_alias=True).encode()).hexdigest()
 
 
-def warm_up() -> None:
+def warm_up() -> list:
     """Run two synthetic views through lifting, both votings and the log's serializer, in no session.
 
     Each numba kernel is loaded from its cache on its first call, and the first soft vote imports
-    what it needs: tens of milliseconds that the first robot's view would otherwise wait for.
+    what it needs: hundreds of milliseconds that the first robot's view would otherwise wait for.
     ``surgvision serve`` calls this before it freezes its start-up objects out of the garbage
     collector's way (:func:`surgvision.serve.server.serve`), so what they leave is frozen too.
+
+    Returns
+    -------
+    list of FinalMap
+        The paper's and the soft vote over the two views: one instrument of class 0 each (a vote
+        that maps nothing would leave the voting's kernels cold).
     """
     cam = PinholeCamera(600.0, 600.0, 159.5, 119.5, 320, 240)
-    ee2base = matrix_from_xyzabc([0.0, 0.0, 500.0, np.pi, 0.0, 0.0])  # 500 mm above the table, looking down
+    ee2base = matrix_from_xyzabc([0.0, 0.0, 500.0, 0.0, 0.0, np.pi])  # 500 mm above the table, looking down
     mask = np.zeros((240, 320), np.uint8)
     mask[100:140, 60:260] = 1
     rect = extents_rectangle(*rle_column_extents(encode_mask(mask)))
+    out = []
     for soft in (None, SoftVoting()):
         votes = MultiViewMap(2, soft=soft)
         for view_id in (1, 2):
             vm = rectangles_view_map(view_id, [rect], np.array([0]), np.array([0.9]), cam, ee2base, np.eye(4),
                                      Plane.horizontal(0.0), class_scores=np.array([[0.9, 0.1]]))
             votes.add_view(vm)
-        votes.result().class_layout()
+        final = votes.result()
+        final.class_layout()
+        out.append(final)
     dumps(viewmap_to_dict(vm))
+    return out
 
 
 def _retry(acks: dict, client_id: str, dig: str, what: str):

@@ -46,24 +46,31 @@ CREATE TABLE IF NOT EXISTS records (
 
 
 def dumps(value) -> str:
-    """JSON text of a record body: what ``json.dumps`` writes, in a quarter of its time.
+    """JSON text of a record body: what ``json.dumps(value, allow_nan=False)`` writes, read back.
 
-    A view's body is some 15 kB, mostly floats (corners, class scores): ``json.dumps`` took 0.29 ms
-    of the service's 2 ms per view, pydantic's serializer 0.06 ms. Floats keep every bit (the
-    shortest text that reads back as the same double, as ``repr``). Every number in a body has
-    been checked finite before it gets here; should one not be, it is written as ``null``, which
-    the replay's field checks refuse, rather than as the non-JSON ``NaN``.
+    The same values (floats bit for bit: the shortest text that reads back as the same double)
+    by pydantic's serializer, which takes a quarter of ``json.dumps``'s time on a view's 15 kB of
+    floats; the text itself may differ (separators, ``1e-07`` as ``1e-7``, UTF-8 unescaped). A
+    NaN or infinity is refused as ``json.dumps`` refuses it: the log holds standard JSON only.
 
     Parameters
     ----------
     value : dict
-        JSON-able: dicts, lists, str, int, float, bool, None.
+        JSON-able: dicts with str keys, lists, str, int, float, bool, None.
 
     Returns
     -------
     str
+
+    Raises
+    ------
+    ValueError
+        A float that is NaN or infinite.
     """
-    return pydantic_core.to_json(value, inf_nan_mode="null").decode()
+    text = pydantic_core.to_json(value, inf_nan_mode="constants")
+    if b"NaN" in text or b"Infinity" in text:  # or a string holding the word: json.dumps decides
+        return json.dumps(value, allow_nan=False)
+    return text.decode()
 
 
 def viewmap_to_dict(vm: ViewMap) -> dict:
