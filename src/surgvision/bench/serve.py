@@ -18,10 +18,10 @@ of a few simulated captures are replayed into as many sessions as the count need
   is charged to) the views queued behind it (no coordinated omission). The rate is the views
   acknowledged within each robot's schedule (n views due every 20 ms span n x 20 ms), per second
   of it: 200 views/s when every answer comes within one interval (20 ms, the p99 target) of its
-  due time, fewer when the service falls behind.
-  (Views over the time to the last answer would read 199.x even then: the last answer comes a
-  latency after the schedule's last due time, and the robots' staggered starts add to it.) The closed-loop cases above measure something else: one
-  robot waiting for each answer before the next view cannot exceed 1 / latency (an fsync per
+  due time, fewer when the service falls behind. (Views over the time to the last answer would
+  read 199.x even then: the last answer comes a latency after the schedule's last due time, and
+  the robots' staggered starts add to it.) The closed-loop cases above measure something else:
+  one robot waiting for each answer before the next view cannot exceed 1 / latency (an fsync per
   commit included), and four that never pause measure saturation,
   where latency is queueing by construction (Little's law: 4 clients at 200 views/s wait 20 ms
   on average).

@@ -332,7 +332,7 @@ def rectangles_view_map(view_id: int, rects, class_ids, scores, camera: PinholeC
                 quads[i], ok[i] = q, True
         ok &= areas(quads) >= min_area_mm2
         how = how.tolist()
-    corners, kept, rejected = [], [], []
+    kept, rejected = [], []
     for idx in range(n):
         if not ok[idx]:
             rejected.append({"det_index": idx, "class_id": int(class_ids[idx]), "score": float(scores[idx]),

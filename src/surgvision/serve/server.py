@@ -114,7 +114,7 @@ def serve(data, host: str = "127.0.0.1", port: int = 8765, token_file=None, mode
     app = create_app(service, token, max_body)
     warm_up()
     # A full collection walks every object the collector tracks: the ~230,000 that the imports and
-    # the replay leave took it 85-110 ms, a pause that every request in flight waits out (the p99 of
+    # the replay leave took it 85-113 ms, a pause that every request in flight waits out (the p99 of
     # 'bench serve'). Frozen, they are never walked again; what sessions add later still is.
     gc.collect()
     gc.freeze()
