@@ -538,6 +538,35 @@ def test_warm_up_maps_its_instrument_in_both_votings():
         assert final.n_views == 2 and [(c.class_id, len(c.members)) for c in final.assigned] == [(0, 2)]
 
 
+def test_the_wal_is_checkpointed_beside_the_commits_not_inside_them(tmp_path, monkeypatch):
+    import time
+
+    from surgvision.serve import store as store_module
+    from surgvision.serve.store import Store
+
+    def fill(store, n=250):  # 5 MB: past the 1000 pages at which SQLite checkpoints inside a commit
+        store.add_session("s", None, "d", {})
+        for i in range(n):
+            store.add_record("s", "view", f"v{i}", "d", {"x": "y" * 20000}, {})
+
+    monkeypatch.setattr(store_module, "CHECKPOINT_S", 3600.0)
+    slow = Store(tmp_path / "slow.sqlite", "normal")
+    fill(slow)
+    # no commit checkpointed: the rows are in the WAL only, the database file holds the schema
+    assert (tmp_path / "slow.sqlite").stat().st_size < 100_000 < (tmp_path / "slow.sqlite-wal").stat().st_size
+    t0 = time.monotonic()
+    slow.close()  # does not wait out its checkpointer's hour
+    assert time.monotonic() - t0 < 5
+    monkeypatch.setattr(store_module, "CHECKPOINT_S", 0.05)
+    fast = Store(tmp_path / "fast.sqlite", "normal")
+    fill(fast)
+    wait_until(lambda: (tmp_path / "fast.sqlite").stat().st_size > 5_000_000)  # the thread folded the WAL back
+    fast.close()
+    again = Store(tmp_path / "slow.sqlite")
+    assert len(again.read()[1]) == 250  # nothing lost either way
+    again.close()
+
+
 def test_concurrent_commits_share_one_transaction_and_a_bad_row_fails_alone(tmp_path):
     """Group commit: rows of other sessions queued while a commit is on disk go in one transaction
     (one fsync); a row the log refuses (a client id already used in its session) fails alone."""
