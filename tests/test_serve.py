@@ -567,6 +567,43 @@ def test_the_wal_is_checkpointed_beside_the_commits_not_inside_them(tmp_path, mo
     again.close()
 
 
+def test_the_wal_stays_bounded_under_writes_that_never_pause(tmp_path, monkeypatch):
+    import threading
+    import time
+
+    from surgvision.serve import store as store_module
+    from surgvision.serve.store import Store
+
+    monkeypatch.setattr(store_module, "CHECKPOINT_S", 0.02)
+    monkeypatch.setattr(store_module, "WAL_LIMIT_PAGES", 100)  # 400 kB
+    store = Store(tmp_path / "log.sqlite", "normal")
+    store.add_session("s", None, "d", {})
+    wal, sizes, stop = tmp_path / "log.sqlite-wal", [], threading.Event()
+
+    def write():
+        i = 0
+        while not stop.is_set():
+            store.add_record("s", "view", f"v{i}", "d", {"x": "y" * 20000}, {})
+            i += 1
+
+    writer = threading.Thread(target=write)
+    writer.start()
+    t_end = time.monotonic() + 1.5
+    while time.monotonic() < t_end:
+        sizes.append(wal.stat().st_size if wal.exists() else 0)
+        time.sleep(0.01)
+    stop.set()
+    writer.join()
+    n = len(store.read()[1])
+    store.close()
+    written = n * 20_000
+    assert written > 4_000_000  # the writer did write
+    # without the limit the WAL outgrows what was written (passive checkpoints never catch up with
+    # a writer that never pauses: 229 MB for 124 MB written, here); with it, the commit that passes
+    # 100 pages checkpoints (or the next, when the thread's checkpoint holds the lock) and the WAL restarts
+    assert max(sizes) < min(0.5 * written, 10_000_000)
+
+
 def test_concurrent_commits_share_one_transaction_and_a_bad_row_fails_alone(tmp_path):
     """Group commit: rows of other sessions queued while a commit is on disk go in one transaction
     (one fsync); a row the log refuses (a client id already used in its session) fails alone."""

@@ -35,6 +35,10 @@ FILENAME = "surgvision.sqlite"
 SYNC = ("full", "normal")
 #: seconds between the checkpoints of the WAL (Store._checkpoints): at 200 views/s about 5 MB of WAL
 CHECKPOINT_S = 1.0
+#: WAL pages (4 kB) past which a commit checkpoints itself. Passive checkpoints beside the commits
+#: never catch up with a writer that never pauses, so without it the WAL would only grow (by more
+#: than was written, in a test); SQLite's default is 1000.
+WAL_LIMIT_PAGES = 16384
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -193,8 +197,9 @@ class Store:
             mode = self._db.execute("PRAGMA journal_mode=WAL").fetchone()[0]
             self._db.execute(f"PRAGMA synchronous={sync.upper()}")
             self._db.execute("PRAGMA foreign_keys=ON")
-            # checkpoints run on their own thread (_checkpoints), not inside a request's commit
-            self._db.execute("PRAGMA wal_autocheckpoint=0")
+            # checkpoints run on their own thread (_checkpoints), not inside a request's commit; the
+            # commits still checkpoint past WAL_LIMIT_PAGES, which only writes that never pause reach
+            self._db.execute(f"PRAGMA wal_autocheckpoint={WAL_LIMIT_PAGES}")
             self._db.executescript(_SCHEMA)
             meta = dict(self._db.execute("SELECT key, value FROM meta").fetchall())
         except sqlite3.DatabaseError as e:
@@ -222,9 +227,15 @@ class Store:
         connection of its own waits for nobody and blocks no writer (WAL mode), and the sqlite3
         module releases the GIL while it works.
         """
-        db = sqlite3.connect(self.path, isolation_level=None)
         try:
+            db = sqlite3.connect(self.path, isolation_level=None)
             db.execute(f"PRAGMA synchronous={self.sync.upper()}")
+        except sqlite3.Error as e:  # then the commits checkpoint again, as SQLite does by default
+            logger.warning("%s: no checkpoint thread (%s); commits checkpoint the WAL", self.path, e)
+            with self._lock:
+                self._db.execute("PRAGMA wal_autocheckpoint=1000")
+            return
+        try:
             while not self._stop.wait(CHECKPOINT_S):
                 try:
                     db.execute("PRAGMA wal_checkpoint(PASSIVE)").fetchall()
