@@ -129,7 +129,11 @@ class MapService:
         self._create = threading.Lock()
         # lock order: a session's lock, then this one; never the other way round
         self._compute = threading.Lock()
-        self._replay()
+        try:
+            self._replay()
+        except BaseException:  # a log that does not replay: nothing is served from it, nothing left open
+            store.close()
+            raise
 
     @classmethod
     def open(cls, data, detector=None, sync: str = "full") -> MapService:

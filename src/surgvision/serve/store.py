@@ -26,19 +26,12 @@ import numpy as np
 import pydantic_core
 
 from surgvision.errors import InputError
-from surgvision.log import logger
 from surgvision.mapping.locmap import ViewMap
 
 FORMAT = "surgvision.serve_log"
 VERSION = 1
 FILENAME = "surgvision.sqlite"
 SYNC = ("full", "normal")
-#: seconds between the checkpoints of the WAL (Store._checkpoints): at 200 views/s about 5 MB of WAL
-CHECKPOINT_S = 1.0
-#: WAL pages (4 kB) past which a commit checkpoints itself. Passive checkpoints beside the commits
-#: never catch up with a writer that never pauses, so without it the WAL would only grow (by more
-#: than was written, in a test); SQLite's default is 1000.
-WAL_LIMIT_PAGES = 16384
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -197,9 +190,6 @@ class Store:
             mode = self._db.execute("PRAGMA journal_mode=WAL").fetchone()[0]
             self._db.execute(f"PRAGMA synchronous={sync.upper()}")
             self._db.execute("PRAGMA foreign_keys=ON")
-            # checkpoints run on their own thread (_checkpoints), not inside a request's commit; the
-            # commits still checkpoint past WAL_LIMIT_PAGES, which only writes that never pause reach
-            self._db.execute(f"PRAGMA wal_autocheckpoint={WAL_LIMIT_PAGES}")
             self._db.executescript(_SCHEMA)
             meta = dict(self._db.execute("SELECT key, value FROM meta").fetchall())
         except sqlite3.DatabaseError as e:
@@ -214,35 +204,6 @@ class Store:
         elif meta.get("format") != FORMAT or meta.get("version") != str(VERSION):
             raise InputError(f"expected format {FORMAT} version {VERSION}, got {meta.get('format')!r} "
                              f"version {meta.get('version')!r}", self.path, "meta")
-        self._stop = threading.Event()
-        self._checkpointer = threading.Thread(target=self._checkpoints, name="surgvision-checkpoint", daemon=True)
-        self._checkpointer.start()
-
-    def _checkpoints(self) -> None:
-        """Fold the WAL back into the database every :data:`CHECKPOINT_S`, beside the commits.
-
-        SQLite's automatic checkpoint runs inside whichever commit fills the WAL past 1000 pages:
-        with ``synchronous=NORMAL`` that commit then writes and syncs some 4 MB, 10-25 ms once every
-        ~150 views, which every request queued behind it waits out. A passive checkpoint on a
-        connection of its own waits for nobody and blocks no writer (WAL mode), and the sqlite3
-        module releases the GIL while it works.
-        """
-        try:
-            db = sqlite3.connect(self.path, isolation_level=None)
-            db.execute(f"PRAGMA synchronous={self.sync.upper()}")
-        except sqlite3.Error as e:  # then the commits checkpoint again, as SQLite does by default
-            logger.warning("%s: no checkpoint thread (%s); commits checkpoint the WAL", self.path, e)
-            with self._lock:
-                self._db.execute("PRAGMA wal_autocheckpoint=1000")
-            return
-        try:
-            while not self._stop.wait(CHECKPOINT_S):
-                try:
-                    db.execute("PRAGMA wal_checkpoint(PASSIVE)").fetchall()
-                except sqlite3.Error as e:  # a busy or full disk: the next round tries again, the WAL keeps every row
-                    logger.warning("%s: WAL checkpoint failed: %s", self.path, e)
-        finally:
-            db.close()
 
     def _commit(self, sql: str, args: tuple) -> None:
         """Insert one row and return once it is committed; concurrent callers share one commit.
@@ -361,7 +322,5 @@ class Store:
 
     def close(self) -> None:
         """Close the database (a checkpoint folds the WAL back into the file)."""
-        self._stop.set()
-        self._checkpointer.join()
         with self._lock:
             self._db.close()
