@@ -5,6 +5,7 @@ import sys
 import numpy as np
 
 from surgvision.cli import main
+from surgvision.demos import pixels
 
 
 def test_help_is_fast_and_lists_tasks():
@@ -158,7 +159,13 @@ def test_bench_perview_json_schema(capsys):
     assert pred["baseline"] and pred["baseline_median_s"] > 0 and pred["instances_per_view"] > 5
 
 
-def test_demo_pixels_part(tmp_path, capsys):
+def test_demo_pixels_part(tmp_path, capsys, monkeypatch):
+    """The pixels chain as ``surgvision demo --part pixels`` runs it, with 3 rendered photos per
+    instrument instead of the demo's 6: training is most of the part's time, and the detector's
+    quality is tested elsewhere (test_render, test_perview); here the chain and its files are."""
+    real = pixels.write_rendered_singles
+    monkeypatch.setattr(pixels, "write_rendered_singles",
+                        lambda folder, **kw: real(folder, **{**kw, "views": 3, "backgrounds": 2}))
     assert main(["demo", "--out", str(tmp_path / "d"), "--part", "pixels"]) == 0
     out = capsys.readouterr().out
     assert "ESV" in out and "ms per 640x480 view" in out

@@ -67,7 +67,6 @@ def test_train_on_composed_and_validate_on_other_composed(composed, tmp_path):
 
 
 def test_interrupted_training_resumes_from_the_cache(composed, tmp_path, monkeypatch):
-    ref = train_detector(composed, out=tmp_path / "ref", show_progress=False)
     real = classical.instance_features
     calls = {"n": 0}
 
@@ -77,20 +76,18 @@ def test_interrupted_training_resumes_from_the_cache(composed, tmp_path, monkeyp
             raise KeyboardInterrupt
         return real(*a, **k)
 
-    stop = {"on": True}
+    stop = {"on": False}
     monkeypatch.setattr(classical, "instance_features", counting)
+    ref = train_detector(composed, out=tmp_path / "ref", show_progress=False)
+    uncached = calls["n"]  # features computed by a run without a cache to resume from
+    stop["on"], calls["n"] = True, 0
     with pytest.raises(KeyboardInterrupt):
         train_detector(composed, out=tmp_path / "m", show_progress=False)
     assert any((tmp_path / "m.cache").iterdir())
     assert not (tmp_path / "m.json").exists()
-    full = calls["n"]
-    stop["on"] = False
-    calls["n"] = 0
+    stop["on"], calls["n"] = False, 0
     det = train_detector(composed, out=tmp_path / "m", show_progress=False)
-    total_fresh = calls["n"]
-    calls["n"] = 0
-    train_detector(composed, out=tmp_path / "again", show_progress=False)
-    assert total_fresh < calls["n"] and full >= 40  # the resumed run skipped the cached images
+    assert calls["n"] < uncached and uncached >= 40  # the resumed run skipped the cached images
     np.testing.assert_allclose(det.coef, ref.coef)
     np.testing.assert_allclose(det.intercept, ref.intercept)
 

@@ -17,6 +17,7 @@ pytest.importorskip("torchvision")
 
 from surgvision.detection import load_detector
 from surgvision.detection import maskrcnn as mr
+from surgvision.io.images import read_rgb
 
 SMALL = {"min_size": 160, "max_size": 224, "batch_size": 2, "save_every": 1, "warmup_steps": 0, "device": "cpu"}
 
@@ -61,8 +62,6 @@ def test_save_load_predict_round_trip(toy, tmp_path):
     det.save(tmp_path / "m")
     back = load_detector(tmp_path / "m")
     assert isinstance(back, mr.MaskRCNNDetector) and back.class_names == det.class_names
-    from surgvision.io.images import read_rgb
-
     img = read_rgb(toy / "im_1.png")
     a, b = det.predict(img), back.predict(img)
     assert len(a.scores) > 0
@@ -72,37 +71,27 @@ def test_save_load_predict_round_trip(toy, tmp_path):
     assert a.masks.shape[1:] == img.shape[:2] and a.masks.dtype == bool
 
 
-def test_train_resume_continues_the_step_counter(toy, tmp_path, capsys):
-    run = tmp_path / "run"
-    args = ["table", "train", "--backend", "maskrcnn", "--data", str(toy), "--out", str(run)]
-    flags = ["--epochs", "2", "--min-size", "160", "--batch-size", "2", "--device", "cpu"]
-    assert main(args + flags + ["--max-steps", "3"]) == 0  # 2 batches per epoch: stops inside epoch 2
-    assert "stopped early" in capsys.readouterr().out
-    ck = torch.load(run / "last.pt", weights_only=True)
-    assert (ck["epoch"], ck["step"], ck["position"]) == (1, 3, 1)
-    assert main(args + flags) == 0
-    hist = json.loads((run / "history.json").read_text())
-    assert [h["step"] for h in hist if "loss" in h] == [1, 2, 3, 4]
-    assert torch.load(run / "last.pt", weights_only=True)["step"] == 4
-    assert (run / "losses.png").stat().st_size > 0 and (run / "model.json").is_file()
-    # the exported model predicts through the common interface
-    from surgvision.io.images import read_rgb
-
-    det = load_detector(run)
-    res = det.predict(read_rgb(toy / "im_2.png"), min_score=0.0).to_coco(7)
-    assert all(r["image_id"] == 7 and r["category_id"] in (1, 2) for r in res)
-
-
-def test_an_interrupted_and_resumed_run_equals_the_uninterrupted_one(toy, tmp_path):
+def test_an_interrupted_and_resumed_run_equals_the_uninterrupted_one(toy, tmp_path, capsys):
     flags = ["--epochs", "2", "--min-size", "160", "--batch-size", "2", "--device", "cpu", "--seed", "5"]
 
     def train(run, *extra):
         return main(["table", "train", "--backend", "maskrcnn", "--data", str(toy), "--out", str(run), *flags, *extra])
 
     assert train(tmp_path / "whole") == 0
-    assert train(tmp_path / "cut", "--max-steps", "3") == 0  # stops inside the second epoch
-    assert torch.load(tmp_path / "cut" / "last.pt", weights_only=True)["step"] == 3
+    capsys.readouterr()
+    assert train(tmp_path / "cut", "--max-steps", "3") == 0  # 2 batches per epoch: stops inside epoch 2
+    assert "stopped early" in capsys.readouterr().out
+    ck = torch.load(tmp_path / "cut" / "last.pt", weights_only=True)
+    assert (ck["epoch"], ck["step"], ck["position"]) == (1, 3, 1)
     assert train(tmp_path / "cut") == 0
+    run = tmp_path / "cut"
+    hist = json.loads((run / "history.json").read_text())
+    assert [h["step"] for h in hist if "loss" in h] == [1, 2, 3, 4]  # the step counter went on
+    assert torch.load(run / "last.pt", weights_only=True)["step"] == 4
+    assert (run / "losses.png").stat().st_size > 0 and (run / "model.json").is_file()
+    # the exported model predicts through the common interface
+    res = load_detector(run).predict(read_rgb(toy / "im_2.png"), min_score=0.0).to_coco(7)
+    assert all(r["image_id"] == 7 and r["category_id"] in (1, 2) for r in res)
     a = torch.load(tmp_path / "whole" / "model.pt", weights_only=True)
     b = torch.load(tmp_path / "cut" / "model.pt", weights_only=True)
     assert a.keys() == b.keys()
@@ -168,8 +157,6 @@ def test_maskrcnn_options_are_refused_for_the_classical_backend(tmp_path, capsys
 
 def test_predictions_carry_the_box_heads_class_distribution(toy):
     det = mr.MaskRCNNDetector(["inst_00", "inst_01"], mr.MaskRCNNConfig(**SMALL, score_threshold=0.0))
-    from surgvision.io.images import read_rgb
-
     img = read_rgb(toy / "im_1.png")
     inst = det.predict(img)
     assert len(inst.scores) > 0 and inst.class_scores.shape == (len(inst.scores), 2)
