@@ -2,10 +2,15 @@ import json
 import subprocess
 import sys
 
+import cv2
 import numpy as np
+import pytest
 
 from surgvision.cli import main
 from surgvision.demos import pixels
+from surgvision.demos.figure import GAP, side_by_side
+from surgvision.errors import InputError
+from surgvision.io.images import read_rgb
 
 
 def test_help_is_fast_and_lists_tasks():
@@ -194,3 +199,22 @@ def test_pose_track_defaults_are_the_tracker_s():
     cfg = TrackConfig()
     for field, flag in TRACK_FLAGS.items():
         assert getattr(args, flag[2:].replace("-", "_")) == getattr(cfg, field), flag
+
+
+def test_demo_figure_puts_the_map_beside_the_frame(tmp_path):
+    """``surgvision demo`` (all parts) remakes the README's figure: the map as it is, then the video
+    frame scaled to 0.8 of the map's height and centred on white."""
+    rng = np.random.default_rng(0)
+    left = rng.integers(0, 255, (100, 200, 3), dtype=np.uint8)
+    right = np.zeros((50, 80, 3), np.uint8)
+    right[:, :40] = (255, 0, 0)  # a red left half, a black right half
+    cv2.imwrite(str(tmp_path / "l.png"), left[..., ::-1])
+    cv2.imwrite(str(tmp_path / "r.png"), right[..., ::-1])
+    img = read_rgb(side_by_side(tmp_path / "l.png", tmp_path / "r.png", tmp_path / "f.png"))
+    assert img.shape == (100, 200 + GAP + 128, 3)  # 80 px wide at 50 px high -> 128 at 80
+    np.testing.assert_array_equal(img[:, :200], left)
+    assert (img[:, 200:200 + GAP] == 255).all() and (img[:10, 200 + GAP:] == 255).all()  # white above
+    assert tuple(img[50, 200 + GAP + 20]) == (255, 0, 0) and tuple(img[50, -20]) == (0, 0, 0)
+    with pytest.raises(InputError, match="missing.png"):
+        side_by_side(tmp_path / "l.png", tmp_path / "missing.png", tmp_path / "g.png")
+    assert not (tmp_path / "g.png").exists()

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from surgvision.demos.figure import demo_figure
 from surgvision.demos.pixels import pixels_demo
 from surgvision.demos.table import table_demo
 from surgvision.demos.video import video_demo
@@ -21,7 +22,8 @@ PARTS = (("video", "tool pose in video", "recall.png, metrics.json, overlays/, m
 
 
 def run_demo(out, part: str = "all", arrangements: int = 10, say=print) -> None:
-    """Run one part of the demo, or all of them, into ``out``.
+    """Run one part of the demo, or all of them, into ``out``; all of them also write ``out/demo.png``
+    (:func:`~surgvision.demos.figure.demo_figure`).
 
     Parameters
     ----------
@@ -48,6 +50,8 @@ def run_demo(out, part: str = "all", arrangements: int = 10, say=print) -> None:
             say(f"done: see {out}/ ({files})")
             continue
         say(f"{name} part done: see {out / name}/ ({files})")
+    if part == "all":
+        say(f"wrote {demo_figure(out)} (the README's figure: the first table's map, a tool detected in the video)")
 
 
-__all__ = ["PARTS", "pixels_demo", "run_demo", "table_demo", "video_demo"]
+__all__ = ["PARTS", "demo_figure", "pixels_demo", "run_demo", "table_demo", "video_demo"]

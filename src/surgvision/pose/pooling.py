@@ -651,6 +651,9 @@ def pool_shafts(tables, stripe, angles, n_best: int = 6, n_star: int = 3, rule: 
             raise InputError("entry cells outside the stripe", field="entries")
         if allowed is not None or direction is not None:
             types = restrict_types(types, st, allowed, direction, ent)
+            # read-only like segment_types' cached arrays: numba compiles a kernel once per
+            # writeable flag, and each parallel compile of the pooling costs seconds
+            types.flags.writeable = False
         args = (T, st, types, ent, int(n_best), int(n_star), RULES.index(rule))
         if rule == "Nrandom" or not parallel:
             _pool_sequential(*args, int(seed), Y, E)
