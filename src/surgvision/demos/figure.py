@@ -1,4 +1,4 @@
-"""The README's figure (``docs/images/demo.png``): the table part's first fused map beside a tool
+"""The README's figure (``docs/images/demo.png``): the table part's map of its first capture beside a tool
 detected by the video part, so that the picture on the project's front page is remade by
 ``surgvision demo`` rather than by hand."""
 
@@ -56,9 +56,9 @@ def side_by_side(left, right, out, right_share: float = 0.8) -> Path:
 
 
 def demo_figure(out) -> Path:
-    """``out/demo.png`` from a full demo run in ``out``: ``evaluation/arr_00_map.png`` of the table
-    part and the first overlay frame of the video part."""
+    """``out/demo.png`` from a full demo run in ``out``: ``map_arr_00/location_map.png`` of the table
+    part (all 15 views, then the final map) and the first overlay frame of the video part."""
     out = Path(out)
     frames = sorted((out / "video" / "overlays").glob("frame_*.png"))
     right = frames[0] if frames else out / "video" / "overlays" / "frame_000000.png"
-    return side_by_side(out / "evaluation" / "arr_00_map.png", right, out / "demo.png")
+    return side_by_side(out / "map_arr_00" / "location_map.png", right, out / "demo.png")
