@@ -48,7 +48,7 @@ def side_by_side(left, right, out, right_share: float = 0.8) -> Path:
     top = (h - hb) // 2
     panel[top:top + hb] = b
     img = np.concatenate([a, np.full((h, GAP, 3), 255, np.uint8), panel], axis=1)
-    ok, buf = cv2.imencode(".png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 9])
     if not ok:  # cv2 refuses only impossible sizes, which the shapes above rule out
         raise RuntimeError(f"could not encode {out}")
     write_bytes(out, buf.tobytes())
