@@ -18,6 +18,7 @@ httpx = pytest.importorskip("httpx", reason="the serve extra is not installed: p
 from serving import TOKEN, Server, wait_until, write_token  # noqa: E402
 
 from surgvision.cli import main  # noqa: E402
+from surgvision.errors import InputError  # noqa: E402
 from surgvision.client import Client, ServiceError, session_body, stream_capture, view_bodies  # noqa: E402
 from surgvision.io.geojson import location_map_geojson  # noqa: E402
 from surgvision.mapping import MultiViewMap, ViewMap, lift_capture, map_job, read_capture  # noqa: E402
@@ -491,9 +492,13 @@ def test_bench_serve_json_schema(capsys):
         "views_predictions_1_client_sync_full", "views_predictions_4_clients_sync_full",
         "views_predictions_depth_1_client_sync_full", "views_predictions_4_robots_200_per_s_sync_full",
         "views_predictions_1_client_sync_normal", "views_predictions_4_clients_sync_normal",
-        "views_predictions_4_robots_200_per_s_sync_normal"]
+        "views_predictions_4_robots_200_per_s_sync_normal", "log_commit_sync_full", "log_commit_sync_normal"]
     for c in doc["cases"]:
         assert {"case", "median_s", "baseline", "baseline_median_s", "target_s", "paper_s", "peak_rss_mb"} <= set(c)
+        if c["case"].startswith("log_commit"):  # 300 commits: 1200 pages, past one checkpoint of SQLite's default
+            assert 0 < c["median_s"] <= c["p99_s"] <= c["p999_s"] <= c["max_s"] and c["n_commits"] == 300
+            assert c["checkpoint_pages"] == 64 and 0 < c["baseline_median_s"] <= c["baseline_max_s"]
+            continue
         assert 0 < c["median_s"] <= c["p99_s"] and c["n_views"] == 32
         if "offered_views_per_s" in c:  # open loop: the views answered within the schedule, per second of it
             assert 0 <= c["views_per_s"] <= c["offered_views_per_s"]
@@ -536,6 +541,32 @@ def test_warm_up_maps_its_instrument_in_both_votings():
 
     for final in warm_up():  # a view that maps nothing would leave the voting's kernels cold
         assert final.n_views == 2 and [(c.class_id, len(c.members)) for c in final.assigned] == [(0, 2)]
+
+
+@pytest.mark.parametrize("sync", ["normal", "full"])
+def test_the_log_checkpoints_in_small_steps_and_keeps_every_record(tmp_path, sync):
+    """Each commit that fills the WAL to CHECKPOINT_PAGES folds it back, so a request pays for at
+    most that many pages of checkpoint (SQLite's 1000 took 13-16 ms): 300 view-sized records
+    (4.6 MB) leave a WAL of well under SQLite's default 4 MB, and a reopened log reads them all."""
+    from surgvision.serve.store import CHECKPOINT_PAGES, Store
+
+    store = Store(tmp_path / "log.sqlite", sync=sync)
+    assert store._db.execute("PRAGMA wal_autocheckpoint").fetchone()[0] == CHECKPOINT_PAGES == 64
+    store.add_session("s", None, "d", {"n": 1})
+    body = {"x": np.random.default_rng(0).normal(size=1800).round(6).tolist()}  # ~15 kB, as a view's
+    for i in range(300):
+        store.add_record("s", "view", f"v{i}", "d", {**body, "i": i}, {"ok": i})
+        if i == 150:
+            wal = (tmp_path / "log.sqlite-wal").stat().st_size
+    assert wal < 4 * 4096 * CHECKPOINT_PAGES  # a checkpoint and a record or two beyond it
+    store.close()
+    again = Store(tmp_path / "log.sqlite", sync=sync)
+    _, records = again.read()
+    assert [r[5]["i"] for r in records] == list(range(300)) and records[-1][5]["x"] == body["x"]
+    again.close()
+    for bad in (0, -5, True, 2.5, "64"):
+        with pytest.raises(InputError, match="positive number of pages"):
+            Store(tmp_path / "other.sqlite", checkpoint_pages=bad)
 
 
 def test_concurrent_commits_share_one_transaction_and_a_bad_row_fails_alone(tmp_path):

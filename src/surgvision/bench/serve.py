@@ -26,6 +26,11 @@ of a few simulated captures are replayed into as many sessions as the count need
   where latency is queueing by construction (Little's law: 4 clients at 200 views/s wait 20 ms
   on average).
 
+- ``log_commit_sync_S``: the log alone, in this process: commits of view-sized records (15 kB of
+  JSON) one after the other, p50 / p99 / p99.9 / max; baseline: the same commits with SQLite's
+  default checkpoint of 1000 pages instead of :data:`~surgvision.serve.store.CHECKPOINT_PAGES`.
+  The checkpoint runs inside the commit that triggers it, so its size is a request's worst stall.
+
 ``S`` is the log's durability (``serve --sync``): ``full`` fsyncs every commit, ``normal`` does not.
 
 Baseline: the same views through :class:`~surgvision.serve.service.MapService` in this process
@@ -50,6 +55,7 @@ from surgvision.mapping.capture import read_capture
 from surgvision.serve.schema import SessionCreate, ViewCreate
 from surgvision.serve.server import ensure_token, spawn, stop
 from surgvision.serve.service import MapService
+from surgvision.serve.store import CHECKPOINT_PAGES, Store
 from surgvision.sim.detector import get_profile
 from surgvision.sim.table_capture import simulate_dataset
 
@@ -58,6 +64,7 @@ TARGET_P99_S = 0.020
 TARGET_VIEWS_PER_S = 200.0
 #: robots of the open-loop case, and the views per second they offer together
 OPEN_ROBOTS = 4
+SQLITE_CHECKPOINT_PAGES = 1000  # SQLite's default wal_autocheckpoint: the log cases' baseline
 
 
 class _Service:
@@ -213,6 +220,35 @@ def _in_process(root: Path, caps, depth, n_views, sync) -> np.ndarray:
     return np.asarray(out)
 
 
+def _commits(folder: Path, sync: str, pages: int, n: int) -> np.ndarray:
+    """Seconds of each of ``n`` commits of a view-sized record into a new log in ``folder``."""
+    store = Store(folder / "log.sqlite", sync=sync, checkpoint_pages=pages)
+    store.add_session("s", None, "d", {})
+    body = {"x": np.random.default_rng(0).normal(size=1800).round(6).tolist()}  # 15 kB, as a view's record
+    out = np.empty(n)
+    try:
+        for i in range(n):
+            t0 = time.perf_counter()
+            store.add_record("s", "view", f"v{i}", "d", body, {"i": i})
+            out[i] = time.perf_counter() - t0
+    finally:
+        store.close()
+    return out
+
+
+def _log_case(root: Path, sync: str, n: int) -> dict:
+    ours = _commits(Path(tempfile.mkdtemp(prefix="log-", dir=root)), sync, CHECKPOINT_PAGES, n)
+    base = _commits(Path(tempfile.mkdtemp(prefix="log-", dir=root)), sync, SQLITE_CHECKPOINT_PAGES, n)
+    q = {k: float(np.percentile(ours, v)) for k, v in (("median_s", 50), ("p99_s", 99), ("p999_s", 99.9))}
+    return {"case": f"log_commit_sync_{sync}", **q, "max_s": float(ours.max()),
+            "baseline": f"sqlite_checkpoint_{SQLITE_CHECKPOINT_PAGES}_pages",
+            "baseline_median_s": float(np.median(base)),
+            "baseline_p999_s": float(np.percentile(base, 99.9)), "baseline_max_s": float(base.max()),
+            "target_s": None, "paper_s": None,
+            "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1),
+            "n_commits": n, "checkpoint_pages": CHECKPOINT_PAGES, "sync": sync}
+
+
 def _case(name, lat, views_per_s, base, clients, depth, sync, rss) -> dict:
     p50, p99 = float(np.percentile(lat, 50)), float(np.percentile(lat, 99))
     return {"case": name, "median_s": p50, "p99_s": p99, "views_per_s": round(views_per_s, 1),
@@ -265,6 +301,8 @@ def run_serve_bench(repeats: int = 3, quick: bool = False) -> dict:
                 cases.append(c)
             finally:
                 svc.stop()
+        for sync in ("full", "normal"):
+            cases.append(_log_case(root, sync, 300 if quick else 1000 * repeats))
     for c in cases:
         c["client_peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1)
     return {"cases": cases}
@@ -272,6 +310,11 @@ def run_serve_bench(repeats: int = 3, quick: bool = False) -> dict:
 
 def format_case(c: dict) -> str:
     """One line of ``surgvision bench serve``."""
+    if c["case"].startswith("log_commit"):
+        return (f"{c['case']:<34} p50 {1e3 * c['median_s']:6.2f} ms  p99.9 {1e3 * c['p999_s']:6.2f} ms  max "
+                f"{1e3 * c['max_s']:6.2f} ms ({c['n_commits']} commits, checkpoint every {c['checkpoint_pages']} "
+                f"pages); SQLite's {SQLITE_CHECKPOINT_PAGES} pages: p99.9 {1e3 * c['baseline_p999_s']:.2f} ms, max "
+                f"{1e3 * c['baseline_max_s']:.2f} ms, x{c['baseline_max_s'] / c['max_s']:.1f} this max")
     ok = "meets" if c["meets_target"] else "misses"
     return (f"{c['case']:<34} p50 {1e3 * c['median_s']:6.2f} ms  p99 {1e3 * c['p99_s']:6.2f} ms  "
             f"{c['views_per_s']:6.1f} views/s ({c['n_views']} views)  {ok} p99 <= {1e3 * c['target_s']:.0f} ms and "

@@ -32,6 +32,7 @@ FORMAT = "surgvision.serve_log"
 VERSION = 1
 FILENAME = "surgvision.sqlite"
 SYNC = ("full", "normal")
+CHECKPOINT_PAGES = 64  # the WAL size (4 kB pages) at which a commit checkpoints; see Store
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -169,6 +170,12 @@ class Store:
         SQLite's ``synchronous`` in WAL mode: ``full`` fsyncs every commit (an acknowledged request
         survives a power cut); ``normal`` leaves the WAL to the operating system (it survives a
         crash or kill of the service, not of the machine).
+    checkpoint_pages : int
+        The WAL size in pages at which a commit checkpoints it (SQLite's ``wal_autocheckpoint``).
+        The checkpoint runs inside that commit's request, and its cost grows with the pages it
+        copies: :data:`CHECKPOINT_PAGES` (64, about 16 views) bounds it at a few milliseconds where
+        SQLite's default of 1000 stalled a request for 13-16 ms (``surgvision bench serve``,
+        ``log_commit`` cases).
 
     Raises
     ------
@@ -176,9 +183,13 @@ class Store:
         The file is not an SQLite database, or a log of another format or version.
     """
 
-    def __init__(self, path, sync: str = "full"):
+    def __init__(self, path, sync: str = "full", checkpoint_pages: int | None = None):
         if sync not in SYNC:
             raise InputError(f"expected one of {', '.join(SYNC)}, got {sync!r}", field="sync")
+        pages = CHECKPOINT_PAGES if checkpoint_pages is None else checkpoint_pages
+        if isinstance(pages, bool) or not isinstance(pages, int) or pages < 1:
+            raise InputError(f"expected a positive number of pages, got {checkpoint_pages!r}",
+                             field="checkpoint_pages")
         self.path = Path(path)
         self.sync = sync
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -189,6 +200,7 @@ class Store:
             self._db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
             mode = self._db.execute("PRAGMA journal_mode=WAL").fetchone()[0]
             self._db.execute(f"PRAGMA synchronous={sync.upper()}")
+            self._db.execute(f"PRAGMA wal_autocheckpoint={pages}")
             self._db.execute("PRAGMA foreign_keys=ON")
             self._db.executescript(_SCHEMA)
             meta = dict(self._db.execute("SELECT key, value FROM meta").fetchall())
