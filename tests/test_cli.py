@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from surgvision.cli import main
+from surgvision import demos
 from surgvision.demos import pixels
 from surgvision.demos.figure import GAP, side_by_side
 from surgvision.errors import InputError
@@ -166,8 +167,9 @@ def test_bench_perview_json_schema(capsys):
 
 def test_demo_pixels_part(tmp_path, capsys, monkeypatch):
     """The pixels chain as ``surgvision demo --part pixels`` runs it, with 3 rendered photos per
-    instrument instead of the demo's 6: training is most of the part's time, and the detector's
-    quality is tested elsewhere (test_render, test_perview); here the chain and its files are."""
+    instrument and 2 empty tables instead of the demo's 6 and 4: training is most of the part's
+    time, and the detector's quality is tested elsewhere (test_render, test_perview); here the
+    chain and its files are."""
     real = pixels.write_rendered_singles
     monkeypatch.setattr(pixels, "write_rendered_singles",
                         lambda folder, **kw: real(folder, **{**kw, "views": 3, "backgrounds": 2}))
@@ -217,4 +219,33 @@ def test_demo_figure_puts_the_map_beside_the_frame(tmp_path):
     assert tuple(img[50, 200 + GAP + 20]) == (255, 0, 0) and tuple(img[50, -20]) == (0, 0, 0)
     with pytest.raises(InputError, match="missing.png"):
         side_by_side(tmp_path / "l.png", tmp_path / "missing.png", tmp_path / "g.png")
+    for share in (0, -1, 1.5):
+        with pytest.raises(InputError, match="share"):
+            side_by_side(tmp_path / "l.png", tmp_path / "r.png", tmp_path / "g.png", right_share=share)
     assert not (tmp_path / "g.png").exists()
+
+
+def test_only_the_whole_demo_writes_the_figure_from_its_parts_files(tmp_path, monkeypatch):
+    """``run_demo("all")`` composes ``demo.png`` from the table part's ``map_arr_00`` map and the
+    video part's first overlay frame (the parts stand in here: they write only those files)."""
+    rng = np.random.default_rng(1)
+    map_png = rng.integers(0, 255, (60, 90, 3), dtype=np.uint8)
+
+    def table(out, arrangements, say):
+        (out / "map_arr_00").mkdir(parents=True)
+        cv2.imwrite(str(out / "map_arr_00" / "location_map.png"), map_png[..., ::-1])
+
+    def video(out, say):
+        (out / "overlays").mkdir(parents=True)
+        for k in (1, 0):  # the first frame by name, whatever the order of writing
+            cv2.imwrite(str(out / "overlays" / f"frame_00000{k}.png"), np.full((30, 40, 3), 200 * k, np.uint8))
+
+    monkeypatch.setattr(demos, "table_demo", table)
+    monkeypatch.setattr(demos, "video_demo", video)
+    monkeypatch.setattr(demos, "pixels_demo", lambda out, say: None)
+    demos.run_demo(tmp_path / "part", "table", say=lambda m: None)
+    assert not (tmp_path / "part" / "demo.png").exists()
+    demos.run_demo(tmp_path / "all", "all", say=lambda m: None)
+    img = read_rgb(tmp_path / "all" / "demo.png")
+    np.testing.assert_array_equal(img[:, :90], map_png)
+    assert (img[30, 90 + GAP:] == 0).all()  # frame_000000, black, scaled to 48 x 64 and centred

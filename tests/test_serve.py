@@ -17,11 +17,13 @@ httpx = pytest.importorskip("httpx", reason="the serve extra is not installed: p
 
 from serving import TOKEN, Server, wait_until, write_token  # noqa: E402
 
+from surgvision.bench.serve import format_case  # noqa: E402
 from surgvision.cli import main  # noqa: E402
-from surgvision.errors import InputError  # noqa: E402
 from surgvision.client import Client, ServiceError, session_body, stream_capture, view_bodies  # noqa: E402
+from surgvision.errors import InputError  # noqa: E402
 from surgvision.io.geojson import location_map_geojson  # noqa: E402
 from surgvision.mapping import MultiViewMap, ViewMap, lift_capture, map_job, read_capture  # noqa: E402
+from surgvision.serve.store import CHECKPOINT_PAGES, Store  # noqa: E402
 
 
 def strip(geo):
@@ -495,7 +497,7 @@ def test_bench_serve_json_schema(capsys):
         "views_predictions_4_robots_200_per_s_sync_normal", "log_commit_sync_full", "log_commit_sync_normal"]
     for c in doc["cases"]:
         assert {"case", "median_s", "baseline", "baseline_median_s", "target_s", "paper_s", "peak_rss_mb"} <= set(c)
-        if c["case"].startswith("log_commit"):  # 300 commits: 1200 pages, past one checkpoint of SQLite's default
+        if c["case"].startswith("log_commit"):  # 300 commits: 2400 pages, two checkpoints of SQLite's default
             assert 0 < c["median_s"] <= c["p99_s"] <= c["p999_s"] <= c["max_s"] and c["n_commits"] == 300
             assert c["checkpoint_pages"] == 64 and 0 < c["baseline_median_s"] <= c["baseline_max_s"]
             continue
@@ -546,27 +548,36 @@ def test_warm_up_maps_its_instrument_in_both_votings():
 @pytest.mark.parametrize("sync", ["normal", "full"])
 def test_the_log_checkpoints_in_small_steps_and_keeps_every_record(tmp_path, sync):
     """Each commit that fills the WAL to CHECKPOINT_PAGES folds it back, so a request pays for at
-    most that many pages of checkpoint (SQLite's 1000 took 13-16 ms): 300 view-sized records
-    (4.6 MB) leave a WAL of well under SQLite's default 4 MB, and a reopened log reads them all."""
-    from surgvision.serve.store import CHECKPOINT_PAGES, Store
-
+    most that many pages of checkpoint (SQLite's 1000 took 7-11 ms): over 300 view-sized records
+    (5 MB) the WAL never grows past a few checkpoints' worth (SQLite's default reaches 4 MB), and
+    a reopened log reads them all."""
     store = Store(tmp_path / "log.sqlite", sync=sync)
     assert store._db.execute("PRAGMA wal_autocheckpoint").fetchone()[0] == CHECKPOINT_PAGES == 64
     store.add_session("s", None, "d", {"n": 1})
     body = {"x": np.random.default_rng(0).normal(size=1800).round(6).tolist()}  # ~15 kB, as a view's
+    wal = 0
     for i in range(300):
         store.add_record("s", "view", f"v{i}", "d", {**body, "i": i}, {"ok": i})
-        if i == 150:
-            wal = (tmp_path / "log.sqlite-wal").stat().st_size
+        wal = max(wal, (tmp_path / "log.sqlite-wal").stat().st_size)
     assert wal < 4 * 4096 * CHECKPOINT_PAGES  # a checkpoint and a record or two beyond it
     store.close()
     again = Store(tmp_path / "log.sqlite", sync=sync)
     _, records = again.read()
     assert [r[5]["i"] for r in records] == list(range(300)) and records[-1][5]["x"] == body["x"]
     again.close()
-    for bad in (0, -5, True, 2.5, "64"):
+    for bad in (0, -5, True, 2.5, "64", 2**31, 2**40):  # SQLite would read 2**31 and above as 0: never
         with pytest.raises(InputError, match="positive number of pages"):
             Store(tmp_path / "other.sqlite", checkpoint_pages=bad)
+    assert not (tmp_path / "other.sqlite").exists()
+    Store(tmp_path / "np.sqlite", checkpoint_pages=np.int64(32)).close()
+
+
+def test_the_log_cases_print_their_stalls_against_sqlite_s_default():
+    case = {"case": "log_commit_sync_full", "median_s": 0.0005, "p99_s": 0.001, "p999_s": 0.002, "max_s": 0.0025,
+            "mean_s": 0.0006, "baseline_p999_s": 0.007, "baseline_max_s": 0.0075, "baseline_mean_s": 0.0005,
+            "n_commits": 3000, "checkpoint_pages": 64}
+    line = format_case(case)
+    assert "max   2.50 ms" in line and "max 7.50 ms (x3.0 ours)" in line and "mean 0.60 ms" in line
 
 
 def test_concurrent_commits_share_one_transaction_and_a_bad_row_fails_alone(tmp_path):

@@ -26,16 +26,19 @@ of a few simulated captures are replayed into as many sessions as the count need
   where latency is queueing by construction (Little's law: 4 clients at 200 views/s wait 20 ms
   on average).
 
-- ``log_commit_sync_S``: the log alone, in this process: commits of view-sized records (15 kB of
-  JSON) one after the other, p50 / p99 / p99.9 / max; baseline: the same commits with SQLite's
-  default checkpoint of 1000 pages instead of :data:`~surgvision.serve.store.CHECKPOINT_PAGES`.
-  The checkpoint runs inside the commit that triggers it, so its size is a request's worst stall.
+- ``log_commit_sync_S``: the log alone, in this process: 1000 x ``--repeats`` commits (``--quick``:
+  300) of view-sized records (17 kB of JSON, 8 WAL pages with the index) one after the other,
+  p50 / p99 / p99.9 / max / mean; baseline: the same commits, alternated one by one with ours, into
+  a log with SQLite's default checkpoint of 1000 pages instead of
+  :data:`~surgvision.serve.store.CHECKPOINT_PAGES`. The checkpoint runs inside the commit that
+  triggers it, so its size is a request's worst stall. These cases have no ``views_per_s`` or
+  ``meets_target``.
 
 ``S`` is the log's durability (``serve --sync``): ``full`` fsyncs every commit, ``normal`` does not.
 
 Baseline: the same views through :class:`~surgvision.serve.service.MapService` in this process
 (validation, lifting, commit, voting; no HTTP), so the ratio is what HTTP and the process hop add.
-Bounded: at most ``--repeats`` x 150 views per case (``--quick``: 32) and 60 s per case.
+Bounded: at most ``--repeats`` x 150 views per view case (``--quick``: 32) and 60 s per case.
 """
 
 from __future__ import annotations
@@ -220,33 +223,38 @@ def _in_process(root: Path, caps, depth, n_views, sync) -> np.ndarray:
     return np.asarray(out)
 
 
-def _commits(folder: Path, sync: str, pages: int, n: int) -> np.ndarray:
-    """Seconds of each of ``n`` commits of a view-sized record into a new log in ``folder``."""
-    store = Store(folder / "log.sqlite", sync=sync, checkpoint_pages=pages)
-    store.add_session("s", None, "d", {})
-    body = {"x": np.random.default_rng(0).normal(size=1800).round(6).tolist()}  # 15 kB, as a view's record
-    out = np.empty(n)
-    try:
-        for i in range(n):
-            t0 = time.perf_counter()
-            store.add_record("s", "view", f"v{i}", "d", body, {"i": i})
-            out[i] = time.perf_counter() - t0
-    finally:
-        store.close()
-    return out
-
-
 def _log_case(root: Path, sync: str, n: int) -> dict:
-    ours = _commits(Path(tempfile.mkdtemp(prefix="log-", dir=root)), sync, CHECKPOINT_PAGES, n)
-    base = _commits(Path(tempfile.mkdtemp(prefix="log-", dir=root)), sync, SQLITE_CHECKPOINT_PAGES, n)
+    """``n`` commits of a view-sized record into each of two new logs, alternated one by one so that
+    the machine's slow spells fall on both: ours (:data:`~surgvision.serve.store.CHECKPOINT_PAGES`)
+    and SQLite's default checkpoint (the baseline). At most :data:`TIME_LIMIT_S` in all."""
+    logs = [Store(Path(tempfile.mkdtemp(prefix="log-", dir=root)) / "log.sqlite", sync=sync, checkpoint_pages=pages)
+            for pages in (CHECKPOINT_PAGES, SQLITE_CHECKPOINT_PAGES)]
+    body = {"x": np.random.default_rng(0).normal(size=1800).round(6).tolist()}  # 17 kB, a large view's record
+    times = [[], []]
+    t_end = time.perf_counter() + TIME_LIMIT_S
+    try:
+        for store in logs:
+            store.add_session("s", None, "d", {})
+        for i in range(n):
+            if time.perf_counter() > t_end:
+                break
+            for store, out in zip(logs, times):
+                t0 = time.perf_counter()
+                store.add_record("s", "view", f"v{i}", "d", body, {"i": i})
+                out.append(time.perf_counter() - t0)
+    finally:
+        for store in logs:
+            store.close()
+    ours, base = (np.asarray(t) for t in times)
     q = {k: float(np.percentile(ours, v)) for k, v in (("median_s", 50), ("p99_s", 99), ("p999_s", 99.9))}
-    return {"case": f"log_commit_sync_{sync}", **q, "max_s": float(ours.max()),
+    return {"case": f"log_commit_sync_{sync}", **q, "mean_s": float(ours.mean()), "max_s": float(ours.max()),
             "baseline": f"sqlite_checkpoint_{SQLITE_CHECKPOINT_PAGES}_pages",
-            "baseline_median_s": float(np.median(base)),
+            "baseline_median_s": float(np.median(base)), "baseline_mean_s": float(base.mean()),
             "baseline_p999_s": float(np.percentile(base, 99.9)), "baseline_max_s": float(base.max()),
             "target_s": None, "paper_s": None,
+            # the benchmark's own process: the log runs in it
             "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1),
-            "n_commits": n, "checkpoint_pages": CHECKPOINT_PAGES, "sync": sync}
+            "n_commits": int(len(ours)), "checkpoint_pages": CHECKPOINT_PAGES, "sync": sync}
 
 
 def _case(name, lat, views_per_s, base, clients, depth, sync, rss) -> dict:
@@ -265,15 +273,17 @@ def run_serve_bench(repeats: int = 3, quick: bool = False) -> dict:
     Parameters
     ----------
     repeats : int
-        Views per case, in units of 150 (``quick``: 32 views in all).
+        Views per view case, in units of 150 (``quick``: 32 views in all); commits per log case, in
+        units of 1000 (``quick``: 300).
     quick : bool
         Two simulated captures and 32 views per case (smoke test).
 
     Returns
     -------
     dict
-        ``cases``: ``median_s`` is the p50 latency of one view, ``p99_s`` its 99th percentile,
-        ``views_per_s`` the accepted views per second, ``meets_target`` both targets at once.
+        ``cases``: ``median_s`` is the p50 latency of one view (or commit), ``p99_s`` its 99th
+        percentile; the view cases also give ``views_per_s``, the accepted views per second, and
+        ``meets_target``, both targets at once.
     """
     n_views = 32 if quick else 150 * repeats
     with tempfile.TemporaryDirectory(prefix="surgvision-bench-serve-") as tmp:
@@ -313,8 +323,9 @@ def format_case(c: dict) -> str:
     if c["case"].startswith("log_commit"):
         return (f"{c['case']:<34} p50 {1e3 * c['median_s']:6.2f} ms  p99.9 {1e3 * c['p999_s']:6.2f} ms  max "
                 f"{1e3 * c['max_s']:6.2f} ms ({c['n_commits']} commits, checkpoint every {c['checkpoint_pages']} "
-                f"pages); SQLite's {SQLITE_CHECKPOINT_PAGES} pages: p99.9 {1e3 * c['baseline_p999_s']:.2f} ms, max "
-                f"{1e3 * c['baseline_max_s']:.2f} ms, x{c['baseline_max_s'] / c['max_s']:.1f} this max")
+                f"pages), mean {1e3 * c['mean_s']:.2f} ms; SQLite's {SQLITE_CHECKPOINT_PAGES} pages: p99.9 "
+                f"{1e3 * c['baseline_p999_s']:.2f} ms, max {1e3 * c['baseline_max_s']:.2f} ms (x"
+                f"{c['baseline_max_s'] / c['max_s']:.1f} ours), mean {1e3 * c['baseline_mean_s']:.2f} ms")
     ok = "meets" if c["meets_target"] else "misses"
     return (f"{c['case']:<34} p50 {1e3 * c['median_s']:6.2f} ms  p99 {1e3 * c['p99_s']:6.2f} ms  "
             f"{c['views_per_s']:6.1f} views/s ({c['n_views']} views)  {ok} p99 <= {1e3 * c['target_s']:.0f} ms and "

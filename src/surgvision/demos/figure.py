@@ -9,6 +9,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from surgvision.errors import InputError
 from surgvision.io.atomic import write_bytes
 from surgvision.io.images import read_rgb
 
@@ -38,8 +39,10 @@ def side_by_side(left, right, out, right_share: float = 0.8) -> Path:
     Raises
     ------
     InputError
-        A missing or unreadable image (named with its file).
+        A missing or unreadable image (named with its file), or ``right_share`` outside (0, 1].
     """
+    if not 0 < right_share <= 1:
+        raise InputError(f"expected a share in (0, 1], got {right_share!r}", field="right_share")
     a, b = read_rgb(left), read_rgb(right)
     h = a.shape[0]
     hb = max(1, round(h * right_share))
@@ -57,7 +60,23 @@ def side_by_side(left, right, out, right_share: float = 0.8) -> Path:
 
 def demo_figure(out) -> Path:
     """``out/demo.png`` from a full demo run in ``out``: ``map_arr_00/location_map.png`` of the table
-    part (all 15 views, then the final map) and the first overlay frame of the video part."""
+    part (all 15 views, then the final map) and the first overlay frame of the video part.
+
+    Parameters
+    ----------
+    out : str or Path
+        The folder of ``surgvision demo`` (all parts).
+
+    Returns
+    -------
+    Path
+        ``out/demo.png``.
+
+    Raises
+    ------
+    InputError
+        One of the two images is missing (the part that makes it did not run).
+    """
     out = Path(out)
     frames = sorted((out / "video" / "overlays").glob("frame_*.png"))
     right = frames[0] if frames else out / "video" / "overlays" / "frame_000000.png"

@@ -2,7 +2,8 @@
 
 Every accepted request is committed before the service replies (``synchronous=FULL`` by default:
 the commit is on disk and survives a power cut; with ``normal`` it survives a crash of the
-service, not of the machine, and costs no fsync), and the service rebuilds every session from the
+service, not of the machine, and costs no fsync of its own: only the checkpoints fsync, every
+:data:`CHECKPOINT_PAGES` pages of WAL, so a power cut loses at most those), and the service rebuilds every session from the
 log when it starts, so a crash loses nothing that was acknowledged. The log stores what the voting consumed (each view's
 location map, each hand-over's retired polygons) beside what the client sent (pose, predictions,
 digests), so that a replay gives the map the service had, exactly. Schema (format
@@ -18,6 +19,7 @@ digests), so that a replay gives the map the service had, exactly. Schema (forma
 from __future__ import annotations
 
 import json
+import operator
 import sqlite3
 import threading
 from pathlib import Path
@@ -32,7 +34,7 @@ FORMAT = "surgvision.serve_log"
 VERSION = 1
 FILENAME = "surgvision.sqlite"
 SYNC = ("full", "normal")
-CHECKPOINT_PAGES = 64  # the WAL size (4 kB pages) at which a commit checkpoints; see Store
+CHECKPOINT_PAGES = 64  # the WAL size (4 kB pages) at which a commit checkpoints: about 10 views; see Store
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -170,25 +172,30 @@ class Store:
         SQLite's ``synchronous`` in WAL mode: ``full`` fsyncs every commit (an acknowledged request
         survives a power cut); ``normal`` leaves the WAL to the operating system (it survives a
         crash or kill of the service, not of the machine).
-    checkpoint_pages : int
-        The WAL size in pages at which a commit checkpoints it (SQLite's ``wal_autocheckpoint``).
-        The checkpoint runs inside that commit's request, and its cost grows with the pages it
-        copies: :data:`CHECKPOINT_PAGES` (64, about 16 views) bounds it at a few milliseconds where
-        SQLite's default of 1000 stalled a request for 13-16 ms (``surgvision bench serve``,
-        ``log_commit`` cases).
+    checkpoint_pages : int, optional
+        The WAL size in pages at which a commit checkpoints it (SQLite's ``wal_autocheckpoint``);
+        None: :data:`CHECKPOINT_PAGES`. The checkpoint runs inside that commit's request, and its
+        cost grows with the pages it copies: 64 pages (about 10 views; a view's record and index
+        take 5-8 pages) bound it at 2-3.5 ms, where SQLite's default of 1000 took 7-11 ms, at the
+        price of a mean commit about 0.1 ms dearer (``surgvision bench serve``, ``log_commit``
+        cases).
 
     Raises
     ------
     InputError
-        The file is not an SQLite database, or a log of another format or version.
+        The file is not an SQLite database, a log of another format or version, or
+        ``checkpoint_pages`` not an integer in 1 .. 2**31 - 1.
     """
 
     def __init__(self, path, sync: str = "full", checkpoint_pages: int | None = None):
         if sync not in SYNC:
             raise InputError(f"expected one of {', '.join(SYNC)}, got {sync!r}", field="sync")
-        pages = CHECKPOINT_PAGES if checkpoint_pages is None else checkpoint_pages
-        if isinstance(pages, bool) or not isinstance(pages, int) or pages < 1:
-            raise InputError(f"expected a positive number of pages, got {checkpoint_pages!r}",
+        try:  # SQLite reads a number beyond 2**31 - 1 as 0: no automatic checkpoint at all
+            pages = CHECKPOINT_PAGES if checkpoint_pages is None else operator.index(checkpoint_pages)
+        except TypeError:
+            pages = 0
+        if isinstance(checkpoint_pages, bool) or not 1 <= pages <= 2**31 - 1:
+            raise InputError(f"expected a positive number of pages up to 2**31 - 1, got {checkpoint_pages!r}",
                              field="checkpoint_pages")
         self.path = Path(path)
         self.sync = sync
@@ -200,7 +207,7 @@ class Store:
             self._db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
             mode = self._db.execute("PRAGMA journal_mode=WAL").fetchone()[0]
             self._db.execute(f"PRAGMA synchronous={sync.upper()}")
-            self._db.execute(f"PRAGMA wal_autocheckpoint={pages}")
+            got = self._db.execute(f"PRAGMA wal_autocheckpoint={int(pages)}").fetchone()[0]
             self._db.execute("PRAGMA foreign_keys=ON")
             self._db.executescript(_SCHEMA)
             meta = dict(self._db.execute("SELECT key, value FROM meta").fetchall())
@@ -208,6 +215,9 @@ class Store:
             raise InputError(f"not a surgvision log: {e}", source=self.path) from None
         if mode != "wal":
             raise InputError(f"cannot switch the log to WAL mode (journal_mode is {mode!r})", source=self.path)
+        if got != pages:
+            raise InputError(f"SQLite set wal_autocheckpoint to {got}, not {pages}", source=self.path,
+                             field="checkpoint_pages")
         if not meta:
             with self._lock:
                 self._db.execute("BEGIN IMMEDIATE")
