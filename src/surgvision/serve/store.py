@@ -3,10 +3,11 @@
 Every accepted request is committed before the service replies (``synchronous=FULL`` by default:
 the commit is on disk and survives a power cut; with ``normal`` it survives a crash of the
 service, not of the machine, and costs no fsync of its own: only the checkpoints fsync, every
-:data:`CHECKPOINT_PAGES` pages of WAL, so a power cut loses at most those), and the service rebuilds every session from the
-log when it starts, so a crash loses nothing that was acknowledged. The log stores what the voting consumed (each view's
-location map, each hand-over's retired polygons) beside what the client sent (pose, predictions,
-digests), so that a replay gives the map the service had, exactly. Schema (format
+:data:`CHECKPOINT_PAGES` pages of WAL, so a power cut loses at most those), and the service
+rebuilds every session from the log when it starts, so a crash loses nothing that was
+acknowledged. The log stores what the voting consumed (each view's location map, each hand-over's
+retired polygons) beside what the client sent (pose, predictions, digests), so that a replay gives
+the map the service had, exactly. Schema (format
 ``surgvision.serve_log``, version 1)::
 
     meta(key TEXT PRIMARY KEY, value TEXT)                 -- format, version
