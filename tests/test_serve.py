@@ -554,7 +554,7 @@ def test_the_log_checkpoints_in_small_steps_and_keeps_every_record(tmp_path, syn
     store = Store(tmp_path / "log.sqlite", sync=sync)
     assert store._db.execute("PRAGMA wal_autocheckpoint").fetchone()[0] == CHECKPOINT_PAGES == 64
     store.add_session("s", None, "d", {"n": 1})
-    body = {"x": np.random.default_rng(0).normal(size=1800).round(6).tolist()}  # ~15 kB, as a view's
+    body = {"x": np.random.default_rng(0).normal(size=1800).round(6).tolist()}  # 17 kB, a large view's record
     wal = 0
     for i in range(300):
         store.add_record("s", "view", f"v{i}", "d", {**body, "i": i}, {"ok": i})
