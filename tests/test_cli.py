@@ -6,6 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
+from surgvision.bench import perview
 from surgvision.cli import main
 from surgvision import demos
 from surgvision.demos import pixels
@@ -153,7 +154,12 @@ def test_bench_pose_json_schema(capsys):
         assert set(c["step_share"]) == {"features", "convolution", "pooling", "dp", "nms"}
 
 
-def test_bench_perview_json_schema(capsys):
+def test_bench_perview_json_schema(capsys, monkeypatch, trained):
+    # the benchmark's training case times train_detector, whose results other tests check; here the
+    # suite's session detector stands in for it and for its rendered photos (45 s on 2 cores), and
+    # the cases are checked for what they record
+    monkeypatch.setattr(perview, "write_rendered_singles", lambda folder, *a, **kw: folder)
+    monkeypatch.setattr(perview, "train_detector", lambda *a, **kw: trained[0])
     assert main(["bench", "perview", "--quick", "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     names = [c["case"] for c in doc["cases"]]
