@@ -5,7 +5,7 @@ import pytest
 from surgvision.errors import InputError
 from surgvision.features._reference import reference_fhog
 from surgvision.features.conv import convolve, convolve_direct, convolve_same_size
-from surgvision.features.fhog import fhog, pad_features
+from surgvision.features.fhog import check_image, fhog, fhog_checked, pad_features
 from surgvision.features.pyramid import feature_pyramid
 
 
@@ -17,6 +17,14 @@ def natural_image(rng, h=45, w=53):
     cv2.line(im, (3, 40), (50, 5), (250, 30, 10), 2)
     cv2.circle(im, (20, 20), 9, (10, 200, 90), -1)
     return np.clip(im, 0, 255).astype(np.uint8)
+
+
+@pytest.mark.parametrize("shape", [(48, 160), (45, 53), (130, 97)])
+def test_one_thread_gives_the_parallel_result_bit_for_bit(rng, shape):
+    # the classical detector's crops take the one-thread path; its models were trained on the parallel one
+    im = check_image(natural_image(rng, *shape))
+    for reduced in (False, True):
+        assert np.array_equal(fhog_checked(im, 8, reduced, parallel=False), fhog_checked(im, 8, reduced, parallel=True))
 
 
 @pytest.mark.parametrize("sbin", [4, 8])

@@ -55,7 +55,7 @@ from sklearn.linear_model import LogisticRegression
 from surgvision.detection.datasets import TrainingSample
 from surgvision.detection.instances import Instances
 from surgvision.errors import InputError
-from surgvision.features.fhog import fhog
+from surgvision.features.fhog import fhog_checked
 from surgvision.io.atomic import atomic_path, ensure_dir, write_json
 from surgvision.io.fields import check_keys, integer, number
 from surgvision.io.images import is_black, read_mask, read_rgb
@@ -347,7 +347,11 @@ def _instance_features(image, mask, align) -> np.ndarray:
     out = []
     for c, m in _variants(crop, mcrop):
         masked = np.ascontiguousarray(c * m[..., None])
-        h = fhog(masked.astype(np.float32), 8, reduced=False)
+        # one thread: a crop is too small to share, and a parallel call waits for threads that a
+        # busy machine has not scheduled (a view 2 times slower, its worst case 6 times, beside two
+        # busy processes; the same time on a quiet machine: docs/benchmarks.md, "Per-view instrument
+        # detector"). The crop holds uint8 values, so fhog's input checks have nothing to refuse
+        h = fhog_checked(masked.astype(np.float32), 8, False, parallel=False)
         small = cv2.resize(np.ascontiguousarray(m).astype(np.float32), (40, 12), interpolation=cv2.INTER_AREA)
         out.append(np.concatenate([h.ravel(), small.ravel(), shape]))
     return np.stack(out)
