@@ -348,9 +348,9 @@ def _instance_features(image, mask, align) -> np.ndarray:
     for c, m in _variants(crop, mcrop):
         masked = np.ascontiguousarray(c * m[..., None])
         # one thread: a crop is too small to share, and a parallel call waits for threads that a
-        # busy machine has not scheduled (a view 2 times slower, its worst case 6 times, beside two
-        # busy processes; the same time on a quiet machine: docs/benchmarks.md, "Per-view instrument
-        # detector"). The crop holds uint8 values, so fhog's input checks have nothing to refuse
+        # busy machine has not scheduled (beside two busy processes a view took 2-5 times as long,
+        # its worst case 6 times; the same on a quiet machine: docs/benchmarks.md, "Per-view
+        # instrument detector"). The crop holds uint8 values, so fhog's input checks refuse nothing
         h = fhog_checked(masked.astype(np.float32), 8, False, parallel=False)
         small = cv2.resize(np.ascontiguousarray(m).astype(np.float32), (40, 12), interpolation=cv2.INTER_AREA)
         out.append(np.concatenate([h.ravel(), small.ravel(), shape]))
