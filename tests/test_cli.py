@@ -155,9 +155,10 @@ def test_bench_pose_json_schema(capsys):
 
 
 def test_bench_perview_json_schema(capsys, monkeypatch, trained):
-    # the benchmark's training case times train_detector, whose results other tests check; here the
-    # suite's session detector stands in for it and for its rendered photos (45 s on 2 cores), and
-    # the cases are checked for what they record
+    # the benchmark's training case times train_detector, whose results other tests check. Here the
+    # photos are not rendered and the suite's session detector (3 procedural classes) stands in for
+    # the trained one (45 s less on 2 cores), so the timings mean nothing; the cases are checked for
+    # what they record
     monkeypatch.setattr(perview, "write_rendered_singles", lambda folder, *a, **kw: folder)
     monkeypatch.setattr(perview, "train_detector", lambda *a, **kw: trained[0])
     assert main(["bench", "perview", "--quick", "--json"]) == 0

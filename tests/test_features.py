@@ -21,10 +21,12 @@ def natural_image(rng, h=45, w=53):
 
 @pytest.mark.parametrize("shape", [(48, 160), (45, 53), (130, 97)])
 def test_one_thread_gives_the_parallel_result_bit_for_bit(rng, shape):
-    # the classical detector's crops take the one-thread path; its models were trained on the parallel one
+    # the classical detector's crops take the one-thread path; its models were trained on the
+    # parallel one
     im = check_image(natural_image(rng, *shape))
     for reduced in (False, True):
-        assert np.array_equal(fhog_checked(im, 8, reduced, parallel=False), fhog_checked(im, 8, reduced, parallel=True))
+        one = fhog_checked(im, 8, reduced, parallel=False)
+        assert np.array_equal(one, fhog_checked(im, 8, reduced, parallel=True))
 
 
 @pytest.mark.parametrize("sbin", [4, 8])

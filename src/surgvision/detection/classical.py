@@ -349,8 +349,9 @@ def _instance_features(image, mask, align) -> np.ndarray:
         masked = np.ascontiguousarray(c * m[..., None])
         # one thread: a crop is too small to share, and a parallel call waits for threads that a
         # busy machine has not scheduled (beside two busy processes a view took 2-5 times as long,
-        # its worst case 6 times; the same on a quiet machine: docs/benchmarks.md, "Per-view
-        # instrument detector"). The crop holds uint8 values, so fhog's input checks refuse nothing
+        # its worst case 6 times; on a quiet machine both paths take the same time:
+        # docs/benchmarks.md, "Per-view instrument detector"). The crop is a finite 48 x 160 x 3
+        # warp of a view that predict and the training readers check, so fhog's checks are skipped
         h = fhog_checked(masked.astype(np.float32), 8, False, parallel=False)
         small = cv2.resize(np.ascontiguousarray(m).astype(np.float32), (40, 12), interpolation=cv2.INTER_AREA)
         out.append(np.concatenate([h.ravel(), small.ravel(), shape]))
