@@ -5,7 +5,7 @@ import pytest
 from surgvision.errors import InputError
 from surgvision.features._reference import reference_fhog
 from surgvision.features.conv import convolve, convolve_direct, convolve_same_size
-from surgvision.features.fhog import check_image, fhog, fhog_checked, pad_features
+from surgvision.features.fhog import fhog, pad_features
 from surgvision.features.pyramid import feature_pyramid
 
 
@@ -23,10 +23,10 @@ def natural_image(rng, h=45, w=53):
 def test_one_thread_gives_the_parallel_result_bit_for_bit(rng, shape):
     # the classical detector's crops take the one-thread path; its models were trained on the
     # parallel one
-    im = check_image(natural_image(rng, *shape))
+    im = natural_image(rng, *shape)
     for reduced in (False, True):
-        one = fhog_checked(im, 8, reduced, parallel=False)
-        assert np.array_equal(one, fhog_checked(im, 8, reduced, parallel=True))
+        one = fhog(im, 8, reduced, parallel=False)
+        assert np.array_equal(one, fhog(im, 8, reduced, parallel=True))
 
 
 @pytest.mark.parametrize("sbin", [4, 8])

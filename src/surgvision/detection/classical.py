@@ -55,7 +55,7 @@ from sklearn.linear_model import LogisticRegression
 from surgvision.detection.datasets import TrainingSample
 from surgvision.detection.instances import Instances
 from surgvision.errors import InputError
-from surgvision.features.fhog import check_image, fhog_checked
+from surgvision.features.fhog import fhog
 from surgvision.io.atomic import atomic_path, ensure_dir, write_json
 from surgvision.io.fields import check_keys, integer, number
 from surgvision.io.images import is_black, read_mask, read_rgb
@@ -351,7 +351,7 @@ def _instance_features(image, mask, align) -> np.ndarray:
         # busy machine has not scheduled (beside two busy processes a view took 2-5 times as long,
         # its worst case 6 times; on a quiet machine both paths take the same time:
         # docs/benchmarks.md, "Per-view instrument detector")
-        h = fhog_checked(check_image(masked), 8, False, parallel=False)
+        h = fhog(masked, 8, reduced=False, parallel=False)
         small = cv2.resize(np.ascontiguousarray(m).astype(np.float32), (40, 12), interpolation=cv2.INTER_AREA)
         out.append(np.concatenate([h.ravel(), small.ravel(), shape]))
     return np.stack(out)

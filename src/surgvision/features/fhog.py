@@ -224,7 +224,7 @@ def check_image(image, source=None) -> np.ndarray:
     return im
 
 
-def fhog(image, sbin: int = 8, reduced: bool = True) -> np.ndarray:
+def fhog(image, sbin: int = 8, reduced: bool = True, parallel: bool = True) -> np.ndarray:
     """FHOG features of an image.
 
     Parameters
@@ -235,6 +235,9 @@ def fhog(image, sbin: int = 8, reduced: bool = True) -> np.ndarray:
         Cell size in pixels (paper: 8, or 16 for large frames); at least 2.
     reduced : bool
         True: the paper's 10 channels (9 contrast-insensitive + truncation). False: all 32.
+    parallel : bool
+        Vote the cells on numba's threads (True) or on one (False): the same result bit for bit. One
+        thread suits small images on a busy machine, where a parallel call waits for its threads.
 
     Returns
     -------
@@ -248,7 +251,7 @@ def fhog(image, sbin: int = 8, reduced: bool = True) -> np.ndarray:
     >>> fhog(np.zeros((64, 48, 3), np.uint8)).shape
     (6, 4, 10)
     """
-    return fhog_checked(check_image(image), check_sbin(sbin), bool(reduced))
+    return fhog_checked(check_image(image), check_sbin(sbin), bool(reduced), bool(parallel))
 
 
 def check_sbin(sbin) -> int:
