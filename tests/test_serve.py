@@ -734,10 +734,10 @@ def test_views_of_other_sessions_compute_one_at_a_time_but_overlap_the_commit(tm
 
 
 def test_a_session_logged_before_a_soft_voting_setting_is_rebuilt_as_it_was_voted(tmp_path, sim_dataset):
-    """A log written before ``fill_views``, ``label_noise`` and ``cut_weight`` existed holds soft
-    sessions without them; after a restart such a session is voted as it was then (step 4 off, no
-    label noise, cut polygons counted whole), not with today's defaults, which give a different map
-    for this capture."""
+    """A log written before ``fill_views``, ``label_noise``, ``cut_weight`` and ``view_matching``
+    existed holds soft sessions without them; after a restart such a session is voted as it was then
+    (step 4 off, no label noise, cut polygons counted whole, each view's class scores as given), not
+    with today's defaults, which give a different map for this capture."""
     import sqlite3
 
     from surgvision.mapping.soft_voting import SoftVoting
@@ -754,9 +754,10 @@ def test_a_session_logged_before_a_soft_voting_setting_is_rebuilt_as_it_was_vote
     svc.store.close()
     db = sqlite3.connect(tmp_path / "data" / "surgvision.sqlite")
     cfg = json.loads(db.execute("SELECT config FROM sessions WHERE id = ?", (sid,)).fetchone()[0])
-    assert {k: cfg[k] for k in ("fill_views", "label_noise", "cut_weight")} == {
-        "fill_views": SoftVoting.fill_views, "label_noise": SoftVoting.label_noise, "cut_weight": SoftVoting.cut_weight}
-    del cfg["fill_views"], cfg["label_noise"], cfg["cut_weight"]
+    later = ("fill_views", "label_noise", "cut_weight", "view_matching")
+    assert {k: cfg[k] for k in later} == {k: getattr(SoftVoting, k) for k in later}
+    for k in later:
+        del cfg[k]
     db.execute("UPDATE sessions SET config = ? WHERE id = ?", (json.dumps(cfg), sid))
     db.commit()
     db.close()
@@ -764,7 +765,8 @@ def test_a_session_logged_before_a_soft_voting_setting_is_rebuilt_as_it_was_vote
     vms = lift_capture(cap)
     rejected = [dict(r, view_id=vm.view_id) for vm in vms for r in vm.rejected]
     want = {}
-    for name, soft in (("then", SoftVoting(fill_views=0, label_noise=0.0, cut_weight=1.0)), ("today", SoftVoting())):
+    then = SoftVoting(fill_views=0, label_noise=0.0, cut_weight=1.0, view_matching=False)
+    for name, soft in (("then", then), ("today", SoftVoting())):
         m = MultiViewMap(len(cap.classes), soft=soft)
         for vm in vms:
             m.add_view(vm)

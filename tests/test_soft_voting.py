@@ -19,9 +19,16 @@ from surgvision.mapping.soft_voting import (
     label_distribution,
     likelihood_from_confusion,
     misses,
+    one_per_view,
     robust_distribution,
 )
 from surgvision.mapping.voting import MultiViewMap, fuse
+from surgvision.mapping.voting_kernels import one_per_view_scaling
+
+#: the tests that work steps 1-4 by hand read each polygon's distribution as given: scaled to one
+#: instrument per class in its view (on by default), a view of one polygon would have its odds
+#: compressed by the row "class not in the view" (the tests of one_per_view below cover that step)
+RAW = {"view_matching": False}
 
 
 def box(x0, y0=0.0, w=10.0, h=10.0):
@@ -90,7 +97,7 @@ def test_soft_voting_fixes_what_the_greedy_steps_get_wrong():
     at = {"X": 0.0, "Y": 100.0}
     views = [ViewMap(i + 1, box(at[who])[None], [k], [s], class_scores=[d]) for i, (who, k, s, d) in enumerate(preds)]
     paper = fuse(views, 2)
-    soft = fuse(views, 2, soft=SoftVoting(min_evidence=1.0, label_noise=0.0))
+    soft = fuse(views, 2, soft=SoftVoting(min_evidence=1.0, label_noise=0.0, **RAW))
 
     def by_place(fm):
         return {("X" if fm.corners[c.final][0, 0] < 50 else "Y"): c.class_id for c in fm.candidates}
@@ -114,7 +121,7 @@ def test_label_noise_bounds_what_one_confident_wrong_view_costs():
              for i, (who, k, d) in enumerate(preds)]
 
     def voted(e):
-        fm = fuse(views, 2, soft=SoftVoting(fill_views=0, label_noise=e))
+        fm = fuse(views, 2, soft=SoftVoting(fill_views=0, label_noise=e, **RAW))
         return {("X" if fm.corners[c.final][0, 0] < 50 else "Y"): (c.class_id, c.evidence) for c in fm.candidates}
 
     plain, robust = voted(0.0), voted(0.7)
@@ -175,7 +182,7 @@ def test_a_polygon_cut_by_the_frame_counts_as_much_as_cut_weight():
     assert not cut_by_frame(whole.corners, whole.footprint).any()
     e = 0.5
     for w in (1.0, 0.5, 0.0):
-        c = fuse([whole, cut], 2, soft=SoftVoting(label_noise=e, cut_weight=w)).candidates[0]
+        c = fuse([whole, cut], 2, soft=SoftVoting(label_noise=e, cut_weight=w, **RAW)).candidates[0]
         s_whole, s_cut = (1 - e) * np.array([0.9, 0.1]) + e / 2, (1 - e) * np.array([0.1, 0.9]) + e / 2
         want = np.log(2 * s_whole) + w * np.log(2 * s_cut)
         assert [c.evidence[0], c.evidence[1]] == pytest.approx(want.round(3), abs=1e-3)
@@ -243,17 +250,17 @@ def test_a_misnamed_instrument_takes_the_class_the_set_still_misses():
         return {("X" if fm.corners[c.final][0, 0] < 50 else "Y"): c.class_id for c in fm.candidates}
 
     assert by_place(fuse(views, 2)) == {"X": None, "Y": 1}
-    assert by_place(fuse(views, 2, soft=SoftVoting(fill_views=0, label_noise=0.0))) == {"X": None, "Y": 1}
-    filled = fuse(views, 2, soft=SoftVoting(label_noise=0.0))
+    assert by_place(fuse(views, 2, soft=SoftVoting(fill_views=0, label_noise=0.0, **RAW))) == {"X": None, "Y": 1}
+    filled = fuse(views, 2, soft=SoftVoting(label_noise=0.0, **RAW))
     assert by_place(filled) == {"X": 0, "Y": 1}
     x = next(c for c in filled.candidates if c.class_id == 0)
     assert x.evidence == {0: pytest.approx(3 * np.log(0.4), abs=1e-3), 1: pytest.approx(3 * np.log(1.6), abs=1e-3)}
     # seen once only, it is not taken for an instrument, nor when that one view has it twice
-    assert by_place(fuse(views[2:], 2, soft=SoftVoting(label_noise=0.0))) == {"X": None, "Y": 1}
+    assert by_place(fuse(views[2:], 2, soft=SoftVoting(label_noise=0.0, **RAW))) == {"X": None, "Y": 1}
     twice = ViewMap(3, np.stack([box(0.0), box(0.5)]), [1, 1], [0.8, 0.8], class_scores=[[0.2, 0.8]] * 2)
-    assert by_place(fuse([twice] + views[3:], 2, soft=SoftVoting(label_noise=0.0))) == {"X": None, "Y": 1}
+    assert by_place(fuse([twice] + views[3:], 2, soft=SoftVoting(label_noise=0.0, **RAW))) == {"X": None, "Y": 1}
     # A is known to be with the surgeon: the set on the table is not complete in A
-    m = MultiViewMap(2, soft=SoftVoting(label_noise=0.0))
+    m = MultiViewMap(2, soft=SoftVoting(label_noise=0.0, **RAW))
     for v in views:
         m.add_view(v)
     assert by_place(m.result(absent=[0])) == {"X": None, "Y": 1} and by_place(m.result()) == {"X": 0, "Y": 1}
@@ -261,8 +268,9 @@ def test_a_misnamed_instrument_takes_the_class_the_set_still_misses():
 
 def test_weak_evidence_stays_unassigned():
     one = [ViewMap(1, box(0.0)[None], [0], [0.6], class_scores=[[0.6, 0.4]])]
-    assert fuse(one, 2, soft=SoftVoting(min_evidence=1.0, label_noise=0.0)).candidates[0].class_id is None  # log 1.2 < 1
-    assert fuse(one, 2, soft=SoftVoting(min_evidence=0.1, label_noise=0.0)).candidates[0].class_id == 0
+    # log 1.2 < 1
+    assert fuse(one, 2, soft=SoftVoting(min_evidence=1.0, label_noise=0.0, **RAW)).candidates[0].class_id is None
+    assert fuse(one, 2, soft=SoftVoting(min_evidence=0.1, label_noise=0.0, **RAW)).candidates[0].class_id == 0
 
 
 @pytest.mark.parametrize("seed", range(5))
@@ -327,6 +335,15 @@ def test_simulated_predictions_carry_class_scores_and_both_votings_map_them(capt
     assert both["soft"]["config"]["cut_weight"] == SoftVoting().cut_weight
     assert main(["table", "evaluate", str(capture), "--voting", "soft", "--cut-weight", "1.5"]) == 2
     assert "--cut-weight" in capsys.readouterr().err
+    assert both["soft"]["config"]["view_matching"] is SoftVoting().view_matching is True
+    assert main(["table", "evaluate", str(capture), "--voting", "soft", "--no-view-matching", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["config"]["view_matching"] is False
+    report = capture.parent / "report.json"
+    report.write_text(json.dumps({"class_names": [f"inst_{i:02d}" for i in range(18)],
+                                  "confusion": np.eye(18, 19, dtype=int).tolist()}))
+    assert main(["table", "evaluate", str(capture), "--voting", "soft", "--confusion", str(report),
+                 "--no-view-matching"]) == 2
+    assert "--no-view-matching" in capsys.readouterr().err
     assert both["paper"]["arrangements"][0]["esv"] == both["soft"]["arrangements"][0]["esv"]
     out = capture.parent / "eval_both"
     assert main(["table", "evaluate", str(capture), "--voting", "paper,soft", "--out", str(out)]) == 0
@@ -410,3 +427,68 @@ def test_single_view_figures_on_a_hand_worked_image():
     # A: IoU 500/1250 < 0.5 with the merged box; C touches the top and right border
     assert single_view_figures(gt, results) == {"instruments": 4, "named_right": 0.25, "merged": 0.5,
                                                 "cut_by_frame": 0.25}
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_one_per_view_is_a_diagonal_scaling_to_one_instrument_per_class(seed):
+    """The defining property of a Sinkhorn scaling, checked apart from the iteration: the result
+    restricted to the classes is ``r_i M_ik c_k`` renormalised per row, so ``log(out / M)`` is a
+    sum of a row and a column term; rows sum to 1; with every component an instrument (a tiny
+    no-instrument weight, fewer components than classes) no class takes more than one component's
+    mass in the view (renormalised over the classes, a row also holds what it gave to "no
+    instrument", which is tiny where the view has room)."""
+    rng = np.random.default_rng(seed)
+    n, K = int(rng.integers(2, 7)), int(rng.integers(9, 19))  # room for each: the no-instrument mass stays tiny
+    P = rng.dirichlet(np.full(K, 0.3), size=n)
+    j = int(rng.integers(K))  # two components that claim class j, so that its column holds 1.5
+    P[0] = 0.6 * np.eye(K)[j] + 0.4 * rng.dirichlet(np.ones(K))
+    P[1] = 0.9 * np.eye(K)[j] + 0.1 * rng.dirichlet(np.ones(K))
+    out = one_per_view(P)
+    assert np.allclose(out.sum(1), 1.0)
+    L = np.log(out / np.maximum(P, 1e-6))
+    a = L[:, :1] - L[:1, :1]  # row terms relative to row 0, from column 0
+    assert np.allclose(L - a - L[:1, :], 0.0, atol=1e-6)
+    assert out.sum(0).max() <= 1.0 + 1e-3
+    # stopped at its tolerance, the scaling is where it converges
+    assert np.allclose(one_per_view_scaling(P, 1e-6, 1e-3, 1e-12, 100_000), out, atol=1e-5)
+
+
+def test_one_per_view_shares_a_class_that_two_components_claim():
+    """Two components of one view lean to class 1, the first less (0.55 against 0.95): it cannot
+    also be class 1, so it takes class 0. Alone in its view the same component keeps its lean, and a
+    row without a distribution (NaN) is left as it is."""
+    both = one_per_view([[0.45, 0.55], [0.05, 0.95]])
+    assert both[0].argmax() == 0 and both[1].argmax() == 1
+    alone = one_per_view([[0.45, 0.55]])
+    assert alone[0].argmax() == 1
+    mixed = one_per_view([[np.nan, np.nan], [0.45, 0.55], [0.05, 0.95]])
+    assert np.isnan(mixed[0]).all() and np.allclose(mixed[1:], both)
+
+
+def test_one_per_view_keeps_distinct_one_hot_labels_one_hot():
+    """Components already named apart, sure of it: the scaling changes nothing that matters."""
+    out = one_per_view(np.eye(5)[[3, 0, 4]])
+    assert np.array_equal(out.argmax(1), [3, 0, 4]) and out.max(1).min() > 0.999
+
+
+def test_view_matching_fixes_a_lean_that_every_view_repeats():
+    """X (truly A) and Y (truly B) are seen together in 6 views; the detector leans to B for both
+    (X: A 0.45, B 0.55; Y: A 0.05, B 0.95), as a detector does for look-alikes. Summed view by view,
+    X's evidence for A is negative (6 log 0.9, no label noise) and Y's for B beats X's: Y -> B, X
+    unassigned, A lost (and the paper's voting gives B to X and Y a conflict). In each view the two
+    cannot both be B: with view matching X -> A and Y -> B."""
+    views = [ViewMap(v + 1, np.stack([box(0.0), box(100.0)]), [1, 1], [0.55, 0.95],
+                     class_scores=[[0.45, 0.55], [0.05, 0.95]]) for v in range(6)]
+
+    def by_place(fm):
+        return {("X" if fm.corners[c.final][0, 0] < 50 else "Y"): c.class_id for c in fm.candidates}
+
+    settings = dict(label_noise=0.0, fill_views=0)
+    assert by_place(fuse(views, 2, soft=SoftVoting(**settings, view_matching=False))) == {"X": None, "Y": 1}
+    assert by_place(fuse(views, 2, soft=SoftVoting(**settings))) == {"X": 0, "Y": 1}
+    assert by_place(fuse(views, 2, soft=SoftVoting())) == {"X": 0, "Y": 1}  # the defaults
+
+
+def test_view_matching_is_a_flag():
+    with pytest.raises(InputError, match="view_matching"):
+        SoftVoting(view_matching="no")

@@ -51,7 +51,11 @@ def voting_rules(args, allow_several: bool = False) -> dict:
     if not 0 <= cut <= 1:
         raise InputError(f"expected a weight in [0, 1], got {cut}", field="--cut-weight")
     fill = SoftVoting.fill_views if args.fill_views is None else args.fill_views
-    soft = SoftVoting(args.min_evidence, miss_rate=args.miss_rate, fill_views=fill, label_noise=noise, cut_weight=cut)
+    if args.confusion and args.no_view_matching:
+        raise InputError("not used with --confusion (its likelihoods depend on the label alone)",
+                         field="--no-view-matching")
+    soft = SoftVoting(args.min_evidence, miss_rate=args.miss_rate, fill_views=fill, label_noise=noise, cut_weight=cut,
+                      view_matching=not args.no_view_matching)
     if args.confusion:  # checked against each capture's classes when it is voted
         calibrated = SoftVoting.from_report(read_json(args.confusion, "confusion report"), args.confusion,
                                             args.min_evidence)
@@ -366,6 +370,9 @@ def register(sub) -> None:
         q.add_argument("--cut-weight", type=float, metavar="W",
                        help="soft: weight of the evidence of a polygon cut by its view's frame, against 1 for a "
                             "whole one (default 1)")
+        q.add_argument("--no-view-matching", action="store_true",
+                       help="soft: read each view's class_scores as they are, instead of scaled to a view that "
+                            "shows each instrument at most once (two components cannot both be one class)")
 
     m = ts.add_parser("map", help="fuse a capture's views into a location map (GeoJSON + PNG)")
     m.add_argument("capture", help="capture folder (capture.json) or the authors' A0 layout")

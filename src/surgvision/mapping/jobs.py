@@ -130,7 +130,8 @@ def _voting_meta(soft: SoftVoting | None) -> dict:
         return {"voting": "paper"}
     return {"voting": "soft", "min_evidence": soft.min_evidence, "miss_rate": soft.miss_rate,
             "fill_views": soft.fill_views, "label_noise": None if soft.confusion is not None else soft.label_noise,
-            "cut_weight": soft.cut_weight, "confusion": soft.confusion is not None}
+            "cut_weight": soft.cut_weight, "view_matching": soft.view_matching and soft.confusion is None,
+            "confusion": soft.confusion is not None}
 
 
 def _evaluate_capture(path, st) -> dict:

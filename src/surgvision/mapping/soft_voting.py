@@ -11,7 +11,10 @@ paper's candidates (matching by IoU, Eq. 2) and replaces the class steps:
    the mass spread evenly (:func:`label_distribution`). The detector's own distribution and the
    label's are trusted only in part: with probability ``label_noise`` a prediction says nothing
    about the instrument (:func:`robust_distribution`), so one confident wrong view cannot outweigh
-   several right ones. Its evidence for class k is the log-likelihood ratio ``log(K s_k)``
+   several right ones. Before that, the detector's ``class_scores`` of one view are scaled to a
+   view that shows each instrument at most once (:func:`one_per_view`): two components cannot both
+   be one class, so a class that both claim is shared between them by how much each claims it.
+   Its evidence for class k is the log-likelihood ratio ``log(K s_k)``
    against a prediction that says nothing (uniform ``1/K``).
 2. **Evidence per candidate**: the sum over its member polygons, i.e. the log-likelihood ratio of
    "this candidate is an instrument of class k" when the views are independent given the class
@@ -49,6 +52,7 @@ from scipy.optimize import linear_sum_assignment
 
 from surgvision.errors import InputError
 from surgvision.geometry.polygons import areas, pairwise_iou
+from surgvision.mapping.voting_kernels import one_per_view_scaling
 
 #: floor of a probability before its logarithm: a one-hot distribution still has finite evidence
 EPS = 1e-4
@@ -78,6 +82,20 @@ CUT_WEIGHT = 1.0
 #: frame: a mask that touches the image border has its rectangle's edge within a pixel of it (about 1 mm
 #: at A0's scale, more in oblique views' far rows)
 CUT_MARGIN_MM = 2.0
+#: weight of "this component is no instrument of the set" against its class probabilities when a
+#: view's class_scores are scaled to one instrument per class (step 1, :func:`one_per_view`). Chosen
+#: on twin captures rendered for tuning only (seeds 21 and 22, 40 captures; docs/benchmarks.md):
+#: 0.1 / 0.01 / 0.001 / 1e-4 / 1e-6 gave 36 / 29 / 22 / 22 / 22 errors in the 40 maps, against 51 without
+#: the scaling. From 1e-3 down it is the limit in which every component is an instrument of the set;
+#: it stays above 0 so that a view with more components than classes (false detections) has a scaling
+FALSE_WEIGHT = 1e-3
+#: smallest class weight in that scaling: a class a detector gave 0 can still take the mass that has
+#: nowhere else to go
+VIEW_FLOOR = 1e-6
+#: column-sum error at which that scaling stops, and its most iterations (the views of the rendered twin
+#: take 36 iterations at the median, 49 at most)
+VIEW_TOL = 1e-6
+VIEW_MAX_ITER = 500
 _NEVER = -1e12  # the value of an impossible pairing (finite, so the solver stays exact)
 
 
@@ -109,6 +127,9 @@ class SoftVoting:
     cut_weight : float
         In ``[0, 1]``: the weight of the evidence of a polygon cut by its view's frame
         (:func:`cut_by_frame`), against 1 for a whole one (step 2).
+    view_matching : bool
+        Scale each view's ``class_scores`` to one instrument per class (step 1,
+        :func:`one_per_view`); not used with ``confusion``, whose likelihoods depend on the label alone.
     """
 
     min_evidence: float = MIN_EVIDENCE
@@ -118,12 +139,15 @@ class SoftVoting:
     fill_views: int = FILL_VIEWS
     label_noise: float = LABEL_NOISE
     cut_weight: float = CUT_WEIGHT
+    view_matching: bool = True
 
     def __post_init__(self):
         if not 0.0 <= self.label_noise < 1.0:
             raise InputError(f"expected a label noise in [0, 1), got {self.label_noise!r}", field="label_noise")
         if not 0.0 <= self.cut_weight <= 1.0:
             raise InputError(f"expected a weight in [0, 1], got {self.cut_weight!r}", field="cut_weight")
+        if not isinstance(self.view_matching, (bool, np.bool_)):
+            raise InputError(f"expected true or false, got {self.view_matching!r}", field="view_matching")
 
     @classmethod
     def from_report(cls, doc, source=None, min_evidence: float = MIN_EVIDENCE) -> SoftVoting:
@@ -206,6 +230,75 @@ class SoftVoting:
             has = np.all(np.isfinite(given), axis=1)
             out[has] = given[has]
         return robust_distribution(out, self.label_noise)
+
+
+    def view_scores(self, class_scores):
+        """One view's ``class_scores`` as step 1 reads them: scaled by :func:`one_per_view` where
+        ``view_matching`` is on and no confusion matrix replaces them, else as they are.
+
+        Parameters
+        ----------
+        class_scores : (N, K) array_like or None
+            Rows of NaN where a prediction has none.
+
+        Returns
+        -------
+        (N, K) float64 ndarray or None
+        """
+        if class_scores is None or not self.view_matching or self.confusion is not None:
+            return class_scores
+        return one_per_view(class_scores)
+
+
+def one_per_view(class_scores, false_weight: float = FALSE_WEIGHT) -> np.ndarray:
+    """One view's class distributions, given that the view shows each instrument at most once.
+
+    A scrub-nurse set holds each instrument once, so no two components of one view are the same
+    class. The detector's distributions ``s_i`` say what each component looks like alone; under
+    the constraint, the labellings of the view (each component one class or no instrument of the
+    set, each class at most once) have probability proportional to the product of their
+    components' ``s_i(k)``. Their marginals are approximated by scaling the matrix of the
+    distributions, bordered by a column "no instrument" (weight ``false_weight``) and a row
+    "class not in the view", to those margins (Sinkhorn scaling,
+    :func:`~surgvision.mapping.voting_kernels.one_per_view_scaling`; the Sinkhorn approximation of
+    matching marginals). Where two components of a view claim one class, the class is shared between
+    them by how much each claims it, so a lean that a detector gives both (look-alike instruments)
+    cancels, and each keeps more of the class it claims more than its neighbour does; a class that
+    one component alone claims keeps its mass, since the row "not in the view" gives way.
+
+    This is the constraint that step 3 applies across views, applied within each view before its
+    evidence is summed: the MVVS paper's per-view detectors do not apply it (a Mask R-CNN may name two
+    instruments of one view alike), and its voting cannot undo an error that the same lean repeats in
+    every view.
+
+    Parameters
+    ----------
+    class_scores : (N, K) array_like
+        One distribution per prediction of one view; rows with a NaN (no distribution given) are
+        returned as they are and take no part.
+    false_weight : float
+        Weight of "no instrument of the set" against the class probabilities (default
+        :data:`FALSE_WEIGHT`: every component is an instrument, in the limit).
+
+    Returns
+    -------
+    (N, K) float64 ndarray
+        Rows summing to 1 (NaN rows kept).
+
+    Examples
+    --------
+    Two components that both lean to class 1, the first less: it takes class 0.
+
+    >>> p = one_per_view([[0.45, 0.55], [0.05, 0.95]])
+    >>> bool(p[0, 0] > 0.5 and p[1, 1] > 0.5)
+    True
+    """
+    G = np.array(class_scores, dtype=np.float64, ndmin=2)
+    has = np.all(np.isfinite(G), axis=1)
+    if has.any():
+        G[has] = one_per_view_scaling(np.ascontiguousarray(G[has]), VIEW_FLOOR, float(false_weight), VIEW_TOL,
+                                      VIEW_MAX_ITER)
+    return G
 
 
 def robust_distribution(distributions, label_noise: float) -> np.ndarray:

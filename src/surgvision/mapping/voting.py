@@ -293,7 +293,9 @@ class MultiViewMap:
             return
         if self.soft is not None:
             # the evidence is computed in result(), for all views added since in one call
-            given = view.class_scores if view.class_scores is not None else np.full((n, self.n_classes), np.nan)
+            given = self.soft.view_scores(view.class_scores)
+            if given is None:
+                given = np.full((n, self.n_classes), np.nan)
             w = self.soft.cut_weight
             weight = np.ones(n) if w == 1.0 else np.where(cut_by_frame(P, view.footprint), w, 1.0)
             self._pending.append((view.class_ids, view.scores, given, weight))

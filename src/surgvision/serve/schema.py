@@ -68,13 +68,14 @@ class SessionCreate(_Strict):
     radius_px: Annotated[int, Field(ge=0, le=50)] = 4
     confirm_views: Annotated[int, Field(ge=1, le=100)] = 2
     #: the paper's class steps 1-4, or soft voting (``table map --voting soft``, its min_evidence, miss_rate,
-    #: fill_views, label_noise and cut_weight)
+    #: fill_views, label_noise, cut_weight and view_matching)
     voting: Literal["paper", "soft"] = "paper"
     min_evidence: Annotated[float, Field(ge=0, le=1e6, allow_inf_nan=False)] = MIN_EVIDENCE
     miss_rate: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)] = MISS_RATE
     fill_views: Annotated[int, Field(ge=0, le=10_000)] = FILL_VIEWS
     label_noise: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)] = LABEL_NOISE
     cut_weight: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] = CUT_WEIGHT
+    view_matching: bool = True
 
     @model_validator(mode="after")
     def _one_hand_eye(self):

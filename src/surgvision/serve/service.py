@@ -39,7 +39,7 @@ from surgvision.serve.store import FILENAME, Store, dumps, viewmap_from_dict, vi
 
 
 #: soft-voting settings added after the log's format was fixed, and how sessions logged before them voted
-_BEFORE_SETTING = {"fill_views": 0, "label_noise": 0.0, "cut_weight": 1.0}
+_BEFORE_SETTING = {"fill_views": 0, "label_noise": 0.0, "cut_weight": 1.0, "view_matching": False}
 
 
 class NotFound(SurgvisionError):

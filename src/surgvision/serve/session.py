@@ -122,7 +122,7 @@ class SessionConfig:
         plane = Plane.from_dict(req.table_plane.model_dump(), source, "table_plane")
         camera = PinholeCamera.from_dict(req.intrinsics.model_dump(), source)  # capture.json's ranges
         soft = (SoftVoting(req.min_evidence, miss_rate=req.miss_rate, fill_views=req.fill_views,
-                           label_noise=req.label_noise, cut_weight=req.cut_weight)
+                           label_noise=req.label_noise, cut_weight=req.cut_weight, view_matching=req.view_matching)
                 if req.voting == "soft" else None)
         return cls(req.name, camera, cam2ee, tuple(req.classes), plane,
                    req.depth_scale_mm, req.match_iou, req.assign_first, req.radius_px, req.confirm_views, soft)
