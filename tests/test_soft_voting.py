@@ -23,7 +23,7 @@ from surgvision.mapping.soft_voting import (
     robust_distribution,
 )
 from surgvision.mapping.voting import MultiViewMap, fuse
-from surgvision.mapping.voting_kernels import one_per_view_scaling
+from surgvision.mapping.voting_kernels import one_per_view_scaling, sum_rows_by_group
 
 #: the tests that work steps 1-4 by hand read each polygon's distribution as given: scaled to one
 #: instrument per class in its view (on by default), a view of one polygon would have its odds
@@ -492,3 +492,11 @@ def test_view_matching_fixes_a_lean_that_every_view_repeats():
 def test_view_matching_is_a_flag():
     with pytest.raises(InputError, match="view_matching"):
         SoftVoting(view_matching="no")
+
+
+def test_evidence_is_summed_per_candidate_as_numpy_adds_it():
+    rng = np.random.default_rng(3)
+    group, X = rng.integers(0, 7, 200), rng.normal(size=(200, 5))
+    want = np.zeros((9, 5))
+    np.add.at(want, group, X)
+    np.testing.assert_allclose(sum_rows_by_group(group, X, 9), want, rtol=1e-12, atol=1e-12)

@@ -294,7 +294,9 @@ def one_per_view(class_scores, false_weight: float = FALSE_WEIGHT) -> np.ndarray
     True
     """
     G = np.array(class_scores, dtype=np.float64, ndmin=2)
-    has = np.all(np.isfinite(G), axis=1)
+    has = np.isfinite(G).all(axis=1)
+    if has.all():
+        return one_per_view_scaling(G, VIEW_FLOOR, float(false_weight), VIEW_TOL, VIEW_MAX_ITER)
     if has.any():
         G[has] = one_per_view_scaling(np.ascontiguousarray(G[has]), VIEW_FLOOR, float(false_weight), VIEW_TOL,
                                       VIEW_MAX_ITER)

@@ -34,7 +34,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.sparse import csr_matrix
 
 from surgvision.errors import InputError
 from surgvision.geometry.polygons import pairwise_iou, quad_stats
@@ -48,7 +47,7 @@ from surgvision.mapping.soft_voting import (
     log_evidence,
     misses,
 )
-from surgvision.mapping.voting_kernels import assign_core, candidate_tables, union_edges
+from surgvision.mapping.voting_kernels import assign_core, candidate_tables, sum_rows_by_group, union_edges
 
 
 @dataclass
@@ -380,9 +379,7 @@ class MultiViewMap:
                 self._pending = []
             if len(self._evidence) > 1:
                 self._evidence = [np.concatenate(self._evidence)]
-            # summed per candidate: a sparse membership product (faster than np.add.at, memory O(N))
-            member_of = csr_matrix((np.ones(N), (comp, np.arange(N))), shape=(C, N))
-            evidence = np.asarray(member_of @ self._evidence[0])
+            evidence = sum_rows_by_group(comp, self._evidence[0], C)  # summed per candidate
             if self.soft.miss_rate > 0:
                 # a view "saw something there" where one of its polygons is a member or overlaps the final
                 # polygon at all: an instrument split over two candidates is not counted missed by either
@@ -396,7 +393,9 @@ class MultiViewMap:
             assignment, conflicts = assign_by_evidence(evidence, self.soft.min_evidence), []
             if self.soft.fill_views > 0:
                 # support: the distinct views of a candidate's members (two polygons of one view are one sighting)
-                views_per = np.bincount(np.unique(np.stack([comp, self.view_ids], 1), axis=0)[:, 0], minlength=C)
+                ids, view_of = np.unique(self.view_ids, return_inverse=True)
+                pairs = np.unique(comp * len(ids) + view_of)  # (candidate, view) as one int: 1-D unique is fast
+                views_per = np.bincount(pairs // len(ids), minlength=C)
                 ok = eligible_to_complete(self.corners[final_of], assignment, views_per, self.soft.fill_views)
                 assignment = complete_the_set(evidence, assignment, ok, absent)
         members_sorted = np.argsort(comp, kind="stable")

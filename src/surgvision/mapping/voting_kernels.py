@@ -212,11 +212,12 @@ def assign_core(V, S, assign_first):
 def one_per_view_scaling(P, floor, false_weight, tol, max_iter):
     """Sinkhorn scaling of one view's class distributions to a view that shows each class at most once.
 
-    The augmented ``(N + 1) x (K + 1)`` matrix holds the distributions (``P``, floored at ``floor``),
-    a last column of weight ``false_weight`` (the component is no instrument of the set) and a last
-    row of weight 1 (the class is not in the view). Rows and columns are scaled in turn (Sinkhorn and
-    Knopp 1967) until each component's row sums to 1, the absent row to K, each class's column to 1
-    and the no-instrument column to N: within ``tol`` on every column after a row step.
+    The augmented ``(N + 1) x (K + 1)`` matrix ``M`` holds the distributions (``P``, floored at
+    ``floor``), a last column of weight ``false_weight`` (the component is no instrument of the set)
+    and a last row of weight 1 (the class is not in the view). It is scaled to ``diag(u) M diag(v)``
+    with each component's row summing to 1, the absent row to K, each class's column to 1 and the
+    no-instrument column to N (Sinkhorn and Knopp 1967): ``u`` and ``v`` are updated in turn, ``M``
+    is only read, until every column sum is within ``tol`` after a row step.
 
     Parameters
     ----------
@@ -242,34 +243,57 @@ def one_per_view_scaling(P, floor, false_weight, tol, max_iter):
             M[i, k] = max(P[i, k], floor)
         M[i, K] = false_weight
     M[n, :] = 1.0
-    col = np.empty(K + 1)
+    u = np.ones(n + 1)
+    v = np.ones(K + 1)
+    b = np.empty(K + 1)
     for _ in range(max_iter):
-        for i in range(n + 1):
+        for i in range(n + 1):  # rows: u = r / (M v)
             s = 0.0
             for k in range(K + 1):
-                s += M[i, k]
-            f = (1.0 if i < n else float(K)) / s
-            for k in range(K + 1):
-                M[i, k] *= f
-        col[:] = 0.0
+                s += M[i, k] * v[k]
+            u[i] = (1.0 if i < n else float(K)) / s
+        b[:] = 0.0  # columns: b = M^T u, whose sums v_k b_k must reach c_k
         for i in range(n + 1):
             for k in range(K + 1):
-                col[k] += M[i, k]
+                b[k] += M[i, k] * u[i]
         err = 0.0
         for k in range(K + 1):
             target = 1.0 if k < K else float(n)
-            err = max(err, abs(col[k] - target))
-            col[k] = target / col[k]
+            err = max(err, abs(v[k] * b[k] - target))
+            v[k] = target / b[k]
         if err < tol:
             break
-        for i in range(n + 1):
-            for k in range(K + 1):
-                M[i, k] *= col[k]
     out = np.empty((n, K))
     for i in range(n):
         s = 0.0
         for k in range(K):
-            s += M[i, k]
+            out[i, k] = M[i, k] * v[k]
+            s += out[i, k]
         for k in range(K):
-            out[i, k] = M[i, k] / s
+            out[i, k] /= s
+    return out
+
+
+@njit(cache=True)
+def sum_rows_by_group(group, X, n_groups):
+    """``out[g] = sum of X[i] over i with group[i] == g``, each group's rows added in index order.
+
+    A candidate's evidence is the sum of its members' (soft voting, step 2).
+
+    Parameters
+    ----------
+    group : (N,) int64 ndarray
+        In ``0 .. n_groups-1``.
+    X : (N, K) float64 ndarray
+    n_groups : int
+
+    Returns
+    -------
+    (n_groups, K) float64 ndarray
+    """
+    out = np.zeros((n_groups, X.shape[1]))
+    for i in range(X.shape[0]):
+        g = group[i]
+        for k in range(X.shape[1]):
+            out[g, k] += X[i, k]
     return out
