@@ -20,10 +20,11 @@ from surgvision.mapping.soft_voting import (
     likelihood_from_confusion,
     misses,
     one_per_view,
+    one_per_view_scaling,
     robust_distribution,
 )
 from surgvision.mapping.voting import MultiViewMap, fuse
-from surgvision.mapping.voting_kernels import one_per_view_scaling, sum_rows_by_group
+from surgvision.mapping.voting_kernels import sum_rows_by_group
 
 #: the tests that work steps 1-4 by hand read each polygon's distribution as given: scaled to one
 #: instrument per class in its view (on by default), a view of one polygon would have its odds

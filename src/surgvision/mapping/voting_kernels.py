@@ -1,5 +1,6 @@
 """The compiled core of multi-view voting: union-find over polygons, candidate tables (Eq. 2 and
-votes) and the class-assignment loop (steps 1-4). :mod:`surgvision.mapping.voting` wraps them."""
+votes), the class-assignment loop (steps 1-4) and soft voting's evidence summed per candidate.
+:mod:`surgvision.mapping.voting` wraps them."""
 
 from __future__ import annotations
 
@@ -206,72 +207,6 @@ def assign_core(V, S, assign_first):
         n_elig -= 1
         n_open -= 1
     return assignment, conflict
-
-
-@njit(cache=True)
-def one_per_view_scaling(P, floor, false_weight, tol, max_iter):
-    """Sinkhorn scaling of one view's class distributions to a view that shows each class at most once.
-
-    The augmented ``(N + 1) x (K + 1)`` matrix ``M`` holds the distributions (``P``, floored at
-    ``floor``), a last column of weight ``false_weight`` (the component is no instrument of the set)
-    and a last row of weight 1 (the class is not in the view). It is scaled to ``diag(u) M diag(v)``
-    with each component's row summing to 1, the absent row to K, each class's column to 1 and the
-    no-instrument column to N (Sinkhorn and Knopp 1967): ``u`` and ``v`` are updated in turn, ``M``
-    is only read, until every column sum is within ``tol`` after a row step.
-
-    Parameters
-    ----------
-    P : (N, K) float64 ndarray
-        Class distributions of the view's predictions.
-    floor : float
-        Smallest weight of a class: a class given 0 can still take mass where it is the only room.
-    false_weight : float
-        Weight of "no instrument of the set" against the distribution's classes.
-    tol : float
-        Largest column-sum error at which the scaling stops.
-    max_iter : int
-
-    Returns
-    -------
-    (N, K) float64 ndarray
-        The scaled rows restricted to the K classes, each normalised to sum 1.
-    """
-    n, K = P.shape
-    M = np.empty((n + 1, K + 1))
-    for i in range(n):
-        for k in range(K):
-            M[i, k] = max(P[i, k], floor)
-        M[i, K] = false_weight
-    M[n, :] = 1.0
-    u = np.ones(n + 1)
-    v = np.ones(K + 1)
-    b = np.empty(K + 1)
-    for _ in range(max_iter):
-        for i in range(n + 1):  # rows: u = r / (M v)
-            s = 0.0
-            for k in range(K + 1):
-                s += M[i, k] * v[k]
-            u[i] = (1.0 if i < n else float(K)) / s
-        b[:] = 0.0  # columns: b = M^T u, whose sums v_k b_k must reach c_k
-        for i in range(n + 1):
-            for k in range(K + 1):
-                b[k] += M[i, k] * u[i]
-        err = 0.0
-        for k in range(K + 1):
-            target = 1.0 if k < K else float(n)
-            err = max(err, abs(v[k] * b[k] - target))
-            v[k] = target / b[k]
-        if err < tol:
-            break
-    out = np.empty((n, K))
-    for i in range(n):
-        s = 0.0
-        for k in range(K):
-            out[i, k] = M[i, k] * v[k]
-            s += out[i, k]
-        for k in range(K):
-            out[i, k] /= s
-    return out
 
 
 @njit(cache=True)
