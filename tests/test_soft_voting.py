@@ -20,7 +20,6 @@ from surgvision.mapping.soft_voting import (
     likelihood_from_confusion,
     misses,
     one_per_view,
-    one_per_view_scaling,
     robust_distribution,
 )
 from surgvision.mapping.voting import MultiViewMap, fuse
@@ -430,14 +429,27 @@ def test_single_view_figures_on_a_hand_worked_image():
                                                 "cut_by_frame": 0.25}
 
 
+def _sinkhorn_by_hand(P, false_weight=1e-3, floor=1e-6, iters=20_000):
+    """A second implementation: the bordered matrix normalised row by row and column by column."""
+    n, K = P.shape
+    M = np.ones((n + 1, K + 1))
+    M[:n, :K] = np.maximum(P, floor)
+    M[:n, K] = false_weight
+    r, c = np.r_[np.ones(n), K], np.r_[np.ones(K), n]
+    for _ in range(iters):
+        M *= (r / M.sum(1))[:, None]
+        M *= (c / M.sum(0))[None, :]
+    return M
+
+
 @pytest.mark.parametrize("seed", range(6))
 def test_one_per_view_is_a_diagonal_scaling_to_one_instrument_per_class(seed):
-    """The defining property of a Sinkhorn scaling, checked apart from the iteration: the result
-    restricted to the classes is ``r_i M_ik c_k`` renormalised per row, so ``log(out / M)`` is a
-    sum of a row and a column term; rows sum to 1; with every component an instrument (a tiny
-    no-instrument weight, fewer components than classes) no class takes more than one component's
-    mass in the view (renormalised over the classes, a row also holds what it gave to "no
-    instrument", which is tiny where the view has room)."""
+    """Against a plain NumPy Sinkhorn of the bordered matrix (rows 1 and K, columns 1 and N), whose
+    margins are checked first; the result restricted to the classes is ``r_i M_ik c_k``
+    renormalised per row, so ``log(out / M)`` is a sum of a row and a column term; with every
+    component an instrument (a tiny no-instrument weight, fewer components than classes) no class
+    takes more than one component's mass in the view (renormalised over the classes, a row also holds
+    what it gave to "no instrument", which is tiny where the view has room)."""
     rng = np.random.default_rng(seed)
     n, K = int(rng.integers(2, 7)), int(rng.integers(9, 19))  # room for each: the no-instrument mass stays tiny
     P = rng.dirichlet(np.full(K, 0.3), size=n)
@@ -445,13 +457,16 @@ def test_one_per_view_is_a_diagonal_scaling_to_one_instrument_per_class(seed):
     P[0] = 0.6 * np.eye(K)[j] + 0.4 * rng.dirichlet(np.ones(K))
     P[1] = 0.9 * np.eye(K)[j] + 0.1 * rng.dirichlet(np.ones(K))
     out = one_per_view(P)
+    M = _sinkhorn_by_hand(P)
+    np.testing.assert_allclose(M.sum(1), np.r_[np.ones(n), K], atol=1e-9)
+    np.testing.assert_allclose(M.sum(0), np.r_[np.ones(K), n], atol=1e-9)
+    ref = M[:n, :K] / M[:n, :K].sum(1, keepdims=True)
+    np.testing.assert_allclose(out, ref, atol=1e-5)
     assert np.allclose(out.sum(1), 1.0)
     L = np.log(out / np.maximum(P, 1e-6))
     a = L[:, :1] - L[:1, :1]  # row terms relative to row 0, from column 0
     assert np.allclose(L - a - L[:1, :], 0.0, atol=1e-6)
-    assert out.sum(0).max() <= 1.0 + 1e-3
-    # stopped at its tolerance, the scaling is where it converges
-    assert np.allclose(one_per_view_scaling(P, 1e-6, 1e-3, 1e-12, 100_000), out, atol=1e-5)
+    assert out.sum(0).max() <= 1.0 + 1e-3 and P.sum(0).max() >= 1.5
 
 
 def test_one_per_view_shares_a_class_that_two_components_claim():
@@ -501,3 +516,54 @@ def test_evidence_is_summed_per_candidate_as_numpy_adds_it():
     want = np.zeros((9, 5))
     np.add.at(want, group, X)
     np.testing.assert_allclose(sum_rows_by_group(group, X, 9), want, rtol=1e-12, atol=1e-12)
+
+
+def test_a_double_detection_is_one_instrument_in_its_view():
+    """X is detected twice in each of its views (two overlapping polygons, both leaning to its class
+    1: 0.1 / 0.6 / 0.3 and 0.1 / 0.55 / 0.35), Y once (class 0, 0.9). As two components the
+    duplicates compete for class 1 and the weaker one is pushed to class 2; matched within the view
+    they are one instrument: both keep class 1, scaled by the view's class factors as their mean
+    would be as a single component."""
+    dup = [[0.1, 0.6, 0.3], [0.1, 0.55, 0.35], [0.9, 0.05, 0.05]]
+    apart = one_per_view(dup)
+    joined = one_per_view(dup, groups=[0, 0, 2])
+    assert apart[1].argmax() == 2
+    assert joined[0].argmax() == 1 and joined[1].argmax() == 1 and joined[2].argmax() == 0
+    mean = np.array([0.1, 0.575, 0.325])
+    alone = one_per_view([mean, dup[2]])
+    v = alone[0] / mean  # the class factors of the view (up to a constant)
+    np.testing.assert_allclose(joined[1], np.array(dup[1]) * v / (np.array(dup[1]) * v).sum(), atol=1e-9)
+    views = [ViewMap(k + 1, np.stack([box(0.0), box(1.0), box(100.0)]), [1, 1, 0], [0.6, 0.55, 0.9],
+                     class_scores=dup) for k in range(4)]
+    fm = fuse(views, 3, soft=SoftVoting(label_noise=0.0, fill_views=0))
+    got = {("X" if fm.corners[c.final][0, 0] < 50 else "Y"): c.class_id for c in fm.candidates}
+    assert got == {"X": 1, "Y": 0}
+    x = next(c for c in fm.candidates if c.class_id == 1)  # the voting passes the view's duplicates on
+    assert x.evidence[1] == pytest.approx(4 * np.log(3 * joined[:2, 1]).sum(), abs=2e-3)
+
+
+def test_view_matching_works_within_a_view_not_across_views():
+    """X (truly A, leaning to B: 0.45 / 0.55) and Y (B, 0.05 / 0.95) are never in the same view: no
+    view holds two claims of B, so nothing is shared and X keeps its lean (unassigned, as without view
+    matching); scaled across the views together, X would have been pushed to A."""
+    views = [ViewMap(k + 1, box(0.0)[None], [1], [0.55], class_scores=[[0.45, 0.55]]) for k in range(6)]
+    views += [ViewMap(k + 7, box(100.0)[None], [1], [0.95], class_scores=[[0.05, 0.95]]) for k in range(6)]
+    settings = dict(label_noise=0.0, fill_views=0)
+    for soft in (SoftVoting(**settings), SoftVoting(**settings, view_matching=False)):
+        fm = fuse(views, 2, soft=soft)
+        got = {("X" if fm.corners[c.final][0, 0] < 50 else "Y"): c.class_id for c in fm.candidates}
+        assert got == {"X": None, "Y": 1}
+
+
+@pytest.mark.parametrize("weight", [0.0, -1.0, float("nan"), float("inf")])
+def test_the_no_instrument_weight_must_be_positive(weight):
+    with pytest.raises(InputError, match="false_weight"):
+        one_per_view([[0.5, 0.5]], false_weight=weight)
+
+
+def test_the_voting_record_says_view_matching_is_off_with_a_confusion_matrix():
+    from surgvision.mapping.jobs import _voting_meta
+
+    assert _voting_meta(SoftVoting())["view_matching"] is True
+    calibrated = SoftVoting(confusion=np.eye(2, 3), classes=("a", "b"))
+    assert _voting_meta(calibrated)["view_matching"] is False and _voting_meta(calibrated)["confusion"] is True

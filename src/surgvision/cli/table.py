@@ -30,7 +30,9 @@ TRAIN_FLAGS = {"backend": "--backend", "out": "--out", "lr": "--lr", "device": "
 
 
 def voting_rules(args, allow_several: bool = False) -> dict:
-    """``--voting``, ``--min-evidence`` and ``--confusion`` as name -> SoftVoting (None: the paper's)."""
+    """``--voting`` and the soft-voting flags (``--min-evidence``, ``--confusion``, ``--miss-rate``,
+    ``--fill-views``, ``--label-noise``, ``--cut-weight``, ``--no-view-matching``) as name ->
+    SoftVoting (None: the paper's)."""
     from surgvision.io.jsonfile import read_json
     from surgvision.mapping.soft_voting import SoftVoting
 

@@ -13,7 +13,8 @@ paper's candidates (matching by IoU, Eq. 2) and replaces the class steps:
    about the instrument (:func:`robust_distribution`), so one confident wrong view cannot outweigh
    several right ones. Before that, the detector's ``class_scores`` of one view are scaled to a
    view that shows each instrument at most once (:func:`one_per_view`): two components cannot both
-   be one class, so a class that both claim is shared between them by how much each claims it.
+   be one class, so a class that both claim is shared between them by how much each claims it (two
+   polygons of one view that the matching joins are one instrument detected twice, one component).
    Its evidence for class k is the log-likelihood ratio ``log(K s_k)``
    against a prediction that says nothing (uniform ``1/K``).
 2. **Evidence per candidate**: the sum over its member polygons, i.e. the log-likelihood ratio of
@@ -85,15 +86,19 @@ CUT_MARGIN_MM = 2.0
 #: weight of "this component is no instrument of the set" against its class probabilities when a
 #: view's class_scores are scaled to one instrument per class (step 1, :func:`one_per_view`). Chosen
 #: on twin captures rendered for tuning only (seeds 21 and 22, 40 captures; docs/benchmarks.md):
-#: 0.1 / 0.01 / 0.001 / 1e-4 / 1e-6 gave 36 / 29 / 22 / 22 / 22 errors in the 40 maps, against 51 without
-#: the scaling. From 1e-3 down it is the limit in which every component is an instrument of the set;
-#: it stays above 0 so that a view with more components than classes (false detections) has a scaling
+#: 0.3 / 0.1 / 0.01 / 0.001 gave 43 / 36 / 29 / 22 errors in the 40 maps, against 51 without the
+#: scaling; 1e-4 and 1e-6 gave 22 as well and converged 3-4 more captures (28-29 of 40 against 25),
+#: but the scaling then takes 2-3 times the iterations (median 80 and 128 against 39 over those 600
+#: views; 1e-6 stops at the cap in 21 of them), and soft voting may add at most 1 ms to a 15-view
+#: fuse. So the largest weight at the fewest errors. It stays above 0 so that a view with more
+#: components than classes (false detections) has a scaling
 FALSE_WEIGHT = 1e-3
 #: smallest class weight in that scaling: a class a detector gave 0 can still take the mass that has
 #: nowhere else to go
 VIEW_FLOOR = 1e-6
-#: column-sum error at which that scaling stops, and its most iterations (the views of the rendered twin
-#: take 36 iterations at the median, 49 at most)
+#: column-sum error at which that scaling stops, and its most iterations: at FALSE_WEIGHT the views of
+#: the tuning twins take 39 at the median and 58 at most; one stopped at the cap still has every row a
+#: distribution, with its columns off by more than VIEW_TOL
 VIEW_TOL = 1e-6
 VIEW_MAX_ITER = 500
 _NEVER = -1e12  # the value of an impossible pairing (finite, so the solver stays exact)
@@ -231,8 +236,7 @@ class SoftVoting:
             out[has] = given[has]
         return robust_distribution(out, self.label_noise)
 
-
-    def view_scores(self, class_scores):
+    def view_scores(self, class_scores, groups=None):
         """One view's ``class_scores`` as step 1 reads them: scaled by :func:`one_per_view` where
         ``view_matching`` is on and no confusion matrix replaces them, else as they are.
 
@@ -240,36 +244,43 @@ class SoftVoting:
         ----------
         class_scores : (N, K) array_like or None
             Rows of NaN where a prediction has none.
+        groups : (N,) int array_like, optional
+            The view's double detections (:func:`one_per_view`).
 
         Returns
         -------
-        (N, K) float64 ndarray or None
+        (N, K) array_like or None
+            ``class_scores`` itself where it is not scaled.
         """
         if class_scores is None or not self.view_matching or self.confusion is not None:
             return class_scores
-        return one_per_view(class_scores)
+        return one_per_view(class_scores, groups=groups)
 
 
-def one_per_view(class_scores, false_weight: float = FALSE_WEIGHT) -> np.ndarray:
-    """One view's class distributions, given that the view shows each instrument at most once.
+def one_per_view(class_scores, false_weight: float = FALSE_WEIGHT, groups=None) -> np.ndarray:
+    """One view's class distributions, scaled to a view that shows each instrument at most once.
 
     A scrub-nurse set holds each instrument once, so no two components of one view are the same
-    class. The detector's distributions ``s_i`` say what each component looks like alone; under
-    the constraint, the labellings of the view (each component one class or no instrument of the
-    set, each class at most once) have probability proportional to the product of their
-    components' ``s_i(k)``. Their marginals are approximated by scaling the matrix of the
-    distributions, bordered by a column "no instrument" (weight ``false_weight``) and a row
-    "class not in the view", to those margins (Sinkhorn scaling,
-    :func:`one_per_view_scaling`; the Sinkhorn approximation of
-    matching marginals). Where two components of a view claim one class, the class is shared between
-    them by how much each claims it, so a lean that a detector gives both (look-alike instruments)
-    cancels, and each keeps more of the class it claims more than its neighbour does; a class that
-    one component alone claims keeps its mass, since the row "not in the view" gives way.
+    class. The detector's distributions ``s_i`` say what each component looks like alone. The matrix
+    of a view's distributions, bordered by a column "no instrument of the set" (weight
+    ``false_weight``) and a row "class not in the view" (weight 1), is scaled to the margins of a
+    one-to-one labelling: each component's row 1, each class's column 1, the absent row K and the
+    no-instrument column N (Sinkhorn scaling, :func:`one_per_view_scaling`). Each component's
+    distribution becomes ``s_i(k) v_k``, renormalised, with one factor ``v_k`` per class for the
+    whole view: a class that two components claim is made dearer for both, so a lean that a
+    detector gives both (look-alike instruments) cancels, and each keeps more of the class that it
+    claims more than its neighbour does.
+
+    It is a scaling with those margins, not the exact marginals of the one-to-one labellings (those
+    of a component alone in its view would be its own distribution, while the scaling compresses its
+    odds: 0.6 / 0.4 with two classes becomes 0.55 / 0.45). Measured on the rendered twin
+    (docs/benchmarks.md, "one instrument per class in each view"), that compression alone is not
+    what helps the maps.
 
     This is the constraint that step 3 applies across views, applied within each view before its
-    evidence is summed: the MVVS paper's per-view detectors do not apply it (a Mask R-CNN may name two
-    instruments of one view alike), and its voting cannot undo an error that the same lean repeats in
-    every view.
+    evidence is summed: the MVVS paper's per-view detectors do not apply it (a Mask R-CNN may name
+    two instruments of one view alike), and its voting cannot undo an error that the same lean
+    repeats in every view.
 
     Parameters
     ----------
@@ -277,13 +288,23 @@ def one_per_view(class_scores, false_weight: float = FALSE_WEIGHT) -> np.ndarray
         One distribution per prediction of one view; rows with a NaN (no distribution given) are
         returned as they are and take no part.
     false_weight : float
-        Weight of "no instrument of the set" against the class probabilities (default
-        :data:`FALSE_WEIGHT`: every component is an instrument, in the limit).
+        Weight of "no instrument of the set" against the class probabilities, > 0 (default
+        :data:`FALSE_WEIGHT`).
+    groups : (N,) int array_like, optional
+        Predictions with the same value are one instrument detected twice in the view (their
+        polygons overlap; the voting joins them in one candidate): they take part as one component,
+        the mean of their distributions, and each is scaled by the view's class factors. Default:
+        every prediction its own.
 
     Returns
     -------
     (N, K) float64 ndarray
         Rows summing to 1 (NaN rows kept).
+
+    Raises
+    ------
+    InputError
+        ``false_weight`` is not a positive finite number, or ``groups`` has another length.
 
     Examples
     --------
@@ -292,32 +313,49 @@ def one_per_view(class_scores, false_weight: float = FALSE_WEIGHT) -> np.ndarray
     >>> p = one_per_view([[0.45, 0.55], [0.05, 0.95]])
     >>> bool(p[0, 0] > 0.5 and p[1, 1] > 0.5)
     True
+
+    A double detection of class 1 beside an instrument of class 0: as two components, the weaker
+    of the pair is pushed to class 2; as one instrument (``groups``), both keep class 1.
+
+    >>> dup = [[0.1, 0.6, 0.3], [0.1, 0.55, 0.35], [0.9, 0.05, 0.05]]
+    >>> one_per_view(dup).argmax(axis=1).tolist(), one_per_view(dup, groups=[0, 0, 2]).argmax(axis=1).tolist()
+    ([1, 2, 0], [1, 1, 0])
     """
+    if not (np.isfinite(false_weight) and false_weight > 0):
+        raise InputError(f"expected a positive weight, got {false_weight!r}", field="false_weight")
     G = np.array(class_scores, dtype=np.float64, ndmin=2)
-    has = np.isfinite(G).all(axis=1)
-    if has.all():
-        return one_per_view_scaling(G, VIEW_FLOOR, float(false_weight), VIEW_TOL, VIEW_MAX_ITER)
-    if has.any():
-        G[has] = one_per_view_scaling(np.ascontiguousarray(G[has]), VIEW_FLOOR, float(false_weight), VIEW_TOL,
-                                      VIEW_MAX_ITER)
-    return G
+    if groups is None:
+        labels = np.arange(len(G), dtype=np.int64)
+    else:
+        g = np.asarray(groups).reshape(-1)
+        if len(g) != len(G):
+            raise InputError(f"expected {len(G)} group labels, got {len(g)}", field="groups")
+        labels = np.unique(g, return_inverse=True)[1].astype(np.int64).reshape(-1)
+    if G.shape[1] == 0:
+        return G
+    return one_per_view_scaling(G, labels, VIEW_FLOOR, float(false_weight), VIEW_TOL, VIEW_MAX_ITER)
 
 
 @njit(cache=True)
-def one_per_view_scaling(P, floor, false_weight, tol, max_iter):
+def one_per_view_scaling(P, labels, floor, false_weight, tol, max_iter):
     """Sinkhorn scaling of one view's class distributions to a view that shows each class at most once.
 
-    The augmented ``(N + 1) x (K + 1)`` matrix ``M`` holds the distributions (``P``, floored at
-    ``floor``), a last column of weight ``false_weight`` (the component is no instrument of the set)
-    and a last row of weight 1 (the class is not in the view). It is scaled to ``diag(u) M diag(v)``
-    with each component's row summing to 1, the absent row to K, each class's column to 1 and the
-    no-instrument column to N (Sinkhorn and Knopp 1967): ``u`` and ``v`` are updated in turn, ``M``
-    is only read, until every column sum is within ``tol`` after a row step.
+    The components are the groups of ``labels`` (one row each: the mean of its predictions'
+    distributions, floored at ``floor``). The augmented ``(C + 1) x (K + 1)`` matrix ``M`` of the C
+    components holds their rows, a last column of weight ``false_weight`` (the component is no
+    instrument of the set) and a last row of weight 1 (the class is not in the view). It is scaled
+    to ``diag(u) M diag(v)`` with each component's row summing to 1, the absent row to K, each
+    class's column to 1 and the no-instrument column to C (Sinkhorn and Knopp 1967): ``u`` and ``v``
+    are updated in turn, ``M`` is only read, until every column sum is within ``tol`` after a row
+    step, or for ``max_iter`` steps.
 
     Parameters
     ----------
     P : (N, K) float64 ndarray
-        Class distributions of the view's predictions.
+        Class distributions of the view's predictions; a row with a non-finite value (no
+        distribution given) takes no part and is returned as it is.
+    labels : (N,) int64 ndarray
+        The component of each prediction, in ``0 .. N-1``.
     floor : float
         Smallest weight of a class: a class given 0 can still take mass where it is the only room.
     false_weight : float
@@ -329,40 +367,65 @@ def one_per_view_scaling(P, floor, false_weight, tol, max_iter):
     Returns
     -------
     (N, K) float64 ndarray
-        The scaled rows restricted to the K classes, each normalised to sum 1.
+        Each prediction's floored distribution times the class factors ``v``, normalised to sum 1.
     """
     n, K = P.shape
-    M = np.empty((n + 1, K + 1))
+    given = np.ones(n, np.bool_)
     for i in range(n):
         for k in range(K):
-            M[i, k] = max(P[i, k], floor)
-        M[i, K] = false_weight
-    M[n, :] = 1.0
-    u = np.ones(n + 1)
+            if not np.isfinite(P[i, k]):
+                given[i] = False
+    dense = np.full(n, -1, np.int64)
+    comp = np.full(n, -1, np.int64)
+    c = 0
+    for i in range(n):
+        if given[i]:
+            if dense[labels[i]] < 0:
+                dense[labels[i]] = c
+                c += 1
+            comp[i] = dense[labels[i]]
+    out = P.copy()
+    if c == 0:
+        return out
+    M = np.zeros((c + 1, K + 1))
+    count = np.zeros(c)
+    for i in range(n):
+        if not given[i]:
+            continue
+        count[comp[i]] += 1.0
+        for k in range(K):
+            M[comp[i], k] += max(P[i, k], floor)
+    for g in range(c):
+        for k in range(K):
+            M[g, k] /= count[g]
+        M[g, K] = false_weight
+    M[c, :] = 1.0
+    u = np.ones(c + 1)
     v = np.ones(K + 1)
     b = np.empty(K + 1)
     for _ in range(max_iter):
-        for i in range(n + 1):  # rows: u = r / (M v)
+        for i in range(c + 1):  # rows: u = r / (M v)
             s = 0.0
             for k in range(K + 1):
                 s += M[i, k] * v[k]
-            u[i] = (1.0 if i < n else float(K)) / s
-        b[:] = 0.0  # columns: b = M^T u, whose sums v_k b_k must reach c_k
-        for i in range(n + 1):
+            u[i] = (1.0 if i < c else float(K)) / s
+        b[:] = 0.0  # columns: b = M^T u, whose sums v_k b_k must reach their margins
+        for i in range(c + 1):
             for k in range(K + 1):
                 b[k] += M[i, k] * u[i]
         err = 0.0
         for k in range(K + 1):
-            target = 1.0 if k < K else float(n)
+            target = 1.0 if k < K else float(c)
             err = max(err, abs(v[k] * b[k] - target))
             v[k] = target / b[k]
         if err < tol:
             break
-    out = np.empty((n, K))
     for i in range(n):
+        if not given[i]:
+            continue
         s = 0.0
         for k in range(K):
-            out[i, k] = M[i, k] * v[k]
+            out[i, k] = max(P[i, k], floor) * v[k]
             s += out[i, k]
         for k in range(K):
             out[i, k] /= s

@@ -47,7 +47,7 @@ from surgvision.mapping.soft_voting import (
     log_evidence,
     misses,
 )
-from surgvision.mapping.voting_kernels import assign_core, candidate_tables, sum_rows_by_group, union_edges
+from surgvision.mapping.voting_kernels import assign_core, candidate_tables, roots, sum_rows_by_group, union_edges
 
 
 @dataclass
@@ -290,25 +290,32 @@ class MultiViewMap:
             self._footprints.append((int(view.view_id), view.footprint))
         if n == 0:
             return
+        a, b = quad_stats(P)
+        wi, wj, wv = pairwise_iou(P, None, a, None, b, None)  # pairs within the view
         if self.soft is not None:
             # the evidence is computed in result(), for all views added since in one call
-            given = self.soft.view_scores(view.class_scores)
+            groups = None
+            if self.soft.view_matching and view.class_scores is not None and (wv > self.match_iou).any():
+                # a double detection (its polygons matched within the view) is one instrument in the
+                # view's one-per-class scaling, not two that compete for its class
+                local = np.arange(n, dtype=np.int64)
+                union_edges(local, wi, wj, wv, self.match_iou)
+                groups = roots(local, n)
+            given = self.soft.view_scores(view.class_scores, groups)
             if given is None:
                 given = np.full((n, self.n_classes), np.nan)
             w = self.soft.cut_weight
             weight = np.ones(n) if w == 1.0 else np.where(cut_by_frame(P, view.footprint), w, 1.0)
             self._pending.append((view.class_ids, view.scores, given, weight))
-        a, b = quad_stats(P)
         edges_i, edges_j, edges_v = [], [], []
         if n0:
             i, j, v = pairwise_iou(P, self.corners, a, self._area, b, self._box)
             edges_i.append(i + n0)
             edges_j.append(j)
             edges_v.append(v)
-        i, j, v = pairwise_iou(P, None, a, None, b, None)
-        edges_i.append(i + n0)
-        edges_j.append(j + n0)
-        edges_v.append(v)
+        edges_i.append(wi + n0)
+        edges_j.append(wj + n0)
+        edges_v.append(wv)
         self.corners = np.concatenate([self.corners, P])
         self._area = np.concatenate([self._area, a])
         self._box = np.concatenate([self._box, b])

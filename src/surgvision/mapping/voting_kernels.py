@@ -218,7 +218,7 @@ def sum_rows_by_group(group, X, n_groups):
     Parameters
     ----------
     group : (N,) int64 ndarray
-        In ``0 .. n_groups-1``.
+        In ``0 .. n_groups-1`` (not checked: the voting's own candidate index).
     X : (N, K) float64 ndarray
     n_groups : int
 
