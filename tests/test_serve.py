@@ -774,3 +774,43 @@ def test_a_session_logged_before_a_soft_voting_setting_is_rebuilt_as_it_was_vote
     assert want["then"] != want["today"] == today
     assert strip(old.get(sid).geojson()) == want["then"]
     old.store.close()
+
+
+def test_a_view_with_predictions_is_accepted_on_the_event_loop_and_one_with_depth_on_a_worker(
+        sim_dataset, tmp_path, monkeypatch):
+    """A view of predictions alone is all Python work under the GIL: handing it to a worker thread
+    only adds the hand-offs (docs/benchmarks.md, "the robot's views on the event loop"). A view
+    that brings its depth PNG (or its image) is mostly decoding and detection, which release the
+    GIL, so it runs beside the event loop; both give the acknowledgement the service gives."""
+    import asyncio
+
+    from surgvision.serve.app import create_app
+    from surgvision.serve.service import MapService
+
+    cap = read_capture(sim_dataset / "arr_00")
+    plain, with_depth = view_bodies(cap, depth=False)[0], view_bodies(cap, depth=True)[1]
+    assert "depth" in with_depth and "depth" not in plain
+    auth = {"Authorization": f"Bearer {TOKEN}"}
+    seen = []
+    add_view = MapService.add_view
+
+    def spy(self, sid, req):
+        seen.append(threading.current_thread().name)
+        return add_view(self, sid, req)
+
+    monkeypatch.setattr(MapService, "add_view", spy)
+
+    async def send():
+        svc = MapService.open(tmp_path / "data", sync="normal")
+        app = create_app(svc, TOKEN, max_body=8 * 1024 * 1024)
+        loop_thread = threading.current_thread().name
+        async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app.state.asgi), base_url="http://t") as c:
+            sid = (await c.post("/sessions", json=session_body(cap), headers=auth)).json()["id"]
+            codes = [(await c.post(f"/sessions/{sid}/views", json=b, headers=auth)).status_code
+                     for b in (plain, with_depth)]
+        svc.store.close()
+        return loop_thread, codes
+
+    loop_thread, codes = asyncio.run(send())
+    assert codes == [201, 201]
+    assert seen[0] == loop_thread and seen[1].startswith("surgvision-views")

@@ -161,14 +161,19 @@ def views_fast_path(service: MapService, workers: int = 8):
     The same contract as the FastAPI route it shadows (which stays, for ``/docs`` and the OpenAPI
     schema): the body validated by :class:`~surgvision.serve.schema.ViewCreate` straight from its
     JSON bytes (pydantic's parser, no ``json.loads`` first), the view accepted by
-    :meth:`~surgvision.serve.service.MapService.add_view` on a worker thread (the commit waits for
-    the disk there, and other sessions' requests share it: group commit), and the same replies and
-    one-line errors. Measured with the app called in-process (no socket), FastAPI's routing,
-    dependency solving, ``json.loads`` and middleware stack cost 0.45 ms of CPU per view over this
-    path (3.27 against 2.81 ms, 14 %), which a two-core machine meant to take 200 views/s cannot
-    spare. Its own pool of ``workers`` threads (``loop.run_in_executor``) costs less per call than
-    anyio's thread hop; more than one lets requests of other sessions join a commit that is on its
-    way to disk.
+    :meth:`~surgvision.serve.service.MapService.add_view`, and the same replies and one-line
+    errors. Measured with the app called in-process (no socket), FastAPI's routing, dependency
+    solving, ``json.loads`` and middleware stack cost 0.45 ms of CPU per view over this path (3.27
+    against 2.81 ms, 14 %), which a two-core machine meant to take 200 views/s cannot spare.
+
+    A view of predictions alone (no depth, no cloud) is accepted on the event loop itself: its
+    lifting and vote are Python under the GIL, so a worker thread cannot run them beside the loop,
+    and handing them over cost the wake-ups and GIL hand-offs of two threads on every view (four
+    robots offering 200 views/s, both kinds of server alternated: docs/benchmarks.md, "the robot's
+    views on the event loop"). Its commit is then a transaction of its own (the log's group commit
+    gathers only views that run on workers). A view with its depth PNG, cloud or image is mostly
+    decoding and detection, which release the GIL: it runs beside the loop on this path's own pool
+    of ``workers`` threads (``loop.run_in_executor``, cheaper per call than anyio's thread hop).
     """
     pool = ThreadPoolExecutor(workers, thread_name_prefix="surgvision-views")
 
@@ -180,8 +185,11 @@ def views_fast_path(service: MapService, workers: int = 8):
                 req = ViewCreate.model_validate_json(body)
             except ValidationError as e:
                 raise RequestValidationError(e.errors(include_url=False, include_input=False)) from None
-            loop = asyncio.get_running_loop()
-            ack, created = await loop.run_in_executor(pool, service.add_view, match.group(1), req)
+            if req.predictions is not None and req.depth is None and req.xyz is None:  # the GIL's work alone
+                ack, created = service.add_view(match.group(1), req)
+            else:
+                loop = asyncio.get_running_loop()
+                ack, created = await loop.run_in_executor(pool, service.add_view, match.group(1), req)
             await _send_json(send, 201 if created else 200, json.dumps(ack).encode())
         except RequestValidationError as e:
             status, msg = _validation_message(e)
