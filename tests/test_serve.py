@@ -243,16 +243,18 @@ def bad_requests(sid, body, accepted, cap):
     ]
 
 
-def test_views_fast_path_answers_as_the_fastapi_route_it_shadows(sim_dataset, tmp_path):
+@pytest.mark.parametrize("depth", [True, False], ids=["with depth", "predictions alone"])
+def test_views_fast_path_answers_as_the_fastapi_route_it_shadows(sim_dataset, tmp_path, depth):
     """``POST /sessions/{id}/views`` is answered below FastAPI (the robot's hot path); the FastAPI
-    route stays for /docs. Both must give the same acknowledgements, statuses and error fields."""
+    route stays for /docs. Both must give the same acknowledgements, statuses and error fields, for
+    views that the fast path accepts on its worker threads (with depth) and on its event loop."""
     import asyncio
 
     from surgvision.serve.app import WriteGuard, create_app
     from surgvision.serve.service import MapService
 
     cap = read_capture(sim_dataset / "arr_00")
-    bodies = view_bodies(cap)
+    bodies = view_bodies(cap, depth)
     auth = {"Authorization": f"Bearer {TOKEN}"}
 
     async def answers(fast: bool):
@@ -359,17 +361,18 @@ def test_kill_9_while_streaming_loses_nothing_acknowledged_and_counts_nothing_tw
         srv.stop()
 
 
-def test_four_clients_into_two_sessions_give_the_sequential_maps(server, sim_dataset):
+@pytest.mark.parametrize("depth", [True, False], ids=["with depth", "predictions alone"])
+def test_four_clients_into_two_sessions_give_the_sequential_maps(server, sim_dataset, depth):
     caps = [read_capture(sim_dataset / "arr_00"), read_capture(sim_dataset / "arr_02")]
     with Client(server.url, TOKEN) as c:
         seq = []
         for cap in caps:
             sid = c.create_session(session_body(cap))
-            for b in view_bodies(cap):
+            for b in view_bodies(cap, depth):
                 c.add_view(sid, b)
             seq.append(c.map(sid))
         sids = [c.create_session(session_body(cap)) for cap in caps]
-    jobs = [(sids[i], view_bodies(caps[i])[j::2]) for i in range(2) for j in range(2)]
+    jobs = [(sids[i], view_bodies(caps[i], depth)[j::2]) for i in range(2) for j in range(2)]
     errors = []
     go = threading.Barrier(len(jobs))
 
@@ -776,20 +779,20 @@ def test_a_session_logged_before_a_soft_voting_setting_is_rebuilt_as_it_was_vote
     old.store.close()
 
 
-def test_a_view_with_predictions_is_accepted_on_the_event_loop_and_one_with_depth_on_a_worker(
-        sim_dataset, tmp_path, monkeypatch):
+def test_a_view_with_predictions_runs_on_the_event_loop_while_commits_are_fast(sim_dataset, tmp_path, monkeypatch):
     """A view of predictions alone is all Python work under the GIL: handing it to a worker thread
-    only adds the hand-offs (docs/benchmarks.md, "the robot's views on the event loop"). A view
-    that brings its depth PNG (or its image) is mostly decoding and detection, which release the
-    GIL, so it runs beside the event loop; both give the acknowledgement the service gives."""
+    only adds the hand-offs (docs/benchmarks.md, "the robot's views on the event loop"). Once the
+    log's commits are slow (a slow disk's fsync) it runs on a worker, where its commit can join
+    other requests' group commit, and so does a view that brings its depth PNG. Every one gets the
+    acknowledgement the service gives."""
     import asyncio
 
-    from surgvision.serve.app import create_app
+    from surgvision.serve.app import INLINE_COMMIT_S, create_app
     from surgvision.serve.service import MapService
 
     cap = read_capture(sim_dataset / "arr_00")
-    plain, with_depth = view_bodies(cap, depth=False)[0], view_bodies(cap, depth=True)[1]
-    assert "depth" in with_depth and "depth" not in plain
+    plain, with_depth = view_bodies(cap, depth=False), view_bodies(cap, depth=True)
+    assert "depth" in with_depth[2] and "depth" not in plain[0]
     auth = {"Authorization": f"Bearer {TOKEN}"}
     seen = []
     add_view = MapService.add_view
@@ -799,18 +802,61 @@ def test_a_view_with_predictions_is_accepted_on_the_event_loop_and_one_with_dept
         return add_view(self, sid, req)
 
     monkeypatch.setattr(MapService, "add_view", spy)
+    disk = {"commit_s": 0.0}
+    monkeypatch.setattr(Store, "commit_s", property(lambda self: disk["commit_s"]))
 
     async def send():
         svc = MapService.open(tmp_path / "data", sync="normal")
         app = create_app(svc, TOKEN, max_body=8 * 1024 * 1024)
-        loop_thread = threading.current_thread().name
+        codes = []
         async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app.state.asgi), base_url="http://t") as c:
             sid = (await c.post("/sessions", json=session_body(cap), headers=auth)).json()["id"]
-            codes = [(await c.post(f"/sessions/{sid}/views", json=b, headers=auth)).status_code
-                     for b in (plain, with_depth)]
+            for body, commit_s in ((plain[0], 0.0), (plain[1], 2 * INLINE_COMMIT_S), (with_depth[2], 0.0)):
+                disk["commit_s"] = commit_s
+                codes.append((await c.post(f"/sessions/{sid}/views", json=body, headers=auth)).status_code)
         svc.store.close()
-        return loop_thread, codes
+        return threading.current_thread().name, codes
 
-    loop_thread, codes = asyncio.run(send())
-    assert codes == [201, 201]
-    assert seen[0] == loop_thread and seen[1].startswith("surgvision-views")
+    loop, codes = asyncio.run(send())
+    assert codes == [201, 201, 201]
+    assert seen[0] == loop
+    assert seen[1].startswith("surgvision-views") and seen[2].startswith("surgvision-views")
+
+
+def test_the_log_s_commit_estimate_is_the_median_of_its_recent_commits(tmp_path, monkeypatch):
+    """``Store.commit_s`` is the median duration of the last ``COMMIT_WINDOW`` commits: a checkpoint's
+    longer commit (about every tenth) does not move it, a run of slow commits (a slow disk) does, and
+    it follows the disk back once more than half the window is fast again."""
+    import types
+
+    from surgvision.serve import store as store_mod
+
+    log = Store(tmp_path / "log.sqlite", sync="normal")
+    clock = {"t": 0.0, "calls": 0, "steps": [0.0004]}  # the first step: the session's commit
+
+    def fake():  # _write reads the clock twice: before and after the commit, which takes the next step
+        clock["calls"] += 1
+        if clock["calls"] % 2 == 0:
+            clock["t"] += clock["steps"].pop(0)
+        return clock["t"]
+
+    monkeypatch.setattr(store_mod, "time", types.SimpleNamespace(perf_counter=fake))
+    log.add_session("s", None, "d", {})
+    n = store_mod.COMMIT_WINDOW
+    got = []
+
+    def commits(steps):
+        for dt in steps:
+            clock["steps"].append(dt)
+            log.add_record("s", "view", f"c{len(got)}", "d", {"i": len(got)}, {})
+            got.append(log.commit_s)
+
+    commits([0.003 if i % 10 == 9 else 0.0004 for i in range(2 * n)])  # a checkpoint every tenth commit
+    assert max(got) == pytest.approx(0.0004)
+    commits([0.005] * n)
+    assert got[-1] == pytest.approx(0.005)
+    commits([0.0001] * (n // 2))
+    assert got[-1] == pytest.approx(0.005)  # half the window fast: the median is still the slow half's
+    commits([0.0001])
+    assert got[-1] == pytest.approx(0.0001)
+    log.close()

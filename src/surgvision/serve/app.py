@@ -155,6 +155,13 @@ async def _send_json(send, status: int, body: bytes) -> None:
     await send({"type": "http.response.body", "body": body})
 
 
+#: the longest commit (the log's recent median, seconds) that a view may wait for on the event loop. At 200
+#: views/s the loop has 5 ms per view and a view's Python work takes 2-2.5 ms on a 2-core machine, so a
+#: longer wait would saturate it; this project's disk commits in 0.4-0.8 ms with an fsync, a disk with
+#: 5 ms fsyncs needs the group commit (docs/benchmarks.md, "the robot's views on the event loop")
+INLINE_COMMIT_S = 0.002
+
+
 def views_fast_path(service: MapService, workers: int = 8):
     """``POST /sessions/{id}/views`` answered below FastAPI: the robot's hot path.
 
@@ -166,14 +173,17 @@ def views_fast_path(service: MapService, workers: int = 8):
     solving, ``json.loads`` and middleware stack cost 0.45 ms of CPU per view over this path (3.27
     against 2.81 ms, 14 %), which a two-core machine meant to take 200 views/s cannot spare.
 
-    A view of predictions alone (no depth, no cloud) is accepted on the event loop itself: its
-    lifting and vote are Python under the GIL, so a worker thread cannot run them beside the loop,
-    and handing them over cost the wake-ups and GIL hand-offs of two threads on every view (four
-    robots offering 200 views/s, both kinds of server alternated: docs/benchmarks.md, "the robot's
-    views on the event loop"). Its commit is then a transaction of its own (the log's group commit
-    gathers only views that run on workers). A view with its depth PNG, cloud or image is mostly
-    decoding and detection, which release the GIL: it runs beside the loop on this path's own pool
-    of ``workers`` threads (``loop.run_in_executor``, cheaper per call than anyio's thread hop).
+    A view of predictions alone (no depth, no cloud) is accepted on the event loop itself while the
+    log's commits are fast (:attr:`~surgvision.serve.store.Store.commit_s` at most
+    :data:`INLINE_COMMIT_S`). Its lifting and vote are Python under the GIL, so a worker thread
+    cannot run them beside the loop, and handing them over cost the wake-ups and GIL hand-offs of
+    two threads on every view: 0.8 ms of server CPU per view with four robots offering 200 views/s
+    (docs/benchmarks.md, "the robot's views on the event loop"). Views on the loop never share a
+    commit, so where the disk is slow (fsyncs of milliseconds) the loop would wait out each one
+    alone; there, as for a view with its depth PNG, cloud or image (decoding and detection release
+    the GIL), the view runs on this path's own pool of ``workers`` threads
+    (``loop.run_in_executor``, cheaper per call than anyio's thread hop), whose commits gather in
+    the log's group commit.
     """
     pool = ThreadPoolExecutor(workers, thread_name_prefix="surgvision-views")
 
@@ -185,8 +195,9 @@ def views_fast_path(service: MapService, workers: int = 8):
                 req = ViewCreate.model_validate_json(body)
             except ValidationError as e:
                 raise RequestValidationError(e.errors(include_url=False, include_input=False)) from None
-            if req.predictions is not None and req.depth is None and req.xyz is None:  # the GIL's work alone
-                ack, created = service.add_view(match.group(1), req)
+            if req.predictions is not None and req.depth is None and req.xyz is None \
+                    and service.store.commit_s <= INLINE_COMMIT_S:
+                ack, created = service.add_view(match.group(1), req)  # the GIL's work and a short commit
             else:
                 loop = asyncio.get_running_loop()
                 ack, created = await loop.run_in_executor(pool, service.add_view, match.group(1), req)

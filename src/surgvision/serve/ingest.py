@@ -165,7 +165,7 @@ def _detect(req, cfg: SessionConfig, detector):
     return rects, (inst.class_ids - 1).tolist(), inst.scores.tolist(), None, inst.to_coco(req.view_id)
 
 
-def view_from_request(req, cfg: SessionConfig, detector=None):
+def view_from_request(req, cfg: SessionConfig, detector=None, cloud=False):
     """The location map of one view request, and the predictions it was made from.
 
     Parameters
@@ -176,6 +176,9 @@ def view_from_request(req, cfg: SessionConfig, detector=None):
         The session's camera, hand-eye, classes, plane and lifting radius.
     detector : surgvision.detection.Detector, optional
         The server's per-view detector, for views sent as images.
+    cloud : (H, W, 3) ndarray or None, optional
+        The request's cloud where the caller has decoded it already (:func:`request_cloud`);
+        by default it is decoded here.
 
     Returns
     -------
@@ -201,7 +204,8 @@ def view_from_request(req, cfg: SessionConfig, detector=None):
         ee2base = matrix_from_xyzabc(check_pose(list(req.pose), None, "pose"), field="pose")
     else:
         ee2base = check_rigid(req.ee2base, None, "ee2base")
-    cloud = request_cloud(req, cfg)
+    if cloud is False:
+        cloud = request_cloud(req, cfg)
     if req.predictions is not None:
         rects, cls, sc, dist, preds = _rectangles(req, cfg)
     else:

@@ -10,7 +10,9 @@ The Python work of a view sent with its predictions (its digest, lifting and vot
 request at a time, across sessions: worker threads that share the GIL only slow each other down
 (4 threads feeding 4 sessions took 6.2-8.1 ms of CPU per view without this lock, 3.7-4.8 ms with
 it; docs/benchmarks.md, "Map service"). The commit stays outside it, so one request's wait for
-the disk lets the next one compute and join the following group commit.
+the disk lets the next one compute and join the following group commit. (The HTTP app runs a view
+of predictions alone on its event loop while the log's commits are fast, where no two of them wait
+for the disk at once: :func:`~surgvision.serve.app.views_fast_path`.)
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ from surgvision.log import logger
 from surgvision.mapping.locmap import extents_rectangle, rectangles_view_map
 from surgvision.mapping.soft_voting import SoftVoting
 from surgvision.mapping.voting import MultiViewMap
-from surgvision.serve.ingest import view_from_request
+from surgvision.serve.ingest import request_cloud, view_from_request
 from surgvision.serve.schema import EventCreate, SessionCreate
 from surgvision.serve.session import RETURNED, WITH_SURGEON, Conflict, MapSession, SessionConfig
 from surgvision.serve.store import FILENAME, Store, dumps, viewmap_from_dict, viewmap_to_dict
@@ -225,10 +227,13 @@ class MapService:
             ack = _retry(s.acks, req.client_id, dig, "view")
         if ack is not None:  # a retry: no lifting
             return ack, False
-        # a view sent as an image is mostly its detection (OpenCV and torch release the GIL while they
-        # work): it runs beside the other requests, not behind them
+        # a view's depth PNG or cloud is decoded before the lock, and a view sent as an image is mostly
+        # its detection (OpenCV and torch release the GIL while they work): those run beside the other
+        # requests (and beside the server's event loop, which may be lifting a view under the lock),
+        # not behind them
+        cloud = request_cloud(req, s.config)
         with self._compute if req.predictions is not None else contextlib.nullcontext():
-            vm, preds, ee2base = view_from_request(req, s.config, self.detector)
+            vm, preds, ee2base = view_from_request(req, s.config, self.detector, cloud=cloud)
         with s.lock:
             ack = _retry(s.acks, req.client_id, dig, "view")
             if ack is not None:

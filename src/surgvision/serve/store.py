@@ -19,10 +19,12 @@ the map the service had, exactly. Schema (format
 
 from __future__ import annotations
 
+import collections
 import json
 import operator
 import sqlite3
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +38,9 @@ VERSION = 1
 FILENAME = "surgvision.sqlite"
 SYNC = ("full", "normal")
 CHECKPOINT_PAGES = 64  # the WAL size (4 kB pages) at which a commit checkpoints: about 10 views; see Store
+#: commits over which :attr:`Store.commit_s` takes its median: about three checkpoints' worth (one every
+#: ~10 commits), so that their longer commits do not move it
+COMMIT_WINDOW = 32
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -202,6 +207,7 @@ class Store:
         self.sync = sync
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._lock = threading.Lock()  # the connection: one transaction at a time
+        self._durations: collections.deque = collections.deque(maxlen=COMMIT_WINDOW)
         self._queue_lock = threading.Lock()  # rows waiting for the next group commit
         self._queue: list = []
         try:
@@ -248,8 +254,16 @@ class Store:
         if mine.error is not None:
             raise mine.error
 
+    @property
+    def commit_s(self) -> float:
+        """Seconds a commit of this log takes of late: the median of the last :data:`COMMIT_WINDOW`
+        (0 before the first). What a request that commits on the server's event loop blocks it for."""
+        d = sorted(self._durations)
+        return d[len(d) // 2] if d else 0.0
+
     def _write(self, batch: list) -> None:
         db = self._db
+        t0 = time.perf_counter()
         try:
             db.execute("BEGIN IMMEDIATE")
             for p in batch:
@@ -267,6 +281,7 @@ class Store:
             for p in batch:
                 p.error = p.error or e
         finally:
+            self._durations.append(time.perf_counter() - t0)
             for p in batch:
                 p.done = True
 
