@@ -244,7 +244,7 @@ def bad_requests(sid, body, accepted, cap):
 
 
 @pytest.mark.parametrize("depth", [True, False], ids=["with depth", "predictions alone"])
-def test_views_fast_path_answers_as_the_fastapi_route_it_shadows(sim_dataset, tmp_path, depth):
+def test_views_fast_path_answers_as_the_fastapi_route_it_shadows(sim_dataset, tmp_path, depth, monkeypatch):
     """``POST /sessions/{id}/views`` is answered below FastAPI (the robot's hot path); the FastAPI
     route stays for /docs. Both must give the same acknowledgements, statuses and error fields, for
     views that the fast path accepts on its worker threads (with depth) and on its event loop."""
@@ -256,6 +256,8 @@ def test_views_fast_path_answers_as_the_fastapi_route_it_shadows(sim_dataset, tm
     cap = read_capture(sim_dataset / "arr_00")
     bodies = view_bodies(cap, depth)
     auth = {"Authorization": f"Bearer {TOKEN}"}
+    # views without depth take the event loop whatever this machine's disk: a fast log, pinned
+    monkeypatch.setattr(Store, "commit_s", property(lambda self: 0.0))
 
     async def answers(fast: bool):
         svc = MapService.open(tmp_path / f"data-{fast}", sync="normal")
@@ -783,8 +785,8 @@ def test_a_view_with_predictions_runs_on_the_event_loop_while_commits_are_fast(s
     """A view of predictions alone is all Python work under the GIL: handing it to a worker thread
     only adds the hand-offs (docs/benchmarks.md, "the robot's views on the event loop"). Once the
     log's commits are slow (a slow disk's fsync) it runs on a worker, where its commit can join
-    other requests' group commit, and so does a view that brings its depth PNG. Every one gets the
-    acknowledgement the service gives."""
+    other requests' group commit, and so does a view that brings its depth PNG. Every one is
+    accepted (201)."""
     import asyncio
 
     from surgvision.serve.app import INLINE_COMMIT_S, create_app

@@ -208,6 +208,7 @@ class Store:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._lock = threading.Lock()  # the connection: one transaction at a time
         self._durations: collections.deque = collections.deque(maxlen=COMMIT_WINDOW)
+        self._commit_s = 0.0  # their median, updated under _lock: read by the event loop without it
         self._queue_lock = threading.Lock()  # rows waiting for the next group commit
         self._queue: list = []
         try:
@@ -258,8 +259,7 @@ class Store:
     def commit_s(self) -> float:
         """Seconds a commit of this log takes of late: the median of the last :data:`COMMIT_WINDOW`
         (0 before the first). What a request that commits on the server's event loop blocks it for."""
-        d = sorted(self._durations)
-        return d[len(d) // 2] if d else 0.0
+        return self._commit_s
 
     def _write(self, batch: list) -> None:
         db = self._db
@@ -282,6 +282,8 @@ class Store:
                 p.error = p.error or e
         finally:
             self._durations.append(time.perf_counter() - t0)
+            d = sorted(self._durations)
+            self._commit_s = d[len(d) // 2]
             for p in batch:
                 p.done = True
 
