@@ -165,7 +165,7 @@ def _detect(req, cfg: SessionConfig, detector):
     return rects, (inst.class_ids - 1).tolist(), inst.scores.tolist(), None, inst.to_coco(req.view_id)
 
 
-def view_from_request(req, cfg: SessionConfig, detector=None, cloud=False):
+def view_from_request(req, cfg: SessionConfig, cloud, detector=None):
     """The location map of one view request, and the predictions it was made from.
 
     Parameters
@@ -174,11 +174,11 @@ def view_from_request(req, cfg: SessionConfig, detector=None, cloud=False):
         The validated request.
     cfg : SessionConfig
         The session's camera, hand-eye, classes, plane and lifting radius.
+    cloud : (H, W, 3) ndarray or None
+        The request's cloud, decoded by :func:`request_cloud` (the caller decodes it outside its
+        compute lock: decoding releases the GIL).
     detector : surgvision.detection.Detector, optional
         The server's per-view detector, for views sent as images.
-    cloud : (H, W, 3) ndarray or None, optional
-        The request's cloud where the caller has decoded it already (:func:`request_cloud`);
-        by default it is decoded here.
 
     Returns
     -------
@@ -195,8 +195,8 @@ def view_from_request(req, cfg: SessionConfig, detector=None, cloud=False):
     InputError
         A pose that is not a rigid transform or is out of range (as in ``capture.json``), a
         prediction of another image size, ``class_scores`` that are not a probability per class,
-        an unknown category, a corrupt or empty RLE, a bad depth or cloud, an image without a
-        detector.
+        an unknown category, a corrupt or empty RLE, an image without a detector (a bad depth or
+        cloud: :func:`request_cloud`).
     """
     # the ranges of capture.json (positions within 100 m, angles within 7 rad): a pose in degrees or
     # of 1e300 mm is refused here, not turned into overflow warnings and a junk map
@@ -204,8 +204,6 @@ def view_from_request(req, cfg: SessionConfig, detector=None, cloud=False):
         ee2base = matrix_from_xyzabc(check_pose(list(req.pose), None, "pose"), field="pose")
     else:
         ee2base = check_rigid(req.ee2base, None, "ee2base")
-    if cloud is False:
-        cloud = request_cloud(req, cfg)
     if req.predictions is not None:
         rects, cls, sc, dist, preds = _rectangles(req, cfg)
     else:

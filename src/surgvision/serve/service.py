@@ -233,7 +233,7 @@ class MapService:
         # not behind them
         cloud = request_cloud(req, s.config)
         with self._compute if req.predictions is not None else contextlib.nullcontext():
-            vm, preds, ee2base = view_from_request(req, s.config, self.detector, cloud=cloud)
+            vm, preds, ee2base = view_from_request(req, s.config, cloud, self.detector)
         with s.lock:
             ack = _retry(s.acks, req.client_id, dig, "view")
             if ack is not None:
