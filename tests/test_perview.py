@@ -51,19 +51,44 @@ def test_model_round_trip_gives_identical_predictions(trained, tmp_path):
 
 
 def test_instance_mask_drops_the_halo_that_the_component_keeps():
-    """A bright bar with a faint shadow around it: the shadow (Lab distance 14.7 to the cloth,
-    between the threshold 10 and 1.5 times it) joins the component but not the output mask."""
+    """A bright bar with a faint shadow hugging it (3 px, HALO): the shadow (Lab distance 14.7 to the
+    cloth, between the threshold 10 and 1.5 times it) joins the component but not the output mask."""
+    assert classical.HALO == 3
     im = np.full((120, 200, 3), 128, np.uint8)
-    im[42:78, 32:168] = 108
+    im[47:73, 37:163] = 108
     im[50:70, 40:160] = 230
     bar = np.zeros(im.shape[:2], bool)
     bar[50:70, 40:160] = True
-    assert 10 < classical.cloth_distance(im)[45, 100] < 15
+    assert 10 < classical.cloth_distance(im)[48, 100] < 15
     [(component, mask)] = classical.instance_masks(im, 10.0, 50)
-    assert component[44, 100] and not mask[44, 100]
+    assert component[48, 100] and not mask[48, 100]
     assert np.array_equal(mask, bar) and not (mask & ~component).any()
-    assert (component & bar).sum() / (component | bar).sum() < 0.5
+    assert component.sum() > 1.3 * bar.sum()
 
+
+def test_instance_mask_keeps_a_thin_part_that_is_weak_all_along():
+    """A ring handle or a mirror's shaft, resampled to the detector's scale, is weak all along: a
+    faint line 2 px wide and 60 px long leaving the bright bar is in the output mask, so the mask's
+    minimal-area rectangle reaches the line's end. A 3 x 3 opening of the foreground used to erase it."""
+    im = np.full((120, 260, 3), 128, np.uint8)
+    im[50:70, 40:160] = 230
+    im[59:61, 160:220] = 108  # the faint line, as far from the cloth as the shadow above
+    assert 10 < classical.cloth_distance(im)[60, 200] < 15
+    [(component, mask)] = classical.instance_masks(im, 10.0, 50)
+    assert mask[60, 190] and mask[60, 215]
+    (_, _), (w, h), _ = cv2.minAreaRect(np.argwhere(mask)[:, ::-1].astype(np.float32))
+    assert max(w, h) > 175  # bar 120 + line 60, less the 3 px of the line next to the bar
+
+
+def test_foreground_drops_specks_but_keeps_a_line_one_pixel_wide():
+    """Step 1 drops specks of fewer than SPECK pixels (noise), not structures thinner than 3 px."""
+    im = np.full((100, 200, 3), 128, np.uint8)
+    im[20, 20] = 255  # a speck: 5 pixels beyond the threshold after the Lab conversion's 3 x 3 blur
+    im[60, 30:170] = 170  # a line one pixel wide, also after the blur
+    assert (classical.cloth_distance(im)[55:66, 100] > 10.0).sum() == 1
+    fg = classical.foreground(im, 10.0)
+    assert not fg[15:27, 15:27].any()
+    assert fg[60, 40:160].all()
 
 
 def test_the_table_edge_in_an_empty_table_photo_does_not_raise_the_threshold():

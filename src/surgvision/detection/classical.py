@@ -12,8 +12,9 @@ tables. Why each step is as it is, and the experiments that decided it: ``docs/d
    join an adjacent foreground.
 2. **Instances** are the connected components of the foreground with at least ``min_area`` pixels
    (instruments on a scrub-nurse table rarely touch; touching ones merge, a known limit). The output
-   mask of each is narrowed to its pixels beyond :data:`MASK_FACTOR` times the threshold, without
-   the halo of blur and shadow; the classifier reads the whole component.
+   mask of each is narrowed to its pixels beyond :data:`MASK_FACTOR` times the threshold and the
+   weak pixels farther than :data:`HALO` from those, without the halo of blur and shadow but with
+   thin parts that are weak all along; the classifier reads the whole component.
 3. **Features** of the instance turned so that its long axis is horizontal and cut to :data:`CROP`,
    the axis taken from the minimal-area rectangle or the principal axis (:data:`ALIGNMENTS`, step 6):
    FHOG (the project's) of the masked crop, the downsampled mask, the length, width and area (the
@@ -76,6 +77,10 @@ ALIGNMENTS = ("rectangle", "principal axis")  # step 3: how an instance's crop i
 TRUNCATIONS = 6  # cut-by-the-frame versions of each training instance (step 5)
 EDGE = 2  # an instance with a pixel this close to the image frame is cut by it
 MASK_FACTOR = 1.5  # an instance's output mask: its pixels beyond this times the foreground threshold
+# ... and its weaker pixels farther than this from those (px): the halo of blur, shadow and closing hugs
+# the strong core, a ring handle or thin shaft resampled to the detector's scale is weak all along
+HALO = 3
+SPECK = 9  # foreground specks of fewer pixels are noise (step 1); a 3 x 3 opening also erased thin shafts
 
 
 
@@ -185,8 +190,10 @@ def non_cloth(away, min_area: int = 150, margin: int = 15) -> np.ndarray:
 def foreground(image, threshold: float, distance=None) -> np.ndarray:
     """Pixels away from the local cloth colour (step 1).
 
-    Near-black pixels (depth holes) within 4 pixels of the foreground join it; then a 3 x 3 opening and
-    a 7 x 7 closing.
+    Near-black pixels (depth holes) within 4 pixels of the foreground join it; then specks of fewer than
+    :data:`SPECK` pixels are dropped and a 7 x 7 closing joins what is left. Dropping specks by their
+    area rather than by a 3 x 3 opening keeps structures 1-2 pixels wide: a mirror's shaft or a ring
+    handle in a view resampled to the detector's scale (``docs/design/classical-detector.md``).
 
     Parameters
     ----------
@@ -207,7 +214,10 @@ def foreground(image, threshold: float, distance=None) -> np.ndarray:
     fg = ((d > threshold) & ~black).astype(np.uint8)
     near = cv2.dilate(fg, np.ones((9, 9), np.uint8)).astype(bool)
     fg[black & near] = 1
-    fg = cv2.morphologyEx(fg, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(fg, connectivity=8)
+    keep = stats[:, cv2.CC_STAT_AREA] >= SPECK
+    keep[0] = False  # the label of the cloth
+    fg = keep[lab].astype(np.uint8)
     fg = cv2.morphologyEx(fg, cv2.MORPH_CLOSE, np.ones((7, 7), np.uint8))
     return fg.astype(bool)
 
@@ -234,11 +244,14 @@ def components(fg, min_area: int = 150) -> list[np.ndarray]:
 def instance_masks(image, threshold: float, min_area: int = 150) -> list[tuple[np.ndarray, np.ndarray]]:
     """The instances of a view (step 2): each component of the foreground and its output mask.
 
-    The output mask is the component narrowed to its pixels beyond :data:`MASK_FACTOR` times
-    ``threshold`` (and its depth holes), closed 3 x 3 (hysteresis): the low threshold keeps an
-    instrument in one piece, the high one drops the halo (blur, shadow, the 7 x 7 closing of
-    :func:`foreground`) that makes the component wider than the instrument. The classifier reads the
-    component, on which it names more instruments right (``docs/design/classical-detector.md``).
+    The output mask is the component narrowed to its strong pixels, those beyond :data:`MASK_FACTOR`
+    times ``threshold`` (and its depth holes), and its weak pixels farther than :data:`HALO` pixels from
+    any strong one, closed 3 x 3 (hysteresis): the low threshold keeps an instrument in one piece, the
+    high one drops the halo (blur, shadow, the 7 x 7 closing of :func:`foreground`) that makes the
+    component wider than the instrument. A halo hugs its strong core; a thin part that is weak all
+    along (a ring handle, a mirror's shaft) is instrument, and without it the mask's minimal-area
+    rectangle, which the map lifts, is too short or too narrow. The classifier reads the component, on
+    which it names more instruments right (``docs/design/classical-detector.md``).
 
     Parameters
     ----------
@@ -257,9 +270,11 @@ def instance_masks(image, threshold: float, min_area: int = 150) -> list[tuple[n
     """
     d = cloth_distance(image)
     strong = (d > MASK_FACTOR * threshold) | is_black(image)
+    side = 2 * HALO + 1
+    keep = strong | ~cv2.dilate(strong.astype(np.uint8), np.ones((side, side), np.uint8)).astype(bool)
     out = []
     for c in components(foreground(image, threshold, d), min_area):
-        m = cv2.morphologyEx((c & strong).astype(np.uint8), cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)).astype(bool) & c
+        m = cv2.morphologyEx((c & keep).astype(np.uint8), cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)).astype(bool) & c
         out.append((c, m if m.sum() >= min_area else c))
     return out
 
