@@ -76,6 +76,8 @@ def test_instance_mask_keeps_a_thin_part_that_is_weak_all_along():
     assert 10 < classical.cloth_distance(im)[60, 200] < 15
     [(component, mask)] = classical.instance_masks(im, 10.0, 50)
     assert mask[60, 190] and mask[60, 215]
+    # the strong bar (its blur included) ends at column 160: the line's first HALO = 3 px off it are halo
+    assert not mask[60, 163] and mask[60, 164]
     (_, _), (w, h), _ = cv2.minAreaRect(np.argwhere(mask)[:, ::-1].astype(np.float32))
     assert max(w, h) > 175  # bar 120 + line 60, less the 3 px of the line next to the bar
 
@@ -84,10 +86,14 @@ def test_foreground_drops_specks_but_keeps_a_line_one_pixel_wide():
     """Step 1 drops specks of fewer than SPECK pixels (noise), not structures thinner than 3 px."""
     im = np.full((100, 200, 3), 128, np.uint8)
     im[20, 20] = 255  # a speck: 5 pixels beyond the threshold after the Lab conversion's 3 x 3 blur
+    im[20:22, 80:82] = 255  # a blob: 12 pixels beyond it
     im[60, 30:170] = 170  # a line one pixel wide, also after the blur
-    assert (classical.cloth_distance(im)[55:66, 100] > 10.0).sum() == 1
+    d = classical.cloth_distance(im)
+    assert (d[15:27, 15:27] > 10.0).sum() == 5 and (d[15:27, 75:87] > 10.0).sum() == 12
+    assert (d[55:66, 100] > 10.0).sum() == 1
     fg = classical.foreground(im, 10.0)
     assert not fg[15:27, 15:27].any()
+    assert fg[20:22, 80:82].all()
     assert fg[60, 40:160].all()
 
 

@@ -214,7 +214,7 @@ def foreground(image, threshold: float, distance=None) -> np.ndarray:
     fg = ((d > threshold) & ~black).astype(np.uint8)
     near = cv2.dilate(fg, np.ones((9, 9), np.uint8)).astype(bool)
     fg[black & near] = 1
-    n, lab, stats, _ = cv2.connectedComponentsWithStats(fg, connectivity=8)
+    _, lab, stats, _ = cv2.connectedComponentsWithStats(fg, connectivity=8)
     keep = stats[:, cv2.CC_STAT_AREA] >= SPECK
     keep[0] = False  # the label of the cloth
     fg = keep[lab].astype(np.uint8)
@@ -250,8 +250,12 @@ def instance_masks(image, threshold: float, min_area: int = 150) -> list[tuple[n
     high one drops the halo (blur, shadow, the 7 x 7 closing of :func:`foreground`) that makes the
     component wider than the instrument. A halo hugs its strong core; a thin part that is weak all
     along (a ring handle, a mirror's shaft) is instrument, and without it the mask's minimal-area
-    rectangle, which the map lifts, is too short or too narrow. The classifier reads the component, on
-    which it names more instruments right (``docs/design/classical-detector.md``).
+    rectangle, which the map lifts, is too short or too narrow. "Farther" is in the chessboard metric
+    (a square dilation). Known limits: a halo wider than :data:`HALO` keeps its outer part, a thin part
+    is cut from its core by a gap of :data:`HALO` pixels, and a weak body with strong highlights has a
+    hole round each of them (the rectangle is that of all its pixels, so the gap and the holes do not
+    change it). The classifier reads the component, on which it names more instruments right
+    (``docs/design/classical-detector.md``).
 
     Parameters
     ----------
