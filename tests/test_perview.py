@@ -82,6 +82,31 @@ def test_instance_mask_keeps_a_thin_part_that_is_weak_all_along():
     assert max(w, h) > 175  # bar 120 + line 60, less the 3 px of the line next to the bar
 
 
+def test_instance_mask_bridges_a_seam_of_one_pixel():
+    """A seam across a bright bar (a joint, a hinge) leaves a one-pixel gap in its strong pixels; the
+    mask's 3 x 3 closing bridges it, so the mask stays in one piece like the component."""
+    im = np.full((120, 200, 3), 128, np.uint8)
+    im[50:70, 40:160] = 230
+    im[50:70, 99:102] = 128  # cloth-coloured: after the Lab conversion's blur only column 100 is weak
+    d = classical.cloth_distance(im)
+    assert d[60, 100] < 15 < d[60, 99] and d[60, 101] > 15
+    [(component, mask)] = classical.instance_masks(im, 10.0, 50)
+    assert component[50:70, 100].all() and mask[52:68, 100].all()
+    assert cv2.connectedComponents(mask.astype(np.uint8))[0] == 2  # the cloth and one piece
+
+
+def test_instance_mask_smaller_than_min_area_is_the_component():
+    """A thin bright line in a faint halo: its narrowed mask (474 px) is smaller than a ``min_area`` of
+    500, so the instance keeps its component (1196 px) as mask; at 400 it keeps the narrowed one."""
+    im = np.full((120, 200, 3), 128, np.uint8)
+    im[55:65, 40:160] = 108
+    im[60, 40:160] = 200
+    [(component, narrowed)] = classical.instance_masks(im, 10.0, 400)
+    assert narrowed.sum() < 500 <= component.sum() and not np.array_equal(narrowed, component)
+    [(component, mask)] = classical.instance_masks(im, 10.0, 500)
+    assert np.array_equal(mask, component)
+
+
 def test_foreground_drops_specks_but_keeps_a_line_one_pixel_wide():
     """Step 1 drops specks of fewer than SPECK pixels (noise), not structures thinner than 3 px."""
     im = np.full((100, 200, 3), 128, np.uint8)
