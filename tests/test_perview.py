@@ -10,9 +10,11 @@ from surgvision.cli import main
 from surgvision.data import dataset
 from surgvision.detection import classical, train_detector, validate_detector
 from surgvision.detection.classical import load_classical
+from surgvision.detection.datasets import TrainingSample, list_singles
 from surgvision.detection.metrics import coco_ap
 from surgvision.errors import InputError
 from surgvision.io.coco import encode_mask
+from surgvision.io.images import read_mask, read_rgb
 from surgvision.sim.singles import write_labelled, write_singles
 
 
@@ -194,6 +196,44 @@ def test_frame_cuts_depend_on_the_seed_and_the_image_not_on_the_path_spelling():
     assert np.array_equal(a, draw("../rsn/singles/inst_03/inst_03_7.png"))
     assert not np.array_equal(a, draw("/data/rsn/singles/inst_03/inst_03_8.png"))
     assert not np.array_equal(a, draw("/data/rsn/singles/inst_03/inst_03_7.png", seed=1))
+
+
+def test_coarsened_is_what_a_coarser_camera_sees_at_the_same_size():
+    # second method: numpy's block means, for a checkerboard whose 2 x 2 blocks a camera twice as coarse averages
+    yy, xx = np.mgrid[:48, :64]
+    board = np.repeat((((yy + xx) % 2) * 200 + 20).astype(np.uint8)[..., None], 3, axis=2)
+    blocks = board.reshape(24, 2, 32, 2, 3).mean(axis=(1, 3))
+    out = classical.coarsened(board, 2.0)
+    assert out.shape == board.shape and out.dtype == np.uint8
+    assert np.abs(out.astype(float) - blocks.mean()).max() <= 1.0 and np.ptp(blocks) == 0
+    assert np.array_equal(classical.coarsened(board, 1.0), board)
+    # an edge survives but is smeared over about the factor in pixels
+    step = np.zeros((40, 80, 3), np.uint8)
+    step[:, 40:] = 255
+    row = classical.coarsened(step, 2.0)[20, :, 0].astype(int)
+    assert row[:37].max() == 0 and row[43:].min() == 255 and 0 < row[39] < 255
+    with pytest.raises(InputError, match="factor"):
+        classical.coarsened(board, 0.5)
+
+
+def test_each_training_photo_is_also_learnt_coarser(trained, singles):
+    """Step 8: the photo as it is gives the rows it gave before; its coarse copy adds rows of the same
+    class, with other features."""
+    det, _ = trained
+    assert det.stats["coarse_copies"] == classical.COARSE_COPIES == 1
+    v = list_singles(singles)[0][0]
+    im = read_rgb(v.image)
+    gt = read_mask(v.mask, im.shape).astype(bool)
+    smp = TrainingSample(v.image, (v.image, v.mask), lambda: (im, [(gt, v.class_id)]))
+    plain, coarse = classical.ClassicalDetector(det.class_names, coarse_copies=0), classical.ClassicalDetector(det.class_names)
+    plain.threshold = coarse.threshold = det.threshold
+    a, b = plain._sample_copies(smp, 0), coarse._sample_copies(smp, 0)
+    n = len(a[1])
+    np.testing.assert_array_equal(b[0][:n], a[0])
+    assert len(b[1]) > n and set(b[1][n:].tolist()) == set(a[1].tolist()) == {v.class_id}
+    assert not np.allclose(b[0][n:n + 4], a[0][:4])  # the whole instance, coarser
+    with pytest.raises(InputError, match="coarse_copies"):
+        classical.ClassicalDetector(["a"], coarse_copies=-1)
 
 
 def test_instances_cut_by_the_frame_use_the_border_head(trained, tmp_path):

@@ -13,13 +13,13 @@ from surgvision.mapping.locmap import ViewMap
 from surgvision.mapping.soft_voting import (
     SoftVoting,
     assign_by_evidence,
-    complete_the_set,
+    assign_the_set,
     cut_by_frame,
-    eligible_to_complete,
     label_distribution,
     likelihood_from_confusion,
     misses,
     one_per_view,
+    pieces,
     robust_distribution,
 )
 from surgvision.mapping.voting import MultiViewMap, fuse
@@ -188,52 +188,97 @@ def test_a_polygon_cut_by_the_frame_counts_as_much_as_cut_weight():
         assert [c.evidence[0], c.evidence[1]] == pytest.approx(want.round(3), abs=1e-3)
 
 
-@pytest.mark.parametrize("seed", range(12))
-def test_the_complete_set_pass_pairs_the_leftovers_best_and_keeps_the_first_pass(seed):
-    """Step 4 against enumeration: the first pass's pairs stay; among the classes and the supported
-    candidates it left over, the added pairs are the best one-to-one assignment of any evidence."""
+def _brute_force_set(E, solid, tau, absent, piece):
+    """Every one-to-one labelling: a pairing above tau counts its excess; a solid candidate may also take,
+    at its evidence, a class that no candidate but a piece has above tau and that is not absent. The best
+    places the most solid candidates, then has the most summed value."""
+    C, K = E.shape
+    claimed_by_whole = [any(E[c, k] > tau for c in range(C) if not piece[c]) for k in range(K)]
+    best = None
+    for labels in itertools.product(range(-1, K), repeat=C):
+        used = [k for k in labels if k >= 0]
+        if len(used) != len(set(used)):
+            continue
+        placed, total, ok = 0, 0.0, True
+        for c, k in enumerate(labels):
+            if k < 0:
+                continue
+            if E[c, k] > tau:
+                total += E[c, k] - tau
+            elif solid[c] and not claimed_by_whole[k] and k not in absent:
+                total += E[c, k]
+            else:
+                ok = False
+                break
+            placed += bool(solid[c])
+        if ok and (best is None or (placed, total) > (best[0], best[1] + 1e-9)):
+            best = (placed, total)
+    return best
+
+
+@pytest.mark.parametrize("seed", range(24))
+def test_the_set_assignment_places_the_most_solid_candidates_then_the_most_evidence(seed):
+    """Steps 3 and 4 against enumeration of every one-to-one labelling."""
     rng = np.random.default_rng(seed)
-    C, K = rng.integers(2, 6), rng.integers(2, 5)
+    C, K = int(rng.integers(2, 6)), int(rng.integers(2, 5))
     E = rng.normal(-1.0, 3.0, (C, K)).round(2)
-    support = rng.integers(1, 5, C)
-    first = assign_by_evidence(E, 0.0)
-    both = complete_the_set(E, first, support >= 2)
-    kept = first >= 0
-    np.testing.assert_array_equal(both[kept], first[kept])
-    free_c = [c for c in range(C) if first[c] < 0 and support[c] >= 2]
-    free_k = [k for k in range(K) if k not in first]
-    assert all(both[c] < 0 for c in range(C) if first[c] < 0 and support[c] < 2)
-    added = [(c, both[c]) for c in free_c if both[c] >= 0]
-    assert len(added) == min(len(free_c), len(free_k)) and len({k for _, k in added}) == len(added)
-    best = max(sum(E[c, k] for c, k in zip(cs, ks))
-               for cs in itertools.permutations(free_c, min(len(free_c), len(free_k)))
-               for ks in itertools.permutations(free_k, len(cs))) if added else 0.0
-    assert sum(E[c, k] for c, k in added) == pytest.approx(best)
+    piece = rng.uniform(size=C) < 0.25
+    solid = (rng.uniform(size=C) < 0.6) & ~piece
+    tau = float(rng.choice([0.0, 0.7]))
+    absent = [int(rng.integers(K))] if seed % 3 == 0 else []
+    a = assign_the_set(E, solid, tau, absent, piece)
+    used = [k for k in a if k >= 0]
+    assert len(used) == len(set(used))
+    claimed_by_whole = (E[~piece] > tau).any(axis=0)
+    value = 0.0
+    for c, k in enumerate(a):
+        if k >= 0:
+            assert E[c, k] > tau or (solid[c] and not claimed_by_whole[k] and k not in absent)
+            value += E[c, k] - tau if E[c, k] > tau else E[c, k]
+    placed = int(sum(solid[c] for c, k in enumerate(a) if k >= 0))
+    want = _brute_force_set(E, solid, tau, absent, piece)
+    assert placed == want[0] and value == pytest.approx(want[1])
+    # no solid candidate: step 3 alone
+    np.testing.assert_array_equal(assign_the_set(E, np.zeros(C, bool), tau), assign_by_evidence(E, tau))
 
 
-@pytest.mark.parametrize("seed", [0, 2, 4])  # seeds whose layout has both kinds of unassigned candidate
-def test_a_piece_of_a_mapped_instrument_is_not_eligible_to_complete_the_set(seed):
-    # second method: shapely's intersection of each unassigned candidate with the assigned ones
+def test_a_piece_of_an_instrument_does_not_take_the_class_a_whole_one_needs():
+    """Worked by hand, the pattern of the twin's look-alikes (classes A=0, B=1). Candidate P (truly A,
+    14 views) has evidence 14.3 for B and 7.6 for A: its views often name it B. Q (truly B, 12 views)
+    has 6.6 for B and -1.0 for A. R, seen once, lies inside P's polygon and has 0.9 for A. In one
+    assignment of the positive evidence, R keeps A (14.3 + 0.9 = 15.2 against 14.2 for P=A, Q=B) and Q,
+    whose class was taken, is left without one. Q is solid, so it must be placed: on A it cannot be
+    (P claims A), so P=A, Q=B."""
+    E = np.array([[7.6, 14.3], [-1.0, 6.6], [0.9, -2.0]])
+    assert assign_by_evidence(E).tolist() == [1, -1, 0]
+    P, Q, R = box(0.0, w=150.0, h=10.0), box(0.0, 200.0, w=140.0, h=10.0), box(10.0, 1.0, w=20.0, h=8.0)
+    piece = pieces(np.stack([P, Q, R]), [14, 12, 1])
+    assert piece.tolist() == [False, False, True]
+    assert assign_the_set(E, [True, True, False], piece=piece).tolist() == [0, 1, -1]
+    # were A claimed by no whole candidate (P's evidence for it negative too), the set is completed the
+    # other way: P keeps B, and Q takes A against its evidence
+    E2 = E.copy()
+    E2[0, 0] = -0.5
+    assert assign_the_set(E2, [True, True, False], piece=piece).tolist() == [1, 0, -1]
+
+
+@pytest.mark.parametrize("seed", [0, 2, 4])
+def test_a_candidate_mostly_inside_one_seen_more_is_a_piece(seed):
+    # second method: shapely's intersection of each candidate with every candidate seen in more views
     rng = np.random.default_rng(seed)
     C = 14
-    centres = rng.uniform(0, 60, (C, 2))  # crowded: some unassigned ones lie mostly inside assigned ones
+    centres = rng.uniform(0, 60, (C, 2))  # crowded: some lie mostly inside others
     polys = np.stack([np.asarray(shapely.box(x, y, x + rng.uniform(20, 60), y + rng.uniform(5, 20)).exterior.coords)[:4]
                       for x, y in centres])
-    assignment = np.where(rng.uniform(size=C) < 0.5, rng.integers(0, 5, C), -1)
     support = rng.integers(1, 5, C)
-    want, covered_any = np.zeros(C, bool), np.zeros(C, bool)
+    want = np.zeros(C, bool)
     for c in range(C):
-        if assignment[c] >= 0 or support[c] < 2:
-            continue
         me = shapely.Polygon(polys[c])
-        cov = max([me.intersection(shapely.Polygon(polys[d])).area / me.area for d in range(C) if assignment[d] >= 0],
-                  default=0.0)
-        want[c] = cov <= 0.5
-        covered_any[c] = cov > 0.5
-    got = eligible_to_complete(polys, assignment, support, 2)
-    np.testing.assert_array_equal(got, want)
-    assert want.any() and covered_any.any()
-    assert not eligible_to_complete(polys, assignment, support, 0).any()
+        stronger = [d for d in range(C) if d != c and (support[d] > support[c] or
+                                                       (support[d] == support[c] and shapely.Polygon(polys[d]).area > me.area))]
+        want[c] = max([me.intersection(shapely.Polygon(polys[d])).area / me.area for d in stronger], default=0.0) > 0.5
+    np.testing.assert_array_equal(pieces(polys, support), want)
+    assert want.any() and not want.all()
 
 
 def test_a_misnamed_instrument_takes_the_class_the_set_still_misses():

@@ -36,6 +36,11 @@ tables. Why each step is as it is, and the experiments that decided it: ``docs/d
 7. **Border ensemble.** The border head is :data:`BORDER_MEMBERS` heads, each trained on its own
    draw of frame cuts, whose probabilities are averaged: a single head's accuracy depends on its
    draw. The interior head sees no cuts and is trained once.
+8. **Coarse copies.** Every training image is also learnt :data:`COARSE_COPIES` times at a coarser
+   resolution (:func:`coarsened`: reduced by a factor drawn from :data:`COARSE`, then brought back to
+   its size, as ``table detect --px-per-mm`` brings a robot's view to the photos' scale), with its own
+   frame cuts. The photos are sharper than the views a robot takes from its working height (the
+   A0 capture: about 0.9 px/mm against the photos' 1.7), where a tweezer's tip is a few pixels.
 
 :meth:`ClassicalDetector.predict` matches a view's components and classes one to one
 (:func:`unique_scores`) and gives up to three ranked guesses per component.
@@ -81,6 +86,12 @@ MASK_FACTOR = 1.5  # an instance's output mask: its pixels beyond this times the
 # the strong core, a ring handle or thin shaft resampled to the detector's scale is weak all along
 HALO = 3
 SPECK = 9  # foreground specks of fewer pixels are noise (step 1); a 3 x 3 opening also erased thin shafts
+# step 8: each training photo is also learnt at a coarser resolution, as a robot's view reaches the
+# detector: taken at about 0.9 px/mm (the A0 capture: views resampled x 1.8 by table detect
+# --px-per-mm 1.7) and resampled up to the photos' scale. The factor is drawn from this range per copy
+COARSE = (1.5, 2.1)
+COARSE_COPIES = 1
+COARSE_STREAM = 1000  # random streams of the coarse copies' factors, apart from those of their cuts
 
 
 
@@ -438,12 +449,36 @@ def truncations(image, mask, rng, n: int = TRUNCATIONS, min_area: int = 150, kee
     return out
 
 
-def _sample_rng(name, seed: int = 0) -> np.random.Generator:
+def coarsened(image, factor: float) -> np.ndarray:
+    """The image as a camera ``factor`` times coarser sees it, brought back to its size (step 8).
+
+    Reduced by area averaging and enlarged bilinearly, the resampling that
+    :func:`~surgvision.detection.rescale.predict_at_scale` gives a view of a coarser scale.
+
+    Parameters
+    ----------
+    image : (H, W, 3) uint8 ndarray
+    factor : float
+        At least 1.
+
+    Returns
+    -------
+    (H, W, 3) uint8 ndarray
+    """
+    if not factor >= 1.0:
+        raise InputError(f"expected a factor of at least 1, got {factor!r}", field="factor")
+    H, W = image.shape[:2]
+    small = cv2.resize(image, (max(1, round(W / factor)), max(1, round(H / factor))), interpolation=cv2.INTER_AREA)
+    return cv2.resize(small, (W, H), interpolation=cv2.INTER_LINEAR)
+
+
+def _sample_rng(name, seed: int = 0, stream: int = 0) -> np.random.Generator:
     """The cuts of a training image depend on ``seed`` and on the image's file name and folder
     only (not on how the dataset's path is spelled), so a resumed or reordered training draws the
-    same ones."""
+    same ones; ``stream`` > 0: the draws of its coarse copy ``stream`` (step 8)."""
     p = Path(str(name))
-    return np.random.default_rng([int(seed), zlib.crc32(f"{p.parent.name}/{p.name}".encode())])
+    key = [int(seed), zlib.crc32(f"{p.parent.name}/{p.name}".encode())]
+    return np.random.default_rng(key + [int(stream)] if stream else key)
 
 
 def _match(comps, gt_mask):
@@ -456,10 +491,12 @@ class _FeatureCache:
     """Per-sample features in a folder, keyed by the files' names, sizes and times, the crop, the
     smallest instance and the foreground threshold (a changed image or cloth model is recomputed)."""
 
-    def __init__(self, folder, threshold: float, min_area: int, seed: int = 0, members: int = BORDER_MEMBERS):
+    def __init__(self, folder, threshold: float, min_area: int, seed: int = 0, members: int = BORDER_MEMBERS,
+                 coarse: int = COARSE_COPIES):
         self.folder = Path(folder)
         ensure_dir(self.folder)
-        self.key = f"{VERSION}|{seed}|{members}|{CROP}|{min_area}|{threshold!r}|{TRUNCATIONS}|{EDGE}|{ALIGNMENTS}"
+        self.key = (f"{VERSION}|{seed}|{members}|{CROP}|{min_area}|{threshold!r}|{TRUNCATIONS}|{EDGE}|{ALIGNMENTS}"
+                    f"|{coarse}|{COARSE}")
 
     def _path(self, smp) -> Path:
         h = hashlib.sha256(self.key.encode())
@@ -498,6 +535,9 @@ class ClassicalDetector:
         Smallest instance, in pixels.
     border_members : int
         Border heads, each trained on its own draw of frame cuts (module docstring, step 7).
+    coarse_copies : int
+        Copies of each training image learnt at a coarser resolution (module docstring, step 8); 0:
+        the images as they are only.
 
     Attributes
     ----------
@@ -516,17 +556,21 @@ class ClassicalDetector:
     Raises
     ------
     InputError
-        ``border_members`` below 1.
+        ``border_members`` below 1, or ``coarse_copies`` below 0.
     """
 
     backend = "classical"
 
-    def __init__(self, class_names, min_area: int = 150, border_members: int = BORDER_MEMBERS):
+    def __init__(self, class_names, min_area: int = 150, border_members: int = BORDER_MEMBERS,
+                 coarse_copies: int = COARSE_COPIES):
         self.class_names = list(class_names)
         self.min_area = int(min_area)
         if int(border_members) < 1:
             raise InputError(f"must be at least 1, got {border_members!r}", field="border_members")
+        if int(coarse_copies) < 0:
+            raise InputError(f"must be at least 0, got {coarse_copies!r}", field="coarse_copies")
         self.border_members = int(border_members)
+        self.coarse_copies = int(coarse_copies)
         self.threshold = None
         # per alignment (A = len(ALIGNMENTS)) and head (H = 1 + border_members: the interior head,
         # then the border members): mean, scale (A, H, D), coef (A, H, n + 1, D), intercept (A, H, n + 1)
@@ -582,7 +626,8 @@ class ClassicalDetector:
         border member (:func:`truncations`; member ``m`` draws with seed ``seed * border_members + m`` and
         the sample's name). The interior head learns from the positives that do not touch the frame, each
         border member from all of them and its own cuts; all heads from all background (module docstring,
-        steps 5, 7).
+        steps 5, 7). Every sample is learnt so once as it is and once per coarse copy (:func:`coarsened`,
+        step 8).
 
         Parameters
         ----------
@@ -614,14 +659,14 @@ class ClassicalDetector:
         bg_images = [read_rgb(p) for p in backgrounds]
         self.threshold = fit_threshold(bg_images, min_area=self.min_area)
         K = self.border_members
-        store = _FeatureCache(cache, self.threshold, self.min_area, seed, K) if cache is not None else None
+        store = (_FeatureCache(cache, self.threshold, self.min_area, seed, K, self.coarse_copies)
+                 if cache is not None else None)
         X, y, border, member = [], [], [], []
         missed = 0
         for smp in progress_(samples, "training images", enabled=show_progress):
             got = store.get(smp) if store is not None else None
             if got is None:
-                rngs = [_sample_rng(smp.name, seed * K + m) for m in range(K)]
-                got = self._sample_features(*smp.load(), rngs=rngs)
+                got = self._sample_copies(smp, seed)
                 if store is not None:
                     store.put(smp, got)
             for part, v in zip((X, y, border, member), got):
@@ -650,6 +695,7 @@ class ClassicalDetector:
                       "background_examples": int((y == 0).sum()) // 4,
                       "cut_by_the_frame": int(((y > 0) & border & common).sum()) // 4,
                       "truncations_per_instance": TRUNCATIONS, "border_members": K,
+                      "coarse_copies": self.coarse_copies, "coarse_factors": list(COARSE),
                       "seconds": round(time.perf_counter() - t0, 1)}
         logger.info("classical detector: %s", self.stats)
         return self
@@ -682,6 +728,20 @@ class ClassicalDetector:
             coef[clf.classes_] = clf.coef_
             icpt[clf.classes_] = clf.intercept_
         return mean, scale, coef, icpt
+
+    def _sample_copies(self, smp, seed):
+        """:meth:`_sample_features` of a training sample as it is and of its coarse copies (step 8),
+        joined; each copy draws its factor and its cuts from its own stream of the sample's seed."""
+        im, instruments = smp.load()
+        K = self.border_members
+        parts = [self._sample_features(im, instruments, [_sample_rng(smp.name, seed * K + m) for m in range(K)])]
+        for c in range(1, self.coarse_copies + 1):
+            factor = float(_sample_rng(smp.name, seed, stream=COARSE_STREAM + c).uniform(*COARSE))
+            rngs = [_sample_rng(smp.name, seed * K + m, stream=c) for m in range(K)]
+            parts.append(self._sample_features(coarsened(im, factor), instruments, rngs))
+        X = [p[0] for p in parts if len(p[0])]
+        return ((np.concatenate(X) if X else parts[0][0]), *(np.concatenate([p[k] for p in parts]) for k in (1, 2, 3)),
+                sum(p[4] for p in parts))
 
     def _sample_features(self, im, instruments, rngs):
         """Features, labels, border flags and border members (one row per symmetric version) of

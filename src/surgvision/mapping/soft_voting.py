@@ -28,19 +28,24 @@ paper's candidates (matching by IoU, Eq. 2) and replaces the class steps:
    by views that all saw its place is then weak evidence, however confident its one prediction.
 3. **One global assignment.** A scrub-nurse set holds each instrument once, so candidates and
    classes are matched one to one by the assignment that maximises the summed evidence (scipy's
-   ``linear_sum_assignment`` over the candidate x (classes + none) matrix); a candidate stays
-   unassigned when its best evidence does not exceed ``min_evidence`` (weak evidence is not an
-   instrument) or when its class goes to a candidate with more evidence.
+   ``linear_sum_assignment`` over the candidate x (classes + none) matrix); a candidate takes a class
+   only on evidence above ``min_evidence`` (weak evidence is not an instrument), unless step 4 says
+   it must have one.
 4. **The set is complete.** The table holds every instrument of the set (except those known to be
-   with the surgeon), so a class left without a candidate and a candidate left without a class,
-   seen in at least ``fill_views`` views (an object, not a one-view false detection) and not
-   lying mostly inside a mapped instrument's polygon (a partial or redundant view of it), are most
-   likely one instrument whose views were misnamed: a second assignment over those alone, by the
-   same evidence, pairs them. It never changes a pairing of step 3.
+   with the surgeon), so a candidate seen in at least ``fill_views`` views (an object, not a one-view
+   false detection) and not lying mostly inside the polygon of a candidate seen in more views (a
+   piece: a partial or redundant view of it, :func:`pieces`) is *solid*: an instrument of the set,
+   most likely, even where its views misnamed it. The assignment of step 3 places as many solid
+   candidates as it can, and among those assignments takes the one of most evidence
+   (:func:`assign_the_set`); a solid candidate may take a class against its evidence where no
+   candidate but a piece claims that class. Both in one assignment: where the solid candidates were
+   paired only after step 3, a piece could take a class on weak evidence that a whole instrument
+   needed, and an instrument could lose its class to a look-alike whose own class was free.
 
 With pure candidates (every member of a candidate predicts the same class, one-hot) and no two
 candidates with equal evidence for one class, steps 1-3 give the paper's result: the candidate
-with the most votes for a class gets it (step 4 only pairs what is left over). With mixed candidates it differs on purpose: a candidate
+with the most votes for a class gets it (step 4 then only pairs the solid candidates left over with the
+classes left over, since theirs is the only positive evidence). With mixed candidates it differs on purpose: a candidate
 whose members disagree is weaker evidence for each of its classes than one whose members agree.
 """
 
@@ -123,8 +128,8 @@ class SoftVoting:
         The probability that a view misses an instrument it sees whole (step 2); 0 ignores the
         views that predicted nothing.
     fill_views : int
-        Views a candidate without a class must have been seen in to take a class without a
-        candidate (step 4); 0 turns step 4 off.
+        Views a candidate must have been seen in to be solid, one that takes a class of any evidence
+        (step 4); 0 turns step 4 off.
     label_noise : float
         In ``[0, 1)``: the share of predictions whose class distribution (``class_scores``, or a
         label and its score) says nothing about the instrument (step 1). Not used with
@@ -616,76 +621,66 @@ def assign_by_evidence(evidence, min_evidence: float = MIN_EVIDENCE) -> np.ndarr
     [0, 1]
     """
     E = np.asarray(evidence, float)
-    C, K = E.shape
-    if C == 0:
-        return np.zeros(0, np.int64)
-    value = np.full((C, K + C), _NEVER)
-    value[:, :K] = np.where(E > min_evidence, E - min_evidence, _NEVER)
-    value[np.arange(C), K + np.arange(C)] = 0.0  # each candidate's own "none"
-    rows, cols = linear_sum_assignment(value, maximize=True)
-    out = np.full(C, -1, np.int64)
-    pick = cols < K
-    out[rows[pick]] = cols[pick]
-    return out
+    return assign_the_set(E, np.zeros(len(E), bool), min_evidence)
 
 
-def eligible_to_complete(polygons, assignment, support, fill_views: int, max_covered: float = 0.5) -> np.ndarray:
-    """The candidates step 4 may give a class: unassigned, seen in ``fill_views`` views, and not a
-    piece of an instrument already mapped.
+def pieces(polygons, support, max_covered: float = 0.5) -> np.ndarray:
+    """The candidates that are a piece of another (step 4): a partial or redundant view of an instrument.
+
+    A candidate whose final polygon lies more than ``max_covered`` inside the final polygon of a
+    candidate seen in more views (equal views: a larger one) is a piece of it: on a scrub-nurse table
+    two instruments do not lie on top of each other.
 
     Parameters
     ----------
     polygons : (C, 4, 2) array_like
         Each candidate's final polygon (plane 2D frame, mm), counter-clockwise.
-    assignment : (C,) int array_like
-        Step 3's class per candidate, -1 where none.
     support : (C,) int array_like
         Views per candidate (of its member polygons).
-    fill_views : int
     max_covered : float
-        A candidate whose final polygon lies more than this share inside an assigned candidate's
-        (a partial or redundant view of a mapped instrument) is left alone.
 
     Returns
     -------
     (C,) bool ndarray
     """
-    a = np.asarray(assignment).reshape(-1)
-    if fill_views <= 0:
-        return np.zeros(len(a), bool)
-    ok = (a < 0) & (np.asarray(support).reshape(-1) >= fill_views)
-    done = np.flatnonzero(a >= 0)
-    cand = np.flatnonzero(ok)
-    if not len(cand) or not len(done):
-        return ok
+    sup = np.asarray(support).reshape(-1)
+    out = np.zeros(len(sup), bool)
+    if len(sup) < 2:
+        return out
     P = np.asarray(polygons, float)
-    i, j, iou = pairwise_iou(P[cand], P[done])
-    area_c, area_d = areas(P[cand]), areas(P[done])
-    inter = iou * (area_c[i] + area_d[j]) / (1.0 + iou)
-    covered = np.zeros(len(cand))
-    np.maximum.at(covered, i, inter / np.maximum(area_c[i], 1e-12))
-    ok[cand[covered > max_covered]] = False
-    return ok
+    a = areas(P)
+    i, j, iou = pairwise_iou(P, P)
+    inter = iou * (a[i] + a[j]) / (1.0 + iou)
+    stronger = (sup[j] > sup[i]) | ((sup[j] == sup[i]) & (a[j] > a[i]))
+    out[i[(i != j) & stronger & (inter / np.maximum(a[i], 1e-12) > max_covered)]] = True
+    return out
 
 
-def complete_the_set(evidence, assignment, eligible, absent=()) -> np.ndarray:
-    """Step 4: the classes left without a candidate go to the eligible candidates left without a class.
+def assign_the_set(evidence, solid, min_evidence: float = MIN_EVIDENCE, absent=(), piece=None) -> np.ndarray:
+    """Steps 3 and 4: one class per candidate and each class at most once, the solid candidates placed.
 
-    A second assignment (scipy's ``linear_sum_assignment``) over those alone, by the same evidence
-    and whatever its sign: the set holds every instrument, so a well-observed object without a class
-    and a class without an object are most likely one instrument whose views were misnamed. Step 3's
-    pairs do not change.
+    A candidate takes a class on evidence above ``min_evidence`` (step 3). A *solid* candidate (seen in
+    enough views and not a :func:`pieces` of another) may also take a class against its evidence, if
+    no candidate that is not a piece has evidence above ``min_evidence`` for it and it is not in
+    ``absent`` (with the surgeon): the table holds every instrument of the set, so a well-observed
+    object and a class that nothing claims are most likely one instrument whose views were misnamed.
+    Among the assignments that place the most solid candidates, the one of most summed evidence
+    (scipy's ``linear_sum_assignment``, pairings above ``min_evidence`` counted by their excess).
+
+    Deciding both in one assignment, not the solid candidates after the others, keeps a class from
+    going to a piece of an instrument on weak evidence while a whole instrument that needs it is left
+    without one; a class that a candidate claims is never taken from it against the evidence.
 
     Parameters
     ----------
     evidence : (C, K) array_like
         Summed evidence of each candidate for each class.
-    assignment : (C,) int array_like
-        Step 3's class per candidate, -1 where none.
-    eligible : (C,) bool array_like
-        The candidates that may take a class (:func:`eligible_to_complete`).
+    solid : (C,) bool array_like
+    min_evidence : float
     absent : iterable of int
-        Classes known not to be on the table (with the surgeon): not placed.
+    piece : (C,) bool array_like, optional
+        The candidates that are pieces of another (:func:`pieces`); their claims do not keep a class
+        from completing the set. Default: none.
 
     Returns
     -------
@@ -694,19 +689,32 @@ def complete_the_set(evidence, assignment, eligible, absent=()) -> np.ndarray:
 
     Examples
     --------
-    The second candidate's evidence for class 1 is negative, so step 3 leaves it without a class;
-    the set still misses class 1, so step 4 gives it.
+    The second candidate's evidence for class 1 is negative, but it is solid and nothing claims class 1:
 
     >>> E = np.array([[9.0, -2.0], [6.0, -1.0]])
-    >>> first = assign_by_evidence(E)
-    >>> first.tolist(), complete_the_set(E, first, [False, True]).tolist()
+    >>> assign_the_set(E, [False, False]).tolist(), assign_the_set(E, [False, True]).tolist()
     ([0, -1], [0, 1])
     """
     E = np.asarray(evidence, float)
-    out = np.array(assignment, np.int64).reshape(-1)
-    free_c = np.flatnonzero((out < 0) & np.asarray(eligible, bool).reshape(-1))
-    free_k = np.setdiff1d(np.arange(E.shape[1]), np.concatenate([out[out >= 0], np.asarray(list(absent), np.int64)]))
-    if len(free_c) and len(free_k):
-        r, c = linear_sum_assignment(E[np.ix_(free_c, free_k)], maximize=True)
-        out[free_c[r]] = free_k[c]
+    C, K = E.shape
+    if C == 0:
+        return np.zeros(0, np.int64)
+    solid = np.asarray(solid, bool).reshape(-1)
+    piece = np.zeros(C, bool) if piece is None else np.asarray(piece, bool).reshape(-1)
+    claimed = E > min_evidence
+    value = np.full((C, K + C), _NEVER)
+    value[:, :K] = np.where(claimed, E - min_evidence, _NEVER)
+    if solid.any():
+        free = ~claimed[~piece].any(axis=0)
+        free[np.asarray(list(absent), np.int64)] = False
+        # a bonus larger than any difference of summed evidence: placing one more solid candidate comes first
+        bonus = 1.0 + 2.0 * (np.abs(E).sum() + abs(min_evidence) * E.size)
+        ok = solid[:, None] & (claimed | free[None, :])
+        value[:, :K] = np.where(ok, np.where(claimed, E - min_evidence, E) + bonus, value[:, :K])
+    value[np.arange(C), K + np.arange(C)] = 0.0  # each candidate's own "none"
+    rows, cols = linear_sum_assignment(value, maximize=True)
+    out = np.full(C, -1, np.int64)
+    pick = cols < K
+    pick[pick] = value[rows[pick], cols[pick]] > _NEVER / 2
+    out[rows[pick]] = cols[pick]
     return out

@@ -40,12 +40,11 @@ from surgvision.geometry.polygons import pairwise_iou, quad_stats
 from surgvision.mapping.locmap import ViewMap
 from surgvision.mapping.soft_voting import (
     SoftVoting,
-    assign_by_evidence,
-    complete_the_set,
+    assign_the_set,
     cut_by_frame,
-    eligible_to_complete,
     log_evidence,
     misses,
+    pieces,
 )
 from surgvision.mapping.voting_kernels import assign_core, candidate_tables, roots, sum_rows_by_group, union_edges
 
@@ -397,14 +396,16 @@ class MultiViewMap:
                 at_v = np.concatenate([self.view_ids, self.view_ids[ej[ci >= 0]], self.view_ids[ei[cj >= 0]]])
                 n_miss = misses(self.corners[final_of], at_c, at_v, self._footprints)
                 evidence += (n_miss * np.log(self.soft.miss_rate))[:, None]
-            assignment, conflicts = assign_by_evidence(evidence, self.soft.min_evidence), []
+            solid = piece = np.zeros(C, bool)
             if self.soft.fill_views > 0:
                 # support: the distinct views of a candidate's members (two polygons of one view are one sighting)
                 ids, view_of = np.unique(self.view_ids, return_inverse=True)
                 pairs = np.unique(comp * len(ids) + view_of)  # (candidate, view) as one int: 1-D unique is fast
                 views_per = np.bincount(pairs // len(ids), minlength=C)
-                ok = eligible_to_complete(self.corners[final_of], assignment, views_per, self.soft.fill_views)
-                assignment = complete_the_set(evidence, assignment, ok, absent)
+                piece = pieces(self.corners[final_of], views_per)
+                solid = (views_per >= self.soft.fill_views) & ~piece
+            assignment = assign_the_set(evidence, solid, self.soft.min_evidence, absent, piece)
+            conflicts = []
         members_sorted = np.argsort(comp, kind="stable")
         bounds = np.searchsorted(comp[members_sorted], np.arange(C + 1))
         conflict_set = set(conflicts)
