@@ -72,7 +72,7 @@ def test_interrupted_training_resumes_from_the_cache(composed, tmp_path, monkeyp
 
     def counting(*a, **k):
         calls["n"] += 1
-        if calls["n"] == 40 and stop["on"]:
+        if stop["on"] and calls["n"] == stop["at"]:
             raise KeyboardInterrupt
         return real(*a, **k)
 
@@ -80,7 +80,7 @@ def test_interrupted_training_resumes_from_the_cache(composed, tmp_path, monkeyp
     monkeypatch.setattr(classical, "instance_features", counting)
     ref = train_detector(composed, out=tmp_path / "ref", show_progress=False)
     uncached = calls["n"]  # features computed by a run without a cache to resume from
-    stop["on"], calls["n"] = True, 0
+    stop["on"], stop["at"], calls["n"] = True, uncached // 2, 0  # halfway: some images are cached, some not
     with pytest.raises(KeyboardInterrupt):
         train_detector(composed, out=tmp_path / "m", show_progress=False)
     assert any((tmp_path / "m.cache").iterdir())

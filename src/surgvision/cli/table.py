@@ -363,8 +363,9 @@ def register(sub) -> None:
                             "a candidate's place and had no polygon there is evidence against it (default 0: "
                             "not counted)")
         q.add_argument("--fill-views", type=nonneg_int, metavar="N",
-                       help="soft: the set is complete, so a class left without a candidate goes to a candidate "
-                            "left without a class that was seen in at least N views (default 2; 0: off)")
+                       help="soft: the set is complete, so a candidate seen in at least N views that is not a "
+                            "piece of another takes a class, of any evidence where nothing else claims it "
+                            "(default 2; 0: off)")
         q.add_argument("--label-noise", type=float, metavar="E",
                        help="soft: share of predictions whose class distribution (class_scores, or the label and "
                             "its score) is taken to say nothing: the evidence of (1 - E) s + E / K bounds what one "

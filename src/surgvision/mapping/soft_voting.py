@@ -70,11 +70,11 @@ MIN_EVIDENCE = 0.0
 #: a candidate's place are not counted. Chosen like MIN_EVIDENCE: 0.2 raised the MNVC and, for M2 and
 #: M3, the errors (a view's polygon that the matching put elsewhere is taken for a miss)
 MISS_RATE = 0.0
-#: default number of views a candidate left without a class must have been seen in to take a class
-#: left without a candidate (step 4); 0 turns step 4 off. Chosen like MIN_EVIDENCE (60 arrangements of
-#: each profile), 2 against off: errors 3 / 5 / 21 against 2 / 5 / 28 for M1 / M2 / M3, MNVC 3.15 /
-#: 4.90 / 6.32 against 3.32 / 5.24 / 6.33 (3 and 5 gave M3 21 and 18 errors, but 3 raised its MNVC to
-#: 6.45 and 5 its non-converged arrangements from 8 to 12)
+#: default number of views a candidate must have been seen in to be solid (step 4); 0 turns step 4 off.
+#: Chosen like MIN_EVIDENCE (60 arrangements of each profile), when step 4 paired the leftovers after
+#: step 3: 2 against off gave errors 3 / 5 / 21 against 2 / 5 / 28 for M1 / M2 / M3, MNVC 3.15 / 4.90 /
+#: 6.32 against 3.32 / 5.24 / 6.33 (3 and 5 gave M3 21 and 18 errors, but 3 raised its MNVC to 6.45
+#: and 5 its non-converged arrangements from 8 to 12)
 FILL_VIEWS = 2
 #: default share of predictions whose class distribution is taken to say nothing (step 1). Chosen like
 #: MIN_EVIDENCE (60 arrangements of each profile), 0.7 against 0 / 0.05 / 0.2 / 0.4 / 0.9: errors M2 3, M3
