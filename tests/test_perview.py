@@ -399,8 +399,8 @@ REAL = dataset("rsn-instruments-2022")
 @pytest.mark.skipif(REAL is None, reason="real data rsn-instruments-2022 not found (set SURGVISION_DATA)")
 def test_real_validation_images(real_detector):
     """Trained only on singles photos 1-8 and empty tables 52-65 (the held-out protocol's part),
-    measured on the 27 real validation images: mask AP50 81.8 and 82.5 % of the instruments named
-    right with seed 0 (on all 12 photos: 81.4, and 80.5-83.8 over seeds 0-4). A cloth threshold
+    measured on the 27 real validation images: mask AP50 82.4 and 83.1 % of the first guesses named
+    right with seed 0 (81.2 and 79.9 % without the coarse copies of step 8). A cloth threshold
     raised by the table's edge in some of those empty tables gave 41.8 and 48.0 %. The issue's
     target is 80; the bound leaves room for other BLAS and solver builds."""
     det, _ = real_detector
