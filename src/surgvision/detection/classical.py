@@ -731,7 +731,9 @@ class ClassicalDetector:
 
     def _sample_copies(self, smp, seed):
         """:meth:`_sample_features` of a training sample as it is and of its coarse copies (step 8),
-        joined; each copy draws its factor and its cuts from its own stream of the sample's seed."""
+        joined; each copy draws its factor and its cuts from its own stream of the sample's seed. The
+        count of instruments not segmented is the sample's as it is (a copy's are learnt from their
+        masks too)."""
         im, instruments = smp.load()
         K = self.border_members
         parts = [self._sample_features(im, instruments, [_sample_rng(smp.name, seed * K + m) for m in range(K)])]
@@ -741,7 +743,7 @@ class ClassicalDetector:
             parts.append(self._sample_features(coarsened(im, factor), instruments, rngs))
         X = [p[0] for p in parts if len(p[0])]
         return ((np.concatenate(X) if X else parts[0][0]), *(np.concatenate([p[k] for p in parts]) for k in (1, 2, 3)),
-                sum(p[4] for p in parts))
+                parts[0][4])
 
     def _sample_features(self, im, instruments, rngs):
         """Features, labels, border flags and border members (one row per symmetric version) of
