@@ -386,7 +386,14 @@ def test_bad_model_files(trained, tmp_path, capsys):
 
 def test_cli_train_and_val(singles, tmp_path, capsys):
     model = tmp_path / "m" / "det"
-    assert main(["table", "train", "--data", str(singles), "--out", str(model)]) == 0
+    assert main(["table", "train", "--data", str(singles), "--out", str(model), "--coarse-copies", "0"]) == 0
+    assert load_classical(model).stats["coarse_copies"] == 0
+    with pytest.raises(SystemExit) as e:  # argparse's own check
+        main(["table", "train", "--data", str(singles), "--out", str(tmp_path / "x"), "--coarse-copies", "-1"])
+    assert e.value.code == 2 and "--coarse-copies" in capsys.readouterr().err
+    assert main(["table", "train", "--data", str(singles), "--out", str(tmp_path / "x"), "--coarse-copies", "1",
+                 "--backend", "maskrcnn"]) == 2
+    assert "--coarse-copies" in capsys.readouterr().err
     val = write_labelled(tmp_path / "val")
     assert main(["table", "val", "--model", str(model), "--data", str(val), "--out", str(tmp_path / "r")]) == 0
     assert (tmp_path / "r" / "validation.png").stat().st_size > 1000

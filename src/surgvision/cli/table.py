@@ -241,10 +241,12 @@ def cmd_train(args) -> int:
     given = [f"--{k.replace('_', '-')}" for k, v in opts.items() if v is not None]
     if args.backend == "classical" and given:
         raise InputError(f"{', '.join(given)}: only for --backend maskrcnn", field="--backend")
+    if args.backend != "classical" and args.coarse_copies is not None:
+        raise InputError("--coarse-copies: only for --backend classical", field="--backend")
     photos, bgs = photo_selection(args)
     try:
         det = train_detector(args.data, args.backend, args.out, seed=args.seed, options=opts, photos=photos,
-                             backgrounds=bgs)
+                             backgrounds=bgs, coarse_copies=args.coarse_copies)
     except InputError as e:
         raise with_flags(e, TRAIN_FLAGS) from None
     if args.backend == "maskrcnn":
@@ -475,6 +477,10 @@ def register(sub) -> None:
     tr.add_argument("--out", required=True, help="model path (classical: writes .npz + .json) or run folder (maskrcnn)")
     tr.add_argument("--seed", type=int, default=0)
     add_photo_args(tr, "train on")
+    cl = tr.add_argument_group("classical only")
+    cl.add_argument("--coarse-copies", type=nonneg_int, metavar="N",
+                    help="copies of each training image learnt at a coarser resolution, as a robot's views reach the "
+                         "detector (default 1; 0: the images as they are, for views at the photos' scale)")
     mr = tr.add_argument_group("maskrcnn only")
     mr.add_argument("--backbone", choices=["mobilenet_v3", "resnet50"], help="default mobilenet_v3")
     mr.add_argument("--epochs", type=positive_int, help="default 12")

@@ -16,7 +16,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 import surgvision.detection.maskrcnn as maskrcnn
-from surgvision.detection.classical import ClassicalDetector, load_classical
+from surgvision.detection.classical import COARSE_COPIES, ClassicalDetector, load_classical
 from surgvision.detection.datasets import labelled_samples, list_singles
 from surgvision.detection.instances import Instances
 from surgvision.errors import InputError
@@ -73,7 +73,7 @@ class Detector(Protocol):
 
 
 def train_detector(data, backend: str = "classical", out=None, seed: int = 0, show_progress: bool | None = None,
-                   options: dict | None = None, photos=None, backgrounds=None) -> Detector:
+                   options: dict | None = None, photos=None, backgrounds=None, coarse_copies: int | None = None) -> Detector:
     """Train a per-view detector and write it to ``out``.
 
     Parameters
@@ -97,6 +97,10 @@ def train_detector(data, backend: str = "classical", out=None, seed: int = 0, sh
     photos, backgrounds : collection of int, optional
         Singles folders only: the photo numbers to train on (``inst_XX_K.png``, ``bg_K.png``;
         :func:`~surgvision.detection.datasets.list_singles`), so that others stay held out.
+    coarse_copies : int, optional
+        Classical backend only: copies of each training image learnt at a coarser resolution
+        (:class:`~surgvision.detection.classical.ClassicalDetector`, step 8); default
+        :data:`~surgvision.detection.classical.COARSE_COPIES`.
 
     Returns
     -------
@@ -113,6 +117,8 @@ def train_detector(data, backend: str = "classical", out=None, seed: int = 0, sh
     options = {k: v for k, v in (options or {}).items() if v is not None}
     root = Path(data)
     if backend == "maskrcnn":
+        if coarse_copies is not None:
+            raise InputError("only for the classical backend", field="coarse_copies")
         maskrcnn.require_torch()
         if out is None:
             raise InputError("a Mask R-CNN run needs an output folder", field="out")
@@ -124,16 +130,19 @@ def train_detector(data, backend: str = "classical", out=None, seed: int = 0, sh
         return maskrcnn.train_maskrcnn(root, out, cfg, val=val, show_progress=show_progress, max_steps=max_steps)
     if options:
         raise InputError(f"{', '.join(sorted(options))}: only for the maskrcnn backend", field="backend")
+    copies = COARSE_COPIES if coarse_copies is None else coarse_copies
     cache = None if out is None else model_paths(out, ".cache")[0]
     if (root / "masks").is_dir() and not (root / "inst_00").is_dir():
         if photos is not None or backgrounds is not None:
             raise InputError("a selection of photos needs a singles folder (inst_XX/, BG/)", source=root,
                              field="photos")
         samples, empty, names = labelled_samples(root)
-        det = ClassicalDetector(names).fit_samples(samples, empty, seed=seed, show_progress=show_progress, cache=cache)
+        det = ClassicalDetector(names, coarse_copies=copies).fit_samples(samples, empty, seed=seed,
+                                                                         show_progress=show_progress, cache=cache)
     else:
         views, empty, names = list_singles(root, photos, backgrounds)
-        det = ClassicalDetector(names).fit(views, empty, seed=seed, show_progress=show_progress, cache=cache)
+        det = ClassicalDetector(names, coarse_copies=copies).fit(views, empty, seed=seed, show_progress=show_progress,
+                                                                 cache=cache)
         det.stats["photos"] = sorted(f"{v.image.parent.name}/{v.image.name}" for v in views)
         det.stats["backgrounds"] = sorted(p.name for p in empty)
     if out is not None:
