@@ -219,8 +219,8 @@ def test_coarsened_is_what_a_coarser_camera_sees_at_the_same_size():
 def test_each_training_photo_is_also_learnt_coarser(trained, singles):
     """Step 8: the photo as it is gives the rows it gave before; its coarse copy adds rows of the same
     class, with other features."""
-    det, _ = trained
-    assert det.stats["coarse_copies"] == classical.COARSE_COPIES == 1
+    det, path = trained
+    assert det.stats["coarse_copies"] == classical.COARSE_COPIES == 1 == load_classical(path).coarse_copies
     v = list_singles(singles)[0][0]
     im = read_rgb(v.image)
     gt = read_mask(v.mask, im.shape).astype(bool)
@@ -232,8 +232,9 @@ def test_each_training_photo_is_also_learnt_coarser(trained, singles):
     np.testing.assert_array_equal(b[0][:n], a[0])
     assert len(b[1]) > n and set(b[1][n:].tolist()) == set(a[1].tolist()) == {v.class_id}
     assert not np.allclose(b[0][n:n + 4], a[0][:4])  # the whole instance, coarser
-    with pytest.raises(InputError, match="coarse_copies"):
-        classical.ClassicalDetector(["a"], coarse_copies=-1)
+    for bad in (-1, 1.9, True):
+        with pytest.raises(InputError, match="coarse_copies"):
+            classical.ClassicalDetector(["a"], coarse_copies=bad)
 
 
 def test_instances_cut_by_the_frame_use_the_border_head(trained, tmp_path):
@@ -376,6 +377,11 @@ def test_bad_model_files(trained, tmp_path, capsys):
     shutil.copy(path.with_suffix(".npz"), tmp_path / "k.npz")
     with pytest.raises(InputError, match="4 border members"):
         load_classical(tmp_path / "k")
+    assert '"coarse_copies": 1' in j
+    (tmp_path / "c.json").write_text(j.replace('"coarse_copies": 1', '"coarse_copies": "one"'))
+    shutil.copy(path.with_suffix(".npz"), tmp_path / "c.npz")
+    with pytest.raises(InputError, match="training.coarse_copies"):
+        load_classical(tmp_path / "c")
     (tmp_path / "t.json").write_text(j)
     (tmp_path / "t.npz").write_bytes(path.with_suffix(".npz").read_bytes()[:200])
     with pytest.raises(InputError, match="truncated"):

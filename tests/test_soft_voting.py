@@ -189,9 +189,9 @@ def test_a_polygon_cut_by_the_frame_counts_as_much_as_cut_weight():
 
 
 def _brute_force_set(E, solid, tau, absent, piece):
-    """Every one-to-one labelling: a pairing above tau counts its excess; a solid candidate may also take,
-    at its evidence, a class that no candidate but a piece has above tau and that is not absent. The best
-    places the most solid candidates, then has the most summed value."""
+    """Every one-to-one labelling: a pairing counts its evidence less tau; it is allowed above tau, or for a
+    solid candidate on a class that no candidate but a piece has above tau and that is not absent. The
+    best places the most solid candidates, then has the most summed value."""
     C, K = E.shape
     claimed_by_whole = [any(E[c, k] > tau for c in range(C) if not piece[c]) for k in range(K)]
     best = None
@@ -203,10 +203,8 @@ def _brute_force_set(E, solid, tau, absent, piece):
         for c, k in enumerate(labels):
             if k < 0:
                 continue
-            if E[c, k] > tau:
+            if E[c, k] > tau or (solid[c] and not claimed_by_whole[k] and k not in absent):
                 total += E[c, k] - tau
-            elif solid[c] and not claimed_by_whole[k] and k not in absent:
-                total += E[c, k]
             else:
                 ok = False
                 break
@@ -234,12 +232,24 @@ def test_the_set_assignment_places_the_most_solid_candidates_then_the_most_evide
     for c, k in enumerate(a):
         if k >= 0:
             assert E[c, k] > tau or (solid[c] and not claimed_by_whole[k] and k not in absent)
-            value += E[c, k] - tau if E[c, k] > tau else E[c, k]
+            value += E[c, k] - tau
     placed = int(sum(solid[c] for c, k in enumerate(a) if k >= 0))
     want = _brute_force_set(E, solid, tau, absent, piece)
     assert placed == want[0] and value == pytest.approx(want[1])
     # no solid candidate: step 3 alone
     np.testing.assert_array_equal(assign_the_set(E, np.zeros(C, bool), tau), assign_by_evidence(E, tau))
+
+
+def test_completing_the_set_never_moves_a_candidate_off_the_class_it_claims_most():
+    """A solid candidate claiming class 0 (5.1) above min_evidence 5 keeps it; class 1 (4.9, unclaimed) would
+    count more only if its evidence were not reduced by min_evidence like every pairing's."""
+    assert assign_the_set(np.array([[5.1, 4.9]]), [True], 5.0).tolist() == [0]
+    assert assign_the_set(np.array([[4.9, 5.1]]), [True], 5.0).tolist() == [1]
+    with pytest.raises(InputError, match="finite"):
+        assign_the_set(np.array([[np.nan, 1.0]]), [True])
+    # -inf: never that class, and the others as if it were not there
+    assert assign_the_set(np.array([[-np.inf, -3.0], [2.0, -1.0]]), [True, True]).tolist() == [1, 0]
+    assert assign_the_set(np.array([[1.0, -1.0]]), [True], absent=[1, 7, -1]).tolist() == [0]
 
 
 def test_a_piece_of_an_instrument_does_not_take_the_class_a_whole_one_needs():
@@ -260,6 +270,29 @@ def test_a_piece_of_an_instrument_does_not_take_the_class_a_whole_one_needs():
     E2 = E.copy()
     E2[0, 0] = -0.5
     assert assign_the_set(E2, [True, True, False], piece=piece).tolist() == [1, 0, -1]
+
+
+def test_the_map_does_not_let_a_piece_keep_a_class_from_a_whole_instrument():
+    """The same pattern through the map (classes A=0, B=1; no label noise, no view matching). P, seen in
+    views 1-3, is called A (0.9): evidence 3 log 1.8 for A. Q, far from it in views 1 and 2, is called
+    A (0.6): 2 log 1.2 for A, 2 log 0.8 < 0 for B. R, a short polygon inside P's (IoU 0.11, so its own
+    candidate), seen in views 4 and 5, is called B (0.6): 2 log 1.2 for B. R is a piece of P (2 views
+    against 3): its claim on B does not keep Q, whose A went to P, from completing the set with B."""
+    P, Q, R = box(0.0, w=150.0, h=10.0), box(0.0, 300.0, w=150.0, h=10.0), box(10.0, 1.0, w=20.0, h=8.0)
+    views = [ViewMap(v, np.stack([P, Q]), [0, 0], [0.9, 0.6], class_scores=[[0.9, 0.1], [0.6, 0.4]]) for v in (1, 2)]
+    views += [ViewMap(3, P[None], [0], [0.9], class_scores=[[0.9, 0.1]])]
+    views += [ViewMap(v, R[None], [1], [0.6], class_scores=[[0.4, 0.6]]) for v in (4, 5)]
+
+    def by_place(fm):
+        return {("Q" if fm.corners[c.final][0, 1] > 100 else "R" if fm.corners[c.final][1, 0] < 100 else "P"): c.class_id
+                for c in fm.candidates}
+
+    soft = SoftVoting(label_noise=0.0, **RAW)
+    assert by_place(fuse(views, 2, soft=soft)) == {"P": 0, "Q": 1, "R": None}
+    # the paper's steps give B to R, its only voter, and leave Q without a class
+    assert by_place(fuse(views, 2)) == {"P": 0, "Q": None, "R": 1}
+    # without step 4 soft voting does the same
+    assert by_place(fuse(views, 2, soft=SoftVoting(label_noise=0.0, fill_views=0, **RAW))) == {"P": 0, "Q": None, "R": 1}
 
 
 @pytest.mark.parametrize("seed", [0, 2, 4])

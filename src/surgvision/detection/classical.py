@@ -567,8 +567,8 @@ class ClassicalDetector:
         self.min_area = int(min_area)
         if int(border_members) < 1:
             raise InputError(f"must be at least 1, got {border_members!r}", field="border_members")
-        if int(coarse_copies) < 0:
-            raise InputError(f"must be at least 0, got {coarse_copies!r}", field="coarse_copies")
+        if isinstance(coarse_copies, bool) or not isinstance(coarse_copies, (int, np.integer)) or coarse_copies < 0:
+            raise InputError(f"expected a whole number of at least 0, got {coarse_copies!r}", field="coarse_copies")
         self.border_members = int(border_members)
         self.coarse_copies = int(coarse_copies)
         self.threshold = None
@@ -626,7 +626,7 @@ class ClassicalDetector:
         border member (:func:`truncations`; member ``m`` draws with seed ``seed * border_members + m`` and
         the sample's name). The interior head learns from the positives that do not touch the frame, each
         border member from all of them and its own cuts; all heads from all background (module docstring,
-        steps 5, 7). Every sample is learnt so once as it is and once per coarse copy (:func:`coarsened`,
+        steps 5, 7). Every sample is learnt once as it is and once per coarse copy (:func:`coarsened`,
         step 8).
 
         Parameters
@@ -1025,9 +1025,14 @@ def load_classical(path) -> ClassicalDetector:
         raise InputError(f"array shapes do not fit together (mean/scale ({a}, {k}, D), coef ({a}, {k}, n+1, D), "
                          f"intercept ({a}, {k}, n+1): alignments {ALIGNMENTS} x the interior head and "
                          f"{members} border members)", source=npath)
-    det = ClassicalDetector(names, area, members)
+    training = meta.get("training", {})
+    if not isinstance(training, dict):
+        raise InputError("expected an object", jpath, "training")
+    # models trained before step 8 learnt no coarse copies
+    copies = integer(training.get("coarse_copies", 0), jpath, "training.coarse_copies", 0, 100)
+    det = ClassicalDetector(names, area, members, copies)
     det.threshold = float(thr)
     det.mean, det.scale, det.coef, det.intercept = (arrays[k].astype(np.float64)
                                                     for k in ("mean", "scale", "coef", "intercept"))
-    det.stats = meta.get("training", {})
+    det.stats = training
     return det

@@ -42,11 +42,12 @@ paper's candidates (matching by IoU, Eq. 2) and replaces the class steps:
    paired only after step 3, a piece could take a class on weak evidence that a whole instrument
    needed, and an instrument could lose its class to a look-alike whose own class was free.
 
-With pure candidates (every member of a candidate predicts the same class, one-hot) and no two
-candidates with equal evidence for one class, steps 1-3 give the paper's result: the candidate
-with the most votes for a class gets it (step 4 then only pairs the solid candidates left over with the
-classes left over, since theirs is the only positive evidence). With mixed candidates it differs on purpose: a candidate
-whose members disagree is weaker evidence for each of its classes than one whose members agree.
+With pure candidates (every member of a candidate predicts the same class, one-hot), no two
+candidates with equal evidence for one class and none a piece of another, steps 1-3 give the
+paper's result: the candidate with the most votes for a class gets it (step 4 then only pairs the
+solid candidates left over with the classes left over, since theirs is the only positive evidence).
+With mixed candidates it differs on purpose: a candidate whose members disagree is weaker evidence
+for each of its classes than one whose members agree.
 """
 
 from __future__ import annotations
@@ -628,8 +629,8 @@ def pieces(polygons, support, max_covered: float = 0.5) -> np.ndarray:
     """The candidates that are a piece of another (step 4): a partial or redundant view of an instrument.
 
     A candidate whose final polygon lies more than ``max_covered`` inside the final polygon of a
-    candidate seen in more views (equal views: a larger one) is a piece of it: on a scrub-nurse table
-    two instruments do not lie on top of each other.
+    candidate seen in more views (equal views: a larger one; equal in both: one of lower index) is a
+    piece of it: on a scrub-nurse table two instruments do not lie on top of each other.
 
     Parameters
     ----------
@@ -651,7 +652,8 @@ def pieces(polygons, support, max_covered: float = 0.5) -> np.ndarray:
     a = areas(P)
     i, j, iou = pairwise_iou(P, P)
     inter = iou * (a[i] + a[j]) / (1.0 + iou)
-    stronger = (sup[j] > sup[i]) | ((sup[j] == sup[i]) & (a[j] > a[i]))
+    # more views, then a larger polygon, then (two candidates alike) the lower index is the whole one
+    stronger = (sup[j] > sup[i]) | ((sup[j] == sup[i]) & ((a[j] > a[i]) | ((a[j] == a[i]) & (j < i))))
     out[i[(i != j) & stronger & (inter / np.maximum(a[i], 1e-12) > max_covered)]] = True
     return out
 
@@ -664,20 +666,23 @@ def assign_the_set(evidence, solid, min_evidence: float = MIN_EVIDENCE, absent=(
     no candidate that is not a piece has evidence above ``min_evidence`` for it and it is not in
     ``absent`` (with the surgeon): the table holds every instrument of the set, so a well-observed
     object and a class that nothing claims are most likely one instrument whose views were misnamed.
-    Among the assignments that place the most solid candidates, the one of most summed evidence
-    (scipy's ``linear_sum_assignment``, pairings above ``min_evidence`` counted by their excess).
+    Among the assignments that place the most solid candidates, the one of most summed evidence,
+    each pairing counted by its evidence less ``min_evidence`` (scipy's ``linear_sum_assignment``).
 
     Deciding both in one assignment, not the solid candidates after the others, keeps a class from
     going to a piece of an instrument on weak evidence while a whole instrument that needs it is left
-    without one; a class that a candidate claims is never taken from it against the evidence.
+    without one; a class that a candidate other than a piece claims is never given against the
+    evidence. A piece may so lose a class it claims to a candidate elsewhere that claims it less,
+    where the paper's vote count would have given it to the piece.
 
     Parameters
     ----------
     evidence : (C, K) array_like
-        Summed evidence of each candidate for each class.
+        Summed evidence of each candidate for each class; ``-inf``: never that class.
     solid : (C,) bool array_like
     min_evidence : float
     absent : iterable of int
+        Class indices; those outside ``0 .. K-1`` are ignored.
     piece : (C,) bool array_like, optional
         The candidates that are pieces of another (:func:`pieces`); their claims do not keep a class
         from completing the set. Default: none.
@@ -686,6 +691,11 @@ def assign_the_set(evidence, solid, min_evidence: float = MIN_EVIDENCE, absent=(
     -------
     (C,) int64 ndarray
         Class per candidate, -1 where none.
+
+    Raises
+    ------
+    InputError
+        Evidence that is NaN or ``+inf``.
 
     Examples
     --------
@@ -699,18 +709,24 @@ def assign_the_set(evidence, solid, min_evidence: float = MIN_EVIDENCE, absent=(
     C, K = E.shape
     if C == 0:
         return np.zeros(0, np.int64)
+    if np.isnan(E).any() or np.isposinf(E).any():
+        raise InputError("expected finite evidence (or -inf: never that class)", field="evidence")
+    possible = np.isfinite(E)
+    E = np.where(possible, E, 0.0)
     solid = np.asarray(solid, bool).reshape(-1)
     piece = np.zeros(C, bool) if piece is None else np.asarray(piece, bool).reshape(-1)
-    claimed = E > min_evidence
+    claimed = possible & (E > min_evidence)
+    excess = E - min_evidence
     value = np.full((C, K + C), _NEVER)
-    value[:, :K] = np.where(claimed, E - min_evidence, _NEVER)
+    value[:, :K] = np.where(claimed, excess, _NEVER)
     if solid.any():
         free = ~claimed[~piece].any(axis=0)
-        free[np.asarray(list(absent), np.int64)] = False
-        # a bonus larger than any difference of summed evidence: placing one more solid candidate comes first
-        bonus = 1.0 + 2.0 * (np.abs(E).sum() + abs(min_evidence) * E.size)
-        ok = solid[:, None] & (claimed | free[None, :])
-        value[:, :K] = np.where(ok, np.where(claimed, E - min_evidence, E) + bonus, value[:, :K])
+        gone = np.asarray([k for k in absent if 0 <= int(k) < K], np.int64)
+        free[gone] = False
+        # a bonus larger than any difference of summed value: placing one more solid candidate comes first
+        bonus = 1.0 + 2.0 * np.abs(np.where(possible, excess, 0.0)).sum()
+        ok = solid[:, None] & possible & (claimed | free[None, :])
+        value[:, :K] = np.where(ok, excess + bonus, value[:, :K])
     value[np.arange(C), K + np.arange(C)] = 0.0  # each candidate's own "none"
     rows, cols = linear_sum_assignment(value, maximize=True)
     out = np.full(C, -1, np.int64)

@@ -7,7 +7,9 @@ service, not of the machine, and costs no fsync of its own: only the checkpoints
 rebuilds every session from the log when it starts, so a crash loses nothing that was
 acknowledged. The log stores what the voting consumed (each view's location map, each hand-over's
 retired polygons) beside what the client sent (pose, predictions, digests), so that a replay gives
-the map the service had, exactly. Schema (format
+the map the service had, exactly, as long as the voting's rules are those it was logged under (a
+soft-voting session logged before its steps 3 and 4 became one assignment is re-voted with it;
+``docs/formats.md``). Schema (format
 ``surgvision.serve_log``, version 1)::
 
     meta(key TEXT PRIMARY KEY, value TEXT)                 -- format, version
