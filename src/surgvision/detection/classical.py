@@ -60,6 +60,7 @@ from sklearn.linear_model import LogisticRegression
 
 from surgvision.detection.datasets import TrainingSample
 from surgvision.detection.instances import Instances
+from surgvision.detection.rescale import resized
 from surgvision.errors import InputError
 from surgvision.features.fhog import fhog
 from surgvision.io.atomic import atomic_path, ensure_dir, write_json
@@ -452,8 +453,9 @@ def truncations(image, mask, rng, n: int = TRUNCATIONS, min_area: int = 150, kee
 def coarsened(image, factor: float) -> np.ndarray:
     """The image as a camera ``factor`` times coarser sees it, brought back to its size (step 8).
 
-    Reduced by area averaging and enlarged bilinearly, the resampling that
-    :func:`~surgvision.detection.rescale.predict_at_scale` gives a view of a coarser scale.
+    Reduced and enlarged by :func:`~surgvision.detection.rescale.resized`, the resampling with which
+    :func:`~surgvision.detection.rescale.predict_at_scale` brings a view of a coarser scale to the
+    detector's.
 
     Parameters
     ----------
@@ -468,8 +470,7 @@ def coarsened(image, factor: float) -> np.ndarray:
     if not factor >= 1.0:
         raise InputError(f"expected a factor of at least 1, got {factor!r}", field="factor")
     H, W = image.shape[:2]
-    small = cv2.resize(image, (max(1, round(W / factor)), max(1, round(H / factor))), interpolation=cv2.INTER_AREA)
-    return cv2.resize(small, (W, H), interpolation=cv2.INTER_LINEAR)
+    return resized(resized(image, (max(1, round(W / factor)), max(1, round(H / factor)))), (W, H))
 
 
 def _sample_rng(name, seed: int = 0, stream: int = 0) -> np.random.Generator:

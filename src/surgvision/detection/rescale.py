@@ -24,6 +24,15 @@ SAME_SCALE = 0.05
 MIN_FACTOR, MAX_FACTOR = 0.2, 4.0
 
 
+def resized(image, size) -> np.ndarray:
+    """``image`` resampled to ``size`` (width, height): area averaging where pixels are merged, bilinear
+    where they are made (OpenCV's advice); the one resampling of a view to the detector's scale and
+    back (:func:`predict_at_scale`, :func:`~surgvision.detection.classical.coarsened`)."""
+    H, W = image.shape[:2]
+    grows = size[0] * size[1] > W * H
+    return cv2.resize(image, size, interpolation=cv2.INTER_LINEAR if grows else cv2.INTER_AREA)
+
+
 def predict_at_scale(detector, image, factor: float, top: int = 1) -> Instances:
     """``detector.predict`` on ``image`` resampled by ``factor``, masks returned at ``image``'s size.
 
@@ -59,13 +68,10 @@ def predict_at_scale(detector, image, factor: float, top: int = 1) -> Instances:
         return detector.predict(image, top=top)
     H, W = image.shape[:2]
     size = (max(1, int(round(W * factor))), max(1, int(round(H * factor))))
-    # area averaging where pixels are merged, bilinear where they are made (OpenCV's advice)
-    inst = detector.predict(cv2.resize(image, size, interpolation=cv2.INTER_LINEAR if factor > 1 else cv2.INTER_AREA),
-                            top=top)
+    inst = detector.predict(resized(image, size), top=top)
     if not len(inst.scores):
         return Instances(np.zeros((0, H, W), bool), inst.class_ids, inst.scores, inst.class_scores)
-    back = cv2.INTER_AREA if factor > 1 else cv2.INTER_LINEAR
-    masks = np.stack([cv2.resize(m.astype(np.float32), (W, H), interpolation=back) >= 0.5 for m in inst.masks])
+    masks = np.stack([resized(m.astype(np.float32), (W, H)) >= 0.5 for m in inst.masks])
     keep = masks.reshape(len(masks), -1).any(axis=1)
     return Instances(masks[keep], inst.class_ids[keep], inst.scores[keep],
                      None if inst.class_scores is None else inst.class_scores[keep])
